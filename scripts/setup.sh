@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Idempotent setup: .venv with pinned dependencies, editable packages (rrsa CLI in .venv/bin),
+# and a colcon build of the ament_python workspace into install/ (what `ros2 run` starts).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+ROOT=$(pwd)
+PY=${RRSA_PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  echo "[setup] creating .venv with $($PY --version)" >&2
+  "$PY" -m venv .venv
+fi
+want=$(cat requirements.txt src/*/setup.py src/*/package.xml src/*/setup.cfg | sha256sum | cut -d' ' -f1)
+have=$(cat .venv/.rrsa-setup-stamp 2>/dev/null || true)
+if [ "$want" != "$have" ]; then
+  echo "[setup] installing pinned dependencies" >&2
+  .venv/bin/python -m pip install -q --disable-pip-version-check -r requirements.txt
+  for p in rrsa_msgs_py rrsa_qcm rrsa_bench_sim rrsa_compensator rrsa_hil; do
+    .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e "src/$p"
+  done
+  rm -rf build install log
+fi
+if [ ! -f install/setup.bash ] || [ "$want" != "$have" ]; then
+  echo "[setup] colcon build" >&2
+  # The venv's colcon so that the installed executables run on the venv's Python.
+  .venv/bin/colcon --log-base log build --symlink-install --base-paths src \
+    --event-handlers console_direct- >/dev/null 2>log-colcon.txt || { cat log-colcon.txt >&2; exit 1; }
+  rm -f log-colcon.txt
+fi
+echo "$want" > .venv/.rrsa-setup-stamp

@@ -1,0 +1,1 @@
+"""Kollmorgen PID, bench compensators and RRSA control strategies."""

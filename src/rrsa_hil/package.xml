@@ -1,0 +1,24 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>rrsa_hil</name>
+  <version>0.1.0</version>
+  <description>In-process engine, scenarios, CLI (rrsa), recorder and studies of the RRSA HIL bench.</description>
+  <maintainer email="lab@rrsa.invalid">RRSA HIL team</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rrsa_msgs_py</exec_depend>
+  <exec_depend>rrsa_qcm</exec_depend>
+  <exec_depend>rrsa_bench_sim</exec_depend>
+  <exec_depend>rrsa_compensator</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

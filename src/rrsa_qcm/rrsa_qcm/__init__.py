@@ -1,0 +1,1 @@
+"""Road profiles and the 2-DOF quarter car of the RRSA HIL bench."""

@@ -1,0 +1,28 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'rrsa_qcm'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    package_data={package_name: ['scenarios/*.yaml', 'data/*.csv']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='RRSA HIL team',
+    maintainer_email='lab@rrsa.invalid',
+    description='Road profiles and the 2-DOF quarter car of the RRSA HIL bench.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'road_profile = rrsa_qcm.road_profile_node:main',
+            'quarter_car = rrsa_qcm.quarter_car_node:main',
+        ],
+    },
+)
