@@ -1,0 +1,223 @@
+"""The Kollmorgen controller: discrete PID with the bench compensator in front of it.
+
+Units: rotations in rad at the interface; the PID works on the error in degrees (the lab's
+reading, see rrsa_bench_sim.bench) and commands the Kollmorgen current in A.
+
+PID (parallel form ``P + I/s + D N s/(s + N)``), discretised with backward Euler for the
+integral and for the derivative filter::
+
+    ui[k] = ui[k-1] + I Ts e[k]
+    ud[k] = (ud[k-1] + D N (e[k] - e[k-1])) / (1 + N Ts)
+    u[k]  = P e[k] + ui[k] + ud[k],   i[k] = clip(u[k], -i_max, i_max)
+
+Anti-windup by clamping: while the output is saturated and the error drives it further
+into saturation, the integral keeps its previous value.
+
+Compensators (SPEC section 3), designed in continuous time from the nominal bench model at
+``design_damping`` and discretised with Tustin at the loop rate:
+
+- ``inverse``: ``theta_cmd = T(s)^-1 (1/(tau s + 1))^4 theta_ref``, T the closed-loop
+  bench (PID + plant), ``tau = 1/(2 pi f_cut)``; the PID tracks theta_cmd.
+- ``model_following``: ``theta_des = G_des(s) theta_ref`` with G_des the 4th-order Bessel
+  at ``bessel_frequency`` (phase-normalised as MATLAB's ``besself``, scipy ``norm='phase'``),
+  feed-forward ``i_ff = G_des(s)/G_p(s) theta_ref`` (G_p: current -> theta_out of the
+  plant), and the PID on ``theta_des - theta_out``; ``i = clip(i_ff + u_pid)``.
+- ``none``: the PID tracks theta_ref directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.signal as sig
+
+from rrsa_bench_sim.bench import OUTPUTS, BenchParams, linear_model
+from rrsa_msgs_py.lti import DiscreteLti
+from rrsa_msgs_py.params import ParamSet, param
+
+from .errors import CompensatorError, CompensatorParameterError
+
+DEG = 180.0 / math.pi
+
+
+@dataclass(frozen=True)
+class ControllerParams(ParamSet):
+    """Parameters of the ``compensator`` node: Kollmorgen PID and compensator."""
+
+    error = CompensatorParameterError
+    prefix = 'compensator'
+
+    kp: float = param(3.0, 'PID proportional gain P', 'A/deg', lo=0.0, hi=1000.0)
+    ki: float = param(0.1, 'PID integral gain I', 'A/(deg s)', lo=0.0, hi=1000.0)
+    kd: float = param(0.03, 'PID derivative gain D', 'A s/deg', lo=0.0, hi=100.0)
+    derivative_filter: float = param(600.0, 'derivative filter N', '1/s', lo=1.0, hi=1e5)
+    current_limit: float = param(90.0, 'Kollmorgen current saturation (lab UI: 70 A)', 'A', lo=0.1, hi=1000.0)
+    error_unit: str = param('deg', 'unit of the PID error', choices=('deg', 'rad'), read_only=True)
+    kind: str = param('inverse', 'compensator kind', choices=('none', 'inverse', 'model_following'))
+    f_cut: float = param(250.0, 'inverse compensator closure-pole frequency', 'Hz', lo=1.0, hi=1900.0)
+    design_damping: float = param(0.0, 'bench damping the compensator is designed for', 'Ns/m', lo=0.0,
+                                  hi=20000.0)
+    bessel_frequency: float = param(500.0, 'model-following Bessel frequency', 'Hz', lo=1.0, hi=1900.0)
+
+    @property
+    def error_gain(self) -> float:
+        """PID error per rad of rotation error."""
+        return DEG if self.error_unit == 'deg' else 1.0
+
+
+def pid_lti(p: ControllerParams, dt: float) -> DiscreteLti:
+    """The discrete PID as a state space from error (PID units) to current; x = [ui, ud, e_prev]."""
+    a1 = 1.0 / (1.0 + p.derivative_filter * dt)
+    g = p.kd * p.derivative_filter * a1
+    a = [[1.0, 0.0, 0.0], [0.0, a1, -g], [0.0, 0.0, 0.0]]
+    b = [[p.ki * dt], [g], [1.0]]
+    c = [[1.0, a1, -g]]
+    d = [[p.kp + p.ki * dt + g]]
+    return DiscreteLti(a, b, c, d, dt)
+
+
+def pid_tf(p: ControllerParams) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous PID (num, den) in s, from rad of error to A (error unit gain included)."""
+    n = p.derivative_filter
+    num = np.array([p.kp + p.kd * n, p.kp * n + p.ki, p.ki * n]) * p.error_gain
+    den = np.array([1.0, n, 0.0])
+    return num, den
+
+
+def plant_zpk(bench: BenchParams) -> tuple[np.ndarray, np.ndarray, float]:
+    """Zeros, poles, gain of the plant current -> theta_out (rad/A)."""
+    a, b, c, d = linear_model(bench)
+    row = OUTPUTS.index('theta_out')
+    c1 = c[row:row + 1]
+    n = a.shape[0]
+    # The plant is a chain (current -> speed -> pressure -> piston speed -> position): relative
+    # degree n and no zeros; its gain is the Markov parameter C A^(n-1) B. ss2zpk on these badly
+    # scaled matrices invents zeros near 1e8 rad/s, hence the structural route.
+    markov = [float((c1 @ np.linalg.matrix_power(a, j) @ b)[0, 0]) for j in range(n)]
+    if any(abs(m) > 0.0 for m in markov[:-1]) or d[row, 0] != 0.0:
+        z, pl, k = sig.ss2zpk(a, b, c1, d[row:row + 1])
+        return np.asarray(z), np.asarray(pl), float(k)
+    return np.zeros(0), np.linalg.eigvals(a), markov[-1]
+
+
+def closed_loop_bench_zpk(p: ControllerParams, bench: BenchParams) -> tuple[np.ndarray, np.ndarray, float]:
+    """T(s) = theta_out / theta_cmd of PID + plant, continuous (zeros, poles, gain)."""
+    zp, pp, kp = plant_zpk(bench)
+    num_c, den_c = pid_tf(p)
+    num_l = kp * np.polymul(num_c, np.poly(zp))
+    den_l = np.polymul(den_c, np.poly(pp))
+    den_t = np.polyadd(den_l, num_l)
+    return np.roots(num_l), np.roots(den_t), float(num_l[0] / den_t[0]) if len(den_t) == len(num_l) else \
+        float(np.trim_zeros(num_l, 'f')[0] / den_t[0])
+
+
+def _tustin(z: np.ndarray, pl: np.ndarray, k: float, dt: float) -> DiscreteLti:
+    zd, pd, kd = sig.bilinear_zpk(z, pl, k, 1.0 / dt)
+    a, b, c, d = sig.zpk2ss(zd, pd, kd)
+    return DiscreteLti(a, b, c, d, dt)
+
+
+@dataclass(frozen=True)
+class Design:
+    """A compensator design: discrete blocks from theta_ref (rad).
+
+    ``reference`` gives the PID's target (theta_cmd or theta_des); ``feedforward`` the
+    feed-forward current (A), or None. ``continuous`` holds the continuous designs as
+    (zeros, poles, gain) by name, for Bode plots.
+    """
+
+    kind: str
+    reference: DiscreteLti | None
+    feedforward: DiscreteLti | None
+    continuous: dict[str, tuple[np.ndarray, np.ndarray, float]]
+
+
+def design(p: ControllerParams, bench: BenchParams, dt: float) -> Design:
+    """Design the compensator of ``p.kind`` for ``bench`` at ``p.design_damping``."""
+    model = bench.replace(damping=p.design_damping)
+    if p.kind == 'none':
+        return Design('none', None, None, {})
+    if p.kind == 'inverse':
+        zt, pt, kt = closed_loop_bench_zpk(p, model)
+        if np.any(zt.real >= 0.0):
+            msg = f'closed-loop bench is not minimum phase (zeros {zt}); inverse compensation impossible'
+            raise CompensatorError(msg)
+        wc = 2.0 * math.pi * p.f_cut
+        zc, pc = pt, np.concatenate([zt, np.full(4, -wc)])
+        # Gain so that C(s) -> 1/T(s) at low frequency and the closure is unity at DC.
+        kc = wc**4 / kt
+        return Design('inverse', _tustin(zc, pc, kc, dt), None, {'compensator': (zc, pc, kc),
+                                                                 'closed_loop_bench': (zt, pt, kt)})
+    wb = 2.0 * math.pi * p.bessel_frequency
+    zb, pb, kb = sig.bessel(4, wb, analog=True, norm='phase', output='zpk')
+    zp, pp, kp = plant_zpk(model)
+    zf, pf, kf = np.concatenate([zb, pp]), np.concatenate([pb, zp]), kb / kp
+    return Design('model_following', _tustin(zb, pb, kb, dt), _tustin(zf, pf, kf, dt),
+                  {'desired': (zb, pb, kb), 'feedforward': (zf, pf, kf)})
+
+
+@dataclass(frozen=True)
+class ControllerSample:
+    """Controller signals at one step: current (A, saturated), current_request (A, before
+    saturation), saturated (bool), target (rad, what the PID tracks), feedforward (A)."""
+
+    current: float
+    current_request: float
+    saturated: bool
+    target: float
+    feedforward: float
+
+
+class KollmorgenController:
+    """PID + compensator stepped at ``dt``; ``step(theta_ref, theta_out)`` gives the current of this step."""
+
+    def __init__(self, params: ControllerParams, bench: BenchParams, dt: float = 1.0 / 4000.0) -> None:
+        self.dt = dt
+        self.bench = bench
+        self.params = params
+        self.pid = pid_lti(params, dt)
+        self.design = design(params, bench, dt)
+
+    def set_params(self, params: ControllerParams) -> None:
+        """New gains or a new design from the next step; the PID state is kept, a new
+        compensator starts from rest."""
+        x = self.pid.x
+        self.pid = pid_lti(params, self.dt)
+        self.pid.x = x
+        if any(getattr(params, f) != getattr(self.params, f)
+               for f in ('kind', 'f_cut', 'design_damping', 'bessel_frequency')):
+            self.design = design(params, self.bench, self.dt)
+        self.params = params
+
+    def reset(self) -> None:
+        self.pid.reset()
+        for blk in (self.design.reference, self.design.feedforward):
+            if blk is not None:
+                blk.reset()
+
+    def step(self, theta_ref: float, theta_out: float) -> ControllerSample:
+        p = self.params
+        ref, ff = self.design.reference, self.design.feedforward
+        target = ref.step([theta_ref])[0] if ref is not None else theta_ref
+        i_ff = ff.step([theta_ref])[0] if ff is not None else 0.0
+        e = (target - theta_out) * p.error_gain
+        x_prev = self.pid.x
+        u = self.pid.step([e])[0] + i_ff
+        lim = p.current_limit
+        sat = u > lim or u < -lim
+        if sat:
+            if (u > 0.0) == (e > 0.0):
+                self.pid.x = [x_prev[0]] + self.pid.x[1:]
+            i = lim if u > 0.0 else -lim
+        else:
+            i = u
+        return ControllerSample(i, u, sat, target, i_ff)
+
+
+def frequency_response(z: np.ndarray, pl: np.ndarray, k: float, f_hz: Any) -> np.ndarray:
+    """Continuous zpk response at f_hz (complex)."""
+    _, h = sig.freqs_zpk(z, pl, k, 2.0 * math.pi * np.asarray(f_hz))
+    return np.asarray(h)
