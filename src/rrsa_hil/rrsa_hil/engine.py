@@ -65,7 +65,7 @@ class ParamChange:
 
 @dataclass
 class RunResult:
-    """Signals (name -> array of shape (steps,) or (steps, batch)), metrics, steps run."""
+    """Signals (name -> array of shape (steps,), or (batch, steps) for a batch), metrics, steps run."""
 
     config: RunConfig
     signals: dict[str, np.ndarray]
@@ -84,7 +84,7 @@ Progress = Callable[[int, int], None]
 
 
 def _alloc(names: Sequence[str], n: int, batch: int | None) -> dict[str, np.ndarray]:
-    shape = (n,) if batch is None else (n, batch)
+    shape = (n,) if batch is None else (batch, n)
     return {k: np.full(shape, np.nan) for k in names}
 
 
@@ -179,25 +179,39 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     return RunResult(cfg, sig, metrics, steps, diverged, wall, list(changes))
 
 
-def run_vehicle(cfg: RunConfig, c: Any = None, c_s: Any = None, changes: Sequence[ParamChange] = (),
-                progress: Progress | None = None) -> RunResult:
-    """Run vehicle mode; ``c``/``c_s`` arrays of one value per configuration run them as a batch."""
+def run_vehicle(cfg: RunConfig, c: Any = None, c_s: Any = None, seeds: Any = None,
+                changes: Sequence[ParamChange] = (), progress: Progress | None = None) -> RunResult:
+    """Run vehicle mode.
+
+    ``c``, ``c_s`` and ``seeds`` (road seeds), given as arrays, broadcast together into a
+    batch of configurations stepped as one array each (shape (batch,)); signals then have
+    shape (batch, steps) and ``metrics`` is a list, one per configuration.
+    """
     n, dt = cfg.n_steps, 1.0 / cfg.fs
-    road = RoadProfile(cfg.road, n, cfg.fs)
     qc = QuarterCar(cfg.quarter_car, dt)
     machine = RrsaMachine(cfg.rrsa)
     batch = None
-    if c is not None or c_s is not None:
-        c_arr = np.asarray(cfg.strategy.c if c is None else c, dtype=float)
-        cs_arr = np.asarray(cfg.strategy.c_s if c_s is None else c_s, dtype=float)
-        c_arr, cs_arr = np.broadcast_arrays(c_arr, cs_arr)
+    if c is None and c_s is None and seeds is None:
+        road = RoadProfile(cfg.road, n, cfg.fs)
+        zr_all, w_all = road.signal.z, road.signal.zdot
+    else:
+        c_arr, cs_arr, seed_arr = np.broadcast_arrays(
+            np.asarray(cfg.strategy.c if c is None else c, dtype=float),
+            np.asarray(cfg.strategy.c_s if c_s is None else c_s, dtype=float),
+            np.asarray(cfg.road.seed if seeds is None else seeds, dtype=int))
         batch = c_arr.size
         c, c_s = c_arr.ravel().copy(), cs_arr.ravel().copy()
+        roads: dict[int, RoadProfile] = {}
+        for sd in np.unique(seed_arr):
+            roads[int(sd)] = RoadProfile(cfg.road.replace(seed=int(sd)), n, cfg.fs)
+        zr_b = np.stack([roads[int(sd)].signal.z for sd in seed_arr.ravel()])
+        w_b = np.stack([roads[int(sd)].signal.zdot for sd in seed_arr.ravel()])
+        # Step-major copies for the loop (one contiguous row per step).
+        zr_all, w_all = np.ascontiguousarray(zr_b.T), np.ascontiguousarray(w_b.T)
         qc.reset([np.zeros(batch) for _ in range(5)])
     sig = _alloc(COMMON_SIGNALS + VEHICLE_SIGNALS, n, batch)
     pending = sorted(changes, key=lambda ch: ch.step)
     gains = strategy_gains(cfg.strategy, c, c_s)
-    zr_all, w_all = road.signal.z, road.signal.zdot
     ideal = cfg.rrsa.model == 'ideal'
     t0 = time.perf_counter()
     diverged = False
@@ -210,7 +224,7 @@ def run_vehicle(cfg: RunConfig, c: Any = None, c_s: Any = None, changes: Sequenc
         while pending and pending[0].step <= k:
             cfg = _apply_change(cfg, pending.pop(0), None, None)
             gains = strategy_gains(cfg.strategy, c, c_s)
-        zr, w = float(zr_all[k]), float(w_all[k])
+        zr, w = zr_all[k], w_all[k]
         x = qc.x
         v_rel = x[1] - x[3]
         f_cmd = strategy_force(gains, x[0] - x[2], x[1], v_rel)
@@ -219,26 +233,27 @@ def run_vehicle(cfg: RunConfig, c: Any = None, c_s: Any = None, changes: Sequenc
         force = f_cmd if ideal else machine.delivered_force(f_cmd, v_rel, a_rel)
         q = qc.step(zr, w, force)
         a_rel = q.acc_s - q.acc_u
-        s_fc[k] = f_cmd
-        s_f[k] = force
-        s_acs[k] = q.acc_s
-        s_acu[k] = q.acc_u
-        s_ft[k] = q.tyre_force
-        s_vr[k] = q.v_rel
-        s_zs[k] = q.zs
-        s_vs[k] = q.vs
-        s_zu[k] = q.zu
-        s_vu[k] = q.vu
+        s_fc[..., k] = f_cmd
+        s_f[..., k] = force
+        s_acs[..., k] = q.acc_s
+        s_acu[..., k] = q.acc_u
+        s_ft[..., k] = q.tyre_force
+        s_vr[..., k] = q.v_rel
+        s_zs[..., k] = q.zs
+        s_vs[..., k] = q.vs
+        s_zu[..., k] = q.zu
+        s_vu[..., k] = q.vu
         if not np.all(np.abs(q.deflection) < DIVERGENCE_DEFLECTION):
             diverged = True
             break
         if progress is not None and k % 4000 == 0:
             progress(k, n)
     steps = k + 1
-    sig = {key: v[:steps] for key, v in sig.items()}
-    zr_s, w_s = zr_all[:steps].copy(), w_all[:steps].copy()
-    sig['zr'], sig['w'] = (zr_s, w_s) if batch is None else (np.repeat(zr_s[:, None], batch, 1),
-                                                             np.repeat(w_s[:, None], batch, 1))
+    sig = {key: v[..., :steps] for key, v in sig.items()}
+    if batch is None:
+        sig['zr'], sig['w'] = zr_all[:steps].copy(), w_all[:steps].copy()
+    else:
+        sig['zr'], sig['w'] = zr_b[:, :steps], w_b[:, :steps]
     pw = machine.power(sig['force'], sig['v_rel'])
     sig['p_mech'], sig['p_elec'], sig['p_loss'] = pw.p_mech, pw.p_elec, pw.p_loss
     sig['rrsa_current'] = machine.current_for_force(sig['force'])
@@ -247,7 +262,7 @@ def run_vehicle(cfg: RunConfig, c: Any = None, c_s: Any = None, changes: Sequenc
     if batch is None:
         metrics: Any = compute_metrics(sig, 'vehicle', cfg.fs, fz0, None, diverged)
     else:
-        metrics = [compute_metrics({key: v[:, j] for key, v in sig.items()}, 'vehicle', cfg.fs, fz0, None,
+        metrics = [compute_metrics({key: v[j] for key, v in sig.items()}, 'vehicle', cfg.fs, fz0, None,
                                    diverged) for j in range(batch)]
     return RunResult(cfg, sig, metrics, steps, diverged, wall, list(changes))
 

@@ -20,7 +20,7 @@ topic                          type                                fields, units
 =============================  ==================================  =====================================
 /clock                         rosgraph_msgs/msg/Clock             clock = k/4000 s
 /road/profile                  sensor_msgs/msg/JointState          name ['road'], position [zr m],
-                                                                   velocity [zr' m/s], effort []
+                                                                   velocity [zr' m/s], effort [0]
 /rrsa/reference                sensor_msgs/msg/JointState          name ['rrsa'], theta_ref rad,
                                                                    rad/s, N m
 /rrsa/measured                 sensor_msgs/msg/JointState          name ['rrsa'], theta_out rad,
@@ -51,7 +51,10 @@ Why these types
   *prismatic* joint ``road`` for the same reason: JointState's prismatic convention is
   position m / velocity m/s, so height and its rate travel in one message with no ad-hoc axis
   convention (a ``PointStamped`` has no velocity; a ``Vector3Stamped`` would need "x means
-  height, y means velocity"). ``effort`` is left empty, which JointState allows.
+  height, y means velocity"). ``effort`` is ``[0.0]``: JointState allows an empty array, but
+  rclpy (Fast-CDR) pads a message ending in an empty float64[] with 4 extra bytes that
+  rosbags 0.11.9 refuses ("CDR message size mismatch"), so the contract never publishes a
+  message whose last array is empty.
 * **WrenchStamped** for forces (issue requirement); the frame names the sensor/where it acts,
   the axis is fixed here: load cell along its own axis (x), damper force vertical (z, + up).
 * **Vector3Stamped** for currents and powers: it is the smallest *stamped* standard message
@@ -371,7 +374,7 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(
         TOPIC_ROAD, T_JOINT_STATE, (NODE_ROAD_PROFILE,),
         (NODE_QUARTER_CAR, NODE_POWER_MONITOR) + _ALL,
-        "position: zr m; velocity: zr' m/s (prismatic joint 'road'); effort empty",
+        "position: zr m; velocity: zr' m/s (prismatic joint 'road'); effort 0",
         'Road height under the tyre and its rate at step k.',
     ),
     TopicSpec(
@@ -549,8 +552,8 @@ def rrsa_state(k: int, theta: float, omega: float, torque: float) -> Any:
 
 
 def road_profile(k: int, zr: float, vr: float) -> Any:
-    """JointState of prismatic joint 'road' (m, m/s), effort empty: /road/profile."""
-    return _m().joint_state(k, (JOINT_ROAD,), (zr,), (vr,), (), FRAME_ROAD)
+    """JointState of prismatic joint 'road' (m, m/s), effort [0.0]: /road/profile."""
+    return _m().joint_state(k, (JOINT_ROAD,), (zr,), (vr,), (0.0,), FRAME_ROAD)
 
 
 def wrench(
@@ -822,11 +825,15 @@ class CdrLayout:
         if stamp_idx < 0:
             raise ValueError('layout needs a stamp')
         self._struct = struct.Struct(''.join(fmt))
+        # Pad to a multiple of 4 only: rclpy/Fast-CDR pad some payloads to 8 (e.g. after an empty
+        # float64[]), which rosbags refuses (it tolerates at most 3 trailing bytes).
+        self._tail = bytes((-off) % 4)
         self._tmpl = tmpl
         self._stamp = stamp_idx
         self._var = var
         self.n_values = len(var)
-        self.size = self._struct.size
+        #: Encoded size in bytes (encapsulation header and trailing padding included).
+        self.size = self._struct.size + len(self._tail)
         # Constants checked on decode (everything except stamp and float values).
         self._consts = [
             (i, v) for i, v in enumerate(tmpl) if i not in (stamp_idx, stamp_idx + 1) and i not in set(var)
@@ -846,11 +853,12 @@ class CdrLayout:
         else:
             for i, v in zip(self._var, values):
                 a[i] = v
-        return self._struct.pack(*a)
+        return self._struct.pack(*a) + self._tail if self._tail else self._struct.pack(*a)
 
     def decode(self, buf: bytes | bytearray | memoryview) -> tuple[Any, ...]:
         """``(k, *values)``; ``ValueError`` if ``buf`` does not have this exact layout."""
-        if len(buf) < self.size or len(buf) > self.size + 7:
+        n = self._struct.size
+        if not n <= len(buf) <= n + 7:
             raise ValueError(f'{self.type_name}: {len(buf)} bytes, layout has {self.size}')
         t = self._struct.unpack_from(buf)
         for i, v in self._consts:
@@ -900,7 +908,7 @@ def quarter_car_layout() -> CdrLayout:
 #: Codec of every per-step topic (the layout this contract publishes).
 CODECS: dict[str, CdrLayout] = {
     TOPIC_CLOCK: clock_layout(),
-    TOPIC_ROAD: joint_state_layout((JOINT_ROAD,), FRAME_ROAD, effort=False),
+    TOPIC_ROAD: joint_state_layout((JOINT_ROAD,), FRAME_ROAD),
     TOPIC_REFERENCE: joint_state_layout((JOINT_RRSA,)),
     TOPIC_MEASURED: joint_state_layout((JOINT_RRSA,)),
     TOPIC_LOAD_CELL: wrench_layout(FRAME_LOAD_CELL),

@@ -153,7 +153,12 @@ class QuarterCar:
 
     def reset(self, x0: list[Any] | None = None) -> None:
         """Back to the loaded equilibrium (or ``x0`` = [zs, vs, zu, vu, zr])."""
-        self.x = list(x0) if x0 is not None else [0.0] * 5
+        if x0 is None:
+            self.x = [0.0] * 5
+        elif isinstance(x0[0], np.ndarray):
+            self.x = np.array(x0, dtype=float)  # batch: shape (5, batch)
+        else:
+            self.x = list(x0)
 
     @property
     def deflection(self) -> Any:
@@ -177,20 +182,28 @@ class QuarterCar:
         fz0 = p.static_load
         spring = p.spring_stiffness * (zs - zu) + p.passive_damping * (vs - vu)
         ft_lin = fz0 + p.tyre_stiffness * (zr - zu) + p.tyre_damping * (w - vu)
-        x = [zs, vs, zu, vu, zr]
-        u = [w, force, 1.0]
         if isinstance(ft_lin, np.ndarray):
+            # A batch of configurations: state (5, batch), one matrix product per step.
             contact = ft_lin > 0.0
-            ft = np.where(contact, ft_lin, 0.0)
-            xc, _ = self._contact._step(x, u)
-            xl, _ = self._lifted._step(x, u)
-            self.x = [np.where(contact, c, lo) for c, lo in zip(xc, xl)]
-        elif ft_lin > 0.0:
-            ft = ft_lin
-            self.x, _ = self._contact._step(x, u)
+            x = np.array(self.x)
+            x[4] = zr
+            u = np.array([w * np.ones_like(ft_lin), force * np.ones_like(ft_lin), np.ones_like(ft_lin)])
+            xc = self._contact.a @ x + self._contact.b @ u
+            if contact.all():
+                ft = ft_lin
+                self.x = xc
+            else:
+                ft = np.where(contact, ft_lin, 0.0)
+                self.x = np.where(contact, xc, self._lifted.a @ x + self._lifted.b @ u)
         else:
-            ft = 0.0
-            self.x, _ = self._lifted._step(x, u)
+            x = [zs, vs, zu, vu, zr]
+            u = [w, force, 1.0]
+            if ft_lin > 0.0:
+                ft = ft_lin
+                self.x, _ = self._contact._step(x, u)
+            else:
+                ft = 0.0
+                self.x, _ = self._lifted._step(x, u)
         acc_s = (-spring + force) / p.sprung_mass
         acc_u = (spring - force + ft - fz0) / p.unsprung_mass
         return QcSample(zs, vs, zu, vu, acc_s, acc_u, ft, vs - vu, zs - zu, force)

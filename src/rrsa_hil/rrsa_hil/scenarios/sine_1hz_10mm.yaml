@@ -2,7 +2,7 @@
 name: sine_1hz_10mm
 description: 1 Hz 10 mm sine road, HIL, inverse compensation
 mode: hil
-duration: 10.0
+duration: 30.0
 seed: 0
 parameters:
   road_profile: {kind: sine, sine_amplitude: 0.01, sine_frequency: 1.0}

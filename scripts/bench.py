@@ -1,0 +1,39 @@
+"""Speed figures of the engine and the graph, printed as one JSON object (no pass/fail).
+
+hil_realtime_factor: simulated s per wall s of a 30 s HIL run (iso_b_70) in the engine.
+skyhook_grid_seconds: wall time of the 81-point sky-hook grid of 30 s vehicle runs, batched.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+
+from rrsa_hil.engine import realtime_factor, run, run_vehicle
+from rrsa_hil.scenario import load
+
+SKYHOOK_C = (100, 200, 500, 1000, 1200, 1500, 2000, 2500, 3000)
+SKYHOOK_CS = (1000, 2000, 3000, 5000, 10000, 20000, 30000, 40000, 50000)
+
+
+def main() -> int:
+    out: dict[str, float] = {}
+    res = run(load('iso_b_70', {'duration': 30.0}))
+    out['hil_realtime_factor'] = realtime_factor(res)
+    cc, ss = np.meshgrid(SKYHOOK_C, SKYHOOK_CS, indexing='ij')
+    t0 = time.perf_counter()
+    run_vehicle(load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook'}), c=cc.ravel(), c_s=ss.ravel())
+    out['skyhook_grid_seconds'] = time.perf_counter() - t0
+    if '--graph' in sys.argv:
+        from rrsa_hil.graph_bench import graph_figures
+
+        out.update(graph_figures())
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
