@@ -174,12 +174,14 @@ class ControllerSample:
 class KollmorgenController:
     """PID + compensator stepped at ``dt``; ``step(theta_ref, theta_out)`` gives the current of this step."""
 
-    def __init__(self, params: ControllerParams, bench: BenchParams, dt: float = 1.0 / 4000.0) -> None:
+    def __init__(self, params: ControllerParams, bench: BenchParams | None = None, dt: float = 1.0 / 4000.0) -> None:
+        """``bench``: the model the compensator is designed from (default: the nominal bench of
+        SPEC section 2, so perturbing the simulated bench tests the design's robustness)."""
         self.dt = dt
-        self.bench = bench
+        self.bench = bench if bench is not None else BenchParams()
         self.params = params
         self.pid = pid_lti(params, dt)
-        self.design = design(params, bench, dt)
+        self.design = design(params, self.bench, dt)
 
     def set_params(self, params: ControllerParams) -> None:
         """New gains or a new design from the next step; the PID state is kept, a new

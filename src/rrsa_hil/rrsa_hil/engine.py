@@ -113,7 +113,7 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     road = RoadProfile(cfg.road, n, cfg.fs)
     qc = QuarterCar(cfg.quarter_car, dt)
     bench = BenchPlant(cfg.bench, dt)
-    ctrl = KollmorgenController(cfg.controller, cfg.bench.replace(damping=cfg.controller.design_damping), dt)
+    ctrl = KollmorgenController(cfg.controller, None, dt)
     machine = RrsaMachine(cfg.rrsa)
     sig = _alloc(COMMON_SIGNALS + HIL_SIGNALS, n, None)
     pending = sorted(changes, key=lambda c: c.step)

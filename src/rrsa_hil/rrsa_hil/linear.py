@@ -86,7 +86,7 @@ def build_loop(cfg: RunConfig, part: str = 'hil') -> LinearLoop:
     ctrl = None
     if part in ('hil', 'bench'):
         bench = discrete_model(cfg.bench, dt)
-        ctrl = KollmorgenController(cfg.controller, cfg.bench.replace(damping=cfg.controller.design_damping), dt)
+        ctrl = KollmorgenController(cfg.controller, None, dt)
         sizes.append(('bench', 4))
         ref, ff = ctrl.design.reference, ctrl.design.feedforward
         if ref is not None:

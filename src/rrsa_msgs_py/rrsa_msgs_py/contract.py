@@ -909,7 +909,7 @@ def quarter_car_layout() -> CdrLayout:
 CODECS: dict[str, CdrLayout] = {
     TOPIC_CLOCK: clock_layout(),
     TOPIC_ROAD: joint_state_layout((JOINT_ROAD,), FRAME_ROAD),
-    TOPIC_REFERENCE: joint_state_layout((JOINT_RRSA,)),
+    TOPIC_REFERENCE: joint_state_layout((JOINT_RRSA, JOINT_SPRUNG)),
     TOPIC_MEASURED: joint_state_layout((JOINT_RRSA,)),
     TOPIC_LOAD_CELL: wrench_layout(FRAME_LOAD_CELL),
     TOPIC_DAMPER_FORCE: wrench_layout(FRAME_SUSPENSION),

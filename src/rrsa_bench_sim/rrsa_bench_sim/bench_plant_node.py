@@ -1,0 +1,61 @@
+"""bench_plant node: the simulated hydraulic bench with the RRSA, stepped by the Kollmorgen current.
+
+Step k: publishes /rrsa/measured(k) (theta_out, speed, RRSA torque), /bench/load_cell(k)
+and /rrsa/current(k) from its state; on /kollmorgen/current(k) it advances to k+1. A damping
+change accepted while step k is in progress acts from step k+1 (outputs and dynamics) and is
+announced on /bench/damping stamped with that step.
+"""
+
+from __future__ import annotations
+
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.lockstep import LockstepNode, run_node
+
+from .bench import BenchParams, BenchPlant
+
+
+class BenchPlantNode(LockstepNode):
+    def __init__(self) -> None:
+        super().__init__(C.NODE_BENCH_PLANT)
+        params = self.declare_section('bench', BenchParams)
+        self.plant = BenchPlant(params, 1.0 / C.STEP_HZ)
+        self.pub_measured = self.loop_publisher(C.TOPIC_MEASURED, 3)
+        self.pub_load_cell = self.loop_publisher(C.TOPIC_LOAD_CELL, 2)
+        self.pub_current = self.loop_publisher(C.TOPIC_RRSA_CURRENT, 1)
+        spec = C.topic(C.TOPIC_DAMPING)
+        self.pub_damping = self.create_publisher(spec.msg_class, C.TOPIC_DAMPING, C.qos_profile(spec.qos_spec))
+        self.loop_subscription(C.TOPIC_KOLLMORGEN_CURRENT)
+        self.current = self.inbox[C.TOPIC_KOLLMORGEN_CURRENT]
+        self.start_when_ready()
+
+    def _outputs(self, k: int) -> None:
+        for key, new in self.take_pending().items():
+            if key == 'bench':
+                old = self.plant.params.damping
+                self.plant.set_params(new)  # type: ignore[arg-type]
+                self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(k, new.damping, float(k), old))
+                self.get_logger().info(f'damping {old:g} -> {new.damping:g} Ns/m from step {k}')
+        b = self.plant.output()
+        self.pub_measured(k, b.theta_out, b.omega_out, b.rrsa_torque)
+        self.pub_load_cell(k, b.load_cell, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.pub_current(k, b.rrsa_current, 0.0, 0.0)
+
+    def on_start(self) -> None:
+        d = self.plant.params.damping
+        self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(0, d, 0.0, d))
+        self._outputs(0)
+
+    def try_step(self) -> None:
+        if not self.started:
+            return
+        while self.k in self.current:
+            i = self.current.pop(self.k)[0]
+            self.plant.advance(i)
+            self.k += 1
+            if self.k >= self.n_steps:
+                return
+            self._outputs(self.k)
+
+
+def main(args: list[str] | None = None) -> None:
+    run_node(BenchPlantNode, args)

@@ -1,0 +1,45 @@
+"""compensator node: Kollmorgen PID with the bench compensator in front of it.
+
+Step k: on /rrsa/reference(k) and /rrsa/measured(k) it publishes /kollmorgen/current(k)
+(x: saturated command, y: request before saturation). The compensator is designed from the
+nominal bench model (bench_plant defaults) at ``design_damping``; changing kind, f_cut,
+design_damping or the gains re-designs it from the next step.
+"""
+
+from __future__ import annotations
+
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.lockstep import LockstepNode, run_node
+
+from .controller import ControllerParams, KollmorgenController
+
+
+class CompensatorNode(LockstepNode):
+    def __init__(self) -> None:
+        super().__init__(C.NODE_COMPENSATOR)
+        params = self.declare_section('controller', ControllerParams)
+        self.ctrl = KollmorgenController(params, None, 1.0 / C.STEP_HZ)
+        self.pub_current = self.loop_publisher(C.TOPIC_KOLLMORGEN_CURRENT, 2)
+        self.loop_subscription(C.TOPIC_REFERENCE)
+        self.loop_subscription(C.TOPIC_MEASURED)
+        self.ref = self.inbox[C.TOPIC_REFERENCE]
+        self.meas = self.inbox[C.TOPIC_MEASURED]
+        self.start_when_ready()
+
+    def try_step(self) -> None:
+        if not self.started:
+            return
+        while self.k in self.ref and self.k in self.meas:
+            k = self.k
+            for new in self.take_pending().values():
+                self.ctrl.set_params(new)  # type: ignore[arg-type]
+                self.get_logger().info(f'controller parameters changed from step {k}')
+            theta_ref = self.ref.pop(k)[0]
+            theta_out = self.meas.pop(k)[0]
+            c = self.ctrl.step(theta_ref, theta_out)
+            self.pub_current(k, c.current, c.current_request, c.target)
+            self.k = k + 1
+
+
+def main(args: list[str] | None = None) -> None:
+    run_node(CompensatorNode, args)

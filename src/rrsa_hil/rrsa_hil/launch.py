@@ -1,0 +1,249 @@
+"""Run the node graph on a scenario: the lab's run script (``scripts/run_graph.sh``).
+
+Starts every node as its own process (``ros2 run PKG EXE`` when ``ros2`` is on PATH, else
+the very executables ``ros2 run`` would start, from the colcon install), on the
+``ROS_DOMAIN_ID`` of the environment or a free one it picks and prints, localhost-only
+unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is already set; waits for the recorder to close the
+bag at the scenario's end; stops every process; prints the metrics JSON computed from the
+bag as the last line of stdout. If a node dies or the run stalls, it stops the rest, keeps
+the bag, names the node and exits 1; Ctrl-C does the same (exit 130).
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+from rrsa_msgs_py import contract as C
+
+from .config import RunConfig
+from .errors import HilError
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen[bytes]
+    log: IO[bytes]
+
+
+def nodes_for(mode: str) -> list[str]:
+    """Nodes of a run, recorder first (it must be subscribed before step 0)."""
+    loop = [C.NODE_BENCH_PLANT, C.NODE_COMPENSATOR] if mode == 'hil' else [C.NODE_RRSA_CONTROLLER]
+    return [C.NODE_RECORDER, C.NODE_POWER_MONITOR, *loop, C.NODE_QUARTER_CAR, C.NODE_ROAD_PROFILE]
+
+
+def node_parameters(cfg: RunConfig, bag: Path, storage: str, stall_timeout: float) -> dict[str, dict[str, Any]]:
+    """node -> ros__parameters for a run."""
+    run = {'mode': cfg.mode, 'duration': float(cfg.duration), 'use_sim_time': True}
+    by = cfg.node_parameters()
+    out = {
+        C.NODE_ROAD_PROFILE: {**run, **by['road_profile']},
+        C.NODE_QUARTER_CAR: {**run, 'vehicle': cfg.vehicle, 'tau_bench': cfg.bench.tau_bench, **by['quarter_car']},
+        C.NODE_BENCH_PLANT: {**run, **by['bench_plant']},
+        C.NODE_COMPENSATOR: {**run, **by['compensator']},
+        C.NODE_RRSA_CONTROLLER: {**run, **by['rrsa_controller'], **by['power_monitor']},
+        C.NODE_POWER_MONITOR: {**run, **by['power_monitor']},
+        C.NODE_RECORDER: {**run, 'bag': str(bag), 'storage': storage, 'stall_timeout': stall_timeout},
+    }
+    return {n: {'ros__parameters': p} for n, p in out.items() if n in nodes_for(cfg.mode)}
+
+
+def command(node: str, params_file: Path) -> list[str]:
+    """``ros2 run`` command line of a node, or the installed executable itself."""
+    pkg = C.NODE_PACKAGES[node]
+    tail = ['--ros-args', '--params-file', str(params_file)]
+    if shutil.which('ros2') and not os.environ.get('RRSA_NO_ROS2CLI'):
+        return ['ros2', 'run', pkg, node, *tail]
+    exe = ROOT / 'install' / pkg / 'lib' / pkg / node
+    if not exe.exists():
+        msg = f'{exe} not found: run scripts/setup.sh (colcon build) first'
+        raise HilError(msg)
+    return [str(exe), *tail]
+
+
+def pick_domain() -> tuple[int, Any]:
+    """A domain ID no other run of ours holds (a lock file per ID), 100..199."""
+    ids = list(range(100, 200))
+    random.shuffle(ids)
+    for d in ids:
+        fh = open(f'/tmp/rrsa-domain-{d}.lock', 'w')  # noqa: SIM115 - held for the whole run
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return d, fh
+        except OSError:
+            fh.close()
+    msg = 'no free ROS domain ID in 100..199'
+    raise HilError(msg)
+
+
+class GraphRun:
+    """One run of the graph (a context manager that always stops its processes)."""
+
+    def __init__(self, cfg: RunConfig, out: Path, storage: str = 'mcap', stall_timeout: float = 10.0,
+                 env: dict[str, str] | None = None, quiet: bool = False) -> None:
+        self.cfg = cfg
+        self.out = out
+        self.bag = out / 'bag'
+        self.storage = storage
+        self.stall_timeout = stall_timeout
+        self.env = dict(os.environ if env is None else env)
+        self.quiet = quiet
+        self.procs: list[Proc] = []
+        self._lock: Any = None
+
+    def log(self, text: str) -> None:
+        if not self.quiet:
+            sys.stderr.write(f'[run_graph] {text}\n')
+            sys.stderr.flush()
+
+    def __enter__(self) -> GraphRun:
+        self.out.mkdir(parents=True, exist_ok=True)
+        if self.bag.exists():
+            shutil.rmtree(self.bag)
+        if 'ROS_DOMAIN_ID' not in self.env:
+            dom, self._lock = pick_domain()
+            self.env['ROS_DOMAIN_ID'] = str(dom)
+            self.log(f'ROS_DOMAIN_ID={dom} (picked)')
+        else:
+            self.log(f'ROS_DOMAIN_ID={self.env["ROS_DOMAIN_ID"]} (from the environment)')
+        self.env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        self.env.setdefault('PYTHONUNBUFFERED', '1')
+        params = node_parameters(self.cfg, self.bag, self.storage, self.stall_timeout)
+        self.params_file = self.out / 'params.yaml'
+        self.params_file.write_text(yaml.safe_dump(params, sort_keys=False))
+        (self.out / 'logs').mkdir(exist_ok=True)
+        for node in nodes_for(self.cfg.mode):
+            cmd = command(node, self.params_file)
+            log = open(self.out / 'logs' / f'{node}.log', 'wb')  # noqa: SIM115 - closed in stop()
+            p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            self.procs.append(Proc(node, p, log))
+        self.log(f'started {", ".join(p.name for p in self.procs)} ({" ".join(command("road_profile", self.params_file)[:3])} ...)')
+        return self
+
+    def wait(self, timeout: float | None = None) -> tuple[int, str]:
+        """Wait for the recorder to finish; (exit code, message)."""
+        rec = self.procs[0]
+        t0 = time.monotonic()
+        while True:
+            rc = rec.popen.poll()
+            if rc is not None:
+                if rc == 0:
+                    return 0, 'run complete'
+                return 1, f'recorder exited with {rc} (stall or bag error); see {self.out / "logs"}'
+            for p in self.procs[1:]:
+                prc = p.popen.poll()
+                if prc is not None:
+                    return 1, f'node {p.name} died (exit code {prc}); see {self.out / "logs" / (p.name + ".log")}'
+            if timeout is not None and time.monotonic() - t0 > timeout:
+                return 1, f'run did not finish within {timeout:.0f} s'
+            time.sleep(0.05)
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.popen.poll() is None:
+                try:
+                    os.killpg(p.popen.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + 5.0
+        for p in self.procs:
+            try:
+                p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(p.popen.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.popen.wait()
+            p.log.close()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        if self._lock is not None:
+            self._lock.close()
+
+
+def bag_metrics(bag: Path, cfg: RunConfig) -> dict[str, Any]:
+    from .bagsignals import metrics_of, read_bag
+
+    return metrics_of(read_bag(bag), cfg.quarter_car.static_load,
+                      cfg.controller.current_limit if cfg.mode == 'hil' else None)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from . import scenario
+    from .cli import UsageError, emit, parse_sets
+
+    ap = argparse.ArgumentParser(prog='run_graph.sh', description='Run the RRSA node graph on a scenario.')
+    ap.add_argument('scenario', nargs='?', default='iso_b_70')
+    ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE')
+    ap.add_argument('--duration', type=float)
+    ap.add_argument('--seed', type=int)
+    ap.add_argument('--mode', choices=('hil', 'vehicle'))
+    ap.add_argument('--out', type=Path)
+    ap.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
+    ap.add_argument('--stall-timeout', type=float, default=10.0)
+    ap.add_argument('--no-plots', action='store_true')
+    args = ap.parse_args(argv)
+    try:
+        overrides = parse_sets(args.set)
+        for key in ('duration', 'seed', 'mode'):
+            if getattr(args, key) is not None:
+                overrides[key] = getattr(args, key)
+        cfg = scenario.load(args.scenario, overrides)
+    except (UsageError, HilError, ValueError) as exc:
+        sys.stderr.write(f'run_graph: error: {exc}\n')
+        return 2
+    out = args.out or ROOT / 'runs' / f'{cfg.name}-{time.strftime("%Y%m%d-%H%M%S")}'
+    code, message = 1, ''
+    interrupted = False
+    t0 = time.monotonic()
+    with GraphRun(cfg, out, args.storage, args.stall_timeout) as run:
+        try:
+            code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
+        except KeyboardInterrupt:
+            interrupted, code, message = True, 130, 'interrupted (Ctrl-C): stopping every node'
+    wall = time.monotonic() - t0
+    sys.stderr.write(f'[run_graph] {message}; {cfg.n_steps} steps of {cfg.duration:g} s in {wall:.1f} s wall\n')
+    if not run.bag.exists():
+        sys.stderr.write(f'[run_graph] no bag at {run.bag}\n')
+        return code or 1
+    try:
+        metrics = bag_metrics(run.bag, cfg)
+    except Exception as exc:  # noqa: BLE001 - report and keep the exit code
+        sys.stderr.write(f'[run_graph] could not analyse the bag: {exc}\n')
+        return code or 1
+    if not args.no_plots:
+        try:
+            from .plots import summary_plots
+
+            for png in summary_plots(run.bag, out):
+                sys.stderr.write(f'[run_graph] plot {png}\n')
+        except ImportError:
+            pass
+    sys.stderr.write(f'[run_graph] bag {run.bag}\n')
+    if interrupted:
+        return code
+    emit(metrics, '-')
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

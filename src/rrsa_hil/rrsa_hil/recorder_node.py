@@ -1,0 +1,119 @@
+"""recorder node: every topic of the run into a rosbag2 bag (MCAP by default), written with rosbags.
+
+Messages are taken raw (CDR bytes, no deserialisation) and written with their simulated
+header stamp as the bag time, so ``ros2 bag play`` replays them on the run's time base.
+The recorder knows the run length: once every per-step topic has all its steps it closes
+the bag and exits 0. If nothing arrives for ``stall_timeout`` s it closes the bag, names the
+topics that stopped and exits 3. Ctrl-C / SIGTERM close the bag cleanly.
+"""
+
+from __future__ import annotations
+
+import signal
+import struct
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.lockstep import LockstepNode
+
+_STAMP = struct.Struct('<iI')
+EXIT_STALLED = 3
+
+
+class RecorderNode(LockstepNode):
+    def __init__(self) -> None:
+        super().__init__(C.NODE_RECORDER)
+        self.bag_path = Path(self.declare_parameter('bag', 'bag').value)
+        storage = self.declare_parameter('storage', 'mcap').value
+        self.stall_timeout = float(self.declare_parameter('stall_timeout', 10.0).value)
+        if storage not in ('mcap', 'sqlite3'):
+            msg = f'parameter storage must be mcap or sqlite3, got {storage!r}'
+            raise ValueError(msg)
+        plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+        self.writer = Writer(self.bag_path, version=9, storage_plugin=plugin)
+        self.writer.open()
+        self.closed = False
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.per_step = [t.name for t in C.topics_for_mode(self.mode, per_step=True)]
+        self.counts: dict[str, int] = {}
+        self.exit_code: int | None = None
+        self.last_rx = time.monotonic()
+        for spec in C.topics_for_mode(self.mode):
+            conn = self.writer.add_connection(spec.name, spec.type_name, typestore=typestore)
+            self.counts[spec.name] = 0
+            self.create_subscription(spec.msg_class, spec.name, self._callback(spec.name, conn),
+                                     C.qos_profile(spec.qos_spec), raw=True)
+        self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
+        self.get_logger().info(f'recording {len(self.counts)} topics into {self.bag_path} ({storage})')
+
+    def _callback(self, name: str, conn: Any) -> Any:
+        write = self.writer.write
+        counts = self.counts
+        unpack = _STAMP.unpack_from
+        per_step = name in self.per_step
+        n = self.n_steps
+
+        def on_msg(buf: bytes) -> None:
+            sec, nsec = unpack(buf, 4)
+            write(conn, sec * 1_000_000_000 + nsec, buf)
+            counts[name] += 1
+            self.last_rx = time.monotonic()
+            if per_step and counts[name] >= n and self.complete():
+                self.finish(0)
+
+        return on_msg
+
+    def complete(self) -> bool:
+        return all(self.counts[t] >= self.n_steps for t in self.per_step)
+
+    def _watch(self) -> None:
+        if self.closed:
+            return
+        idle = time.monotonic() - self.last_rx
+        if idle > self.stall_timeout:
+            low = min(self.counts[t] for t in self.per_step)
+            stalled = [t for t in self.per_step if self.counts[t] == low]
+            self.get_logger().error(f'no message for {idle:.1f} s; stalled at step {low}: {", ".join(stalled)}')
+            self.finish(EXIT_STALLED)
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.writer.close()
+
+    def finish(self, code: int) -> None:
+        self.close()
+        self.exit_code = code
+        summary = ', '.join(f'{t}={c}' for t, c in self.counts.items())
+        self.get_logger().info(f'bag closed ({summary})')
+        raise SystemExit(code)
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    sys.exit(code)
+
+

@@ -1,0 +1,215 @@
+"""The node layer shared by every graph node: parameters from the core dataclasses, raw lockstep I/O.
+
+A :class:`LockstepNode` is a thin rclpy adapter:
+
+- it declares every field of the core parameter dataclasses as a ROS parameter with a
+  descriptor (description with units, range, read-only for structural ones), and accepts a
+  change only if the dataclass rebuilds with it (the reason is returned otherwise and the old
+  value stays); an accepted change is *pending* until the node starts its next step, so it
+  acts from a well-defined step that the node reports;
+- it publishes and subscribes the per-step loop topics as raw CDR bytes with the contract's
+  fixed-layout codecs (no Python message objects on the hot path);
+- it holds incoming samples by step and calls :meth:`try_step` whenever one arrives, so each
+  node advances exactly when the inputs of its next step are there (no timers, no skipped or
+  repeated step);
+- it waits, before its first step, until every loop topic it publishes has its subscribers
+  (otherwise a volatile reliable topic would lose step 0).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, \
+    SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from . import contract as C
+from .params import ParameterError, ParamSet
+
+_TYPES = {'float': ParameterType.PARAMETER_DOUBLE, 'int': ParameterType.PARAMETER_INTEGER,
+          'bool': ParameterType.PARAMETER_BOOL, 'str': ParameterType.PARAMETER_STRING}
+#: Settle time after the subscriber counts are met, s (endpoint matching completes after discovery).
+START_SETTLE_S = 0.3
+
+
+def descriptor(name: str, typ: str, spec: Any) -> ParameterDescriptor:
+    """ROS descriptor of one dataclass field."""
+    units = f' [{spec.units}]' if spec.units else ''
+    choices = f' (one of: {", ".join(spec.choices)})' if spec.choices else ''
+    d = ParameterDescriptor(name=name, type=_TYPES[typ], description=f'{spec.description}{units}{choices}',
+                            read_only=spec.read_only)
+    if typ == 'float' and (spec.lo is not None or spec.hi is not None):
+        d.floating_point_range = [FloatingPointRange(
+            from_value=float(spec.lo) if spec.lo is not None else -sys.float_info.max,
+            to_value=float(spec.hi) if spec.hi is not None else sys.float_info.max, step=0.0)]
+    elif typ == 'int' and (spec.lo is not None or spec.hi is not None):
+        d.integer_range = [IntegerRange(from_value=int(spec.lo) if spec.lo is not None else -2**62,
+                                        to_value=int(spec.hi) if spec.hi is not None else 2**62, step=0)]
+    return d
+
+
+def _type_name(cls: type, field: str) -> str:
+    import dataclasses
+
+    for f in dataclasses.fields(cls):
+        if f.name == field:
+            return f.type if isinstance(f.type, str) else f.type.__name__
+    raise KeyError(field)
+
+
+class LockstepNode(Node):
+    """Base of the graph nodes. Subclasses set up I/O, then call :meth:`start_when_ready`."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name, parameter_overrides=[Parameter('use_sim_time', value=True)])
+        ro = ParameterDescriptor(read_only=True)
+        self.mode: str = self.declare_parameter(
+            'mode', 'hil', ParameterDescriptor(description='hil or vehicle', read_only=True)).value
+        if self.mode not in C.MODES:
+            msg = f'parameter mode must be hil or vehicle, got {self.mode!r}'
+            raise ParameterError(msg)
+        ro.description = 'run length [s]; the run has round(duration * 4000) + 1 steps'
+        self.duration: float = float(self.declare_parameter('duration', 30.0, ro).value)
+        self.n_steps = int(round(self.duration * C.STEP_HZ)) + 1
+        self._sections: dict[str, ParamSet] = {}
+        self._owner: dict[str, str] = {}
+        self._pending: dict[str, ParamSet] = {}
+        self._pubs: dict[str, Any] = {}
+        self._gate: dict[str, int] = {}
+        self.inbox: dict[str, dict[int, tuple[Any, ...]]] = {}
+        self.k = 0
+        self.started = False
+        self._start_timer: Any = None
+        self._ready_since: float | None = None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # ----------------------------------------------------------------------------- parameters
+    def declare_section(self, key: str, cls: type[ParamSet], base: ParamSet | None = None) -> ParamSet:
+        """Declare every field of ``cls`` (defaults from ``base`` when given); return the instance."""
+        base = base if base is not None else cls()
+        for name, (_, spec) in cls.specs().items():
+            if name in self._owner:
+                continue
+            self.declare_parameter(name, getattr(base, name), descriptor(name, _type_name(cls, name), spec))
+            self._owner[name] = key
+        values = {n: self.get_parameter(n).value for n in cls.specs()}
+        inst = base.replace(**values)
+        self._sections[key] = inst
+        return inst
+
+    def section(self, key: str) -> ParamSet:
+        return self._sections[key]
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        by_section: dict[str, dict[str, Any]] = {}
+        for p in params:
+            key = self._owner.get(p.name)
+            if key is None:
+                continue
+            by_section.setdefault(key, {})[p.name] = p.value
+        staged: dict[str, ParamSet] = {}
+        for key, changes in by_section.items():
+            current = self._pending.get(key, self._sections[key])
+            for name, value in changes.items():
+                if isinstance(value, float) and not math.isfinite(value):
+                    return SetParametersResult(successful=False,
+                                               reason=f'{self.get_name()}.{name} must be finite, got {value}')
+            try:
+                staged[key] = current.replace(**changes)
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            except (TypeError, ValueError) as exc:
+                return SetParametersResult(successful=False, reason=f'{self.get_name()}: {exc}')
+        self._pending.update(staged)
+        return SetParametersResult(successful=True)
+
+    def take_pending(self) -> dict[str, ParamSet]:
+        """Accepted changes not applied yet (section -> new parameters); the caller applies them now."""
+        out, self._pending = self._pending, {}
+        for key, inst in out.items():
+            self._sections[key] = inst
+        return out
+
+    # ------------------------------------------------------------------------------------ I/O
+    def loop_publisher(self, topic: str, subscribers: int) -> Callable[..., None]:
+        """A raw publisher of ``topic``; ``publish(k, *values)``. Step 0 waits for ``subscribers``."""
+        spec = C.topic(topic)
+        pub = self.create_publisher(spec.msg_class, topic, C.qos_profile(spec.qos_spec))
+        self._pubs[topic] = pub
+        self._gate[topic] = subscribers
+        enc = C.CODECS[topic].encode
+        publish = pub.publish
+
+        def send(k: int, *values: float) -> None:
+            publish(enc(k, *values))
+
+        return send
+
+    def loop_subscription(self, topic: str) -> None:
+        """Subscribe ``topic`` raw; decoded samples land in ``inbox[topic][step]``."""
+        spec = C.topic(topic)
+        box: dict[int, tuple[Any, ...]] = {}
+        self.inbox[topic] = box
+        dec = C.CODECS[topic].decode
+        step = self.try_step
+
+        def on_msg(buf: bytes) -> None:
+            k, *vals = dec(buf)
+            box[k] = tuple(vals)
+            step()
+
+        self.create_subscription(spec.msg_class, topic, on_msg, C.qos_profile(spec.qos_spec), raw=True)
+
+    def start_when_ready(self) -> None:
+        """Call :meth:`on_start` once every gated publisher has its subscribers."""
+        self._start_timer = self.create_timer(0.02, self._check_start, clock=rclpy.clock.Clock())
+
+    def _check_start(self) -> None:
+        import time
+
+        ok = all(self._pubs[t].get_subscription_count() >= n for t, n in self._gate.items())
+        if not ok:
+            self._ready_since = None
+            return
+        now = time.monotonic()
+        if self._ready_since is None:
+            self._ready_since = now
+            return
+        if now - self._ready_since < START_SETTLE_S:
+            return
+        self.destroy_timer(self._start_timer)
+        self.started = True
+        self.get_logger().info(f'{self.mode} run of {self.n_steps} steps: starting')
+        self.on_start()
+        self.try_step()
+
+    def on_start(self) -> None:
+        """Publish what step 0 needs from this node (outputs that depend on state only)."""
+
+    def try_step(self) -> None:
+        """Advance while the inputs of the next step are present (subclasses)."""
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
+    """Jazzy main(): init, spin, clean shutdown on Ctrl-C or external shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterError as exc:
+        sys.stderr.write(f'{exc}\n')
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
