@@ -385,10 +385,10 @@ TOPICS: tuple[TopicSpec, ...] = (
     ),
     TopicSpec(
         TOPIC_REFERENCE, T_JOINT_STATE, (NODE_QUARTER_CAR,),
-        (NODE_COMPENSATOR,) + _ALL,
-        "joint 'rrsa': position theta_ref rad; velocity rad/s; effort N m",
-        'Reference RRSA rotation theta_ref = (zs - zu) / tau_qc.',
-        modes=('hil',),
+        (NODE_COMPENSATOR, NODE_RRSA_CONTROLLER, NODE_POWER_MONITOR) + _ALL,
+        "joint 'rrsa': theta_ref rad, omega_ref rad/s, effort 0; joint 'sprung': zs m, zs' m/s, 0",
+        'Reference RRSA rotation theta_ref = (zs - zu) / tau_qc at the start of step k, and the '
+        'sprung-mass position and speed (sky-hook needs zs\'); published before the step.',
     ),
     TopicSpec(
         TOPIC_KOLLMORGEN_CURRENT, T_VECTOR3, (NODE_COMPENSATOR,),

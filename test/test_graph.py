@@ -1,0 +1,121 @@
+"""The real node graph: separate processes in lockstep, a real bag, equality with the engine."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from rrsa_hil.bagsignals import metrics_of, read_bag
+from rrsa_hil.engine import ParamChange, run
+from rrsa_hil.launch import GraphRun
+from rrsa_hil.metrics import METRIC_KEYS
+from rrsa_hil.scenario import load
+from rrsa_msgs_py import contract as C
+
+ROOT = Path(__file__).resolve().parents[1]
+RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
+SIGNALS_HIL = ('theta_ref', 'theta_out', 'load_cell', 'koll_current', 'acc_s', 'acc_u', 'tyre_force',
+               'rrsa_current', 'p_mech', 'zr', 'zs', 'zu')
+
+
+def _wait_started(run: GraphRun, node: str, timeout: float = 30.0) -> None:
+    log = run.out / 'logs' / f'{node}.log'
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if log.exists() and 'starting' in log.read_text():
+            return
+        time.sleep(0.05)
+    pytest.fail(f'{node} did not start: {log.read_text() if log.exists() else "no log"}')
+
+
+def _param(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([RRSA, 'param', *args], env=env, capture_output=True, text=True, timeout=30)
+
+
+def _assert_signals_equal(engine: dict[str, np.ndarray], graph: dict[str, np.ndarray], names: tuple[str, ...]) -> None:
+    for name in names:
+        a, g = engine[name], graph[name]
+        assert len(a) == len(g), name
+        # 1e-9 relative to the signal's scale (signals cross zero).
+        assert_allclose(g, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))), err_msg=name)
+
+
+def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(ros_env: dict[str, str], tmp_path: Path) -> None:
+    cfg = load('iso_b_70', {'duration': 1.0})
+    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
+        _wait_started(graph, C.NODE_BENCH_PLANT)
+        time.sleep(1.0)
+        ok = _param(ros_env, 'set', '/bench_plant', 'damping', '1500.0')
+        bad = _param(ros_env, 'set', '/bench_plant', 'damping', '-5.0')
+        nan = _param(ros_env, 'set', '/bench_plant', 'damping', 'nan')
+        got = _param(ros_env, 'get', '/bench_plant', 'damping')
+        code, message = graph.wait(timeout=300)
+    assert code == 0, message
+    assert ok.returncode == 0 and 'Set parameter successful' in ok.stdout, ok.stdout + ok.stderr
+    assert bad.returncode == 1 and 'damping' in bad.stderr, bad.stdout + bad.stderr
+    assert nan.returncode == 1, nan.stdout + nan.stderr
+    assert '1500.0' in got.stdout
+    bag = read_bag(graph.bag)
+    n = cfg.n_steps
+    for spec in C.topics_for_mode('hil', per_step=True):
+        assert bag.counts[spec.name] == n, spec.name
+    assert bag.duplicates == 0
+    # Initial value at step 0, then the change at the step it took effect (mid-run).
+    assert bag.damping_events[0] == (0, 1000.0, 1000.0)
+    assert len(bag.damping_events) == 2
+    k_change, value, previous = bag.damping_events[1]
+    assert (value, previous) == (1500.0, 1000.0)
+    assert 0 < k_change < n - 1
+    engine = run(cfg, [ParamChange(k_change, 'bench_plant.damping', 1500.0)])
+    assert engine.signals['damping'][k_change - 1] == 1000.0 and engine.signals['damping'][k_change] == 1500.0
+    _assert_signals_equal(engine.signals, bag.signals, SIGNALS_HIL)
+    m_bag = metrics_of(bag, cfg.quarter_car.static_load, cfg.controller.current_limit)
+    for key in METRIC_KEYS:
+        if isinstance(engine.metrics[key], float):
+            assert_allclose(m_bag[key], engine.metrics[key], rtol=1e-9, err_msg=key)
+        else:
+            assert m_bag[key] == engine.metrics[key], key
+
+
+def test_vehicle_graph_with_skyhook_matches_the_engine(ros_env: dict[str, str], tmp_path: Path) -> None:
+    cfg = load('vehicle_iso_b_70', {'duration': 0.5, 'rrsa_controller.strategy': 'skyhook',
+                                    'rrsa_controller.c': 1200.0})
+    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
+        code, message = graph.wait(timeout=300)
+    assert code == 0, message
+    bag = read_bag(graph.bag)
+    for spec in C.topics_for_mode('vehicle', per_step=True):
+        assert bag.counts[spec.name] == cfg.n_steps, spec.name
+    engine = run(cfg)
+    _assert_signals_equal(engine.signals, bag.signals, ('acc_s', 'acc_u', 'tyre_force', 'force', 'p_mech',
+                                                         'rrsa_current', 'zs', 'zu'))
+
+
+def test_run_script_prints_the_bag_metrics_as_its_last_line(ros_env: dict[str, str], tmp_path: Path) -> None:
+    out = tmp_path / 'run'
+    proc = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'bump_30mm_50', '--duration', '0.3',
+                           '--out', str(out)], env=ros_env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert set(metrics) == set(METRIC_KEYS)
+    cfg = load('bump_30mm_50', {'duration': 0.3})
+    again = metrics_of(read_bag(out / 'bag'), cfg.quarter_car.static_load, cfg.controller.current_limit)
+    for key in METRIC_KEYS:
+        if isinstance(again[key], float):
+            assert_allclose(metrics[key], again[key], rtol=1e-12, err_msg=key)
+    assert 'ROS_DOMAIN_ID=' in proc.stderr
+
+
+def test_run_script_refuses_an_unknown_parameter_with_exit_code_2(tmp_path: Path) -> None:
+    proc = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'iso_b_70', '--set', 'bench_plant.dampin=3',
+                           '--out', str(tmp_path / 'x')], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert 'bench_plant.dampin' in proc.stderr and 'Traceback' not in proc.stderr
+
+
