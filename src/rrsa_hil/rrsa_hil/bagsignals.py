@@ -92,7 +92,7 @@ def _tau_ratio(path: Path) -> float:
     """tau_bench / tau_qc of the run (from params.yaml beside the bag, else the defaults)."""
     import yaml
 
-    params = path.parent / 'params.yaml'
+    params = _params_file(path)
     tb, tq = 0.125, 0.115
     if params.is_file():
         data = yaml.safe_load(params.read_text()) or {}
@@ -122,8 +122,14 @@ def params_of(path: str | Path) -> Mapping[str, Any]:
     """node -> parameters of the run (params.yaml beside the bag), {} if absent."""
     import yaml
 
-    p = Path(path).parent / 'params.yaml'
+    p = _params_file(Path(path))
     if not p.is_file():
         return {}
     data = yaml.safe_load(p.read_text()) or {}
     return {node: v.get('ros__parameters', {}) for node, v in data.items()}
+
+
+def _params_file(bag: Path) -> Path:
+    """rrsa_params.yaml inside the bag (copied there by the run script), else params.yaml beside it."""
+    inside = bag / 'rrsa_params.yaml'
+    return inside if inside.is_file() else bag.parent / 'params.yaml'

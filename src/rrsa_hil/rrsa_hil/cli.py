@@ -145,6 +145,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--mode', choices=('hil', 'vehicle'))
     p.set_defaults(func=cmd_spectral, duration=None, seed=None)
 
+    p = sub.add_parser('analyze', help='metrics, plots, CSV and a report of a recorded bag (rosbags only)')
+    from . import analyze
+
+    analyze.add_arguments(p)
+    p.set_defaults(func=analyze.cmd_analyze)
+
+    p = sub.add_parser('study', help="run one of the lab's studies (CSV + PNG + Markdown)")
+    from . import studies
+
+    studies.add_arguments(p)
+    p.set_defaults(func=studies.cmd_study)
+
     p = sub.add_parser('scenarios', help='list the installed scenarios')
     p.set_defaults(func=cmd_scenarios)
 

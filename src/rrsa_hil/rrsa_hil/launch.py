@@ -176,6 +176,9 @@ class GraphRun:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+        if self.bag.is_dir():
+            # The run's parameters travel with the bag (analysis needs masses, limits, ratios).
+            shutil.copy(self.params_file, self.bag / 'rrsa_params.yaml')
         if self._lock is not None:
             self._lock.close()
 
