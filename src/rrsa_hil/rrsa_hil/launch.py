@@ -60,7 +60,8 @@ def node_parameters(cfg: RunConfig, bag: Path, storage: str, stall_timeout: floa
         C.NODE_COMPENSATOR: {**run, **by['compensator']},
         C.NODE_RRSA_CONTROLLER: {**run, **by['rrsa_controller'], **by['power_monitor']},
         C.NODE_POWER_MONITOR: {**run, **by['power_monitor']},
-        C.NODE_RECORDER: {**run, 'bag': str(bag), 'storage': storage, 'stall_timeout': stall_timeout},
+        C.NODE_RECORDER: {**run, 'bag': str(bag), 'storage': storage, 'stall_timeout': stall_timeout,
+                          'stats_file': str(bag.parent / 'logs' / 'recorder_stats.json')},
     }
     return {n: {'ros__parameters': p} for n, p in out.items() if n in nodes_for(cfg.mode)}
 

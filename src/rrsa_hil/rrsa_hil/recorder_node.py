@@ -22,7 +22,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.lockstep import LockstepNode
+from rrsa_msgs_py.lockstep import LockstepNode, spin_lockstep
 
 _STAMP = struct.Struct('<iI')
 EXIT_STALLED = 3
@@ -34,6 +34,8 @@ class RecorderNode(LockstepNode):
         self.bag_path = Path(self.declare_parameter('bag', 'bag').value)
         storage = self.declare_parameter('storage', 'mcap').value
         self.stall_timeout = float(self.declare_parameter('stall_timeout', 10.0).value)
+        self.stats_file = str(self.declare_parameter('stats_file', '').value)
+        self.t_first: float | None = None
         if storage not in ('mcap', 'sqlite3'):
             msg = f'parameter storage must be mcap or sqlite3, got {storage!r}'
             raise ValueError(msg)
@@ -49,8 +51,7 @@ class RecorderNode(LockstepNode):
         for spec in C.topics_for_mode(self.mode):
             conn = self.writer.add_connection(spec.name, spec.type_name, typestore=typestore)
             self.counts[spec.name] = 0
-            self.create_subscription(spec.msg_class, spec.name, self._callback(spec.name, conn),
-                                     C.qos_profile(spec.qos_spec), raw=True)
+            self.fast_subscription(spec.name, self._callback(spec.name, conn))
         self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
         self.get_logger().info(f'recording {len(self.counts)} topics into {self.bag_path} ({storage})')
 
@@ -62,6 +63,8 @@ class RecorderNode(LockstepNode):
         n = self.n_steps
 
         def on_msg(buf: bytes) -> None:
+            if self.t_first is None:
+                self.t_first = time.monotonic()
             sec, nsec = unpack(buf, 4)
             write(conn, sec * 1_000_000_000 + nsec, buf)
             counts[name] += 1
@@ -93,7 +96,15 @@ class RecorderNode(LockstepNode):
         self.close()
         self.exit_code = code
         summary = ', '.join(f'{t}={c}' for t, c in self.counts.items())
-        self.get_logger().info(f'bag closed ({summary})')
+        wall = time.monotonic() - (self.t_first or time.monotonic())
+        steps = min(self.counts[t] for t in self.per_step)
+        rate = steps / wall if wall > 0 else 0.0
+        self.get_logger().info(f'bag closed ({summary}); {steps} steps in {wall:.2f} s wall, {rate:.0f} steps/s')
+        if self.stats_file:
+            import json
+
+            Path(self.stats_file).write_text(json.dumps({'steps': steps, 'wall_s': wall, 'steps_per_second': rate,
+                                                         'realtime_factor': rate / C.STEP_HZ, 'exit_code': code}))
         raise SystemExit(code)
 
 
@@ -104,7 +115,7 @@ def main(args: list[str] | None = None) -> None:
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         node = RecorderNode()
-        rclpy.spin(node)
+        spin_lockstep(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 130
     except SystemExit as exc:

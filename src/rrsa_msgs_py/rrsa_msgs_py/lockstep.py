@@ -88,6 +88,7 @@ class LockstepNode(Node):
         self.started = False
         self._start_timer: Any = None
         self._ready_since: float | None = None
+        self._fast: list[tuple[Any, Callable[[bytes], None]]] = []
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     # ----------------------------------------------------------------------------- parameters
@@ -165,7 +166,14 @@ class LockstepNode(Node):
             box[k] = tuple(vals)
             step()
 
-        self.create_subscription(spec.msg_class, topic, on_msg, C.qos_profile(spec.qos_spec), raw=True)
+        self.fast_subscription(topic, on_msg)
+
+    def fast_subscription(self, topic: str, on_msg: Callable[[bytes], None]) -> Any:
+        """A raw subscription served by :func:`spin_lockstep`'s own wait set (the hot path)."""
+        spec = C.topic(topic)
+        sub = self.create_subscription(spec.msg_class, topic, on_msg, C.qos_profile(spec.qos_spec), raw=True)
+        self._fast.append((sub, on_msg))
+        return sub
 
     def start_when_ready(self) -> None:
         """Call :meth:`on_start` once every gated publisher has its subscribers."""
@@ -197,13 +205,69 @@ class LockstepNode(Node):
         """Advance while the inputs of the next step are present (subclasses)."""
 
 
+#: Longest the hot loop waits before it serves the rest of the node (services, timers), s.
+SLOW_PERIOD_S = 0.01
+
+
+def spin_lockstep(node: Node) -> None:
+    """Spin ``node``: its loop subscriptions on a dedicated wait set, everything else
+    (parameter services, timers, /clock) through a regular executor every 10 ms.
+
+    Why: rclpy's executor rebuilds its wait set and runs generator machinery for every
+    callback, which costs ~0.8 ms per round trip between two processes here; a wait set over
+    the loop subscriptions, drained with ``take_message``, halves that. The loop's timing
+    never depends on this: steps advance on message arrival only.
+    """
+    from contextlib import ExitStack
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    fast = list(getattr(node, '_fast', []))
+    if not fast:
+        executor.spin()
+        return
+    import time as _time
+
+    ctx = node.context
+    with ExitStack() as stack:
+        stack.enter_context(ctx.handle)
+        entries = []
+        for sub, cb in fast:
+            stack.enter_context(sub.handle)
+            entries.append((sub.handle, sub.msg_type, cb))
+        ws = _rclpy.WaitSet(len(entries), 0, 0, 0, 0, 0, ctx.handle)
+        last_slow = 0.0
+        wait_ns = int(SLOW_PERIOD_S * 1e9)
+        while ctx.ok():
+            ws.clear_entities()
+            for h, _, _ in entries:
+                ws.add_subscription(h)
+            ws.wait(wait_ns)
+            ready = ws.get_ready_entities('subscription')
+            if ready:
+                for h, typ, cb in entries:
+                    if h.pointer in ready:
+                        while True:
+                            got = h.take_message(typ, True)
+                            if got is None:
+                                break
+                            cb(got[0])
+            now = _time.monotonic()
+            if not ready or now - last_slow > SLOW_PERIOD_S:
+                executor.spin_once(timeout_sec=0.0)
+                last_slow = now
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
     """Jazzy main(): init, spin, clean shutdown on Ctrl-C or external shutdown."""
     rclpy.init(args=args)
     node = None
     try:
         node = factory()
-        rclpy.spin(node)
+        spin_lockstep(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as exc:

@@ -1,0 +1,205 @@
+"""Scenario files (rrsa_hil.scenario) and the ``rrsa`` command line (rrsa_hil.cli)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from numpy.testing import assert_allclose
+from rrsa_hil import scenario
+from rrsa_hil.cli import main
+from rrsa_hil.metrics import METRIC_KEYS
+from rrsa_hil.scenario import ScenarioError
+
+RRSA = Path(sys.executable).with_name('rrsa')
+REQUIRED = ('iso_b_70', 'iso_c_35', 'bump_30mm_50', 'sine_1hz_10mm')
+
+
+def _rrsa(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(RRSA), *args], capture_output=True, text=True, timeout=120, check=False)
+
+
+def _assert_usage_error(proc: subprocess.CompletedProcess[str], fragment: str) -> None:
+    assert proc.returncode == 2
+    assert proc.stdout == ''
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith('rrsa: error:')
+    assert fragment in lines[0]
+    assert 'Traceback' not in proc.stderr
+
+
+# --- installed scenarios ----------------------------------------------------------------
+
+
+def test_the_required_scenarios_are_installed() -> None:
+    assert set(REQUIRED) <= set(scenario.available())
+
+
+@pytest.mark.parametrize('name', scenario.available())
+def test_every_installed_scenario_loads(name: str) -> None:
+    cfg = scenario.load(name)
+    assert cfg.name == name
+    assert cfg.mode in ('hil', 'vehicle')
+    assert cfg.duration > 0.0 and cfg.n_steps == round(cfg.duration * 4000.0) + 1
+
+
+def test_iso_b_70_is_the_jeep_in_hil_with_inverse_compensation_on_iso_b_at_70_kmh() -> None:
+    cfg = scenario.load('iso_b_70')
+    assert (cfg.mode, cfg.vehicle, cfg.duration) == ('hil', 'jeep', 30.0)
+    assert (cfg.road.kind, cfg.road.iso_class, cfg.road.speed_kmh) == ('iso', 'B', 70.0)
+    assert (cfg.controller.kind, cfg.controller.f_cut, cfg.controller.design_damping) == ('inverse', 250.0, 0.0)
+    assert cfg.bench.damping == 1000.0
+    assert cfg.quarter_car.unsprung_mass == 40.0
+
+
+def test_iso_c_35_and_vehicle_iso_b_70_hold_their_roads_and_vehicles() -> None:
+    c = scenario.load('iso_c_35')
+    assert (c.road.iso_class, c.road.speed_kmh, c.mode) == ('C', 35.0, 'hil')
+    v = scenario.load('vehicle_iso_b_70')
+    assert (v.mode, v.vehicle, v.quarter_car.sprung_mass) == ('vehicle', 'stelvio', 521.75)
+    # Spring negation cancels the vehicle's own spring.
+    assert v.strategy.spring_stiffness == 43900.0
+
+
+def test_overrides_apply_on_top_of_the_scenario() -> None:
+    cfg = scenario.load('iso_b_70', {'bench_plant.damping': 1500.0, 'mode': 'vehicle', 'seed': 4})
+    assert (cfg.bench.damping, cfg.mode, cfg.seed, cfg.road.seed) == (1500.0, 'vehicle', 4, 4)
+
+
+def test_a_bad_override_is_refused_naming_the_scenario_and_the_parameter() -> None:
+    with pytest.raises(ScenarioError, match=r"scenario iso_b_70: unknown parameter 'compensator\.fcut'"):
+        scenario.load('iso_b_70', {'compensator.fcut': 300.0})
+
+
+def test_an_unknown_scenario_is_refused_listing_the_available_ones() -> None:
+    with pytest.raises(ScenarioError, match=r"unknown scenario 'iso_z_9'; available: .*iso_b_70"):
+        scenario.load('iso_z_9')
+
+
+def test_a_missing_scenario_file_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match=r'scenario file .*nothing\.yaml not found'):
+        scenario.load(str(tmp_path / 'nothing.yaml'))
+
+
+# --- malformed scenario files -----------------------------------------------------------
+
+GOOD = """\
+mode: hil
+duration: 2.0
+seed: 1
+parameters:
+  road_profile: {kind: iso, iso_class: B, speed_kmh: 70.0}
+  bench_plant: {damping: 1000.0}
+"""
+
+
+def test_a_well_formed_file_loads_with_its_stem_as_name(tmp_path: Path) -> None:
+    path = tmp_path / 'mine.yaml'
+    path.write_text(GOOD)
+    cfg = scenario.load(str(path))
+    assert (cfg.name, cfg.duration, cfg.bench.damping) == ('mine', 2.0, 1000.0)
+
+
+@pytest.mark.parametrize(('text', 'match'), [
+    (GOOD + 'speed: 70\n', r"unknown field 'speed' \(allowed: name, description, mode"),
+    (GOOD + '  tyre: {stiffness: 1.0}\n', r'field parameters\.tyre: unknown node \(nodes: road_profile'),
+    (GOOD.replace('duration: 2.0', 'duration: long'), r"invalid parameter duration: .*got 'long'"),
+    (GOOD.replace('duration: 2.0', 'duration: -3'), r'invalid parameter duration: must be a number in \(0, 3600\]'),
+    (GOOD.replace('damping: 1000.0', 'dampin: 1000.0'), r"unknown parameter 'bench_plant\.dampin'; bench_plant has"),
+    (GOOD.replace('damping: 1000.0', 'damping: -5.0'), r'invalid parameter bench_plant\.damping: must be >= 0'),
+    (GOOD.replace('damping: 1000.0', 'damping: soft'), r'invalid parameter bench_plant\.damping: expected a number'),
+    (GOOD.replace('iso_class: B', 'iso_class: Z'), r'road_profile\.iso_class'),
+    (GOOD.replace('mode: hil', 'mode: car'), r"invalid parameter mode: must be hil or vehicle, got 'car'"),
+    (GOOD.replace('seed: 1', 'seed: 1.5'), r'invalid parameter seed'),
+    (GOOD.replace('  bench_plant: {damping: 1000.0}', '  bench_plant: 1000.0'),
+     r'field parameters\.bench_plant must be a mapping'),
+    (GOOD.replace('parameters:\n', 'parameters: 3\n').split('  road_profile')[0], r'field parameters must map'),
+    ('- mode\n- hil\n', r'top level must be a mapping'),
+    ('mode: [hil\nduration: 2\n', r'not valid YAML'),
+], ids=['unknown-field', 'unknown-node', 'duration-type', 'duration-range', 'unknown-parameter',
+        'out-of-range', 'parameter-type', 'bad-choice', 'bad-mode', 'seed-type', 'node-not-mapping',
+        'parameters-not-mapping', 'not-a-mapping', 'invalid-yaml'])
+def test_a_malformed_scenario_file_is_refused_naming_the_field(tmp_path: Path, text: str, match: str) -> None:
+    path = tmp_path / 'bad.yaml'
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=match) as info:
+        scenario.load(str(path))
+    assert 'bad' in str(info.value)  # the message names the scenario (file or name)
+
+
+# --- command line -----------------------------------------------------------------------
+
+
+def test_cli_unknown_scenario_exits_2_with_one_error_line() -> None:
+    _assert_usage_error(_rrsa('simulate', '--scenario', 'no_such_road', '--json', '-'),
+                        "unknown scenario 'no_such_road'")
+
+
+@pytest.mark.parametrize(('setting', 'fragment'), [
+    ('bench_plant.damping=abc', 'bench_plant.damping: expected a number'),
+    ('bench_plant.damping', "--set expects NAME=VALUE, got 'bench_plant.damping'"),
+])
+def test_cli_bad_set_exits_2_with_one_error_line(setting: str, fragment: str) -> None:
+    _assert_usage_error(_rrsa('simulate', '--scenario', 'iso_b_70', '--set', setting, '--json', '-'), fragment)
+
+
+@pytest.mark.parametrize(('argv', 'fragment'), [
+    (['simulate', '--scenario', 'iso_b_70', '--set', 'quarter_car.wheel=3', '--json', '-'],
+     "unknown parameter 'quarter_car.wheel'"),
+    (['stability', '--set', 'bench_plant.damping=-5', '--json', '-'], 'bench_plant.damping: must be >= 0'),
+    (['stability', '--set', 'compensator.kind=lqr', '--json', '-'], 'compensator.kind: must be one of'),
+    (['spectral', '--scenario', 'bump_30mm_50', '--json', '-'], 'the spectral predictor needs an ISO road'),
+    (['simulate', '--scenario', 'iso_b_70', '--set', 'vehicle=fiat', '--json', '-'], 'vehicle'),
+])
+def test_cli_refuses_bad_input_in_process_with_exit_code_2(argv: list[str], fragment: str,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == ''
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith('rrsa: error:') and fragment in lines[0]
+
+
+def test_cli_simulate_prints_one_json_object_with_the_documented_keys() -> None:
+    proc = _rrsa('simulate', '--scenario', 'bump_30mm_50', '--duration', '2', '--json', '-')
+    assert proc.returncode == 0, proc.stderr
+    assert 'Traceback' not in proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 1
+    out = json.loads(lines[0])
+    assert list(out) == list(METRIC_KEYS)
+    assert out['diverged'] is False
+    assert out['kollmorgen_current_rms'] > 0.0 and out['load_cell_peak'] > 0.0
+    assert 0.0 <= out['kollmorgen_saturation_fraction'] < 1.0
+
+
+def test_cli_simulate_writes_the_json_to_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    dest = tmp_path / 'm.json'
+    assert main(['simulate', '--scenario', 'vehicle_iso_b_70', '--duration', '0.5', '--quiet',
+                 '--json', str(dest)]) == 0
+    out = json.loads(dest.read_text())
+    assert list(out) == list(METRIC_KEYS)
+    assert out['kollmorgen_current_rms'] is None  # vehicle mode: no bench
+    assert capsys.readouterr().out == ''
+
+
+def test_cli_spectral_matches_the_library_prediction(capsys: pytest.CaptureFixture[str]) -> None:
+    from rrsa_hil import spectral
+
+    assert main(['spectral', '--scenario', 'vehicle_iso_b_70', '--set', 'rrsa_controller.strategy=skyhook',
+                 '--set', 'rrsa_controller.c=1200', '--json', '-']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert list(out) == list(METRIC_KEYS)
+    lib = spectral.predict(scenario.load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook',
+                                                               'rrsa_controller.c': 1200}))
+    for key in ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_rms'):
+        assert_allclose(out[key], lib[key], rtol=1e-12)
+
+
+def test_cli_lists_the_installed_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['scenarios']) == 0
+    assert capsys.readouterr().out.split() == scenario.available()
