@@ -16,7 +16,12 @@ from rrsa_bench_sim.bench import (
     linear_model,
 )
 from rrsa_bench_sim.errors import BenchSimParameterError
-from rrsa_compensator.controller import ControllerParams, closed_loop_bench_zpk, frequency_response, plant_zpk
+from rrsa_compensator.controller import (
+    ControllerParams,
+    closed_loop_bench_zpk,
+    frequency_response,
+    plant_zpk,
+)
 
 DT = 1.0 / 4000.0
 DEG = 180.0 / math.pi
@@ -152,7 +157,7 @@ def test_mppm_damping_law_and_load_cell_follow_the_state() -> None:
     plant = BenchPlant(BenchParams(damping=c), DT)
     rng = np.random.default_rng(3)
     _drive(plant, rng.uniform(-20.0, 20.0, 400))
-    w, p, x, v = plant.state
+    _, p, x, v = plant.state
     assert abs(v) > 1e-3  # the piston moves: the check is not on zeros
     o = plant.output()
     f_rrsa = c * (TAU_QC / TAU_BENCH) ** 2 * v
@@ -188,7 +193,7 @@ def test_exact_plant_equals_continuous_lsim_with_held_current() -> None:
 
 def _euler_error(dt: float, t_end: float = 0.05) -> float:
     """|theta_out(t_end)| error of forward Euler vs the exact plant for a 1 A current step."""
-    n = int(round(t_end / dt))
+    n = round(t_end / dt)
     exact = BenchPlant(BenchParams(damping=1000.0), dt)
     euler = BenchPlant(BenchParams(damping=1000.0, integration='euler'), dt)
     ye = _drive(exact, np.ones(n))[-1, 0]

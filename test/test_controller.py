@@ -173,7 +173,7 @@ def test_inverse_compensated_bench_has_unit_dc_gain() -> None:
 def test_inverse_compensator_is_proper_with_its_poles_at_f_cut_and_the_bench_zeros() -> None:
     d = design(ControllerParams(kind='inverse', f_cut=250.0), NOMINAL, DT)
     zc, pc, _ = d.continuous['compensator']
-    zt, pt, _ = d.continuous['closed_loop_bench']
+    _, pt, _ = d.continuous['closed_loop_bench']
     assert len(zc) == len(pc)  # biproper: relative degree 4 of T is closed by the 4 closure poles
     assert np.sum(np.isclose(pc, -2.0 * math.pi * 250.0, rtol=1e-12)) == 4
     assert_allclose(np.sort_complex(zc), np.sort_complex(pt), rtol=1e-12)
@@ -196,7 +196,7 @@ def test_desired_response_is_scipys_phase_normalised_fourth_order_bessel() -> No
     wb = 2.0 * math.pi * 500.0
     d = design(ControllerParams(kind='model_following'), NOMINAL, DT)
     zb, pb, kb = d.continuous['desired']
-    zr, pr, kr = scipy.signal.bessel(4, wb, analog=True, norm='phase', output='zpk')
+    _, pr, kr = scipy.signal.bessel(4, wb, analog=True, norm='phase', output='zpk')
     assert len(zb) == 0
     assert_allclose(np.sort_complex(pb), np.sort_complex(pr), rtol=1e-12)
     assert_allclose(kb, kr, rtol=1e-12)
@@ -250,7 +250,7 @@ def test_set_params_keeps_the_pid_state_and_redesigns_only_when_the_design_chang
     assert ctrl.pid.x == x and ctrl.design is first
     ctrl.set_params(ctrl.params.replace(f_cut=500.0))
     assert ctrl.pid.x == x and ctrl.design is not first
-    zc, pc, _ = ctrl.design.continuous['compensator']
+    _, pc, _ = ctrl.design.continuous['compensator']
     assert np.sum(np.isclose(pc, -2.0 * math.pi * 500.0, rtol=1e-12)) == 4
 
 

@@ -10,10 +10,12 @@ from typing import Any
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
-from rrsa_hil import scenario, spectral
+from rrsa_bench_sim.bench import BenchParams
 from rrsa_hil.cli import emit
 from rrsa_hil.engine import ParamChange, RunResult, run, run_hil, run_vehicle
 from rrsa_hil.metrics import METRIC_KEYS
+
+from rrsa_hil import scenario, spectral
 
 KEYS = ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_rms')
 TABLE_SEEDS = np.arange(1, 5)   # the table is compared with the mean over 4 random roads
@@ -149,9 +151,19 @@ def hil_iso_c() -> RunResult:
 
 
 def test_uncompensated_hil_sine_diverges_or_saturates() -> None:
-    res = run_hil(scenario.load('sine_1hz_10mm', {'compensator.kind': 'none'}))
+    # The loop itself, with the bench interlocks (where the bench has them) disarmed.
+    overrides: dict[str, Any] = {'compensator.kind': 'none'}
+    if 'interlocks' in BenchParams.specs():
+        overrides['bench_plant.interlocks'] = False
+    res = run_hil(scenario.load('sine_1hz_10mm', overrides))
     m = res.metrics
     assert m['diverged'] is True or m['kollmorgen_saturation_fraction'] > 0.0
+
+
+def test_uncompensated_hil_sine_does_not_run_to_the_end() -> None:
+    # With the default settings the run stops early (divergence, or an interlock trip).
+    cfg = scenario.load('sine_1hz_10mm', {'compensator.kind': 'none'})
+    assert run_hil(cfg).steps < cfg.n_steps
 
 
 def test_inverse_compensated_hil_sine_stays_linear() -> None:

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from rrsa_hil.param_tool import parse_parameter_value, run_param
+from rrsa_hil.param_tool import close_shared_sessions, parse_parameter_value, run_param
 
 NODE = '/bench_plant_test'
 
@@ -103,40 +103,52 @@ def test_value_parsing_like_ros2_param() -> None:
         assert (list(got) if isinstance(value, list) else got) == value, text
 
 
+def param(*argv: str) -> int:
+    """run_param with one participant kept across the calls of a test (discovery once)."""
+    return run_param(list(argv), reuse_session=True)
+
+
+@pytest.fixture(autouse=True)
+def _close_sessions():
+    yield
+    close_shared_sessions()
+
+
 def test_get_set_list_describe(param_node, capsys: pytest.CaptureFixture[str]) -> None:
+    # The very call the rrsa CLI makes (own participant, closed at the end).
     assert run_param(['set', NODE, 'damping', '1500.0']) == 0
     out = capsys.readouterr()
     assert out.out.strip() == 'Set parameter successful'
 
-    assert run_param(['get', NODE, 'damping']) == 0
+    assert param('get', NODE, 'damping') == 0
     assert capsys.readouterr().out.strip() == 'Double value is: 1500.0'
 
     # Negative: refused with rclpy's reason (the range descriptor is checked before the
     # on-set callback), exit 1, old value kept.
-    assert run_param(['set', NODE, 'damping', '-5.0']) == 1
+    assert param('set', NODE, 'damping', '-5.0') == 1
     err = capsys.readouterr().err
     assert err.startswith('Setting parameter failed: '), err
     assert '-5.0' in err
     # NaN (YAML .nan) and a wrong type are refused too.
-    assert run_param(['set', NODE, 'damping', '.nan', 'damping', 'abc', 'ms', '3.0']) == 1
+    assert param('set', NODE, 'damping', '.nan', 'damping', 'abc', 'ms', '3.0') == 1
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 3 and all(': Setting parameter failed: ' in e for e in err), err
     assert 'read-only' in err[2]
 
-    assert run_param(['get', NODE, 'damping', '--hide-type']) == 0
+    assert param('get', NODE, 'damping', '--hide-type') == 0
     assert capsys.readouterr().out.strip() == '1500.0'
 
-    assert run_param(['list', NODE, '--param-type']) == 0
+    assert param('list', NODE, '--param-type') == 0
     lines = capsys.readouterr().out.splitlines()
     assert '  damping (type: double)' in lines and '  ms (type: double)' in lines
     assert '  use_sim_time (type: boolean)' in lines
 
-    assert run_param(['describe', NODE, 'damping']) == 0
+    assert param('describe', NODE, 'damping') == 0
     out = capsys.readouterr().out
     assert 'Description: RRSA damping at the suspension [Ns/m]' in out
     assert 'Min value: 0.0' in out and 'Max value: 20000.0' in out
 
-    assert run_param(['get', NODE, 'no_such_param']) == 1
+    assert param('get', NODE, 'no_such_param') == 1
     assert 'Parameter not set' in capsys.readouterr().err
 
 
@@ -149,6 +161,6 @@ def test_unknown_node_fails_within_timeout(ros_domain: int, capsys: pytest.Captu
 
 
 def test_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
-    assert run_param(['set', NODE, 'damping']) == 1  # odd number of name/value tokens
+    assert param('set', NODE, 'damping') == 1  # odd number of name/value tokens
     assert 'name/value pairs' in capsys.readouterr().err
-    assert run_param(['frobnicate', NODE]) == 2  # argparse usage error
+    assert param('frobnicate', NODE) == 2  # argparse usage error

@@ -11,8 +11,8 @@ import scipy.signal
 from numpy.testing import assert_allclose
 from rrsa_qcm.errors import QcmParameterError
 from rrsa_qcm.quarter_car import (
-    G,
     PRESETS,
+    G,
     QuarterCar,
     QuarterCarParams,
     continuous_model,
@@ -210,7 +210,7 @@ def test_contact_resumes_with_the_linear_tyre_force_when_the_road_comes_back() -
     p = preset('jeep').replace(tyre_damping=10.0)
     qc = QuarterCar(p, DT)
     _run(qc, 20, zr=-0.2)
-    zs, vs, zu, vu, _ = qc.x
+    zu, vu = qc.x[2], qc.x[3]
     s = qc.step(0.0, 0.0, 0.0)
     expected = p.static_load + p.tyre_stiffness * (0.0 - zu) + p.tyre_damping * (0.0 - vu)
     assert expected > p.static_load  # the wheel is below the road: the tyre is compressed

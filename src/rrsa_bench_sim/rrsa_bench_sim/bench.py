@@ -75,6 +75,13 @@ class BenchParams(ParamSet):
     load_cell_noise: float = param(0.0, 'load-cell noise, uniform +-', 'N', lo=0.0, hi=1e4)
     position_noise: float = param(0.0, 'piston-position sensor noise, uniform +-', 'm', lo=0.0, hi=0.1)
     noise_seed: int = param(1, 'seed of the sensor noise', lo=0, read_only=True)
+    interlocks: bool = param(True, 'bench interlocks armed (saturation, load cell, tracking, non-finite input)')
+    saturation_trip_time: float = param(0.05, 'trip when the Kollmorgen current stays saturated this long', 's',
+                                        lo=0.0, lo_open=True, hi=10.0)
+    tracking_limit: float = param(0.35, 'trip when |theta_ref - theta_out| exceeds this (0.35 rad = 20 deg)',
+                                  'rad', lo=0.0, lo_open=True, hi=100.0)
+    warn_fraction: float = param(0.8, 'warn at this fraction of the load-cell full scale and tracking limit',
+                                 '', lo=0.0, lo_open=True, hi=1.0)
     integration: str = param('exact', 'plant integration: exact ZOH or forward Euler at the loop rate',
                              choices=('exact', 'euler'), read_only=True)
 
@@ -193,6 +200,12 @@ class BenchPlant:
         s = BenchSample(theta, omega, f_lc, f_r, f_r * p.tau_bench, i_r, x[2], x[3])
         self._cache = (self.k, s)
         return s
+
+    def bring_to_rest(self) -> None:
+        """Safety stop: motor, oil and piston at rest where the piston is (the state keeps x)."""
+        x = list(self._lti.x)
+        self._lti.x = [0.0, 0.0, x[2], 0.0]
+        self._cache = None
 
     def advance(self, current: float) -> None:
         """Apply the Kollmorgen current of this step and move to the next step."""

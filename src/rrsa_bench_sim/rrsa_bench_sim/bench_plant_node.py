@@ -1,9 +1,14 @@
 """bench_plant node: the simulated hydraulic bench with the RRSA, stepped by the Kollmorgen current.
 
 Step k: publishes /rrsa/measured(k) (theta_out, speed, RRSA torque), /bench/load_cell(k)
-and /rrsa/current(k) from its state; on /kollmorgen/current(k) it advances to k+1. A damping
-change accepted while step k is in progress acts from step k+1 (outputs and dynamics) and is
-announced on /bench/damping stamped with that step.
+and /rrsa/current(k) from its state; on /kollmorgen/current(k) and /rrsa/reference(k) it
+checks the interlocks and advances to k+1. A damping change accepted while step k is in
+progress acts from step k+1 (outputs and dynamics) and is announced on /bench/damping
+stamped with that step.
+
+On an interlock trip the current is forced to zero, the piston is brought to rest, the cause
+and the step go out on /diagnostics at ERROR (recorded in the bag), and the node exits with
+code 4 so that the run stops.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.lockstep import LockstepNode, run_node
 
 from .bench import BenchParams, BenchPlant
+from .interlock import Interlock
 
 
 class BenchPlantNode(LockstepNode):
@@ -19,13 +25,16 @@ class BenchPlantNode(LockstepNode):
         super().__init__(C.NODE_BENCH_PLANT)
         params = self.declare_section('bench', BenchParams)
         self.plant = BenchPlant(params, 1.0 / C.STEP_HZ)
+        self.interlock = Interlock(params, 1.0 / C.STEP_HZ)
         self.pub_measured = self.loop_publisher(C.TOPIC_MEASURED, 3)
         self.pub_load_cell = self.loop_publisher(C.TOPIC_LOAD_CELL, 2)
         self.pub_current = self.loop_publisher(C.TOPIC_RRSA_CURRENT, 1)
         spec = C.topic(C.TOPIC_DAMPING)
         self.pub_damping = self.create_publisher(spec.msg_class, C.TOPIC_DAMPING, C.qos_profile(spec.qos_spec))
         self.loop_subscription(C.TOPIC_KOLLMORGEN_CURRENT)
+        self.loop_subscription(C.TOPIC_REFERENCE)
         self.current = self.inbox[C.TOPIC_KOLLMORGEN_CURRENT]
+        self.ref = self.inbox[C.TOPIC_REFERENCE]
         self.start_when_ready()
 
     def _outputs(self, k: int) -> None:
@@ -33,6 +42,7 @@ class BenchPlantNode(LockstepNode):
             if key == 'bench':
                 old = self.plant.params.damping
                 self.plant.set_params(new)  # type: ignore[arg-type]
+                self.interlock.params = new  # type: ignore[assignment]
                 self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(k, new.damping, float(k), old))
                 self.get_logger().info(f'damping {old:g} -> {new.damping:g} Ns/m from step {k}')
         b = self.plant.output()
@@ -48,13 +58,34 @@ class BenchPlantNode(LockstepNode):
     def try_step(self) -> None:
         if not self.started:
             return
-        while self.k in self.current:
-            i = self.current.pop(self.k)[0]
+        while self.k in self.current and self.k in self.ref:
+            i, request, _ = self.current.pop(self.k)
+            theta_ref = self.ref.pop(self.k)[0]
+            b = self.plant.output()
+            trip = self.interlock.check(self.k, i, request, theta_ref, b.theta_out, b.load_cell)
+            if trip is not None:
+                # Current forced to zero, piston at rest: the bag shows the bench stopped.
+                self.plant.bring_to_rest()
+                self.plant.advance(0.0)
+                self.k += 1
+                if self.k < self.n_steps:
+                    self._outputs(self.k)
+                self.stop_with(4, f'TRIP: {trip.message}')
             self.plant.advance(i)
             self.k += 1
             if self.k >= self.n_steps:
                 return
             self._outputs(self.k)
+
+
+    def diag_level(self) -> tuple[int, str]:
+        level, msg = super().diag_level()
+        if self.interlock.warnings and level == 0:
+            return 1, '; '.join(sorted(self.interlock.warnings))
+        return level, msg
+
+    def diag_values(self) -> dict[str, object]:
+        return {'damping_ns_per_m': self.plant.params.damping}
 
 
 def main(args: list[str] | None = None) -> None:

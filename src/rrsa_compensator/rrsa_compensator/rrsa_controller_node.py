@@ -32,8 +32,10 @@ class RrsaControllerNode(LockstepNode):
         self.pub_damping = self.create_publisher(spec.msg_class, C.TOPIC_DAMPING, C.qos_profile(spec.qos_spec))
         self.loop_subscription(C.TOPIC_REFERENCE)
         self.ref = self.inbox[C.TOPIC_REFERENCE]
-        self.loop_subscription(C.TOPIC_QC_STATE)
-        self.state = self.inbox[C.TOPIC_QC_STATE]
+        self.state: dict[int, tuple[float, ...]] = {}
+        if not self.ideal:
+            self.loop_subscription(C.TOPIC_QC_STATE, offset=-1)
+            self.state = self.inbox[C.TOPIC_QC_STATE]
         self.start_when_ready()
 
     def on_start(self) -> None:

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from rrsa_bench_sim.bench import BenchPlant
+from rrsa_bench_sim.interlock import Interlock, Trip
 from rrsa_bench_sim.rrsa_electric import RrsaMachine
 from rrsa_compensator.controller import KollmorgenController
 from rrsa_compensator.strategies import strategy_force, strategy_gains
@@ -74,6 +75,8 @@ class RunResult:
     diverged: bool
     wall_time: float
     changes: list[ParamChange] = field(default_factory=list)
+    #: The bench interlock trip that ended the run early (HIL), or None.
+    trip: Trip | None = None
 
     @property
     def t(self) -> np.ndarray:
@@ -115,6 +118,8 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     bench = BenchPlant(cfg.bench, dt)
     ctrl = KollmorgenController(cfg.controller, None, dt)
     machine = RrsaMachine(cfg.rrsa)
+    interlock = Interlock(cfg.bench, dt)
+    trip = None
     sig = _alloc(COMMON_SIGNALS + HIL_SIGNALS, n, None)
     pending = sorted(changes, key=lambda c: c.step)
     ratio = cfg.bench.tau_bench / cfg.quarter_car.tau_qc
@@ -137,6 +142,9 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
         theta_ref = qc.theta_ref
         b = bench.output()
         c = ctrl.step(theta_ref, b.theta_out)
+        if interlock.params is not bench.params:
+            interlock.params = bench.params
+        trip = interlock.check(k, c.current, c.current_request, theta_ref, b.theta_out, b.load_cell)
         bench.advance(c.current)
         force = -b.load_cell * ratio
         q = qc.step(zr, w, force)
@@ -160,6 +168,8 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
         s_vu[k] = q.vu
         s_ir[k] = b.rrsa_current
         s_damp[k] = bench.params.damping
+        if trip is not None:
+            break
         if not abs(q.deflection) < DIVERGENCE_DEFLECTION:
             diverged = True
             break
@@ -176,7 +186,7 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     wall = time.perf_counter() - t0
     metrics = compute_metrics(sig, 'hil', cfg.fs, cfg.quarter_car.static_load, cfg.controller.current_limit,
                               diverged)
-    return RunResult(cfg, sig, metrics, steps, diverged, wall, list(changes))
+    return RunResult(cfg, sig, metrics, steps, diverged, wall, list(changes), trip)
 
 
 def run_vehicle(cfg: RunConfig, c: Any = None, c_s: Any = None, seeds: Any = None,

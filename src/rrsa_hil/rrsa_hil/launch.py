@@ -151,10 +151,24 @@ class GraphRun:
             for p in self.procs[1:]:
                 prc = p.popen.poll()
                 if prc is not None:
-                    return 1, f'node {p.name} died (exit code {prc}); see {self.out / "logs" / (p.name + ".log")}'
+                    return 1, self.describe_exit(p, prc)
             if timeout is not None and time.monotonic() - t0 > timeout:
                 return 1, f'run did not finish within {timeout:.0f} s'
             time.sleep(0.05)
+
+    def describe_exit(self, p: Proc, code: int) -> str:
+        """One sentence on why node ``p`` ended (its TRIP or WATCHDOG line when it left one)."""
+        log = self.out / 'logs' / f'{p.name}.log'
+        p.log.flush()
+        cause = ''
+        if log.exists():
+            for line in log.read_text(errors='replace').splitlines():
+                for tag in ('TRIP:', 'WATCHDOG:'):
+                    if tag in line:
+                        cause = line[line.index(tag):]
+        what = {4: 'tripped', 5: 'stopped by its watchdog', -9: 'was killed (SIGKILL)', -15: 'was terminated'}
+        verb = what.get(code, f'died (exit code {code})')
+        return f'node {p.name} {verb}' + (f': {cause}' if cause else '') + f' (log {log})'
 
     def stop(self) -> None:
         for p in self.procs:

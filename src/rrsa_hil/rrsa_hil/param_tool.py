@@ -27,6 +27,7 @@ caller's process is not disturbed. Domain and discovery range come from the envi
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 import sys
 import time
@@ -373,8 +374,41 @@ def build_parser(prog: str = 'rrsa param') -> argparse.ArgumentParser:
     return p
 
 
-def run_param(argv: Sequence[str]) -> int:
-    """Run ``rrsa param ...`` with ``argv`` (without the leading 'param'); returns the exit code."""
+_shared: dict[tuple[str, str], _Session] = {}
+
+
+def _session(reuse: bool) -> tuple[_Session, bool]:
+    """A session for the current environment; reused across calls when ``reuse`` (like the
+    ros2cli daemon: a participant that stays discovered makes the next call instant)."""
+    if not reuse:
+        return _Session(), True
+    key = (os.environ.get('ROS_DOMAIN_ID', ''), os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', ''))
+    s = _shared.get(key)
+    if s is None or not s.context.ok():
+        s = _shared[key] = _Session()
+        if len(_shared) == 1:
+            atexit.register(close_shared_sessions)
+    return s, False
+
+
+def close_shared_sessions() -> None:
+    """Close the sessions kept by ``run_param(..., reuse_session=True)``."""
+    while _shared:
+        _, s = _shared.popitem()
+        try:
+            s.close()
+        except Exception:  # pragma: no cover - best effort at exit
+            pass
+
+
+def run_param(argv: Sequence[str], *, reuse_session: bool = False) -> int:
+    """Run ``rrsa param ...`` with ``argv`` (without the leading 'param'); returns the exit code.
+
+    Each call starts its own DDS participant and waits for discovery (Fast DDS on localhost:
+    0-2.5 s). A process that calls it repeatedly (tests, scripts) may pass
+    ``reuse_session=True`` to keep one participant per (ROS_DOMAIN_ID, discovery range) until
+    exit (:func:`close_shared_sessions`).
+    """
     parser = build_parser()
     try:
         args = parser.parse_args(list(argv))
@@ -389,12 +423,16 @@ def run_param(argv: Sequence[str]) -> int:
         return 1
     args.node = absolute_node_name(args.node)
     try:
-        with _Session() as session:
+        session, own = _session(reuse_session)
+        try:
             if not session.wait_for_node(args.node, args.timeout):
                 print(f'Node not found: {args.node} (waited {args.timeout:g} s on ROS_DOMAIN_ID='
                       f'{os.environ.get("ROS_DOMAIN_ID", "0")})', file=sys.stderr)
                 return 1
             return _VERBS[args.verb](session, args)
+        finally:
+            if own:
+                session.close()
     except ToolError as e:
         print(str(e), file=sys.stderr)
         return 1

@@ -13,7 +13,15 @@ A :class:`LockstepNode` is a thin rclpy adapter:
   node advances exactly when the inputs of its next step are there (no timers, no skipped or
   repeated step);
 - it waits, before its first step, until every loop topic it publishes has its subscribers
-  (otherwise a volatile reliable topic would lose step 0).
+  (otherwise a volatile reliable topic would lose step 0);
+- it refuses bad input and never lets it through: a message that is not the contract's
+  layout (other joint or frame names), carries a non-finite value, or whose stamp breaks the
+  lockstep (a step already consumed, a second message for the same step, a step far ahead) is
+  dropped, counted by reason and reported in the node's diagnostics; publishers of its input
+  topics that are not the contract's publishers are reported too;
+- it publishes /diagnostics at a low rate (OK, WARN, ERROR with the cause);
+- a watchdog stops the node (exit code 5, naming the input and the step) when a lockstep
+  input has not arrived within ``watchdog_timeout`` s of wall-clock time.
 """
 
 from __future__ import annotations
@@ -37,6 +45,11 @@ _TYPES = {'float': ParameterType.PARAMETER_DOUBLE, 'int': ParameterType.PARAMETE
           'bool': ParameterType.PARAMETER_BOOL, 'str': ParameterType.PARAMETER_STRING}
 #: Settle time after the subscriber counts are met, s (endpoint matching completes after discovery).
 START_SETTLE_S = 0.3
+#: A message more than this many steps ahead of the node's step breaks the lockstep.
+AHEAD_WINDOW = 4096
+EXIT_TRIPPED = 4
+EXIT_WATCHDOG = 5
+DIAG_PERIOD_S = 1.0
 
 
 def descriptor(name: str, typ: str, spec: Any) -> ParameterDescriptor:
@@ -89,6 +102,19 @@ class LockstepNode(Node):
         self._start_timer: Any = None
         self._ready_since: float | None = None
         self._fast: list[tuple[Any, Callable[[bytes], None]]] = []
+        self._offsets: dict[str, int] = {}
+        self.rejected: dict[str, dict[str, int]] = {}
+        self.foreign: dict[str, list[str]] = {}
+        self.fault: str | None = None
+        wd = ParameterDescriptor(description='stop when a lockstep input is missing this long [s]', read_only=True)
+        self.watchdog_timeout = float(self.declare_parameter('watchdog_timeout', 2.0, wd).value)
+        self._last_progress = 0.0
+        self._progress_k = -1
+        self._k_at_start = 1 << 62
+        spec = C.topic(C.TOPIC_DIAGNOSTICS)
+        self._pub_diag = self.create_publisher(spec.msg_class, C.TOPIC_DIAGNOSTICS, C.qos_profile(spec.qos_spec))
+        self.create_timer(0.25, self._supervise, clock=rclpy.clock.Clock())
+        self._last_diag = 0.0
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     # ----------------------------------------------------------------------------- parameters
@@ -153,16 +179,43 @@ class LockstepNode(Node):
 
         return send
 
-    def loop_subscription(self, topic: str) -> None:
-        """Subscribe ``topic`` raw; decoded samples land in ``inbox[topic][step]``."""
-        spec = C.topic(topic)
+    def loop_subscription(self, topic: str, offset: int = 0) -> None:
+        """Subscribe ``topic`` raw; decoded samples land in ``inbox[topic][step]``.
+
+        ``offset``: the step of this input the node needs next is ``self.k + offset`` (-1 for
+        an input of the previous step); anything older is stale.
+        """
         box: dict[int, tuple[Any, ...]] = {}
         self.inbox[topic] = box
+        self._offsets[topic] = offset
+        self.rejected[topic] = {}
         dec = C.CODECS[topic].decode
         step = self.try_step
+        isfinite = math.isfinite
+        reject = self.rejected[topic]
+
+        def refuse(reason: str) -> None:
+            reject[reason] = reject.get(reason, 0) + 1
 
         def on_msg(buf: bytes) -> None:
-            k, *vals = dec(buf)
+            try:
+                k, *vals = dec(buf)
+            except ValueError:  # StampError is a ValueError too
+                refuse('layout or stamp')
+                return
+            if not all(isfinite(v) for v in vals):
+                refuse('non-finite value')
+                return
+            low = self.k + offset
+            if k < low:
+                refuse('stale step')
+                return
+            if k in box:
+                refuse('duplicate step')
+                return
+            if k > low + AHEAD_WINDOW:
+                refuse('step too far ahead')
+                return
             box[k] = tuple(vals)
             step()
 
@@ -196,7 +249,74 @@ class LockstepNode(Node):
         self.started = True
         self.get_logger().info(f'{self.mode} run of {self.n_steps} steps: starting')
         self.on_start()
+        self._k_at_start = self.k
         self.try_step()
+
+    # ------------------------------------------------------------------------ supervision
+    @property
+    def finished(self) -> bool:
+        return self.k >= self.n_steps
+
+    def waiting_for(self) -> list[str]:
+        """Inputs missing for the node's next step, as 'topic step k'."""
+        return [f'{t} step {self.k + off}' for t, off in self._offsets.items()
+                if self.k + off >= 0 and (self.k + off) not in self.inbox[t]]
+
+    def diag_level(self) -> tuple[int, str]:
+        """(level, message) of the node's own state; subclasses add WARN conditions."""
+        return 0, 'running' if self.started and not self.finished else ('done' if self.finished else 'waiting to start')
+
+    def diag_values(self) -> dict[str, Any]:
+        return {}
+
+    def publish_diagnostics(self, level: int | None = None, message: str | None = None) -> None:
+        lvl, msg = self.diag_level()
+        if level is not None:
+            lvl, msg = level, message or msg
+        bad = sum(sum(r.values()) for r in self.rejected.values())
+        if bad and lvl == 0:
+            lvl, msg = 1, f'{msg}; {bad} input messages refused'
+        if self.foreign and lvl == 0:
+            lvl, msg = 1, f'{msg}; foreign publishers on inputs'
+        values: dict[str, Any] = {'step': self.k, 'steps': self.n_steps, **self.diag_values()}
+        for t, reasons in self.rejected.items():
+            for reason, n in reasons.items():
+                values[f'refused {t} ({reason})'] = n
+        for t, names in self.foreign.items():
+            values[f'foreign publishers on {t}'] = ', '.join(names)
+        st = C.diagnostic_status(f'{self.get_name()}', msg, lvl, self.get_name(),
+                                 {k: str(v) for k, v in values.items()})
+        self._pub_diag.publish(C.diagnostic_array(max(self.k, 0) if self.k < self.n_steps else self.n_steps - 1, [st]))
+
+    def _supervise(self) -> None:
+        import time
+
+        now = time.monotonic()
+        if self.k != self._progress_k:
+            self._progress_k, self._last_progress = self.k, now
+        if now - self._last_diag > DIAG_PERIOD_S:
+            self._last_diag = now
+            self._check_foreign()
+            self.publish_diagnostics()
+        # Armed once the node has made a step on its inputs: before that its peers may still be starting.
+        if self.started and self.k > self._k_at_start and not self.finished and now - self._last_progress > self.watchdog_timeout:
+            missing = ', '.join(self.waiting_for()) or 'inputs'
+            self.stop_with(EXIT_WATCHDOG, f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s '
+                                          f'(stalled at step {self.k})')
+
+    def _check_foreign(self) -> None:
+        for topic in self._offsets:
+            expected = set(C.topic(topic).publishers)
+            names = sorted({i.node_name for i in self.get_publishers_info_by_topic(topic)} - expected)
+            if names:
+                self.foreign[topic] = names
+
+    def stop_with(self, code: int, message: str) -> None:
+        """Report ``message`` (log, ERROR diagnostics) and leave the process with ``code``."""
+        self.fault = message
+        self.get_logger().error(message)
+        self.publish_diagnostics(2, message)
+        raise SystemExit(code)
 
     def on_start(self) -> None:
         """Publish what step 0 needs from this node (outputs that depend on state only)."""

@@ -24,7 +24,7 @@ class QuarterCarNode(LockstepNode):
         # Force on the sprung mass per unit of the force input: -tau_bench/tau_qc for the load cell.
         self.declare_parameter('tau_bench', 0.125)
         self.force_gain = -float(self.get_parameter('tau_bench').value) / params.tau_qc if self.hil else 1.0
-        self.pub_ref = self.loop_publisher(C.TOPIC_REFERENCE, 2 if self.hil else 3)
+        self.pub_ref = self.loop_publisher(C.TOPIC_REFERENCE, 3)
         self.pub_state = self.loop_publisher(C.TOPIC_QC_STATE, 2)
         self.loop_subscription(C.TOPIC_ROAD)
         force_topic = C.TOPIC_LOAD_CELL if self.hil else C.TOPIC_DAMPER_FORCE

@@ -24,7 +24,7 @@ class RoadProfileNode(LockstepNode):
         self.k_road = 0
         self.pub_clock = self.loop_publisher(C.TOPIC_CLOCK, 1)
         self.pub_road = self.loop_publisher(C.TOPIC_ROAD, 2)
-        self.loop_subscription(C.TOPIC_QC_STATE)
+        self.loop_subscription(C.TOPIC_QC_STATE, offset=-1)
         self.done = self.inbox[C.TOPIC_QC_STATE]
         self.start_when_ready()
 
