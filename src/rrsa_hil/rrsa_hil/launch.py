@@ -220,6 +220,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--stall-timeout', type=float, default=10.0)
     ap.add_argument('--no-plots', action='store_true')
     args = ap.parse_args(argv)
+    # SIGTERM stops the run like Ctrl-C: every node stopped, the bag closed.
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         overrides = parse_sets(args.set)
         for key in ('duration', 'seed', 'mode'):
@@ -240,6 +242,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             interrupted, code, message = True, 130, 'interrupted (Ctrl-C): stopping every node'
     wall = time.monotonic() - t0
     sys.stderr.write(f'[run_graph] {message}; {cfg.n_steps} steps of {cfg.duration:g} s in {wall:.1f} s wall\n')
+    from .bagrepair import needs_repair, repair_bag
+
+    if needs_repair(run.bag):
+        rep = repair_bag(run.bag)
+        sys.stderr.write(f'[run_graph] recorder did not close the bag: rebuilt it from what was on disk '
+                         f'({sum(rep.counts.values())} messages; original kept in {rep.partial})\n')
     if not run.bag.exists():
         sys.stderr.write(f'[run_graph] no bag at {run.bag}\n')
         return code or 1

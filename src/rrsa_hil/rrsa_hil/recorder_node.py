@@ -2,6 +2,9 @@
 
 Messages are taken raw (CDR bytes, no deserialisation) and written with their simulated
 header stamp as the bag time, so ``ros2 bag play`` replays them on the run's time base.
+Every 0.25 s of wall clock the storage is checkpointed (MCAP chunk closed and flushed,
+sqlite3 committed), so a SIGKILL of the recorder loses at most those 0.25 s; the run script
+then rebuilds a complete bag from what is on disk (:mod:`rrsa_hil.bagrepair`).
 The recorder knows the run length: once every per-step topic has all its steps it closes
 the bag and exits 0. If nothing arrives for ``stall_timeout`` s it closes the bag, names the
 topics that stopped and exits 3. Ctrl-C / SIGTERM close the bag cleanly.
@@ -26,6 +29,8 @@ from rrsa_msgs_py.lockstep import LockstepNode, spin_lockstep
 
 _STAMP = struct.Struct('<iI')
 EXIT_STALLED = 3
+#: Wall-clock period of the storage checkpoints: the most a crash of the recorder can lose, s.
+CHECKPOINT_S = 0.25
 
 
 class RecorderNode(LockstepNode):
@@ -53,6 +58,7 @@ class RecorderNode(LockstepNode):
             self.counts[spec.name] = 0
             self.fast_subscription(spec.name, self._callback(spec.name, conn))
         self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
+        self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
         self.get_logger().info(f'recording {len(self.counts)} topics into {self.bag_path} ({storage})')
 
     def _callback(self, name: str, conn: Any) -> Any:
@@ -86,6 +92,23 @@ class RecorderNode(LockstepNode):
             stalled = [t for t in self.per_step if self.counts[t] == low]
             self.get_logger().error(f'no message for {idle:.1f} s; stalled at step {low}: {", ".join(stalled)}')
             self.finish(EXIT_STALLED)
+
+    def checkpoint(self) -> None:
+        """Put everything received so far on disk (MCAP: close the chunk and flush; sqlite3: commit).
+
+        rosbags writes MCAP in 1 MiB chunks and sqlite3 in one transaction; without this a
+        SIGKILL would lose up to a chunk (about 500 steps) or the whole sqlite3 run.
+        """
+        st = self.writer.storage
+        if self.closed or st is None:
+            return
+        chunk = getattr(st, 'chunk', None)
+        if chunk is not None:
+            if chunk.bio.tell():
+                st.close_chunk()
+            st.bio.flush()
+        elif hasattr(st, 'conn'):
+            st.conn.commit()
 
     def close(self) -> None:
         if not self.closed:
