@@ -19,8 +19,10 @@ rrsa_compensator.pid). With these the bench alone is stable with a -3 dB bandwid
 them are parameters of ``bench_plant``.
 
 The plant is integrated exactly (zero-order-hold discretisation of the linear model at the
-loop rate: the current really is held over the step by the 4 kHz controller), or with
-forward Euler for the continuous-vs-discrete study (``integration='euler'``).
+loop rate: the current really is held over the step by the 4 kHz controller). For the
+continuous-vs-discrete study, ``integration='tustin'`` (trapezoidal, a typical discrete plant
+model) and ``'euler'`` (forward Euler: unstable at 4 kHz, the ~128 Hz oil mode grows by
+1.2 % per step) are available.
 """
 
 from __future__ import annotations
@@ -82,8 +84,9 @@ class BenchParams(ParamSet):
                                   'rad', lo=0.0, lo_open=True, hi=100.0)
     warn_fraction: float = param(0.8, 'warn at this fraction of the load-cell full scale and tracking limit',
                                  '', lo=0.0, lo_open=True, hi=1.0)
-    integration: str = param('exact', 'plant integration: exact ZOH or forward Euler at the loop rate',
-                             choices=('exact', 'euler'), read_only=True)
+    integration: str = param('exact', 'plant integration at the loop rate: exact ZOH, trapezoidal (tustin) '
+                             'or forward Euler (unstable at 4 kHz: the oil mode needs exact integration)',
+                             choices=('exact', 'tustin', 'euler'), read_only=True)
 
     @property
     def moving_mass(self) -> float:
@@ -130,6 +133,11 @@ def discrete_model(p: BenchParams, dt: float) -> DiscreteLti:
     a, b, c, d = linear_model(p)
     if p.integration == 'exact':
         ad, bd = zoh(a, b, dt)
+    elif p.integration == 'tustin':
+        # Trapezoidal state update, outputs still from the state (no feedthrough).
+        left = np.eye(4) - a * (dt / 2.0)
+        ad = np.linalg.solve(left, np.eye(4) + a * (dt / 2.0))
+        bd = np.linalg.solve(left, b * dt)
     else:
         ad, bd = np.eye(4) + a * dt, b * dt
     return DiscreteLti(ad, bd, c, d, dt)

@@ -115,8 +115,30 @@ def closed_loop_bench_zpk(p: ControllerParams, bench: BenchParams) -> tuple[np.n
 
 
 def _tustin(z: np.ndarray, pl: np.ndarray, k: float, dt: float) -> DiscreteLti:
+    """Tustin discretisation realised as a cascade of second-order sections.
+
+    Why not ``zpk2ss``: its companion form puts the compensator's slow pole (the PID zero
+    near -0.03 rad/s, z = 1 - 8e-6) next to poles at 250 Hz in one polynomial; the states grow
+    to ~1e7 per rad and the DC gain is off by 6e-4. Biquads keep each state near unit scale.
+    """
     zd, pd, kd = sig.bilinear_zpk(z, pl, k, 1.0 / dt)
-    a, b, c, d = sig.zpk2ss(zd, pd, kd)
+    sos = sig.zpk2sos(zd, pd, kd)
+    a = np.zeros((0, 0))
+    b = np.zeros((0, 1))
+    c = np.zeros((1, 0))
+    d = np.ones((1, 1))
+    for sec in sos:
+        ai, bi, ci, di = sig.tf2ss(sec[:3], sec[3:])
+        # Series connection: previous block's output feeds this section.
+        n0, n1 = a.shape[0], ai.shape[0]
+        a_new = np.zeros((n0 + n1, n0 + n1))
+        a_new[:n0, :n0] = a
+        a_new[n0:, :n0] = bi @ c
+        a_new[n0:, n0:] = ai
+        b = np.vstack([b, bi @ d])
+        c = np.hstack([di @ c, ci])
+        d = di @ d
+        a = a_new
     return DiscreteLti(a, b, c, d, dt)
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -21,15 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import HilError
 from .metrics import METRIC_KEYS
 
 #: Default duration of the random-road runs, s (the study's 30 s).
 DEFAULT_DURATION = 30.0
-
-
-class StudyError(HilError):
-    """A study cannot run with the given options (exit code 2 from the CLI)."""
 
 
 @dataclass
@@ -122,10 +116,6 @@ def pmap(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int, log: Log,
             results[i] = fut.result()
             log(f'{done}/{n} done: {label(tasks[i])} ({time.perf_counter() - t0:.1f} s)')
     return results
-
-
-def default_jobs() -> int:
-    return os.cpu_count() or 1
 
 
 # --- files --------------------------------------------------------------------------------------

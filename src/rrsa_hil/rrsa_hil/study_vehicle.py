@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from rrsa_bench_sim.rrsa_electric import RrsaParams
 
 from .metrics import METRIC_KEYS
@@ -189,11 +188,11 @@ def skyhook(out: Path, duration: float | None = None, jobs: int = 1, log: Log | 
     rows: list[dict[str, Any]] = []
     grids: dict[str, dict[str, np.ndarray]] = {}
     trade: dict[str, dict[str, Any]] = {}
-    sections = [f'Stelvio quarter car, ISO-B road at 70 km/h, vehicle mode, {duration:g} s, road seed 1, '
+    sections = [(f'Stelvio quarter car, ISO-B road at 70 km/h, vehicle mode, {duration:g} s, road seed 1, '
                 f'sky-hook `F = -c_s zs\' - c (zs\' - zu\')`. Grid of SPEC section 3 '
                 f'({len(SKYHOOK_C)} x {len(SKYHOOK_CS)}), one batched engine run per RRSA model. '
                 'loss_map: `power_monitor.model = loss_map` with the refined inertia, viscous drag and '
-                'friction of `RrsaParams.refined()`.']
+                'friction of `RrsaParams.refined()`.')]
     for model, b in zip(models, batches):
         ms = _metric_list(b)
         if b['diverged']:
@@ -265,8 +264,8 @@ def spring_negation(out: Path, duration: float | None = None, jobs: int = 1, log
     batches = pmap(run_batch, tasks, jobs, log, label=lambda t: t.label)
     rows: list[dict[str, Any]] = []
     curves: dict[str, dict[str, np.ndarray]] = {}
-    sections = [f'Stelvio quarter car, ISO-B 70 km/h, vehicle mode, {duration:g} s, road seed 1, spring negation '
-                '`F = ks (zs - zu) - c (zs\' - zu\')`, damping sweep of SPEC section 3.']
+    sections = [(f'Stelvio quarter car, ISO-B 70 km/h, vehicle mode, {duration:g} s, road seed 1, spring negation '
+                '`F = ks (zs - zu) - c (zs\' - zu\')`, damping sweep of SPEC section 3.')]
     c = np.asarray(SPRING_NEGATION_C)
     for model, b in zip(models, batches):
         ms = _metric_list(b)
@@ -346,9 +345,9 @@ def comparison(out: Path, duration: float | None = None, jobs: int = 1, log: Log
     rows: list[dict[str, Any]] = []
     table: dict[str, dict[str, dict[str, Any]]] = {}
     k = 0
-    sections = ['Stelvio quarter car, vehicle mode, ideal RRSA. ISO-B at 70 km/h: '
+    sections = [('Stelvio quarter car, vehicle mode, ideal RRSA. ISO-B at 70 km/h: '
                 f'{duration:g} s, road seed 1; bump sequence: scenario `bump_30mm_50` with mode = vehicle, '
-                'vehicle = stelvio (its own 6 s, three 30 mm bumps).']
+                'vehicle = stelvio (its own 6 s, three 30 mm bumps).')]
     for road, scen, _ in roads:
         table[road] = {}
         trows = []
