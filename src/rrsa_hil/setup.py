@@ -23,6 +23,7 @@ setup(
     entry_points={
         'console_scripts': [
             'recorder = rrsa_hil.recorder_node:main',
+            'bag_player = rrsa_hil.bag_player_node:main',
             'rrsa = rrsa_hil.cli:main',
         ],
     },

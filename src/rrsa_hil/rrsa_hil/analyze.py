@@ -316,9 +316,8 @@ def _read_fast(path: Path) -> Any:
     import yaml
 
     meta = (yaml.safe_load(meta_file.read_text()) or {}).get('rosbag2_bagfile_information', {})
-    if meta.get('storage_identifier') != 'mcap' or (meta.get('compression_mode') or 'none').lower() != 'none' \
-            and meta.get('compression_mode'):
-        raise _NotFast('storage')
+    if meta.get('storage_identifier') != 'mcap' or str(meta.get('compression_mode') or '').lower() not in ('', 'none'):
+        raise _NotFast('storage or compression')
     files = [path / Path(p).name for p in meta.get('relative_file_paths', [])]
     if not files or not all(f.is_file() for f in files):
         raise _NotFast('files')
@@ -348,7 +347,6 @@ def _read_fast(path: Path) -> Any:
                 sig[name] = vals[:steps, j].copy()
     if mode == 'hil' and 'load_cell' in sig:
         sig['force'] = -sig['load_cell'] * _tau_ratio(path)
-    # Same key order as read_bag (topics in the order of FIELDS, counts in message order do not matter).
     return BagRun(sig, counts, sorted(events), steps, mode, dup)
 
 

@@ -46,7 +46,7 @@ from typing import Any
 
 PING = '/rrsa_roundtrip/ping'
 PONG = '/rrsa_roundtrip/pong'
-METHODS = ('spin_once', 'executor', 'executor_raw', 'waitset', 'waitset_raw')
+METHODS = ('spin_once', 'executor', 'executor_raw', 'waitset', 'waitset_raw', 'waitset_raw_srv')
 ALL_METHODS = METHODS + ('poll_raw',)
 _TYPED = ('spin_once', 'executor', 'waitset')
 
@@ -80,18 +80,19 @@ class _Endpoint:
         rclpy.init(args=[], context=self.context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(name, context=self.context, enable_rosout=False,
-                                      start_parameter_services=False)
+                                      start_parameter_services=method == 'waitset_raw_srv')
         qos = C.qos_profile('loop')
         self.inbox: list[Any] = []
         self.pub = self.node.create_publisher(JointState, out_topic, qos)
         self.sub = self.node.create_subscription(JointState, in_topic, self.inbox.append, qos, raw=self.raw)
         self.executor = None
-        if method in ('executor', 'executor_raw'):
+        if method in ('executor', 'executor_raw', 'waitset_raw_srv'):
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
         self.waitset = None
-        if method in ('waitset', 'waitset_raw'):
-            self.waitset = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
+        self.services = [srv.handle for srv in self.node.services] if method == 'waitset_raw_srv' else []
+        if method.startswith('waitset'):
+            self.waitset = _rclpy.WaitSet(1, 0, 0, 0, len(self.services), 0, self.context.handle)
         self._take = self.sub.handle.take_message
         self._msg_type = JointState
 
@@ -101,19 +102,24 @@ class _Endpoint:
         if m == 'spin_once':
             if not self.inbox:
                 self.rclpy.spin_once(self.node, timeout_sec=timeout_s)
-        elif self.executor is not None:
-            if not self.inbox:
-                self.executor.spin_once(timeout_sec=timeout_s)
         elif self.waitset is not None:
             ws = self.waitset
             got = self._take(self._msg_type, self.raw)
             if got is None:
                 ws.clear_entities()
                 ws.add_subscription(self.sub.handle)
+                for h in self.services:
+                    ws.add_service(h)
                 ws.wait(int(timeout_s * 1e9))
                 got = self._take(self._msg_type, self.raw)
+                if got is None and self.services and self.executor is not None:
+                    # Not our loop topic: a parameter request (or a timeout); let rclpy serve it.
+                    self.executor.spin_once(timeout_sec=0.0)
             if got is not None:
                 self.inbox.append(got[0])
+        elif self.executor is not None:
+            if not self.inbox:
+                self.executor.spin_once(timeout_sec=timeout_s)
         else:  # poll_raw
             deadline = time.perf_counter() + timeout_s
             while True:
