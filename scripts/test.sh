@@ -6,5 +6,6 @@ bash scripts/setup.sh
 export PATH="$(pwd)/.venv/bin:$PATH"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export MPLBACKEND=Agg
-.venv/bin/ruff check src test
+.venv/bin/ruff check src test scripts
+.venv/bin/mypy
 .venv/bin/python -m pytest -q "$@" test

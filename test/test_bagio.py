@@ -149,11 +149,23 @@ def test_rclpy_padding_after_empty_array_is_tolerated(tmp_path: Path) -> None:
     buf = serialize_message(msg)
     with pytest.raises(Exception, match='size mismatch'):
         ts.deserialize_cdr(buf, C.T_JOINT_STATE)
+    # rclpy's own /parameter_events messages have the same padding.
+    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
+
+    event = ParameterEvent(node='/bench_plant', changed_parameters=[
+        Parameter(name='damping', value=ParameterValue(type=3, double_value=1500.0))])
+    ebuf = serialize_message(event)
+    with pytest.raises(Exception, match='size mismatch'):
+        ts.deserialize_cdr(ebuf, C.T_PARAMETER_EVENT)
     path = tmp_path / 'run'
-    with BagWriter(path, 'mcap', [('/padded', C.T_JOINT_STATE)]) as bag:
+    with BagWriter(path, 'mcap', [('/padded', C.T_JOINT_STATE), (C.TOPIC_PARAMETER_EVENTS, C.T_PARAMETER_EVENT)]) as bag:
         bag.write_raw('/padded', C.ns_of_step(3), buf)
-    ((t, m),) = read_bag(path)['/padded']
+        bag.write_raw(C.TOPIC_PARAMETER_EVENTS, C.ns_of_step(4), ebuf)
+    data = read_bag(path)
+    ((t, m),) = data['/padded']
     assert t == C.ns_of_step(3) and C.read_joint(m, 'road')[:3] == (3, 0.01, 0.2)
+    ((_, ev),) = data[C.TOPIC_PARAMETER_EVENTS]
+    assert ev.node == '/bench_plant' and ev.changed_parameters[0].value.double_value == 1500.0
 
 
 def test_exception_inside_with_still_closes(tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import scipy.signal
 from numpy.testing import assert_allclose
+
 from rrsa_bench_sim.bench import (
     OUTPUTS,
     BenchParams,
@@ -294,7 +295,7 @@ def test_invalid_damping_is_refused_naming_bench_plant_damping(value: object, re
 def test_invalid_noise_and_integration_are_refused_naming_the_field() -> None:
     with pytest.raises(BenchSimParameterError, match=r'bench_plant\.load_cell_noise: must be >= 0'):
         BenchParams(load_cell_noise=-1.0)
-    with pytest.raises(BenchSimParameterError, match=r'bench_plant\.integration: must be one of exact, euler'):
+    with pytest.raises(BenchSimParameterError, match=r'bench_plant\.integration: must be one of exact, tustin, euler'):
         BenchParams(integration='rk4')
 
 

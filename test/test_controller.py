@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import scipy.signal
 from numpy.testing import assert_allclose
+
 from rrsa_bench_sim.bench import BenchParams, linear_model
 from rrsa_compensator.controller import (
     DEG,

@@ -10,12 +10,12 @@ from typing import Any
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+
 from rrsa_bench_sim.bench import BenchParams
+from rrsa_hil import scenario, spectral
 from rrsa_hil.cli import emit
 from rrsa_hil.engine import ParamChange, RunResult, run, run_hil, run_vehicle
 from rrsa_hil.metrics import METRIC_KEYS
-
-from rrsa_hil import scenario, spectral
 
 KEYS = ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_rms')
 TABLE_SEEDS = np.arange(1, 5)   # the table is compared with the mean over 4 random roads

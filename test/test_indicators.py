@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 import scipy.signal
+
 from rrsa_bench_sim.errors import BenchSimError
 from rrsa_bench_sim.indicators import (
     FS,

@@ -9,6 +9,7 @@ import pytest
 import scipy.linalg
 import scipy.signal
 from numpy.testing import assert_allclose
+
 from rrsa_qcm.errors import QcmParameterError
 from rrsa_qcm.quarter_car import (
     PRESETS,

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
+from scipy.signal import welch
+
 from rrsa_qcm.errors import QcmError, QcmParameterError
 from rrsa_qcm.road import (
     ISO_CLASSES,
@@ -19,7 +21,6 @@ from rrsa_qcm.road import (
     iso_displacement_psd,
     iso_velocity_psd,
 )
-from scipy.signal import welch
 
 FS = 4000.0
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from rrsa_bench_sim.errors import BenchSimError, BenchSimParameterError
 from rrsa_bench_sim.rrsa_electric import (
     LossMap,
@@ -216,13 +217,13 @@ def test_loss_map_constructor_checks() -> None:
 
 
 @pytest.mark.parametrize(('field', 'value', 'match'), [
-    ('r_phase', -0.1, r'rrsa_electric\.r_phase: must be >= 0'),
-    ('r_phase', math.nan, r'rrsa_electric\.r_phase: must be finite'),
-    ('kt', 0.0, r'rrsa_electric\.kt: must be > 0'),
-    ('tau_gb', math.inf, r'rrsa_electric\.tau_gb: must be finite'),
-    ('inertia', -1e-5, r'rrsa_electric\.inertia'),
-    ('p_max', 0.0, r'rrsa_electric\.p_max'),
-    ('model', 'magic', r'rrsa_electric\.model: must be one of ideal, loss_map'),
+    ('r_phase', -0.1, r'power_monitor\.r_phase: must be >= 0'),
+    ('r_phase', math.nan, r'power_monitor\.r_phase: must be finite'),
+    ('kt', 0.0, r'power_monitor\.kt: must be > 0'),
+    ('tau_gb', math.inf, r'power_monitor\.tau_gb: must be finite'),
+    ('inertia', -1e-5, r'power_monitor\.inertia'),
+    ('p_max', 0.0, r'power_monitor\.p_max'),
+    ('model', 'magic', r'power_monitor\.model: must be one of ideal, loss_map'),
 ])
 def test_invalid_params_raise(field: str, value: object, match: str) -> None:
     with pytest.raises(BenchSimParameterError, match=match):

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 from numpy.testing import assert_allclose
+
+from rrsa_hil import scenario
 from rrsa_hil.cli import main
 from rrsa_hil.metrics import METRIC_KEYS
 from rrsa_hil.scenario import ScenarioError
-
-from rrsa_hil import scenario
 
 RRSA = Path(sys.executable).with_name('rrsa')
 REQUIRED = ('iso_b_70', 'iso_c_35', 'bump_30mm_50', 'sine_1hz_10mm')

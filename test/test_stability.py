@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+
 from rrsa_hil.config import build_config
 from rrsa_hil.engine import run_hil
 from rrsa_hil.linear import build_loop

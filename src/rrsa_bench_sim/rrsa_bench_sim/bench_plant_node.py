@@ -23,7 +23,7 @@ from .interlock import Interlock
 class BenchPlantNode(LockstepNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_BENCH_PLANT)
-        params = self.declare_section('bench', BenchParams)
+        params = self.declare_section('bench', BenchParams, runtime=True)
         self.plant = BenchPlant(params, 1.0 / C.STEP_HZ)
         self.interlock = Interlock(params, 1.0 / C.STEP_HZ)
         self.pub_measured = self.loop_publisher(C.TOPIC_MEASURED, 3)

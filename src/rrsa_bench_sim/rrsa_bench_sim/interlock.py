@@ -9,7 +9,8 @@ trips when
 - the tracking error |theta_ref - theta_out| exceeds ``tracking_limit``;
 - an input (current, reference) is not finite.
 
-Thresholds are ``bench_plant`` parameters (:class:`rrsa_bench_sim.bench.BenchParams`). Warnings (not trips) are raised at ``warn_fraction`` of the load-cell full scale, of the
+Thresholds are ``bench_plant`` parameters (:class:`rrsa_bench_sim.bench.BenchParams`).
+Warnings (not trips) are raised at ``warn_fraction`` of the load-cell full scale, of the
 tracking limit, and whenever the current is saturated. On a trip the bench forces the
 current to zero and brings the piston to rest (see :class:`rrsa_bench_sim.bench.BenchPlant`).
 """

@@ -52,8 +52,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from rrsa_msgs_py.params import ParamSet, param
 from scipy.interpolate import RegularGridInterpolator
+
+from rrsa_msgs_py.params import ParamSet, param
 
 from .errors import BenchSimError, BenchSimParameterError
 

@@ -17,7 +17,7 @@ from .controller import ControllerParams, KollmorgenController
 class CompensatorNode(LockstepNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_COMPENSATOR)
-        params = self.declare_section('controller', ControllerParams)
+        params = self.declare_section('controller', ControllerParams, runtime=True)
         self.ctrl = KollmorgenController(params, None, 1.0 / C.STEP_HZ)
         self.pub_current = self.loop_publisher(C.TOPIC_KOLLMORGEN_CURRENT, 2)
         self.loop_subscription(C.TOPIC_REFERENCE)

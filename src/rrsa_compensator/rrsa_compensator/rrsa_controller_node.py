@@ -20,7 +20,7 @@ from .strategies import StrategyParams, strategy_force, strategy_gains
 class RrsaControllerNode(LockstepNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_RRSA_CONTROLLER)
-        self.strategy = self.declare_section('strategy', StrategyParams)
+        self.strategy = self.declare_section('strategy', StrategyParams, runtime=True)
         self.rrsa = self.declare_section('rrsa', RrsaParams)
         self.machine = RrsaMachine(self.rrsa)  # type: ignore[arg-type]
         self.ideal = self.rrsa.model == 'ideal'  # type: ignore[attr-defined]

@@ -30,9 +30,10 @@ Reading
 -------
 :func:`read_bag` ``-> {topic: [(t_ns, msg), ...]}`` and :func:`iter_messages` use
 ``rosbags.highlevel.AnyReader`` with the ROS 2 Jazzy typestore (types also come from the bag's
-own definitions). Deserialisation tolerates the extra trailing padding rclpy's serializer adds
-to some messages (rosbags refuses more than 3 trailing bytes). :func:`bag_info` gives types
-and counts.
+own definitions). Deserialisation tolerates the over-long buffers of
+``rclpy.serialization.serialize_message`` (uninitialised tail after messages with empty
+sequences, which rosbags alone refuses; see :func:`deserialize_lenient`). :func:`bag_info`
+gives types and counts.
 """
 
 from __future__ import annotations
@@ -224,14 +225,30 @@ class BagWriter:
 # ---------------------------------------------------------------------------------------------
 
 
+def deserialize_lenient(typestore: Any, raw: bytes | memoryview, msgtype: str) -> Any:
+    """CDR -> rosbags message, ignoring trailing bytes after the message.
+
+    ``rclpy.serialization.serialize_message`` returns a buffer of the *estimated* size: up to
+    tens of bytes of uninitialised tail after messages with empty sequences (JointState with
+    an empty array, every ParameterEvent); ``deserialize_cdr`` refuses more than 3. (Bytes
+    taken from the wire by a ``raw=True`` subscription are exact and read normally.)
+    """
+    buf = memoryview(raw)
+    if len(buf) < 4 or bytes(buf[:2]) not in (b'\x00\x00', b'\x00\x01'):
+        raise SerdeError(f'Invalid or unsupported CDR encapsulation for {msgtype!r}.')
+    md = typestore.get_msgdef(msgtype)
+    func = md.deserialize_cdr_le if buf[1] else md.deserialize_cdr_be
+    msg, _pos = func(buf[4:], 0, md.cls, typestore)
+    return msg
+
+
 def _deserialize(reader: AnyReader, raw: bytes | memoryview, msgtype: str) -> Any:
     try:
         return reader.deserialize(raw, msgtype)
     except Exception as exc:  # AnyReaderError wrapping SerdeError
-        if 'size mismatch' not in str(exc) or len(raw) < 8:
+        if 'size mismatch' not in str(exc):
             raise
-        # rclpy pads some payloads to 8 bytes (after an empty float64[]); rosbags accepts <= 3.
-        return reader.typestore.deserialize_cdr(bytes(raw[: len(raw) - 4]), msgtype)
+        return deserialize_lenient(reader.typestore, raw, msgtype)
 
 
 def _open(path: str | os.PathLike[str]) -> AnyReader:
@@ -362,6 +379,7 @@ __all__ = [
     'SerdeError',
     'bag_info',
     'contract_qos',
+    'deserialize_lenient',
     'iter_messages',
     'jazzy_typestore',
     'read_bag',

@@ -103,9 +103,8 @@ def _tau_ratio(path: Path) -> float:
 
 def metrics_of(run: BagRun, static_load: float, current_limit: float | None) -> dict[str, Any]:
     """The metrics JSON of a bag's run."""
-    from .metrics import compute_metrics
-
     from .engine import DIVERGENCE_DEFLECTION
+    from .metrics import compute_metrics
 
     sig = run.signals
     diverged = not all(np.all(np.isfinite(v)) for v in sig.values())

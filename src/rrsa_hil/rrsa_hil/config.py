@@ -36,6 +36,8 @@ NODE_PARAMS: dict[str, type[ParamSet]] = {
     'power_monitor': RrsaParams,
 }
 RUN_KEYS = ('mode', 'duration', 'vehicle', 'seed')
+#: Nodes that apply parameter changes while running (the others' parameters are read-only).
+RUNTIME_NODES = ('bench_plant', 'compensator', 'rrsa_controller')
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import fcntl
-import json
 import os
 import random
 import shutil
@@ -135,7 +134,8 @@ class GraphRun:
             log = open(self.out / 'logs' / f'{node}.log', 'wb')  # noqa: SIM115 - closed in stop()
             p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
             self.procs.append(Proc(node, p, log))
-        self.log(f'started {", ".join(p.name for p in self.procs)} ({" ".join(command("road_profile", self.params_file)[:3])} ...)')
+        how = ' '.join(command(C.NODE_ROAD_PROFILE, self.params_file)[:3])
+        self.log(f'started {", ".join(p.name for p in self.procs)} ({how} ...)')
         return self
 
     def wait(self, timeout: float | None = None) -> tuple[int, str]:

@@ -31,7 +31,8 @@ import atexit
 import os
 import sys
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 DEFAULT_TIMEOUT = 5.0
 DEFAULT_SERVICE_TIMEOUT = 5.0

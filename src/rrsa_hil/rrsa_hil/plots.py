@@ -11,8 +11,9 @@ weighted sprung acceleration), ``power.png`` (mechanical / electric power and lo
 ``suspension.png`` (road, sprung and unsprung displacement).
 
 Line plots of long records are decimated to a min/max envelope of at most
-:data:`MAX_LINE_POINTS` points per line (peaks kept); the four-quadrant map is a hexbin
-density of every sample.
+:data:`MAX_LINE_POINTS` points per line (peaks kept); the four-quadrant map is a
+scatter of a random subset of at most :data:`MAX_SCATTER_POINTS` samples (fixed seed); the
+quadrant fractions count every sample.
 """
 
 from __future__ import annotations
@@ -27,8 +28,9 @@ import numpy as np
 if TYPE_CHECKING:
     from .analyze import Analysis
 
-#: Most points drawn per line.
+#: Most points drawn per line, and in the four-quadrant scatter (a random subset).
 MAX_LINE_POINTS = 20_000
+MAX_SCATTER_POINTS = 20_000
 DPI = 110
 FIGSIZE = (10.0, 4.8)
 FIGSIZE_2 = (10.0, 6.8)
@@ -224,9 +226,11 @@ def plot_four_quadrant(a: Analysis, path: Path) -> Path:
     for (x0, x1), (y0, y1), regen in (((0, vmax), (0, fmax), True), ((-vmax, 0), (0, fmax), False),
                                       ((-vmax, 0), (-fmax, 0), True), ((0, vmax), (-fmax, 0), False)):
         ax.fill_between([x0, x1], y0, y1, color='tab:green' if regen else 'tab:red', alpha=0.07, lw=0)
-    hb = ax.hexbin(v, f, gridsize=70, bins='log', mincnt=1, cmap='viridis',
-                   extent=(-vmax, vmax, -fmax, fmax), linewidths=0.1)
-    fig.colorbar(hb, ax=ax, label='samples per cell (log)')
+    idx = np.arange(len(v))
+    if len(idx) > MAX_SCATTER_POINTS:
+        idx = np.sort(np.random.default_rng(0).choice(len(v), MAX_SCATTER_POINTS, replace=False))
+    ax.scatter(v[idx], f[idx], s=3, alpha=0.35, color=C_REF, lw=0, rasterized=True,
+               label=f'samples ({len(idx)} of {len(v)} shown)')
     c = None
     if a.mode == 'hil':
         c = a.param('bench_plant', 'damping')
@@ -237,7 +241,7 @@ def plot_four_quadrant(a: Analysis, path: Path) -> Path:
     if c:
         vv = np.array([-vmax, vmax])
         ax.plot(vv, c * vv, color='k', lw=0.8, ls='--', label=label)
-        ax.legend(loc='lower right', fontsize=8)
+    ax.legend(loc='lower center', fontsize=8, markerscale=3)
     ax.axhline(0.0, color='k', lw=0.6)
     ax.axvline(0.0, color='k', lw=0.6)
     ax.set_xlim(-vmax, vmax)
@@ -257,8 +261,9 @@ def plot_four_quadrant(a: Analysis, path: Path) -> Path:
         ax.set_xlabel(r"relative speed $v_{rel} = \dot z_s - \dot z_u$ (m/s)")
         ax.set_ylabel(r'damper force $F_{damp}$ (N, resisting; $-F$ on the sprung mass)')
         what = 'RRSA damper'
-    ax.set_title(_title(a, f'Four-quadrant map, {what}: regenerative {100 * q.regenerative:.1f} %, '
-                           f'active {100 * q.active:.1f} % (F_damp·v_rel > 0: power absorbed)'), fontsize=10)
+    ax.set_title(_title(a, f'Four-quadrant map, {what}\nregenerative {100 * q.regenerative:.1f} % of the time, '
+                           f'active {100 * q.active:.1f} % (regenerative: F_damp·v_rel > 0, power absorbed)'),
+                 fontsize=10)
     return _save(fig, path)
 
 

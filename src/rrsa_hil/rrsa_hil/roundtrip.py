@@ -16,21 +16,45 @@ Methods
 ``waitset``         no executor: one ``_rclpy.WaitSet`` built once around the subscription,
                     ``wait`` then ``take_message`` directly, typed messages.
 ``waitset_raw``     the same with raw bytes + contract codecs.
+``waitset_raw_srv`` ``waitset_raw`` with the node's parameter services in the same wait set,
+                    served by ``executor.spin_once(0)`` when one is ready (the lockstep pattern).
 ``poll_raw``        (only on request) non-blocking ``take_message`` in a busy loop: burns a
                     core per process, not for a 7-process graph on a small machine.
 
-Findings (this machine: 2 cores, Fast DDS / rmw_fastrtps_cpp from the Jazzy wheels,
-Python 3.11; n = 2000 after 200 warm-up; medians / p90 in microseconds; the lead's 7-process
-graph was running on the same two cores during most runs, so absolute numbers are noisy, the
-ranking was stable):
+Findings (this machine: 2 cores shared with the lead's 7-process graph runs, Fast DDS /
+rmw_fastrtps_cpp of the Jazzy wheels, Python 3.11; n = 2000 after 200 warm-up, three runs,
+round trip = 2 hops; absolute values are noisy under load, the ranking was stable):
 
-=================  ===========  ==========
-method             median (us)  p90 (us)
-=================  ===========  ==========
-spin_once          (see below)
-=================  ===========  ==========
+================  ================  =========  ==========
+method            median (us)       p90 (us)   min (us)
+================  ================  =========  ==========
+spin_once         660 - 840         880-3000   295-415
+executor          390 - 700         640-1000   255-405
+executor_raw      370 - 630         800-1200   165-200
+waitset           300 - 350         360-470    200-220
+waitset_raw       185 - 220         220-280    115-135
+waitset_raw_srv   175 - 245         260-295    105-135
+poll_raw          145 - 195         220-8000   75-135
+================  ================  =========  ==========
 
-See ``FINDINGS`` at the bottom of this module (kept next to the code that produced it).
+* The executor is the cost, not DDS: every ``spin_once`` rebuilds its wait set from all the
+  node's entities (6 parameter services, guard conditions, ...) and runs the callback through
+  a task; that is ~100-200 us per hop here. ``raw=True`` barely helps *inside* an executor.
+* A wait set built once and ``take_message`` directly halves the round trip; with raw bytes
+  and the contract codecs (1-1.5 us to encode or decode, against ~14 us to build + serialize
+  and ~20 us to deserialize + read a JointState in rclpy) it is ~2.5x faster than the executor.
+* ``waitset_raw_srv`` is the recommended lockstep loop: the node's parameter services go into
+  the same wait set (no measurable cost) and, when one is ready, ``executor.spin_once(0)``
+  serves it, so ``ros2 param set`` / ``rrsa param set`` keep working mid-run (checked).
+* Busy polling (``poll_raw``) wins the median only when a core is free; under contention its
+  p90 explodes (milliseconds), so it is a bad idea with 7 processes on 2 cores.
+* Transport / publication mode barely matter: SHM (default with UDPv4) ~ SHM-only ~ UDPv4
+  (+20 %); ``RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS`` is worse (p90 x3).
+* So one DDS hop costs ~90-110 us here at best: a lockstep step that needs four sequential
+  hops (quarter_car -> compensator -> bench_plant -> quarter_car + the step release) costs
+  ~0.4 ms, i.e. a real-time factor near 0.6 at 4 kHz before any computation.
+* Discovery of a new participant on localhost takes 0-2.5 s (uniform-looking; Fast DDS's
+  periodic announcements), so tools and tests should wait on matching, never sleep a fixed time.
 """
 
 from __future__ import annotations
@@ -162,6 +186,12 @@ def _domain(domain_id: int | None) -> int:
 
 def echo_main(method: str, domain_id: int, idle_timeout: float = 30.0) -> int:
     """Echo side: every ping (decoded, then re-encoded) straight back as a pong."""
+    import signal
+
+    def _stop(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _stop)
     ep = _Endpoint(f'rrsa_roundtrip_echo_{os.getpid()}', method, PING, PONG, domain_id)
     parent = os.getppid()
     print('READY', flush=True)

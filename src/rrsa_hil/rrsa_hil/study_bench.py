@@ -11,6 +11,7 @@ of :mod:`rrsa_hil.linear` (the very blocks the engine steps).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -166,7 +167,7 @@ def bode(out: Path, duration: float | None = None, jobs: int = 1, log: Log | Non
             resp_rows += [{'compensator.kind': ov['compensator.kind'], 'compensator.f_cut': ov.get('compensator.f_cut'),
                            'bench_plant.damping': d, 'frequency_hz': fi, 'magnitude_db': 20 * math.log10(abs(hi)),
                            'phase_deg': math.degrees(ph)} for fi, hi, ph in zip(f, h, np.unwrap(np.angle(h)))]
-        _finish_bode(axes[0, col], axes[1, col], f'Compensated bench: {name} (designed at 0 Ns/m)')
+        _finish_bode(axes[0, col], axes[1, col], f'Compensated bench: {name}\n(designed at 0 Ns/m)')
     res.files.append(save(fig, out / 'bode_compensated.png'))
     log('compensated-bench Bode done')
     # HIL pole maps.
@@ -178,7 +179,7 @@ def bode(out: Path, duration: float | None = None, jobs: int = 1, log: Log | Non
 
     cmap = colormaps['plasma']
     fig, axes = figure(len(POLE_MU), len(POLE_COMPENSATORS), (17.0, 8.5), sharex=True, sharey=True)
-    xlim, ylim = (-150.0, 20.0), (0.0, 40.0)
+    xlim, ylim = (-150.0, 20.0), (0.0, 20.0)
     for (kind, fc, mu), g in zip(tasks, grids):
         ax = axes[POLE_MU.index(mu), POLE_COMPENSATORS.index((kind, fc))]
         hidden = 0
@@ -196,8 +197,8 @@ def bode(out: Path, duration: float | None = None, jobs: int = 1, log: Log | Non
         ax.set_ylim(*ylim)
         ax.grid(True, alpha=0.3)
         name = kind + ('' if fc is None else f' f_cut {fc:g} Hz')
-        ax.set_title(f'{name}, mu = {mu:g} kg\nunstable at: {", ".join(unstable) or "none"} Ns/m; '
-                     f'{hidden} poles off view', fontsize=9)
+        verdict = f'unstable at {", ".join(unstable)} Ns/m' if unstable else 'stable at every damping'
+        ax.set_title(f'{name}, mu = {mu:g} kg\n{verdict}; {hidden} poles off view', fontsize=9)
         ax.set_xlabel('real part, 1/s')
         ax.set_ylabel('imaginary part / 2π, Hz')
         ax.legend(fontsize=6.5, loc='upper left', title='bench damping', title_fontsize=7)
@@ -355,22 +356,34 @@ COMPARE_KEYS = ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_
                 'tracking_error_nrms', 'tracking_error_peak')
 
 
-def _pair_table(names: tuple[str, str], a: dict[str, Any], b: dict[str, Any]) -> str:
-    return md_table(['metric', names[0], names[1], 'relative difference'],
-                    [[q, fmt(a[q], 4), fmt(b[q], 4), pct(rel(b[q], a[q]), 2)] for q in COMPARE_KEYS] +
-                    [['diverged', fmt(a['diverged']), fmt(b['diverged']), '']])
+def _status(r: dict[str, Any]) -> str:
+    if r.get('trip'):
+        return f'interlock trip at {r["trip"]["time"]:.3f} s ({r["trip"]["cause"]})'
+    if r['diverged']:
+        return f'diverged at {r["duration"]:.3f} s'
+    return f'ran {r["duration"]:g} s'
 
 
-def _traces(path: Path, runs: list[dict[str, Any]], names: tuple[str, str], title: str,
+def _cases_table(names: Sequence[str], runs: Sequence[dict[str, Any]]) -> str:
+    """Metrics of each case and, for the others, the relative difference from the first."""
+    ms = [r['metrics'] for r in runs]
+    hdr = ['metric', *names, *[f'{n} vs {names[0]}' for n in names[1:]]]
+    rows = [[q, *[fmt(m[q], 4) for m in ms], *[pct(rel(m[q], ms[0][q]), 2) for m in ms[1:]]] for q in COMPARE_KEYS]
+    rows.append(['run', *[_status(r) for r in runs], *['' for _ in runs[1:]]])
+    return md_table(hdr, rows)
+
+
+def _traces(path: Path, runs: Sequence[dict[str, Any]], names: Sequence[str], title: str,
             limit: float | None = None) -> Path:
     fig, axes = figure(3, 1, (10.0, 9.0), sharex=True)
     s0 = runs[0]['signals']
-    axes[0, 0].plot(s0['t'], np.degrees(s0['theta_ref']), 'k-', lw=1.2, label='theta_ref')
-    for r, n, st in zip(runs, names, ('-', '--')):
+    axes[0, 0].plot(s0['t'], np.degrees(s0['theta_ref']), 'k-', lw=1.6, label='theta_ref')
+    for r, n, st in zip(runs, names, ('-', '--', ':', '-.')):
         s = r['signals']
-        axes[0, 0].plot(s['t'], np.degrees(s['theta_out']), st, lw=1.0, label=f'theta_out, {n}')
-        axes[1, 0].plot(s['t'], s['load_cell'], st, lw=1.0, label=n)
-        axes[2, 0].plot(s['t'], s['koll_current'], st, lw=1.0, label=n)
+        lab = n + ('' if not r.get('trip') else f' (trip at {r["trip"]["time"]:.2f} s)')
+        axes[0, 0].plot(s['t'], np.degrees(s['theta_out']), st, lw=1.0, label=f'theta_out, {lab}')
+        axes[1, 0].plot(s['t'], s['load_cell'], st, lw=1.0, label=lab)
+        axes[2, 0].plot(s['t'], s['koll_current'], st, lw=1.0, label=lab)
     ref = np.degrees(s0['theta_ref'])
     span = max(float(np.ptp(ref)), 1e-3)
     axes[0, 0].set_ylim(float(np.min(ref)) - span, float(np.max(ref)) + span)
@@ -417,7 +430,7 @@ def noise(out: Path, duration: float | None = None, jobs: int = 1, log: Log | No
     sections = [(f'HIL, Jeep, ISO-B 70 km/h, {duration:g} s, road seed 1, inverse compensation f_cut 250 Hz. '
                 'Noise: uniform +-250 N on the load cell, +-1.5 mm on the piston position '
                 '(`bench_plant.load_cell_noise`, `bench_plant.position_noise`; noise seed fixed).'),
-                _pair_table(names, a, b)]
+                _cases_table(names, runs)]
     res.files.append(write_md(out / 'noise.md', 'Sensor-noise test', sections))
     res.data.update({'metrics': {'noiseless': a, 'noise': b}})
     res.summary.append('noise: ' + ', '.join(f'{q} {fmt(a[q], 4)} -> {fmt(b[q], 4)} ({pct(rel(b[q], a[q]), 1)})'
@@ -426,65 +439,67 @@ def noise(out: Path, duration: float | None = None, jobs: int = 1, log: Log | No
     return res
 
 
+INTEGRATIONS: tuple[tuple[str, str], ...] = (
+    ('exact', 'continuous (exact ZOH)'), ('tustin', 'discrete (Tustin)'), ('euler', 'discrete (forward Euler)'))
+
+
 def discrete(out: Path, duration: float | None = None, jobs: int = 1, log: Log | None = None) -> StudyResult:
-    """Continuous bench (exact ZOH discretisation) vs discrete bench (forward Euler at 4 kHz)."""
+    """Continuous bench (exact ZOH discretisation) vs discrete plant models (Tustin, forward Euler) at 4 kHz."""
     from .stability import analyse
 
     log = log or Log('discrete')
     duration = DEFAULT_DURATION if duration is None else duration
     res = StudyResult('discrete', out)
     base = {**DESIGN, 'compensator.kind': 'inverse', 'duration': duration}
-    cases = (('continuous (exact)', {'bench_plant.integration': 'exact'}),
-             ('discrete (Euler)', {'bench_plant.integration': 'euler'}))
-    window = (0.0, min(duration, 3.0))
-    tasks = [RunTask(HIL_SCENARIO, {**base, **ov}, n, TRACE_SIGNALS, window, 2) for n, ov in cases]
+    window = (0.0, min(duration, 2.0))
+    tasks = [RunTask(HIL_SCENARIO, {**base, 'bench_plant.integration': key}, name, TRACE_SIGNALS, window, 2)
+             for key, name in INTEGRATIONS]
     runs = pmap(run_task, tasks, jobs, log, label=lambda t: t.label)
-    names = (cases[0][0], cases[1][0])
-    stab = [analyse(_cfg({**base, **ov})) for _, ov in cases]
+    names = [n for _, n in INTEGRATIONS]
+    stab = [analyse(_cfg({**base, 'bench_plant.integration': key})) for key, _ in INTEGRATIONS]
     res.files.append(write_csv(out / 'discrete.csv', ('bench_plant.integration',),
-                               [{**ov, **r['metrics']} for (_, ov), r in zip(cases, runs)]))
+                               [{'bench_plant.integration': key, **r['metrics']}
+                                for (key, _), r in zip(INTEGRATIONS, runs)]))
     limit = _cfg({}).controller.current_limit
     res.files.append(_traces(out / 'discrete.png', runs, names,
-                             'Continuous (exact ZOH) vs discrete (forward Euler) bench, HIL ISO-B 70 km/h', limit))
-    # Pole map of both.
+                             f'Bench plant integration at 4 kHz, HIL ISO-B 70 km/h, first {window[1]:g} s', limit))
     fig, axes = figure(1, 2, (12.0, 5.0))
     for ax, part in zip(axes[0], ('bench', 'hil')):
-        for (n, _), st, mk in zip(cases, stab, ('o', 'x')):
+        for name, st, mk in zip(names, stab, ('o', '+', 'x')):
             p = np.array(st[part]['poles'])
             p = p[p[:, 1] >= 0.0]
-            ax.scatter(p[:, 0], p[:, 1] / (2.0 * math.pi), marker=mk, s=40, label=n)
+            ax.scatter(p[:, 0], p[:, 1] / (2.0 * math.pi), marker=mk, s=50, label=name)
         ax.axvline(0.0, color='red', lw=1.0)
         ax.set_xlim(-200.0, 60.0)
         ax.set_ylim(0.0, 200.0)
         ax.set_xlabel('real part, 1/s')
         ax.set_ylabel('imaginary part / 2π, Hz')
-        ax.set_title(f'{part} poles (s = ln z / dt)')
+        ax.set_title(f'{part} poles (s = ln z / dt); the oil mode is near 128 Hz')
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     res.files.append(save(fig, out / 'discrete_poles.png'))
-    a, b = runs[0]['metrics'], runs[1]['metrics']
     srows = [[n, f'{st["bench"]["max_real_part"]:+.3f}', fmt(st['bench']['stable']),
-              f'{st["hil"]["max_real_part"]:+.3f}', fmt(st['hil']['stable']), f'{r["duration"]:.3f}']
-             for (n, _), st, r in zip(cases, stab, runs)]
-    note = ''
-    if b['diverged']:
-        note = (f'\n\nThe forward-Euler bench leaves the physical range after {runs[1]["duration"]:.3f} s: Euler at '
-                '4 kHz maps the lightly damped hydraulic mode (about 128 Hz) outside the unit circle, so its metrics '
-                'cover only the run up to the divergence.')
-    sections = [(f'HIL, Jeep, ISO-B 70 km/h, {duration:g} s, road seed 1, inverse compensation f_cut 250 Hz; '
-                '`bench_plant.integration` exact (zero-order-hold discretisation of the continuous plant) vs euler '
-                '(forward Euler at the 4 kHz loop rate). The compensator is the same in both.'),
-                '## Linear analysis\n\n' + md_table(['bench', 'bench max real part, 1/s', 'bench stable',
-                                                     'HIL max real part, 1/s', 'HIL stable', 'simulated, s'], srows)
-                + note,
-                '## Metrics\n\n' + _pair_table(names, a, b)]
+              f'{st["hil"]["max_real_part"]:+.3f}', fmt(st['hil']['stable']), _status(r)]
+             for n, st, r in zip(names, stab, runs)]
+    sections = [(f'HIL, Jeep, ISO-B 70 km/h, {duration:g} s, road seed 1, inverse compensation f_cut 250 Hz, bench '
+                 'interlocks armed. `bench_plant.integration`: exact (zero-order-hold discretisation of the '
+                 'continuous plant, the reference), tustin (trapezoidal) or euler (forward Euler), all at the 4 kHz '
+                 'loop rate; the controller and compensator are the same in all. A run that trips an interlock '
+                 'stops there: its metrics cover only the run up to the trip.'),
+                '## Linear analysis\n\n' + md_table(['plant', 'bench max real part, 1/s', 'bench stable',
+                                                     'HIL max real part, 1/s', 'HIL stable', 'time run'], srows),
+                '## Metrics\n\n' + _cases_table(names, runs)]
     res.files.append(write_md(out / 'discrete.md', 'Continuous vs discrete bench', sections))
-    res.data.update({'metrics': {'exact': a, 'euler': b}, 'stability': stab, 'runs': runs})
-    line = 'discrete: ' + ', '.join(f'{q} {fmt(a[q], 4)} -> {fmt(b[q], 4)} ({pct(rel(b[q], a[q]), 1)})'
-                                    for q in ('kollmorgen_current_rms', 'comfort_rms', 'tracking_error_nrms'))
-    if b['diverged']:
-        line += (f'; Euler DIVERGED after {runs[1]["duration"]:.3f} s (HIL max real part '
-                 f'{stab[1]["hil"]["max_real_part"]:+.2f} 1/s, bench {stab[1]["bench"]["max_real_part"]:+.2f} 1/s)')
-    res.summary.append(line)
+    res.data.update({'metrics': {k: r['metrics'] for (k, _), r in zip(INTEGRATIONS, runs)},
+                     'runs': dict(zip((k for k, _ in INTEGRATIONS), runs)), 'stability': stab})
+    a = runs[0]['metrics']
+    for (key, _), r, st in zip(INTEGRATIONS[1:], runs[1:], stab[1:]):
+        m = r['metrics']
+        line = f'discrete {key} vs exact: ' + ', '.join(
+            f'{q} {fmt(a[q], 4)} -> {fmt(m[q], 4)} ({pct(rel(m[q], a[q]), 2)})'
+            for q in ('kollmorgen_current_rms', 'comfort_rms', 'tracking_error_nrms', 'load_cell_peak'))
+        if r.get('trip') or r['diverged']:
+            line += (f'; {_status(r)}, HIL max real part {st["hil"]["max_real_part"]:+.2f} 1/s '
+                     f'(bench {st["bench"]["max_real_part"]:+.2f} 1/s)')
+        res.summary.append(line)
     return res
-

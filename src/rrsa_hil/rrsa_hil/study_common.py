@@ -41,10 +41,10 @@ class StudyResult:
 class Log:
     """Progress lines on stderr, prefixed with the study's name."""
 
-    def __init__(self, name: str, stream: Any = None) -> None:
+    def __init__(self, name: str, stream: Any = None, t0: float | None = None) -> None:
         self.name = name
         self.stream = stream if stream is not None else sys.stderr
-        self.t0 = time.perf_counter()
+        self.t0 = time.perf_counter() if t0 is None else t0
 
     def __call__(self, msg: str) -> None:
         self.stream.write(f'[study {self.name} {time.perf_counter() - self.t0:6.1f} s] {msg}\n')
@@ -81,13 +81,17 @@ class RunTask:
 
 
 def run_task(task: RunTask) -> dict[str, Any]:
-    """Run ``task`` (in a worker process): metrics, steps, divergence, wall time, kept signals."""
+    """Run ``task`` (in a worker process): metrics, steps, divergence, bench interlock trip
+    (None or cause/time/message), wall time, kept signals."""
     from . import engine, scenario
 
     cfg = scenario.load(task.scenario, dict(task.overrides))
     res = engine.run(cfg)
     out: dict[str, Any] = {'metrics': res.metrics, 'steps': res.steps, 'diverged': res.diverged,
-                           'wall_time': res.wall_time, 'duration': res.steps / cfg.fs, 'signals': {}}
+                           'wall_time': res.wall_time, 'duration': (res.steps - 1) / cfg.fs, 'signals': {}, 'trip': None}
+    trip = getattr(res, 'trip', None)
+    if trip is not None:
+        out['trip'] = {'cause': trip.cause, 'time': trip.time, 'message': trip.message}
     if task.keep:
         t = res.t
         sel = np.ones(len(t), dtype=bool)
@@ -115,6 +119,11 @@ def pmap(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int, log: Log,
             i = futs[fut]
             results[i] = fut.result()
             log(f'{done}/{n} done: {label(tasks[i])} ({time.perf_counter() - t0:.1f} s)')
+    for t, r in zip(tasks, results):
+        if isinstance(r, dict) and r.get('trip'):
+            log(f'WARNING: {label(t)}: {r["trip"]["message"]}')
+        elif isinstance(r, dict) and r.get('diverged'):
+            log(f'WARNING: {label(t)}: left the physical range after {r.get("duration", 0.0):.3f} s')
     return results
 
 
@@ -176,6 +185,8 @@ def pct(v: float | None, digits: int = 2) -> str:
     """A relative change as a signed percentage."""
     if v is None or not math.isfinite(v):
         return '-'
+    if v != 0.0 and abs(100.0 * v) < 0.5 * 10.0 ** -digits:
+        return f'{100.0 * v:+.1e} %'
     return f'{100.0 * v:+.{digits}f} %'
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from rrsa_bench_sim.rrsa_electric import RrsaParams
 
 from .metrics import METRIC_KEYS
@@ -82,6 +83,8 @@ class BatchTask:
     overrides: dict[str, Any]
     c: tuple[float, ...]
     c_s: tuple[float, ...] | None = None
+    #: perf_counter epoch of the study's log (CLOCK_MONOTONIC: shared by the worker processes).
+    t0: float | None = None
 
 
 def run_batch(task: BatchTask) -> dict[str, Any]:
@@ -89,11 +92,11 @@ def run_batch(task: BatchTask) -> dict[str, Any]:
     from . import engine, scenario
 
     cfg = scenario.load(VEHICLE_SCENARIO, task.overrides)
-    log = Log(task.study)
+    log = Log(task.study, t0=task.t0)
     res = engine.run_vehicle(cfg, c=np.asarray(task.c), c_s=None if task.c_s is None else np.asarray(task.c_s),
                              progress=log.batch_progress(f'{task.label} ({len(task.c)} configurations)'))
     return {'metrics': res.metrics, 'steps': res.steps, 'diverged': res.diverged, 'wall_time': res.wall_time,
-            'duration': res.steps / cfg.fs}
+            'duration': (res.steps - 1) / cfg.fs}
 
 
 def _metric_list(res: dict[str, Any]) -> list[dict[str, Any]]:
@@ -182,7 +185,7 @@ def skyhook(out: Path, duration: float | None = None, jobs: int = 1, log: Log | 
     cc, ss = np.meshgrid(SKYHOOK_C, SKYHOOK_CS, indexing='ij')
     tasks = [BatchTask('skyhook', f'sky-hook {m} RRSA', {'rrsa_controller.strategy': 'skyhook', 'duration': duration,
                                                           **model_overrides(m)},
-                       tuple(cc.ravel()), tuple(ss.ravel())) for m in models]
+                       tuple(cc.ravel()), tuple(ss.ravel()), log.t0) for m in models]
     log(f'{len(models)} batched runs of {cc.size} configurations, {duration:g} s each')
     batches = pmap(run_batch, tasks, jobs, log, label=lambda t: t.label)
     rows: list[dict[str, Any]] = []
@@ -259,7 +262,7 @@ def spring_negation(out: Path, duration: float | None = None, jobs: int = 1, log
     res = StudyResult('spring_negation', out)
     tasks = [BatchTask('spring_negation', f'spring negation {m} RRSA',
                        {'rrsa_controller.strategy': 'spring_negation', 'duration': duration, **model_overrides(m)},
-                       SPRING_NEGATION_C) for m in models]
+                       SPRING_NEGATION_C, None, log.t0) for m in models]
     log(f'{len(models)} batched runs of {len(SPRING_NEGATION_C)} configurations, {duration:g} s each')
     batches = pmap(run_batch, tasks, jobs, log, label=lambda t: t.label)
     rows: list[dict[str, Any]] = []

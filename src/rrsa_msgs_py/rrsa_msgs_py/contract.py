@@ -52,9 +52,10 @@ Why these types
   position m / velocity m/s, so height and its rate travel in one message with no ad-hoc axis
   convention (a ``PointStamped`` has no velocity; a ``Vector3Stamped`` would need "x means
   height, y means velocity"). ``effort`` is ``[0.0]``: JointState allows an empty array, but
-  rclpy (Fast-CDR) pads a message ending in an empty float64[] with 4 extra bytes that
-  rosbags 0.11.9 refuses ("CDR message size mismatch"), so the contract never publishes a
-  message whose last array is empty.
+  ``rclpy.serialization.serialize_message`` returns an over-long buffer (uninitialised tail
+  bytes) for messages with empty sequences, which rosbags 0.11.9 refuses ("CDR message size
+  mismatch"); wire bytes of a raw subscription are exact, but the contract keeps every array
+  filled so that both paths read everywhere.
 * **WrenchStamped** for forces (issue requirement); the frame names the sensor/where it acts,
   the axis is fixed here: load cell along its own axis (x), damper force vertical (z, + up).
 * **Vector3Stamped** for currents and powers: it is the smallest *stamped* standard message
@@ -97,10 +98,11 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from operator import itemgetter
 from types import ModuleType
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 # ---------------------------------------------------------------------------------------------
 # Simulated time
@@ -373,19 +375,20 @@ TOPICS: tuple[TopicSpec, ...] = (
     ),
     TopicSpec(
         TOPIC_ROAD, T_JOINT_STATE, (NODE_ROAD_PROFILE,),
-        (NODE_QUARTER_CAR, NODE_POWER_MONITOR) + _ALL,
+        (NODE_QUARTER_CAR,) + _ALL,
         "position: zr m; velocity: zr' m/s (prismatic joint 'road'); effort 0",
         'Road height under the tyre and its rate at step k.',
     ),
     TopicSpec(
         TOPIC_QC_STATE, T_TRAJECTORY, (NODE_QUARTER_CAR,),
-        (NODE_RRSA_CONTROLLER, NODE_POWER_MONITOR) + _ALL,
+        (NODE_ROAD_PROFILE, f'{NODE_RRSA_CONTROLLER} (loss_map model)') + _ALL,
         'sprung/unsprung: m, m/s, m/s^2; tyre: road height m, m/s, tyre force N (effort)',
         'Quarter-car state at step k: zs, zu, vs, vu, accelerations and tyre force (one point).',
     ),
     TopicSpec(
         TOPIC_REFERENCE, T_JOINT_STATE, (NODE_QUARTER_CAR,),
-        (NODE_COMPENSATOR, NODE_RRSA_CONTROLLER, NODE_POWER_MONITOR) + _ALL,
+        (NODE_COMPENSATOR, f'{NODE_BENCH_PLANT} (interlock)', NODE_RRSA_CONTROLLER,
+         f'{NODE_POWER_MONITOR} (vehicle)') + _ALL,
         "joint 'rrsa': theta_ref rad, omega_ref rad/s, effort 0; joint 'sprung': zs m, zs' m/s, 0",
         'Reference RRSA rotation theta_ref = (zs - zu) / tau_qc at the start of step k, and the '
         'sprung-mass position and speed (sky-hook needs zs\'); published before the step.',
@@ -393,20 +396,20 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(
         TOPIC_KOLLMORGEN_CURRENT, T_VECTOR3, (NODE_COMPENSATOR,),
         (NODE_BENCH_PLANT,) + _ALL,
-        'x: commanded current A (after saturation); y: unsaturated demand A; z: 0',
+        'x: commanded current A (after saturation); y: unsaturated demand A; z: compensated target rad',
         'Kollmorgen current command (PID + compensator).',
         modes=('hil',),
     ),
     TopicSpec(
         TOPIC_MEASURED, T_JOINT_STATE, (NODE_BENCH_PLANT,),
-        (NODE_COMPENSATOR, NODE_POWER_MONITOR) + _ALL,
+        (NODE_COMPENSATOR, f'{NODE_POWER_MONITOR} (hil)') + _ALL,
         "joint 'rrsa': position theta_out rad; velocity rad/s; effort N m",
         'Measured bench rotation (piston position / tau_bench, with sensor noise), speed, torque.',
         modes=('hil',),
     ),
     TopicSpec(
         TOPIC_LOAD_CELL, T_WRENCH, (NODE_BENCH_PLANT,),
-        (NODE_QUARTER_CAR, NODE_POWER_MONITOR) + _ALL,
+        (NODE_QUARTER_CAR,) + _ALL,
         "force.x: load-cell force N (frame 'load_cell'); other components 0",
         'Load-cell force (with noise); the quarter car applies F_lc * tau_bench / tau_qc.',
         modes=('hil',),
@@ -420,7 +423,7 @@ TOPICS: tuple[TopicSpec, ...] = (
     ),
     TopicSpec(
         TOPIC_RRSA_CURRENT, T_VECTOR3, (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER),
-        (NODE_POWER_MONITOR,) + _ALL,
+        _ALL,
         'x: RRSA machine current A; y, z: 0',
         'RRSA current imposed by the MPPM damping law (bench_plant in hil, rrsa_controller in vehicle).',
     ),
@@ -431,17 +434,17 @@ TOPICS: tuple[TopicSpec, ...] = (
     ),
     TopicSpec(
         TOPIC_POWER_ELEC, T_VECTOR3, (NODE_POWER_MONITOR,), _ALL,
-        'x: power W (> 0 into the battery); y: energy since step 0 J',
+        'x: power W drawn from the battery (< 0: regenerated into it); y: energy since step 0 J',
         'Electric power to/from the battery (BMS).',
     ),
     TopicSpec(
         TOPIC_POWER_LOSS, T_VECTOR3, (NODE_POWER_MONITOR,), _ALL,
         'x: power W (> 0); y: energy since step 0 J',
-        'Machine losses (mechanical minus electric).',
+        'Machine losses (loss map): p_loss = p_mech + p_elec.',
     ),
     TopicSpec(
         TOPIC_DAMPING, T_VECTOR3, (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER),
-        (NODE_POWER_MONITOR,) + _ALL,
+        _ALL,
         'stamp: step the value acts from; x: damping Ns/m; y: that step; z: previous damping Ns/m',
         'Active damping: one message at step 0 and one per accepted change.',
         qos='latched', per_step=False,
@@ -825,8 +828,8 @@ class CdrLayout:
         if stamp_idx < 0:
             raise ValueError('layout needs a stamp')
         self._struct = struct.Struct(''.join(fmt))
-        # Pad to a multiple of 4 only: rclpy/Fast-CDR pad some payloads to 8 (e.g. after an empty
-        # float64[]), which rosbags refuses (it tolerates at most 3 trailing bytes).
+        # Pad to a multiple of 4 only: rosbags tolerates at most 3 trailing bytes (rclpy's
+        # serialize_message leaves longer uninitialised tails after empty sequences).
         self._tail = bytes((-off) % 4)
         self._tmpl = tmpl
         self._stamp = stamp_idx

@@ -32,8 +32,7 @@ from collections.abc import Callable
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, \
-    SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -118,13 +117,20 @@ class LockstepNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     # ----------------------------------------------------------------------------- parameters
-    def declare_section(self, key: str, cls: type[ParamSet], base: ParamSet | None = None) -> ParamSet:
-        """Declare every field of ``cls`` (defaults from ``base`` when given); return the instance."""
+    def declare_section(self, key: str, cls: type[ParamSet], base: ParamSet | None = None,
+                        runtime: bool = False) -> ParamSet:
+        """Declare every field of ``cls`` (defaults from ``base`` when given); return the instance.
+
+        ``runtime``: the node applies changes of this section while running; otherwise every
+        field is read-only (a change would be accepted but never act).
+        """
         base = base if base is not None else cls()
         for name, (_, spec) in cls.specs().items():
             if name in self._owner:
                 continue
-            self.declare_parameter(name, getattr(base, name), descriptor(name, _type_name(cls, name), spec))
+            desc = descriptor(name, _type_name(cls, name), spec)
+            desc.read_only = spec.read_only or not runtime
+            self.declare_parameter(name, getattr(base, name), desc)
             self._owner[name] = key
         values = {n: self.get_parameter(n).value for n in cls.specs()}
         inst = base.replace(**values)

@@ -8,7 +8,8 @@ keyword constructors) and stamp every message from integer nanoseconds.
 from __future__ import annotations
 
 import importlib
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue

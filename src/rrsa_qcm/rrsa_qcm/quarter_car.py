@@ -149,7 +149,8 @@ class QuarterCar:
             ad, bd = zoh(a, b, dt)
             blocks.append(DiscreteLti(ad, bd, out_c, np.zeros((0, 3)), dt))
         self._contact, self._lifted = blocks
-        self.x: list[Any] = [0.0] * 5
+        #: [zs, vs, zu, vu, zr]: a list of floats, or an array of shape (5, batch) for a batch.
+        self.x: Any = [0.0] * 5
 
     def reset(self, x0: list[Any] | None = None) -> None:
         """Back to the loaded equilibrium (or ``x0`` = [zs, vs, zu, vu, zr])."""
@@ -182,19 +183,20 @@ class QuarterCar:
         fz0 = p.static_load
         spring = p.spring_stiffness * (zs - zu) + p.passive_damping * (vs - vu)
         ft_lin = fz0 + p.tyre_stiffness * (zr - zu) + p.tyre_damping * (w - vu)
+        ft: Any
         if isinstance(ft_lin, np.ndarray):
             # A batch of configurations: state (5, batch), one matrix product per step.
             contact = ft_lin > 0.0
-            x = np.array(self.x)
-            x[4] = zr
-            u = np.array([w * np.ones_like(ft_lin), force * np.ones_like(ft_lin), np.ones_like(ft_lin)])
-            xc = self._contact.a @ x + self._contact.b @ u
+            xb = np.array(self.x)
+            xb[4] = zr
+            u_b = np.array([w * np.ones_like(ft_lin), force * np.ones_like(ft_lin), np.ones_like(ft_lin)])
+            xc = self._contact.a @ xb + self._contact.b @ u_b
             if contact.all():
                 ft = ft_lin
                 self.x = xc
             else:
                 ft = np.where(contact, ft_lin, 0.0)
-                self.x = np.where(contact, xc, self._lifted.a @ x + self._lifted.b @ u)
+                self.x = np.where(contact, xc, self._lifted.a @ xb + self._lifted.b @ u_b)
         else:
             x = [zs, vs, zu, vu, zr]
             u = [w, force, 1.0]

@@ -31,8 +31,8 @@ from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
-from rrsa_msgs_py.params import ParamSet, param
 
+from rrsa_msgs_py.params import ParamSet, param
 from rrsa_qcm.errors import QcmError, QcmParameterError
 
 __all__ = [

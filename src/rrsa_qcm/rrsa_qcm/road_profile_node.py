@@ -9,6 +9,8 @@ path without changing any value.
 
 from __future__ import annotations
 
+from rcl_interfaces.msg import ParameterDescriptor
+
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.lockstep import LockstepNode, run_node
 
@@ -19,7 +21,8 @@ class RoadProfileNode(LockstepNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_ROAD_PROFILE)
         params = self.declare_section('road', RoadParams)
-        self.lead = int(self.declare_parameter('lead_steps', 64).value)
+        self.lead = int(self.declare_parameter('lead_steps', 64, ParameterDescriptor(
+            description='road samples published ahead of the quarter car [steps]', read_only=True)).value)
         self.road = RoadProfile(params, self.n_steps, float(C.STEP_HZ))
         self.k_road = 0
         self.pub_clock = self.loop_publisher(C.TOPIC_CLOCK, 1)
