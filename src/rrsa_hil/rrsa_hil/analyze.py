@@ -453,9 +453,9 @@ def write_csv(a: Analysis, path: Path) -> Path:
     """Every recorded signal on the step time base: ``t_s``, then the signal names; one row a step."""
     names = signal_names(a)
     data = np.column_stack([a.t, *(a.run.signals[n] for n in names)])
-    # t_s is on the 0.25 ms grid (4 decimals exact); the signals with 17 significant digits, so
+    # t_s is on the 0.25 ms grid (5 decimals exact); the signals with 17 significant digits, so
     # the CSV carries the bag's values unchanged (they parse back to the same doubles).
-    np.savetxt(path, data, fmt=['%.4f'] + ['%.17g'] * len(names), delimiter=',',
+    np.savetxt(path, data, fmt=['%.5f'] + ['%.17g'] * len(names), delimiter=',',
                header=','.join(['t_s', *names]), comments='')
     return path
 

@@ -315,8 +315,9 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
             vals = [100.0 * (devs[n][s][q] or 0.0) for n, _ in FACTORS]
             ax.bar(x + off, vals, 0.4, color=color, label=f'{100 * (s - 1):+.0f} %')
         ax.axhline(0.0, color='black', lw=0.8)
-        ax.set_xticks(x, ['mu', 'mp', 'cp', 'ceq'])
-        ax.set_xlabel('perturbed parameter (mu unsprung mass, mp piston mass, cp/ceq bench dissipation)', fontsize=8)
+        ax.set_xticks(x, ['mu\nunsprung\nmass', 'mp\npiston\nmass', 'cp\npiston\nviscous', 'ceq\nRRSA\nviscous'],
+                      fontsize=8)
+        ax.set_xlabel('perturbed parameter (cp, ceq: bench dissipation)')
         ax.set_ylabel(f'relative deviation of {q}, %')
         ax.set_title(METRIC_LABELS[q].split(',')[0], fontsize=10)
         ax.grid(True, axis='y', alpha=0.3)
@@ -377,13 +378,15 @@ def _traces(path: Path, runs: Sequence[dict[str, Any]], names: Sequence[str], ti
             limit: float | None = None) -> Path:
     fig, axes = figure(3, 1, (10.0, 9.0), sharex=True)
     s0 = runs[0]['signals']
-    axes[0, 0].plot(s0['t'], np.degrees(s0['theta_ref']), 'k-', lw=1.6, label='theta_ref')
-    for r, n, st in zip(runs, names, ('-', '--', ':', '-.')):
+    axes[0, 0].plot(s0['t'], np.degrees(s0['theta_ref']), 'k-', lw=1.6, label='theta_ref', zorder=4)
+    for i, (r, n, st) in enumerate(zip(runs, names, ('-', '--', ':', '-.'))):
         s = r['signals']
         lab = n + ('' if not r.get('trip') else f' (trip at {r["trip"]["time"]:.2f} s)')
-        axes[0, 0].plot(s['t'], np.degrees(s['theta_out']), st, lw=1.0, label=f'theta_out, {lab}')
-        axes[1, 0].plot(s['t'], s['load_cell'], st, lw=1.0, label=lab)
-        axes[2, 0].plot(s['t'], s['koll_current'], st, lw=1.0, label=lab)
+        # The reference case (first) on top, the others underneath and lighter.
+        kw = {'lw': 1.3, 'zorder': 3} if i == 0 else {'lw': 0.9, 'alpha': 0.75, 'zorder': 2}
+        axes[0, 0].plot(s['t'], np.degrees(s['theta_out']), st, label=f'theta_out, {lab}', **kw)
+        axes[1, 0].plot(s['t'], s['load_cell'], st, label=lab, **kw)
+        axes[2, 0].plot(s['t'], s['koll_current'], st, label=lab, **kw)
     ref = np.degrees(s0['theta_ref'])
     span = max(float(np.ptp(ref)), 1e-3)
     axes[0, 0].set_ylim(float(np.min(ref)) - span, float(np.max(ref)) + span)

@@ -384,7 +384,7 @@ def comparison(out: Path, duration: float | None = None, jobs: int = 1, log: Log
                 refs = [SPEC_TABLE[n][key] for n in names]
                 ax.plot([i for i, r in enumerate(refs) if r is not None], [r for r in refs if r is not None], 'k_',
                         ms=30, mew=2.5, label='SPEC table')
-                ax.legend(fontsize=8)
+                ax.legend(fontsize=7, loc='lower right', framealpha=0.9)
             ax.set_xticks(x, ['passive', 'sky-hook', 'spring neg.'])
             ax.set_ylabel(METRIC_LABELS[key])
             ax.set_title(road, fontsize=10)
