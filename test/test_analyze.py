@@ -209,6 +209,17 @@ def test_the_fast_reader_gives_exactly_the_run_read_bag_gives(hil: dict[str, Any
     assert analyze._read_fast(dup).duplicates == 1
 
 
+def test_the_hil_four_quadrant_map_uses_the_rrsa_force_and_speed_seen_from_the_suspension(
+        hil: dict[str, Any]) -> None:
+    a = analyze.load(hil['bag'])
+    v, f_damp = a.damper()
+    s = a.run.signals
+    tau_qc = hil['cfg'].quarter_car.tau_qc
+    assert np.array_equal(v, s['omega_out'] * tau_qc)
+    assert np.array_equal(f_damp, s['rrsa_torque'] / tau_qc)  # minus the force -T/tau_qc on the sprung mass
+    np.testing.assert_allclose(f_damp * v, s['p_mech'], rtol=1e-12, atol=1e-9 * float(np.max(np.abs(s['p_mech']))))
+
+
 def test_analysis_works_with_rclpy_unimportable(hil: dict[str, Any], tmp_path: Path) -> None:
     code = (
         "import sys; sys.modules['rclpy'] = None\n"
@@ -265,7 +276,15 @@ def test_a_missing_bag_exits_2_with_one_line_on_stderr(tmp_path: Path) -> None:
 def test_a_directory_that_is_not_a_bag_exits_2_with_one_line_on_stderr(tmp_path: Path) -> None:
     proc = rrsa('analyze', str(tmp_path), '--json', '-')
     assert proc.returncode == 2
-    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert 'not a rosbag2 bag' in lines[0]
+
+
+def test_summary_plots_of_a_bag_that_cannot_be_read_gives_no_plots_and_no_exception(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert plots.summary_plots(tmp_path / 'bag', tmp_path) == []
+    assert 'no summary plots' in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------- vehicle run (run script)

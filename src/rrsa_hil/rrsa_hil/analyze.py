@@ -105,8 +105,9 @@ class Analysis:
 
     @property
     def steps_recorded(self) -> int:
-        """Fewest messages over the per-step topics."""
-        return min(self.per_step_counts.values(), default=0)
+        """Steps every per-step topic recorded: the fewest messages over them (and no more than the
+        steps decoded without a gap)."""
+        return min(min(self.per_step_counts.values(), default=0), self.steps)
 
     @property
     def t_reached(self) -> float:
@@ -358,7 +359,7 @@ def read_run(bag: str | Path) -> Any:
     if path.is_dir():
         try:
             return _read_fast(path)
-        except (_NotFast, OSError, ValueError, KeyError, IndexError, struct.error):
+        except (_NotFast, OSError, ValueError, KeyError, IndexError, BufferError, struct.error):
             pass
     return read_bag(path)
 
@@ -412,6 +413,9 @@ def load(bag: str | Path) -> Analysis:
     from .bagsignals import _params_file, metrics_of, params_of
 
     path = Path(bag)
+    if path.is_dir() and not (path / 'metadata.yaml').is_file():
+        msg = f'{path} is not a rosbag2 bag (no metadata.yaml); pass the bag directory, e.g. RUN_DIR/bag'
+        raise HilError(msg)
     try:
         run = read_run(path)
         params = params_of(path)

@@ -147,7 +147,9 @@ class GraphRun:
             if rc is not None:
                 if rc == 0:
                     return 0, 'run complete'
-                return 1, f'recorder exited with {rc} (stall or bag error); see {self.out / "logs"}'
+                if rc == 3:
+                    return 1, f'recorder saw the run stall (no message for {self.stall_timeout:g} s); see {self.out / "logs"}'
+                return 1, self.describe_exit(rec, rc)
             for p in self.procs[1:]:
                 prc = p.popen.poll()
                 if prc is not None:

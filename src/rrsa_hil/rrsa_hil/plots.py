@@ -19,6 +19,7 @@ quadrant fractions count every sample.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -317,7 +318,17 @@ def make_plots(a: Analysis, out_dir: Path) -> list[Path]:
 
 
 def summary_plots(bag_path: str | Path, out_dir: str | Path) -> list[Path]:
-    """The summary PNGs of the bag's run into ``out_dir`` (what the run script leaves beside the bag)."""
-    from .analyze import load
+    """The summary PNGs of the bag's run into ``out_dir`` (what the run script leaves beside the bag).
 
-    return make_plots(load(bag_path), Path(out_dir))
+    A bag that cannot be analysed (no step recorded, unreadable) gives no plots and one line
+    on stderr, never an exception: the run script has already reported the run's outcome.
+    """
+    from .analyze import load
+    from .errors import HilError
+
+    try:
+        a = load(bag_path)
+    except HilError as exc:
+        sys.stderr.write(f'[plots] no summary plots: {exc}\n')
+        return []
+    return make_plots(a, Path(out_dir))

@@ -21,16 +21,18 @@ from typing import Any
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.lockstep import LockstepNode, spin_lockstep
+
+from .bagio import BagWriter
 
 _STAMP = struct.Struct('<iI')
 EXIT_STALLED = 3
 #: Wall-clock period of the storage checkpoints: the most a crash of the recorder can lose, s.
 CHECKPOINT_S = 0.25
+#: MCAP chunk size: a chunk is closed when it reaches this size or at a checkpoint.
+CHUNK_BYTES = 256 * 1024
 
 
 class RecorderNode(LockstepNode):
@@ -44,25 +46,22 @@ class RecorderNode(LockstepNode):
         if storage not in ('mcap', 'sqlite3'):
             msg = f'parameter storage must be mcap or sqlite3, got {storage!r}'
             raise ValueError(msg)
-        plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
-        self.writer = Writer(self.bag_path, version=9, storage_plugin=plugin)
-        self.writer.open()
+        self.writer = BagWriter(self.bag_path, storage, chunk_size=CHUNK_BYTES, flush_interval=CHECKPOINT_S)
         self.closed = False
-        typestore = get_typestore(Stores.ROS2_JAZZY)
         self.per_step = [t.name for t in C.topics_for_mode(self.mode, per_step=True)]
         self.counts: dict[str, int] = {}
         self.exit_code: int | None = None
         self.last_rx = time.monotonic()
         for spec in C.topics_for_mode(self.mode):
-            conn = self.writer.add_connection(spec.name, spec.type_name, typestore=typestore)
+            self.writer.add_topic(spec.name, spec.type_name)
             self.counts[spec.name] = 0
-            self.fast_subscription(spec.name, self._callback(spec.name, conn))
+            self.fast_subscription(spec.name, self._callback(spec.name))
         self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
         self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
         self.get_logger().info(f'recording {len(self.counts)} topics into {self.bag_path} ({storage})')
 
-    def _callback(self, name: str, conn: Any) -> Any:
-        write = self.writer.write
+    def _callback(self, name: str) -> Any:
+        write = self.writer.write_raw
         counts = self.counts
         unpack = _STAMP.unpack_from
         per_step = name in self.per_step
@@ -72,7 +71,7 @@ class RecorderNode(LockstepNode):
             if self.t_first is None:
                 self.t_first = time.monotonic()
             sec, nsec = unpack(buf, 4)
-            write(conn, sec * 1_000_000_000 + nsec, buf)
+            write(name, sec * 1_000_000_000 + nsec, buf)
             counts[name] += 1
             self.last_rx = time.monotonic()
             if per_step and counts[name] >= n and self.complete():
@@ -96,19 +95,11 @@ class RecorderNode(LockstepNode):
     def checkpoint(self) -> None:
         """Put everything received so far on disk (MCAP: close the chunk and flush; sqlite3: commit).
 
-        rosbags writes MCAP in 1 MiB chunks and sqlite3 in one transaction; without this a
+        rosbags alone writes MCAP in 1 MiB chunks and sqlite3 in one transaction; without this a
         SIGKILL would lose up to a chunk (about 500 steps) or the whole sqlite3 run.
         """
-        st = self.writer.storage
-        if self.closed or st is None:
-            return
-        chunk = getattr(st, 'chunk', None)
-        if chunk is not None:
-            if chunk.bio.tell():
-                st.close_chunk()
-            st.bio.flush()
-        elif hasattr(st, 'conn'):
-            st.conn.commit()
+        if not self.closed:
+            self.writer.flush()
 
     def close(self) -> None:
         if not self.closed:
