@@ -2,6 +2,10 @@
 
 hil_realtime_factor: simulated s per wall s of a 30 s HIL run (iso_b_70) in the engine.
 skyhook_grid_seconds: wall time of the 81-point sky-hook grid of 30 s vehicle runs, batched.
+graph_steps_per_second, graph_realtime_factor: the node graph in 4 kHz lockstep over a 10 s
+HIL scenario (separate processes, recorder included), measured by the recorder.
+rclpy_roundtrip_us: median rclpy round trip between two processes (the floor per hop pair).
+``--no-graph`` skips the graph figures.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ def main() -> int:
     t0 = time.perf_counter()
     run_vehicle(load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook'}), c=cc.ravel(), c_s=ss.ravel())
     out['skyhook_grid_seconds'] = time.perf_counter() - t0
-    if '--graph' in sys.argv:
+    if '--no-graph' not in sys.argv:
         from rrsa_hil.graph_bench import graph_figures
 
         out.update(graph_figures())

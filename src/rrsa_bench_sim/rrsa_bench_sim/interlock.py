@@ -53,14 +53,16 @@ class Interlock:
               load_cell: float) -> Trip | None:
         """Trip (or None) for the signals of step ``k``; warnings of this step in ``warnings``."""
         p = self.params
-        self.warnings = set()
+        if self.warnings:
+            self.warnings = set()
         if self.trip is not None:
             return self.trip
         t = k * self.dt
-        values = {'Kollmorgen current': current, 'current request': request, 'theta_ref': theta_ref,
-                  'theta_out': theta_out, 'load cell': load_cell}
-        bad = [name for name, v in values.items() if not math.isfinite(v)]
-        if bad:
+        # One finiteness test per step (the sum is non-finite iff a term is, or on overflow).
+        if not math.isfinite(current + request + theta_ref + theta_out + load_cell):
+            values = {'Kollmorgen current': current, 'current request': request, 'theta_ref': theta_ref,
+                      'theta_out': theta_out, 'load cell': load_cell}
+            bad = [name for name, v in values.items() if not math.isfinite(v)] or ['sum of inputs']
             return self._trip('non_finite', k, t, f'non-finite {", ".join(bad)}')
         saturated = abs(request) > abs(current)
         self.saturated_steps = self.saturated_steps + 1 if saturated else 0

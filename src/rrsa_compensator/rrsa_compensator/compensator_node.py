@@ -23,6 +23,7 @@ class CompensatorNode(LockstepNode):
         self.loop_subscription(C.TOPIC_REFERENCE)
         self.loop_subscription(C.TOPIC_MEASURED)
         self.ref = self.inbox[C.TOPIC_REFERENCE]
+        self.peak = 0.0
         self.meas = self.inbox[C.TOPIC_MEASURED]
         self.start_when_ready()
 
@@ -38,7 +39,20 @@ class CompensatorNode(LockstepNode):
             theta_out = self.meas.pop(k)[0]
             c = self.ctrl.step(theta_ref, theta_out)
             self.pub_current(k, c.current, c.current_request, c.target)
+            self.peak = max(self.peak, abs(c.current))
             self.k = k + 1
+
+    def diag_level(self) -> tuple[int, str]:
+        level, msg = super().diag_level()
+        limit = self.ctrl.params.current_limit
+        if level == 0 and self.peak > 0.8 * limit:
+            level, msg = 1, f'Kollmorgen current near its limit (peak {self.peak:.1f} A of {limit:g} A since last report)'
+        return level, msg
+
+    def diag_values(self) -> dict[str, object]:
+        out = {'current_peak_a': f'{self.peak:.2f}', 'current_limit_a': self.ctrl.params.current_limit}
+        self.peak = 0.0
+        return out
 
 
 def main(args: list[str] | None = None) -> None:

@@ -83,6 +83,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         sys.stderr.write('\n')
     sys.stderr.write(f'[rrsa] {cfg.name}: {res.steps} steps ({res.steps / cfg.fs:.2f} s simulated) in '
                      f'{res.wall_time:.2f} s, real-time factor {realtime_factor(res):.1f}\n')
+    if res.trip is not None:
+        sys.stderr.write(f'[rrsa] {res.trip.message}: the run stopped there\n')
     emit(res.metrics, args.json)
     return 0
 

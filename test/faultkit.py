@@ -1,0 +1,366 @@
+"""Helpers of the fault-injection suite (``test/test_faults.py``), and its injector process.
+
+Imported by the tests (no rclpy at import time), or run as a process of its own::
+
+    python test/faultkit.py monitor DIR [PLAN.json]
+
+The monitor is a ROS node ``fault_injector`` (a publisher that is *not* in the contract) that
+follows the loop on /clock, records every /diagnostics status it sees into ``DIR/diag.jsonl``
+and the clock into ``DIR/clock.jsonl`` (``[monotonic s, step]``), and, once /clock reaches
+the plan's ``trigger`` step, publishes the plan's raw messages (NaN, stale or duplicate steps,
+wrong frame or joint names, off-grid stamps) on the loop topics, logging what it sent into
+``DIR/injected.jsonl``. It runs in a process of its own so that the pytest process never
+creates a DDS participant (Fast DDS reads its XML profile once per process, see
+:func:`ros_env`). SIGINT or SIGTERM stop it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+PYTHON = str(ROOT / '.venv' / 'bin' / 'python')
+RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
+RUN_GRAPH = str(ROOT / 'scripts' / 'run_graph.sh')
+
+#: Domains of the fault suite (one per ROS test group; groups never run at the same time).
+DOMAIN_KILL, DOMAIN_RECORDER, DOMAIN_INJECT, DOMAIN_PARAMS, DOMAIN_SIGNALS, DOMAIN_TRIP, DOMAIN_WATCHDOG = range(248, 255)
+
+#: Fast DDS maps domain d to UDP ports 7400 + 250 d + ...: above domain 232 the ports pass
+#: 65535 and the participant is refused ("Calculated port number is too high"). The suite's
+#: domains 248..254 use port base 1525 instead: domain d then sits on the ports of the default
+#: mapping's domain d - 24 shifted by 125, i.e. in the gap between two default domains, so it
+#: can neither reach nor disturb a run on any default domain (0..232).
+FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="rrsa_fault_suite" is_default_profile="true">
+    <rtps>
+      <port>
+        <portBase>1525</portBase>
+        <domainIDGain>250</domainIDGain>
+        <participantIDGain>2</participantIDGain>
+      </port>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+#: Loop topics of a HIL run and the nodes that take each as a lockstep input.
+HIL_INPUTS: dict[str, tuple[str, ...]] = {
+    '/road/profile': ('quarter_car',),
+    '/quarter_car/state': ('road_profile',),
+    '/rrsa/reference': ('compensator', 'bench_plant'),
+    '/kollmorgen/current': ('bench_plant',),
+    '/rrsa/measured': ('compensator', 'power_monitor'),
+    '/bench/load_cell': ('quarter_car',),
+}
+#: The road is published up to this many steps ahead of the loop (road_profile lead_steps).
+ROAD_LEAD = 64
+
+
+# --------------------------------------------------------------------------- environment
+def ros_env(domain: int, tmp: Path) -> dict[str, str]:
+    """Environment of a ROS process of the suite: ``domain``, localhost only, the port profile."""
+    xml = tmp / 'fastdds_fault_suite.xml'
+    xml.write_text(FASTDDS_XML)
+    env = dict(os.environ)
+    env.update({'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+                'FASTDDS_DEFAULT_PROFILES_FILE': str(xml), 'FASTRTPS_DEFAULT_PROFILES_FILE': str(xml),
+                'PYTHONUNBUFFERED': '1', 'MPLBACKEND': 'Agg'})
+    env['PATH'] = f'{ROOT / ".venv" / "bin"}:{env.get("PATH", "")}'
+    return env
+
+
+def processes_with(marker: str) -> list[str]:
+    """``pid args`` of every live process whose command line contains ``marker``."""
+    out = subprocess.run(['ps', '-eo', 'pid=,stat=,args='], capture_output=True, text=True, check=True).stdout
+    me = os.getpid()
+    rows = []
+    for line in out.splitlines():
+        parts = line.split(None, 2)
+        if len(parts) == 3 and marker in parts[2] and int(parts[0]) != me and not parts[1].startswith('Z'):
+            rows.append(line.strip())
+    return rows
+
+
+def wait_for(predicate: Any, timeout: float, what: str, period: float = 0.05) -> None:
+    t0 = time.monotonic()
+    while not predicate():
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError(f'timed out after {timeout:.0f} s waiting for {what}')
+        time.sleep(period)
+
+
+def log_has(path: Path, text: str) -> bool:
+    return path.is_file() and text in path.read_text(errors='replace')
+
+
+def wait_started(logs: Path, node: str, timeout: float = 60.0) -> None:
+    """Until ``node`` logged that it starts its first step."""
+    log = logs / f'{node}.log'
+    wait_for(lambda: log_has(log, 'starting'), timeout, f'{node} to start ({log})')
+
+
+# --------------------------------------------------------------------------- bag checks
+def loop_counts(counts: Mapping[str, int], mode: str = 'hil') -> dict[str, int]:
+    """Messages of every per-step topic of ``mode`` (0 when absent)."""
+    from rrsa_msgs_py import contract as C
+
+    return {t.name: int(counts.get(t.name, 0)) for t in C.topics_for_mode(mode, per_step=True)}
+
+
+def check_counts(counts: Mapping[str, int], n_steps: int, spread: int = ROAD_LEAD + 6) -> int:
+    """Assert per-step topics are consistent with one lockstep run; the steps reached."""
+    loop = loop_counts(counts)
+    assert all(c <= n_steps for c in loop.values()), f'more messages than steps ({n_steps}): {loop}'
+    assert max(loop.values()) - min(loop.values()) <= spread, f'loop topics too far apart: {loop}'
+    assert min(loop.values()) > 0, f'a loop topic recorded nothing: {loop}'
+    return min(loop.values())
+
+
+def assert_signals_match(engine: Mapping[str, Any], bag: Mapping[str, Any], steps: int,
+                         names: Iterable[str] = ('theta_ref', 'theta_out', 'load_cell', 'koll_current', 'acc_s',
+                                                 'acc_u', 'tyre_force', 'rrsa_current', 'p_mech', 'zr', 'zs', 'zu')
+                         ) -> None:
+    """The first ``steps`` steps of the bag equal the engine's within 1e-9 (of the signal's scale)."""
+    import numpy as np
+    from numpy.testing import assert_allclose
+
+    for name in names:
+        a, g = np.asarray(engine[name])[:steps], np.asarray(bag[name])[:steps]
+        assert len(g) == steps and len(a) == steps, (name, len(a), len(g), steps)
+        assert_allclose(g, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a)) or 1.0), err_msg=name)
+
+
+def bag_diagnostics(bag: Path) -> list[dict[str, Any]]:
+    """Every DiagnosticStatus recorded in ``bag``: name, level, message, values, step (rosbags)."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    out = []
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == '/diagnostics']
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            for st in msg.status:
+                out.append({'name': st.name, 'level': int.from_bytes(bytes(st.level), 'little')
+                            if isinstance(st.level, bytes | bytearray) else int(st.level),
+                            'message': st.message, 'values': {v.key: v.value for v in st.values},
+                            'bag_time_ns': int(t_ns)})
+    return out
+
+
+def refused(statuses: Iterable[Mapping[str, Any]], node: str, topic: str) -> dict[str, int]:
+    """Highest refused count per reason that ``node`` reported for ``topic``."""
+    best: dict[str, int] = {}
+    prefix = f'refused {topic} ('
+    for st in statuses:
+        if st['name'] != node:
+            continue
+        for key, value in st['values'].items():
+            if key.startswith(prefix):
+                reason = key[len(prefix):-1]
+                best[reason] = max(best.get(reason, 0), int(value))
+    return best
+
+
+def foreign_reported(statuses: Iterable[Mapping[str, Any]], node: str, topic: str) -> set[str]:
+    names: set[str] = set()
+    for st in statuses:
+        if st['name'] == node:
+            value = st['values'].get(f'foreign publishers on {topic}')
+            if value:
+                names.update(n.strip() for n in value.split(','))
+    return names
+
+
+# --------------------------------------------------------------------------- the monitor process
+class Monitor:
+    """The ``fault_injector`` process (see the module docstring)."""
+
+    def __init__(self, out: Path, env: Mapping[str, str], plan: Mapping[str, Any] | None = None) -> None:
+        self.dir = out
+        out.mkdir(parents=True, exist_ok=True)
+        args = [PYTHON, str(Path(__file__).resolve()), 'monitor', str(out)]
+        if plan is not None:
+            (out / 'plan.json').write_text(json.dumps(plan))
+            args.append(str(out / 'plan.json'))
+        self.log = open(out / 'monitor.log', 'wb')  # noqa: SIM115 - closed in stop()
+        self.popen = subprocess.Popen(args, env=dict(env), stdout=self.log, stderr=subprocess.STDOUT,
+                                      start_new_session=True)
+
+    def _lines(self, name: str) -> list[Any]:
+        p = self.dir / name
+        if not p.is_file():
+            return []
+        rows = []
+        for line in p.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:  # a line being written
+                pass
+        return rows
+
+    def diagnostics(self) -> list[dict[str, Any]]:
+        return self._lines('diag.jsonl')
+
+    def injected(self) -> list[dict[str, Any]]:
+        return self._lines('injected.jsonl')
+
+    def clock(self) -> list[tuple[float, int]]:
+        return [(float(t), int(k)) for t, k in self._lines('clock.jsonl')]
+
+    def step(self) -> int:
+        c = self.clock()
+        return c[-1][1] if c else -1
+
+    def step_at(self, t: float) -> int:
+        """Last /clock step the monitor had seen at monotonic time ``t``."""
+        best = -1
+        for tc, k in self.clock():
+            if tc <= t:
+                best = k
+        return best
+
+    def ready(self) -> bool:
+        return (self.dir / 'ready').exists()
+
+    def stop(self) -> None:
+        if self.popen.poll() is None:
+            os.killpg(self.popen.pid, signal.SIGTERM)
+            try:
+                self.popen.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.popen.pid, signal.SIGKILL)
+                self.popen.wait()
+        self.log.close()
+
+
+def _patch(buf: bytes, old: bytes, new: bytes) -> bytes:
+    assert len(old) == len(new) and buf.count(old) >= 1
+    return buf.replace(old, new, 1)
+
+
+def _build(item: Mapping[str, Any], k: int, road: Any) -> bytes:
+    """Raw CDR of one injection at step ``k``."""
+    from rrsa_msgs_py import contract as C
+
+    codec = C.CODECS[item['topic']]
+    if item.get('values') == 'road':  # the very sample road_profile publishes for step k
+        z, w = road.sample(k)
+        values: list[float] = [z, w, 0.0]
+    else:
+        values = [float(v) for v in item['values']]
+    buf = codec.encode(k, *values)
+    if 'replace' in item:
+        old, new = item['replace']
+        buf = _patch(buf, old.encode(), new.encode())
+    if item.get('off_grid'):
+        sec, nsec = divmod(k * C.STEP_NS, 1_000_000_000)
+        buf = buf[:8] + (nsec + 1).to_bytes(4, 'little') + buf[12:]
+    return buf
+
+
+def monitor_main(out: Path, plan_file: Path | None) -> int:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from rrsa_msgs_py import contract as C
+
+    plan: dict[str, Any] = json.loads(plan_file.read_text()) if plan_file else {}
+    injections: list[dict[str, Any]] = list(plan.get('injections', []))
+    trigger = int(plan.get('trigger', 1 << 62))
+    road = None
+    if any(i.get('values') == 'road' for i in injections):
+        from rrsa_hil.scenario import load
+        from rrsa_qcm.road import RoadProfile
+
+        cfg = load(plan['scenario'], plan.get('overrides', {}))
+        road = RoadProfile(cfg.road, cfg.n_steps, float(C.STEP_HZ))
+
+    stop = {'now': False}
+
+    def on_signal(*_: object) -> None:
+        stop['now'] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    rclpy.init(args=[], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = rclpy.create_node('fault_injector')
+    diag_fh = open(out / 'diag.jsonl', 'a')  # noqa: SIM115
+    clock_fh = open(out / 'clock.jsonl', 'a')  # noqa: SIM115
+    inj_fh = open(out / 'injected.jsonl', 'a')  # noqa: SIM115
+    pubs = {}
+    for topic in sorted({i['topic'] for i in injections}):
+        spec = C.topic(topic)
+        pubs[topic] = node.create_publisher(spec.msg_class, topic, C.qos_profile(spec.qos_spec))
+    state = {'k': -1, 'last_t': 0.0, 'fired': False}
+    dec = C.CODECS[C.TOPIC_CLOCK].decode
+
+    def inject(k_now: int) -> None:
+        for item in injections:
+            pub = pubs[item['topic']]
+            k = k_now + int(item['offset'])
+            pub.publish(_build(item, k, road))
+            inj_fh.write(json.dumps({'topic': item['topic'], 'step': k, 'clock': k_now, 'kind': item.get('kind', ''),
+                                     'subscribers': pub.get_subscription_count(), 't': time.monotonic()}) + '\n')
+        inj_fh.flush()
+
+    def on_clock(buf: bytes) -> None:
+        k = dec(buf)[0]
+        state['k'] = k
+        now = time.monotonic()
+        if now - state['last_t'] > 0.02:
+            state['last_t'] = now
+            clock_fh.write(json.dumps([now, k]) + '\n')
+            clock_fh.flush()
+        if not state['fired'] and k >= trigger:
+            state['fired'] = True
+            inject(k)
+
+    def on_diag(msg: Any) -> None:
+        for st in msg.status:
+            level = st.level if isinstance(st.level, int) else int.from_bytes(st.level, 'little')
+            diag_fh.write(json.dumps({'name': st.name, 'level': level, 'message': st.message,
+                                      'values': {v.key: v.value for v in st.values}, 't': time.monotonic()}) + '\n')
+        diag_fh.flush()
+
+    best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+    node.create_subscription(C.msg_class(C.T_CLOCK), C.TOPIC_CLOCK, on_clock, best_effort, raw=True)
+    dspec = C.topic(C.TOPIC_DIAGNOSTICS)
+    node.create_subscription(dspec.msg_class, C.TOPIC_DIAGNOSTICS, on_diag, C.qos_profile(dspec.qos_spec))
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    (out / 'ready').write_text('')
+    try:
+        while not stop['now']:
+            ex.spin_once(timeout_sec=0.05)
+    finally:
+        for fh in (diag_fh, clock_fh, inj_fh):
+            fh.close()
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def nan() -> float:
+    return math.nan
+
+
+if __name__ == '__main__':
+    if len(sys.argv) >= 3 and sys.argv[1] == 'monitor':
+        sys.exit(monitor_main(Path(sys.argv[2]), Path(sys.argv[3]) if len(sys.argv) > 3 else None))
+    sys.stderr.write('usage: faultkit.py monitor DIR [PLAN.json]\n')
+    sys.exit(2)
