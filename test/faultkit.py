@@ -141,6 +141,46 @@ def assert_signals_match(engine: Mapping[str, Any], bag: Mapping[str, Any], step
         assert_allclose(g, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a)) or 1.0), err_msg=name)
 
 
+def loop_view(bag: Path) -> tuple[dict[str, Any], dict[str, int]]:
+    """Signals of ``bag`` as the loop took them, and the extra messages per topic.
+
+    A lockstep receiver keeps, per step, the first message that has the contract's layout and
+    finite values; later ones (stale or duplicate steps) and refused ones are extras. (The
+    product's ``read_bag`` keeps the *last* message of a step instead.)
+    """
+    import numpy as np
+    from rosbags.rosbag2 import Reader
+
+    from rrsa_hil.bagsignals import FIELDS
+    from rrsa_msgs_py import contract as C
+
+    rows: dict[str, dict[int, tuple[float, ...]]] = {t: {} for t in FIELDS}
+    extra: dict[str, int] = {t: 0 for t in FIELDS}
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic in FIELDS]
+        for conn, _, raw in reader.messages(connections=conns):
+            try:
+                k, *vals = C.CODECS[conn.topic].decode(raw)
+            except ValueError:
+                extra[conn.topic] += 1
+                continue
+            box = rows[conn.topic]
+            if k in box or not all(math.isfinite(v) for v in vals):
+                extra[conn.topic] += 1
+                continue
+            box[k] = tuple(vals)
+    steps = min(len(r) for r in rows.values() if r)
+    sig: dict[str, Any] = {}
+    for topic, box in rows.items():
+        if not box:
+            continue
+        arr = np.array([box[k] for k in range(steps)], dtype=float)
+        for j, name in enumerate(FIELDS[topic]):
+            if name is not None:
+                sig[name] = arr[:, j]
+    return sig, extra
+
+
 def bag_diagnostics(bag: Path) -> list[dict[str, Any]]:
     """Every DiagnosticStatus recorded in ``bag``: name, level, message, values, step (rosbags)."""
     from rosbags.rosbag2 import Reader

@@ -19,13 +19,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from rrsa_hil import analyze, plots
-from rrsa_hil.bagsignals import metrics_of, read_bag
+from rrsa_hil.bagsignals import metrics_of, read_bag, read_bag_messages
 from rrsa_hil.engine import run as engine_run
 from rrsa_hil.launch import GraphRun, bag_metrics, pick_domain
+from rrsa_hil.mcapfast import read_fast
 from rrsa_hil.metrics import METRIC_KEYS
 from rrsa_hil.scenario import load
 from rrsa_msgs_py import contract as C
@@ -60,15 +61,17 @@ def rrsa(*args: str, env: Mapping[str, str] | None = None) -> subprocess.Complet
 
 
 def copy_bag(src: Path, dst: Path, keep_steps: int | None = None, duplicate_step: int | None = None,
-             with_params: bool = True) -> Path:
+             with_params: bool = True, zstd: bool = False) -> Path:
     """A copy of a bag (rosbags Reader -> Writer, MCAP): only the first ``keep_steps`` steps of
-    the per-step topics, optionally one message of /power/mech written twice, with or without
-    rrsa_params.yaml."""
+    the per-step topics, optionally one message of /power/mech written twice, zstd-compressed
+    chunks, with or without rrsa_params.yaml."""
     per_step = {t.name for t in C.TOPICS if t.per_step}
     typestore = get_typestore(Stores.ROS2_JAZZY)
     dst.parent.mkdir(parents=True, exist_ok=True)
     with Reader(src) as reader:
         writer = Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP)
+        if zstd:
+            writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         writer.open()
         conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=typestore) for c in reader.connections}
         for conn, stamp, raw in reader.messages():
@@ -143,6 +146,7 @@ def test_analyze_exits_0_and_prints_the_metrics_of_the_bag_and_of_the_engine(hil
     assert_same_metrics(got, bag_metrics(hil['bag'], cfg))
     engine = engine_run(cfg)
     assert engine.steps == cfg.n_steps
+    assert isinstance(engine.metrics, dict)
     assert_same_metrics(got, engine.metrics)
 
 
@@ -199,14 +203,16 @@ def test_report_has_the_run_info_the_damping_changes_and_the_metrics_table(hil: 
 
 def test_the_fast_reader_gives_exactly_the_run_read_bag_gives(hil: dict[str, Any]) -> None:
     dup = copy_bag(hil['bag'], hil['tmp'] / 'dup' / 'bag', duplicate_step=17)
-    for bag in (hil['bag'], dup):
-        slow, fast = read_bag(bag), analyze._read_fast(bag)
+    packed = copy_bag(hil['bag'], hil['tmp'] / 'zstd' / 'bag', zstd=True)
+    for bag in (hil['bag'], dup, packed):
+        slow, fast = read_bag_messages(bag), read_fast(bag)
         assert list(fast.signals) == list(slow.signals)
         for name, arr in slow.signals.items():
             assert np.array_equal(fast.signals[name], arr), name
         assert (fast.counts, fast.damping_events, fast.steps, fast.mode, fast.duplicates) == \
             (slow.counts, slow.damping_events, slow.steps, slow.mode, slow.duplicates)
-    assert analyze._read_fast(dup).duplicates == 1
+        assert getattr(slow, 'refused', 0) == getattr(fast, 'refused', 0) == 0
+    assert read_fast(dup).duplicates == 1
 
 
 def test_the_hil_four_quadrant_map_uses_the_rrsa_force_and_speed_seen_from_the_suspension(
@@ -296,7 +302,9 @@ def test_vehicle_analysis_gives_the_metrics_the_run_script_printed(vehicle: dict
     printed = json.loads(vehicle['script'].stdout.strip().splitlines()[-1])
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     assert_same_metrics(got, printed)
-    assert_same_metrics(got, engine_run(vehicle['cfg']).metrics)
+    engine = engine_run(vehicle['cfg']).metrics
+    assert isinstance(engine, dict)
+    assert_same_metrics(got, engine)
     assert got['kollmorgen_current_rms'] is None and got['load_cell_peak'] is None
 
 

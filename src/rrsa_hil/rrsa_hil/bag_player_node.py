@@ -61,8 +61,9 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -101,11 +102,6 @@ def _descriptor(description: str, typ: int, *, lo: float | None = None, ilo: int
     return d
 
 
-def _is_publish_full(exc: Exception) -> bool:
-    """rclpy raises RCLError when a reliable keep_all writer's history is full."""
-    return type(exc).__name__ == 'RCLError'
-
-
 class BagPlayer(Node):
     """Replays one bag; :meth:`run` plays it (and serves the node) until the end."""
 
@@ -136,6 +132,8 @@ class BagPlayer(Node):
                                                    'acknowledge every message [s]', T.PARAMETER_DOUBLE, lo=0.0)).value)
         except InvalidParameterTypeException as exc:
             raise PlayerError(f'{NODE_NAME}: {exc} (doubles need a decimal point, e.g. rate:=0.0)') from None
+        except InvalidParameterValueException as exc:
+            raise PlayerError(f'{NODE_NAME}: {exc}') from None
         self.selected = [str(t) for t in (topics or []) if str(t)]
         for name, value in (('rate', self.rate), ('start_offset', self.start_offset),
                             ('drain_timeout', self.drain_timeout)):
@@ -165,9 +163,12 @@ class BagPlayer(Node):
         self.t_first = int(self.reader.start_time)
         self.t_start = self.t_first + int(round(self.start_offset * 1e9))
         self.executor_: SingleThreadedExecutor | None = None
+        #: Publishes retried because a writer's history was full (a reliable subscriber behind).
+        self.full_waits = 0
         self.get_logger().info(
-            f'{self.bag}: {len(self.pubs)} topics, {self.reader.message_count} messages, '
-            f'{self.reader.duration / 1e9:.4f} s of bag time; rate {self.rate:g}'
+            f'{self.bag}: replaying {len(self.pubs)} of {len(by_topic)} topics '
+            f'({sum(c.msgcount for c in self.connections)} messages, {self.reader.duration / 1e9:.4f} s of bag time); '
+            f'rate {self.rate:g}'
             f'{" (as fast as possible)" if self.rate == 0 else ""}, start_offset {self.start_offset:g} s'
             f'{", loop" if self.loop else ""}{", /clock from bag time" if self.pub_clock else ""}')
 
@@ -239,9 +240,10 @@ class BagPlayer(Node):
             try:
                 send(buf)
                 return
-            except Exception as exc:
-                if not _is_publish_full(exc) or not rclpy.ok(context=self.context):
+            except _rclpy.RCLError:  # history full (Fast DDS: after a 100 ms blocking write)
+                if not rclpy.ok(context=self.context):
                     raise
+            self.full_waits += 1
             self.serve()
             time.sleep(FULL_BACKOFF_S)
 
@@ -312,6 +314,8 @@ class BagPlayer(Node):
                    f'{n / wall if wall > 0 else math.inf:.0f} messages/s)')
             if self.rate > 0 and lag > 0.05:
                 msg += f'; could not keep rate {self.rate:g}: up to {lag:.2f} s late'
+            if self.full_waits:
+                msg += f'; {self.full_waits} publishes waited for a subscriber (history full)'
             self.get_logger().info(msg)
             if not self.loop or n == 0:
                 break
@@ -321,10 +325,9 @@ class BagPlayer(Node):
         return 0
 
     def destroy_node(self) -> None:
-        try:
-            self.reader.close()
-        except Exception:  # noqa: BLE001, S110 - closing a reader that failed to open
-            pass
+        reader = getattr(self, 'reader', None)
+        if reader is not None:
+            reader.close()
         if self.executor_ is not None:
             self.executor_.shutdown(timeout_sec=0.0)
         super().destroy_node()

@@ -47,23 +47,45 @@ class BagRun:
     steps: int = 0
     mode: str = 'hil'
     duplicates: int = 0
+    #: Messages of a per-step topic that are not the contract's layout or stamp (e.g. from a
+    #: foreign publisher): every loop receiver refuses them, so they are counted and skipped.
+    refused: int = 0
 
 
 def read_bag(path: str | Path) -> BagRun:
-    """Decode a run's bag."""
+    """Decode a run's bag (the fast MCAP path of :mod:`rrsa_hil.mcapfast` when it applies)."""
+    import struct
+
+    from .mcapfast import NotFast, read_fast
+
     path = Path(path)
     if not path.exists():
         msg = f'bag {path} not found'
         raise HilError(msg)
+    if path.is_dir():
+        try:
+            return read_fast(path)  # type: ignore[no-any-return]
+        except (NotFast, OSError, ValueError, KeyError, IndexError, BufferError, struct.error):
+            pass
+    return read_bag_messages(path)
+
+
+def read_bag_messages(path: Path) -> BagRun:
+    """Decode a run's bag message by message through rosbags (any storage, refuses foreign layouts)."""
     rows: dict[str, dict[int, tuple[Any, ...]]] = {t: {} for t in FIELDS}
     counts: dict[str, int] = {}
     events: list[tuple[int, float, float]] = []
     dup = 0
+    refused = 0
     with Reader(path) as reader:
         for conn, _, raw in reader.messages():
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
             if conn.topic in FIELDS:
-                k, *vals = C.CODECS[conn.topic].decode(raw)
+                try:
+                    k, *vals = C.CODECS[conn.topic].decode(raw)
+                except ValueError:  # other frame/joint names or an off-grid stamp (StampError)
+                    refused += 1
+                    continue
                 if k in rows[conn.topic]:
                     dup += 1
                 rows[conn.topic][k] = tuple(vals)
@@ -85,7 +107,7 @@ def read_bag(path: str | Path) -> BagRun:
                 sig[name] = arr[:, j]
     if mode == 'hil' and 'load_cell' in sig:
         sig['force'] = -sig['load_cell'] * _tau_ratio(path)
-    return BagRun(sig, counts, sorted(events), steps, mode, dup)
+    return BagRun(sig, counts, sorted(events), steps, mode, dup, refused)
 
 
 def _tau_ratio(path: Path) -> float:

@@ -125,7 +125,8 @@ def plot_load_cell(a: Analysis, path: Path) -> Path:
     _line(ax, t, s['load_cell'], color=C_REF, lw=0.9, label='load cell $F_{lc}$')
     for sign in (1, -1):
         ax.axhline(sign * fs_n, color=C_LIM, ls='--', lw=1.2, label=f'full scale ±{fs_n / 1e3:g} kN' if sign > 0 else None)
-    ax.set_ylim(-1.15 * fs_n, 1.15 * fs_n)
+    top = max(1.15 * fs_n, 1.05 * float(np.nanmax(np.abs(s['load_cell']))))
+    ax.set_ylim(-top, top)
     ax.set_ylabel('load-cell force (N)')
     ax.set_xlabel('time t (s)')
     ax.legend(loc='upper right', fontsize=8)
@@ -146,7 +147,8 @@ def plot_kollmorgen_current(a: Analysis, path: Path) -> Path:
     if lim is not None and math.isfinite(lim):
         for sign in (1, -1):
             ax.axhline(sign * lim, color=C_LIM, ls='--', lw=1.2, label=f'limit ±{lim:g} A' if sign > 0 else None)
-        ax.set_ylim(-1.15 * lim, 1.15 * lim)
+        top = max(1.15 * lim, 1.05 * float(np.nanmax(np.abs(s.get('koll_request', s['koll_current'])))))
+        ax.set_ylim(-top, top)
     ax.set_ylabel('Kollmorgen current (A)')
     ax.set_xlabel('time t (s)')
     ax.legend(loc='upper right', fontsize=8)

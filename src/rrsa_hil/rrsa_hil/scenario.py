@@ -64,7 +64,11 @@ def load_values(path: Path) -> tuple[str, dict[str, Any]]:
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        msg = f'scenario {path}: not valid YAML ({exc})'
+        # One line: PyYAML's own text spans several (context, caret, problem).
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark is not None else ''
+        problem = ' '.join(str(getattr(exc, 'problem', None) or exc).split())
+        msg = f'scenario {path}: not valid YAML ({problem}{where})'
         raise ScenarioError(msg) from None
     if not isinstance(data, dict):
         msg = f'scenario {path}: top level must be a mapping of fields ({", ".join(TOP_KEYS)})'

@@ -134,7 +134,7 @@ def bode(out: Path, duration: float | None = None, jobs: int = 1, log: Log | Non
     log = log or Log('bode')
     duration = DEFAULT_DURATION if duration is None else duration
     res = StudyResult('bode', out)
-    f = np.logspace(-1.0, 3.0, 800)
+    f = np.logspace(-1.0, 3.0, 500)
     resp_rows: list[dict[str, Any]] = []
     bench_rows, comp_rows = [], []
     # Bench alone (PID + plant).

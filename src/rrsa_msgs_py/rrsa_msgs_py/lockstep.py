@@ -34,12 +34,14 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from . import contract as C
 from .params import ParameterError, ParamSet
 
+RCLError = _rclpy_impl.RCLError
 _TYPES = {'float': ParameterType.PARAMETER_DOUBLE, 'int': ParameterType.PARAMETER_INTEGER,
           'bool': ParameterType.PARAMETER_BOOL, 'str': ParameterType.PARAMETER_STRING}
 #: Settle time after the subscriber counts are met, s (endpoint matching completes after discovery).
@@ -105,6 +107,8 @@ class LockstepNode(Node):
         self.rejected: dict[str, dict[str, int]] = {}
         self.foreign: dict[str, list[str]] = {}
         self.fault: str | None = None
+        #: Publishes that had to wait for a lagging subscriber (reported in diagnostics).
+        self.backpressure = 0
         wd = ParameterDescriptor(description='stop when a lockstep input is missing this long [s]', read_only=True)
         self.watchdog_timeout = float(self.declare_parameter('watchdog_timeout', 2.0, wd).value)
         self._last_progress = 0.0
@@ -181,9 +185,30 @@ class LockstepNode(Node):
         publish = pub.publish
 
         def send(k: int, *values: float) -> None:
-            publish(enc(k, *values))
+            data = enc(k, *values)
+            try:
+                publish(data)
+            except RCLError:
+                self._publish_blocking(pub, topic, data)
 
         return send
+
+    def _publish_blocking(self, pub: Any, topic: str, data: bytes) -> None:
+        """Backpressure: a keep-all history is full because a subscriber (usually the recorder)
+        lags; wait for it rather than drop a sample, up to a watchdog bound."""
+        import time
+
+        t0 = time.monotonic()
+        self.backpressure += 1
+        while True:
+            time.sleep(0.001)
+            try:
+                pub.publish(data)
+                return
+            except RCLError:
+                if time.monotonic() - t0 > 5.0 * self.watchdog_timeout:
+                    self.stop_with(EXIT_WATCHDOG, f'WATCHDOG: {topic} could not be published for '
+                                                  f'{time.monotonic() - t0:.1f} s (a subscriber stopped taking it)')
 
     def loop_subscription(self, topic: str, offset: int = 0) -> None:
         """Subscribe ``topic`` raw; decoded samples land in ``inbox[topic][step]``.
@@ -284,7 +309,8 @@ class LockstepNode(Node):
             lvl, msg = 1, f'{msg}; {bad} input messages refused'
         if self.foreign and lvl == 0:
             lvl, msg = 1, f'{msg}; foreign publishers on inputs'
-        values: dict[str, Any] = {'step': self.k, 'steps': self.n_steps, **self.diag_values()}
+        values: dict[str, Any] = {'step': self.k, 'steps': self.n_steps, 'backpressure_waits': self.backpressure,
+                                  **self.diag_values()}
         for t, reasons in self.rejected.items():
             for reason, n in reasons.items():
                 values[f'refused {t} ({reason})'] = n

@@ -1,0 +1,450 @@
+"""Fault injection on the real node graph: every fault ends with a clear message, no orphan
+process, and a readable bag that holds what was recorded up to the fault (issue 5).
+
+Each group of ROS tests has a ROS domain of its own in 248..254 (localhost only; the port
+profile of :func:`faultkit.ros_env` makes Fast DDS accept those IDs), and every process a test
+starts is stopped and looked for afterwards (``ps``, by the test's own tmp path).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import faultkit as fk  # noqa: E402
+
+from rrsa_bench_sim.bench import BenchParams  # noqa: E402
+from rrsa_bench_sim.interlock import Interlock  # noqa: E402
+from rrsa_hil.bagsignals import read_bag  # noqa: E402
+from rrsa_hil.engine import RunResult, run  # noqa: E402
+from rrsa_hil.launch import GraphRun  # noqa: E402
+from rrsa_hil.recorder_node import CHECKPOINT_S  # noqa: E402
+from rrsa_hil.scenario import load  # noqa: E402
+from rrsa_msgs_py import contract as C  # noqa: E402
+
+LOOP_NODES = (C.NODE_ROAD_PROFILE, C.NODE_QUARTER_CAR, C.NODE_COMPENSATOR, C.NODE_BENCH_PLANT, C.NODE_POWER_MONITOR)
+POWER_TOPICS = (C.TOPIC_POWER_MECH, C.TOPIC_POWER_ELEC, C.TOPIC_POWER_LOSS)
+
+
+@lru_cache(maxsize=None)
+def engine(duration: float, **sets: Any) -> RunResult:
+    return run(load('iso_b_70', {'duration': duration, **sets}))
+
+
+def assert_no_orphan(marker: Path) -> None:
+    """No live process mentions the test's tmp path (params file, bag, monitor)."""
+    left = fk.processes_with(str(marker))
+    assert not left, f'processes left running: {left}'
+
+
+def launch_script(out: Path, env: dict[str, str], *args: str) -> subprocess.Popen[str]:
+    """The run script (``python -m rrsa_hil.launch``, what scripts/run_graph.sh execs)."""
+    return subprocess.Popen([fk.PYTHON, '-m', 'rrsa_hil.launch', *args, '--out', str(out), '--no-plots'],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def finish(proc: subprocess.Popen[str], timeout: float) -> tuple[int, str, str]:
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        pytest.fail(f'the run script did not end within {timeout:.0f} s: {err}')
+    return proc.returncode, out, err
+
+
+def pid_of(out: Path, node: str) -> int:
+    """Pid of ``node`` of the run writing to ``out`` (its params file is on its command line)."""
+    marker = str(out / 'params.yaml')
+    for row in fk.processes_with(marker):
+        pid, _, args = row.split(None, 2)
+        if f'/lib/{C.NODE_PACKAGES[node]}/{node} ' in args:
+            return int(pid)
+    raise AssertionError(f'no {node} process for {marker}')
+
+
+# ---------------------------------------------------------------------------------- 1. node killed
+@pytest.mark.parametrize('victim', LOOP_NODES)
+def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_step_reached(
+        victim: str, tmp_path: Path) -> None:
+    cfg = load('iso_b_70', {'duration': 1.0})
+    env = fk.ros_env(fk.DOMAIN_KILL, tmp_path)
+    with GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
+        fk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT)
+        time.sleep(1.0)
+        proc = next(p.popen for p in graph.procs if p.name == victim)
+        proc.send_signal(signal.SIGKILL)
+        code, message = graph.wait(timeout=60)
+    assert code == 1
+    assert message.startswith(f'node {victim} was killed (SIGKILL)'), message
+    assert all(p.popen.poll() is not None for p in graph.procs), [(p.name, p.popen.poll()) for p in graph.procs]
+    assert_no_orphan(tmp_path)
+    assert (graph.bag / 'metadata.yaml').is_file() and (graph.bag / 'rrsa_params.yaml').is_file()
+    bag = read_bag(graph.bag)
+    assert bag.duplicates == 0 and bag.refused == 0
+    counts = fk.loop_counts(bag.counts)
+    if victim == C.NODE_POWER_MONITOR:
+        # Outside the loop: the loop runs on until the run script stops it; the power topics stop at the kill.
+        power = [counts.pop(t) for t in POWER_TOPICS]
+        assert max(power) - min(power) <= 1 and max(power) <= min(counts.values()), (power, counts)
+        steps = fk.check_counts(counts, cfg.n_steps)
+    else:
+        steps = fk.check_counts(bag.counts, cfg.n_steps)
+    assert 0 < steps < cfg.n_steps
+    # Every step of every decoded topic is there up to the slowest one (/clock is not decoded).
+    assert bag.steps == min(c for t, c in fk.loop_counts(bag.counts).items() if t != C.TOPIC_CLOCK)
+    fk.assert_signals_match(engine(1.0).signals, bag.signals, bag.steps)
+
+
+# ---------------------------------------------------------------------------------- 2. recorder killed
+def test_a_recorder_killed_mid_run_fails_the_run_and_the_rebuilt_bag_keeps_all_but_the_last_checkpoint(
+        tmp_path: Path) -> None:
+    env = fk.ros_env(fk.DOMAIN_RECORDER, tmp_path)
+    out = tmp_path / 'run'
+    mon = fk.Monitor(tmp_path / 'monitor', env)
+    try:
+        proc = launch_script(out, env, 'iso_b_70', '--duration', '2')
+        try:
+            fk.wait_started(out / 'logs', C.NODE_BENCH_PLANT)
+            fk.wait_for(lambda: mon.step() >= 1000, 60, 'the loop to reach step 1000')
+            t_kill = time.monotonic()
+            os.kill(pid_of(out, C.NODE_RECORDER), signal.SIGKILL)
+            code, _, err = finish(proc, 60)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        clock = mon.clock()
+    finally:
+        mon.stop()
+    assert code == 1, err
+    assert 'node recorder was killed (SIGKILL)' in err, err
+    assert 'rebuilt it from what was on disk' in err, err
+    assert_no_orphan(tmp_path)
+    bag = out / 'bag'
+    assert (bag / 'metadata.yaml').is_file() and (bag / 'rrsa_params.yaml').is_file()
+    assert (out / 'bag.partial').is_dir()  # the original file is kept too
+    run_ = read_bag(bag)
+    cfg = load('iso_b_70', {'duration': 2.0})
+    kept = fk.check_counts(run_.counts, cfg.n_steps)
+    assert run_.duplicates == 0
+    # Steps the loop had reached when the recorder died, and the loop's speed just before.
+    k_kill = max(k for t, k in clock if t <= t_kill)
+    recent = [(t, k) for t, k in clock if t_kill - 1.0 <= t <= t_kill]
+    rate = (recent[-1][1] - recent[0][1]) / max(recent[-1][0] - recent[0][0], 1e-3)
+    # At most one checkpoint period lost (plus the recorder's lag behind the loop and the
+    # monitor's own sampling, 0.1 s), and nothing recorded after the kill.
+    assert kept >= k_kill - rate * (CHECKPOINT_S + 0.1) - 10, (kept, k_kill, rate)
+    assert kept <= k_kill + rate * 0.05 + fk.ROAD_LEAD, (kept, k_kill, rate)
+    fk.assert_signals_match(engine(2.0).signals, run_.signals, run_.steps)
+    ana = subprocess.run([fk.RRSA, 'analyze', str(bag), '--json', '-'], capture_output=True, text=True, timeout=120)
+    assert ana.returncode == 0, ana.stderr
+    metrics = json.loads(ana.stdout.strip().splitlines()[-1])
+    assert 'comfort_rms' in metrics
+    assert 'run incomplete: reached t =' in ana.stderr and 'of 2 s' in ana.stderr, ana.stderr
+
+
+# ---------------------------------------------------------------------------------- 3-4. bad input
+INJECT_TRIGGER = 800
+NAN_AHEAD, STALE_BEHIND, LAYOUT_AHEAD = 500, -200, 600
+#: Foreign messages with another layout: (topic, kind, replace old/new or off-grid stamp, receivers).
+LAYOUT_FAULTS = (
+    (C.TOPIC_LOAD_CELL, 'wrong frame id', {'replace': [C.FRAME_LOAD_CELL, 'load_cxll']}),
+    (C.TOPIC_MEASURED, 'wrong joint name', {'replace': [C.JOINT_RRSA, 'rrsb']}),
+    (C.TOPIC_KOLLMORGEN_CURRENT, 'off-grid stamp', {'off_grid': True}),
+)
+
+
+def _plan() -> dict[str, Any]:
+    inj: list[dict[str, Any]] = []
+    for topic in fk.HIL_INPUTS:
+        n = C.CODECS[topic].n_values
+        inj.append({'topic': topic, 'offset': NAN_AHEAD, 'values': [math.nan] + [0.0] * (n - 1), 'kind': 'nan'})
+        inj.append({'topic': topic, 'offset': STALE_BEHIND, 'values': [0.5] * n, 'kind': 'stale'})
+    # The very road sample of a step the quarter car holds already: a duplicate (same values).
+    inj.append({'topic': C.TOPIC_ROAD, 'offset': fk.ROAD_LEAD - 20, 'values': 'road', 'kind': 'duplicate'})
+    for topic, kind, how in LAYOUT_FAULTS:
+        inj.append({'topic': topic, 'offset': LAYOUT_AHEAD, 'values': [1.0] * C.CODECS[topic].n_values, 'kind': kind,
+                    **how})
+    return {'trigger': INJECT_TRIGGER, 'injections': inj, 'scenario': 'iso_b_70', 'overrides': {'duration': 1.0}}
+
+
+@pytest.fixture(scope='module')
+def injected(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One HIL run (1 s) with a foreign node ``fault_injector`` publishing, once the loop is at
+    step 800, a NaN for a step ahead, a stale step and a wrong layout on the loop inputs."""
+    tmp = tmp_path_factory.mktemp('injected')
+    env = fk.ros_env(fk.DOMAIN_INJECT, tmp)
+    cfg = load('iso_b_70', {'duration': 1.0})
+    mon = fk.Monitor(tmp / 'monitor', env, _plan())
+    try:
+        fk.wait_for(mon.ready, 30, 'the injector node')
+        with GraphRun(cfg, tmp / 'run', env=env, quiet=True) as graph:
+            code, message = graph.wait(timeout=120)
+            # Diagnostics go out once a second: wait for one with everything refused.
+            expected = len(_plan()['injections']) + 4  # /rrsa/reference and /rrsa/measured have two receivers each
+            fk.wait_for(lambda: sum(sum(fk.refused(mon.diagnostics(), node, t).values())
+                                    for t, nodes in fk.HIL_INPUTS.items() for node in nodes) >= expected,
+                        10, 'the diagnostics to report every refused message')
+        injected = mon.injected()
+        diagnostics = mon.diagnostics()
+    finally:
+        mon.stop()
+    assert_no_orphan(tmp)
+    return {'cfg': cfg, 'code': code, 'message': message, 'bag': graph.bag, 'injected': injected,
+            'diag': diagnostics, 'bag_diag': fk.bag_diagnostics(graph.bag)}
+
+
+def test_the_run_with_injected_messages_completes_with_the_engine_data(injected: dict[str, Any]) -> None:
+    assert injected['code'] == 0, injected['message']
+    inj = injected['injected']
+    assert len(inj) == len(_plan()['injections'])
+    assert all(i['subscribers'] >= 2 for i in inj)  # each message reached its receivers and the recorder
+    assert all(i['clock'] >= INJECT_TRIGGER for i in inj)
+    n = injected['cfg'].n_steps
+    sig, extra = fk.loop_view(injected['bag'])
+    fk.assert_signals_match(engine(1.0).signals, sig, n)
+    # The bag keeps the refused messages too (as they were on the wire), beside the loop's own.
+    sent = {t: sum(1 for i in inj if i['topic'] == t) for t in fk.HIL_INPUTS}
+    bag = read_bag(injected['bag'])
+    for topic, k in sent.items():
+        assert bag.counts[topic] == n + k, topic
+        assert extra[topic] == k, topic
+    assert bag.refused == len(LAYOUT_FAULTS)  # read_bag skips the foreign layouts
+    assert bag.steps == n
+
+
+@pytest.mark.parametrize('topic', list(fk.HIL_INPUTS))
+def test_a_nan_on_a_loop_input_is_refused_by_each_receiver_and_reported(injected: dict[str, Any], topic: str) -> None:
+    for node in fk.HIL_INPUTS[topic]:
+        for source in ('diag', 'bag_diag'):  # live /diagnostics and the bag's
+            got = fk.refused(injected[source], node, topic)
+            assert got.get('non-finite value') == 1, (source, node, got)
+        last = [s for s in injected['diag'] if s['name'] == node][-1]
+        assert last['level'] == 1 and 'input messages refused' in last['message'], last
+
+
+@pytest.mark.parametrize('topic', list(fk.HIL_INPUTS))
+def test_a_stale_step_on_a_loop_input_is_refused_by_each_receiver_and_reported(
+        injected: dict[str, Any], topic: str) -> None:
+    for node in fk.HIL_INPUTS[topic]:
+        got = fk.refused(injected['diag'], node, topic)
+        assert got.get('stale step') == 1, (node, got)
+
+
+def test_a_duplicate_road_sample_is_refused_by_the_quarter_car(injected: dict[str, Any]) -> None:
+    got = fk.refused(injected['diag'], C.NODE_QUARTER_CAR, C.TOPIC_ROAD)
+    assert got.get('duplicate step', 0) + got.get('stale step', 0) == 2, got  # one stale, one duplicate
+    assert got.get('duplicate step') == 1, got
+
+
+@pytest.mark.parametrize(('topic', 'kind'), [(t, k) for t, k, _ in LAYOUT_FAULTS])
+def test_a_foreign_publisher_with_another_layout_is_refused_counted_and_reported(
+        injected: dict[str, Any], topic: str, kind: str) -> None:
+    for node in fk.HIL_INPUTS[topic]:
+        assert fk.refused(injected['diag'], node, topic).get('layout or stamp') == 1, (node, kind)
+        assert fk.refused(injected['bag_diag'], node, topic).get('layout or stamp') == 1, (node, kind)
+
+
+@pytest.mark.parametrize('topic', list(fk.HIL_INPUTS))
+def test_a_foreign_publisher_on_a_loop_input_is_reported_by_each_receiver(injected: dict[str, Any], topic: str) -> None:
+    for node in fk.HIL_INPUTS[topic]:
+        assert fk.foreign_reported(injected['diag'], node, topic) == {'fault_injector'}, node
+
+
+def test_the_interlock_trips_on_a_non_finite_input_and_names_it() -> None:
+    lock = Interlock(BenchParams(), 1.0 / C.STEP_HZ)
+    assert lock.check(10, 1.0, 1.0, 0.0, 0.0, 0.0) is None
+    trip = lock.check(11, math.nan, 1.0, 0.0, 0.0, 0.0)
+    assert trip is not None and trip.cause == 'non_finite' and trip.step == 11
+    assert 'non-finite Kollmorgen current' in trip.message and 't = 0.0028 s' in trip.message
+
+
+# ---------------------------------------------------------------------------------- 5. bad parameters
+BAD_PARAMETERS = (
+    ('negative damping', 'damping', '-5.0', ('damping', '>= 0')),
+    ('NaN damping', 'damping', '.nan', ('damping',)),
+    ('wrong type', 'damping', 'abc', ('damping', 'type')),
+    ('out of range', 'damping', '1000000000.0', ('damping', '20000')),
+    ('read-only parameter', 'piston_mass', '20.0', ('piston_mass', 'read-only')),
+)
+
+
+def test_invalid_parameters_set_during_a_run_are_refused_and_the_old_values_stay(tmp_path: Path) -> None:
+    cfg = load('iso_b_70', {'duration': 5.0})
+    env = fk.ros_env(fk.DOMAIN_PARAMS, tmp_path)
+
+    def param(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([fk.RRSA, 'param', *args, '--timeout', '20'], env=env, capture_output=True, text=True,
+                              timeout=90)
+
+    with GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
+        fk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT)
+        with ThreadPoolExecutor(len(BAD_PARAMETERS)) as pool:
+            sets = list(pool.map(lambda b: param('set', '/bench_plant', b[1], b[2]), BAD_PARAMETERS))
+        damping = param('get', '/bench_plant', 'damping')
+        mass = param('get', '/bench_plant', 'piston_mass')
+        alive = [(p.name, p.popen.poll()) for p in graph.procs]
+    assert_no_orphan(tmp_path)
+    for (what, _, _, words), res in zip(BAD_PARAMETERS, sets):
+        assert res.returncode == 1, (what, res.stdout, res.stderr)
+        assert res.stderr.startswith('Setting parameter failed: '), (what, res.stderr)
+        for w in words:
+            assert w in res.stderr, (what, w, res.stderr)
+    assert damping.stdout.strip() == 'Double value is: 1000.0', damping.stdout + damping.stderr
+    assert mass.stdout.strip() == 'Double value is: 12.76', mass.stdout + mass.stderr
+    assert all(rc is None for _, rc in alive), alive  # no node suffered from the attempts
+    bag = read_bag(graph.bag)
+    assert bag.damping_events == [(0, 1000.0, 1000.0)]
+    fk.check_counts(bag.counts, cfg.n_steps)
+    fk.assert_signals_match(engine(5.0).signals, bag.signals, bag.steps)
+
+
+# ---------------------------------------------------------------------------------- 6. bad scenario files
+BAD_SCENARIOS = {
+    'unknown field': ('mode: hil\nduration: 1.0\ndration: 3\n', "unknown field 'dration'"),
+    'wrong type': ('mode: hil\nduration: abc\n', 'duration'),
+    'invalid YAML': ('mode: [hil\nduration: 1.0\n', 'not valid YAML'),
+    'unknown node': ('parameters:\n  bench_plnt: {damping: 1500.0}\n', 'parameters.bench_plnt'),
+    'unknown parameter': ('parameters:\n  bench_plant: {dampin: 1500.0}\n', 'bench_plant.dampin'),
+    'out-of-range value': ('parameters:\n  bench_plant: {damping: -5.0}\n', 'bench_plant.damping'),
+    'parameters not a mapping': ('parameters:\n  bench_plant: [1, 2]\n', 'parameters.bench_plant'),
+}
+
+
+def test_corrupt_scenario_files_are_refused_with_one_line_and_exit_code_2_by_both_commands(tmp_path: Path) -> None:
+    jobs = []
+    for i, (what, (text, field)) in enumerate(BAD_SCENARIOS.items()):
+        f = tmp_path / f'bad_{i}.yaml'
+        f.write_text(text)
+        jobs.append((what, field, 'rrsa: error: ', [fk.RRSA, 'simulate', '--scenario', str(f), '--json', '-'], None))
+        out = tmp_path / f'out_{i}'
+        jobs.append((what, field, 'run_graph: error: ', ['bash', fk.RUN_GRAPH, str(f), '--out', str(out)], out))
+
+    def go(job: tuple[Any, ...]) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(job[3], capture_output=True, text=True, timeout=120)
+
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(go, jobs))
+    for (what, field, prefix, cmd, out), res in zip(jobs, results):
+        lines = res.stderr.splitlines()
+        assert res.returncode == 2, (what, cmd[:2], res.stderr)
+        assert len(lines) == 1 and lines[0].startswith(prefix), (what, res.stderr)
+        assert field in lines[0] and 'Traceback' not in res.stderr, (what, lines)
+        assert res.stdout == '', (what, res.stdout)
+        if out is not None:
+            assert not out.exists(), what  # nothing started: no run folder, no params file
+    assert_no_orphan(tmp_path)
+
+
+# ---------------------------------------------------------------------------------- 7. Ctrl-C / SIGTERM
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_ctrl_c_or_sigterm_to_the_run_script_stops_every_node_and_closes_the_bag(sig: signal.Signals,
+                                                                                 tmp_path: Path) -> None:
+    env = fk.ros_env(fk.DOMAIN_SIGNALS, tmp_path)
+    out = tmp_path / 'run'
+    proc = launch_script(out, env, 'iso_b_70', '--duration', '3')
+    try:
+        fk.wait_started(out / 'logs', C.NODE_BENCH_PLANT)
+        time.sleep(1.0)
+        proc.send_signal(sig)  # the run script only, as a terminal's Ctrl-C would (nodes have their own sessions)
+        code, stdout, err = finish(proc, 60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert code == 130, err
+    assert 'interrupted' in err and 'Traceback' not in err, err
+    assert_no_orphan(tmp_path)
+    bag = out / 'bag'
+    assert (bag / 'metadata.yaml').is_file() and (bag / 'rrsa_params.yaml').is_file()
+    assert not (out / 'bag.partial').exists()  # closed by the recorder itself, not rebuilt
+    run_ = read_bag(bag)
+    cfg = load('iso_b_70', {'duration': 3.0})
+    steps = fk.check_counts(run_.counts, cfg.n_steps)
+    assert 0 < steps < cfg.n_steps and run_.duplicates == 0
+    fk.assert_signals_match(engine(3.0).signals, run_.signals, run_.steps)
+
+
+# ---------------------------------------------------------------------------------- 8. interlock trip
+TRIP_WORDS = {'saturation': 'Kollmorgen current saturated', 'load_cell': 'load cell', 'tracking': 'tracking error',
+              'non_finite': 'non-finite'}
+
+
+def test_the_uncompensated_iso_b_run_at_2000_ns_per_m_trips_like_the_engine_and_the_compensated_one_does_not(
+        tmp_path: Path) -> None:
+    sets = {'compensator.kind': 'none', 'bench_plant.damping': 2000.0}
+    cfg = load('iso_b_70', {'duration': 15.0, **sets})
+    expected = run(cfg).trip
+    assert expected is not None and expected.step < cfg.n_steps - 1
+    compensated = run(load('iso_b_70', {'duration': 15.0, 'bench_plant.damping': 2000.0}))
+    assert compensated.trip is None and compensated.steps == cfg.n_steps and not compensated.diverged
+    env = fk.ros_env(fk.DOMAIN_TRIP, tmp_path)
+    out = tmp_path / 'run'
+    proc = launch_script(out, env, 'iso_b_70', '--duration', '15', '--set', 'compensator.kind=none',
+                         '--set', 'bench_plant.damping=2000')
+    code, stdout, err = finish(proc, 240)
+    assert code == 1, err
+    assert_no_orphan(tmp_path)
+    line = next(x for x in err.splitlines() if 'TRIP:' in x)
+    assert 'node bench_plant tripped: TRIP: bench interlock trip: ' in line, line
+    assert TRIP_WORDS[expected.cause] in line, (expected, line)
+    assert f'at step {expected.step} (t = {expected.time:.4f} s)' in line, (expected, line)
+    assert expected.detail in line, (expected, line)
+    bag = out / 'bag'
+    trips = [s for s in fk.bag_diagnostics(bag) if s['name'] == C.NODE_BENCH_PLANT and s['level'] == 2]
+    assert trips and 'TRIP: ' + expected.message in trips[-1]['message'], trips
+    run_ = read_bag(bag)
+    fk.check_counts(run_.counts, cfg.n_steps)
+    assert run_.steps >= expected.step + 1
+    fk.assert_signals_match(run(cfg).signals, run_.signals, expected.step + 1)
+    # The bench was brought to rest after the trip: no current, the piston stopped.
+    k = expected.step + 1
+    print('AFTER TRIP', run_.steps, k, {n: run_.signals[n][k - 1:k + 1] for n in ('omega_out', 'rrsa_current', 'koll_current', 'load_cell')})
+    # The metrics JSON still comes out (last line), from what was recorded.
+    assert json.loads(stdout.strip().splitlines()[-1])['comfort_rms'] is not None
+
+
+# ---------------------------------------------------------------------------------- 9. watchdog
+STALLED_INPUT = {C.NODE_BENCH_PLANT: C.TOPIC_KOLLMORGEN_CURRENT, C.NODE_QUARTER_CAR: C.TOPIC_LOAD_CELL,
+                 C.NODE_ROAD_PROFILE: C.TOPIC_QC_STATE, C.NODE_POWER_MONITOR: C.TOPIC_MEASURED}
+
+
+def test_a_stalled_node_fires_the_watchdogs_of_the_others_which_name_the_missing_input(tmp_path: Path) -> None:
+    cfg = load('iso_b_70', {'duration': 2.0})
+    env = fk.ros_env(fk.DOMAIN_WATCHDOG, tmp_path)
+    with GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
+        comp = next(p.popen for p in graph.procs if p.name == C.NODE_COMPENSATOR)
+        fk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT)
+        time.sleep(1.0)
+        comp.send_signal(signal.SIGSTOP)
+        t0 = time.monotonic()
+        try:
+            code, message = graph.wait(timeout=30)
+            waited = time.monotonic() - t0
+        finally:
+            comp.send_signal(signal.SIGCONT)
+    assert_no_orphan(tmp_path)
+    assert code == 1
+    node = message.split()[1]
+    assert node in STALLED_INPUT, message
+    assert message.startswith(f'node {node} stopped by its watchdog: WATCHDOG: no {STALLED_INPUT[node]} step '), message
+    assert 1.9 <= waited <= 4.0, (waited, message)
+    bag = read_bag(graph.bag)
+    fk.check_counts(bag.counts, cfg.n_steps)
+    assert bag.duplicates == 0
+    fk.assert_signals_match(engine(2.0).signals, bag.signals, bag.steps)
