@@ -253,11 +253,12 @@ def test_a_recording_of_the_replay_has_the_same_messages_and_metrics_as_the_orig
         assert after[topic] == before[topic], topic
     assert all(len(before[t]) == N for t in PER_STEP)
     # /diagnostics and /parameter_events also carry the live recorder's and player's own messages,
-    # and the recorder stops at the last step: every original one stamped before it is there.
+    # and the recorder stops at the last step: every original one stamped before it is there
+    # (up to the transport's padding of the CDR payload to 4 bytes).
     last = before[C.TOPIC_CLOCK][-1][0]
     for topic in (C.TOPIC_DIAGNOSTICS, C.TOPIC_PARAMETER_EVENTS):
-        early = Counter(m for m in before[topic] if m[0] < last)
-        assert not early - Counter(after[topic]), topic
+        early = Counter((t, b.rstrip(b'\0')) for t, b in before[topic] if t < last)
+        assert not early - Counter((t, b.rstrip(b'\0')) for t, b in after[topic]), topic
     assert before[C.TOPIC_DIAGNOSTICS]
 
     cfg = load('iso_b_70', {'duration': DURATION})
@@ -309,7 +310,7 @@ def test_start_offset_skips_the_steps_before_it(
     offset = 0.1  # s of bag time: steps 0..399 skipped
     skip = round(offset * C.STEP_HZ)
     with ros_domain() as env:
-        probe = probe_factory(env, [*PER_STEP, C.TOPIC_DAMPING])
+        probe = probe_factory(env, list(raw_messages(original)))  # every replayed topic has a subscriber
         player = procs.start('bag_player', player_cmd(tmp_path, original, rate=0.0, start_offset=offset,
                                                       wait_for_subscribers=1), env)
         probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import json
 import os
 import random
 import shutil
@@ -142,7 +143,19 @@ class GraphRun:
         """Wait for the recorder to finish; (exit code, message)."""
         rec = self.procs[0]
         t0 = time.monotonic()
+        last_report = t0
+        stats = self.out / 'logs' / 'recorder_stats.json'
         while True:
+            now = time.monotonic()
+            if not self.quiet and now - last_report > 2.0 and stats.exists():
+                last_report = now
+                try:
+                    st = json.loads(stats.read_text())
+                    done = int(st['steps'])
+                    self.log(f'step {done}/{self.cfg.n_steps} ({100.0 * done / self.cfg.n_steps:.0f} %, '
+                             f't = {done / self.cfg.fs:.2f} s of {self.cfg.duration:g} s)')
+                except (ValueError, KeyError, OSError):
+                    pass
             rc = rec.popen.poll()
             if rc is not None:
                 if rc == 0:

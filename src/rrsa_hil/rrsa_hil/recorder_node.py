@@ -85,6 +85,14 @@ class RecorderNode(LockstepNode):
     def _watch(self) -> None:
         if self.closed:
             return
+        if self.stats_file:
+            # Progress for the run script (written atomically: it reads while we write).
+            import json
+
+            steps = min(self.counts[t] for t in self.per_step)
+            tmp = Path(self.stats_file + '.tmp')
+            tmp.write_text(json.dumps({'steps': steps, 'of': self.n_steps, 'running': True}))
+            tmp.replace(self.stats_file)
         idle = time.monotonic() - self.last_rx
         if idle > self.stall_timeout:
             low = min(self.counts[t] for t in self.per_step)
