@@ -92,6 +92,15 @@ def processes_with(marker: str) -> list[str]:
     return rows
 
 
+def kill_all(marker: str) -> None:
+    """SIGKILL every process whose command line contains ``marker`` (a test's own tmp path)."""
+    for row in processes_with(marker):
+        try:
+            os.kill(int(row.split()[0]), signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
 def wait_for(predicate: Any, timeout: float, what: str, period: float = 0.05) -> None:
     t0 = time.monotonic()
     while not predicate():
@@ -118,9 +127,12 @@ def loop_counts(counts: Mapping[str, int], mode: str = 'hil') -> dict[str, int]:
     return {t.name: int(counts.get(t.name, 0)) for t in C.topics_for_mode(mode, per_step=True)}
 
 
-def check_counts(counts: Mapping[str, int], n_steps: int, spread: int = ROAD_LEAD + 6) -> int:
-    """Assert per-step topics are consistent with one lockstep run; the steps reached."""
-    loop = loop_counts(counts)
+def check_counts(counts: Mapping[str, int], n_steps: int, spread: int = ROAD_LEAD + 6,
+                 exclude: Iterable[str] = ()) -> int:
+    """Assert per-step topics (but ``exclude``) are consistent with one lockstep run: none beyond the
+    run length, all within ``spread`` steps of each other (the road runs up to 64 steps ahead);
+    the steps reached (the fewest messages)."""
+    loop = {t: c for t, c in loop_counts(counts).items() if t not in set(exclude)}
     assert all(c <= n_steps for c in loop.values()), f'more messages than steps ({n_steps}): {loop}'
     assert max(loop.values()) - min(loop.values()) <= spread, f'loop topics too far apart: {loop}'
     assert min(loop.values()) > 0, f'a loop topic recorded nothing: {loop}'
@@ -274,6 +286,10 @@ class Monitor:
 
     def ready(self) -> bool:
         return (self.dir / 'ready').exists()
+
+    def wait_step(self, k: int, timeout: float = 90.0) -> None:
+        """Until the loop's /clock reached step ``k`` (the run is under way)."""
+        wait_for(lambda: self.step() >= k, timeout, f'the loop to reach step {k} (monitor in {self.dir})')
 
     def stop(self) -> None:
         if self.popen.poll() is None:

@@ -182,6 +182,12 @@ class Probe:
             self.ex.spin_once(timeout_sec=0.01)
             self._introspect()
 
+    def take_all(self, expected: dict[str, int], timeout: float = 60.0) -> None:
+        """Spin until ``expected`` counts arrived (delivered is not yet taken), then 0.3 s more."""
+        self.spin_until(lambda: all(len(self.got[t]) >= n for t, n in expected.items()), timeout,
+                        f'counts {expected}')
+        self.spin_for(0.3)
+
     def spin_for(self, seconds: float) -> None:
         t0 = time.monotonic()
         while time.monotonic() - t0 < seconds:
@@ -285,7 +291,7 @@ def test_a_replay_restricted_to_two_topics_publishes_only_those(
                                                       wait_for_subscribers=1), env)
         probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
         assert player.returncode == 0, procs.log('bag_player')
-        probe.spin_for(0.3)
+        probe.take_all({t: N for t in chosen} | ({C.TOPIC_CLOCK: N} if clock else {}))
     for topic in chosen:
         assert [r.buf for r in probe.got[topic]] == [b for _, b in before[topic]], topic
     expected = set(chosen) | ({C.TOPIC_CLOCK} if clock else set())
@@ -315,7 +321,7 @@ def test_start_offset_skips_the_steps_before_it(
                                                       wait_for_subscribers=1), env)
         probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
         assert player.returncode == 0, procs.log('bag_player')
-        probe.spin_for(0.3)
+        probe.take_all({t: N - skip for t in PER_STEP})
     for topic in PER_STEP:
         assert probe.steps(topic) == list(range(skip, N)), topic
     assert probe.got[C.TOPIC_DAMPING] == []  # its only event acts from step 0
@@ -330,13 +336,17 @@ def test_rate_paces_the_replay_on_bag_time(
                                                       wait_for_subscribers=1), env)
         probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
         assert player.returncode == 0, procs.log('bag_player')
-        probe.spin_for(0.2)
+        probe.take_all({C.TOPIC_MEASURED: N})
     got = probe.got[C.TOPIC_MEASURED]
     assert probe.steps(C.TOPIC_MEASURED) == list(range(N))
     span = got[-1].t - got[0].t
     assert 0.9 * DURATION / rate < span < 2.0 * DURATION / rate, span
-    half = next(r.t for r, k in zip(got, probe.steps(C.TOPIC_MEASURED)) if k == N // 2) - got[0].t
-    assert half == pytest.approx(span / 2, rel=0.25)  # evenly spread, not a burst
+    for k in (N // 4, N // 2, 3 * N // 4):  # spread over the bag's time, not a burst
+        assert got[k].t - got[0].t == pytest.approx(k / C.STEP_HZ / rate, abs=0.25), k
+    # The player's own account: 0.25 x real time, on schedule.
+    line = next(x for x in procs.log('bag_player').splitlines() if 'pass 1: ' in x)
+    speed = float(line.split(' wall: ')[1].split(' x real time')[0])
+    assert speed == pytest.approx(rate, rel=0.05), line
 
 
 def test_loop_replays_the_bag_again_from_the_start_until_stopped(

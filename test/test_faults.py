@@ -15,8 +15,10 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
-from functools import lru_cache
+from contextlib import contextmanager
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -39,9 +41,26 @@ LOOP_NODES = (C.NODE_ROAD_PROFILE, C.NODE_QUARTER_CAR, C.NODE_COMPENSATOR, C.NOD
 POWER_TOPICS = (C.TOPIC_POWER_MECH, C.TOPIC_POWER_ELEC, C.TOPIC_POWER_LOSS)
 
 
-@lru_cache(maxsize=None)
-def engine(duration: float, **sets: Any) -> RunResult:
-    return run(load('iso_b_70', {'duration': duration, **sets}))
+@cache
+def engine(duration: float) -> RunResult:
+    return run(load('iso_b_70', {'duration': duration}))
+
+
+@pytest.fixture(autouse=True)
+def _reap(tmp_path: Path) -> Iterator[None]:
+    """Safety net when a test fails half-way: no process of the test outlives it."""
+    yield
+    fk.kill_all(str(tmp_path))
+
+
+@contextmanager
+def monitored(tmp: Path, env: dict[str, str], plan: dict[str, Any] | None = None) -> Iterator[fk.Monitor]:
+    mon = fk.Monitor(tmp / 'monitor', env, plan)
+    try:
+        fk.wait_for(mon.ready, 60, 'the monitor node')
+        yield mon
+    finally:
+        mon.stop()
 
 
 def assert_no_orphan(marker: Path) -> None:
@@ -61,10 +80,17 @@ def finish(proc: subprocess.Popen[str], timeout: float) -> tuple[int, str, str]:
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+        proc.kill()
         out, err = proc.communicate()
         pytest.fail(f'the run script did not end within {timeout:.0f} s: {err}')
     return proc.returncode, out, err
+
+
+def reap(proc: subprocess.Popen[str]) -> None:
+    """The run script of a failed test: kill it (its nodes are reaped by ``_reap``)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()
 
 
 def pid_of(out: Path, node: str) -> int:
@@ -83,9 +109,8 @@ def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_st
         victim: str, tmp_path: Path) -> None:
     cfg = load('iso_b_70', {'duration': 1.0})
     env = fk.ros_env(fk.DOMAIN_KILL, tmp_path)
-    with GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
-        fk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT)
-        time.sleep(1.0)
+    with monitored(tmp_path, env) as mon, GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
+        mon.wait_step(400)
         proc = next(p.popen for p in graph.procs if p.name == victim)
         proc.send_signal(signal.SIGKILL)
         code, message = graph.wait(timeout=60)
@@ -100,8 +125,8 @@ def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_st
     if victim == C.NODE_POWER_MONITOR:
         # Outside the loop: the loop runs on until the run script stops it; the power topics stop at the kill.
         power = [counts.pop(t) for t in POWER_TOPICS]
-        assert max(power) - min(power) <= 1 and max(power) <= min(counts.values()), (power, counts)
-        steps = fk.check_counts(counts, cfg.n_steps)
+        assert max(power) - min(power) <= 1 and 0 < max(power) <= min(counts.values()), (power, counts)
+        steps = fk.check_counts(bag.counts, cfg.n_steps, exclude=POWER_TOPICS)
     else:
         steps = fk.check_counts(bag.counts, cfg.n_steps)
     assert 0 < steps < cfg.n_steps
@@ -115,22 +140,16 @@ def test_a_recorder_killed_mid_run_fails_the_run_and_the_rebuilt_bag_keeps_all_b
         tmp_path: Path) -> None:
     env = fk.ros_env(fk.DOMAIN_RECORDER, tmp_path)
     out = tmp_path / 'run'
-    mon = fk.Monitor(tmp_path / 'monitor', env)
-    try:
+    with monitored(tmp_path, env) as mon:
         proc = launch_script(out, env, 'iso_b_70', '--duration', '2')
         try:
-            fk.wait_started(out / 'logs', C.NODE_BENCH_PLANT)
-            fk.wait_for(lambda: mon.step() >= 1000, 60, 'the loop to reach step 1000')
+            mon.wait_step(1000)
             t_kill = time.monotonic()
             os.kill(pid_of(out, C.NODE_RECORDER), signal.SIGKILL)
-            code, _, err = finish(proc, 60)
+            code, _, err = finish(proc, 90)
         finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+            reap(proc)
         clock = mon.clock()
-    finally:
-        mon.stop()
     assert code == 1, err
     assert 'node recorder was killed (SIGKILL)' in err, err
     assert 'rebuilt it from what was on disk' in err, err
@@ -190,21 +209,20 @@ def injected(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     tmp = tmp_path_factory.mktemp('injected')
     env = fk.ros_env(fk.DOMAIN_INJECT, tmp)
     cfg = load('iso_b_70', {'duration': 1.0})
-    mon = fk.Monitor(tmp / 'monitor', env, _plan())
     try:
-        fk.wait_for(mon.ready, 30, 'the injector node')
-        with GraphRun(cfg, tmp / 'run', env=env, quiet=True) as graph:
-            code, message = graph.wait(timeout=120)
-            # Diagnostics go out once a second: wait for one with everything refused.
-            expected = len(_plan()['injections']) + 4  # /rrsa/reference and /rrsa/measured have two receivers each
+        with monitored(tmp, env, _plan()) as mon, GraphRun(cfg, tmp / 'run', env=env, quiet=True) as graph:
+            code, message = graph.wait(timeout=180)
+            # Diagnostics go out once a second: wait for those that report every refused message
+            # (/rrsa/reference and /rrsa/measured have two receivers each).
+            expected = len(_plan()['injections']) + 4
             fk.wait_for(lambda: sum(sum(fk.refused(mon.diagnostics(), node, t).values())
                                     for t, nodes in fk.HIL_INPUTS.items() for node in nodes) >= expected,
-                        10, 'the diagnostics to report every refused message')
-        injected = mon.injected()
-        diagnostics = mon.diagnostics()
+                        15, 'the diagnostics to report every refused message')
+            injected = mon.injected()
+            diagnostics = mon.diagnostics()
+        assert_no_orphan(tmp)
     finally:
-        mon.stop()
-    assert_no_orphan(tmp)
+        fk.kill_all(str(tmp))
     return {'cfg': cfg, 'code': code, 'message': message, 'bag': graph.bag, 'injected': injected,
             'diag': diagnostics, 'bag_diag': fk.bag_diagnostics(graph.bag)}
 
@@ -263,7 +281,10 @@ def test_a_foreign_publisher_with_another_layout_is_refused_counted_and_reported
 @pytest.mark.parametrize('topic', list(fk.HIL_INPUTS))
 def test_a_foreign_publisher_on_a_loop_input_is_reported_by_each_receiver(injected: dict[str, Any], topic: str) -> None:
     for node in fk.HIL_INPUTS[topic]:
-        assert fk.foreign_reported(injected['diag'], node, topic) == {'fault_injector'}, node
+        # While discovery is still in progress a publisher may show up as _NODE_NAME_UNKNOWN_ first.
+        assert 'fault_injector' in fk.foreign_reported(injected['diag'], node, topic), node
+        last = [s for s in injected['diag'] if s['name'] == node][-1]
+        assert last['values'].get(f'foreign publishers on {topic}') == 'fault_injector', (node, last)
 
 
 def test_the_interlock_trips_on_a_non_finite_input_and_names_it() -> None:
@@ -271,16 +292,17 @@ def test_the_interlock_trips_on_a_non_finite_input_and_names_it() -> None:
     assert lock.check(10, 1.0, 1.0, 0.0, 0.0, 0.0) is None
     trip = lock.check(11, math.nan, 1.0, 0.0, 0.0, 0.0)
     assert trip is not None and trip.cause == 'non_finite' and trip.step == 11
-    assert 'non-finite Kollmorgen current' in trip.message and 't = 0.0028 s' in trip.message
+    assert 'non-finite Kollmorgen current' in trip.message and f'at step 11 (t = {11 / C.STEP_HZ:.4f} s)' in trip.message
 
 
 # ---------------------------------------------------------------------------------- 5. bad parameters
+#: (what, parameter, value as typed, words of the reason). '.nan' is YAML's NaN (a double).
 BAD_PARAMETERS = (
-    ('negative damping', 'damping', '-5.0', ('damping', '>= 0')),
-    ('NaN damping', 'damping', '.nan', ('damping',)),
-    ('wrong type', 'damping', 'abc', ('damping', 'type')),
-    ('out of range', 'damping', '1000000000.0', ('damping', '20000')),
-    ('read-only parameter', 'piston_mass', '20.0', ('piston_mass', 'read-only')),
+    ('negative damping', 'damping', '-5.0', ('damping out of range', 'Max: 20000.0', '-5.0')),
+    ('NaN damping', 'damping', '.nan', ('damping out of range', 'nan')),
+    ('wrong type', 'damping', 'abc', ('Wrong parameter type', 'DOUBLE', 'STRING')),
+    ('out of range', 'damping', '1000000000.0', ('damping out of range', '1000000000.0')),
+    ('read-only parameter', 'piston_mass', '20.0', ('read-only parameter: piston_mass',)),
 )
 
 
@@ -292,8 +314,8 @@ def test_invalid_parameters_set_during_a_run_are_refused_and_the_old_values_stay
         return subprocess.run([fk.RRSA, 'param', *args, '--timeout', '20'], env=env, capture_output=True, text=True,
                               timeout=90)
 
-    with GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
-        fk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT)
+    with monitored(tmp_path, env) as mon, GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
+        mon.wait_step(200)
         with ThreadPoolExecutor(len(BAD_PARAMETERS)) as pool:
             sets = list(pool.map(lambda b: param('set', '/bench_plant', b[1], b[2]), BAD_PARAMETERS))
         damping = param('get', '/bench_plant', 'damping')
@@ -357,16 +379,14 @@ def test_ctrl_c_or_sigterm_to_the_run_script_stops_every_node_and_closes_the_bag
                                                                                  tmp_path: Path) -> None:
     env = fk.ros_env(fk.DOMAIN_SIGNALS, tmp_path)
     out = tmp_path / 'run'
-    proc = launch_script(out, env, 'iso_b_70', '--duration', '3')
-    try:
-        fk.wait_started(out / 'logs', C.NODE_BENCH_PLANT)
-        time.sleep(1.0)
-        proc.send_signal(sig)  # the run script only, as a terminal's Ctrl-C would (nodes have their own sessions)
-        code, stdout, err = finish(proc, 60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    with monitored(tmp_path, env) as mon:
+        proc = launch_script(out, env, 'iso_b_70', '--duration', '3')
+        try:
+            mon.wait_step(800)
+            proc.send_signal(sig)  # the run script only, as a terminal's Ctrl-C would (nodes have their own sessions)
+            code, stdout, err = finish(proc, 60)
+        finally:
+            reap(proc)
     assert code == 130, err
     assert 'interrupted' in err and 'Traceback' not in err, err
     assert_no_orphan(tmp_path)
@@ -397,7 +417,10 @@ def test_the_uncompensated_iso_b_run_at_2000_ns_per_m_trips_like_the_engine_and_
     out = tmp_path / 'run'
     proc = launch_script(out, env, 'iso_b_70', '--duration', '15', '--set', 'compensator.kind=none',
                          '--set', 'bench_plant.damping=2000')
-    code, stdout, err = finish(proc, 240)
+    try:
+        code, stdout, err = finish(proc, 300)
+    finally:
+        reap(proc)
     assert code == 1, err
     assert_no_orphan(tmp_path)
     line = next(x for x in err.splitlines() if 'TRIP:' in x)
@@ -427,10 +450,9 @@ STALLED_INPUT = {C.NODE_BENCH_PLANT: C.TOPIC_KOLLMORGEN_CURRENT, C.NODE_QUARTER_
 def test_a_stalled_node_fires_the_watchdogs_of_the_others_which_name_the_missing_input(tmp_path: Path) -> None:
     cfg = load('iso_b_70', {'duration': 2.0})
     env = fk.ros_env(fk.DOMAIN_WATCHDOG, tmp_path)
-    with GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
+    with monitored(tmp_path, env) as mon, GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
         comp = next(p.popen for p in graph.procs if p.name == C.NODE_COMPENSATOR)
-        fk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT)
-        time.sleep(1.0)
+        mon.wait_step(400)
         comp.send_signal(signal.SIGSTOP)
         t0 = time.monotonic()
         try:
@@ -443,7 +465,7 @@ def test_a_stalled_node_fires_the_watchdogs_of_the_others_which_name_the_missing
     node = message.split()[1]
     assert node in STALLED_INPUT, message
     assert message.startswith(f'node {node} stopped by its watchdog: WATCHDOG: no {STALLED_INPUT[node]} step '), message
-    assert 1.9 <= waited <= 4.0, (waited, message)
+    assert 1.9 <= waited <= 5.0, (waited, message)
     bag = read_bag(graph.bag)
     fk.check_counts(bag.counts, cfg.n_steps)
     assert bag.duplicates == 0

@@ -1,6 +1,7 @@
 """bag_player node: replays a recorded bag onto its topics with the bag's own timing.
 
-``install/rrsa_hil/lib/rrsa_hil/bag_player --ros-args -p bag:=runs/X/bag [-p rate:=0.0] ...``
+``ros2 run rrsa_hil bag_player --ros-args -p bag:=runs/X/bag [-p rate:=0.0] ...`` (without ros2cli:
+``install/rrsa_hil/lib/rrsa_hil/bag_player --ros-args ...``)
 
 The messages go out as they are in the bag: raw CDR bytes read with rosbags (no
 deserialisation) and published with ``publisher.publish(bytes)``. Known topics get the QoS of
@@ -8,7 +9,9 @@ the contract (:mod:`rrsa_msgs_py.contract`: reliable keep_all for the loop topic
 transient_local for /bench/damping and /diagnostics); topics the contract does not know get
 reliable keep_all volatile. A recorder (``recorder`` node, ``ros2 bag record``) subscribed to the
 replay therefore writes a bag with the same bytes and the same bag times as the original, and
-its analysis gives the same metrics.
+its analysis gives the same metrics. (One transport detail: DDS pads a payload to a multiple of
+4 bytes, so a message rclpy serialized to an odd length, e.g. some /diagnostics, comes back
+with up to 3 zero bytes more; the contract's per-step layouts are already padded.)
 
 Timing
 ------
@@ -19,14 +22,22 @@ them by bag time). ``rate: 0.0`` publishes as fast as possible, in the same orde
 and the one to use for a bag-to-bag round trip.
 
 What Python can keep up with: a HIL bag carries 11 per-step topics at 4 kHz (44 000 messages
-per simulated second). Reading with rosbags and publishing raw bytes with rclpy costs some
-tens of microseconds per message, so the player alone reaches a fraction of real time
-(measured on the lab's 2-core VM: see the module's test, ``test/test_bag_player.py``, and the
-end-of-pass log line, which reports the achieved rate). A subscriber slower than that (the
-recorder) paces the replay through the reliable keep_all QoS: when a writer's history is full,
-publishing waits (the player retries) instead of dropping. A ``rate`` above what is achievable
-replays every message, late: the log reports the lag. A replay restricted to a few topics
-(``topics``) keeps real time much more easily (one topic at 4 kHz is 4000 messages/s).
+per simulated second). Reading with rosbags and publishing raw bytes with rclpy costs 5 to 20 us
+per message, so on the lab's 2-core VM (measured on a 5 s, 220 000-message HIL bag, other
+jobs running):
+
+* no subscriber: ``rate: 0.0`` plays 57 000 to 187 000 messages/s (1.3 to 4.3 x real time);
+  ``rate: 1.0`` holds real time over the bag (1.000 x; under load a pass can fall up to
+  0.5 s behind and catch up);
+* the ``recorder`` subscribed: the recorder is the bottleneck, 0.3 to 1.0 x real time. A
+  slower subscriber paces the replay through the reliable keep_all QoS: when a writer's
+  history is full, publishing waits (the player retries; ``drain_timeout`` bounds a subscriber
+  that stopped taking) instead of dropping.
+
+``rate`` above what is achievable replays every message, late; the end-of-pass log line
+reports the achieved rate (x real time, steps/s, messages/s) and how far behind schedule the
+pass fell. A replay restricted to a few topics (``topics``) keeps real time easily (one topic
+at 4 kHz is 4000 messages/s).
 
 Parameters (all read-only, read at start)
 -----------------------------------------
@@ -40,11 +51,16 @@ Parameters (all read-only, read at start)
                             ``topics`` excludes it; a bag's own /clock is replayed as recorded
 ``wait_for_subscribers``    (int, 0) before starting, wait until every replayed topic (and
                             the synthesized /clock) has at least this many subscribers, so a
-                            recorder started alongside catches step 0
+                            recorder started alongside catches step 0 (/diagnostics and
+                            /parameter_events count too: leave them out with ``topics`` when
+                            nothing subscribes to them)
+``drain_timeout``           (double, 60.0) how long the player waits for a reliable subscriber that
+                            stopped taking messages (history full), and at the end for every
+                            message to be acknowledged, s
 
 Exit codes: 0 at the end of the bag (every message acknowledged by the reliable subscribers),
-1 when the subscribers did not acknowledge the replay within ``drain_timeout`` s, 2 for a bad
-parameter or an unreadable bag, 130 on Ctrl-C / SIGTERM.
+1 when the subscribers stopped taking the replay or did not acknowledge it within
+``drain_timeout`` s, 2 for a bad parameter or an unreadable bag, 130 on Ctrl-C / SIGTERM.
 """
 
 from __future__ import annotations
@@ -85,6 +101,10 @@ _CLOCK = struct.Struct('<iI')
 
 class PlayerError(Exception):
     """A bad parameter or an unusable bag (exit code 2)."""
+
+
+class PlayerStalled(Exception):
+    """The subscribers stopped taking the replay (exit code 1)."""
 
 
 def clock_bytes(ns: int) -> bytes:
@@ -128,8 +148,9 @@ class BagPlayer(Node):
                 'wait_for_subscribers', 0, _descriptor('wait until every replayed topic has this many subscribers '
                                                        'before starting', T.PARAMETER_INTEGER, ilo=0)).value)
             self.drain_timeout = float(self.declare_parameter(
-                'drain_timeout', 60.0, _descriptor('at the end, how long to wait for the reliable subscribers to '
-                                                   'acknowledge every message [s]', T.PARAMETER_DOUBLE, lo=0.0)).value)
+                'drain_timeout', 60.0, _descriptor('longest wait for a reliable subscriber that stopped taking messages, '
+                                                   'and at the end for every message to be acknowledged [s]',
+                                                   T.PARAMETER_DOUBLE, lo=0.0)).value)
         except InvalidParameterTypeException as exc:
             raise PlayerError(f'{NODE_NAME}: {exc} (doubles need a decimal point, e.g. rate:=0.0)') from None
         except InvalidParameterValueException as exc:
@@ -162,6 +183,10 @@ class BagPlayer(Node):
             self.pub_clock = self._publisher(C.TOPIC_CLOCK, C.T_CLOCK)
         self.t_first = int(self.reader.start_time)
         self.t_start = self.t_first + int(round(self.start_offset * 1e9))
+        if self.reader.message_count and self.t_start >= int(self.reader.end_time):
+            self.reader.close()
+            raise PlayerError(f'{NODE_NAME}.start_offset: {self.start_offset:g} s is past the end of the bag '
+                              f'({self.reader.duration / 1e9:g} s of bag time)')
         self.executor_: SingleThreadedExecutor | None = None
         #: Publishes retried because a writer's history was full (a reliable subscriber behind).
         self.full_waits = 0
@@ -235,14 +260,21 @@ class BagPlayer(Node):
             yield conn.id, t, raw if isinstance(raw, bytes) else bytes(raw)
 
     def _publish(self, send: Callable[[bytes], None], buf: bytes) -> None:
-        """Publish, waiting while the writer's history is full (a reliable subscriber is behind)."""
+        """Publish, waiting while the writer's history is full (a reliable subscriber is behind),
+        at most ``drain_timeout`` s in a row."""
+        t0 = None
         while True:
             try:
                 send(buf)
                 return
             except _rclpy.RCLError:  # history full (Fast DDS: after a 100 ms blocking write)
                 if not rclpy.ok(context=self.context):
-                    raise
+                    raise ExternalShutdownException() from None
+            now = time.monotonic()
+            if t0 is None:
+                t0 = now
+            elif now - t0 > self.drain_timeout:
+                raise PlayerStalled(f'a subscriber stopped taking messages: could not publish for {now - t0:.1f} s')
             self.full_waits += 1
             self.serve()
             time.sleep(FULL_BACKOFF_S)
@@ -313,7 +345,7 @@ class BagPlayer(Node):
                    f'{speed:.3f} x real time ({steps / wall if wall > 0 else math.inf:.0f} steps/s, '
                    f'{n / wall if wall > 0 else math.inf:.0f} messages/s)')
             if self.rate > 0 and lag > 0.05:
-                msg += f'; could not keep rate {self.rate:g}: up to {lag:.2f} s late'
+                msg += f'; up to {lag:.2f} s behind the schedule of rate {self.rate:g}'
             if self.full_waits:
                 msg += f'; {self.full_waits} publishes waited for a subscriber (history full)'
             self.get_logger().info(msg)
@@ -346,6 +378,10 @@ def main(args: list[str] | None = None) -> None:
     except PlayerError as exc:
         sys.stderr.write(f'{exc}\n')
         code = EXIT_USAGE
+    except PlayerStalled as exc:
+        if node is not None:
+            node.get_logger().error(str(exc))
+        code = EXIT_UNDELIVERED
     finally:
         if node is not None:
             node.destroy_node()
