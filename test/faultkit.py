@@ -51,6 +51,7 @@ FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
       </port>
     </rtps>
   </participant>
+__EXTRA__
 </profiles>
 """
 
@@ -71,7 +72,7 @@ ROAD_LEAD = 64
 def ros_env(domain: int, tmp: Path) -> dict[str, str]:
     """Environment of a ROS process of the suite: ``domain``, localhost only, the port profile."""
     xml = tmp / 'fastdds_fault_suite.xml'
-    xml.write_text(FASTDDS_XML)
+    xml.write_text(FASTDDS_XML.replace('__EXTRA__', os.environ.get('FK_XML_EXTRA', '')))
     env = dict(os.environ)
     env.update({'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                 'FASTDDS_DEFAULT_PROFILES_FILE': str(xml), 'FASTRTPS_DEFAULT_PROFILES_FILE': str(xml),
@@ -82,7 +83,7 @@ def ros_env(domain: int, tmp: Path) -> dict[str, str]:
 
 def processes_with(marker: str) -> list[str]:
     """``pid args`` of every live process whose command line contains ``marker``."""
-    out = subprocess.run(['ps', '-eo', 'pid=,stat=,args='], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(['ps', '-eww', '-o', 'pid=,stat=,args='], capture_output=True, text=True, check=True).stdout
     me = os.getpid()
     rows = []
     for line in out.splitlines():
