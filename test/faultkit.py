@@ -16,6 +16,7 @@ creates a DDS participant (Fast DDS reads its XML profile once per process, see
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
@@ -23,7 +24,8 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -35,11 +37,17 @@ RUN_GRAPH = str(ROOT / 'scripts' / 'run_graph.sh')
 #: Domains of the fault suite (one per ROS test group; groups never run at the same time).
 DOMAIN_KILL, DOMAIN_RECORDER, DOMAIN_INJECT, DOMAIN_PARAMS, DOMAIN_SIGNALS, DOMAIN_TRIP, DOMAIN_WATCHDOG = range(248, 255)
 
-#: Fast DDS maps domain d to UDP ports 7400 + 250 d + ...: above domain 232 the ports pass
-#: 65535 and the participant is refused ("Calculated port number is too high"). The suite's
-#: domains 248..254 use port base 1525 instead: domain d then sits on the ports of the default
-#: mapping's domain d - 24 shifted by 125, i.e. in the gap between two default domains, so it
-#: can neither reach nor disturb a run on any default domain (0..232).
+#: Fast DDS profile of the suite's processes.
+#:
+#: * Ports: Fast DDS maps domain d to UDP ports 7400 + 250 d + ...: above domain 232 the ports
+#:   pass 65535 and the participant is refused ("Calculated port number is too high"). The
+#:   suite's domains 248..254 use port base 1525 instead: domain d then sits on the ports of the
+#:   default mapping's domain d - 24 shifted by 125, i.e. in the gap between two default
+#:   domains, so it can neither reach nor disturb a run on any default domain (0..232).
+#: * Writer heartbeat 50 ms instead of Fast DDS's 3 s: when the recorder falls behind (2 cores,
+#:   7 processes), samples on their way to it are dropped and re-sent only after a heartbeat;
+#:   with 3 s a faulted run's bag regularly misses 100..3000 steps of some topics because the
+#:   writers are gone before the repair. The run script does not ship this setting (reported).
 FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="rrsa_fault_suite" is_default_profile="true">
@@ -51,7 +59,11 @@ FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
       </port>
     </rtps>
   </participant>
-__EXTRA__
+  <data_writer profile_name="rrsa_fault_suite_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
 """
 
@@ -72,13 +84,33 @@ ROAD_LEAD = 64
 def ros_env(domain: int, tmp: Path) -> dict[str, str]:
     """Environment of a ROS process of the suite: ``domain``, localhost only, the port profile."""
     xml = tmp / 'fastdds_fault_suite.xml'
-    xml.write_text(FASTDDS_XML.replace('__EXTRA__', os.environ.get('FK_XML_EXTRA', '')))
+    xml.write_text(FASTDDS_XML)
     env = dict(os.environ)
     env.update({'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
                 'FASTDDS_DEFAULT_PROFILES_FILE': str(xml), 'FASTRTPS_DEFAULT_PROFILES_FILE': str(xml),
                 'PYTHONUNBUFFERED': '1', 'MPLBACKEND': 'Agg'})
     env['PATH'] = f'{ROOT / ".venv" / "bin"}:{env.get("PATH", "")}'
     return env
+
+
+@contextmanager
+def hold_domain(domain: int, timeout: float = 900.0) -> Iterator[int]:
+    """Hold ``domain`` for one test: another run of this suite (another checkout, a CI job) waits
+    instead of joining the same graph. Same lock files as the run script's ``pick_domain``."""
+    fh = open(f'/tmp/rrsa-domain-{domain}.lock', 'w')  # noqa: SIM115 - held until the test ends
+    t0 = time.monotonic()
+    try:
+        while True:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                if time.monotonic() - t0 > timeout:
+                    raise AssertionError(f'ROS domain {domain} stayed busy for {timeout:.0f} s') from None
+                time.sleep(0.2)
+        yield domain
+    finally:
+        fh.close()
 
 
 def processes_with(marker: str) -> list[str]:
@@ -128,12 +160,37 @@ def loop_counts(counts: Mapping[str, int], mode: str = 'hil') -> dict[str, int]:
     return {t.name: int(counts.get(t.name, 0)) for t in C.topics_for_mode(mode, per_step=True)}
 
 
+POWER_TOPICS = ('/power/mech', '/power/elec', '/power/loss')
+
+
+def node_topics(node: str) -> tuple[str, ...]:
+    """Per-step topics ``node`` publishes (HIL)."""
+    from rrsa_msgs_py import contract as C
+
+    return tuple(t.name for t in C.topics_for_mode('hil', per_step=True) if node in t.publishers)
+
+
 def check_counts(counts: Mapping[str, int], n_steps: int, spread: int = ROAD_LEAD + 6,
-                 exclude: Iterable[str] = ()) -> int:
-    """Assert per-step topics (but ``exclude``) are consistent with one lockstep run: none beyond the
-    run length, all within ``spread`` steps of each other (the road runs up to 64 steps ahead);
-    the steps reached (the fewest messages)."""
-    loop = {t: c for t, c in loop_counts(counts).items() if t not in set(exclude)}
+                 killed: str | None = None) -> int:
+    """Assert the per-step topics are consistent with one lockstep run and return the steps
+    reached (the fewest messages of a loop topic): none beyond the run length, the loop topics
+    within ``spread`` steps of each other (the road runs up to 64 steps ahead), the power
+    topics (power_monitor is outside the loop: nothing waits for it, it may lag) at one step
+    each and no further than /rrsa/measured.
+
+    ``killed``: a node killed by SIGKILL: its messages that had not reached the recorder yet
+    are lost, so its topics may stop short of the others (never beyond them).
+    """
+    lost = node_topics(killed) if killed else ()
+    loop = {t: c for t, c in loop_counts(counts).items() if t not in POWER_TOPICS and t not in lost}
+    if killed and killed != 'power_monitor':
+        short = {t: int(counts.get(t, 0)) for t in lost}
+        assert max(short.values()) <= max(loop.values()), f'{killed} topics {short} beyond the others: {loop}'
+    power = [int(counts.get(t, 0)) for t in POWER_TOPICS]
+    assert max(power) <= n_steps and max(power) - min(power) <= 1, f'power topics: {power}'
+    # (power_monitor may even not have started yet: the loop does not wait for it either)
+    if '/rrsa/measured' not in lost:
+        assert max(power) <= counts['/rrsa/measured'], f'power topics {power} vs loop: {loop}'
     assert all(c <= n_steps for c in loop.values()), f'more messages than steps ({n_steps}): {loop}'
     assert max(loop.values()) - min(loop.values()) <= spread, f'loop topics too far apart: {loop}'
     assert min(loop.values()) > 0, f'a loop topic recorded nothing: {loop}'
@@ -149,39 +206,43 @@ def assert_signals_match(engine: Mapping[str, Any], bag: Mapping[str, Any], step
     from numpy.testing import assert_allclose
 
     for name in names:
+        if name in ('p_mech',) and name not in bag:
+            continue  # power_monitor published nothing (it had not started: see check_counts)
         a, g = np.asarray(engine[name])[:steps], np.asarray(bag[name])[:steps]
         assert len(g) == steps and len(a) == steps, (name, len(a), len(g), steps)
         assert_allclose(g, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a)) or 1.0), err_msg=name)
 
 
-def loop_view(bag: Path) -> tuple[dict[str, Any], dict[str, int]]:
-    """Signals of ``bag`` as the loop took them, and the extra messages per topic.
+def loop_view(bag: Path, injected: Iterable[tuple[str, bytes]]) -> tuple[dict[str, Any], dict[str, int]]:
+    """Signals of ``bag`` without the ``injected`` (topic, raw CDR) messages, and how many of those
+    the bag holds per topic. Whatever else is in the bag must be one valid message per step.
 
-    A lockstep receiver keeps, per step, the first message that has the contract's layout and
-    finite values; later ones (stale or duplicate steps) and refused ones are extras. (The
-    product's ``read_bag`` keeps the *last* message of a step instead.)
+    (The bag keeps the injected messages as they were on the wire, in arrival order, so which of
+    two messages of a step came first tells nothing; the product's ``read_bag`` keeps the last.)
     """
+    from collections import Counter
+
     import numpy as np
     from rosbags.rosbag2 import Reader
 
     from rrsa_hil.bagsignals import FIELDS
     from rrsa_msgs_py import contract as C
 
+    skip = Counter(injected)
     rows: dict[str, dict[int, tuple[float, ...]]] = {t: {} for t in FIELDS}
-    extra: dict[str, int] = {t: 0 for t in FIELDS}
+    found: dict[str, int] = {t: 0 for t in FIELDS}
     with Reader(bag) as reader:
         conns = [c for c in reader.connections if c.topic in FIELDS]
         for conn, _, raw in reader.messages(connections=conns):
-            try:
-                k, *vals = C.CODECS[conn.topic].decode(raw)
-            except ValueError:
-                extra[conn.topic] += 1
+            key = (conn.topic, bytes(raw))
+            if skip[key]:
+                skip[key] -= 1
+                found[conn.topic] += 1
                 continue
-            box = rows[conn.topic]
-            if k in box or not all(math.isfinite(v) for v in vals):
-                extra[conn.topic] += 1
-                continue
-            box[k] = tuple(vals)
+            k, *vals = C.CODECS[conn.topic].decode(raw)
+            assert k not in rows[conn.topic], f'{conn.topic}: a second message for step {k}'
+            assert all(math.isfinite(v) for v in vals), f'{conn.topic}: non-finite values at step {k}'
+            rows[conn.topic][k] = tuple(vals)
     steps = min(len(r) for r in rows.values() if r)
     sig: dict[str, Any] = {}
     for topic, box in rows.items():
@@ -191,7 +252,7 @@ def loop_view(bag: Path) -> tuple[dict[str, Any], dict[str, int]]:
         for j, name in enumerate(FIELDS[topic]):
             if name is not None:
                 sig[name] = arr[:, j]
-    return sig, extra
+    return sig, found
 
 
 def bag_diagnostics(bag: Path) -> list[dict[str, Any]]:
@@ -274,6 +335,7 @@ class Monitor:
         return [(float(t), int(k)) for t, k in self._lines('clock.jsonl')]
 
     def step(self) -> int:
+        self.ready()  # fails when the monitor died
         c = self.clock()
         return c[-1][1] if c else -1
 
@@ -286,6 +348,9 @@ class Monitor:
         return best
 
     def ready(self) -> bool:
+        if self.popen.poll() is not None:
+            raise AssertionError(f'the monitor exited with {self.popen.returncode}: '
+                                 f'{(self.dir / "monitor.log").read_text(errors="replace")[-2000:]}')
         return (self.dir / 'ready').exists()
 
     def wait_step(self, k: int, timeout: float = 90.0) -> None:
@@ -369,9 +434,11 @@ def monitor_main(out: Path, plan_file: Path | None) -> int:
         for item in injections:
             pub = pubs[item['topic']]
             k = k_now + int(item['offset'])
-            pub.publish(_build(item, k, road))
+            buf = _build(item, k, road)
+            pub.publish(buf)
             inj_fh.write(json.dumps({'topic': item['topic'], 'step': k, 'clock': k_now, 'kind': item.get('kind', ''),
-                                     'subscribers': pub.get_subscription_count(), 't': time.monotonic()}) + '\n')
+                                     'subscribers': pub.get_subscription_count(), 't': time.monotonic(),
+                                     'raw': buf.hex()}) + '\n')
         inj_fh.flush()
 
     def on_clock(buf: bytes) -> None:
@@ -382,7 +449,10 @@ def monitor_main(out: Path, plan_file: Path | None) -> int:
             state['last_t'] = now
             clock_fh.write(json.dumps([now, k]) + '\n')
             clock_fh.flush()
-        if not state['fired'] and k >= trigger:
+        # Once the loop is at the trigger step and every receiver (and the recorder) has matched
+        # our publishers: a volatile sample sent before the match would never reach it.
+        if not state['fired'] and k >= trigger and all(
+                pubs[i['topic']].get_subscription_count() >= int(i.get('subscribers', 1)) for i in injections):
             state['fired'] = True
             inject(k)
 

@@ -186,14 +186,27 @@ class GraphRun:
         return f'node {p.name} {verb}' + (f': {cause}' if cause else '') + f' (log {log})'
 
     def stop(self) -> None:
+        """Stop every process: the loop nodes first, then the recorder once it has taken what was
+        still on its way to it (it may lag the loop by a few hundred steps; stopping it at once
+        would lose them from the bag)."""
+        rec, nodes = self.procs[:1], self.procs[1:]
+        self._interrupt(nodes)
+        if rec and rec[0].popen.poll() is None:
+            self._drain()
+        self._interrupt(rec)
         for p in self.procs:
+            p.log.close()
+
+    def _interrupt(self, procs: list[Proc]) -> None:
+        """SIGINT ``procs``, SIGKILL those still there after 5 s."""
+        for p in procs:
             if p.popen.poll() is None:
                 try:
                     os.killpg(p.popen.pid, signal.SIGINT)
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + 5.0
-        for p in self.procs:
+        for p in procs:
             try:
                 p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
@@ -202,7 +215,26 @@ class GraphRun:
                 except ProcessLookupError:
                     pass
                 p.popen.wait()
-            p.log.close()
+
+    def _drain(self, quiet_s: float = 1.2, limit_s: float = 5.0) -> None:
+        """Until the recorder's message count (its progress file, every 0.5 s) stops growing."""
+        stats = self.out / 'logs' / 'recorder_stats.json'
+
+        def received() -> Any:
+            try:
+                return json.loads(stats.read_text()).get('messages')
+            except (OSError, ValueError):
+                return None
+
+        t0 = time.monotonic()
+        last, since = received(), t0
+        while self.procs[0].popen.poll() is None and time.monotonic() - t0 < limit_s:
+            time.sleep(0.1)
+            now, n = time.monotonic(), received()
+            if n != last:
+                last, since = n, now
+            elif now - since > quiet_s:
+                return
 
     def __exit__(self, *exc: object) -> None:
         self.stop()

@@ -50,6 +50,8 @@ class RecorderNode(LockstepNode):
         self.closed = False
         self.per_step = [t.name for t in C.topics_for_mode(self.mode, per_step=True)]
         self.counts: dict[str, int] = {}
+        #: Distinct steps 0..n-1 recorded per per-step topic (what completion counts).
+        self.distinct: dict[str, int] = {t: 0 for t in self.per_step}
         self.exit_code: int | None = None
         self.last_rx = time.monotonic()
         for spec in C.topics_for_mode(self.mode):
@@ -64,23 +66,33 @@ class RecorderNode(LockstepNode):
         write = self.writer.write_raw
         counts = self.counts
         unpack = _STAMP.unpack_from
-        per_step = name in self.per_step
         n = self.n_steps
+        seen = bytearray(n) if name in self.per_step else None
+        distinct = self.distinct
+        step_ns = C.STEP_NS
 
         def on_msg(buf: bytes) -> None:
             if self.t_first is None:
                 self.t_first = time.monotonic()
             sec, nsec = unpack(buf, 4)
-            write(name, sec * 1_000_000_000 + nsec, buf)
+            t_ns = sec * 1_000_000_000 + nsec
+            write(name, t_ns, buf)
             counts[name] += 1
             self.last_rx = time.monotonic()
-            if per_step and counts[name] >= n and self.complete():
-                self.finish(0)
+            if seen is not None:
+                # Completion counts distinct steps: a second message for a step (a foreign publisher,
+                # a stale or duplicate stamp) must not close the bag before the loop's last step is in.
+                k, rem = divmod(t_ns, step_ns)
+                if not rem and 0 <= k < n and not seen[k]:
+                    seen[k] = 1
+                    distinct[name] += 1
+                    if distinct[name] >= n and self.complete():
+                        self.finish(0)
 
         return on_msg
 
     def complete(self) -> bool:
-        return all(self.counts[t] >= self.n_steps for t in self.per_step)
+        return all(self.distinct[t] >= self.n_steps for t in self.per_step)
 
     def _watch(self) -> None:
         if self.closed:
@@ -91,7 +103,8 @@ class RecorderNode(LockstepNode):
 
             steps = min(self.counts[t] for t in self.per_step)
             tmp = Path(self.stats_file + '.tmp')
-            tmp.write_text(json.dumps({'steps': steps, 'of': self.n_steps, 'running': True}))
+            tmp.write_text(json.dumps({'steps': steps, 'of': self.n_steps, 'running': True,
+                                       'messages': sum(self.counts.values())}))
             tmp.replace(self.stats_file)
         idle = time.monotonic() - self.last_rx
         if idle > self.stall_timeout:

@@ -330,8 +330,11 @@ class LockstepNode(Node):
             self._last_diag = now
             self._check_foreign()
             self.publish_diagnostics()
-        # Armed once the node has made a step on its inputs: before that its peers may still be starting.
-        if self.started and self.k > self._k_at_start and not self.finished and now - self._last_progress > self.watchdog_timeout:
+        # Armed once the node has made two steps on its inputs, i.e. once the whole loop has gone
+        # round (its first step may need only inputs published at start: a peer that starts late,
+        # e.g. the compensator under CPU load, must not fire it).
+        if self.started and self.k > self._k_at_start + 1 and not self.finished \
+                and now - self._last_progress > self.watchdog_timeout:
             missing = ', '.join(self.waiting_for()) or 'inputs'
             self.stop_with(EXIT_WATCHDOG, f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s '
                                           f'(stalled at step {self.k})')
@@ -348,7 +351,27 @@ class LockstepNode(Node):
         self.fault = message
         self.get_logger().error(message)
         self.publish_diagnostics(2, message)
+        # The ERROR status (and the last outputs) are the bag's record of the fault.
+        self.flush_outputs()
         raise SystemExit(code)
+
+    def flush_outputs(self, timeout: float = 1.0) -> None:
+        """Wait (``timeout`` s at most in all) until the subscribers, the recorder among them, have
+        acknowledged every sample of the loop publishers and /diagnostics, so that leaving the
+        process loses none of them (a lagging recorder may be hundreds of steps behind)."""
+        import time
+
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout
+        for pub in [*self._pubs.values(), self._pub_diag]:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                pub.wait_for_all_acked(Duration(seconds=left))
+            except RCLError:  # the context is gone already
+                return
 
     def on_start(self) -> None:
         """Publish what step 0 needs from this node (outputs that depend on state only)."""
@@ -414,14 +437,30 @@ def spin_lockstep(node: Node) -> None:
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
-    """Jazzy main(): init, spin, clean shutdown on Ctrl-C or external shutdown."""
-    rclpy.init(args=args)
+    """Jazzy main(): init, spin, clean shutdown on Ctrl-C, SIGTERM or external shutdown.
+
+    SIGINT and SIGTERM (how the run script stops a node) raise KeyboardInterrupt while the
+    context is still valid (rclpy's own handler would shut it down first), so the node waits for
+    its last samples to be acknowledged before it leaves (:meth:`LockstepNode.flush_outputs`).
+    """
+    import signal
+
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     node = None
     try:
         node = factory()
         spin_lockstep(node)
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        flush = getattr(node, 'flush_outputs', None)
+        if flush is not None:
+            try:
+                flush()
+            except KeyboardInterrupt:  # a second Ctrl-C: leave now
+                pass
     except ParameterError as exc:
         sys.stderr.write(f'{exc}\n')
         raise SystemExit(2) from None
