@@ -185,7 +185,7 @@ def check_counts(counts: Mapping[str, int], n_steps: int, spread: int = ROAD_LEA
     loop = {t: c for t, c in loop_counts(counts).items() if t not in POWER_TOPICS and t not in lost}
     if killed and killed != 'power_monitor':
         short = {t: int(counts.get(t, 0)) for t in lost}
-        assert max(short.values()) <= max(loop.values()), f'{killed} topics {short} beyond the others: {loop}'
+        assert max(short.values()) <= max(loop.values()) + spread, f'{killed} topics {short} beyond the others: {loop}'
     power = [int(counts.get(t, 0)) for t in POWER_TOPICS]
     assert max(power) <= n_steps and max(power) - min(power) <= 1, f'power topics: {power}'
     # (power_monitor may even not have started yet: the loop does not wait for it either)

@@ -57,7 +57,9 @@ def compute_metrics(sig: Mapping[str, np.ndarray], mode: str, fs: float, static_
     out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     out['diverged'] = bool(diverged)
     n = len(sig['acc_s'])
-    if n < 2 or not all(np.all(np.isfinite(sig[k])) for k in ('acc_s', 'acc_u', 'tyre_force', 'p_mech')):
+    # A bag may lack the power topics (power_monitor killed or not started): those metrics stay None.
+    power = 'p_mech' in sig and 'p_elec' in sig
+    if n < 2 or not all(np.all(np.isfinite(sig[k])) for k in ('acc_s', 'acc_u', 'tyre_force', 'p_mech') if k in sig):
         out['diverged'] = True
         return out
     c = ind.comfort_rms(sig['acc_s'], fs)
@@ -66,11 +68,12 @@ def compute_metrics(sig: Mapping[str, np.ndarray], mode: str, fs: float, static_
     out['sprung_acc_rms'] = _rms(sig['acc_s'])
     out['unsprung_acc_rms'] = _rms(sig['acc_u'])
     out['road_holding'] = ind.road_holding(sig['tyre_force'], static_load)
-    e_mech = ind.trapezoid_energy(sig['p_mech'], fs)
-    e_elec = ind.trapezoid_energy(sig['p_elec'], fs)
-    out['mean_power_mech'] = ind.mean_power(sig['p_mech'], fs)
-    out['mean_power_elec'] = ind.mean_power(sig['p_elec'], fs)
-    out['conversion_efficiency'] = ind.conversion_efficiency(e_mech, e_elec)
+    if power:
+        e_mech = ind.trapezoid_energy(sig['p_mech'], fs)
+        e_elec = ind.trapezoid_energy(sig['p_elec'], fs)
+        out['mean_power_mech'] = ind.mean_power(sig['p_mech'], fs)
+        out['mean_power_elec'] = ind.mean_power(sig['p_elec'], fs)
+        out['conversion_efficiency'] = ind.conversion_efficiency(e_mech, e_elec)
     out['rrsa_current_rms'] = _rms(sig['rrsa_current'])
     if mode == 'hil':
         stats = ind.current_stats(sig['koll_current'], float(current_limit or math.inf))
