@@ -50,23 +50,6 @@ class LinearLoop:
         return np.linalg.eigvals(self.a[np.ix_(keep, keep)])
 
 
-class _Builder:
-    """Signals as rows over [state..., input]; blocks appended in schedule order."""
-
-    def __init__(self) -> None:
-        self.blocks: list[tuple[str, int]] = []
-        self.next_rows: dict[str, np.ndarray] = {}
-
-    def add(self, name: str, n: int) -> slice:
-        start = sum(m for _, m in self.blocks)
-        self.blocks.append((name, n))
-        return slice(start, start + n)
-
-    @property
-    def size(self) -> int:
-        return sum(m for _, m in self.blocks)
-
-
 def _state_rows(total: int, sl: slice, c: np.ndarray) -> np.ndarray:
     """Rows over [state, input] of C x_block."""
     rows = np.zeros((c.shape[0], total + 1))
