@@ -20,6 +20,8 @@ import numpy as np
 import pytest
 
 from rrsa_hil.metrics import METRIC_KEYS
+from rrsa_hil.study_calibration import KEYS as CALIBRATION_KEYS
+from rrsa_hil.study_calibration import SPEC_READING
 from rrsa_hil.study_common import Log, read_csv
 from rrsa_hil.study_vehicle import SKYHOOK_C, SKYHOOK_CS, SPEC_TRADE_OFF, skyhook
 
@@ -34,15 +36,17 @@ STUDY_FILES = {
     'robustness': ('robustness.csv', 'robustness_deviation.csv', 'robustness.png', 'robustness.md'),
     'noise': ('noise.csv', 'noise.png', 'noise.md'),
     'discrete': ('discrete.csv', 'discrete.png', 'discrete_poles.png', 'discrete.md'),
+    'calibration': ('calibration.csv', 'calibration.png', 'calibration.md'),
 }
 SWEPT = {
     'skyhook': ['power_monitor.model', 'rrsa_controller.c', 'rrsa_controller.c_s'],
     'spring_negation': ['power_monitor.model', 'rrsa_controller.c'],
     'comparison': ['road_profile.kind', 'rrsa_controller.strategy', 'rrsa_controller.c', 'rrsa_controller.c_s'],
     'robustness': ['quarter_car.unsprung_mass', 'bench_plant.piston_mass', 'bench_plant.piston_viscous',
-                   'bench_plant.rrsa_viscous'],
+                   'bench_plant.rrsa_viscous', 'bench_plant.motor_viscous'],
     'noise': ['bench_plant.load_cell_noise', 'bench_plant.position_noise'],
     'discrete': ['bench_plant.integration'],
+    'calibration': ['bench_plant.motor_inertia', 'bench_plant.piston_area', 'bench_plant.oil_volume'],
 }
 
 
@@ -59,7 +63,7 @@ def all_studies(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subproc
     out = tmp_path_factory.mktemp('studies')
     env = {**os.environ, 'MPLBACKEND': 'Agg'}
     proc = subprocess.run([str(RRSA), 'study', 'all', '--out', str(out), '--duration', str(ALL_DURATION),
-                           '--jobs', '2'], capture_output=True, text=True, timeout=300, env=env)
+                           '--jobs', '2'], capture_output=True, text=True, timeout=900, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, proc
 
@@ -139,7 +143,7 @@ def test_study_csv_columns_are_swept_parameters_then_metric_keys(all_studies: tu
     out, _ = all_studies
     for study, swept in SWEPT.items():
         header, rows = read_csv(out / study / f'{study}.csv')
-        assert header == [*swept, *METRIC_KEYS], study
+        assert header == [*swept, *(CALIBRATION_KEYS if study == 'calibration' else METRIC_KEYS)], study
         assert rows, study
     header, rows = read_csv(out / 'bode' / 'stability.csv')
     assert header == ['compensator.kind', 'compensator.f_cut', 'bench_plant.damping', 'quarter_car.unsprung_mass',
@@ -155,7 +159,8 @@ def test_progress_goes_to_stderr_and_a_summary_to_stdout(all_studies: tuple[Path
         assert f'== study {study} (' in proc.stdout
         assert f'[study {study} ' in proc.stderr
     assert 'trade-off c=1200 c_s=10000' in proc.stdout
-    assert '9/9 done' in proc.stderr  # one line per robustness configuration
+    assert '11/11 done' in proc.stderr  # one line per robustness configuration
+    assert '36/36 done' in proc.stderr  # one line per bench calibration
 
 
 def test_robustness_unsprung_mass_dominates_the_kollmorgen_current(all_studies: tuple[Path, Any]) -> None:
@@ -179,6 +184,51 @@ def test_robustness_unsprung_mass_dominates_the_kollmorgen_current(all_studies: 
     assert mu > 2.5 * worst['bench_plant.rrsa_viscous'], worst
     assert max(worst, key=worst.__getitem__) == 'quarter_car.unsprung_mass'
     assert worst['bench_plant.piston_mass'] < 1.0 and worst['bench_plant.piston_viscous'] < 1.0, worst
+    assert worst['bench_plant.motor_viscous'] < 1.0, worst  # cg: the bench's largest dissipation
+
+
+def test_robustness_expected_deviation_agrees_with_the_5_s_runs_in_sign_and_ranking(all_studies: tuple[Path, Any]) -> None:
+    """Spectral expectation (no road seed) vs the time-domain runs: same sign for the unsprung mass,
+    the unsprung mass the largest effect in both, its expected size 3-5 % (elasticity about -0.37)."""
+    out, _ = all_studies
+    _, rows = read_csv(out / 'robustness' / 'robustness_deviation.csv')
+    exp = {(r['parameter'], float(r['scale'])): float(r['kollmorgen_current_rms_expected_dev_pct']) for r in rows}
+    got = {(r['parameter'], float(r['scale'])): float(r['kollmorgen_current_rms_dev_pct']) for r in rows}
+    mu = 'quarter_car.unsprung_mass'
+    assert exp[(mu, 0.9)] > 0.0 > exp[(mu, 1.1)] and got[(mu, 0.9)] > 0.0 > got[(mu, 1.1)]
+    assert 3.0 < max(abs(exp[(mu, 0.9)]), abs(exp[(mu, 1.1)])) < 5.0
+    assert max(exp, key=lambda k: abs(exp[k]))[0] == mu
+
+
+def _calibration_rows(out: Path) -> list[dict[str, Any]]:
+    _, rows = read_csv(out / 'calibration' / 'calibration.csv')
+    def cell(v: str) -> Any:
+        return v == 'true' if v in ('true', 'false') else None if v == '' else float(v)
+
+    return [{k: cell(v) for k, v in r.items()} for r in rows]
+
+
+def test_calibration_sweep_finds_no_bench_giving_the_unsprung_mass_much_more_than_1_over_mu(
+        all_studies: tuple[Path, Any]) -> None:
+    """Issue 4's \"tens of percent\": the 36 calibrations top out near the 1/mu bound (+11 %)."""
+    rows = _calibration_rows(all_studies[0])
+    assert len(rows) == 36
+    assert max(r['mu_dev_pct'] for r in rows) < 12.5
+    assert min(r['mu_elasticity'] for r in rows) > -1.15
+    assert all(r['mp_dev_pct'] < 2.0 and r['cp_dev_pct'] < 1.0 for r in rows)
+
+
+def test_calibrations_reaching_10_percent_pay_with_a_large_f_cut_effect_and_fast_growth(
+        all_studies: tuple[Path, Any]) -> None:
+    """Where the unsprung mass moves the current by 10 % or more, f_cut 500 -> 250 Hz cuts it by more
+    than half (SPEC: about 28 %) and the pattern-keeping ones grow at more than 2x SPEC's 1.6 1/s."""
+    rows = _calibration_rows(all_studies[0])
+    strong = [r for r in rows if r['mu_dev_pct'] >= 10.0]
+    assert strong
+    assert all(r['fcut_250_vs_500_pct'] < -50.0 for r in strong)
+    assert all(r['growth_2000_per_s'] > 3.2 for r in strong if r['stability_pattern'])
+    spec = next(r for r in rows if all(r[k] == v for k, v in SPEC_READING.items()))
+    assert spec['stability_pattern'] and spec['mu_dev_pct'] < 5.0
 
 
 def test_uncompensated_hil_loop_is_unstable_at_40_kg_and_stable_at_320_kg(all_studies: tuple[Path, Any]) -> None:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rrsa_bench_sim.bench import OUTPUTS, discrete_model
+from rrsa_bench_sim.bench import OUTPUTS, BenchParams, discrete_model
 from rrsa_compensator.controller import KollmorgenController
 from rrsa_compensator.strategies import strategy_gains
 from rrsa_qcm.quarter_car import QuarterCar
@@ -57,8 +57,12 @@ def _state_rows(total: int, sl: slice, c: np.ndarray) -> np.ndarray:
     return rows
 
 
-def build_loop(cfg: RunConfig, part: str = 'hil') -> LinearLoop:
-    """Compose the loop. ``part``: 'hil' (input w), 'bench' (input theta_ref), 'vehicle' (input w)."""
+def build_loop(cfg: RunConfig, part: str = 'hil', design_bench: BenchParams | None = None) -> LinearLoop:
+    """Compose the loop. ``part``: 'hil' (input w), 'bench' (input theta_ref), 'vehicle' (input w).
+
+    ``design_bench``: the bench model the compensator is designed from (default: the nominal
+    bench, as in the engine and the graph); a calibration study passes the calibrated bench.
+    """
     dt = 1.0 / cfg.fs
     qcp = cfg.quarter_car
     qc = QuarterCar(qcp, dt)
@@ -69,7 +73,7 @@ def build_loop(cfg: RunConfig, part: str = 'hil') -> LinearLoop:
     ctrl = None
     if part in ('hil', 'bench'):
         bench = discrete_model(cfg.bench, dt)
-        ctrl = KollmorgenController(cfg.controller, None, dt)
+        ctrl = KollmorgenController(cfg.controller, design_bench, dt)
         sizes.append(('bench', 4))
         ref, ff = ctrl.design.reference, ctrl.design.feedforward
         if ref is not None:

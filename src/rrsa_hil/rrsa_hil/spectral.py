@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import scipy.signal as sig
 
+from rrsa_bench_sim.bench import BenchParams
 from rrsa_bench_sim.indicators import ISO2631_DEN, ISO2631_NUM, comfort_class
 from rrsa_qcm.road import iso_velocity_psd
 
@@ -28,20 +29,28 @@ from .errors import HilError
 from .linear import build_loop
 from .metrics import METRIC_KEYS
 
+#: Points of the log-spaced frequency grid (1 mHz to Nyquist): 0.036 % apart, far finer than the
+#: narrowest mode (the uncompensated wheel hop at c = 0, 1.4 % damping: 2.8 % wide). 6000 points
+#: give the same RMS values to 1e-6.
+GRID_POINTS = 40000
 
-def _frequency_grid(fs: float) -> np.ndarray:
-    # Log-spaced to resolve the body mode and the lightly damped wheel hop, up to Nyquist.
-    return np.unique(np.concatenate([np.logspace(-3, math.log10(fs / 2.0), 40000)]))
+
+def _frequency_grid(fs: float, points: int = GRID_POINTS) -> np.ndarray:
+    return np.logspace(-3, math.log10(fs / 2.0), points)
 
 
-def predict(cfg: RunConfig) -> dict[str, Any]:
-    """Predicted metrics (same keys as the time simulation; tracking delay/peak are null)."""
+def predict(cfg: RunConfig, design_bench: BenchParams | None = None, points: int = GRID_POINTS) -> dict[str, Any]:
+    """Predicted metrics (same keys as the time simulation; tracking delay/peak are null).
+
+    ``design_bench``: the bench the compensator is designed from (default: the nominal one);
+    ``points``: size of the frequency grid (a sweep may trade accuracy for speed).
+    """
     if cfg.road.kind != 'iso':
         msg = f'the spectral predictor needs an ISO road, scenario has road_profile.kind={cfg.road.kind!r}'
         raise HilError(msg)
     gw = iso_velocity_psd(cfg.road.iso_class, cfg.road.speed_kmh)
-    loop = build_loop(cfg, cfg.mode)
-    f = _frequency_grid(cfg.fs)
+    loop = build_loop(cfg, cfg.mode, design_bench)
+    f = _frequency_grid(cfg.fs, points)
     names = ['acc_s', 'acc_u', 'tyre_dyn', 'force', 'v_rel']
     hil = cfg.mode == 'hil'
     if hil:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from rrsa_bench_sim.bench import BenchParams
 from rrsa_qcm.quarter_car import natural_frequencies
 
 from .config import RunConfig
@@ -49,13 +50,14 @@ def _result(zpoles: np.ndarray, dt: float) -> StabilityResult:
     return StabilityResult(s, mx, bool(np.all(np.abs(zpoles) < 1.0)))
 
 
-def analyse(cfg: RunConfig) -> dict[str, Any]:
-    """``{'bench': ..., 'hil': ..., 'natural_frequencies_hz': [f1, f2]}``."""
+def analyse(cfg: RunConfig, design_bench: BenchParams | None = None) -> dict[str, Any]:
+    """``{'bench': ..., 'hil': ..., 'natural_frequencies_hz': [f1, f2]}``; ``design_bench`` as in
+    :func:`rrsa_hil.linear.build_loop`."""
     dt = 1.0 / cfg.fs
     nf = natural_frequencies(cfg.quarter_car)
     return {
-        'bench': _result(build_loop(cfg, 'bench').poles(), dt).as_dict(),
-        'hil': _result(build_loop(cfg, 'hil').poles(), dt).as_dict(),
+        'bench': _result(build_loop(cfg, 'bench', design_bench).poles(), dt).as_dict(),
+        'hil': _result(build_loop(cfg, 'hil', design_bench).poles(), dt).as_dict(),
         'vehicle': _result(build_loop(cfg, 'vehicle').poles(), dt).as_dict(),
         'natural_frequencies_hz': [nf.body_hz, nf.wheel_hz],
     }

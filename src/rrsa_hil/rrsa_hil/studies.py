@@ -13,9 +13,12 @@ spring_negation    spring-negation damping sweep c = 0..5000 Ns/m, each metric v
 comparison         passive / sky-hook / spring negation on ISO-B 70 km/h and the bump sequence
 bode               bench and compensated-bench Bode, HIL pole maps and stability verdicts,
                    Kollmorgen current at inverse f_cut 250 vs 500 Hz
-robustness         one factor at a time +-10 % (unsprung mass, piston mass, bench dissipation)
+robustness         one factor at a time +-10 % (unsprung mass, piston mass, bench dissipation),
+                   time domain and spectral expectation
 noise              sensor noise (load cell +-250 N, position +-1.5 mm) vs noiseless
 discrete           continuous (exact) vs discrete (forward Euler) bench
+calibration        bench calibrations (Jm, Ap, V): stability pattern, growth rates, current,
+                   f_cut effect and robustness figures for each (spectral, no time runs)
 all                every study, each into DIR/NAME
 =================  ==========================================================================
 
@@ -48,6 +51,7 @@ STUDIES: dict[str, str] = {
     'robustness': 'study_bench',
     'noise': 'study_bench',
     'discrete': 'study_bench',
+    'calibration': 'study_calibration',
 }
 
 

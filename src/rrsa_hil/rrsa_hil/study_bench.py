@@ -260,9 +260,16 @@ FACTORS: tuple[tuple[str, str], ...] = (
     ('bench_plant.piston_mass', 'piston mass mp'),
     ('bench_plant.piston_viscous', 'piston viscous cp (bench dissipation)'),
     ('bench_plant.rrsa_viscous', 'RRSA viscous ceq (bench dissipation)'),
+    # cg is the bench's largest dissipation: 0.01 Nms/rad is 74.9 kNs/m at the piston through (Ap/Dg)^2.
+    ('bench_plant.motor_viscous', 'motor viscous cg (bench dissipation)'),
 )
 ROBUST_KEYS = ('kollmorgen_current_rms', 'comfort_rms', 'tracking_error_nrms', 'load_cell_peak')
 SCALES = (0.9, 1.1)
+
+
+def elasticity(dev: dict[float, float]) -> float:
+    """d ln y / d ln x from the deviations at x * 0.9 and x * 1.1 (central difference)."""
+    return (math.log1p(dev[1.1]) - math.log1p(dev[0.9])) / (math.log(1.1) - math.log(0.9))
 
 
 def _nominal(cfg: Any, name: str) -> float:
@@ -271,7 +278,11 @@ def _nominal(cfg: Any, name: str) -> float:
 
 
 def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log | None = None) -> StudyResult:
-    """One factor at a time, +-10 %, HIL iso_b_70 with inverse compensation, same road seed."""
+    """One factor at a time, +-10 %, HIL iso_b_70 with inverse compensation, same road seed; the
+    Kollmorgen current's deviation also as the spectral expectation (no seed)."""
+    from . import scenario
+    from .spectral import predict as spectral_predict
+
     log = log or Log('robustness')
     duration = DEFAULT_DURATION if duration is None else duration
     res = StudyResult('robustness', out)
@@ -283,22 +294,28 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
         for s in SCALES:
             tasks.append(RunTask(HIL_SCENARIO, {**base, name: nominal[name] * s}, f'{name} x {s:g}'))
     runs = pmap(run_task, tasks, jobs, log, label=lambda t: t.label)
+    # The spectral expectation of the same configurations: the deviation without the road seed's luck.
+    expected = [spectral_predict(scenario.load(t.scenario, dict(t.overrides)), points=6000)['kollmorgen_current_rms']
+                for t in tasks]
     rows = []
     for t, r in zip(tasks, runs):
         rows.append({**nominal, **{k: v for k, v in t.overrides.items() if k in nominal}, **r['metrics']})
     nom = runs[0]['metrics']
     devs: dict[str, dict[float, dict[str, float | None]]] = {}
+    edevs: dict[str, dict[float, float]] = {name: {} for name, _ in FACTORS}
     drows = []
     k = 1
     for name, _ in FACTORS:
         devs[name] = {}
         for s in SCALES:
             m = runs[k]['metrics']
-            k += 1
             devs[name][s] = {q: rel(m[q], nom[q]) for q in ROBUST_KEYS}
+            edevs[name][s] = (expected[k] - expected[0]) / expected[0]
+            k += 1
             drows.append({'parameter': name, 'scale': s, 'value': nominal[name] * s,
-                          **{f'{q}_dev_pct': None if devs[name][s][q] is None else 100.0 * devs[name][s][q]
-                             for q in ROBUST_KEYS}})
+                          **{f'{q}_dev_pct': None if (d := devs[name][s][q]) is None else 100.0 * d
+                             for q in ROBUST_KEYS},
+                          'kollmorgen_current_rms_expected_dev_pct': 100.0 * edevs[name][s]})
 
     def worst(name: str, q: str = 'kollmorgen_current_rms') -> float:
         return max(abs(devs[name][s][q] or 0.0) for s in SCALES)
@@ -307,7 +324,7 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
               if name != 'quarter_car.unsprung_mass'}
     res.files.append(write_csv(out / 'robustness.csv', tuple(nominal), rows))
     res.files.append(write_csv(out / 'robustness_deviation.csv', ('parameter', 'scale', 'value'), drows,
-                               tuple(f'{q}_dev_pct' for q in ROBUST_KEYS)))
+                               (*(f'{q}_dev_pct' for q in ROBUST_KEYS), 'kollmorgen_current_rms_expected_dev_pct')))
     fig, axes = figure(1, len(ROBUST_KEYS), (17.0, 5.5))
     x = np.arange(len(FACTORS))
     for ax, q in zip(axes[0], ROBUST_KEYS):
@@ -315,8 +332,8 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
             vals = [100.0 * (devs[n][s][q] or 0.0) for n, _ in FACTORS]
             ax.bar(x + off, vals, 0.4, color=color, label=f'{100 * (s - 1):+.0f} %')
         ax.axhline(0.0, color='black', lw=0.8)
-        ax.set_xticks(x, ['mu\nunsprung\nmass', 'mp\npiston\nmass', 'cp\npiston\nviscous', 'ceq\nRRSA\nviscous'],
-                      fontsize=8)
+        ax.set_xticks(x, ['mu\nunsprung\nmass', 'mp\npiston\nmass', 'cp\npiston\nviscous', 'ceq\nRRSA\nviscous',
+                          'cg\nmotor\nviscous'], fontsize=8)
         ax.set_xlabel('perturbed parameter (cp, ceq: bench dissipation)')
         ax.set_ylabel(f'relative deviation of {q}, %')
         ax.set_title(METRIC_LABELS[q].split(',')[0], fontsize=10)
@@ -336,11 +353,21 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
         'time by +-10 %; nominal row in absolute values, the others as deviation from nominal.'),
         md_table(['factor', 'value', *ROBUST_KEYS], trows),
         '## Influence on the Kollmorgen current\n\n' + md_table(
-            ['factor', 'max abs deviation', 'unsprung mass / factor'],
-            [[lab, pct(worst(n), 3), '-' if n not in ratios else f'{ratios[n]:.1f}x'] for n, lab in FACTORS]),
+            ['factor', 'max abs deviation', 'unsprung mass / factor', 'expected (spectral) -10 % / +10 %',
+             'elasticity d ln I / d ln x'],
+            [[lab, pct(worst(n), 3), '-' if n not in ratios else f'{ratios[n]:.1f}x',
+              f'{pct(edevs[n][0.9], 2)} / {pct(edevs[n][1.1], 2)}', f'{elasticity(edevs[n]):+.3f}'] for n, lab in FACTORS]),
+        ('The expected deviation comes from the spectral predictor (road PSD and the linearised loop, no road '
+         'seed). Scaling behind the unsprung-mass figure: with the nominal bench the current is a rigid reflected '
+         'motor inertia (Jm (Ap/Dg)^2, about 3000 kg at the piston) times the piston acceleration, and most of its '
+         'variance sits around the wheel hop, where for a white road velocity the acceleration variance scales as '
+         f'1/(c mu): elasticity -0.5 (here {elasticity(edevs["quarter_car.unsprung_mass"]):+.2f}). Above the wheel '
+         'hop the wheel follows the road as kt zr/(mu w^2): elasticity -1, +11 % / -9 % for -/+10 %. A bench whose '
+         'current is dominated by that band (soft oil column) gets there, at the price of the f_cut effect and the '
+         'growth rates; the `calibration` study maps that trade-off.'),
     ]
     res.files.append(write_md(out / 'robustness.md', 'Robustness (one factor at a time)', sections))
-    res.data.update({'nominal': nom, 'deviation': devs, 'ratios': ratios, 'rows': rows})
+    res.data.update({'nominal': nom, 'deviation': devs, 'expected_deviation': edevs, 'ratios': ratios, 'rows': rows})
     res.summary.append('robustness: kollmorgen_current_rms deviation for -10 % / +10 %: ' + '; '.join(
         f'{n.split(".")[1]} {pct(devs[n][0.9]["kollmorgen_current_rms"])} / {pct(devs[n][1.1]["kollmorgen_current_rms"])}'
         for n, _ in FACTORS))
