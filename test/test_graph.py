@@ -19,6 +19,7 @@ from rrsa_hil.scenario import load
 from rrsa_msgs_py import contract as C
 
 ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / 'src' / 'rrsa_hil' / 'rrsa_hil' / 'scenarios'
 RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
 SIGNALS_HIL = ('theta_ref', 'theta_out', 'load_cell', 'koll_current', 'acc_s', 'acc_u', 'tyre_force',
                'rrsa_current', 'p_mech', 'zr', 'zs', 'zu')
@@ -98,9 +99,12 @@ def test_vehicle_graph_with_skyhook_matches_the_engine(ros_env: dict[str, str], 
 
 
 def test_run_script_prints_the_bag_metrics_as_its_last_line(ros_env: dict[str, str], tmp_path: Path) -> None:
+    """Called from another folder with a scenario file and --out relative to that folder."""
     out = tmp_path / 'run'
-    proc = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'bump_30mm_50', '--duration', '0.3',
-                           '--out', str(out)], env=ros_env, capture_output=True, text=True, timeout=300)
+    scen = tmp_path / 'mine.yaml'
+    scen.write_text((SCENARIOS / 'bump_30mm_50.yaml').read_text())
+    proc = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'mine.yaml', '--duration', '0.3',
+                           '--out', 'run'], env=ros_env, capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads(proc.stdout.strip().splitlines()[-1])
     assert set(metrics) == set(METRIC_KEYS)
