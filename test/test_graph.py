@@ -48,10 +48,12 @@ def _assert_signals_equal(engine: dict[str, np.ndarray], graph: dict[str, np.nda
 
 
 def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(ros_env: dict[str, str], tmp_path: Path) -> None:
-    cfg = load('iso_b_70', {'duration': 1.0})
+    # 3 s of simulated time (~12 s of wall time on 2 cores): the three parameter calls (~1 s each)
+    # must land before the run ends, also on a loaded machine.
+    cfg = load('iso_b_70', {'duration': 3.0})
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
         _wait_started(graph, C.NODE_BENCH_PLANT)
-        time.sleep(1.0)
+        time.sleep(0.5)
         ok = _param(ros_env, 'set', '/bench_plant', 'damping', '1500.0')
         bad = _param(ros_env, 'set', '/bench_plant', 'damping', '-5.0')
         nan = _param(ros_env, 'set', '/bench_plant', 'damping', 'nan')
@@ -123,3 +125,20 @@ def test_run_script_refuses_an_unknown_parameter_with_exit_code_2(tmp_path: Path
     assert 'bench_plant.dampin' in proc.stderr and 'Traceback' not in proc.stderr
 
 
+
+
+def test_a_node_whose_subscribers_never_come_says_which_ones_it_waits_for(ros_env: dict[str, str]) -> None:
+    """road_profile alone: its /clock and /road/profile have no subscriber (its own /clock TimeSource
+    does not count), so it never starts and,
+    after 5 s, logs the topics and subscriber counts it is missing (instead of a silent stall)."""
+    exe = ROOT / 'install' / 'rrsa_qcm' / 'lib' / 'rrsa_qcm' / 'road_profile'
+    proc = subprocess.Popen([str(exe), '--ros-args', '-p', 'duration:=1.0'], env=ros_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        time.sleep(7.0)
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=30)
+    assert 'waiting to start for 5 s' in out, out
+    assert '/clock has 0 of 1 subscriber(s) (not yet: recorder)' in out, out
+    assert '/road/profile has 0 of 2 subscriber(s)' in out, out

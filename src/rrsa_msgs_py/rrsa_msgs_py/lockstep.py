@@ -46,6 +46,8 @@ _TYPES = {'float': ParameterType.PARAMETER_DOUBLE, 'int': ParameterType.PARAMETE
           'bool': ParameterType.PARAMETER_BOOL, 'str': ParameterType.PARAMETER_STRING}
 #: Settle time after the subscriber counts are met, s (endpoint matching completes after discovery).
 START_SETTLE_S = 0.3
+#: A node still missing subscribers for its gated outputs says so every this many seconds.
+START_WAIT_REPORT_S = 5.0
 #: A message more than this many steps ahead of the node's step breaks the lockstep.
 AHEAD_WINDOW = 4096
 EXIT_TRIPPED = 4
@@ -96,12 +98,15 @@ class LockstepNode(Node):
         self._owner: dict[str, str] = {}
         self._pending: dict[str, ParamSet] = {}
         self._pubs: dict[str, Any] = {}
-        self._gate: dict[str, int] = {}
+        #: topic -> (subscribers from other nodes needed, node names that must be among them)
+        self._gate: dict[str, tuple[int, tuple[str, ...]]] = {}
         self.inbox: dict[str, dict[int, tuple[Any, ...]]] = {}
         self.k = 0
         self.started = False
         self._start_timer: Any = None
         self._ready_since: float | None = None
+        self._waiting_since: float | None = None
+        self._wait_reports = 0
         self._fast: list[tuple[Any, Callable[[bytes], None]]] = []
         self._offsets: dict[str, int] = {}
         self.rejected: dict[str, dict[str, int]] = {}
@@ -175,12 +180,13 @@ class LockstepNode(Node):
         return out
 
     # ------------------------------------------------------------------------------------ I/O
-    def loop_publisher(self, topic: str, subscribers: int) -> Callable[..., None]:
-        """A raw publisher of ``topic``; ``publish(k, *values)``. Step 0 waits for ``subscribers``."""
+    def loop_publisher(self, topic: str, subscribers: int, required: tuple[str, ...] = ()) -> Callable[..., None]:
+        """A raw publisher of ``topic``; ``publish(k, *values)``. Step 0 waits for ``subscribers``
+        subscriptions from other nodes, the nodes named in ``required`` among them."""
         spec = C.topic(topic)
         pub = self.create_publisher(spec.msg_class, topic, C.qos_profile(spec.qos_spec))
         self._pubs[topic] = pub
-        self._gate[topic] = subscribers
+        self._gate[topic] = (subscribers, required)
         enc = C.CODECS[topic].encode
         publish = pub.publish
 
@@ -266,11 +272,27 @@ class LockstepNode(Node):
     def _check_start(self) -> None:
         import time
 
-        ok = all(self._pubs[t].get_subscription_count() >= n for t, n in self._gate.items())
-        if not ok:
-            self._ready_since = None
-            return
         now = time.monotonic()
+        missing = {}
+        for topic, (n, required) in self._gate.items():
+            # Other nodes only: with use_sim_time a node's own TimeSource subscribes to /clock.
+            names = [i.node_name for i in self.get_subscriptions_info_by_topic(topic)
+                     if (i.node_name, i.node_namespace) != (self.get_name(), self.get_namespace())]
+            absent = [r for r in required if r not in names]
+            if len(names) < n or absent:
+                missing[topic] = (len(names), n, absent)
+        if missing:
+            self._ready_since = None
+            # A start that never comes stalls the whole run: say which subscriber is not there.
+            if self._waiting_since is None:
+                self._waiting_since = now
+            elif now - self._waiting_since > START_WAIT_REPORT_S * (self._wait_reports + 1):
+                self._wait_reports += 1
+                self.get_logger().warning(
+                    f'waiting to start for {now - self._waiting_since:.0f} s: ' + ', '.join(
+                        f'{t} has {c} of {n} subscriber(s)' + (f' (not yet: {", ".join(a)})' if a else '')
+                        for t, (c, n, a) in missing.items()))
+            return
         if self._ready_since is None:
             self._ready_since = now
             return

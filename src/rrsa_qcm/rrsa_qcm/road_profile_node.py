@@ -25,7 +25,8 @@ class RoadProfileNode(LockstepNode):
             description='road samples published ahead of the quarter car [steps]', read_only=True)).value)
         self.road = RoadProfile(params, self.n_steps, float(C.STEP_HZ))
         self.k_road = 0
-        self.pub_clock = self.loop_publisher(C.TOPIC_CLOCK, 1)
+        # The recorder must hold /clock from step 0; other nodes' TimeSources may come and go.
+        self.pub_clock = self.loop_publisher(C.TOPIC_CLOCK, 1, required=(C.NODE_RECORDER,))
         self.pub_road = self.loop_publisher(C.TOPIC_ROAD, 2)
         self.loop_subscription(C.TOPIC_QC_STATE, offset=-1)
         self.done = self.inbox[C.TOPIC_QC_STATE]
