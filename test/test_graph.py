@@ -142,3 +142,26 @@ def test_a_node_whose_subscribers_never_come_says_which_ones_it_waits_for(ros_en
     assert 'waiting to start for 5 s' in out, out
     assert '/clock has 0 of 1 subscriber(s) (not yet: recorder)' in out, out
     assert '/road/profile has 0 of 2 subscriber(s)' in out, out
+
+
+def test_recorder_ends_a_run_that_never_starts_although_diagnostics_keep_coming(ros_env: dict[str, str],
+                                                                                   tmp_path: Path) -> None:
+    """road_profile without a quarter car never starts but sends /diagnostics every second; the
+    recorder counts loop messages only, so it ends the run after its start timeout (exit 3)."""
+    lib = ROOT / 'install'
+    road = subprocess.Popen([str(lib / 'rrsa_qcm' / 'lib' / 'rrsa_qcm' / 'road_profile'), '--ros-args',
+                             '-p', 'duration:=1.0'], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.monotonic()
+        rec = subprocess.run([str(lib / 'rrsa_hil' / 'lib' / 'rrsa_hil' / 'recorder'), '--ros-args',
+                              '-p', 'duration:=1.0', '-p', f'bag:={tmp_path / "bag"}', '-p', 'start_timeout:=4.0'],
+                             env=ros_env, capture_output=True, text=True, timeout=60)
+        wall = time.monotonic() - t0
+    finally:
+        road.terminate()
+        road.wait(timeout=30)
+    assert rec.returncode == 3, rec.stderr
+    assert 'the run did not start: no loop message for 4.' in rec.stderr, rec.stderr
+    assert 4.0 < wall < 20.0
+    bag = read_bag(tmp_path / 'bag')
+    assert bag.counts.get('/diagnostics', 0) >= 2  # they arrived, and did not count as progress

@@ -161,7 +161,7 @@ class GraphRun:
                 if rc == 0:
                     return 0, 'run complete'
                 if rc == 3:
-                    return 1, f'recorder saw the run stall (no message for {self.stall_timeout:g} s); see {self.out / "logs"}'
+                    return 1, f'recorder: {self._last_error(rec) or "the run stalled"}; see {self.out / "logs"}'
                 return 1, self.describe_exit(rec, rc)
             for p in self.procs[1:]:
                 prc = p.popen.poll()
@@ -170,6 +170,17 @@ class GraphRun:
             if timeout is not None and time.monotonic() - t0 > timeout:
                 return 1, f'run did not finish within {timeout:.0f} s'
             time.sleep(0.05)
+
+    def _last_error(self, p: Proc) -> str:
+        """The text of the last ERROR line of node ``p``'s log ('' if none)."""
+        log = self.out / 'logs' / f'{p.name}.log'
+        p.log.flush()
+        text = ''
+        if log.exists():
+            for line in log.read_text(errors='replace').splitlines():
+                if line.startswith('[ERROR]'):
+                    text = line.split(']: ', 1)[-1]
+        return text
 
     def describe_exit(self, p: Proc, code: int) -> str:
         """One sentence on why node ``p`` ended (its TRIP or WATCHDOG line when it left one)."""

@@ -6,8 +6,10 @@ Every 0.25 s of wall clock the storage is checkpointed (MCAP chunk closed and fl
 sqlite3 committed), so a SIGKILL of the recorder loses at most those 0.25 s; the run script
 then rebuilds a complete bag from what is on disk (:mod:`rrsa_hil.bagrepair`).
 The recorder knows the run length: once every per-step topic has all its steps it closes
-the bag and exits 0. If nothing arrives for ``stall_timeout`` s it closes the bag, names the
-topics that stopped and exits 3. Ctrl-C / SIGTERM close the bag cleanly.
+the bag and exits 0. If no per-step message arrives for ``stall_timeout`` s (diagnostics and
+parameter events do not count: stalled nodes still send them), or the first one not within
+``start_timeout`` s, it closes the bag, names the topics that stopped and exits 3. Ctrl-C /
+SIGTERM close the bag cleanly.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ class RecorderNode(LockstepNode):
         self.bag_path = Path(self.declare_parameter('bag', 'bag').value)
         storage = self.declare_parameter('storage', 'mcap').value
         self.stall_timeout = float(self.declare_parameter('stall_timeout', 10.0).value)
+        self.start_timeout = float(self.declare_parameter('start_timeout', 60.0).value)
         self.stats_file = str(self.declare_parameter('stats_file', '').value)
         self.t_first: float | None = None
         if storage not in ('mcap', 'sqlite3'):
@@ -72,14 +75,15 @@ class RecorderNode(LockstepNode):
         step_ns = C.STEP_NS
 
         def on_msg(buf: bytes) -> None:
-            if self.t_first is None:
-                self.t_first = time.monotonic()
             sec, nsec = unpack(buf, 4)
             t_ns = sec * 1_000_000_000 + nsec
             write(name, t_ns, buf)
             counts[name] += 1
-            self.last_rx = time.monotonic()
             if seen is not None:
+                # Progress is loop messages only: a stalled node still sends diagnostics.
+                self.last_rx = time.monotonic()
+                if self.t_first is None:
+                    self.t_first = self.last_rx
                 # Completion counts distinct steps: a second message for a step (a foreign publisher,
                 # a stale or duplicate stamp) must not close the bag before the loop's last step is in.
                 k, rem = divmod(t_ns, step_ns)
@@ -107,10 +111,15 @@ class RecorderNode(LockstepNode):
                                        'messages': sum(self.counts.values())}))
             tmp.replace(self.stats_file)
         idle = time.monotonic() - self.last_rx
-        if idle > self.stall_timeout:
+        if self.t_first is None:
+            if idle > self.start_timeout:
+                self.get_logger().error(f'the run did not start: no loop message for {idle:.1f} s (the nodes '
+                                        'log which subscribers they wait for)')
+                self.finish(EXIT_STALLED)
+        elif idle > self.stall_timeout:
             low = min(self.counts[t] for t in self.per_step)
             stalled = [t for t in self.per_step if self.counts[t] == low]
-            self.get_logger().error(f'no message for {idle:.1f} s; stalled at step {low}: {", ".join(stalled)}')
+            self.get_logger().error(f'no loop message for {idle:.1f} s; stalled at step {low}: {", ".join(stalled)}')
             self.finish(EXIT_STALLED)
 
     def checkpoint(self) -> None:
