@@ -334,7 +334,7 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
         ax.axhline(0.0, color='black', lw=0.8)
         ax.set_xticks(x, ['mu\nunsprung\nmass', 'mp\npiston\nmass', 'cp\npiston\nviscous', 'ceq\nRRSA\nviscous',
                           'cg\nmotor\nviscous'], fontsize=8)
-        ax.set_xlabel('perturbed parameter (cp, ceq: bench dissipation)')
+        ax.set_xlabel('perturbed parameter (cp, ceq, cg: bench dissipation)')
         ax.set_ylabel(f'relative deviation of {q}, %')
         ax.set_title(METRIC_LABELS[q].split(',')[0], fontsize=10)
         ax.grid(True, axis='y', alpha=0.3)
