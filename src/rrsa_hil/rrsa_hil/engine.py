@@ -138,12 +138,11 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     for k in range(n):
         while pending and pending[0].step <= k:
             cfg = _apply_change(cfg, pending.pop(0), bench, ctrl)
+            interlock.params = bench.params  # the interlock's thresholds are bench_plant parameters
         zr, w = float(zr_all[k]), float(w_all[k])
         theta_ref = qc.theta_ref
         b = bench.output()
         c = ctrl.step(theta_ref, b.theta_out)
-        if interlock.params is not bench.params:
-            interlock.params = bench.params
         trip = interlock.check(k, c.current, c.current_request, theta_ref, b.theta_out, b.load_cell)
         bench.advance(c.current)
         force = -b.load_cell * ratio
