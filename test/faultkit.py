@@ -47,7 +47,8 @@ DOMAIN_KILL, DOMAIN_RECORDER, DOMAIN_INJECT, DOMAIN_PARAMS, DOMAIN_SIGNALS, DOMA
 #: * Writer heartbeat 50 ms instead of Fast DDS's 3 s: when the recorder falls behind (2 cores,
 #:   7 processes), samples on their way to it are dropped and re-sent only after a heartbeat;
 #:   with 3 s a faulted run's bag regularly misses 100..3000 steps of some topics because the
-#:   writers are gone before the repair. The run script does not ship this setting (reported).
+#:   writers are gone before the repair. The run script ships the same heartbeat
+#:   (rrsa_hil.launch.FASTDDS_XML) when the environment names no profile.
 FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="rrsa_fault_suite" is_default_profile="true">

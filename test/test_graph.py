@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 
 from rrsa_hil.bagsignals import metrics_of, read_bag
 from rrsa_hil.engine import ParamChange, run
-from rrsa_hil.launch import GraphRun
+from rrsa_hil.launch import GraphRun, fastdds_profile
 from rrsa_hil.metrics import METRIC_KEYS
 from rrsa_hil.scenario import load
 from rrsa_msgs_py import contract as C
@@ -116,6 +116,19 @@ def test_run_script_prints_the_bag_metrics_as_its_last_line(ros_env: dict[str, s
         if isinstance(again[key], float):
             assert_allclose(metrics[key], again[key], rtol=1e-12, err_msg=key)
     assert 'ROS_DOMAIN_ID=' in proc.stderr
+    assert 'writer heartbeat 50 ms' in proc.stderr
+    assert '<nanosec>50000000</nanosec>' in (out / 'logs' / 'fastdds.xml').read_text()
+
+
+def test_run_gets_the_heartbeat_profile_only_when_the_environment_names_none(tmp_path: Path) -> None:
+    env: dict[str, str] = {}
+    path = fastdds_profile(env, tmp_path)
+    assert path == tmp_path / 'fastdds.xml' and path.exists()
+    assert env['FASTDDS_DEFAULT_PROFILES_FILE'] == env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(path)
+    own = {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/lab.xml'}
+    assert fastdds_profile(own, tmp_path / 'x') is None and own == {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/lab.xml'}
+    cyclone = {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}
+    assert fastdds_profile(cyclone, tmp_path / 'y') is None and 'FASTDDS_DEFAULT_PROFILES_FILE' not in cyclone
 
 
 def test_run_script_refuses_an_unknown_parameter_with_exit_code_2(tmp_path: Path) -> None:

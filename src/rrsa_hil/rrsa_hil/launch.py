@@ -79,6 +79,36 @@ def command(node: str, params_file: Path) -> list[str]:
     return [str(exe), *tail]
 
 
+#: Fast DDS profile the run's processes get unless the environment names one: the writers'
+#: heartbeat every 50 ms instead of Fast DDS's 3 s. When the recorder falls behind (seven
+#: processes on two cores) samples on their way to it are dropped and re-sent after the next
+#: heartbeat; with 3 s, the writers of a node that crashed are gone before that repair and
+#: the bag misses steps the loop did run.
+FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="rrsa_run_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
+</profiles>
+"""
+_PROFILE_VARS = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
+
+
+def fastdds_profile(env: dict[str, str], folder: Path) -> Path | None:
+    """Write :data:`FASTDDS_XML` into ``folder`` and point ``env`` at it, unless ``env`` names a
+    profile already or selects another RMW; the path written, or None."""
+    if any(env.get(v) for v in _PROFILE_VARS) or env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') not in (
+            'rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp'):
+        return None
+    path = folder / 'fastdds.xml'
+    path.write_text(FASTDDS_XML)
+    for v in _PROFILE_VARS:
+        env[v] = str(path)
+    return path
+
+
 def pick_domain() -> tuple[int, Any]:
     """A domain ID no other run of ours holds (a lock file per ID), 100..199."""
     ids = list(range(100, 200))
@@ -130,6 +160,9 @@ class GraphRun:
         self.params_file = self.out / 'params.yaml'
         self.params_file.write_text(yaml.safe_dump(params, sort_keys=False))
         (self.out / 'logs').mkdir(exist_ok=True)
+        profile = fastdds_profile(self.env, self.out / 'logs')
+        if profile is not None:
+            self.log(f'Fast DDS profile {profile} (writer heartbeat 50 ms)')
         for node in nodes_for(self.cfg.mode):
             cmd = command(node, self.params_file)
             log = open(self.out / 'logs' / f'{node}.log', 'wb')  # noqa: SIM115 - closed in stop()
