@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -140,21 +141,34 @@ def test_run_script_refuses_an_unknown_parameter_with_exit_code_2(tmp_path: Path
 
 
 
-def test_a_node_whose_subscribers_never_come_says_which_ones_it_waits_for(ros_env: dict[str, str]) -> None:
-    """road_profile alone: its /clock and /road/profile have no subscriber (its own /clock TimeSource
-    does not count), so it never starts and,
-    after 5 s, logs the topics and subscriber counts it is missing (instead of a silent stall)."""
+def test_a_node_whose_subscribers_never_come_says_which_ones_it_waits_for(ros_env: dict[str, str],
+                                                                          tmp_path: Path) -> None:
+    """road_profile with no reliable subscriber: a node named recorder that only has its sim-time
+    TimeSource (best effort) on /clock does not count, nor does road_profile's own. It never
+    starts and, after 5 s, logs the topics and subscriber counts it is missing."""
     exe = ROOT / 'install' / 'rrsa_qcm' / 'lib' / 'rrsa_qcm' / 'road_profile'
-    proc = subprocess.Popen([str(exe), '--ros-args', '-p', 'duration:=1.0'], env=ros_env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        time.sleep(7.0)
-    finally:
-        proc.terminate()
-        out, _ = proc.communicate(timeout=30)
-    assert 'waiting to start for 5 s' in out, out
+    fake = ('import rclpy; from rclpy.parameter import Parameter; rclpy.init(); '
+            "n = rclpy.create_node('recorder', parameter_overrides=[Parameter('use_sim_time', value=True)]); "
+            'rclpy.spin(n)')
+    log = tmp_path / 'road.log'
+    with open(log, 'w') as fh:
+        other = subprocess.Popen([str(ROOT / '.venv' / 'bin' / 'python'), '-c', fake], env=ros_env,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen([str(exe), '--ros-args', '-p', 'duration:=1.0'], env=ros_env,
+                                stdout=fh, stderr=subprocess.STDOUT, text=True)
+        try:
+            deadline = time.monotonic() + 40.0
+            while 'waiting to start for' not in log.read_text() and time.monotonic() < deadline:
+                time.sleep(0.2)
+        finally:
+            for p in (proc, other):
+                p.terminate()
+                p.wait(timeout=30)
+    out = log.read_text()
+    assert re.search(r'waiting to start for \d+ s: ', out), out
     assert '/clock has 0 of 1 subscriber(s) (not yet: recorder)' in out, out
     assert '/road/profile has 0 of 2 subscriber(s)' in out, out
+    assert 'starting' not in out, out
 
 
 def test_recorder_ends_a_run_that_never_starts_although_diagnostics_keep_coming(ros_env: dict[str, str],

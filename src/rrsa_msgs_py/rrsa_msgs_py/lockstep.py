@@ -37,6 +37,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
 
 from . import contract as C
 from .params import ParameterError, ParamSet
@@ -273,13 +274,17 @@ class LockstepNode(Node):
         import time
 
         now = time.monotonic()
-        missing = {}
+        missing: dict[str, tuple[int, int, list[str]]] = {}
+        me = (self.get_name(), self.get_namespace())
         for topic, (n, required) in self._gate.items():
-            # Other nodes only: with use_sim_time a node's own TimeSource subscribes to /clock.
+            # Reliable subscriptions of other nodes only: with use_sim_time every node has a
+            # best-effort /clock subscription (its TimeSource), the recorder's included, and a
+            # best-effort reader may miss step 0 anyway.
             names = [i.node_name for i in self.get_subscriptions_info_by_topic(topic)
-                     if (i.node_name, i.node_namespace) != (self.get_name(), self.get_namespace())]
+                     if (i.node_name, i.node_namespace) != me
+                     and i.qos_profile.reliability == ReliabilityPolicy.RELIABLE]
             absent = [r for r in required if r not in names]
-            if len(names) < n or absent:
+            if len(names) < n or absent or self._pubs[topic].get_subscription_count() < n:
                 missing[topic] = (len(names), n, absent)
         if missing:
             self._ready_since = None
