@@ -13,4 +13,5 @@ if command -v ros2 >/dev/null 2>&1 && [ -z "${RRSA_NO_ROS2CLI:-}" ]; then
   source "$ROOT/install/setup.bash"
   set -u
 fi
-exec "$ROOT/.venv/bin/python" -m rrsa_hil.launch "$@"
+# -P: the calling directory is not put on sys.path (a stray module there must not shadow ours).
+exec "$ROOT/.venv/bin/python" -P -m rrsa_hil.launch "$@"

@@ -76,3 +76,15 @@ def test_calibration_point_of_spec_s_reading_equals_the_direct_prediction(spec_p
     mu = max(abs(_current({}, **{'quarter_car.unsprung_mass': 40.0 * s}) / _current({}) - 1.0) for s in (0.9, 1.1))
     assert_allclose(spec_point['mu_dev_pct'], 100.0 * mu, rtol=1e-9)
     assert spec_point['mp_dev_pct'] < 0.1 and spec_point['cp_dev_pct'] < 0.1 and spec_point['cg_dev_pct'] < 1.0
+
+
+def test_calibration_point_designs_the_compensator_on_the_calibrated_bench() -> None:
+    """With a soft oil column the calibrated design draws far more current than the nominal one
+    would (which is mismatched to that bench): the sweep must use the former."""
+    point = calibration_point({**SPEC_READING, **SOFT})
+    cfg = scenario.load('iso_b_70', {**SOFT, 'compensator.design_damping': 0.0})
+    matched = predict(cfg, cfg.bench, points=6000)['kollmorgen_current_rms']
+    nominal = predict(cfg, None, points=6000)['kollmorgen_current_rms']
+    assert_allclose(point['kollmorgen_current_rms'], matched, rtol=1e-12)
+    assert matched > 2.0 * nominal
+    assert point['bench_stable'] and point['stability_pattern'] and not point['within_drive_limit']

@@ -187,9 +187,9 @@ def test_robustness_unsprung_mass_dominates_the_kollmorgen_current(all_studies: 
     assert worst['bench_plant.motor_viscous'] < 1.0, worst  # cg: the bench's largest dissipation
 
 
-def test_robustness_expected_deviation_agrees_with_the_5_s_runs_in_sign_and_ranking(all_studies: tuple[Path, Any]) -> None:
-    """Spectral expectation (no road seed) vs the time-domain runs: same sign for the unsprung mass,
-    the unsprung mass the largest effect in both, its expected size 3-5 % (elasticity about -0.37)."""
+def test_robustness_expected_deviation_agrees_with_the_5_s_runs_in_sign(all_studies: tuple[Path, Any]) -> None:
+    """Spectral expectation (no road seed) vs the time-domain runs: the same sign for the unsprung
+    mass; the unsprung mass the largest expected effect, of 3-5 % (elasticity about -0.35)."""
     out, _ = all_studies
     _, rows = read_csv(out / 'robustness' / 'robustness_deviation.csv')
     exp = {(r['parameter'], float(r['scale'])): float(r['kollmorgen_current_rms_expected_dev_pct']) for r in rows}
@@ -202,6 +202,7 @@ def test_robustness_expected_deviation_agrees_with_the_5_s_runs_in_sign_and_rank
 
 def _calibration_rows(out: Path) -> list[dict[str, Any]]:
     _, rows = read_csv(out / 'calibration' / 'calibration.csv')
+
     def cell(v: str) -> Any:
         return v == 'true' if v in ('true', 'false') else None if v == '' else float(v)
 
@@ -216,6 +217,8 @@ def test_calibration_sweep_finds_no_bench_giving_the_unsprung_mass_much_more_tha
     assert max(r['mu_dev_pct'] for r in rows) < 12.5
     assert min(r['mu_elasticity'] for r in rows) > -1.15
     assert all(r['mp_dev_pct'] < 2.0 and r['cp_dev_pct'] < 1.0 for r in rows)
+    assert all(r['bench_stable'] for r in rows if r['stability_pattern'])
+    assert all(r['bench_bandwidth_hz'] is None for r in rows if not r['bench_stable'])
 
 
 def test_calibrations_reaching_10_percent_pay_with_a_large_f_cut_effect_and_fast_growth(

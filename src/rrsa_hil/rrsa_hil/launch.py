@@ -49,7 +49,8 @@ def nodes_for(mode: str) -> list[str]:
     return [C.NODE_RECORDER, C.NODE_POWER_MONITOR, *loop, C.NODE_QUARTER_CAR, C.NODE_ROAD_PROFILE]
 
 
-def node_parameters(cfg: RunConfig, bag: Path, storage: str, stall_timeout: float) -> dict[str, dict[str, Any]]:
+def node_parameters(cfg: RunConfig, bag: Path, storage: str, stall_timeout: float,
+                    start_timeout: float = 60.0) -> dict[str, dict[str, Any]]:
     """node -> ros__parameters for a run."""
     run = {'mode': cfg.mode, 'duration': float(cfg.duration), 'use_sim_time': True}
     by = cfg.node_parameters()
@@ -61,6 +62,7 @@ def node_parameters(cfg: RunConfig, bag: Path, storage: str, stall_timeout: floa
         C.NODE_RRSA_CONTROLLER: {**run, **by['rrsa_controller'], **by['power_monitor']},
         C.NODE_POWER_MONITOR: {**run, **by['power_monitor']},
         C.NODE_RECORDER: {**run, 'bag': str(bag), 'storage': storage, 'stall_timeout': stall_timeout,
+                          'start_timeout': start_timeout,
                           'stats_file': str(bag.parent / 'logs' / 'recorder_stats.json')},
     }
     return {n: {'ros__parameters': p} for n, p in out.items() if n in nodes_for(cfg.mode)}
@@ -128,12 +130,14 @@ class GraphRun:
     """One run of the graph (a context manager that always stops its processes)."""
 
     def __init__(self, cfg: RunConfig, out: Path, storage: str = 'mcap', stall_timeout: float = 10.0,
-                 env: dict[str, str] | None = None, quiet: bool = False) -> None:
+                 env: dict[str, str] | None = None, quiet: bool = False, start_timeout: float = 60.0) -> None:
         self.cfg = cfg
-        self.out = out
-        self.bag = out / 'bag'
+        # Absolute: the path goes into the nodes' parameters and travels with the bag.
+        self.out = out.resolve()
+        self.bag = self.out / 'bag'
         self.storage = storage
         self.stall_timeout = stall_timeout
+        self.start_timeout = start_timeout
         self.env = dict(os.environ if env is None else env)
         self.quiet = quiet
         self.procs: list[Proc] = []
@@ -156,7 +160,7 @@ class GraphRun:
             self.log(f'ROS_DOMAIN_ID={self.env["ROS_DOMAIN_ID"]} (from the environment)')
         self.env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.env.setdefault('PYTHONUNBUFFERED', '1')
-        params = node_parameters(self.cfg, self.bag, self.storage, self.stall_timeout)
+        params = node_parameters(self.cfg, self.bag, self.storage, self.stall_timeout, self.start_timeout)
         self.params_file = self.out / 'params.yaml'
         self.params_file.write_text(yaml.safe_dump(params, sort_keys=False))
         (self.out / 'logs').mkdir(exist_ok=True)
@@ -308,7 +312,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--mode', choices=('hil', 'vehicle'))
     ap.add_argument('--out', type=Path)
     ap.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
-    ap.add_argument('--stall-timeout', type=float, default=10.0)
+    ap.add_argument('--stall-timeout', type=float, default=10.0,
+                    help='s without a loop message, once running, before the recorder ends the run')
+    ap.add_argument('--start-timeout', type=float, default=60.0,
+                    help='s to the first loop message before the recorder ends the run')
     ap.add_argument('--no-plots', action='store_true')
     args = ap.parse_args(argv)
     # SIGTERM stops the run like Ctrl-C: every node stopped, the bag closed.
@@ -326,7 +333,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     code, message = 1, ''
     interrupted = False
     t0 = time.monotonic()
-    with GraphRun(cfg, out, args.storage, args.stall_timeout) as run:
+    with GraphRun(cfg, out, args.storage, args.stall_timeout, start_timeout=args.start_timeout) as run:
         try:
             code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
         except KeyboardInterrupt:

@@ -6,9 +6,9 @@ SPEC's checked reading (4e-4 kg m^2, 9.2e-4 m^2, 1e-4 m^3) and, for each calibra
 without any time simulation (linearised loop, road PSD; the compensator designed on that
 calibrated bench at 0 Ns/m, as the lab would):
 
-- the stability pattern SPEC requires: uncompensated loop unstable at 1000 and 2000 Ns/m with
-  mu = 40 kg and stable with mu = 320 kg; inverse (f_cut 250 and 500 Hz) stable at 1000 and
-  2000 Ns/m; model following stable from 0 to 3000 Ns/m;
+- the stability pattern SPEC requires: the bench alone stable; the uncompensated loop unstable
+  at 1000 and 2000 Ns/m with mu = 40 kg and stable with mu = 320 kg; inverse (f_cut 250 and
+  500 Hz) stable at 1000 and 2000 Ns/m; model following stable from 0 to 3000 Ns/m;
 - the uncompensated growth rates (SPEC: about 0.24 and 1.6 1/s), the bench's -3 dB bandwidth
   and phase at 12.5 Hz (about 7 Hz and -115 deg), the oil mode (the study: "around 15 Hz");
 - the Kollmorgen current RMS, ISO-B 70 km/h, inverse f_cut 250 Hz, bench at 1000 Ns/m (SPEC:
@@ -34,6 +34,9 @@ from typing import Any
 
 import numpy as np
 
+from rrsa_bench_sim.bench import BenchParams
+
+from .config import RunConfig
 from .study_bench import DESIGN, FACTORS, HIL_SCENARIO, SCALES, elasticity
 from .study_common import Log, StudyResult, figure, fmt, md_table, pmap, save, write_csv, write_md
 
@@ -49,14 +52,16 @@ SPEC_TARGETS = {'growth_1000_per_s': 0.24, 'growth_2000_per_s': 1.6, 'bench_band
                 'fcut_250_vs_500_pct': -28.0, 'mu_dev_pct': 10.0}
 SHORT = {'quarter_car.unsprung_mass': 'mu', 'bench_plant.piston_mass': 'mp', 'bench_plant.piston_viscous': 'cp',
          'bench_plant.rrsa_viscous': 'ceq', 'bench_plant.motor_viscous': 'cg'}
-KEYS = ('oil_mode_hz', 'bench_bandwidth_hz', 'bench_phase_12_5hz_deg', 'growth_1000_per_s', 'growth_2000_per_s',
-        'stable_mu320', 'stable_compensated', 'stability_pattern', 'kollmorgen_current_rms', 'fcut_250_vs_500_pct',
-        *(f'{SHORT[n]}_dev_pct' for n, _ in FACTORS), 'mu_elasticity')
+KEYS = ('oil_mode_hz', 'bench_stable', 'bench_bandwidth_hz', 'bench_phase_12_5hz_deg', 'growth_1000_per_s',
+        'growth_2000_per_s', 'stable_mu320', 'stable_compensated', 'stability_pattern', 'kollmorgen_current_rms',
+        'within_drive_limit', 'fcut_250_vs_500_pct', *(f'{SHORT[n]}_dev_pct' for n, _ in FACTORS), 'mu_elasticity')
+#: A Gaussian current with RMS below a third of the 90 A limit saturates < 0.3 % of the time: the
+#: linear prediction stands. Above it the real drive saturates and the figures are optimistic.
 #: Frequency-grid size of the spectral predictor in the sweep (same RMS as the default to 1e-6).
 POINTS = 6000
 
 
-def oil_mode_hz(bench: Any) -> float:
+def oil_mode_hz(bench: BenchParams) -> float:
     """Frequency of the bench plant's highest complex pole pair (the oil column), Hz."""
     from rrsa_bench_sim.bench import linear_model
 
@@ -71,19 +76,22 @@ def calibration_point(cal: dict[str, float]) -> dict[str, Any]:
     from .spectral import predict
     from .stability import analyse
 
-    def cfg(**ov: Any) -> Any:
+    def cfg(**ov: Any) -> RunConfig:
         return scenario.load(HIL_SCENARIO, {**cal, **DESIGN, **ov})
 
     base = cfg()
     design = base.bench  # the compensator is designed on the calibrated bench (at design_damping)
     out: dict[str, Any] = {'oil_mode_hz': oil_mode_hz(design)}
-    f = np.logspace(-1.0, 3.0, 4001)
-    h = build_loop(cfg(**{'compensator.kind': 'none', 'bench_plant.damping': 0.0}), 'bench',
-                   design).freqresp(f, ['theta_out'])['theta_out']
-    mag = np.abs(h) / abs(h[0])
-    below = np.flatnonzero(mag < 10.0 ** (-3.0 / 20.0))
-    out['bench_bandwidth_hz'] = float(f[below[0]]) if len(below) else None
-    out['bench_phase_12_5hz_deg'] = float(np.degrees(np.interp(12.5, f, np.unwrap(np.angle(h)))))
+    alone = cfg(**{'compensator.kind': 'none', 'bench_plant.damping': 0.0})
+    out['bench_stable'] = bool(analyse(alone, design)['bench']['stable'])
+    out['bench_bandwidth_hz'] = out['bench_phase_12_5hz_deg'] = None  # meaningless for an unstable bench
+    if out['bench_stable']:
+        f = np.logspace(-1.0, 3.0, 4001)
+        h = build_loop(alone, 'bench', design).freqresp(f, ['theta_out'])['theta_out']
+        mag = np.abs(h) / abs(h[0])
+        below = np.flatnonzero(mag < 10.0 ** (-3.0 / 20.0))
+        out['bench_bandwidth_hz'] = float(f[below[0]]) if len(below) else None
+        out['bench_phase_12_5hz_deg'] = float(np.degrees(np.interp(12.5, f, np.unwrap(np.angle(h)))))
 
     def growth(**ov: Any) -> float:
         return float(analyse(cfg(**ov), design)['hil']['max_real_part'])
@@ -98,14 +106,16 @@ def calibration_point(cal: dict[str, float]) -> dict[str, Any]:
     comp += [growth(**{'compensator.kind': 'model_following', 'bench_plant.damping': c})
              for c in (0.0, 1000.0, 2000.0, 3000.0)]
     out['stable_compensated'] = max(comp) < 0.0
-    out['stability_pattern'] = (out['growth_1000_per_s'] > 0.0 and out['growth_2000_per_s'] > 0.0
-                                and out['stable_mu320'] and out['stable_compensated'])
+    out['stability_pattern'] = (out['bench_stable'] and out['growth_1000_per_s'] > 0.0
+                                and out['growth_2000_per_s'] > 0.0 and out['stable_mu320']
+                                and out['stable_compensated'])
 
     def current(**ov: Any) -> float:
         return float(predict(cfg(**ov), design, points=POINTS)['kollmorgen_current_rms'])
 
     i0 = current()
     out['kollmorgen_current_rms'] = i0
+    out['within_drive_limit'] = i0 < base.controller.current_limit / 3.0
     out['fcut_250_vs_500_pct'] = 100.0 * (i0 / current(**{'compensator.f_cut': 500.0}) - 1.0)
     nominal = base.by_node()
     for name, _ in FACTORS:
@@ -136,7 +146,8 @@ def calibration(out: Path, duration: float | None = None, jobs: int = 1, log: Lo
     spec = next(r for r in rows if all(r[k] == v for k, v in SPEC_READING.items()))
     kept = [r for r in rows if r['stability_pattern']]
     strong = [r for r in kept if r['mu_dev_pct'] >= SPEC_TARGETS['mu_dev_pct']]
-    best = max(rows, key=lambda r: r['mu_dev_pct'])
+    best_all = max(rows, key=lambda r: r['mu_dev_pct'])
+    best = max(kept or rows, key=lambda r: r['mu_dev_pct'])
     res.files.append(_plot(out / 'calibration.png', rows, spec))
 
     def rng(rs: Sequence[dict[str, Any]], key: str, digits: int = 3) -> str:
@@ -144,14 +155,19 @@ def calibration(out: Path, duration: float | None = None, jobs: int = 1, log: Lo
         return f'{fmt(min(vals), digits)} .. {fmt(max(vals), digits)}' if vals else '-'
 
     findings = [
-        f'- {len(rows)} calibrations, {len(kept)} keep SPEC\'s stability pattern.',
+        f'- {len(rows)} calibrations, {len(kept)} keep SPEC\'s stability pattern, '
+        f'{sum(1 for r in kept if r["within_drive_limit"])} of these with a current RMS below a third of the '
+        'drive limit (where the linear figures stand).',
         f'- SPEC\'s checked reading: unsprung mass {spec["mu_dev_pct"]:.2f} %, piston mass {spec["mp_dev_pct"]:.2f} %, '
         f'cp {spec["cp_dev_pct"]:.2f} %, ceq {spec["ceq_dev_pct"]:.2f} %, cg {spec["cg_dev_pct"]:.2f} % '
         f'(worst of +-10 %); current {spec["kollmorgen_current_rms"]:.1f} A, f_cut 500 -> 250 Hz '
         f'{spec["fcut_250_vs_500_pct"]:+.1f} %, growth {spec["growth_1000_per_s"]:.2f} / '
         f'{spec["growth_2000_per_s"]:.2f} 1/s.',
-        f'- Largest unsprung-mass effect on the grid: {best["mu_dev_pct"]:.2f} % ({_label(best)}, elasticity '
-        f'{best["mu_elasticity"]:+.2f}); the 1/mu scaling of the band above the wheel hop caps it near 11 %.',
+        f'- Largest unsprung-mass effect among calibrations keeping the pattern: {best["mu_dev_pct"]:.2f} % '
+        f'({_label(best)}, elasticity {best["mu_elasticity"]:+.2f}; 1/mu would be -1, i.e. +11.1 % for -10 %); '
+        f'over every calibration {best_all["mu_dev_pct"]:.2f} % ({_label(best_all)}, '
+        f'{"pattern kept" if best_all["stability_pattern"] else "pattern broken"}, '
+        f'{best_all["kollmorgen_current_rms"]:.0f} A).',
         f'- Calibrations keeping the pattern with an unsprung-mass effect of at least '
         f'{SPEC_TARGETS["mu_dev_pct"]:g} %: {len(strong)}'
         + ('.' if not strong else
@@ -163,9 +179,11 @@ def calibration(out: Path, duration: float | None = None, jobs: int = 1, log: Lo
     headers = ['Jm kg m²', 'Ap m²', 'V m³', 'oil mode Hz', 'bw Hz', 'phase 12.5 Hz', 'growth 1000 / 2000 1/s',
                'pattern', 'I_koll A', 'f_cut 250 vs 500', 'mu', 'mp', 'cp', 'ceq', 'cg']
     table = [[f'{r[SWEPT[0]]:g}', f'{r[SWEPT[1]]:g}', f'{r[SWEPT[2]]:g}', fmt(r['oil_mode_hz'], 3),
-              fmt(r['bench_bandwidth_hz'], 3), f'{r["bench_phase_12_5hz_deg"]:.0f}°',
+              fmt(r['bench_bandwidth_hz'], 3) if r['bench_stable'] else 'unstable',
+              '-' if r['bench_phase_12_5hz_deg'] is None else f'{r["bench_phase_12_5hz_deg"]:.0f}°',
               f'{r["growth_1000_per_s"]:.2f} / {r["growth_2000_per_s"]:.2f}', 'yes' if r['stability_pattern'] else 'no',
-              fmt(r['kollmorgen_current_rms'], 3), f'{r["fcut_250_vs_500_pct"]:+.1f} %',
+              fmt(r['kollmorgen_current_rms'], 3) + ('' if r['within_drive_limit'] else ' *'),
+              f'{r["fcut_250_vs_500_pct"]:+.1f} %',
               *(f'{r[f"{SHORT[n]}_dev_pct"]:.2f} %' for n, _ in FACTORS)]
              for r in sorted(rows, key=lambda r: -r['mu_dev_pct'])]
     sections = [
@@ -175,15 +193,18 @@ def calibration(out: Path, duration: float | None = None, jobs: int = 1, log: Lo
          'worst |relative change| of that current for -10 % / +10 % on the unsprung mass, piston mass, piston '
          'viscous, RRSA viscous and motor viscous coefficient. Pattern: SPEC\'s stability pattern kept '
          '(uncompensated unstable at 1000 and 2000 Ns/m with mu 40 kg, stable with 320 kg; inverse 250/500 Hz '
-         'stable at 1000 and 2000 Ns/m; model following stable 0..3000 Ns/m). Sorted by the unsprung-mass effect.'),
+         'stable at 1000 and 2000 Ns/m; model following stable 0..3000 Ns/m; the bench alone stable). '
+         '* after the current: RMS above a third of the 90 A limit, the drive would saturate and the linear '
+         'figures are optimistic. Sorted by the unsprung-mass effect.'),
         '## Findings\n\n' + '\n'.join(findings),
         md_table(headers, table),
     ]
     res.files.append(write_md(out / 'calibration.md', 'Bench calibration (Jm, Ap, V)', sections))
-    res.data.update({'rows': rows, 'spec': spec, 'kept': kept, 'strong': strong})
+    res.data.update({'rows': rows, 'spec': spec, 'kept': kept, 'strong': strong, 'best': best})
     res.summary.append(f'calibration: {len(rows)} calibrations, {len(kept)} keep the stability pattern; largest '
-                       f'unsprung-mass effect on the Kollmorgen current {best["mu_dev_pct"]:.1f} % ({_label(best)}); '
-                       f'SPEC reading {spec["mu_dev_pct"]:.1f} %')
+                       f'unsprung-mass effect on the Kollmorgen current among them {best["mu_dev_pct"]:.1f} % '
+                       f'({_label(best)}), {best_all["mu_dev_pct"]:.1f} % over all; SPEC reading '
+                       f'{spec["mu_dev_pct"]:.1f} %')
     res.summary.append(f'calibration: pattern kept and unsprung-mass effect >= {SPEC_TARGETS["mu_dev_pct"]:g} %: '
                        f'{len(strong)} calibrations' + ('' if not strong else
                                                         f', f_cut 500 -> 250 Hz {rng(strong, "fcut_250_vs_500_pct")} %'
