@@ -25,7 +25,7 @@ from rosbags.typesys import Stores, get_typestore
 from rrsa_hil import analyze, plots
 from rrsa_hil.bagsignals import metrics_of, read_bag, read_bag_messages
 from rrsa_hil.engine import run as engine_run
-from rrsa_hil.launch import GraphRun, bag_metrics, pick_domain
+from rrsa_hil.launch import GraphRun, bag_metrics, held_domain
 from rrsa_hil.mcapfast import read_fast
 from rrsa_hil.metrics import METRIC_KEYS
 from rrsa_hil.scenario import load
@@ -94,14 +94,8 @@ def ros_env() -> Iterator[dict[str, str]]:
     The domain comes from the run script's lock files (100..199): Fast DDS refuses domain IDs
     above 232 ("Calculated port number is too high"), and 200..232 belong to conftest's tests.
     """
-    dom, lock = pick_domain()
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(dom)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    try:
-        yield env
-    finally:
-        lock.close()
+    with held_domain() as dom:
+        yield dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
 
 
 @pytest.fixture(scope='module')

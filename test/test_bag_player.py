@@ -8,7 +8,6 @@ refuses IDs above 232 (its port arithmetic overflows 65535), and the rest of the
 
 from __future__ import annotations
 
-import fcntl
 import math
 import os
 import shutil
@@ -26,7 +25,7 @@ import pytest
 import yaml
 from rosbags.rosbag2 import Reader
 
-from rrsa_hil.launch import ROOT, GraphRun, bag_metrics
+from rrsa_hil.launch import ROOT, GraphRun, bag_metrics, held_domain
 from rrsa_hil.scenario import load
 from rrsa_msgs_py import contract as C
 
@@ -42,21 +41,9 @@ PER_STEP = [t.name for t in C.topics_for_mode('hil', per_step=True)]
 # ------------------------------------------------------------------------------------ helpers
 @contextmanager
 def ros_domain() -> Iterator[dict[str, str]]:
-    """Environment of one ROS test: a free domain of 90..97 (held by a lock file), localhost only."""
-    for dom in DOMAINS:
-        fh = open(f'/tmp/rrsa-domain-{dom}.lock', 'w')  # noqa: SIM115 - held for the test
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.close()
-            continue
-        try:
-            yield dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                       PYTHONUNBUFFERED='1')
-        finally:
-            fh.close()
-        return
-    pytest.fail(f'no free ROS domain in {DOMAINS}')
+    """Environment of one ROS test: a free domain of 90..97 (the run script's lock files), localhost only."""
+    with held_domain(DOMAINS) as dom:
+        yield dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
 
 
 class Procs:

@@ -7,7 +7,6 @@ The graph runs on a ROS_DOMAIN_ID of its own (90..97, a lock file per ID), local
 
 from __future__ import annotations
 
-import fcntl
 import math
 import os
 import warnings
@@ -20,8 +19,9 @@ import yaml
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
+from rrsa_hil.bagio import bag_info
 from rrsa_hil.bagsignals import read_bag
-from rrsa_hil.launch import GraphRun, bag_metrics
+from rrsa_hil.launch import GraphRun, bag_metrics, held_domain
 from rrsa_hil.scenario import load
 from rrsa_msgs_py import contract as C
 
@@ -33,19 +33,9 @@ PER_STEP = [t.name for t in C.topics_for_mode('hil', per_step=True)]
 
 @contextmanager
 def ros_domain() -> Iterator[dict[str, str]]:
-    for dom in DOMAINS:
-        fh = open(f'/tmp/rrsa-domain-{dom}.lock', 'w')  # noqa: SIM115 - held for the run
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.close()
-            continue
-        try:
-            yield dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-        finally:
-            fh.close()
-        return
-    pytest.fail(f'no free ROS domain in {DOMAINS}')
+    """Environment of one ROS test: a free domain of 90..97 (the run script's lock files), localhost only."""
+    with held_domain(DOMAINS) as dom:
+        yield dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
 
 
 def _record(out: Path, storage: str) -> Path:
@@ -66,15 +56,6 @@ def sqlite3_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _record(tmp_path_factory.mktemp('sqlite3_run'), 'sqlite3')
 
 
-def _rosbags_counts(bag: Path) -> dict[str, tuple[str, int]]:
-    with Reader(bag) as reader:
-        out: dict[str, tuple[str, int]] = {}
-        for c in reader.connections:
-            typ, n = out.get(c.topic, (c.msgtype, 0))
-            out[c.topic] = (typ, n + c.msgcount)
-        return out
-
-
 def test_every_message_of_a_run_s_mcap_is_found_by_the_independent_mcap_reader_with_its_type(mcap_bag: Path) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', DeprecationWarning)  # the module says: prefer make_reader
@@ -82,7 +63,7 @@ def test_every_message_of_a_run_s_mcap_is_found_by_the_independent_mcap_reader_w
     from mcap.reader import make_reader
 
     (file,) = sorted(mcap_bag.glob('*.mcap'))
-    expected = _rosbags_counts(mcap_bag)
+    expected = bag_info(mcap_bag)
     assert set(expected) == {t.name for t in C.topics_for_mode('hil')}
     assert all(expected[t][1] == N for t in PER_STEP)
 
@@ -132,7 +113,7 @@ def test_a_sqlite3_run_is_read_by_rosbags_with_every_message_and_the_same_metric
     meta = yaml.safe_load((sqlite3_bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['storage_identifier'] == 'sqlite3'
     assert [Path(p).suffix for p in meta['relative_file_paths']] == ['.db3']
-    counts = _rosbags_counts(sqlite3_bag)
+    counts = bag_info(sqlite3_bag)
     assert {t: typ for t, (typ, _) in counts.items()} == {t.name: t.type_name for t in C.topics_for_mode('hil')}
     assert all(counts[t][1] == N for t in PER_STEP)
 

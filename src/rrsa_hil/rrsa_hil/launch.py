@@ -21,7 +21,8 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -111,19 +112,30 @@ def fastdds_profile(env: dict[str, str], folder: Path) -> Path | None:
     return path
 
 
-def pick_domain() -> tuple[int, Any]:
-    """A domain ID no other run of ours holds (a lock file per ID), 100..199."""
-    ids = list(range(100, 200))
-    random.shuffle(ids)
-    for d in ids:
+def pick_domain(ids: Sequence[int] = range(100, 200)) -> tuple[int, Any]:
+    """A domain ID of ``ids`` no other run or test of ours holds (a lock file per ID), and the
+    open lock file that holds it (close it to release the ID)."""
+    order = list(ids)
+    random.shuffle(order)
+    for d in order:
         fh = open(f'/tmp/rrsa-domain-{d}.lock', 'w')  # noqa: SIM115 - held for the whole run
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
             return d, fh
         except OSError:
             fh.close()
-    msg = 'no free ROS domain ID in 100..199'
+    msg = f'no free ROS domain ID in {min(ids)}..{max(ids)}'
     raise HilError(msg)
+
+
+@contextmanager
+def held_domain(ids: Sequence[int] = range(100, 200)) -> Iterator[int]:
+    """:func:`pick_domain` for a ``with`` block: the ID is released when the block ends."""
+    dom, fh = pick_domain(ids)
+    try:
+        yield dom
+    finally:
+        fh.close()
 
 
 class GraphRun:
@@ -208,27 +220,25 @@ class GraphRun:
                 return 1, f'run did not finish within {timeout:.0f} s'
             time.sleep(0.05)
 
-    def _last_error(self, p: Proc) -> str:
-        """The text of the last ERROR line of node ``p``'s log ('' if none)."""
+    def _log_lines(self, p: Proc) -> tuple[Path, list[str]]:
+        """Node ``p``'s log file and its lines so far."""
         log = self.out / 'logs' / f'{p.name}.log'
         p.log.flush()
-        text = ''
-        if log.exists():
-            for line in log.read_text(errors='replace').splitlines():
-                if line.startswith('[ERROR]'):
-                    text = line.split(']: ', 1)[-1]
-        return text
+        return log, log.read_text(errors='replace').splitlines() if log.exists() else []
+
+    def _last_error(self, p: Proc) -> str:
+        """The text of the last ERROR line of node ``p``'s log ('' if none)."""
+        errors = [line.split(']: ', 1)[-1] for line in self._log_lines(p)[1] if line.startswith('[ERROR]')]
+        return errors[-1] if errors else ''
 
     def describe_exit(self, p: Proc, code: int) -> str:
         """One sentence on why node ``p`` ended (its TRIP or WATCHDOG line when it left one)."""
-        log = self.out / 'logs' / f'{p.name}.log'
-        p.log.flush()
+        log, lines = self._log_lines(p)
         cause = ''
-        if log.exists():
-            for line in log.read_text(errors='replace').splitlines():
-                for tag in ('TRIP:', 'WATCHDOG:'):
-                    if tag in line:
-                        cause = line[line.index(tag):]
+        for line in lines:
+            for tag in ('TRIP:', 'WATCHDOG:'):
+                if tag in line:
+                    cause = line[line.index(tag):]
         what = {4: 'tripped', 5: 'stopped by its watchdog', -9: 'was killed (SIGKILL)', -15: 'was terminated'}
         verb = what.get(code, f'died (exit code {code})')
         return f'node {p.name} {verb}' + (f': {cause}' if cause else '') + f' (log {log})'
