@@ -29,6 +29,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from rrsa_hil.launch import FASTDDS_XML as RUN_FASTDDS_XML
+
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = str(ROOT / '.venv' / 'bin' / 'python')
 RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
@@ -47,11 +49,9 @@ DOMAIN_KILL, DOMAIN_RECORDER, DOMAIN_INJECT, DOMAIN_PARAMS, DOMAIN_SIGNALS, DOMA
 #: * Writer heartbeat 50 ms instead of Fast DDS's 3 s: when the recorder falls behind (2 cores,
 #:   7 processes), samples on their way to it are dropped and re-sent only after a heartbeat;
 #:   with 3 s a faulted run's bag regularly misses 100..3000 steps of some topics because the
-#:   writers are gone before the repair. The run script ships the same heartbeat
-#:   (rrsa_hil.launch.FASTDDS_XML) when the environment names no profile.
-FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <participant profile_name="rrsa_fault_suite" is_default_profile="true">
+#:   writers are gone before the repair. That part is the run script's own profile
+#:   (rrsa_hil.launch.FASTDDS_XML); the suite adds the port block to it.
+_PORTS_XML = """  <participant profile_name="rrsa_fault_suite" is_default_profile="true">
     <rtps>
       <port>
         <portBase>1525</portBase>
@@ -60,13 +60,8 @@ FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
       </port>
     </rtps>
   </participant>
-  <data_writer profile_name="rrsa_fault_suite_writer" is_default_profile="true">
-    <times>
-      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
-    </times>
-  </data_writer>
-</profiles>
 """
+FASTDDS_XML = RUN_FASTDDS_XML.replace('  <data_writer', _PORTS_XML + '  <data_writer', 1)
 
 #: Loop topics of a HIL run and the nodes that take each as a lockstep input.
 HIL_INPUTS: dict[str, tuple[str, ...]] = {
