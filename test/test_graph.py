@@ -161,9 +161,14 @@ def test_a_node_whose_subscribers_never_come_says_which_ones_it_waits_for(ros_en
             while 'waiting to start for' not in log.read_text() and time.monotonic() < deadline:
                 time.sleep(0.2)
         finally:
+            other.kill()  # a bare helper node: how it stops is not under test
+            proc.terminate()
             for p in (proc, other):
-                p.terminate()
-                p.wait(timeout=30)
+                try:
+                    p.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(timeout=10)
     out = log.read_text()
     assert re.search(r'waiting to start for \d+ s: ', out), out
     assert '/clock has 0 of 1 subscriber(s) (not yet: recorder)' in out, out
