@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from rrsa_hil.engine import realtime_factor, run, run_vehicle
-from rrsa_hil.scenario import load
+from rrsa_hil.config.scenario import load
+from rrsa_hil.sim.engine import realtime_factor, run, run_vehicle
 
 SKYHOOK_C = (100, 200, 500, 1000, 1200, 1500, 2000, 2500, 3000)
 SKYHOOK_CS = (1000, 2000, 3000, 5000, 10000, 20000, 30000, 40000, 50000)
@@ -32,7 +32,7 @@ def main() -> int:
     run_vehicle(load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook'}), c=cc.ravel(), c_s=ss.ravel())
     out['skyhook_grid_seconds'] = time.perf_counter() - t0
     if '--no-graph' not in sys.argv:
-        from rrsa_hil.graph_bench import graph_figures
+        from rrsa_hil.tools.graph_bench import graph_figures
 
         out.update(graph_figures())
     print(json.dumps(out))

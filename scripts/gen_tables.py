@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import sys
 
-from rrsa_hil.config import NODE_PARAMS, RUNTIME_NODES
+from rrsa_hil.config.run import NODE_PARAMS, RUNTIME_NODES
 from rrsa_msgs_py import contract as C
 
 
 def parameter_table() -> str:
-    rows = ['| node | parameter | default | units | range / choices | runtime | description |',
-            '| --- | --- | --- | --- | --- | --- | --- |']
+    rows = [
+        '| node | parameter | default | units | range / choices | runtime | description |',
+        '| --- | --- | --- | --- | --- | --- | --- |',
+    ]
     for node, cls in NODE_PARAMS.items():
         for name, (default, spec) in cls.specs().items():
             if spec.choices:

@@ -29,7 +29,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from rrsa_hil.launch import FASTDDS_XML as RUN_FASTDDS_XML
+from rrsa_hil.graph.runner import FASTDDS_XML as RUN_FASTDDS_XML
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = str(ROOT / '.venv' / 'bin' / 'python')
@@ -50,7 +50,7 @@ DOMAIN_KILL, DOMAIN_RECORDER, DOMAIN_INJECT, DOMAIN_PARAMS, DOMAIN_SIGNALS, DOMA
 #:   7 processes), samples on their way to it are dropped and re-sent only after a heartbeat;
 #:   with 3 s a faulted run's bag regularly misses 100..3000 steps of some topics because the
 #:   writers are gone before the repair. That part is the run script's own profile
-#:   (rrsa_hil.launch.FASTDDS_XML); the suite adds the port block to it.
+#:   (rrsa_hil.graph.runner.FASTDDS_XML); the suite adds the port block to it.
 _PORTS_XML = """  <participant profile_name="rrsa_fault_suite" is_default_profile="true">
     <rtps>
       <port>
@@ -82,9 +82,16 @@ def ros_env(domain: int, tmp: Path) -> dict[str, str]:
     xml = tmp / 'fastdds_fault_suite.xml'
     xml.write_text(FASTDDS_XML)
     env = dict(os.environ)
-    env.update({'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
-                'FASTDDS_DEFAULT_PROFILES_FILE': str(xml), 'FASTRTPS_DEFAULT_PROFILES_FILE': str(xml),
-                'PYTHONUNBUFFERED': '1', 'MPLBACKEND': 'Agg'})
+    env.update(
+        {
+            'ROS_DOMAIN_ID': str(domain),
+            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+            'FASTDDS_DEFAULT_PROFILES_FILE': str(xml),
+            'FASTRTPS_DEFAULT_PROFILES_FILE': str(xml),
+            'PYTHONUNBUFFERED': '1',
+            'MPLBACKEND': 'Agg',
+        }
+    )
     env['PATH'] = f'{ROOT / ".venv" / "bin"}:{env.get("PATH", "")}'
     return env
 
@@ -166,8 +173,7 @@ def node_topics(node: str) -> tuple[str, ...]:
     return tuple(t.name for t in C.topics_for_mode('hil', per_step=True) if node in t.publishers)
 
 
-def check_counts(counts: Mapping[str, int], n_steps: int, spread: int = ROAD_LEAD + 6,
-                 killed: str | None = None) -> int:
+def check_counts(counts: Mapping[str, int], n_steps: int, spread: int = ROAD_LEAD + 6, killed: str | None = None) -> int:
     """Assert the per-step topics are consistent with one lockstep run and return the steps
     reached (the fewest messages of a loop topic): none beyond the run length, the loop topics
     within ``spread`` steps of each other (the road runs up to 64 steps ahead), the power
@@ -193,10 +199,25 @@ def check_counts(counts: Mapping[str, int], n_steps: int, spread: int = ROAD_LEA
     return min(loop.values())
 
 
-def assert_signals_match(engine: Mapping[str, Any], bag: Mapping[str, Any], steps: int,
-                         names: Iterable[str] = ('theta_ref', 'theta_out', 'load_cell', 'koll_current', 'acc_s',
-                                                 'acc_u', 'tyre_force', 'rrsa_current', 'p_mech', 'zr', 'zs', 'zu')
-                         ) -> None:
+def assert_signals_match(
+    engine: Mapping[str, Any],
+    bag: Mapping[str, Any],
+    steps: int,
+    names: Iterable[str] = (
+        'theta_ref',
+        'theta_out',
+        'load_cell',
+        'koll_current',
+        'acc_s',
+        'acc_u',
+        'tyre_force',
+        'rrsa_current',
+        'p_mech',
+        'zr',
+        'zs',
+        'zu',
+    ),
+) -> None:
     """The first ``steps`` steps of the bag equal the engine's within 1e-9 (of the signal's scale)."""
     import numpy as np
     from numpy.testing import assert_allclose
@@ -221,7 +242,7 @@ def loop_view(bag: Path, injected: Iterable[tuple[str, bytes]]) -> tuple[dict[st
     import numpy as np
     from rosbags.rosbag2 import Reader
 
-    from rrsa_hil.bagsignals import FIELDS
+    from rrsa_hil.bag.reader import FIELDS
     from rrsa_msgs_py import contract as C
 
     skip = Counter(injected)
@@ -263,10 +284,17 @@ def bag_diagnostics(bag: Path) -> list[dict[str, Any]]:
         for conn, t_ns, raw in reader.messages(connections=conns):
             msg = ts.deserialize_cdr(raw, conn.msgtype)
             for st in msg.status:
-                out.append({'name': st.name, 'level': int.from_bytes(bytes(st.level), 'little')
-                            if isinstance(st.level, bytes | bytearray) else int(st.level),
-                            'message': st.message, 'values': {v.key: v.value for v in st.values},
-                            'bag_time_ns': int(t_ns)})
+                out.append(
+                    {
+                        'name': st.name,
+                        'level': int.from_bytes(bytes(st.level), 'little')
+                        if isinstance(st.level, bytes | bytearray)
+                        else int(st.level),
+                        'message': st.message,
+                        'values': {v.key: v.value for v in st.values},
+                        'bag_time_ns': int(t_ns),
+                    }
+                )
     return out
 
 
@@ -279,7 +307,7 @@ def refused(statuses: Iterable[Mapping[str, Any]], node: str, topic: str) -> dic
             continue
         for key, value in st['values'].items():
             if key.startswith(prefix):
-                reason = key[len(prefix):-1]
+                reason = key[len(prefix) : -1]
                 best[reason] = max(best.get(reason, 0), int(value))
     return best
 
@@ -306,8 +334,7 @@ class Monitor:
             (out / 'plan.json').write_text(json.dumps(plan))
             args.append(str(out / 'plan.json'))
         self.log = open(out / 'monitor.log', 'wb')  # noqa: SIM115 - closed in stop()
-        self.popen = subprocess.Popen(args, env=dict(env), stdout=self.log, stderr=subprocess.STDOUT,
-                                      start_new_session=True)
+        self.popen = subprocess.Popen(args, env=dict(env), stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
 
     def _lines(self, name: str) -> list[Any]:
         p = self.dir / name
@@ -345,8 +372,10 @@ class Monitor:
 
     def ready(self) -> bool:
         if self.popen.poll() is not None:
-            raise AssertionError(f'the monitor exited with {self.popen.returncode}: '
-                                 f'{(self.dir / "monitor.log").read_text(errors="replace")[-2000:]}')
+            raise AssertionError(
+                f'the monitor exited with {self.popen.returncode}: '
+                f'{(self.dir / "monitor.log").read_text(errors="replace")[-2000:]}'
+            )
         return (self.dir / 'ready').exists()
 
     def wait_step(self, k: int, timeout: float = 90.0) -> None:
@@ -401,7 +430,7 @@ def monitor_main(out: Path, plan_file: Path | None) -> int:
     trigger = int(plan.get('trigger', 1 << 62))
     road = None
     if any(i.get('values') == 'road' for i in injections):
-        from rrsa_hil.scenario import load
+        from rrsa_hil.config.scenario import load
         from rrsa_qcm.road import RoadProfile
 
         cfg = load(plan['scenario'], plan.get('overrides', {}))
@@ -432,9 +461,20 @@ def monitor_main(out: Path, plan_file: Path | None) -> int:
             k = k_now + int(item['offset'])
             buf = _build(item, k, road)
             pub.publish(buf)
-            inj_fh.write(json.dumps({'topic': item['topic'], 'step': k, 'clock': k_now, 'kind': item.get('kind', ''),
-                                     'subscribers': pub.get_subscription_count(), 't': time.monotonic(),
-                                     'raw': buf.hex()}) + '\n')
+            inj_fh.write(
+                json.dumps(
+                    {
+                        'topic': item['topic'],
+                        'step': k,
+                        'clock': k_now,
+                        'kind': item.get('kind', ''),
+                        'subscribers': pub.get_subscription_count(),
+                        't': time.monotonic(),
+                        'raw': buf.hex(),
+                    }
+                )
+                + '\n'
+            )
         inj_fh.flush()
 
     def on_clock(buf: bytes) -> None:
@@ -447,16 +487,29 @@ def monitor_main(out: Path, plan_file: Path | None) -> int:
             clock_fh.flush()
         # Once the loop is at the trigger step and every receiver (and the recorder) has matched
         # our publishers: a volatile sample sent before the match would never reach it.
-        if not state['fired'] and k >= trigger and all(
-                pubs[i['topic']].get_subscription_count() >= int(i.get('subscribers', 1)) for i in injections):
+        if (
+            not state['fired']
+            and k >= trigger
+            and all(pubs[i['topic']].get_subscription_count() >= int(i.get('subscribers', 1)) for i in injections)
+        ):
             state['fired'] = True
             inject(k)
 
     def on_diag(msg: Any) -> None:
         for st in msg.status:
             level = st.level if isinstance(st.level, int) else int.from_bytes(st.level, 'little')
-            diag_fh.write(json.dumps({'name': st.name, 'level': level, 'message': st.message,
-                                      'values': {v.key: v.value for v in st.values}, 't': time.monotonic()}) + '\n')
+            diag_fh.write(
+                json.dumps(
+                    {
+                        'name': st.name,
+                        'level': level,
+                        'message': st.message,
+                        'values': {v.key: v.value for v in st.values},
+                        't': time.monotonic(),
+                    }
+                )
+                + '\n'
+            )
         diag_fh.flush()
 
     best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)

@@ -1,6 +1,6 @@
 """``rrsa analyze`` on real bags of the node graph: metrics, plots, CSV, report, completeness.
 
-One HIL run (0.5 s) through :class:`rrsa_hil.launch.GraphRun` and one short vehicle run through
+One HIL run (0.5 s) through :class:`rrsa_hil.graph.runner.GraphRun` and one short vehicle run through
 ``scripts/run_graph.sh`` itself (its printed metrics and the plots it leaves beside the bag).
 """
 
@@ -22,13 +22,14 @@ import pytest
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from rrsa_hil import analyze, plots
-from rrsa_hil.bagsignals import metrics_of, read_bag, read_bag_messages
-from rrsa_hil.engine import run as engine_run
-from rrsa_hil.launch import GraphRun, bag_metrics, held_domain
-from rrsa_hil.mcapfast import read_fast
-from rrsa_hil.metrics import METRIC_KEYS
-from rrsa_hil.scenario import load
+from rrsa_hil.analysis import plots
+from rrsa_hil.analysis import run as analyze
+from rrsa_hil.bag.mcap_fast import read_fast
+from rrsa_hil.bag.reader import metrics_of, read_bag, read_bag_messages
+from rrsa_hil.config.scenario import load
+from rrsa_hil.graph.runner import GraphRun, bag_metrics, held_domain
+from rrsa_hil.sim.engine import run as engine_run
+from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,8 +40,16 @@ REL = 1e-9
 HIL_DURATION = 0.5
 VEHICLE_DURATION = 0.25
 TRUNCATED_STEPS = 1000
-HIL_PNGS = ('tracking.png', 'load_cell.png', 'kollmorgen_current.png', 'accelerations.png', 'comfort.png',
-            'power.png', 'four_quadrant.png', 'suspension.png')
+HIL_PNGS = (
+    'tracking.png',
+    'load_cell.png',
+    'kollmorgen_current.png',
+    'accelerations.png',
+    'comfort.png',
+    'power.png',
+    'four_quadrant.png',
+    'suspension.png',
+)
 VEHICLE_PNGS = ('accelerations.png', 'comfort.png', 'power.png', 'four_quadrant.png', 'suspension.png')
 
 
@@ -56,12 +65,17 @@ def assert_same_metrics(got: Mapping[str, Any], want: Mapping[str, Any], rel: fl
 
 
 def rrsa(*args: str, env: Mapping[str, str] | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([RRSA, *args], capture_output=True, text=True, timeout=120,
-                          env=dict(env) if env is not None else None)
+    return subprocess.run([RRSA, *args], capture_output=True, text=True, timeout=120, env=dict(env) if env is not None else None)
 
 
-def copy_bag(src: Path, dst: Path, keep_steps: int | None = None, duplicate_step: int | None = None,
-             with_params: bool = True, zstd: bool = False) -> Path:
+def copy_bag(
+    src: Path,
+    dst: Path,
+    keep_steps: int | None = None,
+    duplicate_step: int | None = None,
+    with_params: bool = True,
+    zstd: bool = False,
+) -> Path:
     """A copy of a bag (rosbags Reader -> Writer, MCAP): only the first ``keep_steps`` steps of
     the per-step topics, optionally one message of /power/mech written twice, zstd-compressed
     chunks, with or without rrsa_params.yaml."""
@@ -78,8 +92,7 @@ def copy_bag(src: Path, dst: Path, keep_steps: int | None = None, duplicate_step
             if conn.topic in per_step and keep_steps is not None and stamp >= keep_steps * C.STEP_NS:
                 continue
             writer.write(conns[conn.id], stamp, raw)
-            if conn.topic == C.TOPIC_POWER_MECH and duplicate_step is not None \
-                    and stamp == duplicate_step * C.STEP_NS:
+            if conn.topic == C.TOPIC_POWER_MECH and duplicate_step is not None and stamp == duplicate_step * C.STEP_NS:
                 writer.write(conns[conn.id], stamp, raw)
         writer.close()
     if with_params:
@@ -116,14 +129,33 @@ def vehicle(tmp_path_factory: pytest.TempPathFactory, ros_env: dict[str, str]) -
     """One short vehicle-mode run through scripts/run_graph.sh, then rrsa analyze on its bag."""
     tmp_out = tmp_path_factory.mktemp('vehicle')
     run_dir = tmp_out / 'run'
-    script = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'vehicle_iso_b_70', '--duration',
-                             str(VEHICLE_DURATION), '--out', str(run_dir)],
-                            capture_output=True, text=True, timeout=300, env=ros_env, cwd=ROOT)
+    script = subprocess.run(
+        [
+            'bash',
+            str(ROOT / 'scripts' / 'run_graph.sh'),
+            'vehicle_iso_b_70',
+            '--duration',
+            str(VEHICLE_DURATION),
+            '--out',
+            str(run_dir),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=ros_env,
+        cwd=ROOT,
+    )
     assert script.returncode == 0, script.stderr
     out = tmp_out / 'analysis'
     proc = rrsa('analyze', str(run_dir / 'bag'), '--out', str(out), '--json', '-')
-    return {'script': script, 'run_dir': run_dir, 'bag': run_dir / 'bag', 'out': out, 'proc': proc,
-            'cfg': load('vehicle_iso_b_70', {'duration': VEHICLE_DURATION})}
+    return {
+        'script': script,
+        'run_dir': run_dir,
+        'bag': run_dir / 'bag',
+        'out': out,
+        'proc': proc,
+        'cfg': load('vehicle_iso_b_70', {'duration': VEHICLE_DURATION}),
+    }
 
 
 # --------------------------------------------------------------------------- HIL run
@@ -134,8 +166,7 @@ def test_analyze_exits_0_and_prints_the_metrics_of_the_bag_and_of_the_engine(hil
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     cfg = hil['cfg']
-    assert_same_metrics(got, metrics_of(read_bag(hil['bag']), cfg.quarter_car.static_load,
-                                        cfg.controller.current_limit))
+    assert_same_metrics(got, metrics_of(read_bag(hil['bag']), cfg.quarter_car.static_load, cfg.controller.current_limit))
     # What the run script prints for this bag (the same function the script calls).
     assert_same_metrics(got, bag_metrics(hil['bag'], cfg))
     engine = engine_run(cfg)
@@ -203,14 +234,18 @@ def test_the_fast_reader_gives_exactly_the_run_read_bag_gives(hil: dict[str, Any
         assert list(fast.signals) == list(slow.signals)
         for name, arr in slow.signals.items():
             assert np.array_equal(fast.signals[name], arr), name
-        assert (fast.counts, fast.damping_events, fast.steps, fast.mode, fast.duplicates) == \
-            (slow.counts, slow.damping_events, slow.steps, slow.mode, slow.duplicates)
+        assert (fast.counts, fast.damping_events, fast.steps, fast.mode, fast.duplicates) == (
+            slow.counts,
+            slow.damping_events,
+            slow.steps,
+            slow.mode,
+            slow.duplicates,
+        )
         assert getattr(slow, 'refused', 0) == getattr(fast, 'refused', 0) == 0
     assert read_fast(dup).duplicates == 1
 
 
-def test_the_hil_four_quadrant_map_uses_the_rrsa_force_and_speed_seen_from_the_suspension(
-        hil: dict[str, Any]) -> None:
+def test_the_hil_four_quadrant_map_uses_the_rrsa_force_and_speed_seen_from_the_suspension(hil: dict[str, Any]) -> None:
     a = analyze.load(hil['bag'])
     v, f_damp = a.damper()
     s = a.run.signals
@@ -223,15 +258,16 @@ def test_the_hil_four_quadrant_map_uses_the_rrsa_force_and_speed_seen_from_the_s
 def test_analysis_works_with_rclpy_unimportable(hil: dict[str, Any], tmp_path: Path) -> None:
     code = (
         "import sys; sys.modules['rclpy'] = None\n"
-        "from rrsa_hil import analyze, plots, cli\n"
+        'from rrsa_hil.analysis import plots, run as analyze\nfrom rrsa_hil.cli import main as cli\n'
         f"rc = cli.main(['analyze', {str(hil['bag'])!r}, '--out', {str(tmp_path)!r}, '--json', '-'])\n"
         "assert not [m for m in sys.modules if m.startswith('rclpy.')], 'rclpy submodule imported'\n"
-        "sys.exit(rc)\n"
+        'sys.exit(rc)\n'
     )
     proc = subprocess.run([PYTHON, '-c', code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert_same_metrics(json.loads(proc.stdout.strip().splitlines()[-1]),
-                        json.loads(hil['proc'].stdout.strip().splitlines()[-1]), rel=0.0)
+    assert_same_metrics(
+        json.loads(proc.stdout.strip().splitlines()[-1]), json.loads(hil['proc'].stdout.strip().splitlines()[-1]), rel=0.0
+    )
     assert sorted(p.name for p in tmp_path.glob('*.png')) == sorted(HIL_PNGS)
 
 
@@ -260,8 +296,7 @@ def test_without_run_parameters_the_defaults_are_used_and_stderr_says_so(hil: di
     assert 'defaults' in proc.stderr
     assert 'static load' in proc.stderr and 'current_limit' in proc.stderr
     # The scenario's Jeep and 90 A are the HIL defaults: the same metrics.
-    assert_same_metrics(json.loads(proc.stdout.strip().splitlines()[-1]),
-                        json.loads(hil['proc'].stdout.strip().splitlines()[-1]))
+    assert_same_metrics(json.loads(proc.stdout.strip().splitlines()[-1]), json.loads(hil['proc'].stdout.strip().splitlines()[-1]))
 
 
 def test_a_missing_bag_exits_2_with_one_line_on_stderr(tmp_path: Path) -> None:
@@ -282,7 +317,8 @@ def test_a_directory_that_is_not_a_bag_exits_2_with_one_line_on_stderr(tmp_path:
 
 
 def test_summary_plots_of_a_bag_that_cannot_be_read_gives_no_plots_and_no_exception(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert plots.summary_plots(tmp_path / 'bag', tmp_path) == []
     assert 'no summary plots' in capsys.readouterr().err
 
@@ -346,9 +382,11 @@ def test_the_line_decimation_keeps_every_peak_and_at_most_the_point_budget() -> 
 
 
 def test_the_analyze_module_imports_nothing_from_ros_client_libraries() -> None:
-    code = ("import sys; sys.modules['rclpy'] = None\n"
-            "import rrsa_hil.analyze, rrsa_hil.plots\n"
-            "print(sorted(m for m in sys.modules if m.startswith(('rclpy', 'rosidl', 'rmw'))))\n")
+    code = (
+        "import sys; sys.modules['rclpy'] = None\n"
+        'import rrsa_hil.analysis.run, rrsa_hil.analysis.plots\n'
+        "print(sorted(m for m in sys.modules if m.startswith(('rclpy', 'rosidl', 'rmw'))))\n"
+    )
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "['rclpy']"

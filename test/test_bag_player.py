@@ -25,8 +25,8 @@ import pytest
 import yaml
 from rosbags.rosbag2 import Reader
 
-from rrsa_hil.launch import ROOT, GraphRun, bag_metrics, held_domain
-from rrsa_hil.scenario import load
+from rrsa_hil.config.scenario import load
+from rrsa_hil.graph.runner import ROOT, GraphRun, bag_metrics, held_domain
 from rrsa_msgs_py import contract as C
 
 LIB = ROOT / 'install' / 'rrsa_hil' / 'lib' / 'rrsa_hil'
@@ -171,8 +171,7 @@ class Probe:
 
     def take_all(self, expected: dict[str, int], timeout: float = 60.0) -> None:
         """Spin until ``expected`` counts arrived (delivered is not yet taken), then 0.3 s more."""
-        self.spin_until(lambda: all(len(self.got[t]) >= n for t, n in expected.items()), timeout,
-                        f'counts {expected}')
+        self.spin_until(lambda: all(len(self.got[t]) >= n for t, n in expected.items()), timeout, f'counts {expected}')
         self.spin_for(0.3)
 
     def spin_for(self, seconds: float) -> None:
@@ -227,11 +226,26 @@ def original(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 # -------------------------------------------------------------------------------------- tests
 def test_a_recording_of_the_replay_has_the_same_messages_and_metrics_as_the_original(
-        original: Path, tmp_path: Path, procs: Procs) -> None:
+    original: Path, tmp_path: Path, procs: Procs
+) -> None:
     new = tmp_path / 'replayed'
     with ros_domain() as env:
-        procs.start('recorder', [str(RECORDER), '--ros-args', '-p', 'mode:=hil', '-p', f'duration:={DURATION}',
-                                 '-p', f'bag:={new}', '-p', 'stall_timeout:=20.0'], env)
+        procs.start(
+            'recorder',
+            [
+                str(RECORDER),
+                '--ros-args',
+                '-p',
+                'mode:=hil',
+                '-p',
+                f'duration:={DURATION}',
+                '-p',
+                f'bag:={new}',
+                '-p',
+                'stall_timeout:=20.0',
+            ],
+            env,
+        )
         procs.start('bag_player', player_cmd(tmp_path, original, rate=0.0, wait_for_subscribers=1), env)
         rc = procs.wait('recorder', 120)
         assert rc == 0, procs.log('recorder')
@@ -269,13 +283,15 @@ def test_a_recording_of_the_replay_has_the_same_messages_and_metrics_as_the_orig
 
 @pytest.mark.parametrize('clock', [False, True], ids=['without_clock', 'with_clock'])
 def test_a_replay_restricted_to_two_topics_publishes_only_those(
-        original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe], clock: bool) -> None:
+    original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe], clock: bool
+) -> None:
     chosen = [C.TOPIC_MEASURED, C.TOPIC_LOAD_CELL]
     before = raw_messages(original)
     with ros_domain() as env:
         probe = probe_factory(env, list(before))
-        player = procs.start('bag_player', player_cmd(tmp_path, original, rate=0.0, topics=chosen, clock=clock,
-                                                      wait_for_subscribers=1), env)
+        player = procs.start(
+            'bag_player', player_cmd(tmp_path, original, rate=0.0, topics=chosen, clock=clock, wait_for_subscribers=1), env
+        )
         probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
         assert player.returncode == 0, procs.log('bag_player')
         probe.take_all({t: N for t in chosen} | ({C.TOPIC_CLOCK: N} if clock else {}))
@@ -299,13 +315,15 @@ def test_a_replay_restricted_to_two_topics_publishes_only_those(
 
 
 def test_start_offset_skips_the_steps_before_it(
-        original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]) -> None:
+    original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]
+) -> None:
     offset = 0.1  # s of bag time: steps 0..399 skipped
     skip = round(offset * C.STEP_HZ)
     with ros_domain() as env:
         probe = probe_factory(env, list(raw_messages(original)))  # every replayed topic has a subscriber
-        player = procs.start('bag_player', player_cmd(tmp_path, original, rate=0.0, start_offset=offset,
-                                                      wait_for_subscribers=1), env)
+        player = procs.start(
+            'bag_player', player_cmd(tmp_path, original, rate=0.0, start_offset=offset, wait_for_subscribers=1), env
+        )
         probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
         assert player.returncode == 0, procs.log('bag_player')
         probe.take_all({t: N - skip for t in PER_STEP})
@@ -315,12 +333,14 @@ def test_start_offset_skips_the_steps_before_it(
 
 
 def test_rate_paces_the_replay_on_bag_time(
-        original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]) -> None:
+    original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]
+) -> None:
     rate = 0.25  # 0.25 s of bag time in 1 s of wall time
     with ros_domain() as env:
         probe = probe_factory(env, [C.TOPIC_MEASURED])
-        player = procs.start('bag_player', player_cmd(tmp_path, original, rate=rate, topics=[C.TOPIC_MEASURED],
-                                                      wait_for_subscribers=1), env)
+        player = procs.start(
+            'bag_player', player_cmd(tmp_path, original, rate=rate, topics=[C.TOPIC_MEASURED], wait_for_subscribers=1), env
+        )
         probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
         assert player.returncode == 0, procs.log('bag_player')
         probe.take_all({C.TOPIC_MEASURED: N})
@@ -337,17 +357,21 @@ def test_rate_paces_the_replay_on_bag_time(
 
 
 def test_loop_replays_the_bag_again_from_the_start_until_stopped(
-        original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]) -> None:
+    original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]
+) -> None:
     with ros_domain() as env:
         probe = probe_factory(env, [C.TOPIC_MEASURED])
-        player = procs.start('bag_player', player_cmd(tmp_path, original, rate=0.0, loop=True,
-                                                      topics=[C.TOPIC_MEASURED], wait_for_subscribers=1), env)
+        player = procs.start(
+            'bag_player',
+            player_cmd(tmp_path, original, rate=0.0, loop=True, topics=[C.TOPIC_MEASURED], wait_for_subscribers=1),
+            env,
+        )
         probe.spin_until(lambda: len(probe.got[C.TOPIC_MEASURED]) >= 2 * N + 10, 60, 'two passes')
         assert player.poll() is None, procs.log('bag_player')  # still looping
         procs.interrupt('bag_player')
         assert procs.wait('bag_player', 15) == 130, procs.log('bag_player')
     steps = probe.steps(C.TOPIC_MEASURED)
-    assert steps[:2 * N + 10] == [*range(N), *range(N), *range(10)]
+    assert steps[: 2 * N + 10] == [*range(N), *range(N), *range(10)]
     assert 'pass 2: ' in procs.log('bag_player')
 
 
@@ -360,10 +384,14 @@ def test_bad_parameters_exit_with_code_2_and_say_why(original: Path, tmp_path: P
     with ros_domain() as env:
         for params, text in cases:
             bag = Path(params.pop('bag', original))
-            proc = subprocess.run(player_cmd(tmp_path, bag, **params), env=env, capture_output=True, text=True,
-                                  timeout=60)
+            proc = subprocess.run(player_cmd(tmp_path, bag, **params), env=env, capture_output=True, text=True, timeout=60)
             assert proc.returncode == 2, (params, proc.stdout, proc.stderr)
             assert text in proc.stderr, (params, proc.stderr)
-        proc = subprocess.run([str(PLAYER), '--ros-args', '-p', f'bag:={original}', '-p', 'rate:=0'], env=env,
-                              capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(
+            [str(PLAYER), '--ros-args', '-p', f'bag:={original}', '-p', 'rate:=0'],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert proc.returncode == 2 and 'rate:=0.0' in proc.stderr, proc.stderr

@@ -1,4 +1,4 @@
-"""Bags written by rrsa_hil.bagio from rclpy's raw CDR bytes, read back by three readers."""
+"""Bags written by rrsa_hil.bag.io from rclpy's raw CDR bytes, read back by three readers."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 import yaml
 from rclpy.serialization import serialize_message
 
-from rrsa_hil.bagio import BAG_VERSION, BagWriter, bag_info, iter_messages, read_bag, recover_bag
+from rrsa_hil.bag.io import BAG_VERSION, BagWriter, bag_info, iter_messages, read_bag, recover_bag
 from rrsa_msgs_py import contract as C
 
 N = 400
@@ -59,8 +59,7 @@ def test_raw_rclpy_bytes_roundtrip(tmp_path: Path, storage: str) -> None:
     assert meta['storage_identifier'] == storage
     assert meta['message_count'] == 2 * N
     assert meta['duration']['nanoseconds'] == (N - 1) * C.STEP_NS
-    qos = {t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles']
-           for t in meta['topics_with_message_count']}
+    qos = {t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles'] for t in meta['topics_with_message_count']}
     assert qos[C.TOPIC_MEASURED][0]['reliability'] == 'reliable'
     assert qos[C.TOPIC_MEASURED][0]['history'] == 'keep_all'
 
@@ -104,8 +103,7 @@ def test_sqlite3_readable_with_plain_sqlite(tmp_path: Path) -> None:
     with BagWriter(path, 'sqlite3', TOPICS) as bag:
         _write_rclpy(bag)
     con = sqlite3.connect(path / 'run.db3')
-    rows = dict(con.execute(
-        'SELECT t.name, COUNT(*) FROM messages m JOIN topics t ON t.id = m.topic_id GROUP BY t.name'))
+    rows = dict(con.execute('SELECT t.name, COUNT(*) FROM messages m JOIN topics t ON t.id = m.topic_id GROUP BY t.name'))
     types = dict(con.execute('SELECT name, type FROM topics'))
     con.close()
     assert rows == {C.TOPIC_MEASURED: N, C.TOPIC_LOAD_CELL: N}
@@ -126,11 +124,11 @@ def test_write_rosbags_objects_and_contract_codecs(tmp_path: Path) -> None:
     with BagWriter(path, 'mcap', topics) as bag:
         for k in range(50):
             sec, nsec = C.sec_nanosec_of_step(k)
-            msg = Vec(header=Hdr(stamp=Time(sec=sec, nanosec=nsec), frame_id=C.FRAME_RRSA),
-                      vector=Vector3(x=k * 0.5, y=0.0, z=0.0))
+            msg = Vec(
+                header=Hdr(stamp=Time(sec=sec, nanosec=nsec), frame_id=C.FRAME_RRSA), vector=Vector3(x=k * 0.5, y=0.0, z=0.0)
+            )
             bag.write(C.TOPIC_RRSA_CURRENT, C.ns_of_step(k), msg)
-            bag.write_raw(C.TOPIC_MEASURED, C.ns_of_step(k),
-                          C.CODECS[C.TOPIC_MEASURED].encode(k, *_values(k)[:3]))
+            bag.write_raw(C.TOPIC_MEASURED, C.ns_of_step(k), C.CODECS[C.TOPIC_MEASURED].encode(k, *_values(k)[:3]))
     data = read_bag(path)
     assert [C.read_scalar(m) for _, m in data[C.TOPIC_RRSA_CURRENT]] == [(k, k * 0.5) for k in range(50)]
     assert [C.read_rrsa_state(m) for _, m in data[C.TOPIC_MEASURED]] == [(k, *_values(k)[:3]) for k in range(50)]
@@ -152,8 +150,9 @@ def test_rclpy_padding_after_empty_array_is_tolerated(tmp_path: Path) -> None:
     # rclpy's own /parameter_events messages have the same padding.
     from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
 
-    event = ParameterEvent(node='/bench_plant', changed_parameters=[
-        Parameter(name='damping', value=ParameterValue(type=3, double_value=1500.0))])
+    event = ParameterEvent(
+        node='/bench_plant', changed_parameters=[Parameter(name='damping', value=ParameterValue(type=3, double_value=1500.0))]
+    )
     ebuf = serialize_message(event)
     with pytest.raises(Exception, match='size mismatch'):
         ts.deserialize_cdr(ebuf, C.T_PARAMETER_EVENT)
@@ -178,16 +177,16 @@ def test_exception_inside_with_still_closes(tmp_path: Path) -> None:
     _check_rosbags(path, 100)
 
 
-CRASH_SRC = r'''
+CRASH_SRC = r"""
 import os, sys
 from rclpy.serialization import serialize_message
-from rrsa_hil.bagio import BagWriter
+from rrsa_hil.bag.io import BagWriter
 from rrsa_msgs_py import contract as C
 bag = BagWriter(sys.argv[1], sys.argv[2], [(C.TOPIC_MEASURED, C.T_JOINT_STATE)], chunk_size=16 * 1024)
 for k in range(int(sys.argv[3])):
     bag.write_raw(C.TOPIC_MEASURED, C.ns_of_step(k), serialize_message(C.rrsa_state(k, k * 1e-3, 0.0, 0.0)))
 os._exit(9)  # killed: no close(), no metadata.yaml, no MCAP summary
-'''
+"""
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
@@ -234,6 +233,7 @@ def test_live_raw_subscription_into_bag(tmp_path: Path, ros_domain: int) -> None
         ex.add_node(node)
         qos = C.qos_profile('loop')
         with BagWriter(path, 'mcap', [(C.TOPIC_MEASURED, C.T_JOINT_STATE)]) as bag:
+
             def on_raw(buf: bytes) -> None:
                 k = C.CODECS[C.TOPIC_MEASURED].decode(buf)[0]
                 bag.write_raw(C.TOPIC_MEASURED, C.ns_of_step(k), buf)

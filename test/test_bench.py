@@ -39,21 +39,25 @@ def _hand_model(c: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     m = MP + MEQ
     cr = c * (TAU_QC / TAU_BENCH) ** 2
     k_oil = BETA / VOL
-    a = np.array([
-        [-CG / JM, -DG / JM, 0.0, 0.0],          # Jm w' = Kt i - cg w - Dg p
-        [k_oil * DG, 0.0, 0.0, -k_oil * AP],     # p' = beta/V (Dg w - Ap v)
-        [0.0, 0.0, 0.0, 1.0],
-        [0.0, AP / m, 0.0, -(CP + CEQ + cr) / m],  # m v' = Ap p - (cp + ceq) v - F_rrsa
-    ])
+    a = np.array(
+        [
+            [-CG / JM, -DG / JM, 0.0, 0.0],  # Jm w' = Kt i - cg w - Dg p
+            [k_oil * DG, 0.0, 0.0, -k_oil * AP],  # p' = beta/V (Dg w - Ap v)
+            [0.0, 0.0, 0.0, 1.0],
+            [0.0, AP / m, 0.0, -(CP + CEQ + cr) / m],  # m v' = Ap p - (cp + ceq) v - F_rrsa
+        ]
+    )
     b = np.array([[KT / JM], [0.0], [0.0], [0.0]])
     acc = a[3]
-    cmat = np.array([
-        [0.0, 0.0, 1.0 / TAU_BENCH, 0.0],
-        [0.0, 0.0, 0.0, 1.0 / TAU_BENCH],
-        MEQ * acc + np.array([0.0, 0.0, 0.0, CEQ + cr]),   # F_lc = meq a + ceq v + F_rrsa
-        [0.0, 0.0, 0.0, cr],
-        [0.0, 0.0, 0.0, c * TAU_QC**2 / (KT_RRSA * TAU_BENCH * TAU_GB)],
-    ])
+    cmat = np.array(
+        [
+            [0.0, 0.0, 1.0 / TAU_BENCH, 0.0],
+            [0.0, 0.0, 0.0, 1.0 / TAU_BENCH],
+            MEQ * acc + np.array([0.0, 0.0, 0.0, CEQ + cr]),  # F_lc = meq a + ceq v + F_rrsa
+            [0.0, 0.0, 0.0, cr],
+            [0.0, 0.0, 0.0, c * TAU_QC**2 / (KT_RRSA * TAU_BENCH * TAU_GB)],
+        ]
+    )
     return a, b, cmat
 
 
@@ -96,8 +100,7 @@ def bench_t() -> tuple[np.ndarray, np.ndarray, float]:
 
 def test_closed_loop_bench_zpk_equals_pid_and_plant_in_feedback(bench_t: tuple) -> None:
     f = np.logspace(-1, 3, 300)
-    assert_allclose(frequency_response(*bench_t, f), _independent_closed_loop(f, BenchParams(damping=0.0)),
-                    rtol=1e-6)
+    assert_allclose(frequency_response(*bench_t, f), _independent_closed_loop(f, BenchParams(damping=0.0)), rtol=1e-6)
 
 
 def test_closed_loop_bench_has_a_minus_3_db_bandwidth_between_6_and_9_hz(bench_t: tuple) -> None:
@@ -239,8 +242,7 @@ def test_set_params_with_a_new_damping_keeps_the_state_and_uses_the_new_law() ->
 
 
 def _noise(seed: int, n: int = 20000) -> np.ndarray:
-    plant = BenchPlant(BenchParams(damping=1000.0, load_cell_noise=250.0, position_noise=1.5e-3,
-                                   noise_seed=seed), DT)
+    plant = BenchPlant(BenchParams(damping=1000.0, load_cell_noise=250.0, position_noise=1.5e-3, noise_seed=seed), DT)
     return _drive(plant, np.zeros(n))  # at rest: the readings are the noise alone
 
 
@@ -281,12 +283,15 @@ def test_no_noise_by_default() -> None:
 # --- parameters -------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(('value', 'reason'), [
-    (-1.0, 'must be >= 0'),
-    (float('nan'), 'must be finite'),
-    ('abc', 'expected a number'),
-    (3e4, 'must be <= 20000'),
-])
+@pytest.mark.parametrize(
+    ('value', 'reason'),
+    [
+        (-1.0, 'must be >= 0'),
+        (float('nan'), 'must be finite'),
+        ('abc', 'expected a number'),
+        (3e4, 'must be <= 20000'),
+    ],
+)
 def test_invalid_damping_is_refused_naming_bench_plant_damping(value: object, reason: str) -> None:
     with pytest.raises(BenchSimParameterError, match=rf'invalid parameter bench_plant\.damping: {reason}'):
         BenchParams(damping=value)

@@ -15,10 +15,10 @@ import pytest
 from numpy.testing import assert_allclose
 
 from rrsa_bench_sim.bench import BenchParams
-from rrsa_hil import scenario
-from rrsa_hil.spectral import predict
-from rrsa_hil.study_bench import elasticity
-from rrsa_hil.study_calibration import SPEC_READING, calibration_point, oil_mode_hz
+from rrsa_hil.config import scenario
+from rrsa_hil.sim.spectral import predict
+from rrsa_hil.studies.bench import elasticity
+from rrsa_hil.studies.calibration import SPEC_READING, calibration_point, oil_mode_hz
 
 #: A soft oil column (V 30x SPEC's): oil mode near 23 Hz, the current dominated by f_cut's band.
 SOFT = {'bench_plant.oil_volume': 3e-3}

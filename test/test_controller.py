@@ -188,8 +188,7 @@ def test_model_following_feedforward_times_plant_is_the_desired_bessel() -> None
     p = ControllerParams(kind='model_following', bessel_frequency=500.0)
     d = design(p, NOMINAL, DT)
     f = np.logspace(-1, 3, 400)
-    g_des = frequency_response(*scipy.signal.bessel(4, 2 * math.pi * 500.0, analog=True, norm='phase',
-                                                    output='zpk'), f)
+    g_des = frequency_response(*scipy.signal.bessel(4, 2 * math.pi * 500.0, analog=True, norm='phase', output='zpk'), f)
     assert_allclose(frequency_response(*d.continuous['feedforward'], f) * _plant(f), g_des, rtol=1e-6)
 
 
@@ -218,11 +217,14 @@ def test_desired_response_is_scipys_phase_normalised_fourth_order_bessel() -> No
 # --- discretisation ---------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(('kind', 'block', 'name'), [
-    ('inverse', 'reference', 'compensator'),
-    ('model_following', 'reference', 'desired'),
-    ('model_following', 'feedforward', 'feedforward'),
-])
+@pytest.mark.parametrize(
+    ('kind', 'block', 'name'),
+    [
+        ('inverse', 'reference', 'compensator'),
+        ('model_following', 'reference', 'desired'),
+        ('model_following', 'feedforward', 'feedforward'),
+    ],
+)
 def test_discrete_compensators_match_the_continuous_design_at_10_hz(kind: str, block: str, name: str) -> None:
     d = design(ControllerParams(kind=kind), NOMINAL, DT)
     blk = getattr(d, block)
@@ -255,14 +257,16 @@ def test_set_params_keeps_the_pid_state_and_redesigns_only_when_the_design_chang
     assert np.sum(np.isclose(pc, -2.0 * math.pi * 500.0, rtol=1e-12)) == 4
 
 
-@pytest.mark.parametrize(('field', 'value', 'reason'), [
-    ('kind', 'lqr', 'must be one of none, inverse, model_following'),
-    ('f_cut', 0.5, 'must be >= 1'),
-    ('current_limit', float('nan'), 'must be finite'),
-    ('design_damping', 'zero', 'expected a number'),
-])
-def test_invalid_compensator_parameters_are_refused_naming_the_field(field: str, value: object,
-                                                                    reason: str) -> None:
+@pytest.mark.parametrize(
+    ('field', 'value', 'reason'),
+    [
+        ('kind', 'lqr', 'must be one of none, inverse, model_following'),
+        ('f_cut', 0.5, 'must be >= 1'),
+        ('current_limit', float('nan'), 'must be finite'),
+        ('design_damping', 'zero', 'expected a number'),
+    ],
+)
+def test_invalid_compensator_parameters_are_refused_naming_the_field(field: str, value: object, reason: str) -> None:
     with pytest.raises(CompensatorParameterError, match=rf'compensator\.{field}: {reason}'):
         ControllerParams(**{field: value})
 

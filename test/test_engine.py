@@ -1,4 +1,4 @@
-"""The in-process engine against SPEC section 5 and the spectral predictor (rrsa_hil.engine, rrsa_hil.spectral)."""
+"""The in-process engine against SPEC section 5 and the spectral predictor (rrsa_hil.sim.engine, rrsa_hil.sim.spectral)."""
 
 from __future__ import annotations
 
@@ -12,17 +12,25 @@ import pytest
 from numpy.testing import assert_allclose
 
 from rrsa_bench_sim.bench import BenchParams
-from rrsa_hil import scenario, spectral
-from rrsa_hil.cli import emit
-from rrsa_hil.engine import ParamChange, RunResult, run, run_hil, run_vehicle
-from rrsa_hil.metrics import METRIC_KEYS
+from rrsa_hil.config import scenario
+from rrsa_hil.output import emit
+from rrsa_hil.sim import spectral
+from rrsa_hil.sim.engine import ParamChange, RunResult, run, run_hil, run_vehicle
+from rrsa_hil.sim.metrics import METRIC_KEYS
 
 KEYS = ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_rms')
-TABLE_SEEDS = np.arange(1, 5)   # the table is compared with the mean over 4 random roads
-LONG_SEEDS = np.arange(1, 9)    # spectral vs time: 8 x 30 s = 240 s of road
+TABLE_SEEDS = np.arange(1, 5)  # the table is compared with the mean over 4 random roads
+LONG_SEEDS = np.arange(1, 9)  # spectral vs time: 8 x 30 s = 240 s of road
 HIL_SEEDS = (1, 2, 3)
-HIL_ONLY = ('kollmorgen_current_rms', 'kollmorgen_saturation_fraction', 'load_cell_peak', 'tracking_error_rms',
-            'tracking_delay_ms', 'tracking_error_nrms', 'tracking_error_peak')
+HIL_ONLY = (
+    'kollmorgen_current_rms',
+    'kollmorgen_saturation_fraction',
+    'load_cell_peak',
+    'tracking_error_rms',
+    'tracking_delay_ms',
+    'tracking_error_nrms',
+    'tracking_error_peak',
+)
 
 # SPEC section 5: Stelvio, ISO-B 70 km/h, 30 s, ideal RRSA.
 # (strategy, c, c_s) -> (comfort m/s^2, eta_rh, mean power W, RRSA current A or None)
@@ -49,8 +57,9 @@ def _cell_id(cell: tuple[tuple[str, float, float], str]) -> str:
 
 
 def _vehicle_cfg(strategy: str, c: float, c_s: float, **extra: Any) -> Any:
-    return scenario.load('vehicle_iso_b_70', {'rrsa_controller.strategy': strategy, 'rrsa_controller.c': c,
-                                              'rrsa_controller.c_s': c_s, **extra})
+    return scenario.load(
+        'vehicle_iso_b_70', {'rrsa_controller.strategy': strategy, 'rrsa_controller.c': c, 'rrsa_controller.c_s': c_s, **extra}
+    )
 
 
 def _mean(metrics: list[dict[str, Any]], key: str) -> float:
@@ -66,17 +75,22 @@ def vehicle_metrics() -> dict[tuple[str, float, float], list[dict[str, Any]]]:
     force to the bit, see test_passive_is_sky_hook_with_zero_sky_hook_damping).
     """
     n = len(LONG_SEEDS)
-    sky = run_vehicle(_vehicle_cfg('skyhook', 1200.0, 10000.0), c=np.repeat([2500.0, 1200.0], n),
-                      c_s=np.repeat([0.0, 10000.0], n), seeds=np.tile(LONG_SEEDS, 2))
+    sky = run_vehicle(
+        _vehicle_cfg('skyhook', 1200.0, 10000.0),
+        c=np.repeat([2500.0, 1200.0], n),
+        c_s=np.repeat([0.0, 10000.0], n),
+        seeds=np.tile(LONG_SEEDS, 2),
+    )
     rows = [2000.0, 1000.0, 500.0]
     m = len(TABLE_SEEDS)
-    sn = run_vehicle(_vehicle_cfg('spring_negation', 2000.0, 10000.0), c=np.repeat(rows, m),
-                     seeds=np.tile(TABLE_SEEDS, len(rows)))
+    sn = run_vehicle(
+        _vehicle_cfg('spring_negation', 2000.0, 10000.0), c=np.repeat(rows, m), seeds=np.tile(TABLE_SEEDS, len(rows))
+    )
     for res in (sky, sn):
         assert res.steps == res.config.n_steps == 120001 and not res.diverged
     out = {('passive', 2500.0, 10000.0): sky.metrics[:n], ('skyhook', 1200.0, 10000.0): sky.metrics[n:]}
     for j, c in enumerate(rows):
-        out[('spring_negation', c, 10000.0)] = sn.metrics[j * m:(j + 1) * m]
+        out[('spring_negation', c, 10000.0)] = sn.metrics[j * m : (j + 1) * m]
     return out
 
 
@@ -97,23 +111,22 @@ def spectral_vehicle() -> dict[tuple[str, float, float], dict[str, Any]]:
 
 @pytest.mark.parametrize('cell', CELLS, ids=_cell_id)
 def test_vehicle_mode_reproduces_the_spec_table_on_average_over_4_roads(
-        cell: tuple[tuple[str, float, float], str], vehicle_metrics: dict) -> None:
+    cell: tuple[tuple[str, float, float], str], vehicle_metrics: dict
+) -> None:
     row, key = cell
     expected = TABLE[row][KEYS.index(key)]
-    got = _mean(vehicle_metrics[row][:len(TABLE_SEEDS)], key)
+    got = _mean(vehicle_metrics[row][: len(TABLE_SEEDS)], key)
     assert_allclose(got, expected, rtol=WIDE_CELLS.get(cell, TABLE_RTOL))
 
 
 @pytest.mark.parametrize('cell', CELLS, ids=_cell_id)
-def test_spectral_predictor_reproduces_the_spec_table(cell: tuple[tuple[str, float, float], str],
-                                                      spectral_vehicle: dict) -> None:
+def test_spectral_predictor_reproduces_the_spec_table(cell: tuple[tuple[str, float, float], str], spectral_vehicle: dict) -> None:
     row, key = cell
     expected = TABLE[row][KEYS.index(key)]
     assert_allclose(spectral_vehicle[row][key], expected, rtol=WIDE_CELLS.get(cell, TABLE_RTOL))
 
 
-def test_sky_hook_trade_off_is_more_comfortable_than_passive_and_spring_negation_softer_still(
-        vehicle_metrics: dict) -> None:
+def test_sky_hook_trade_off_is_more_comfortable_than_passive_and_spring_negation_softer_still(vehicle_metrics: dict) -> None:
     comfort = {row: _mean(ms, 'comfort_rms') for row, ms in vehicle_metrics.items()}
     holding = {row: _mean(ms, 'road_holding') for row, ms in vehicle_metrics.items()}
     sn = [('spring_negation', c, 10000.0) for c in (2000.0, 1000.0, 500.0)]
@@ -122,11 +135,11 @@ def test_sky_hook_trade_off_is_more_comfortable_than_passive_and_spring_negation
     assert holding[sn[0]] < holding[sn[1]] < holding[sn[2]]
 
 
-@pytest.mark.parametrize('row', [('passive', 2500.0, 10000.0), ('skyhook', 1200.0, 10000.0)],
-                         ids=['passive', 'skyhook'])
+@pytest.mark.parametrize('row', [('passive', 2500.0, 10000.0), ('skyhook', 1200.0, 10000.0)], ids=['passive', 'skyhook'])
 @pytest.mark.parametrize('key', KEYS)
 def test_spectral_prediction_agrees_with_240_s_of_time_simulation_within_5_percent(
-        row: tuple[str, float, float], key: str, vehicle_metrics: dict, spectral_vehicle: dict) -> None:
+    row: tuple[str, float, float], key: str, vehicle_metrics: dict, spectral_vehicle: dict
+) -> None:
     assert_allclose(_mean(vehicle_metrics[row], key), spectral_vehicle[row][key], rtol=0.05)
 
 
@@ -181,8 +194,7 @@ def test_inverse_compensated_iso_b_and_iso_c_never_saturate(hil_iso_b: list[RunR
 
 
 @pytest.mark.parametrize('key', ['comfort_rms', 'kollmorgen_current_rms', 'road_holding'])
-def test_iso_c_35_over_iso_b_70_rms_ratio_is_sqrt_2(key: str, hil_iso_b: list[RunResult],
-                                                    hil_iso_c: RunResult) -> None:
+def test_iso_c_35_over_iso_b_70_rms_ratio_is_sqrt_2(key: str, hil_iso_b: list[RunResult], hil_iso_c: RunResult) -> None:
     assert_allclose(hil_iso_c.metrics[key] / hil_iso_b[0].metrics[key], math.sqrt(2.0), rtol=0.05)
 
 
@@ -198,14 +210,14 @@ def spectral_hil() -> dict[str, Any]:
 
 @pytest.mark.parametrize('key', ['comfort_rms', 'kollmorgen_current_rms'])
 def test_hil_spectral_prediction_agrees_with_the_time_simulation_within_5_percent(
-        key: str, hil_iso_b: list[RunResult], spectral_hil: dict[str, Any]) -> None:
+    key: str, hil_iso_b: list[RunResult], spectral_hil: dict[str, Any]
+) -> None:
     predicted = spectral_hil
     simulated = _mean([r.metrics for r in hil_iso_b], key)
     assert_allclose(simulated, predicted[key], rtol=0.05)
 
 
-def test_hil_feeds_the_load_cell_back_to_the_quarter_car_through_the_lever_ratios(
-        hil_iso_b: list[RunResult]) -> None:
+def test_hil_feeds_the_load_cell_back_to_the_quarter_car_through_the_lever_ratios(hil_iso_b: list[RunResult]) -> None:
     s = hil_iso_b[0].signals
     assert_allclose(s['force'], -s['load_cell'] * 0.125 / 0.115, rtol=1e-12)
     assert_allclose(s['theta_ref'], (s['zs'] - s['zu']) / 0.115, rtol=1e-9, atol=1e-15)
@@ -235,7 +247,7 @@ def test_a_damping_change_at_step_k_acts_from_step_k_exactly() -> None:
     assert np.all(damping[:k] == 1000.0) and np.all(damping[k:] == 2500.0)
     # The MPPM law of step k already uses the new damping: F_rrsa = c (tau_qc/tau_bench)^2 v.
     v = res.signals['omega_out'] * 0.125
-    gain = res.signals['rrsa_force'][k - 5:k + 5] / v[k - 5:k + 5]
+    gain = res.signals['rrsa_force'][k - 5 : k + 5] / v[k - 5 : k + 5]
     assert_allclose(gain[:5], 1000.0 * (0.115 / 0.125) ** 2, rtol=1e-9)
     assert_allclose(gain[5:], 2500.0 * (0.115 / 0.125) ** 2, rtol=1e-9)
     assert res.config.bench.damping == 2500.0
@@ -252,8 +264,7 @@ def test_a_strategy_coefficient_change_at_step_k_acts_from_step_k_in_vehicle_mod
 
 
 def test_runs_are_deterministic() -> None:
-    cfg = scenario.load('iso_b_70', {'duration': 0.5, 'bench_plant.load_cell_noise': 250.0,
-                                     'bench_plant.position_noise': 1.5e-3})
+    cfg = scenario.load('iso_b_70', {'duration': 0.5, 'bench_plant.load_cell_noise': 250.0, 'bench_plant.position_noise': 1.5e-3})
     a, b = run(cfg), run(cfg)
     assert a.steps == b.steps == 2001
     for name in a.signals:
@@ -289,7 +300,21 @@ def test_hil_metrics_json_has_exactly_the_documented_keys_all_filled(tmp_path: P
 
 def test_metric_keys_are_the_ones_documented_in_issue_2() -> None:
     assert METRIC_KEYS == (
-        'comfort_rms', 'comfort_class', 'sprung_acc_rms', 'unsprung_acc_rms', 'road_holding',
-        'mean_power_mech', 'mean_power_elec', 'conversion_efficiency', 'rrsa_current_rms',
-        'kollmorgen_current_rms', 'kollmorgen_saturation_fraction', 'load_cell_peak',
-        'tracking_error_rms', 'tracking_delay_ms', 'tracking_error_nrms', 'tracking_error_peak', 'diverged')
+        'comfort_rms',
+        'comfort_class',
+        'sprung_acc_rms',
+        'unsprung_acc_rms',
+        'road_holding',
+        'mean_power_mech',
+        'mean_power_elec',
+        'conversion_efficiency',
+        'rrsa_current_rms',
+        'kollmorgen_current_rms',
+        'kollmorgen_saturation_fraction',
+        'load_cell_peak',
+        'tracking_error_rms',
+        'tracking_delay_ms',
+        'tracking_error_nrms',
+        'tracking_error_peak',
+        'diverged',
+    )

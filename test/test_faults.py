@@ -35,11 +35,11 @@ import faultkit as fk  # noqa: E402
 
 from rrsa_bench_sim.bench import BenchParams  # noqa: E402
 from rrsa_bench_sim.interlock import Interlock  # noqa: E402
-from rrsa_hil.bagsignals import read_bag  # noqa: E402
-from rrsa_hil.engine import RunResult, run  # noqa: E402
-from rrsa_hil.launch import GraphRun  # noqa: E402
-from rrsa_hil.recorder_node import CHECKPOINT_S  # noqa: E402
-from rrsa_hil.scenario import load  # noqa: E402
+from rrsa_hil.bag.reader import read_bag  # noqa: E402
+from rrsa_hil.config.scenario import load  # noqa: E402
+from rrsa_hil.graph.runner import GraphRun  # noqa: E402
+from rrsa_hil.nodes.recorder import CHECKPOINT_S  # noqa: E402
+from rrsa_hil.sim.engine import RunResult, run  # noqa: E402
 from rrsa_msgs_py import contract as C  # noqa: E402
 
 # Timing-sensitive multi-process tests on 2 shared cores (see the closing note): a failed
@@ -65,6 +65,7 @@ def _reap(tmp_path: Path) -> Iterator[None]:
 def ros(tmp_path: Path) -> Iterator[Callable[[int], dict[str, str]]]:
     """``ros(domain)``: the environment of the test's ROS processes on ``domain``, held for the test."""
     with ExitStack() as stack:
+
         def make(domain: int) -> dict[str, str]:
             stack.enter_context(fk.hold_domain(domain))
             return fk.ros_env(domain, tmp_path)
@@ -90,10 +91,15 @@ def assert_no_orphan(marker: Path) -> None:
 
 
 def launch_script(out: Path, env: dict[str, str], *args: str) -> subprocess.Popen[str]:
-    """The run script (``python -m rrsa_hil.launch``, what scripts/run_graph.sh execs)."""
-    return subprocess.Popen([fk.PYTHON, '-m', 'rrsa_hil.launch', *args, '--out', str(out), '--no-plots'],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    """The run script (``python -m rrsa_hil.graph.runner``, what scripts/run_graph.sh execs)."""
+    return subprocess.Popen(
+        [fk.PYTHON, '-m', 'rrsa_hil.graph.runner', *args, '--out', str(out), '--no-plots'],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def finish(proc: subprocess.Popen[str], timeout: float) -> tuple[int, str, str]:
@@ -126,7 +132,8 @@ def pid_of(out: Path, node: str) -> int:
 # ---------------------------------------------------------------------------------- 1. node killed
 @pytest.mark.parametrize('victim', LOOP_NODES)
 def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_step_reached(
-        victim: str, tmp_path: Path, ros: Callable[[int], dict[str, str]]) -> None:
+    victim: str, tmp_path: Path, ros: Callable[[int], dict[str, str]]
+) -> None:
     cfg = load('iso_b_70', {'duration': 1.0})
     env = ros(fk.DOMAIN_KILL)
     with monitored(tmp_path, env) as mon, GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
@@ -150,7 +157,8 @@ def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_st
 
 # ---------------------------------------------------------------------------------- 2. recorder killed
 def test_a_recorder_killed_mid_run_fails_the_run_and_the_rebuilt_bag_keeps_all_but_the_last_checkpoint(
-        tmp_path: Path, ros: Callable[[int], dict[str, str]]) -> None:
+    tmp_path: Path, ros: Callable[[int], dict[str, str]]
+) -> None:
     env = ros(fk.DOMAIN_RECORDER)
     out = tmp_path / 'run'
     with monitored(tmp_path, env) as mon:
@@ -213,8 +221,7 @@ def _plan() -> dict[str, Any]:
     # The very road sample of a step the quarter car holds already: a duplicate (same values).
     inj.append({'topic': C.TOPIC_ROAD, 'offset': fk.ROAD_LEAD - 2, 'values': 'road', 'kind': 'duplicate'})
     for topic, kind, how in LAYOUT_FAULTS:
-        inj.append({'topic': topic, 'offset': LAYOUT_AHEAD, 'values': [1.0] * C.CODECS[topic].n_values, 'kind': kind,
-                    **how})
+        inj.append({'topic': topic, 'offset': LAYOUT_AHEAD, 'values': [1.0] * C.CODECS[topic].n_values, 'kind': kind, **how})
     for item in inj:  # the receivers and the recorder
         item['subscribers'] = len(fk.HIL_INPUTS[item['topic']]) + 1
     return {'trigger': INJECT_TRIGGER, 'injections': inj, 'scenario': 'iso_b_70', 'overrides': {'duration': 1.0}}
@@ -228,22 +235,41 @@ def injected(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     env = fk.ros_env(fk.DOMAIN_INJECT, tmp)
     cfg = load('iso_b_70', {'duration': 1.0})
     try:
-        with fk.hold_domain(fk.DOMAIN_INJECT), monitored(tmp, env, _plan()) as mon, \
-                GraphRun(cfg, tmp / 'run', env=env, quiet=True) as graph:
+        with (
+            fk.hold_domain(fk.DOMAIN_INJECT),
+            monitored(tmp, env, _plan()) as mon,
+            GraphRun(cfg, tmp / 'run', env=env, quiet=True) as graph,
+        ):
             code, message = graph.wait(timeout=180)
             # Diagnostics go out once a second: wait for those that report every refused message
             # (/rrsa/reference and /rrsa/measured have two receivers each).
             expected = len(_plan()['injections']) + 4
-            fk.wait_for(lambda: sum(sum(fk.refused(mon.diagnostics(), node, t).values())
-                                    for t, nodes in fk.HIL_INPUTS.items() for node in nodes) >= expected,
-                        15, 'the diagnostics to report every refused message')
+            fk.wait_for(
+                lambda: (
+                    sum(
+                        sum(fk.refused(mon.diagnostics(), node, t).values())
+                        for t, nodes in fk.HIL_INPUTS.items()
+                        for node in nodes
+                    )
+                    >= expected
+                ),
+                15,
+                'the diagnostics to report every refused message',
+            )
             injected = mon.injected()
             diagnostics = mon.diagnostics()
         assert_no_orphan(tmp)
     finally:
         fk.kill_all(str(tmp))
-    return {'cfg': cfg, 'code': code, 'message': message, 'bag': graph.bag, 'injected': injected,
-            'diag': diagnostics, 'bag_diag': fk.bag_diagnostics(graph.bag)}
+    return {
+        'cfg': cfg,
+        'code': code,
+        'message': message,
+        'bag': graph.bag,
+        'injected': injected,
+        'diag': diagnostics,
+        'bag_diag': fk.bag_diagnostics(graph.bag),
+    }
 
 
 def test_the_run_with_injected_messages_completes_with_the_engine_data(injected: dict[str, Any]) -> None:
@@ -275,8 +301,7 @@ def test_a_nan_on_a_loop_input_is_refused_by_each_receiver_and_reported(injected
 
 
 @pytest.mark.parametrize('topic', list(fk.HIL_INPUTS))
-def test_a_stale_step_on_a_loop_input_is_refused_by_each_receiver_and_reported(
-        injected: dict[str, Any], topic: str) -> None:
+def test_a_stale_step_on_a_loop_input_is_refused_by_each_receiver_and_reported(injected: dict[str, Any], topic: str) -> None:
     for node in fk.HIL_INPUTS[topic]:
         got = fk.refused(injected['diag'], node, topic)
         # A step 200 behind the clock: stale, or a duplicate for a receiver that lags the loop by
@@ -295,7 +320,8 @@ def test_a_duplicate_road_sample_is_refused_by_the_quarter_car(injected: dict[st
 
 @pytest.mark.parametrize(('topic', 'kind'), [(t, k) for t, k, _ in LAYOUT_FAULTS])
 def test_a_foreign_publisher_with_another_layout_is_refused_counted_and_reported(
-        injected: dict[str, Any], topic: str, kind: str) -> None:
+    injected: dict[str, Any], topic: str, kind: str
+) -> None:
     for node in fk.HIL_INPUTS[topic]:
         assert fk.refused(injected['diag'], node, topic).get('layout or stamp') == 1, (node, kind)
         assert fk.refused(injected['bag_diag'], node, topic).get('layout or stamp') == 1, (node, kind)
@@ -330,13 +356,13 @@ BAD_PARAMETERS = (
 
 
 def test_invalid_parameters_set_during_a_run_are_refused_and_the_old_values_stay(
-        tmp_path: Path, ros: Callable[[int], dict[str, str]]) -> None:
+    tmp_path: Path, ros: Callable[[int], dict[str, str]]
+) -> None:
     cfg = load('iso_b_70', {'duration': 5.0})
     env = ros(fk.DOMAIN_PARAMS)
 
     def param(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([fk.RRSA, 'param', *args, '--timeout', '20'], env=env, capture_output=True, text=True,
-                              timeout=90)
+        return subprocess.run([fk.RRSA, 'param', *args, '--timeout', '20'], env=env, capture_output=True, text=True, timeout=90)
 
     with monitored(tmp_path, env) as mon, GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:
         mon.wait_step(200)
@@ -400,7 +426,8 @@ def test_corrupt_scenario_files_are_refused_with_one_line_and_exit_code_2_by_bot
 # ---------------------------------------------------------------------------------- 7. Ctrl-C / SIGTERM
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_ctrl_c_or_sigterm_to_the_run_script_stops_every_node_and_closes_the_bag(
-        sig: signal.Signals, tmp_path: Path, ros: Callable[[int], dict[str, str]]) -> None:
+    sig: signal.Signals, tmp_path: Path, ros: Callable[[int], dict[str, str]]
+) -> None:
     env = ros(fk.DOMAIN_SIGNALS)
     out = tmp_path / 'run'
     with monitored(tmp_path, env) as mon:
@@ -425,12 +452,17 @@ def test_ctrl_c_or_sigterm_to_the_run_script_stops_every_node_and_closes_the_bag
 
 
 # ---------------------------------------------------------------------------------- 8. interlock trip
-TRIP_WORDS = {'saturation': 'Kollmorgen current saturated', 'load_cell': 'load cell', 'tracking': 'tracking error',
-              'non_finite': 'non-finite'}
+TRIP_WORDS = {
+    'saturation': 'Kollmorgen current saturated',
+    'load_cell': 'load cell',
+    'tracking': 'tracking error',
+    'non_finite': 'non-finite',
+}
 
 
 def test_the_uncompensated_iso_b_run_at_2000_ns_per_m_trips_like_the_engine_and_the_compensated_one_does_not(
-        tmp_path: Path, ros: Callable[[int], dict[str, str]]) -> None:
+    tmp_path: Path, ros: Callable[[int], dict[str, str]]
+) -> None:
     sets = {'compensator.kind': 'none', 'bench_plant.damping': 2000.0}
     cfg = load('iso_b_70', {'duration': 15.0, **sets})
     eng = run(cfg)
@@ -440,8 +472,9 @@ def test_the_uncompensated_iso_b_run_at_2000_ns_per_m_trips_like_the_engine_and_
     assert compensated.trip is None and compensated.steps == cfg.n_steps and not compensated.diverged
     env = ros(fk.DOMAIN_TRIP)
     out = tmp_path / 'run'
-    proc = launch_script(out, env, 'iso_b_70', '--duration', '15', '--set', 'compensator.kind=none',
-                         '--set', 'bench_plant.damping=2000')
+    proc = launch_script(
+        out, env, 'iso_b_70', '--duration', '15', '--set', 'compensator.kind=none', '--set', 'bench_plant.damping=2000'
+    )
     try:
         code, stdout, err = finish(proc, 300)
     finally:
@@ -469,12 +502,17 @@ def test_the_uncompensated_iso_b_run_at_2000_ns_per_m_trips_like_the_engine_and_
 
 
 # ---------------------------------------------------------------------------------- 9. watchdog
-STALLED_INPUT = {C.NODE_BENCH_PLANT: C.TOPIC_KOLLMORGEN_CURRENT, C.NODE_QUARTER_CAR: C.TOPIC_LOAD_CELL,
-                 C.NODE_ROAD_PROFILE: C.TOPIC_QC_STATE, C.NODE_POWER_MONITOR: C.TOPIC_MEASURED}
+STALLED_INPUT = {
+    C.NODE_BENCH_PLANT: C.TOPIC_KOLLMORGEN_CURRENT,
+    C.NODE_QUARTER_CAR: C.TOPIC_LOAD_CELL,
+    C.NODE_ROAD_PROFILE: C.TOPIC_QC_STATE,
+    C.NODE_POWER_MONITOR: C.TOPIC_MEASURED,
+}
 
 
 def test_a_stalled_node_fires_the_watchdogs_of_the_others_which_name_the_missing_input(
-        tmp_path: Path, ros: Callable[[int], dict[str, str]]) -> None:
+    tmp_path: Path, ros: Callable[[int], dict[str, str]]
+) -> None:
     cfg = load('iso_b_70', {'duration': 2.0})
     env = ros(fk.DOMAIN_WATCHDOG)
     with monitored(tmp_path, env) as mon, GraphRun(cfg, tmp_path / 'run', env=env, quiet=True) as graph:

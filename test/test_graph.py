@@ -12,18 +12,30 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from rrsa_hil.bagsignals import metrics_of, read_bag
-from rrsa_hil.engine import ParamChange, run
-from rrsa_hil.launch import GraphRun, fastdds_profile
-from rrsa_hil.metrics import METRIC_KEYS
-from rrsa_hil.scenario import load
+from rrsa_hil.bag.reader import metrics_of, read_bag
+from rrsa_hil.config.scenario import load
+from rrsa_hil.graph.runner import GraphRun, fastdds_profile
+from rrsa_hil.sim.engine import ParamChange, run
+from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENARIOS = ROOT / 'src' / 'rrsa_hil' / 'rrsa_hil' / 'scenarios'
+SCENARIOS = ROOT / 'src' / 'rrsa_hil' / 'rrsa_hil' / 'config' / 'scenarios'
 RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
-SIGNALS_HIL = ('theta_ref', 'theta_out', 'load_cell', 'koll_current', 'acc_s', 'acc_u', 'tyre_force',
-               'rrsa_current', 'p_mech', 'zr', 'zs', 'zu')
+SIGNALS_HIL = (
+    'theta_ref',
+    'theta_out',
+    'load_cell',
+    'koll_current',
+    'acc_s',
+    'acc_u',
+    'tyre_force',
+    'rrsa_current',
+    'p_mech',
+    'zr',
+    'zs',
+    'zu',
+)
 
 
 def _wait_started(run: GraphRun, node: str, timeout: float = 30.0) -> None:
@@ -88,8 +100,7 @@ def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(ros_env: dict[
 
 
 def test_vehicle_graph_with_skyhook_matches_the_engine(ros_env: dict[str, str], tmp_path: Path) -> None:
-    cfg = load('vehicle_iso_b_70', {'duration': 0.5, 'rrsa_controller.strategy': 'skyhook',
-                                    'rrsa_controller.c': 1200.0})
+    cfg = load('vehicle_iso_b_70', {'duration': 0.5, 'rrsa_controller.strategy': 'skyhook', 'rrsa_controller.c': 1200.0})
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
         code, message = graph.wait(timeout=300)
     assert code == 0, message
@@ -97,8 +108,9 @@ def test_vehicle_graph_with_skyhook_matches_the_engine(ros_env: dict[str, str], 
     for spec in C.topics_for_mode('vehicle', per_step=True):
         assert bag.counts[spec.name] == cfg.n_steps, spec.name
     engine = run(cfg)
-    _assert_signals_equal(engine.signals, bag.signals, ('acc_s', 'acc_u', 'tyre_force', 'force', 'p_mech',
-                                                         'rrsa_current', 'zs', 'zu'))
+    _assert_signals_equal(
+        engine.signals, bag.signals, ('acc_s', 'acc_u', 'tyre_force', 'force', 'p_mech', 'rrsa_current', 'zs', 'zu')
+    )
 
 
 def test_run_script_prints_the_bag_metrics_as_its_last_line(ros_env: dict[str, str], tmp_path: Path) -> None:
@@ -106,8 +118,14 @@ def test_run_script_prints_the_bag_metrics_as_its_last_line(ros_env: dict[str, s
     out = tmp_path / 'run'
     scen = tmp_path / 'mine.yaml'
     scen.write_text((SCENARIOS / 'bump_30mm_50.yaml').read_text())
-    proc = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'mine.yaml', '--duration', '0.3',
-                           '--out', 'run'], env=ros_env, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    proc = subprocess.run(
+        ['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'mine.yaml', '--duration', '0.3', '--out', 'run'],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads(proc.stdout.strip().splitlines()[-1])
     assert set(metrics) == set(METRIC_KEYS)
@@ -133,29 +151,45 @@ def test_run_gets_the_heartbeat_profile_only_when_the_environment_names_none(tmp
 
 
 def test_run_script_refuses_an_unknown_parameter_with_exit_code_2(tmp_path: Path) -> None:
-    proc = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'iso_b_70', '--set', 'bench_plant.dampin=3',
-                           '--out', str(tmp_path / 'x')], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [
+            'bash',
+            str(ROOT / 'scripts' / 'run_graph.sh'),
+            'iso_b_70',
+            '--set',
+            'bench_plant.dampin=3',
+            '--out',
+            str(tmp_path / 'x'),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert 'bench_plant.dampin' in proc.stderr and 'Traceback' not in proc.stderr
 
 
-
-
-def test_a_node_whose_subscribers_never_come_says_which_ones_it_waits_for(ros_env: dict[str, str],
-                                                                          tmp_path: Path) -> None:
+def test_a_node_whose_subscribers_never_come_says_which_ones_it_waits_for(ros_env: dict[str, str], tmp_path: Path) -> None:
     """road_profile with no reliable subscriber: a node named recorder that only has its sim-time
     TimeSource (best effort) on /clock does not count, nor does road_profile's own. It never
     starts and, after 5 s, logs the topics and subscriber counts it is missing."""
     exe = ROOT / 'install' / 'rrsa_qcm' / 'lib' / 'rrsa_qcm' / 'road_profile'
-    fake = ('import rclpy; from rclpy.parameter import Parameter; rclpy.init(); '
-            "n = rclpy.create_node('recorder', parameter_overrides=[Parameter('use_sim_time', value=True)]); "
-            'rclpy.spin(n)')
+    fake = (
+        'import rclpy; from rclpy.parameter import Parameter; rclpy.init(); '
+        "n = rclpy.create_node('recorder', parameter_overrides=[Parameter('use_sim_time', value=True)]); "
+        'rclpy.spin(n)'
+    )
     log = tmp_path / 'road.log'
     with open(log, 'w') as fh:
-        other = subprocess.Popen([str(ROOT / '.venv' / 'bin' / 'python'), '-c', fake], env=ros_env,
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        proc = subprocess.Popen([str(exe), '--ros-args', '-p', 'duration:=1.0'], env=ros_env,
-                                stdout=fh, stderr=subprocess.STDOUT, text=True)
+        other = subprocess.Popen(
+            [str(ROOT / '.venv' / 'bin' / 'python'), '-c', fake],
+            env=ros_env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        proc = subprocess.Popen(
+            [str(exe), '--ros-args', '-p', 'duration:=1.0'], env=ros_env, stdout=fh, stderr=subprocess.STDOUT, text=True
+        )
         try:
             deadline = time.monotonic() + 40.0
             while 'waiting to start for' not in log.read_text() and time.monotonic() < deadline:
@@ -176,18 +210,34 @@ def test_a_node_whose_subscribers_never_come_says_which_ones_it_waits_for(ros_en
     assert 'starting' not in out, out
 
 
-def test_recorder_ends_a_run_that_never_starts_although_diagnostics_keep_coming(ros_env: dict[str, str],
-                                                                                   tmp_path: Path) -> None:
+def test_recorder_ends_a_run_that_never_starts_although_diagnostics_keep_coming(ros_env: dict[str, str], tmp_path: Path) -> None:
     """road_profile without a quarter car never starts but sends /diagnostics every second; the
     recorder counts loop messages only, so it ends the run after its start timeout (exit 3)."""
     lib = ROOT / 'install'
-    road = subprocess.Popen([str(lib / 'rrsa_qcm' / 'lib' / 'rrsa_qcm' / 'road_profile'), '--ros-args',
-                             '-p', 'duration:=1.0'], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    road = subprocess.Popen(
+        [str(lib / 'rrsa_qcm' / 'lib' / 'rrsa_qcm' / 'road_profile'), '--ros-args', '-p', 'duration:=1.0'],
+        env=ros_env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         t0 = time.monotonic()
-        rec = subprocess.run([str(lib / 'rrsa_hil' / 'lib' / 'rrsa_hil' / 'recorder'), '--ros-args',
-                              '-p', 'duration:=1.0', '-p', f'bag:={tmp_path / "bag"}', '-p', 'start_timeout:=4.0'],
-                             env=ros_env, capture_output=True, text=True, timeout=60)
+        rec = subprocess.run(
+            [
+                str(lib / 'rrsa_hil' / 'lib' / 'rrsa_hil' / 'recorder'),
+                '--ros-args',
+                '-p',
+                'duration:=1.0',
+                '-p',
+                f'bag:={tmp_path / "bag"}',
+                '-p',
+                'start_timeout:=4.0',
+            ],
+            env=ros_env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         wall = time.monotonic() - t0
     finally:
         road.terminate()

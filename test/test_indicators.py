@@ -71,19 +71,22 @@ def test_iso2631_filter_shape_and_rest() -> None:
         iso2631_filter(np.zeros(10), fs=0.0)
 
 
-@pytest.mark.parametrize(('rms', 'name'), [
-    (0.0, 'not uncomfortable'),
-    (0.3149, 'not uncomfortable'),
-    (0.315, 'a little uncomfortable'),
-    (0.6299, 'a little uncomfortable'),
-    (0.63, 'fairly uncomfortable'),
-    (0.9999, 'fairly uncomfortable'),
-    (1.0, 'uncomfortable'),
-    (1.6, 'very uncomfortable'),
-    (2.4999, 'very uncomfortable'),
-    (2.5, 'extremely uncomfortable'),
-    (10.0, 'extremely uncomfortable'),
-])
+@pytest.mark.parametrize(
+    ('rms', 'name'),
+    [
+        (0.0, 'not uncomfortable'),
+        (0.3149, 'not uncomfortable'),
+        (0.315, 'a little uncomfortable'),
+        (0.6299, 'a little uncomfortable'),
+        (0.63, 'fairly uncomfortable'),
+        (0.9999, 'fairly uncomfortable'),
+        (1.0, 'uncomfortable'),
+        (1.6, 'very uncomfortable'),
+        (2.4999, 'very uncomfortable'),
+        (2.5, 'extremely uncomfortable'),
+        (10.0, 'extremely uncomfortable'),
+    ],
+)
 def test_comfort_class_boundaries(rms: float, name: str) -> None:
     assert comfort_class(rms) == name
 

@@ -19,10 +19,10 @@ import yaml
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from rrsa_hil.bagio import bag_info
-from rrsa_hil.bagsignals import read_bag
-from rrsa_hil.launch import GraphRun, bag_metrics, held_domain
-from rrsa_hil.scenario import load
+from rrsa_hil.bag.io import bag_info
+from rrsa_hil.bag.reader import read_bag
+from rrsa_hil.config.scenario import load
+from rrsa_hil.graph.runner import GraphRun, bag_metrics, held_domain
 from rrsa_msgs_py import contract as C
 
 DURATION = 0.25
@@ -108,8 +108,7 @@ def test_every_message_of_a_run_s_mcap_is_found_by_the_independent_mcap_reader_w
     assert channel_types == {t: C.topic(t).type_name for t in expected}
 
 
-def test_a_sqlite3_run_is_read_by_rosbags_with_every_message_and_the_same_metrics(
-        sqlite3_bag: Path, mcap_bag: Path) -> None:
+def test_a_sqlite3_run_is_read_by_rosbags_with_every_message_and_the_same_metrics(sqlite3_bag: Path, mcap_bag: Path) -> None:
     meta = yaml.safe_load((sqlite3_bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['storage_identifier'] == 'sqlite3'
     assert [Path(p).suffix for p in meta['relative_file_paths']] == ['.db3']

@@ -10,13 +10,13 @@ import time
 
 import pytest
 
-from rrsa_hil.param_tool import close_shared_sessions, parse_parameter_value, run_param
+from rrsa_hil.cli.param import close_shared_sessions, parse_parameter_value, run_param
 
 NODE = '/bench_plant_test'
 
 # A tiny node like bench_plant: a double 'damping' with a 0..20000 range descriptor, a read-only
 # structural parameter, and an on-set callback refusing negatives with a reason.
-NODE_SRC = r'''
+NODE_SRC = r"""
 import math, signal, sys
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
@@ -44,7 +44,7 @@ except (KeyboardInterrupt, ExternalShutdownException):
 finally:
     node.destroy_node()
     rclpy.try_shutdown()
-'''
+"""
 
 _counter = itertools.count()
 
@@ -62,8 +62,11 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
 @pytest.fixture
 def param_node(ros_domain: int):
     proc = subprocess.Popen(
-        [sys.executable, '-c', NODE_SRC], env=dict(os.environ), stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True,
+        [sys.executable, '-c', NODE_SRC],
+        env=dict(os.environ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         line = proc.stdout.readline() if proc.stdout else ''

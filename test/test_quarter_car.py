@@ -185,8 +185,7 @@ def test_a_road_dropped_away_by_0_2_m_lifts_the_wheel_off_then_it_lands_again() 
         assert_allclose(s.acc_u, (susp - force - p.static_load) / p.unsprung_mass, rtol=1e-12)
     first = lifted[0]
     assert_allclose(first.acc_u, -(p.static_load + force) / p.unsprung_mass, rtol=1e-12)
-    assert_allclose(first.acc_u, -G * (p.sprung_mass + p.unsprung_mass + force / G) / p.unsprung_mass,
-                    rtol=1e-12)
+    assert_allclose(first.acc_u, -G * (p.sprung_mass + p.unsprung_mass + force / G) / p.unsprung_mass, rtol=1e-12)
     # The fall follows the lifted (no-tyre) continuous model exactly: x(t) = expm over the
     # augmented system with the constant input [w, F, 1] (the 1 carries -Fz0).
     a_l, b_l = continuous_model(p, contact=False)
@@ -238,15 +237,29 @@ def test_batched_steps_resolve_lift_off_per_configuration() -> None:
 def test_jeep_preset_holds_the_hil_study_values() -> None:
     p = preset('jeep')
     assert p == QuarterCarParams()
-    assert (p.sprung_mass, p.unsprung_mass, p.spring_stiffness, p.passive_damping, p.tyre_stiffness,
-            p.tyre_damping, p.tau_qc) == (416.5, 40.0, 23256.0, 0.0, 223e3, 0.0, 0.115)
+    assert (
+        p.sprung_mass,
+        p.unsprung_mass,
+        p.spring_stiffness,
+        p.passive_damping,
+        p.tyre_stiffness,
+        p.tyre_damping,
+        p.tau_qc,
+    ) == (416.5, 40.0, 23256.0, 0.0, 223e3, 0.0, 0.115)
     assert_allclose(p.static_load, (416.5 + 40.0) * 9.81, rtol=1e-12)
 
 
 def test_stelvio_preset_holds_the_control_strategy_study_values() -> None:
     p = preset('stelvio')
-    assert (p.sprung_mass, p.unsprung_mass, p.spring_stiffness, p.passive_damping, p.tyre_stiffness,
-            p.tyre_damping, p.tau_qc) == (521.75, 55.0, 43900.0, 0.0, 255e3, 50.0, 0.115)
+    assert (
+        p.sprung_mass,
+        p.unsprung_mass,
+        p.spring_stiffness,
+        p.passive_damping,
+        p.tyre_stiffness,
+        p.tyre_damping,
+        p.tau_qc,
+    ) == (521.75, 55.0, 43900.0, 0.0, 255e3, 50.0, 0.115)
     assert set(PRESETS) == {'jeep', 'stelvio'}
 
 
@@ -255,19 +268,21 @@ def test_an_unknown_vehicle_is_refused_naming_the_choices() -> None:
         preset('fiat')
 
 
-@pytest.mark.parametrize(('field', 'value', 'reason'), [
-    ('unsprung_mass', 0.0, 'must be >= 1'),
-    ('unsprung_mass', -40.0, 'must be >= 1'),
-    ('unsprung_mass', float('nan'), 'must be finite'),
-    ('unsprung_mass', 'heavy', 'expected a number'),
-    ('unsprung_mass', True, 'expected a number'),
-    ('sprung_mass', float('inf'), 'must be finite'),
-    ('spring_stiffness', -1.0, 'must be >= 0'),
-    ('tyre_stiffness', 2e8, 'must be <= 1e\\+08'),
-    ('tau_qc', 1e-4, 'must be > 0.0001'),
-])
-def test_invalid_quarter_car_parameters_are_refused_naming_the_field(field: str, value: object,
-                                                                      reason: str) -> None:
+@pytest.mark.parametrize(
+    ('field', 'value', 'reason'),
+    [
+        ('unsprung_mass', 0.0, 'must be >= 1'),
+        ('unsprung_mass', -40.0, 'must be >= 1'),
+        ('unsprung_mass', float('nan'), 'must be finite'),
+        ('unsprung_mass', 'heavy', 'expected a number'),
+        ('unsprung_mass', True, 'expected a number'),
+        ('sprung_mass', float('inf'), 'must be finite'),
+        ('spring_stiffness', -1.0, 'must be >= 0'),
+        ('tyre_stiffness', 2e8, 'must be <= 1e\\+08'),
+        ('tau_qc', 1e-4, 'must be > 0.0001'),
+    ],
+)
+def test_invalid_quarter_car_parameters_are_refused_naming_the_field(field: str, value: object, reason: str) -> None:
     with pytest.raises(QcmParameterError, match=rf'quarter_car\.{field}: {reason}'):
         QuarterCarParams(**{field: value})
 

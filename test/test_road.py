@@ -243,9 +243,7 @@ def test_file_header_columns_may_come_in_any_order_with_extra_columns(tmp_path: 
     ],
     ids=['header', 'monotonic', 'nan', 'text', 'short-row', 'no-data', 'empty'],
 )
-def test_bad_road_file_raises_naming_the_file_and_the_problem(
-    tmp_path: Path, text: str, pattern: str
-) -> None:
+def test_bad_road_file_raises_naming_the_file_and_the_problem(tmp_path: Path, text: str, pattern: str) -> None:
     path = _write(tmp_path / 'bad_road.csv', text)
     with pytest.raises(QcmError, match=f"bad_road.csv'.*{pattern}"):
         generate_road(RoadParams(kind='file', file=path), 10)
@@ -309,12 +307,9 @@ def test_default_parameters_are_iso_b_at_70_kmh() -> None:
             r'road_profile\.bump_spacing: must be >= bump_length',
         ),
     ],
-    ids=['negative-speed', 'zero-speed', 'class-Z', 'kind', 'nan', 'inf', 'seed', 'count',
-         'file', 'overlap'],
+    ids=['negative-speed', 'zero-speed', 'class-Z', 'kind', 'nan', 'inf', 'seed', 'count', 'file', 'overlap'],
 )
-def test_invalid_parameters_raise_a_parameter_error_naming_the_field(
-    changes: dict[str, object], pattern: str
-) -> None:
+def test_invalid_parameters_raise_a_parameter_error_naming_the_field(changes: dict[str, object], pattern: str) -> None:
     with pytest.raises(QcmParameterError, match=pattern):
         RoadParams(**changes)  # type: ignore[arg-type]
 

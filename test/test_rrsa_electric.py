@@ -105,8 +105,7 @@ def test_delivered_force_inertia_friction_viscous() -> None:
     assert m.reflected_mass == pytest.approx(6.6, rel=0.01)
     assert m.viscous_damping == pytest.approx(295.0, rel=0.01)
     f_cmd, v, a = -800.0, 0.2, 15.0
-    expected = (f_cmd - m.reflected_mass * a - p.friction_torque * ratio
-                - p.viscous * ratio**2 * v)
+    expected = f_cmd - m.reflected_mass * a - p.friction_torque * ratio - p.viscous * ratio**2 * v
     assert m.delivered_force(f_cmd, v, a) == pytest.approx(expected)
     # Friction opposes the relative motion and vanishes at rest.
     assert m.delivered_force(0.0, -0.2) == pytest.approx(m.friction_force + m.viscous_damping * 0.2)
@@ -147,8 +146,7 @@ def test_loss_map_model_in_machine_power() -> None:
     m = RrsaMachine(p)
     f, v = np.array([-1000.0, 600.0]), np.array([0.3, -0.2])
     pw = m.power(f, v)
-    np.testing.assert_allclose(pw.p_loss, model_loss(p, f * TAU_QC / TAU_GB, v * TAU_GB / TAU_QC),
-                               rtol=0.02)
+    np.testing.assert_allclose(pw.p_loss, model_loss(p, f * TAU_QC / TAU_GB, v * TAU_GB / TAU_QC), rtol=0.02)
     np.testing.assert_allclose(pw.p_elec, f * v + pw.p_loss)
 
 
@@ -180,17 +178,20 @@ def _write(tmp_path: Path, text: str) -> Path:
     return path
 
 
-@pytest.mark.parametrize(('text', 'match'), [
-    ('torque_nm,speed_rad_s\n0,0\n', 'missing column loss_w'),
-    ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,1\n1,0,1\n', 'not a full rectangular grid'),
-    ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,nan\n1,0,1\n1,1,1\n', 'loss_w is not finite'),
-    ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,abc\n1,0,1\n1,1,1\n', 'loss_w is not a number'),
-    ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,0,2\n1,0,1\n1,1,1\n', 'duplicate point'),
-    ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,1\n', 'at least 2 torques'),
-    ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,-1\n1,0,1\n1,1,1\n', 'negative loss'),
-    ('torque_nm,speed_rad_s,loss_w\n0,0\n', 'missing value for loss_w'),
-    ('', 'empty file'),
-])
+@pytest.mark.parametrize(
+    ('text', 'match'),
+    [
+        ('torque_nm,speed_rad_s\n0,0\n', 'missing column loss_w'),
+        ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,1\n1,0,1\n', 'not a full rectangular grid'),
+        ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,nan\n1,0,1\n1,1,1\n', 'loss_w is not finite'),
+        ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,abc\n1,0,1\n1,1,1\n', 'loss_w is not a number'),
+        ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,0,2\n1,0,1\n1,1,1\n', 'duplicate point'),
+        ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,1\n', 'at least 2 torques'),
+        ('torque_nm,speed_rad_s,loss_w\n0,0,1\n0,1,-1\n1,0,1\n1,1,1\n', 'negative loss'),
+        ('torque_nm,speed_rad_s,loss_w\n0,0\n', 'missing value for loss_w'),
+        ('', 'empty file'),
+    ],
+)
 def test_malformed_csv_raises(tmp_path: Path, text: str, match: str) -> None:
     path = _write(tmp_path, text)
     with pytest.raises(BenchSimError, match=match) as info:
@@ -216,15 +217,18 @@ def test_loss_map_constructor_checks() -> None:
 # --------------------------------------------------------------------------- parameters
 
 
-@pytest.mark.parametrize(('field', 'value', 'match'), [
-    ('r_phase', -0.1, r'power_monitor\.r_phase: must be >= 0'),
-    ('r_phase', math.nan, r'power_monitor\.r_phase: must be finite'),
-    ('kt', 0.0, r'power_monitor\.kt: must be > 0'),
-    ('tau_gb', math.inf, r'power_monitor\.tau_gb: must be finite'),
-    ('inertia', -1e-5, r'power_monitor\.inertia'),
-    ('p_max', 0.0, r'power_monitor\.p_max'),
-    ('model', 'magic', r'power_monitor\.model: must be one of ideal, loss_map'),
-])
+@pytest.mark.parametrize(
+    ('field', 'value', 'match'),
+    [
+        ('r_phase', -0.1, r'power_monitor\.r_phase: must be >= 0'),
+        ('r_phase', math.nan, r'power_monitor\.r_phase: must be finite'),
+        ('kt', 0.0, r'power_monitor\.kt: must be > 0'),
+        ('tau_gb', math.inf, r'power_monitor\.tau_gb: must be finite'),
+        ('inertia', -1e-5, r'power_monitor\.inertia'),
+        ('p_max', 0.0, r'power_monitor\.p_max'),
+        ('model', 'magic', r'power_monitor\.model: must be one of ideal, loss_map'),
+    ],
+)
 def test_invalid_params_raise(field: str, value: object, match: str) -> None:
     with pytest.raises(BenchSimParameterError, match=match):
         RrsaParams(**{field: value})

@@ -1,4 +1,4 @@
-"""Scenario files (rrsa_hil.scenario) and the ``rrsa`` command line (rrsa_hil.cli)."""
+"""Scenario files (rrsa_hil.config.scenario) and the ``rrsa`` command line (rrsa_hil.cli.main)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 from numpy.testing import assert_allclose
 
-from rrsa_hil import scenario
-from rrsa_hil.cli import main
-from rrsa_hil.metrics import METRIC_KEYS
-from rrsa_hil.scenario import ScenarioError
+from rrsa_hil.cli.main import main
+from rrsa_hil.config import scenario
+from rrsa_hil.config.scenario import ScenarioError
+from rrsa_hil.sim.metrics import METRIC_KEYS
 
 RRSA = Path(sys.executable).with_name('rrsa')
 REQUIRED = ('iso_b_70', 'iso_c_35', 'bump_30mm_50', 'sine_1hz_10mm')
@@ -105,25 +105,44 @@ def test_a_well_formed_file_loads_with_its_stem_as_name(tmp_path: Path) -> None:
     assert (cfg.name, cfg.duration, cfg.bench.damping) == ('mine', 2.0, 1000.0)
 
 
-@pytest.mark.parametrize(('text', 'match'), [
-    (GOOD + 'speed: 70\n', r"unknown field 'speed' \(allowed: name, description, mode"),
-    (GOOD + '  tyre: {stiffness: 1.0}\n', r'field parameters\.tyre: unknown node \(nodes: road_profile'),
-    (GOOD.replace('duration: 2.0', 'duration: long'), r"invalid parameter duration: .*got 'long'"),
-    (GOOD.replace('duration: 2.0', 'duration: -3'), r'invalid parameter duration: must be a number in \(0, 3600\]'),
-    (GOOD.replace('damping: 1000.0', 'dampin: 1000.0'), r"unknown parameter 'bench_plant\.dampin'; bench_plant has"),
-    (GOOD.replace('damping: 1000.0', 'damping: -5.0'), r'invalid parameter bench_plant\.damping: must be >= 0'),
-    (GOOD.replace('damping: 1000.0', 'damping: soft'), r'invalid parameter bench_plant\.damping: expected a number'),
-    (GOOD.replace('iso_class: B', 'iso_class: Z'), r'road_profile\.iso_class'),
-    (GOOD.replace('mode: hil', 'mode: car'), r"invalid parameter mode: must be hil or vehicle, got 'car'"),
-    (GOOD.replace('seed: 1', 'seed: 1.5'), r'invalid parameter seed'),
-    (GOOD.replace('  bench_plant: {damping: 1000.0}', '  bench_plant: 1000.0'),
-     r'field parameters\.bench_plant must be a mapping'),
-    (GOOD.replace('parameters:\n', 'parameters: 3\n').split('  road_profile')[0], r'field parameters must map'),
-    ('- mode\n- hil\n', r'top level must be a mapping'),
-    ('mode: [hil\nduration: 2\n', r'not valid YAML'),
-], ids=['unknown-field', 'unknown-node', 'duration-type', 'duration-range', 'unknown-parameter',
-        'out-of-range', 'parameter-type', 'bad-choice', 'bad-mode', 'seed-type', 'node-not-mapping',
-        'parameters-not-mapping', 'not-a-mapping', 'invalid-yaml'])
+@pytest.mark.parametrize(
+    ('text', 'match'),
+    [
+        (GOOD + 'speed: 70\n', r"unknown field 'speed' \(allowed: name, description, mode"),
+        (GOOD + '  tyre: {stiffness: 1.0}\n', r'field parameters\.tyre: unknown node \(nodes: road_profile'),
+        (GOOD.replace('duration: 2.0', 'duration: long'), r"invalid parameter duration: .*got 'long'"),
+        (GOOD.replace('duration: 2.0', 'duration: -3'), r'invalid parameter duration: must be a number in \(0, 3600\]'),
+        (GOOD.replace('damping: 1000.0', 'dampin: 1000.0'), r"unknown parameter 'bench_plant\.dampin'; bench_plant has"),
+        (GOOD.replace('damping: 1000.0', 'damping: -5.0'), r'invalid parameter bench_plant\.damping: must be >= 0'),
+        (GOOD.replace('damping: 1000.0', 'damping: soft'), r'invalid parameter bench_plant\.damping: expected a number'),
+        (GOOD.replace('iso_class: B', 'iso_class: Z'), r'road_profile\.iso_class'),
+        (GOOD.replace('mode: hil', 'mode: car'), r"invalid parameter mode: must be hil or vehicle, got 'car'"),
+        (GOOD.replace('seed: 1', 'seed: 1.5'), r'invalid parameter seed'),
+        (
+            GOOD.replace('  bench_plant: {damping: 1000.0}', '  bench_plant: 1000.0'),
+            r'field parameters\.bench_plant must be a mapping',
+        ),
+        (GOOD.replace('parameters:\n', 'parameters: 3\n').split('  road_profile')[0], r'field parameters must map'),
+        ('- mode\n- hil\n', r'top level must be a mapping'),
+        ('mode: [hil\nduration: 2\n', r'not valid YAML'),
+    ],
+    ids=[
+        'unknown-field',
+        'unknown-node',
+        'duration-type',
+        'duration-range',
+        'unknown-parameter',
+        'out-of-range',
+        'parameter-type',
+        'bad-choice',
+        'bad-mode',
+        'seed-type',
+        'node-not-mapping',
+        'parameters-not-mapping',
+        'not-a-mapping',
+        'invalid-yaml',
+    ],
+)
 def test_a_malformed_scenario_file_is_refused_naming_the_field(tmp_path: Path, text: str, match: str) -> None:
     path = tmp_path / 'bad.yaml'
     path.write_text(text)
@@ -136,28 +155,36 @@ def test_a_malformed_scenario_file_is_refused_naming_the_field(tmp_path: Path, t
 
 
 def test_cli_unknown_scenario_exits_2_with_one_error_line() -> None:
-    _assert_usage_error(_rrsa('simulate', '--scenario', 'no_such_road', '--json', '-'),
-                        "unknown scenario 'no_such_road'")
+    _assert_usage_error(_rrsa('simulate', '--scenario', 'no_such_road', '--json', '-'), "unknown scenario 'no_such_road'")
 
 
-@pytest.mark.parametrize(('setting', 'fragment'), [
-    ('bench_plant.damping=abc', 'bench_plant.damping: expected a number'),
-    ('bench_plant.damping', "--set expects NAME=VALUE, got 'bench_plant.damping'"),
-])
+@pytest.mark.parametrize(
+    ('setting', 'fragment'),
+    [
+        ('bench_plant.damping=abc', 'bench_plant.damping: expected a number'),
+        ('bench_plant.damping', "--set expects NAME=VALUE, got 'bench_plant.damping'"),
+    ],
+)
 def test_cli_bad_set_exits_2_with_one_error_line(setting: str, fragment: str) -> None:
     _assert_usage_error(_rrsa('simulate', '--scenario', 'iso_b_70', '--set', setting, '--json', '-'), fragment)
 
 
-@pytest.mark.parametrize(('argv', 'fragment'), [
-    (['simulate', '--scenario', 'iso_b_70', '--set', 'quarter_car.wheel=3', '--json', '-'],
-     "unknown parameter 'quarter_car.wheel'"),
-    (['stability', '--set', 'bench_plant.damping=-5', '--json', '-'], 'bench_plant.damping: must be >= 0'),
-    (['stability', '--set', 'compensator.kind=lqr', '--json', '-'], 'compensator.kind: must be one of'),
-    (['spectral', '--scenario', 'bump_30mm_50', '--json', '-'], 'the spectral predictor needs an ISO road'),
-    (['simulate', '--scenario', 'iso_b_70', '--set', 'vehicle=fiat', '--json', '-'], 'vehicle'),
-])
-def test_cli_refuses_bad_input_in_process_with_exit_code_2(argv: list[str], fragment: str,
-                                                           capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(
+    ('argv', 'fragment'),
+    [
+        (
+            ['simulate', '--scenario', 'iso_b_70', '--set', 'quarter_car.wheel=3', '--json', '-'],
+            "unknown parameter 'quarter_car.wheel'",
+        ),
+        (['stability', '--set', 'bench_plant.damping=-5', '--json', '-'], 'bench_plant.damping: must be >= 0'),
+        (['stability', '--set', 'compensator.kind=lqr', '--json', '-'], 'compensator.kind: must be one of'),
+        (['spectral', '--scenario', 'bump_30mm_50', '--json', '-'], 'the spectral predictor needs an ISO road'),
+        (['simulate', '--scenario', 'iso_b_70', '--set', 'vehicle=fiat', '--json', '-'], 'vehicle'),
+    ],
+)
+def test_cli_refuses_bad_input_in_process_with_exit_code_2(
+    argv: list[str], fragment: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(argv) == 2
     out, err = capsys.readouterr()
     assert out == ''
@@ -180,8 +207,7 @@ def test_cli_simulate_prints_one_json_object_with_the_documented_keys() -> None:
 
 def test_cli_simulate_writes_the_json_to_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     dest = tmp_path / 'm.json'
-    assert main(['simulate', '--scenario', 'vehicle_iso_b_70', '--duration', '0.5', '--quiet',
-                 '--json', str(dest)]) == 0
+    assert main(['simulate', '--scenario', 'vehicle_iso_b_70', '--duration', '0.5', '--quiet', '--json', str(dest)]) == 0
     out = json.loads(dest.read_text())
     assert list(out) == list(METRIC_KEYS)
     assert out['kollmorgen_current_rms'] is None  # vehicle mode: no bench
@@ -189,14 +215,27 @@ def test_cli_simulate_writes_the_json_to_a_file(tmp_path: Path, capsys: pytest.C
 
 
 def test_cli_spectral_matches_the_library_prediction(capsys: pytest.CaptureFixture[str]) -> None:
-    from rrsa_hil import spectral
+    from rrsa_hil.sim import spectral
 
-    assert main(['spectral', '--scenario', 'vehicle_iso_b_70', '--set', 'rrsa_controller.strategy=skyhook',
-                 '--set', 'rrsa_controller.c=1200', '--json', '-']) == 0
+    assert (
+        main(
+            [
+                'spectral',
+                '--scenario',
+                'vehicle_iso_b_70',
+                '--set',
+                'rrsa_controller.strategy=skyhook',
+                '--set',
+                'rrsa_controller.c=1200',
+                '--json',
+                '-',
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert list(out) == list(METRIC_KEYS)
-    lib = spectral.predict(scenario.load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook',
-                                                               'rrsa_controller.c': 1200}))
+    lib = spectral.predict(scenario.load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook', 'rrsa_controller.c': 1200}))
     for key in ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_rms'):
         assert_allclose(out[key], lib[key], rtol=1e-12)
 

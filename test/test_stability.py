@@ -1,4 +1,4 @@
-"""The stability results of issue 2's "Must show" list (rrsa_hil.stability, rrsa stability)."""
+"""The stability results of issue 2's "Must show" list (rrsa_hil.sim.stability, rrsa stability)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from rrsa_hil.config import build_config
-from rrsa_hil.engine import run_hil
-from rrsa_hil.linear import build_loop
-from rrsa_hil.stability import analyse
+from rrsa_hil.config.run import build_config
+from rrsa_hil.sim.engine import run_hil
+from rrsa_hil.sim.linear import build_loop
+from rrsa_hil.sim.stability import analyse
 
 RRSA = Path(sys.executable).with_name('rrsa')
 
@@ -44,12 +44,10 @@ def test_stability_reports_1_13_and_4_43_hz_with_a_320_kg_wheel() -> None:
 
 
 @pytest.mark.parametrize(('damping', 'growth'), [(1000.0, (0.1, 1.0)), (2000.0, (1.0, 3.0))])
-def test_uncompensated_hil_is_unstable_near_13_hz_with_a_40_kg_wheel(damping: float,
-                                                                     growth: tuple[float, float]) -> None:
+def test_uncompensated_hil_is_unstable_near_13_hz_with_a_40_kg_wheel(damping: float, growth: tuple[float, float]) -> None:
     # SPEC: the unstable mode oscillates near 13 Hz and grows at ~0.24 1/s (1000 Ns/m) and
     # ~1.6 1/s (2000 Ns/m).
-    r = _stability({'compensator.kind': 'none', 'bench_plant.damping': damping,
-                    'quarter_car.unsprung_mass': 40.0})
+    r = _stability({'compensator.kind': 'none', 'bench_plant.damping': damping, 'quarter_car.unsprung_mass': 40.0})
     hil = r['hil']
     assert hil['stable'] is False
     assert growth[0] < hil['max_real_part'] < growth[1]
@@ -58,8 +56,7 @@ def test_uncompensated_hil_is_unstable_near_13_hz_with_a_40_kg_wheel(damping: fl
 
 
 def test_uncompensated_growth_rate_rises_with_the_bench_damping() -> None:
-    rates = [_hil(compensator__kind='none', bench_plant__damping=c)['max_real_part']
-             for c in (1000.0, 1500.0, 2000.0)]
+    rates = [_hil(compensator__kind='none', bench_plant__damping=c)['max_real_part'] for c in (1000.0, 1500.0, 2000.0)]
     assert rates[0] < rates[1] < rates[2]
 
 
@@ -76,24 +73,25 @@ def test_uncompensated_hil_is_stable_with_a_320_kg_wheel(damping: float) -> None
 @pytest.mark.parametrize('f_cut', [250.0, 500.0])
 @pytest.mark.parametrize('damping', [1000.0, 2000.0])
 def test_inverse_compensation_designed_at_0_stabilises_the_loop(f_cut: float, damping: float) -> None:
-    hil = _hil(compensator__kind='inverse', compensator__f_cut=f_cut, compensator__design_damping=0.0,
-               bench_plant__damping=damping)
+    hil = _hil(
+        compensator__kind='inverse', compensator__f_cut=f_cut, compensator__design_damping=0.0, bench_plant__damping=damping
+    )
     assert hil['stable'] is True
     assert hil['max_real_part'] < 0.0
 
 
 @pytest.mark.parametrize('damping', [1000.0, 2000.0])
 def test_model_following_stabilises_the_loop(damping: float) -> None:
-    hil = _hil(compensator__kind='model_following', compensator__design_damping=0.0,
-               bench_plant__damping=damping)
+    hil = _hil(compensator__kind='model_following', compensator__design_damping=0.0, bench_plant__damping=damping)
     assert hil['stable'] is True
     assert hil['max_real_part'] < 0.0
 
 
 def test_model_following_designed_at_0_is_stable_from_0_to_3000_ns_per_m() -> None:
     for damping in np.arange(0.0, 3001.0, 500.0):
-        r = _stability({'compensator.kind': 'model_following', 'compensator.design_damping': 0.0,
-                        'bench_plant.damping': float(damping)})
+        r = _stability(
+            {'compensator.kind': 'model_following', 'compensator.design_damping': 0.0, 'bench_plant.damping': float(damping)}
+        )
         assert r['hil']['stable'] is True, damping
         assert r['bench']['stable'] is True, damping
 
@@ -124,8 +122,16 @@ def test_poles_are_continuous_equivalents_sorted_by_real_part() -> None:
 # a matrix product here) agree only to ~1e-5. The other loops agree to rounding.
 @pytest.mark.parametrize(('kind', 'tol'), [('none', 1e-9), ('inverse', 2e-4), ('model_following', 1e-9)])
 def test_linearised_loop_reproduces_the_engine_signals(kind: str, tol: float) -> None:
-    cfg = build_config({'compensator.kind': kind, 'bench_plant.damping': 1000.0, 'duration': 1.0,
-                        'road_profile.kind': 'iso', 'road_profile.iso_class': 'B', 'seed': 3})
+    cfg = build_config(
+        {
+            'compensator.kind': kind,
+            'bench_plant.damping': 1000.0,
+            'duration': 1.0,
+            'road_profile.kind': 'iso',
+            'road_profile.iso_class': 'B',
+            'seed': 3,
+        }
+    )
     res = run_hil(cfg)
     assert not res.diverged and np.all(res.signals['tyre_force'] > 0.0)
     assert res.metrics['kollmorgen_saturation_fraction'] == 0.0
@@ -147,9 +153,13 @@ def test_linearised_loop_reproduces_the_engine_signals(kind: str, tol: float) ->
 
 
 def test_rrsa_stability_cli_prints_bench_hil_and_frequencies_as_json() -> None:
-    proc = subprocess.run([str(RRSA), 'stability', '--set', 'compensator.kind=none',
-                           '--set', 'bench_plant.damping=2000', '--json', '-'],
-                          capture_output=True, text=True, timeout=60, check=False)
+    proc = subprocess.run(
+        [str(RRSA), 'stability', '--set', 'compensator.kind=none', '--set', 'bench_plant.damping=2000', '--json', '-'],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert {'bench', 'hil', 'natural_frequencies_hz'} <= set(out)

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rrsa_hil.metrics import METRIC_KEYS
-from rrsa_hil.study_calibration import KEYS as CALIBRATION_KEYS
-from rrsa_hil.study_calibration import SPEC_READING
-from rrsa_hil.study_common import Log, read_csv
-from rrsa_hil.study_vehicle import SKYHOOK_C, SKYHOOK_CS, SPEC_TRADE_OFF, skyhook
+from rrsa_hil.sim.metrics import METRIC_KEYS
+from rrsa_hil.studies.calibration import KEYS as CALIBRATION_KEYS
+from rrsa_hil.studies.calibration import SPEC_READING
+from rrsa_hil.studies.common import Log, read_csv
+from rrsa_hil.studies.vehicle import SKYHOOK_C, SKYHOOK_CS, SPEC_TRADE_OFF, skyhook
 
 RRSA = Path(sys.executable).with_name('rrsa')
 ALL_DURATION = 5.0
@@ -31,8 +31,15 @@ STUDY_FILES = {
     'skyhook': ('skyhook.csv', 'skyhook_ideal.png', 'skyhook_loss_map.png', 'skyhook.md'),
     'spring_negation': ('spring_negation.csv', 'spring_negation.png', 'spring_negation.md'),
     'comparison': ('comparison.csv', 'comparison.png', 'comparison.md'),
-    'bode': ('stability.csv', 'bode.csv', 'fcut_current.csv', 'bode_bench.png', 'bode_compensated.png',
-             'hil_poles.png', 'bode.md'),
+    'bode': (
+        'stability.csv',
+        'bode.csv',
+        'fcut_current.csv',
+        'bode_bench.png',
+        'bode_compensated.png',
+        'hil_poles.png',
+        'bode.md',
+    ),
     'robustness': ('robustness.csv', 'robustness_deviation.csv', 'robustness.png', 'robustness.md'),
     'noise': ('noise.csv', 'noise.png', 'noise.md'),
     'discrete': ('discrete.csv', 'discrete.png', 'discrete_poles.png', 'discrete.md'),
@@ -42,8 +49,13 @@ SWEPT = {
     'skyhook': ['power_monitor.model', 'rrsa_controller.c', 'rrsa_controller.c_s'],
     'spring_negation': ['power_monitor.model', 'rrsa_controller.c'],
     'comparison': ['road_profile.kind', 'rrsa_controller.strategy', 'rrsa_controller.c', 'rrsa_controller.c_s'],
-    'robustness': ['quarter_car.unsprung_mass', 'bench_plant.piston_mass', 'bench_plant.piston_viscous',
-                   'bench_plant.rrsa_viscous', 'bench_plant.motor_viscous'],
+    'robustness': [
+        'quarter_car.unsprung_mass',
+        'bench_plant.piston_mass',
+        'bench_plant.piston_viscous',
+        'bench_plant.rrsa_viscous',
+        'bench_plant.motor_viscous',
+    ],
     'noise': ['bench_plant.load_cell_noise', 'bench_plant.position_noise'],
     'discrete': ['bench_plant.integration'],
     'calibration': ['bench_plant.motor_inertia', 'bench_plant.piston_area', 'bench_plant.oil_volume'],
@@ -62,8 +74,13 @@ def all_studies(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subproc
     """``rrsa study all --duration 5 --jobs 2`` into a temporary folder."""
     out = tmp_path_factory.mktemp('studies')
     env = {**os.environ, 'MPLBACKEND': 'Agg'}
-    proc = subprocess.run([str(RRSA), 'study', 'all', '--out', str(out), '--duration', str(ALL_DURATION),
-                           '--jobs', '2'], capture_output=True, text=True, timeout=900, env=env)
+    proc = subprocess.run(
+        [str(RRSA), 'study', 'all', '--out', str(out), '--duration', str(ALL_DURATION), '--jobs', '2'],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, proc
 
@@ -73,6 +90,7 @@ def _g(grid: Any, key: str) -> np.ndarray:
 
 
 # --- sky-hook: trends (rows: c ascending, columns: c_s ascending) ------------------------------
+
 
 def test_comfort_improves_with_sky_hook_damping_at_every_relative_damping(grid: Any) -> None:
     com = _g(grid, 'comfort_rms')
@@ -109,8 +127,7 @@ def test_mean_power_rises_with_relative_damping_at_fixed_sky_hook_damping(grid: 
 
 def test_trade_off_point_matches_the_spec_table_within_10_percent(grid: Any) -> None:
     m = grid.data['trade_off']['ideal']
-    dev = {k: m[k] / SPEC_TRADE_OFF[k] - 1.0 for k in ('comfort_rms', 'road_holding', 'mean_power_mech',
-                                                       'rrsa_current_rms')}
+    dev = {k: m[k] / SPEC_TRADE_OFF[k] - 1.0 for k in ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_rms')}
     assert all(abs(v) < 0.10 for v in dev.values()), dev
     md = (grid.out / 'skyhook.md').read_text()
     assert '| **1200 (trade-off)** | **10000** |' in md
@@ -125,6 +142,7 @@ def test_sky_hook_csv_has_the_swept_parameters_then_the_metric_keys(grid: Any) -
 
 
 # --- every study, through the command line ------------------------------------------------------
+
 
 def test_every_study_writes_its_csv_png_and_markdown_files(all_studies: tuple[Path, Any]) -> None:
     out, _ = all_studies
@@ -146,8 +164,15 @@ def test_study_csv_columns_are_swept_parameters_then_metric_keys(all_studies: tu
         assert header == [*swept, *(CALIBRATION_KEYS if study == 'calibration' else METRIC_KEYS)], study
         assert rows, study
     header, rows = read_csv(out / 'bode' / 'stability.csv')
-    assert header == ['compensator.kind', 'compensator.f_cut', 'bench_plant.damping', 'quarter_car.unsprung_mass',
-                      'max_real_part', 'stable', 'dominant_frequency_hz']
+    assert header == [
+        'compensator.kind',
+        'compensator.f_cut',
+        'bench_plant.damping',
+        'quarter_car.unsprung_mass',
+        'max_real_part',
+        'stable',
+        'dominant_frequency_hz',
+    ]
     assert len(rows) == 4 * 7 * 2
     _, skyrows = read_csv(out / 'skyhook' / 'skyhook.csv')
     assert {r['power_monitor.model'] for r in skyrows} == {'ideal', 'loss_map'}
@@ -210,7 +235,8 @@ def _calibration_rows(out: Path) -> list[dict[str, Any]]:
 
 
 def test_calibration_sweep_finds_no_bench_giving_the_unsprung_mass_much_more_than_1_over_mu(
-        all_studies: tuple[Path, Any]) -> None:
+    all_studies: tuple[Path, Any],
+) -> None:
     """Issue 4's \"tens of percent\": the 36 calibrations top out near the 1/mu bound (+11 %)."""
     rows = _calibration_rows(all_studies[0])
     assert len(rows) == 36
@@ -221,8 +247,7 @@ def test_calibration_sweep_finds_no_bench_giving_the_unsprung_mass_much_more_tha
     assert all(r['bench_bandwidth_hz'] is None for r in rows if not r['bench_stable'])
 
 
-def test_calibrations_reaching_10_percent_pay_with_a_large_f_cut_effect_and_fast_growth(
-        all_studies: tuple[Path, Any]) -> None:
+def test_calibrations_reaching_10_percent_pay_with_a_large_f_cut_effect_and_fast_growth(all_studies: tuple[Path, Any]) -> None:
     """Where the unsprung mass moves the current by 10 % or more, f_cut 500 -> 250 Hz cuts it by more
     than half (SPEC: about 28 %) and the pattern-keeping ones grow at more than 2x SPEC's 1.6 1/s."""
     rows = _calibration_rows(all_studies[0])
@@ -239,8 +264,13 @@ def test_uncompensated_hil_loop_is_unstable_at_40_kg_and_stable_at_320_kg(all_st
     _, rows = read_csv(out / 'bode' / 'stability.csv')
 
     def verdict(kind: str, d: float, mu: float) -> list[bool]:
-        return [r['stable'] == 'true' for r in rows if r['compensator.kind'] == kind
-                and float(r['bench_plant.damping']) == d and float(r['quarter_car.unsprung_mass']) == mu]
+        return [
+            r['stable'] == 'true'
+            for r in rows
+            if r['compensator.kind'] == kind
+            and float(r['bench_plant.damping']) == d
+            and float(r['quarter_car.unsprung_mass']) == mu
+        ]
 
     assert verdict('none', 1000.0, 40.0) == [False] and verdict('none', 2000.0, 40.0) == [False]
     assert verdict('none', 1000.0, 320.0) == [True] and verdict('none', 2000.0, 320.0) == [True]
@@ -272,7 +302,6 @@ def test_tustin_bench_matches_exact_and_forward_euler_departs(all_studies: tuple
 
 def test_bad_study_options_exit_with_code_2(tmp_path: Path) -> None:
     for args in (['noise', '--duration', '-1'], ['noise', '--jobs', '0'], ['no_such_study']):
-        proc = subprocess.run([str(RRSA), 'study', *args, '--out', str(tmp_path)], capture_output=True, text=True,
-                              timeout=60)
+        proc = subprocess.run([str(RRSA), 'study', *args, '--out', str(tmp_path)], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2, (args, proc.stderr)
         assert 'Traceback' not in proc.stderr

@@ -8,11 +8,11 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
-    package_data={package_name: ['scenarios/*.yaml', 'data/*.csv']},
+    package_data={package_name: ['config/scenarios/*.yaml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/scenarios', glob('rrsa_hil/scenarios/*.yaml')),
+        ('share/' + package_name + '/scenarios', glob('rrsa_hil/config/scenarios/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -22,9 +22,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'recorder = rrsa_hil.recorder_node:main',
-            'bag_player = rrsa_hil.bag_player_node:main',
-            'rrsa = rrsa_hil.cli:main',
+            'recorder = rrsa_hil.nodes.recorder:main',
+            'bag_player = rrsa_hil.nodes.bag_player:main',
+            'rrsa = rrsa_hil.cli.main:main',
         ],
     },
 )

@@ -1,4 +1,3 @@
-
 from setuptools import find_packages, setup
 
 package_name = 'rrsa_msgs_py'
@@ -19,8 +18,6 @@ setup(
     description='Interface contract of the RRSA HIL graph: topics, message types, QoS and conversions (standard messages only).',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-
-        ],
+        'console_scripts': [],
     },
 )

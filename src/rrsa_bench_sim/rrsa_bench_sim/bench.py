@@ -48,44 +48,49 @@ class BenchParams(ParamSet):
     error = BenchSimParameterError
     prefix = 'bench_plant'
 
-    damping: float = param(1000.0, 'RRSA damping imposed by the MPPM, at the suspension', 'Ns/m',
-                           lo=0.0, hi=20000.0)
-    kollmorgen_kt: float = param(0.92, 'Kollmorgen torque constant Kt', 'Nm/A', lo=0.0, lo_open=True,
-                                 hi=100.0, read_only=True)
+    damping: float = param(1000.0, 'RRSA damping imposed by the MPPM, at the suspension', 'Ns/m', lo=0.0, hi=20000.0)
+    kollmorgen_kt: float = param(0.92, 'Kollmorgen torque constant Kt', 'Nm/A', lo=0.0, lo_open=True, hi=100.0, read_only=True)
     motor_viscous: float = param(0.01, 'motor viscous loss cg', 'Nms/rad', lo=0.0, hi=10.0, read_only=True)
-    motor_inertia: float = param(4e-4, 'motor + pump inertia Jm (study table: "40")', 'kg m^2',
-                                 lo=0.0, lo_open=True, hi=100.0, read_only=True)
-    pump_displacement: float = param(3.3617e-7, 'gerotor pump displacement Dg', 'm^3/rad', lo=0.0,
-                                     lo_open=True, hi=1e-3, read_only=True)
-    piston_area: float = param(9.2e-4, 'piston area Ap (study table: "0.92")', 'm^2', lo=0.0, lo_open=True,
-                               hi=1.0, read_only=True)
+    motor_inertia: float = param(
+        4e-4, 'motor + pump inertia Jm (study table: "40")', 'kg m^2', lo=0.0, lo_open=True, hi=100.0, read_only=True
+    )
+    pump_displacement: float = param(
+        3.3617e-7, 'gerotor pump displacement Dg', 'm^3/rad', lo=0.0, lo_open=True, hi=1e-3, read_only=True
+    )
+    piston_area: float = param(
+        9.2e-4, 'piston area Ap (study table: "0.92")', 'm^2', lo=0.0, lo_open=True, hi=1.0, read_only=True
+    )
     bulk_modulus: float = param(1.4e9, 'oil bulk modulus beta', 'Pa', lo=1e6, hi=1e11, read_only=True)
     oil_volume: float = param(1e-4, 'compressed oil volume V', 'm^3', lo=1e-7, hi=1.0, read_only=True)
     piston_mass: float = param(12.76, 'piston mass mp', 'kg', lo=0.0, lo_open=True, hi=1000.0, read_only=True)
-    piston_viscous: float = param(1000.0, 'piston viscous coefficient cp', 'Ns/m', lo=0.0, hi=1e6,
-                                  read_only=True)
+    piston_viscous: float = param(1000.0, 'piston viscous coefficient cp', 'Ns/m', lo=0.0, hi=1e6, read_only=True)
     rrsa_mass: float = param(5.58, 'RRSA equivalent mass meq', 'kg', lo=0.0, hi=1000.0, read_only=True)
     rrsa_viscous: float = param(250.0, 'RRSA viscous coefficient ceq', 'Ns/m', lo=0.0, hi=1e6, read_only=True)
     tau_bench: float = param(0.125, 'bench lever ratio', 'm/rad', lo=1e-4, hi=10.0, read_only=True)
-    tau_qc: float = param(0.115, 'quarter-car linkage ratio (damping law)', 'm/rad', lo=1e-4, hi=10.0,
-                          read_only=True)
-    rrsa_kt: float = param(0.0493, 'RRSA torque constant kT', 'Nm/A', lo=0.0, lo_open=True, hi=10.0,
-                           read_only=True)
+    tau_qc: float = param(0.115, 'quarter-car linkage ratio (damping law)', 'm/rad', lo=1e-4, hi=10.0, read_only=True)
+    rrsa_kt: float = param(0.0493, 'RRSA torque constant kT', 'Nm/A', lo=0.0, lo_open=True, hi=10.0, read_only=True)
     gearbox_ratio: float = param(87.35, 'RRSA gearbox ratio tau_gb', '', lo=1.0, hi=1000.0, read_only=True)
     load_cell_full_scale: float = param(5000.0, 'load-cell full scale', 'N', lo=1.0, hi=1e6, read_only=True)
     load_cell_noise: float = param(0.0, 'load-cell noise, uniform +-', 'N', lo=0.0, hi=1e4)
     position_noise: float = param(0.0, 'piston-position sensor noise, uniform +-', 'm', lo=0.0, hi=0.1)
     noise_seed: int = param(1, 'seed of the sensor noise', lo=0, read_only=True)
     interlocks: bool = param(True, 'bench interlocks armed (saturation, load cell, tracking, non-finite input)')
-    saturation_trip_time: float = param(0.05, 'trip when the Kollmorgen current stays saturated this long', 's',
-                                        lo=0.0, lo_open=True, hi=10.0)
-    tracking_limit: float = param(0.35, 'trip when |theta_ref - theta_out| exceeds this (0.35 rad = 20 deg)',
-                                  'rad', lo=0.0, lo_open=True, hi=100.0)
-    warn_fraction: float = param(0.8, 'warn at this fraction of the load-cell full scale and tracking limit',
-                                 '', lo=0.0, lo_open=True, hi=1.0)
-    integration: str = param('exact', 'plant integration at the loop rate: exact ZOH, trapezoidal (tustin) '
-                             'or forward Euler (unstable at 4 kHz: the oil mode needs exact integration)',
-                             choices=('exact', 'tustin', 'euler'), read_only=True)
+    saturation_trip_time: float = param(
+        0.05, 'trip when the Kollmorgen current stays saturated this long', 's', lo=0.0, lo_open=True, hi=10.0
+    )
+    tracking_limit: float = param(
+        0.35, 'trip when |theta_ref - theta_out| exceeds this (0.35 rad = 20 deg)', 'rad', lo=0.0, lo_open=True, hi=100.0
+    )
+    warn_fraction: float = param(
+        0.8, 'warn at this fraction of the load-cell full scale and tracking limit', '', lo=0.0, lo_open=True, hi=1.0
+    )
+    integration: str = param(
+        'exact',
+        'plant integration at the loop rate: exact ZOH, trapezoidal (tustin) '
+        'or forward Euler (unstable at 4 kHz: the oil mode needs exact integration)',
+        choices=('exact', 'tustin', 'euler'),
+        read_only=True,
+    )
 
     @property
     def moving_mass(self) -> float:
@@ -108,21 +113,25 @@ def linear_model(p: BenchParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     jm, kt, cg, dg = p.motor_inertia, p.kollmorgen_kt, p.motor_viscous, p.pump_displacement
     ap, k_oil = p.piston_area, p.bulk_modulus / p.oil_volume
     m, c_body, c_r = p.moving_mass, p.piston_viscous + p.rrsa_viscous, p.damping_gain
-    a = np.array([
-        [-cg / jm, -dg / jm, 0.0, 0.0],
-        [k_oil * dg, 0.0, 0.0, -k_oil * ap],
-        [0.0, 0.0, 0.0, 1.0],
-        [0.0, ap / m, 0.0, -(c_body + c_r) / m],
-    ])
+    a = np.array(
+        [
+            [-cg / jm, -dg / jm, 0.0, 0.0],
+            [k_oil * dg, 0.0, 0.0, -k_oil * ap],
+            [0.0, 0.0, 0.0, 1.0],
+            [0.0, ap / m, 0.0, -(c_body + c_r) / m],
+        ]
+    )
     b = np.array([[kt / jm], [0.0], [0.0], [0.0]])
     acc = a[3]
-    c = np.array([
-        [0.0, 0.0, 1.0 / p.tau_bench, 0.0],
-        [0.0, 0.0, 0.0, 1.0 / p.tau_bench],
-        p.rrsa_mass * acc + np.array([0.0, 0.0, 0.0, p.rrsa_viscous + c_r]),
-        [0.0, 0.0, 0.0, c_r],
-        [0.0, 0.0, 0.0, p.current_gain],
-    ])
+    c = np.array(
+        [
+            [0.0, 0.0, 1.0 / p.tau_bench, 0.0],
+            [0.0, 0.0, 0.0, 1.0 / p.tau_bench],
+            p.rrsa_mass * acc + np.array([0.0, 0.0, 0.0, p.rrsa_viscous + c_r]),
+            [0.0, 0.0, 0.0, c_r],
+            [0.0, 0.0, 0.0, p.current_gain],
+        ]
+    )
     d = np.zeros((5, 1))
     return a, b, c, d
 
@@ -226,5 +235,5 @@ def frequency_response(p: BenchParams, f_hz: np.ndarray, output: str = 'theta_ou
 
     a, b, c, d = linear_model(p)
     row = OUTPUTS.index(output)
-    _, h = sig.freqresp(sig.StateSpace(a, b, c[row:row + 1], d[row:row + 1]), 2 * math.pi * np.asarray(f_hz))
+    _, h = sig.freqresp(sig.StateSpace(a, b, c[row : row + 1], d[row : row + 1]), 2 * math.pi * np.asarray(f_hz))
     return np.asarray(h)

@@ -77,7 +77,6 @@ class BenchPlantNode(LockstepNode):
                 return
             self._outputs(self.k)
 
-
     def diag_level(self) -> tuple[int, str]:
         level, msg = super().diag_level()
         if self.interlock.warnings and level == 0:

@@ -298,7 +298,10 @@ def _normalised_xcorr(out: FloatArray, ref: FloatArray, max_lag: int) -> FloatAr
 
 
 def tracking_errors(
-    ref: npt.ArrayLike, out: npt.ArrayLike, fs: float = FS, max_lag_s: float = 0.1,
+    ref: npt.ArrayLike,
+    out: npt.ArrayLike,
+    fs: float = FS,
+    max_lag_s: float = 0.1,
 ) -> Tracking:
     """Tracking indicators of ``out`` following ``ref`` (same unit, shape (n,), n >= 3).
 
@@ -328,14 +331,14 @@ def tracking_errors(
     max_lag = min(round(max_lag_s * rate), r.size - 2)
     rho = _normalised_xcorr(o - np.mean(o), r - np.mean(r), max_lag)
     # rho[j] is lag j - 1; search lags 0..max_lag (j = 1..max_lag + 1).
-    inner = rho[1:max_lag + 2]
+    inner = rho[1 : max_lag + 2]
     best = float(np.max(inner))
     if not math.isfinite(best):
         return Tracking(rms, math.nan, nrms, peak, math.nan)
     # Earliest local maximum within XCORR_TIE of the best: a periodic signal correlates
     # (almost) equally one period later; its delay is the smallest consistent lag.
     # (Without such a peak, e.g. the correlation still rising at max_lag: the highest value.)
-    local = (inner >= rho[:max_lag + 1]) & (inner >= rho[2:max_lag + 3])
+    local = (inner >= rho[: max_lag + 1]) & (inner >= rho[2 : max_lag + 3])
     cand = local & (inner >= best - XCORR_TIE)
     j = 1 + int(np.argmax(cand) if np.any(cand) else np.argmax(inner))
     best = float(rho[j])

@@ -49,8 +49,7 @@ class Interlock:
         self.trip: Trip | None = None
         self.warnings: set[str] = set()
 
-    def check(self, k: int, current: float, request: float, theta_ref: float, theta_out: float,
-              load_cell: float) -> Trip | None:
+    def check(self, k: int, current: float, request: float, theta_ref: float, theta_out: float, load_cell: float) -> Trip | None:
         """Trip (or None) for the signals of step ``k``; warnings of this step in ``warnings``."""
         p = self.params
         if self.warnings:
@@ -60,8 +59,13 @@ class Interlock:
         t = k * self.dt
         # One finiteness test per step (the sum is non-finite iff a term is, or on overflow).
         if not math.isfinite(current + request + theta_ref + theta_out + load_cell):
-            values = {'Kollmorgen current': current, 'current request': request, 'theta_ref': theta_ref,
-                      'theta_out': theta_out, 'load cell': load_cell}
+            values = {
+                'Kollmorgen current': current,
+                'current request': request,
+                'theta_ref': theta_ref,
+                'theta_out': theta_out,
+                'load cell': load_cell,
+            }
             bad = [name for name, v in values.items() if not math.isfinite(v)] or ['sum of inputs']
             return self._trip('non_finite', k, t, f'non-finite {", ".join(bad)}')
         saturated = abs(request) > abs(current)
@@ -71,8 +75,13 @@ class Interlock:
         if not p.interlocks:
             return None
         if self.saturated_steps * self.dt > p.saturation_trip_time:
-            return self._trip('saturation', k, t, f'Kollmorgen current saturated for '
-                              f'{self.saturated_steps * self.dt * 1e3:.1f} ms (limit {p.saturation_trip_time * 1e3:.0f} ms)')
+            return self._trip(
+                'saturation',
+                k,
+                t,
+                f'Kollmorgen current saturated for '
+                f'{self.saturated_steps * self.dt * 1e3:.1f} ms (limit {p.saturation_trip_time * 1e3:.0f} ms)',
+            )
         if abs(load_cell) > self.full_scale:
             return self._trip('load_cell', k, t, f'load cell {load_cell:.0f} N beyond full scale {self.full_scale:.0f} N')
         err = abs(theta_ref - theta_out)

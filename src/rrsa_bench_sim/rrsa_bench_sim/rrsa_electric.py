@@ -76,44 +76,50 @@ class RrsaParams(ParamSet):
     error = BenchSimParameterError
     prefix = 'power_monitor'
 
-    kt: float = param(0.0493, 'RRSA machine torque constant kT', 'Nm/A', lo=0.0, lo_open=True,
-                      hi=10.0)
-    tau_gb: float = param(87.35, 'RRSA gearbox ratio (machine turns per output turn)', '',
-                          lo=0.0, lo_open=True, hi=1e4)
-    tau_qc: float = param(0.115, 'linkage ratio: suspension deflection per RRSA rotation',
-                          'm/rad', lo=1e-4, lo_open=True, hi=10.0)
-    model: str = param('ideal', 'machine model: ideal (force delivered, no losses) or '
-                       'loss_map (torque limit, inertia, friction, loss map)', '',
-                       choices=('ideal', 'loss_map'))
-    inertia: float = param(0.0, 'rotor + gearbox inertia at the machine shaft (loss_map model; '
-                           'realistic 1.14e-5)', 'kg m^2', lo=0.0, hi=1.0)
-    friction_torque: float = param(0.0, 'Coulomb friction torque at the machine shaft (loss_map '
-                                   'model; realistic 0.01)', 'Nm', lo=0.0, hi=100.0)
-    viscous: float = param(0.0, 'viscous drag at the machine shaft (loss_map model; realistic '
-                           '5.12e-4)', 'Nms/rad', lo=0.0, hi=10.0)
-    t_max: float = param(2.0, 'maximum machine torque (below base speed)', 'Nm', lo=0.0,
-                         lo_open=True, hi=1000.0)
-    p_max: float = param(1500.0, 'machine power limit: |T| <= p_max/|w| above base speed '
-                         '(field weakening)', 'W', lo=0.0, lo_open=True, hi=1e6)
-    r_phase: float = param(0.08, 'phase resistance: copper loss 1.5 r_phase (T/kT)^2', 'ohm',
-                           lo=0.0, hi=100.0)
-    k_hyst: float = param(0.01, 'iron hysteresis loss coefficient: k_hyst |w|', 'W/(rad/s)',
-                          lo=0.0, hi=100.0)
-    k_eddy: float = param(1.0e-5, 'iron eddy-current loss coefficient: k_eddy w^2',
-                          'W/(rad/s)^2', lo=0.0, hi=1.0)
-    p_fixed: float = param(3.0, 'converter / no-load loss while the machine moves', 'W',
-                           lo=0.0, hi=1e4)
-    map_speed_max: float = param(1000.0, 'speed range +-w_max of the loss map built from the '
-                                 'loss model (1000 rad/s = 1.32 m/s relative speed)', 'rad/s',
-                                 lo=0.0, lo_open=True, hi=1e5)
-    loss_map_file: str = param('', 'measured loss map CSV (torque_nm,speed_rad_s,loss_w); '
-                               'empty: build the map from the loss model', '')
+    kt: float = param(0.0493, 'RRSA machine torque constant kT', 'Nm/A', lo=0.0, lo_open=True, hi=10.0)
+    tau_gb: float = param(87.35, 'RRSA gearbox ratio (machine turns per output turn)', '', lo=0.0, lo_open=True, hi=1e4)
+    tau_qc: float = param(
+        0.115, 'linkage ratio: suspension deflection per RRSA rotation', 'm/rad', lo=1e-4, lo_open=True, hi=10.0
+    )
+    model: str = param(
+        'ideal',
+        'machine model: ideal (force delivered, no losses) or loss_map (torque limit, inertia, friction, loss map)',
+        '',
+        choices=('ideal', 'loss_map'),
+    )
+    inertia: float = param(
+        0.0, 'rotor + gearbox inertia at the machine shaft (loss_map model; realistic 1.14e-5)', 'kg m^2', lo=0.0, hi=1.0
+    )
+    friction_torque: float = param(
+        0.0, 'Coulomb friction torque at the machine shaft (loss_map model; realistic 0.01)', 'Nm', lo=0.0, hi=100.0
+    )
+    viscous: float = param(
+        0.0, 'viscous drag at the machine shaft (loss_map model; realistic 5.12e-4)', 'Nms/rad', lo=0.0, hi=10.0
+    )
+    t_max: float = param(2.0, 'maximum machine torque (below base speed)', 'Nm', lo=0.0, lo_open=True, hi=1000.0)
+    p_max: float = param(
+        1500.0, 'machine power limit: |T| <= p_max/|w| above base speed (field weakening)', 'W', lo=0.0, lo_open=True, hi=1e6
+    )
+    r_phase: float = param(0.08, 'phase resistance: copper loss 1.5 r_phase (T/kT)^2', 'ohm', lo=0.0, hi=100.0)
+    k_hyst: float = param(0.01, 'iron hysteresis loss coefficient: k_hyst |w|', 'W/(rad/s)', lo=0.0, hi=100.0)
+    k_eddy: float = param(1.0e-5, 'iron eddy-current loss coefficient: k_eddy w^2', 'W/(rad/s)^2', lo=0.0, hi=1.0)
+    p_fixed: float = param(3.0, 'converter / no-load loss while the machine moves', 'W', lo=0.0, hi=1e4)
+    map_speed_max: float = param(
+        1000.0,
+        'speed range +-w_max of the loss map built from the loss model (1000 rad/s = 1.32 m/s relative speed)',
+        'rad/s',
+        lo=0.0,
+        lo_open=True,
+        hi=1e5,
+    )
+    loss_map_file: str = param(
+        '', 'measured loss map CSV (torque_nm,speed_rad_s,loss_w); empty: build the map from the loss model', ''
+    )
 
     @classmethod
     def refined(cls, **changes: Any) -> RrsaParams:
         """The ``loss_map`` model with the realistic inertia, viscous drag and friction."""
-        base = cls(model='loss_map', inertia=REFINED_INERTIA, viscous=REFINED_VISCOUS,
-                   friction_torque=REFINED_FRICTION_TORQUE)
+        base = cls(model='loss_map', inertia=REFINED_INERTIA, viscous=REFINED_VISCOUS, friction_torque=REFINED_FRICTION_TORQUE)
         return base.replace(**changes)
 
     @property
@@ -130,8 +136,9 @@ def model_loss(params: RrsaParams, torque: npt.ArrayLike, speed: npt.ArrayLike) 
     t = np.asarray(torque, dtype=float)
     w = np.asarray(speed, dtype=float)
     current = t / params.kt
-    loss = (1.5 * params.r_phase * current * current + params.k_hyst * np.abs(w)
-            + params.k_eddy * w * w + params.p_fixed * (w != 0.0))
+    loss = (
+        1.5 * params.r_phase * current * current + params.k_hyst * np.abs(w) + params.k_eddy * w * w + params.p_fixed * (w != 0.0)
+    )
     return np.asarray(loss, dtype=float)
 
 
@@ -153,9 +160,15 @@ class LossMap:
     ``p_max`` (W, default unlimited) give the maximum-torque curve :meth:`max_torque`.
     """
 
-    def __init__(self, torque: npt.ArrayLike, speed: npt.ArrayLike, loss: npt.ArrayLike,
-                 t_max: float | None = None, p_max: float = math.inf,
-                 source: str = 'loss map') -> None:
+    def __init__(
+        self,
+        torque: npt.ArrayLike,
+        speed: npt.ArrayLike,
+        loss: npt.ArrayLike,
+        t_max: float | None = None,
+        p_max: float = math.inf,
+        source: str = 'loss map',
+    ) -> None:
         t = np.array(torque, dtype=float)
         w = np.array(speed, dtype=float)
         p = np.array(loss, dtype=float)
@@ -170,8 +183,7 @@ class LossMap:
                 msg = f'{source}: {name} axis must be strictly increasing'
                 raise BenchSimError(msg)
         if p.shape != (t.size, w.size):
-            msg = (f'{source}: loss must have shape (n_torque, n_speed) = '
-                   f'({t.size}, {w.size}), got {p.shape}')
+            msg = f'{source}: loss must have shape (n_torque, n_speed) = ({t.size}, {w.size}), got {p.shape}'
             raise BenchSimError(msg)
         if not np.all(np.isfinite(p)):
             msg = f'{source}: loss has non-finite values'
@@ -200,8 +212,7 @@ class LossMap:
         self._v_list: list[list[float]] = p.tolist()
 
     @classmethod
-    def from_model(cls, params: RrsaParams, n_t: int = 41, n_w: int = 41,
-                   w_max: float | None = None) -> LossMap:
+    def from_model(cls, params: RrsaParams, n_t: int = 41, n_w: int = 41, w_max: float | None = None) -> LossMap:
         """Map of :func:`model_loss` on an n_t x n_w grid over [-t_max, t_max] x [-w_max, w_max].
 
         ``w_max`` (rad/s) defaults to ``params.map_speed_max``; odd n_t, n_w put nodes at
@@ -217,12 +228,10 @@ class LossMap:
         t = np.linspace(-params.t_max, params.t_max, n_t)
         w = np.linspace(-w_lim, w_lim, n_w)
         loss = model_loss(params, t[:, None], w[None, :])
-        return cls(t, w, loss, t_max=params.t_max, p_max=params.p_max,
-                   source='loss model')
+        return cls(t, w, loss, t_max=params.t_max, p_max=params.p_max, source='loss model')
 
     @classmethod
-    def from_csv(cls, path: str | Path, t_max: float | None = None,
-                 p_max: float = math.inf) -> LossMap:
+    def from_csv(cls, path: str | Path, t_max: float | None = None, p_max: float = math.inf) -> LossMap:
         """Load a measured map: CSV in long format with header ``torque_nm,speed_rad_s,loss_w``.
 
         The rows (any order, one per grid point; other columns ignored) must form a full
@@ -243,8 +252,10 @@ class LossMap:
         header = [c.strip() for c in rows[0]]
         missing = [c for c in CSV_COLUMNS if c not in header]
         if missing:
-            msg = (f'loss map {name}: missing column {", ".join(missing)} '
-                   f'(header must contain {",".join(CSV_COLUMNS)}, got {",".join(header)})')
+            msg = (
+                f'loss map {name}: missing column {", ".join(missing)} '
+                f'(header must contain {",".join(CSV_COLUMNS)}, got {",".join(header)})'
+            )
             raise BenchSimError(msg)
         cols = [header.index(c) for c in CSV_COLUMNS]
         points: dict[tuple[float, float], float] = {}
@@ -266,19 +277,19 @@ class LossMap:
                 vals.append(v)
             key = (vals[0], vals[1])
             if key in points:
-                msg = (f'loss map {name}: line {lineno}: duplicate point torque {key[0]:g} Nm, '
-                       f'speed {key[1]:g} rad/s')
+                msg = f'loss map {name}: line {lineno}: duplicate point torque {key[0]:g} Nm, speed {key[1]:g} rad/s'
                 raise BenchSimError(msg)
             points[key] = vals[2]
         t = np.array(sorted({k[0] for k in points}))
         w = np.array(sorted({k[1] for k in points}))
         if t.size < 2 or w.size < 2:
-            msg = (f'loss map {name}: needs at least 2 torques x 2 speeds, got {t.size} x '
-                   f'{w.size}')
+            msg = f'loss map {name}: needs at least 2 torques x 2 speeds, got {t.size} x {w.size}'
             raise BenchSimError(msg)
         if len(points) != t.size * w.size:
-            msg = (f'loss map {name}: not a full rectangular grid: {len(points)} points for '
-                   f'{t.size} torques x {w.size} speeds ({t.size * w.size - len(points)} missing)')
+            msg = (
+                f'loss map {name}: not a full rectangular grid: {len(points)} points for '
+                f'{t.size} torques x {w.size} speeds ({t.size * w.size - len(points)} missing)'
+            )
             raise BenchSimError(msg)
         loss = np.array([[points[(ti, wi)] for wi in w] for ti in t])
         return cls(t, w, loss, t_max=t_max, p_max=p_max, source=f'loss map {name}')
@@ -291,8 +302,7 @@ class LossMap:
                 writer.writerow(CSV_COLUMNS)
                 for i, ti in enumerate(self.torque):
                     for j, wj in enumerate(self.speed):
-                        writer.writerow((repr(float(ti)), repr(float(wj)),
-                                         repr(float(self.values[i, j]))))
+                        writer.writerow((repr(float(ti)), repr(float(wj)), repr(float(self.values[i, j]))))
         except OSError as exc:
             msg = f'loss map {path}: cannot write: {exc}'
             raise BenchSimError(msg) from exc
@@ -303,8 +313,7 @@ class LossMap:
         Points outside the grid are clipped to its edges. A scalar input gives a numpy
         float64 scalar (computed by a fast path for per-sample use, same bilinear value).
         """
-        t, w = np.broadcast_arrays(np.asarray(torque, dtype=float),
-                                   np.asarray(speed, dtype=float))
+        t, w = np.broadcast_arrays(np.asarray(torque, dtype=float), np.asarray(speed, dtype=float))
         if t.ndim == 0:
             return np.float64(self._loss_scalar(float(t), float(w)))  # type: ignore[return-value]
         pts = np.empty(t.shape + (2,))
@@ -421,8 +430,7 @@ class RrsaMachine:
         lim = np.asarray(self.max_force(v), dtype=float)
         return _scalar_or_array(np.clip(f, -lim, lim))
 
-    def delivered_force(self, force_cmd: npt.ArrayLike, v_rel: npt.ArrayLike,
-                        a_rel: npt.ArrayLike = 0.0) -> FloatArray:
+    def delivered_force(self, force_cmd: npt.ArrayLike, v_rel: npt.ArrayLike, a_rel: npt.ArrayLike = 0.0) -> FloatArray:
         """Force on the sprung mass (N) for a command ``force_cmd`` (N, on the sprung mass).
 
         Ideal model: the command. Loss_map model: the saturated electromagnetic force minus
@@ -431,15 +439,14 @@ class RrsaMachine:
         motion; no stiction: at v_rel = 0 the friction term is 0). ``a_rel`` in m/s^2.
         """
         if self.ideal:
-            f, _, _ = np.broadcast_arrays(np.asarray(force_cmd, dtype=float),
-                                          np.asarray(v_rel, dtype=float),
-                                          np.asarray(a_rel, dtype=float))
+            f, _, _ = np.broadcast_arrays(
+                np.asarray(force_cmd, dtype=float), np.asarray(v_rel, dtype=float), np.asarray(a_rel, dtype=float)
+            )
             return _scalar_or_array(f.copy())
         v = np.asarray(v_rel, dtype=float)
         a = np.asarray(a_rel, dtype=float)
         f_em = np.asarray(self.saturated_force(force_cmd, v), dtype=float)
-        out = (f_em - self.reflected_mass * a - self.friction_force * np.sign(v)
-               - self.viscous_damping * v)
+        out = f_em - self.reflected_mass * a - self.friction_force * np.sign(v) - self.viscous_damping * v
         return _scalar_or_array(np.asarray(out, dtype=float))
 
     def power(self, force: npt.ArrayLike, v_rel: npt.ArrayLike) -> RrsaPower:
@@ -461,7 +468,10 @@ class RrsaMachine:
         p_elec = -p_mech + p_loss
         current = np.asarray(self.current_for_force(f), dtype=float)
         return RrsaPower(
-            p_mech=_scalar_or_array(p_mech), p_loss=_scalar_or_array(p_loss),
-            p_elec=_scalar_or_array(p_elec), current=_scalar_or_array(current),
-            torque=_scalar_or_array(torque), speed=_scalar_or_array(speed),
+            p_mech=_scalar_or_array(p_mech),
+            p_loss=_scalar_or_array(p_loss),
+            p_elec=_scalar_or_array(p_elec),
+            current=_scalar_or_array(current),
+            torque=_scalar_or_array(torque),
+            speed=_scalar_or_array(speed),
         )

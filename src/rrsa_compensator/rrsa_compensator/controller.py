@@ -58,8 +58,7 @@ class ControllerParams(ParamSet):
     error_unit: str = param('deg', 'unit of the PID error', choices=('deg', 'rad'), read_only=True)
     kind: str = param('inverse', 'compensator kind', choices=('none', 'inverse', 'model_following'))
     f_cut: float = param(250.0, 'inverse compensator closure-pole frequency', 'Hz', lo=1.0, hi=1900.0)
-    design_damping: float = param(0.0, 'bench damping the compensator is designed for', 'Ns/m', lo=0.0,
-                                  hi=20000.0)
+    design_damping: float = param(0.0, 'bench damping the compensator is designed for', 'Ns/m', lo=0.0, hi=20000.0)
     bessel_frequency: float = param(500.0, 'model-following Bessel frequency', 'Hz', lo=1.0, hi=1900.0)
 
     @property
@@ -91,14 +90,14 @@ def plant_zpk(bench: BenchParams) -> tuple[np.ndarray, np.ndarray, float]:
     """Zeros, poles, gain of the plant current -> theta_out (rad/A)."""
     a, b, c, d = linear_model(bench)
     row = OUTPUTS.index('theta_out')
-    c1 = c[row:row + 1]
+    c1 = c[row : row + 1]
     n = a.shape[0]
     # The plant is a chain (current -> speed -> pressure -> piston speed -> position): relative
     # degree n and no zeros; its gain is the Markov parameter C A^(n-1) B. ss2zpk on these badly
     # scaled matrices invents zeros near 1e8 rad/s, hence the structural route.
     markov = [float((c1 @ np.linalg.matrix_power(a, j) @ b)[0, 0]) for j in range(n)]
     if any(abs(m) > 0.0 for m in markov[:-1]) or d[row, 0] != 0.0:
-        z, pl, k = sig.ss2zpk(a, b, c1, d[row:row + 1])
+        z, pl, k = sig.ss2zpk(a, b, c1, d[row : row + 1])
         return np.asarray(z), np.asarray(pl), float(k)
     return np.zeros(0), np.linalg.eigvals(a), markov[-1]
 
@@ -110,8 +109,11 @@ def closed_loop_bench_zpk(p: ControllerParams, bench: BenchParams) -> tuple[np.n
     num_l = kp * np.polymul(num_c, np.poly(zp))
     den_l = np.polymul(den_c, np.poly(pp))
     den_t = np.polyadd(den_l, num_l)
-    return np.roots(num_l), np.roots(den_t), float(num_l[0] / den_t[0]) if len(den_t) == len(num_l) else \
-        float(np.trim_zeros(num_l, 'f')[0] / den_t[0])
+    return (
+        np.roots(num_l),
+        np.roots(den_t),
+        float(num_l[0] / den_t[0]) if len(den_t) == len(num_l) else float(np.trim_zeros(num_l, 'f')[0] / den_t[0]),
+    )
 
 
 def _tustin(z: np.ndarray, pl: np.ndarray, k: float, dt: float) -> DiscreteLti:
@@ -171,14 +173,17 @@ def design(p: ControllerParams, bench: BenchParams, dt: float) -> Design:
         zc, pc = pt, np.concatenate([zt, np.full(4, -wc)])
         # Gain so that C(s) -> 1/T(s) at low frequency and the closure is unity at DC.
         kc = wc**4 / kt
-        return Design('inverse', _tustin(zc, pc, kc, dt), None, {'compensator': (zc, pc, kc),
-                                                                 'closed_loop_bench': (zt, pt, kt)})
+        return Design('inverse', _tustin(zc, pc, kc, dt), None, {'compensator': (zc, pc, kc), 'closed_loop_bench': (zt, pt, kt)})
     wb = 2.0 * math.pi * p.bessel_frequency
     zb, pb, kb = sig.bessel(4, wb, analog=True, norm='phase', output='zpk')
     zp, pp, kp = plant_zpk(model)
     zf, pf, kf = np.concatenate([zb, pp]), np.concatenate([pb, zp]), kb / kp
-    return Design('model_following', _tustin(zb, pb, kb, dt), _tustin(zf, pf, kf, dt),
-                  {'desired': (zb, pb, kb), 'feedforward': (zf, pf, kf)})
+    return Design(
+        'model_following',
+        _tustin(zb, pb, kb, dt),
+        _tustin(zf, pf, kf, dt),
+        {'desired': (zb, pb, kb), 'feedforward': (zf, pf, kf)},
+    )
 
 
 @dataclass(frozen=True)
@@ -211,8 +216,7 @@ class KollmorgenController:
         x = self.pid.x
         self.pid = pid_lti(params, self.dt)
         self.pid.x = x
-        if any(getattr(params, f) != getattr(self.params, f)
-               for f in ('kind', 'f_cut', 'design_damping', 'bessel_frequency')):
+        if any(getattr(params, f) != getattr(self.params, f) for f in ('kind', 'f_cut', 'design_damping', 'bessel_frequency')):
             self.design = design(params, self.bench, self.dt)
         self.params = params
 

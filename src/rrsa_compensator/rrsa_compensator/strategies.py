@@ -32,8 +32,9 @@ class StrategyParams(ParamSet):
     strategy: str = param('passive', 'RRSA control strategy', choices=('passive', 'skyhook', 'spring_negation'))
     c: float = param(2500.0, 'relative (passive) damping coefficient c', 'Ns/m', lo=0.0, hi=20000.0)
     c_s: float = param(10000.0, 'sky-hook damping coefficient c_s', 'Ns/m', lo=0.0, hi=100000.0)
-    spring_stiffness: float = param(43900.0, 'suspension stiffness cancelled by spring negation (vehicle ks)',
-                                    'N/m', lo=0.0, hi=1e7)
+    spring_stiffness: float = param(
+        43900.0, 'suspension stiffness cancelled by spring negation (vehicle ks)', 'N/m', lo=0.0, hi=1e7
+    )
 
 
 def strategy_gains(p: StrategyParams, c: Any = None, c_s: Any = None) -> tuple[Any, Any, Any]:

@@ -273,14 +273,8 @@ class QosSpec:
         return QoSProfile(
             history=HistoryPolicy.KEEP_ALL if self.history == 'keep_all' else HistoryPolicy.KEEP_LAST,
             depth=self.depth,
-            reliability=(
-                ReliabilityPolicy.RELIABLE if self.reliability == 'reliable' else ReliabilityPolicy.BEST_EFFORT
-            ),
-            durability=(
-                DurabilityPolicy.TRANSIENT_LOCAL
-                if self.durability == 'transient_local'
-                else DurabilityPolicy.VOLATILE
-            ),
+            reliability=(ReliabilityPolicy.RELIABLE if self.reliability == 'reliable' else ReliabilityPolicy.BEST_EFFORT),
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if self.durability == 'transient_local' else DurabilityPolicy.VOLATILE),
         )
 
     def to_rosbags(self) -> Any:
@@ -299,9 +293,7 @@ class QosSpec:
             history=QosHistory.KEEP_ALL if self.history == 'keep_all' else QosHistory.KEEP_LAST,
             depth=0 if self.history == 'keep_all' else self.depth,
             reliability=QosReliability.RELIABLE if self.reliability == 'reliable' else QosReliability.BEST_EFFORT,
-            durability=(
-                QosDurability.TRANSIENT_LOCAL if self.durability == 'transient_local' else QosDurability.VOLATILE
-            ),
+            durability=(QosDurability.TRANSIENT_LOCAL if self.durability == 'transient_local' else QosDurability.VOLATILE),
             deadline=zero,
             lifespan=zero,
             liveliness=QosLiveliness.AUTOMATIC,
@@ -317,9 +309,7 @@ QOS_DIAGNOSTICS = QosSpec('diagnostics', 'reliable', 'keep_last', 100, 'transien
 #: rclpy's own /parameter_events profile (qos_profile_parameter_events).
 QOS_PARAMETER_EVENTS = QosSpec('parameter_events', 'reliable', 'keep_last', 1000, 'volatile')
 
-QOS_SPECS: dict[str, QosSpec] = {
-    q.name: q for q in (QOS_LOOP, QOS_CLOCK, QOS_LATCHED, QOS_DIAGNOSTICS, QOS_PARAMETER_EVENTS)
-}
+QOS_SPECS: dict[str, QosSpec] = {q.name: q for q in (QOS_LOOP, QOS_CLOCK, QOS_LATCHED, QOS_DIAGNOSTICS, QOS_PARAMETER_EVENTS)}
 
 _rclpy_qos_cache: dict[str, Any] = {}
 
@@ -368,98 +358,136 @@ _ALL = (NODE_RECORDER,)
 
 TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(
-        TOPIC_CLOCK, T_CLOCK, (NODE_ROAD_PROFILE,),
+        TOPIC_CLOCK,
+        T_CLOCK,
+        (NODE_ROAD_PROFILE,),
         ('every node (use_sim_time)', NODE_RECORDER),
-        's', 'Simulated time of step k = k/4000 s; the step driver publishes it once per step.',
+        's',
+        'Simulated time of step k = k/4000 s; the step driver publishes it once per step.',
         qos='clock',
     ),
     TopicSpec(
-        TOPIC_ROAD, T_JOINT_STATE, (NODE_ROAD_PROFILE,),
+        TOPIC_ROAD,
+        T_JOINT_STATE,
+        (NODE_ROAD_PROFILE,),
         (NODE_QUARTER_CAR,) + _ALL,
         "position: zr m; velocity: zr' m/s (prismatic joint 'road'); effort 0",
         'Road height under the tyre and its rate at step k.',
     ),
     TopicSpec(
-        TOPIC_QC_STATE, T_TRAJECTORY, (NODE_QUARTER_CAR,),
+        TOPIC_QC_STATE,
+        T_TRAJECTORY,
+        (NODE_QUARTER_CAR,),
         (NODE_ROAD_PROFILE, f'{NODE_RRSA_CONTROLLER} (loss_map model)') + _ALL,
         'sprung/unsprung: m, m/s, m/s^2; tyre: road height m, m/s, tyre force N (effort)',
         'Quarter-car state at step k: zs, zu, vs, vu, accelerations and tyre force (one point).',
     ),
     TopicSpec(
-        TOPIC_REFERENCE, T_JOINT_STATE, (NODE_QUARTER_CAR,),
-        (NODE_COMPENSATOR, f'{NODE_BENCH_PLANT} (interlock)', NODE_RRSA_CONTROLLER,
-         f'{NODE_POWER_MONITOR} (vehicle)') + _ALL,
+        TOPIC_REFERENCE,
+        T_JOINT_STATE,
+        (NODE_QUARTER_CAR,),
+        (NODE_COMPENSATOR, f'{NODE_BENCH_PLANT} (interlock)', NODE_RRSA_CONTROLLER, f'{NODE_POWER_MONITOR} (vehicle)') + _ALL,
         "joint 'rrsa': theta_ref rad, omega_ref rad/s, effort 0; joint 'sprung': zs m, zs' m/s, 0",
         'Reference RRSA rotation theta_ref = (zs - zu) / tau_qc at the start of step k, and the '
-        'sprung-mass position and speed (sky-hook needs zs\'); published before the step.',
+        "sprung-mass position and speed (sky-hook needs zs'); published before the step.",
     ),
     TopicSpec(
-        TOPIC_KOLLMORGEN_CURRENT, T_VECTOR3, (NODE_COMPENSATOR,),
+        TOPIC_KOLLMORGEN_CURRENT,
+        T_VECTOR3,
+        (NODE_COMPENSATOR,),
         (NODE_BENCH_PLANT,) + _ALL,
         'x: commanded current A (after saturation); y: unsaturated demand A; z: compensated target rad',
         'Kollmorgen current command (PID + compensator).',
         modes=('hil',),
     ),
     TopicSpec(
-        TOPIC_MEASURED, T_JOINT_STATE, (NODE_BENCH_PLANT,),
+        TOPIC_MEASURED,
+        T_JOINT_STATE,
+        (NODE_BENCH_PLANT,),
         (NODE_COMPENSATOR, f'{NODE_POWER_MONITOR} (hil)') + _ALL,
         "joint 'rrsa': position theta_out rad; velocity rad/s; effort N m",
         'Measured bench rotation (piston position / tau_bench, with sensor noise), speed, torque.',
         modes=('hil',),
     ),
     TopicSpec(
-        TOPIC_LOAD_CELL, T_WRENCH, (NODE_BENCH_PLANT,),
+        TOPIC_LOAD_CELL,
+        T_WRENCH,
+        (NODE_BENCH_PLANT,),
         (NODE_QUARTER_CAR,) + _ALL,
         "force.x: load-cell force N (frame 'load_cell'); other components 0",
         'Load-cell force (with noise); the quarter car applies F_lc * tau_bench / tau_qc.',
         modes=('hil',),
     ),
     TopicSpec(
-        TOPIC_DAMPER_FORCE, T_WRENCH, (NODE_RRSA_CONTROLLER,),
+        TOPIC_DAMPER_FORCE,
+        T_WRENCH,
+        (NODE_RRSA_CONTROLLER,),
         (NODE_QUARTER_CAR, NODE_POWER_MONITOR) + _ALL,
         "force.z: damper force on the sprung mass N, + up (frame 'suspension')",
         'Damper force of the vehicle-mode strategy.',
         modes=('vehicle',),
     ),
     TopicSpec(
-        TOPIC_RRSA_CURRENT, T_VECTOR3, (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER),
+        TOPIC_RRSA_CURRENT,
+        T_VECTOR3,
+        (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER),
         _ALL,
         'x: RRSA machine current A; y, z: 0',
         'RRSA current imposed by the MPPM damping law (bench_plant in hil, rrsa_controller in vehicle).',
     ),
     TopicSpec(
-        TOPIC_POWER_MECH, T_VECTOR3, (NODE_POWER_MONITOR,), _ALL,
+        TOPIC_POWER_MECH,
+        T_VECTOR3,
+        (NODE_POWER_MONITOR,),
+        _ALL,
         'x: power W (dissipated in the suspension, > 0); y: energy since step 0 J',
         'Mechanical power of the damper.',
     ),
     TopicSpec(
-        TOPIC_POWER_ELEC, T_VECTOR3, (NODE_POWER_MONITOR,), _ALL,
+        TOPIC_POWER_ELEC,
+        T_VECTOR3,
+        (NODE_POWER_MONITOR,),
+        _ALL,
         'x: power W drawn from the battery (< 0: regenerated into it); y: energy since step 0 J',
         'Electric power to/from the battery (BMS).',
     ),
     TopicSpec(
-        TOPIC_POWER_LOSS, T_VECTOR3, (NODE_POWER_MONITOR,), _ALL,
+        TOPIC_POWER_LOSS,
+        T_VECTOR3,
+        (NODE_POWER_MONITOR,),
+        _ALL,
         'x: power W (> 0); y: energy since step 0 J',
         'Machine losses (loss map): p_loss = p_mech + p_elec.',
     ),
     TopicSpec(
-        TOPIC_DAMPING, T_VECTOR3, (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER),
+        TOPIC_DAMPING,
+        T_VECTOR3,
+        (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER),
         _ALL,
         'stamp: step the value acts from; x: damping Ns/m; y: that step; z: previous damping Ns/m',
         'Active damping: one message at step 0 and one per accepted change.',
-        qos='latched', per_step=False,
+        qos='latched',
+        per_step=False,
     ),
     TopicSpec(
-        TOPIC_DIAGNOSTICS, T_DIAGNOSTICS, ('every node',), _ALL,
+        TOPIC_DIAGNOSTICS,
+        T_DIAGNOSTICS,
+        ('every node',),
+        _ALL,
         'key/values',
         'Node status; parameter changes (name, value, effective step) via param_change_status.',
-        qos='diagnostics', per_step=False,
+        qos='diagnostics',
+        per_step=False,
     ),
     TopicSpec(
-        TOPIC_PARAMETER_EVENTS, T_PARAMETER_EVENT, ('every node (rclpy)',), _ALL,
+        TOPIC_PARAMETER_EVENTS,
+        T_PARAMETER_EVENT,
+        ('every node (rclpy)',),
+        _ALL,
         '',
         "rclpy's parameter events (stamped with the node's sim-time clock); recorded for the log.",
-        qos='parameter_events', per_step=False,
+        qos='parameter_events',
+        per_step=False,
     ),
 )
 
@@ -478,9 +506,7 @@ def topics_for_mode(mode: str, *, per_step: bool | None = None) -> tuple[TopicSp
     """Topics present in ``mode`` ('hil' or 'vehicle'), optionally only (non-)per-step ones."""
     if mode not in MODES:
         raise ValueError(f'unknown mode {mode!r}; expected one of {MODES}')
-    return tuple(
-        t for t in TOPICS if mode in t.modes and (per_step is None or t.per_step == per_step)
-    )
+    return tuple(t for t in TOPICS if mode in t.modes and (per_step is None or t.per_step == per_step))
 
 
 def bag_topics(mode: str | None = None) -> list[tuple[str, str]]:
@@ -499,10 +525,7 @@ def topic_table_markdown() -> str:
         q = t.qos_spec
         qos = f'{q.reliability}, {q.history}' + (f'({q.depth})' if q.history == 'keep_last' else '')
         qos += f', {q.durability}'
-        lines.append(
-            f'| `{t.name}` | `{t.type_name}` | {t.publisher} | {", ".join(t.subscribers)} '
-            f'| {t.units} | {qos} |'
-        )
+        lines.append(f'| `{t.name}` | `{t.type_name}` | {t.publisher} | {", ".join(t.subscribers)} | {t.units} | {qos} |')
     return '\n'.join(lines)
 
 
@@ -560,8 +583,14 @@ def road_profile(k: int, zr: float, vr: float) -> Any:
 
 
 def wrench(
-    k: int, frame_id: str, fx: float = 0.0, fy: float = 0.0, fz: float = 0.0,
-    tx: float = 0.0, ty: float = 0.0, tz: float = 0.0,
+    k: int,
+    frame_id: str,
+    fx: float = 0.0,
+    fy: float = 0.0,
+    fz: float = 0.0,
+    tx: float = 0.0,
+    ty: float = 0.0,
+    tz: float = 0.0,
 ) -> Any:
     """geometry_msgs/WrenchStamped at step ``k``."""
     return _m().wrench(k, frame_id, fx, fy, fz, tx, ty, tz)
@@ -584,9 +613,7 @@ def scalar(k: int, x: float, y: float = 0.0, z: float = 0.0, frame_id: str = '')
 
 def kollmorgen_current(k: int, current: float, unsaturated: float | None = None) -> Any:
     """/kollmorgen/current: x commanded (saturated) A, y unsaturated demand A."""
-    return _m().vector3(
-        k, current, current if unsaturated is None else unsaturated, 0.0, FRAME_KOLLMORGEN
-    )
+    return _m().vector3(k, current, current if unsaturated is None else unsaturated, 0.0, FRAME_KOLLMORGEN)
 
 
 def rrsa_current(k: int, current: float) -> Any:
@@ -732,8 +759,15 @@ def read_quarter_car_state(msg: Any) -> tuple[int, QuarterCarState]:
     p = msg.points[0]
     pos, vel, acc, eff = p.positions, p.velocities, p.accelerations, p.effort
     s = QuarterCarState(
-        zs=float(pos[0]), zu=float(pos[1]), vs=float(vel[0]), vu=float(vel[1]),
-        acc_s=float(acc[0]), acc_u=float(acc[1]), ft=float(eff[2]), zr=float(pos[2]), vr=float(vel[2]),
+        zs=float(pos[0]),
+        zu=float(pos[1]),
+        vs=float(vel[0]),
+        vu=float(vel[1]),
+        acc_s=float(acc[0]),
+        acc_u=float(acc[1]),
+        ft=float(eff[2]),
+        zr=float(pos[2]),
+        vr=float(vel[2]),
     )
     return step_of(msg), s
 
@@ -838,9 +872,7 @@ class CdrLayout:
         #: Encoded size in bytes (encapsulation header and trailing padding included).
         self.size = self._struct.size + len(self._tail)
         # Constants checked on decode (everything except stamp and float values).
-        self._consts = [
-            (i, v) for i, v in enumerate(tmpl) if i not in (stamp_idx, stamp_idx + 1) and i not in set(var)
-        ]
+        self._consts = [(i, v) for i, v in enumerate(tmpl) if i not in (stamp_idx, stamp_idx + 1) and i not in set(var)]
         self._get = itemgetter(*var) if len(var) > 1 else (lambda t: (t[var[0]],)) if var else (lambda t: ())
         # Contiguous float run: fast path for encode (one slice assignment).
         self._run = (var[0], var[-1] + 1) if var and var == list(range(var[0], var[-1] + 1)) else None
@@ -852,7 +884,7 @@ class CdrLayout:
         a = list(self._tmpl)
         a[self._stamp], a[self._stamp + 1] = sec_nanosec_of_step(k)
         if self._run is not None:
-            a[self._run[0]:self._run[1]] = values
+            a[self._run[0] : self._run[1]] = values
         else:
             for i, v in zip(self._var, values):
                 a[i] = v
@@ -876,10 +908,17 @@ class CdrLayout:
 def joint_state_layout(names: Sequence[str], frame_id: str = '', *, effort: bool = True) -> CdrLayout:
     """Layout of a JointState; values: positions, velocities, [efforts] (len(names) each)."""
     n = len(names)
-    return CdrLayout(T_JOINT_STATE, [
-        ('stamp', None), ('str', frame_id), ('strseq', tuple(names)),
-        ('f64seq', n), ('f64seq', n), ('f64seq', n if effort else 0),
-    ])
+    return CdrLayout(
+        T_JOINT_STATE,
+        [
+            ('stamp', None),
+            ('str', frame_id),
+            ('strseq', tuple(names)),
+            ('f64seq', n),
+            ('f64seq', n),
+            ('f64seq', n if effort else 0),
+        ],
+    )
 
 
 def wrench_layout(frame_id: str) -> CdrLayout:
@@ -900,12 +939,21 @@ def clock_layout() -> CdrLayout:
 def quarter_car_layout() -> CdrLayout:
     """Layout of /quarter_car/state; values: positions(3), velocities(3), accelerations(3), effort(3)."""
     n = len(QC_JOINTS)
-    return CdrLayout(T_TRAJECTORY, [
-        ('stamp', None), ('str', FRAME_QUARTER_CAR), ('strseq', QC_JOINTS),
-        ('u32', 1),  # one point
-        ('f64seq', n), ('f64seq', n), ('f64seq', n), ('f64seq', n),
-        ('i32c', 0), ('u32', 0),  # time_from_start 0 s
-    ])
+    return CdrLayout(
+        T_TRAJECTORY,
+        [
+            ('stamp', None),
+            ('str', FRAME_QUARTER_CAR),
+            ('strseq', QC_JOINTS),
+            ('u32', 1),  # one point
+            ('f64seq', n),
+            ('f64seq', n),
+            ('f64seq', n),
+            ('f64seq', n),
+            ('i32c', 0),
+            ('u32', 0),  # time_from_start 0 s
+        ],
+    )
 
 
 #: Codec of every per-step topic (the layout this contract publishes).
@@ -928,9 +976,7 @@ CODECS: dict[str, CdrLayout] = {
 
 def encode_quarter_car_state(k: int, s: QuarterCarState) -> bytes:
     """CDR bytes of /quarter_car/state (same content as :func:`quarter_car_state`)."""
-    return CODECS[TOPIC_QC_STATE].encode(
-        k, s.zs, s.zu, s.zr, s.vs, s.vu, s.vr, s.acc_s, s.acc_u, 0.0, 0.0, 0.0, s.ft
-    )
+    return CODECS[TOPIC_QC_STATE].encode(k, s.zs, s.zu, s.zr, s.vs, s.vu, s.vr, s.acc_s, s.acc_u, 0.0, 0.0, 0.0, s.ft)
 
 
 def decode_quarter_car_state(buf: bytes) -> tuple[int, QuarterCarState]:

@@ -43,8 +43,12 @@ from . import contract as C
 from .params import ParameterError, ParamSet
 
 RCLError = _rclpy_impl.RCLError
-_TYPES = {'float': ParameterType.PARAMETER_DOUBLE, 'int': ParameterType.PARAMETER_INTEGER,
-          'bool': ParameterType.PARAMETER_BOOL, 'str': ParameterType.PARAMETER_STRING}
+_TYPES = {
+    'float': ParameterType.PARAMETER_DOUBLE,
+    'int': ParameterType.PARAMETER_INTEGER,
+    'bool': ParameterType.PARAMETER_BOOL,
+    'str': ParameterType.PARAMETER_STRING,
+}
 #: Settle time after the subscriber counts are met, s (endpoint matching completes after discovery).
 START_SETTLE_S = 0.3
 #: A node still missing subscribers for its gated outputs says so every this many seconds.
@@ -60,15 +64,25 @@ def descriptor(name: str, typ: str, spec: Any) -> ParameterDescriptor:
     """ROS descriptor of one dataclass field."""
     units = f' [{spec.units}]' if spec.units else ''
     choices = f' (one of: {", ".join(spec.choices)})' if spec.choices else ''
-    d = ParameterDescriptor(name=name, type=_TYPES[typ], description=f'{spec.description}{units}{choices}',
-                            read_only=spec.read_only)
+    d = ParameterDescriptor(
+        name=name, type=_TYPES[typ], description=f'{spec.description}{units}{choices}', read_only=spec.read_only
+    )
     if typ == 'float' and (spec.lo is not None or spec.hi is not None):
-        d.floating_point_range = [FloatingPointRange(
-            from_value=float(spec.lo) if spec.lo is not None else -sys.float_info.max,
-            to_value=float(spec.hi) if spec.hi is not None else sys.float_info.max, step=0.0)]
+        d.floating_point_range = [
+            FloatingPointRange(
+                from_value=float(spec.lo) if spec.lo is not None else -sys.float_info.max,
+                to_value=float(spec.hi) if spec.hi is not None else sys.float_info.max,
+                step=0.0,
+            )
+        ]
     elif typ == 'int' and (spec.lo is not None or spec.hi is not None):
-        d.integer_range = [IntegerRange(from_value=int(spec.lo) if spec.lo is not None else -2**62,
-                                        to_value=int(spec.hi) if spec.hi is not None else 2**62, step=0)]
+        d.integer_range = [
+            IntegerRange(
+                from_value=int(spec.lo) if spec.lo is not None else -(2**62),
+                to_value=int(spec.hi) if spec.hi is not None else 2**62,
+                step=0,
+            )
+        ]
     return d
 
 
@@ -88,7 +102,8 @@ class LockstepNode(Node):
         super().__init__(name, parameter_overrides=[Parameter('use_sim_time', value=True)])
         ro = ParameterDescriptor(read_only=True)
         self.mode: str = self.declare_parameter(
-            'mode', 'hil', ParameterDescriptor(description='hil or vehicle', read_only=True)).value
+            'mode', 'hil', ParameterDescriptor(description='hil or vehicle', read_only=True)
+        ).value
         if self.mode not in C.MODES:
             msg = f'parameter mode must be hil or vehicle, got {self.mode!r}'
             raise ParameterError(msg)
@@ -127,8 +142,7 @@ class LockstepNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     # ----------------------------------------------------------------------------- parameters
-    def declare_section(self, key: str, cls: type[ParamSet], base: ParamSet | None = None,
-                        runtime: bool = False) -> ParamSet:
+    def declare_section(self, key: str, cls: type[ParamSet], base: ParamSet | None = None, runtime: bool = False) -> ParamSet:
         """Declare every field of ``cls`` (defaults from ``base`` when given); return the instance.
 
         ``runtime``: the node applies changes of this section while running; otherwise every
@@ -162,8 +176,7 @@ class LockstepNode(Node):
             current = self._pending.get(key, self._sections[key])
             for name, value in changes.items():
                 if isinstance(value, float) and not math.isfinite(value):
-                    return SetParametersResult(successful=False,
-                                               reason=f'{self.get_name()}.{name} must be finite, got {value}')
+                    return SetParametersResult(successful=False, reason=f'{self.get_name()}.{name} must be finite, got {value}')
             try:
                 staged[key] = current.replace(**changes)
             except ParameterError as exc:
@@ -214,8 +227,11 @@ class LockstepNode(Node):
                 return
             except RCLError:
                 if time.monotonic() - t0 > 5.0 * self.watchdog_timeout:
-                    self.stop_with(EXIT_WATCHDOG, f'WATCHDOG: {topic} could not be published for '
-                                                  f'{time.monotonic() - t0:.1f} s (a subscriber stopped taking it)')
+                    self.stop_with(
+                        EXIT_WATCHDOG,
+                        f'WATCHDOG: {topic} could not be published for '
+                        f'{time.monotonic() - t0:.1f} s (a subscriber stopped taking it)',
+                    )
 
     def loop_subscription(self, topic: str, offset: int = 0) -> None:
         """Subscribe ``topic`` raw; decoded samples land in ``inbox[topic][step]``.
@@ -280,9 +296,11 @@ class LockstepNode(Node):
             # Reliable subscriptions of other nodes only: with use_sim_time every node has a
             # best-effort /clock subscription (its TimeSource), the recorder's included, and a
             # best-effort reader may miss step 0 anyway.
-            names = [i.node_name for i in self.get_subscriptions_info_by_topic(topic)
-                     if (i.node_name, i.node_namespace) != me
-                     and i.qos_profile.reliability == ReliabilityPolicy.RELIABLE]
+            names = [
+                i.node_name
+                for i in self.get_subscriptions_info_by_topic(topic)
+                if (i.node_name, i.node_namespace) != me and i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+            ]
             absent = [r for r in required if r not in names]
             if len(names) < n or absent or self._pubs[topic].get_subscription_count() < n:
                 missing[topic] = (len(names), n, absent)
@@ -294,9 +312,12 @@ class LockstepNode(Node):
             elif now - self._waiting_since > START_WAIT_REPORT_S * (self._wait_reports + 1):
                 self._wait_reports += 1
                 self.get_logger().warning(
-                    f'waiting to start for {now - self._waiting_since:.0f} s: ' + ', '.join(
+                    f'waiting to start for {now - self._waiting_since:.0f} s: '
+                    + ', '.join(
                         f'{t} has {c} of {n} subscriber(s)' + (f' (not yet: {", ".join(a)})' if a else '')
-                        for t, (c, n, a) in missing.items()))
+                        for t, (c, n, a) in missing.items()
+                    )
+                )
             return
         if self._ready_since is None:
             self._ready_since = now
@@ -317,8 +338,11 @@ class LockstepNode(Node):
 
     def waiting_for(self) -> list[str]:
         """Inputs missing for the node's next step, as 'topic step k'."""
-        return [f'{t} step {self.k + off}' for t, off in self._offsets.items()
-                if self.k + off >= 0 and (self.k + off) not in self.inbox[t]]
+        return [
+            f'{t} step {self.k + off}'
+            for t, off in self._offsets.items()
+            if self.k + off >= 0 and (self.k + off) not in self.inbox[t]
+        ]
 
     def diag_level(self) -> tuple[int, str]:
         """(level, message) of the node's own state; subclasses add WARN conditions."""
@@ -336,15 +360,18 @@ class LockstepNode(Node):
             lvl, msg = 1, f'{msg}; {bad} input messages refused'
         if self.foreign and lvl == 0:
             lvl, msg = 1, f'{msg}; foreign publishers on inputs'
-        values: dict[str, Any] = {'step': self.k, 'steps': self.n_steps, 'backpressure_waits': self.backpressure,
-                                  **self.diag_values()}
+        values: dict[str, Any] = {
+            'step': self.k,
+            'steps': self.n_steps,
+            'backpressure_waits': self.backpressure,
+            **self.diag_values(),
+        }
         for t, reasons in self.rejected.items():
             for reason, n in reasons.items():
                 values[f'refused {t} ({reason})'] = n
         for t, names in self.foreign.items():
             values[f'foreign publishers on {t}'] = ', '.join(names)
-        st = C.diagnostic_status(f'{self.get_name()}', msg, lvl, self.get_name(),
-                                 {k: str(v) for k, v in values.items()})
+        st = C.diagnostic_status(f'{self.get_name()}', msg, lvl, self.get_name(), {k: str(v) for k, v in values.items()})
         self._pub_diag.publish(C.diagnostic_array(max(self.k, 0) if self.k < self.n_steps else self.n_steps - 1, [st]))
 
     def _supervise(self) -> None:
@@ -360,11 +387,16 @@ class LockstepNode(Node):
         # Armed once the node has made two steps on its inputs, i.e. once the whole loop has gone
         # round (its first step may need only inputs published at start: a peer that starts late,
         # e.g. the compensator under CPU load, must not fire it).
-        if self.started and self.k > self._k_at_start + 1 and not self.finished \
-                and now - self._last_progress > self.watchdog_timeout:
+        if (
+            self.started
+            and self.k > self._k_at_start + 1
+            and not self.finished
+            and now - self._last_progress > self.watchdog_timeout
+        ):
             missing = ', '.join(self.waiting_for()) or 'inputs'
-            self.stop_with(EXIT_WATCHDOG, f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s '
-                                          f'(stalled at step {self.k})')
+            self.stop_with(
+                EXIT_WATCHDOG, f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
+            )
 
     def _check_foreign(self) -> None:
         for topic in self._offsets:

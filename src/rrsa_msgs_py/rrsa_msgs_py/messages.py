@@ -82,9 +82,7 @@ def joint_state(
     return m
 
 
-def wrench(
-    k: int, frame_id: str, fx: float, fy: float, fz: float, tx: float, ty: float, tz: float
-) -> WrenchStamped:
+def wrench(k: int, frame_id: str, fx: float, fy: float, fz: float, tx: float, ty: float, tz: float) -> WrenchStamped:
     m = WrenchStamped()
     _stamp(m.header, k, frame_id)
     f = m.wrench.force
@@ -115,9 +113,7 @@ def quarter_car_state(k: int, s: QuarterCarState) -> JointTrajectory:
     return m
 
 
-def diagnostic_status(
-    name: str, message: str, level: int, hardware_id: str, values: dict[str, Any]
-) -> DiagnosticStatus:
+def diagnostic_status(name: str, message: str, level: int, hardware_id: str, values: dict[str, Any]) -> DiagnosticStatus:
     st = DiagnosticStatus()
     st.level = bytes([int(level)])
     st.name = name

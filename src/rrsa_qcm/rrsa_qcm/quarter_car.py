@@ -47,8 +47,9 @@ class QuarterCarParams(ParamSet):
     passive_damping: float = param(0.0, 'passive suspension damping cs', 'Ns/m', lo=0.0, hi=1e5)
     tyre_stiffness: float = param(223e3, 'tyre stiffness kt', 'N/m', lo=1.0, hi=1e8)
     tyre_damping: float = param(0.0, 'tyre damping ct', 'Ns/m', lo=0.0, hi=1e5)
-    tau_qc: float = param(0.115, 'linkage ratio: suspension deflection per RRSA rotation', 'm/rad',
-                          lo=1e-4, hi=10.0, lo_open=True)
+    tau_qc: float = param(
+        0.115, 'linkage ratio: suspension deflection per RRSA rotation', 'm/rad', lo=1e-4, hi=10.0, lo_open=True
+    )
 
     @property
     def static_load(self) -> float:
@@ -58,9 +59,15 @@ class QuarterCarParams(ParamSet):
 
 PRESETS: dict[str, QuarterCarParams] = {
     'jeep': QuarterCarParams(),
-    'stelvio': QuarterCarParams(sprung_mass=521.75, unsprung_mass=55.0, spring_stiffness=43900.0,
-                                passive_damping=0.0, tyre_stiffness=255e3, tyre_damping=50.0,
-                                tau_qc=0.115),
+    'stelvio': QuarterCarParams(
+        sprung_mass=521.75,
+        unsprung_mass=55.0,
+        spring_stiffness=43900.0,
+        passive_damping=0.0,
+        tyre_stiffness=255e3,
+        tyre_damping=50.0,
+        tau_qc=0.115,
+    ),
 }
 
 
@@ -94,20 +101,24 @@ def continuous_model(p: QuarterCarParams, contact: bool = True) -> tuple[np.ndar
     ms, mu = p.sprung_mass, p.unsprung_mass
     ks, cs = p.spring_stiffness, p.passive_damping
     kt, ct = (p.tyre_stiffness, p.tyre_damping) if contact else (0.0, 0.0)
-    a = np.array([
-        [0.0, 1.0, 0.0, 0.0, 0.0],
-        [-ks / ms, -cs / ms, ks / ms, cs / ms, 0.0],
-        [0.0, 0.0, 0.0, 1.0, 0.0],
-        [ks / mu, cs / mu, -(ks + kt) / mu, -(cs + ct) / mu, kt / mu],
-        [0.0, 0.0, 0.0, 0.0, 0.0],
-    ])
-    b = np.array([
-        [0.0, 0.0, 0.0],
-        [0.0, 1.0 / ms, 0.0],
-        [0.0, 0.0, 0.0],
-        [ct / mu, -1.0 / mu, 0.0 if contact else -p.static_load / mu],
-        [1.0, 0.0, 0.0],
-    ])
+    a = np.array(
+        [
+            [0.0, 1.0, 0.0, 0.0, 0.0],
+            [-ks / ms, -cs / ms, ks / ms, cs / ms, 0.0],
+            [0.0, 0.0, 0.0, 1.0, 0.0],
+            [ks / mu, cs / mu, -(ks + kt) / mu, -(cs + ct) / mu, kt / mu],
+            [0.0, 0.0, 0.0, 0.0, 0.0],
+        ]
+    )
+    b = np.array(
+        [
+            [0.0, 0.0, 0.0],
+            [0.0, 1.0 / ms, 0.0],
+            [0.0, 0.0, 0.0],
+            [ct / mu, -1.0 / mu, 0.0 if contact else -p.static_load / mu],
+            [1.0, 0.0, 0.0],
+        ]
+    )
     return a, b
 
 

@@ -19,15 +19,23 @@ from .quarter_car import QuarterCar, QuarterCarParams, preset
 class QuarterCarNode(LockstepNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_QUARTER_CAR)
-        vehicle = self.declare_parameter('vehicle', 'jeep', ParameterDescriptor(
-            description='vehicle preset the quarter-car defaults come from (jeep|stelvio)', read_only=True)).value
+        vehicle = self.declare_parameter(
+            'vehicle',
+            'jeep',
+            ParameterDescriptor(description='vehicle preset the quarter-car defaults come from (jeep|stelvio)', read_only=True),
+        ).value
         params = self.declare_section('qc', QuarterCarParams, preset(vehicle))
         self.qc = QuarterCar(params, 1.0 / C.STEP_HZ)
         self.hil = self.mode == 'hil'
         # Force on the sprung mass per unit of the force input: -tau_bench/tau_qc for the load cell.
-        self.declare_parameter('tau_bench', 0.125, ParameterDescriptor(
-            description='bench lever ratio: load-cell force -> suspension force F_lc tau_bench / tau_qc [m/rad]',
-            read_only=True))
+        self.declare_parameter(
+            'tau_bench',
+            0.125,
+            ParameterDescriptor(
+                description='bench lever ratio: load-cell force -> suspension force F_lc tau_bench / tau_qc [m/rad]',
+                read_only=True,
+            ),
+        )
         self.force_gain = -float(self.get_parameter('tau_bench').value) / params.tau_qc if self.hil else 1.0
         self.pub_ref = self.loop_publisher(C.TOPIC_REFERENCE, 3)
         self.pub_state = self.loop_publisher(C.TOPIC_QC_STATE, 2)

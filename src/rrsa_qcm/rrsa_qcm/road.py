@@ -85,21 +85,13 @@ class RoadParams(ParamSet):
     iso_class: str = param('B', 'ISO 8608 class', choices=tuple('ABCDEFGH'))
     speed_kmh: float = param(70.0, 'vehicle speed', 'km/h', lo=0.0, lo_open=True, hi=300.0)
     seed: int = param(0, 'random seed of the ISO road', lo=0, hi=2**31 - 1)
-    bump_height: float = param(
-        0.03, 'height of each bump (negative: a pothole)', 'm', lo=-0.3, hi=0.3
-    )
-    bump_length: float = param(
-        0.5, "length of each (1-cos)/2 bump along the road", 'm', lo=0.05, hi=50.0
-    )
+    bump_height: float = param(0.03, 'height of each bump (negative: a pothole)', 'm', lo=-0.3, hi=0.3)
+    bump_length: float = param(0.5, 'length of each (1-cos)/2 bump along the road', 'm', lo=0.05, hi=50.0)
     bump_count: int = param(3, 'number of bumps', lo=0, hi=1000)
-    bump_spacing: float = param(
-        20.0, 'distance between the starts of two bumps', 'm', lo=0.0, lo_open=True, hi=10000.0
-    )
+    bump_spacing: float = param(20.0, 'distance between the starts of two bumps', 'm', lo=0.0, lo_open=True, hi=10000.0)
     bump_start: float = param(0.5, 'time before the first bump starts', 's', lo=0.0, hi=3600.0)
     sine_amplitude: float = param(0.01, 'amplitude of the sine road', 'm', lo=0.0, hi=0.3)
-    sine_frequency: float = param(
-        1.0, 'frequency of the sine road', 'Hz', lo=0.0, lo_open=True, hi=500.0
-    )
+    sine_frequency: float = param(1.0, 'frequency of the sine road', 'Hz', lo=0.0, lo_open=True, hi=500.0)
     file: str = param('', 'CSV road file with header time_s,z_m (kind file)')
 
     def _check(self) -> None:
@@ -108,8 +100,7 @@ class RoadParams(ParamSet):
         if self.kind == 'bump' and self.bump_count > 1 and self.bump_spacing < self.bump_length:
             raise self.fail(
                 'bump_spacing',
-                f'must be >= bump_length ({self.bump_length:g} m) so bumps do not overlap, '
-                f'got {self.bump_spacing:g} m',
+                f'must be >= bump_length ({self.bump_length:g} m) so bumps do not overlap, got {self.bump_spacing:g} m',
             )
 
 
@@ -159,9 +150,7 @@ def iso_velocity_psd(iso_class: str, speed_kmh: float) -> float:
     return 4.0 * math.pi**2 * _gd0(iso_class) * N0**2 * _speed_ms(speed_kmh)
 
 
-def iso_displacement_psd(
-    iso_class: str, speed_kmh: float, f: npt.ArrayLike
-) -> FloatArray:
+def iso_displacement_psd(iso_class: str, speed_kmh: float, f: npt.ArrayLike) -> FloatArray:
     """One-sided PSD of the road height over the time frequency, m^2/Hz.
 
     ``Gz(f) = Gd(n0) * n0**2 * V / f**2`` with V in m/s; ``f`` in Hz, any shape (the result
@@ -232,10 +221,7 @@ def _bump_road(params: RoadParams, t: FloatArray) -> FloatArray:
 def _sine_road(params: RoadParams, t: FloatArray, fs: float) -> FloatArray:
     """Sine road heights (m); shape of t. The frequency must be below Nyquist."""
     if not params.sine_frequency < fs / 2.0:
-        msg = (
-            f'sine_frequency {params.sine_frequency:g} Hz must be below the Nyquist '
-            f'frequency {fs / 2.0:g} Hz of fs = {fs:g} Hz'
-        )
+        msg = f'sine_frequency {params.sine_frequency:g} Hz must be below the Nyquist frequency {fs / 2.0:g} Hz of fs = {fs:g} Hz'
         raise QcmError(msg)
     z: FloatArray = params.sine_amplitude * np.sin(2.0 * np.pi * params.sine_frequency * t)
     return z
@@ -304,10 +290,7 @@ def load_road_file(path: str) -> tuple[FloatArray, FloatArray]:
             msg = f'road file {name!r}: NaN or infinite value at line {lineno}'
             raise QcmError(msg)
         if times and not ti > times[-1]:
-            msg = (
-                f'road file {name!r}: time not strictly increasing at line {lineno} '
-                f'({ti:g} s after {times[-1]:g} s)'
-            )
+            msg = f'road file {name!r}: time not strictly increasing at line {lineno} ({ti:g} s after {times[-1]:g} s)'
             raise QcmError(msg)
         times.append(ti)
         heights.append(zi)

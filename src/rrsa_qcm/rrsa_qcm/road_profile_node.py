@@ -21,8 +21,13 @@ class RoadProfileNode(LockstepNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_ROAD_PROFILE)
         params = self.declare_section('road', RoadParams)
-        self.lead = int(self.declare_parameter('lead_steps', 64, ParameterDescriptor(
-            description='road samples published ahead of the quarter car [steps]', read_only=True)).value)
+        self.lead = int(
+            self.declare_parameter(
+                'lead_steps',
+                64,
+                ParameterDescriptor(description='road samples published ahead of the quarter car [steps]', read_only=True),
+            ).value
+        )
         self.road = RoadProfile(params, self.n_steps, float(C.STEP_HZ))
         self.k_road = 0
         # The recorder must hold /clock from step 0; other nodes' TimeSources may come and go.

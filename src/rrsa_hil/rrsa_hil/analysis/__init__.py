@@ -1,0 +1,1 @@
+"""Analysis of a recorded run: signals and metrics of a bag, plots, report."""

@@ -1,0 +1,434 @@
+"""``rrsa analyze BAG [--out DIR] [--json PATH|-]``: metrics, plots, CSV and a report of a recorded run.
+
+The bag is read with ``rosbags`` alone (:mod:`rrsa_hil.bag.reader`); nothing here imports
+rclpy, so a bag can be analysed on any machine with the Python dependencies.
+
+* The static wheel load ``(ms + mu) g`` and the Kollmorgen current limit come from the run's
+  parameters (``rrsa_params.yaml``, copied into the bag by the run script); without them the
+  defaults of :func:`rrsa_hil.config.run.build_config` for the bag's mode are used, and stderr
+  says so. The metrics are :func:`rrsa_hil.bag.reader.metrics_of` of the bag, i.e. the very
+  numbers the run script prints.
+* A run is *complete* when every per-step topic holds ``round(duration * 4000) + 1``
+  messages (``duration`` from the run's parameters); otherwise stderr and the report say
+  ``run incomplete: reached t = X s of Y s``.
+* ``--out DIR`` writes the plots (:mod:`rrsa_hil.analysis.plots`), ``signals.csv`` (column ``t_s``
+  then every recorded signal, one row per step) and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rrsa_hil.errors import HilError
+from rrsa_msgs_py import contract as C
+
+#: Unit of each metric key (see :mod:`rrsa_hil.sim.metrics`).
+METRIC_UNITS: dict[str, str] = {
+    'comfort_rms': 'm/s^2',
+    'comfort_class': '-',
+    'sprung_acc_rms': 'm/s^2',
+    'unsprung_acc_rms': 'm/s^2',
+    'road_holding': '-',
+    'mean_power_mech': 'W',
+    'mean_power_elec': 'W',
+    'conversion_efficiency': '-',
+    'rrsa_current_rms': 'A',
+    'kollmorgen_current_rms': 'A',
+    'kollmorgen_saturation_fraction': '-',
+    'load_cell_peak': 'N',
+    'tracking_error_rms': 'rad',
+    'tracking_delay_ms': 'ms',
+    'tracking_error_nrms': '%',
+    'tracking_error_peak': '%',
+    'diverged': '-',
+}
+
+#: Unit of each recorded signal (CSV header comment in the report, plot labels).
+SIGNAL_UNITS: dict[str, str] = {
+    'zr': 'm',
+    'w': 'm/s',
+    'zs': 'm',
+    'zu': 'm',
+    'vs': 'm/s',
+    'vu': 'm/s',
+    'acc_s': 'm/s^2',
+    'acc_u': 'm/s^2',
+    'tyre_force': 'N',
+    'force': 'N',
+    'theta_ref': 'rad',
+    'omega_ref': 'rad/s',
+    'theta_out': 'rad',
+    'omega_out': 'rad/s',
+    'rrsa_torque': 'N m',
+    'load_cell': 'N',
+    'koll_current': 'A',
+    'koll_request': 'A',
+    'theta_target': 'rad',
+    'rrsa_current': 'A',
+    'p_mech': 'W',
+    'e_mech': 'J',
+    'p_elec': 'W',
+    'e_elec': 'J',
+    'p_loss': 'W',
+    'e_loss': 'J',
+}
+
+CSV_NAME = 'signals.csv'
+REPORT_NAME = 'report.md'
+
+
+@dataclass
+class Analysis:
+    """A recorded run with what its analysis needs.
+
+    ``run``: the decoded bag; ``params``: node -> parameters ({} when absent);
+    ``static_load`` N and ``current_limit`` A (None in vehicle mode); ``duration`` s from the
+    parameters (None when unknown); ``notes``: what stderr should say (defaults used,
+    incomplete run); ``metrics``: the metrics JSON.
+    """
+
+    bag: Path
+    run: Any
+    params: Mapping[str, Mapping[str, Any]]
+    static_load: float
+    current_limit: float | None
+    duration: float | None
+    metrics: dict[str, Any]
+    notes: list[str] = field(default_factory=list)
+    params_source: str = ''
+
+    @property
+    def mode(self) -> str:
+        return str(self.run.mode)
+
+    @property
+    def steps(self) -> int:
+        return int(self.run.steps)
+
+    @property
+    def fs(self) -> float:
+        return float(C.STEP_HZ)
+
+    @property
+    def t(self) -> np.ndarray:
+        """Time of each step, s (k / 4000)."""
+        return np.arange(self.steps) / self.fs
+
+    @property
+    def expected_steps(self) -> int | None:
+        """Steps the run's ``duration`` implies: round(duration * 4000) + 1."""
+        return None if self.duration is None else int(round(self.duration * C.STEP_HZ)) + 1
+
+    @property
+    def per_step_counts(self) -> dict[str, int]:
+        """Messages of each per-step topic of the mode (0 when missing)."""
+        return {s.name: int(self.run.counts.get(s.name, 0)) for s in C.topics_for_mode(self.mode, per_step=True)}
+
+    @property
+    def steps_recorded(self) -> int:
+        """Steps every per-step topic recorded: the fewest messages over them (and no more than the
+        steps decoded without a gap)."""
+        return min(min(self.per_step_counts.values(), default=0), self.steps)
+
+    @property
+    def t_reached(self) -> float:
+        """Simulated time of the last step every per-step topic recorded, s."""
+        return max(self.steps_recorded - 1, 0) / self.fs
+
+    @property
+    def complete(self) -> bool | None:
+        """True when every per-step topic has all the run's steps (None: duration unknown)."""
+        n = self.expected_steps
+        return None if n is None else self.steps_recorded >= n
+
+    def param(self, node: str, name: str, default: Any = None) -> Any:
+        return self.params.get(node, {}).get(name, default)
+
+    @property
+    def tau_qc(self) -> float:
+        """Linkage ratio of the run, m/rad."""
+        from rrsa_qcm.quarter_car import QuarterCarParams
+
+        return float(self.param(C.NODE_QUARTER_CAR, 'tau_qc', QuarterCarParams().tau_qc))
+
+    @property
+    def load_cell_full_scale(self) -> float:
+        """Load-cell full scale of the run, N (SPEC: 5 kN)."""
+        from rrsa_bench_sim.bench import BenchParams
+
+        return float(self.param(C.NODE_BENCH_PLANT, 'load_cell_full_scale', BenchParams().load_cell_full_scale))
+
+    def damper(self) -> tuple[np.ndarray, np.ndarray]:
+        """(relative speed m/s, damper force N) of the four-quadrant map.
+
+        The force is F_damp, the force *resisting* the relative motion (SPEC power convention,
+        ``P_mech = F_damp v_rel`` > 0 regenerative), i.e. minus the force F on the sprung mass.
+        HIL: the RRSA on the bench seen from the suspension, ``F = -T / tau_qc`` and
+        ``v_rel = omega_out tau_qc`` (what the power monitor uses); vehicle: the damper force on
+        the sprung mass and ``v_rel = zs' - zu'``.
+        """
+        s = self.run.signals
+        if self.mode == 'hil':
+            tau_qc = self.tau_qc
+            f_sprung = -s['rrsa_torque'] / tau_qc
+            v = s['omega_out'] * tau_qc
+        else:
+            f_sprung = s['force']
+            v = s['vs'] - s['vu']
+        return v, -f_sprung
+
+
+def _run_parameters(params: Mapping[str, Mapping[str, Any]], mode: str) -> tuple[float, float | None, list[str]]:
+    """(static load N, current limit A or None, notes) from the run's parameters or the defaults."""
+    from rrsa_qcm.quarter_car import G
+
+    notes: list[str] = []
+    qc = params.get(C.NODE_QUARTER_CAR, {})
+    comp = params.get(C.NODE_COMPENSATOR, {})
+    defaults = None
+
+    def default_cfg() -> Any:
+        nonlocal defaults
+        if defaults is None:
+            from rrsa_hil.config.run import build_config
+
+            defaults = build_config({'mode': mode})
+        return defaults
+
+    if 'sprung_mass' in qc and 'unsprung_mass' in qc:
+        # Same expression as QuarterCarParams.static_load (bit-identical to the run script).
+        static_load = (float(qc['sprung_mass']) + float(qc['unsprung_mass'])) * G
+    else:
+        cfg = default_cfg()
+        static_load = cfg.quarter_car.static_load
+        notes.append(
+            f'no quarter_car masses in the run parameters: static load {static_load:g} N from the '
+            f'defaults of mode {mode} (vehicle {cfg.vehicle})'
+        )
+    current_limit: float | None = None
+    if mode == 'hil':
+        if 'current_limit' in comp:
+            current_limit = float(comp['current_limit'])
+        else:
+            current_limit = float(default_cfg().controller.current_limit)
+            notes.append(
+                f'no compensator current_limit in the run parameters: {current_limit:g} A from the defaults of mode {mode}'
+            )
+    return static_load, current_limit, notes
+
+
+def _duration(params: Mapping[str, Mapping[str, Any]]) -> float | None:
+    for node in (C.NODE_RECORDER, C.NODE_QUARTER_CAR, C.NODE_ROAD_PROFILE):
+        d = params.get(node, {}).get('duration')
+        if isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d):
+            return float(d)
+    return None
+
+
+def load(bag: str | Path) -> Analysis:
+    """Read and analyse a bag (metrics, completeness); raises :class:`HilError` on a bad bag."""
+    from rrsa_hil.bag.reader import _params_file, metrics_of, params_of, read_bag
+
+    path = Path(bag)
+    if path.is_dir() and not (path / 'metadata.yaml').is_file():
+        msg = f'{path} is not a rosbag2 bag (no metadata.yaml); pass the bag directory, e.g. RUN_DIR/bag'
+        raise HilError(msg)
+    try:
+        run = read_bag(path)
+        params = params_of(path)
+    except HilError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - rosbags/yaml errors become one clear line
+        msg = f'cannot read bag {path}: {type(exc).__name__}: {exc}'
+        raise HilError(msg) from None
+    if run.steps < 2 or 'acc_s' not in run.signals:
+        msg = f'bag {path} has no recorded loop steps ({run.steps}); nothing to analyse'
+        raise HilError(msg)
+    static_load, current_limit, notes = _run_parameters(params, run.mode)
+    if not params:
+        notes.insert(0, f'no run parameters found ({_params_file(path)} missing): using the defaults')
+    metrics = metrics_of(run, static_load, current_limit)
+    a = Analysis(
+        path,
+        run,
+        params,
+        static_load,
+        current_limit,
+        _duration(params),
+        metrics,
+        notes,
+        str(_params_file(path)) if params else 'defaults (no parameter file)',
+    )
+    if a.complete is False:
+        a.notes.append(f'run incomplete: reached t = {a.t_reached:.6g} s of {a.duration:.6g} s')
+    elif a.complete is None:
+        a.notes.append('run duration unknown (no parameters): completeness not checked')
+    return a
+
+
+# --------------------------------------------------------------------------- CSV
+
+
+def signal_names(a: Analysis) -> list[str]:
+    """Recorded signals in the engine's order (then any other, in bag order)."""
+    from rrsa_hil.sim.engine import COMMON_SIGNALS, HIL_SIGNALS, VEHICLE_SIGNALS
+
+    order = [*COMMON_SIGNALS, *HIL_SIGNALS, *VEHICLE_SIGNALS]
+    sig = a.run.signals
+    names = [n for n in order if n in sig]
+    return names + [n for n in sig if n not in names]
+
+
+def write_csv(a: Analysis, path: Path) -> Path:
+    """Every recorded signal on the step time base: ``t_s``, then the signal names; one row a step."""
+    names = signal_names(a)
+    data = np.column_stack([a.t, *(a.run.signals[n] for n in names)])
+    # t_s is on the 0.25 ms grid (5 decimals exact); the signals with 17 significant digits, so
+    # the CSV carries the bag's values unchanged (they parse back to the same doubles).
+    np.savetxt(path, data, fmt=['%.5f'] + ['%.17g'] * len(names), delimiter=',', header=','.join(['t_s', *names]), comments='')
+    return path
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return '-'
+    if isinstance(v, bool):
+        return 'yes' if v else 'no'
+    if isinstance(v, float):
+        return f'{v:.6g}'
+    return str(v)
+
+
+def metrics_table(metrics: Mapping[str, Any]) -> str:
+    """Markdown table of the metrics (key, value, unit), in METRIC_KEYS order."""
+    from rrsa_hil.sim.metrics import METRIC_KEYS
+
+    lines = ['| metric | value | unit |', '| --- | ---: | --- |']
+    lines += [f'| {k} | {_fmt(metrics.get(k))} | {METRIC_UNITS.get(k, "")} |' for k in METRIC_KEYS]
+    return '\n'.join(lines)
+
+
+def report_markdown(a: Analysis, plots: Sequence[Path] = (), csv: Path | None = None) -> str:
+    """The short Markdown report of a run."""
+    if a.complete is None:
+        status = 'unknown (no duration parameter)'
+    elif a.complete:
+        status = 'complete'
+    else:
+        status = f'**INCOMPLETE**: reached t = {a.t_reached:.6g} s of {a.duration:.6g} s'
+    vehicle = a.param(C.NODE_QUARTER_CAR, 'vehicle', '-')
+    rows = [
+        ('bag', f'`{a.bag}`'),
+        ('mode', a.mode),
+        ('vehicle', vehicle),
+        ('parameters', f'`{a.params_source}`' if a.params else a.params_source),
+        ('steps recorded', f'{a.steps_recorded} of {a.expected_steps if a.expected_steps else "?"} ({C.STEP_HZ} Hz)'),
+        ('simulated time reached', f'{a.t_reached:.6g} s' + (f' of {a.duration:.6g} s' if a.duration else '')),
+        ('run', status),
+        ('static wheel load (ms + mu) g', f'{a.static_load:.6g} N'),
+    ]
+    if a.mode == 'hil':
+        rows += [
+            ('Kollmorgen current limit', f'{_fmt(a.current_limit)} A'),
+            ('load-cell full scale', f'{a.load_cell_full_scale:g} N'),
+            ('bench damping (start)', f'{_fmt(a.param(C.NODE_BENCH_PLANT, "damping"))} Ns/m'),
+            ('compensator', f'{a.param(C.NODE_COMPENSATOR, "kind", "-")}, f_cut {_fmt(a.param(C.NODE_COMPENSATOR, "f_cut"))} Hz'),
+        ]
+    else:
+        ctl = a.params.get(C.NODE_RRSA_CONTROLLER, {})
+        if ctl:
+            rows.append(
+                ('strategy', f'{ctl.get("strategy", "-")} (c {_fmt(ctl.get("c"))} Ns/m, c_s {_fmt(ctl.get("c_s"))} Ns/m)')
+            )
+    road = a.params.get(C.NODE_ROAD_PROFILE, {})
+    if road:
+        rows.append(
+            (
+                'road',
+                f'{road.get("kind", "-")} class {road.get("iso_class", "-")}, '
+                f'{_fmt(road.get("speed_kmh"))} km/h, seed {road.get("seed", "-")}',
+            )
+        )
+    out = [f'# RRSA run report: {a.bag.name}', '', '## Run', '', '| item | value |', '| --- | --- |']
+    out += [f'| {k} | {v} |' for k, v in rows]
+    short = {t: n for t, n in a.per_step_counts.items() if a.expected_steps and n < a.expected_steps}
+    if short:
+        out += ['', 'Per-step topics short of the run length:', '']
+        out += [f'- `{t}`: {n} messages' for t, n in short.items()]
+    if a.run.duplicates:
+        out += ['', f'Duplicate step messages in the bag: {a.run.duplicates} (the last one kept).']
+    out += ['', '## Damping changes', '']
+    events = a.run.damping_events
+    if a.mode != 'hil':
+        out.append('None (vehicle mode: no bench).')
+    elif not events:
+        out.append('No /bench/damping message in the bag.')
+    else:
+        out += ['| effective step | t (s) | damping (Ns/m) | previous (Ns/m) |', '| ---: | ---: | ---: | ---: |']
+        out += [f'| {k} | {k / a.fs:.6g} | {v:g} | {p:g} |' for k, v, p in events]
+        changes = sum(1 for k, v, p in events if v != p)
+        out += [
+            '',
+            f'{changes} change(s) after the initial value.' if changes else 'No change during the run (initial value only).',
+        ]
+    out += ['', '## Metrics', '', metrics_table(a.metrics)]
+    if a.notes:
+        out += ['', '## Notes', ''] + [f'- {n}' for n in a.notes]
+    if plots or csv:
+        out += ['', '## Files', '']
+        if csv is not None:
+            out.append(
+                f'- [`{csv.name}`]({csv.name}): every recorded signal, one row per step '
+                f'(column `t_s`, then the signal names; SI units: '
+                + ', '.join(f'{n} {SIGNAL_UNITS[n]}' for n in signal_names(a) if n in SIGNAL_UNITS)
+                + ')'
+            )
+        for p in plots:
+            out += ['', f'![{p.stem}]({p.name})']
+    return '\n'.join(out) + '\n'
+
+
+# --------------------------------------------------------------------------- outputs, CLI
+
+
+def write_outputs(a: Analysis, out_dir: str | Path) -> list[Path]:
+    """Plots, CSV and report of ``a`` into ``out_dir``; the files written."""
+    from rrsa_hil.analysis.plots import make_plots
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pngs = make_plots(a, out)
+    csv = write_csv(a, out / CSV_NAME)
+    report = out / REPORT_NAME
+    report.write_text(report_markdown(a, pngs, csv))
+    return [*pngs, csv, report]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('bag', help='bag directory (from scripts/run_graph.sh: RUN_DIR/bag)')
+    p.add_argument('--out', metavar='DIR', help='write plots (PNG), signals.csv and report.md here')
+    p.add_argument('--json', default='-', metavar='PATH', help="write the metrics JSON here ('-': stdout)")
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from rrsa_hil.output import emit
+
+    a = load(args.bag)
+    for note in a.notes:
+        sys.stderr.write(f'rrsa analyze: {note}\n' if not note.startswith('run incomplete') else f'{note}\n')
+    if args.out:
+        files = write_outputs(a, args.out)
+        sys.stderr.write(f'rrsa analyze: wrote {len(files)} files to {args.out}\n')
+    emit(a.metrics, args.json)
+    return 0

@@ -1,0 +1,383 @@
+"""rosbag2 bags written and read with rosbags (no rclpy needed): MCAP (default) or sqlite3.
+
+Writing
+-------
+:class:`BagWriter` wraps ``rosbags.rosbag2.Writer`` (bag format **version 9**, what Jazzy's
+rosbag2 writes, with offered QoS profiles as a list; MCAP profile ``ros2``, schemas
+``ros2msg``, message encoding ``cdr``: the layout ``ros2 bag play`` / ``ros2 bag info`` and the
+``mcap`` tooling read)::
+
+    with BagWriter(path, 'mcap', topics=[('/rrsa/measured', 'sensor_msgs/msg/JointState')]) as bag:
+        bag.write_raw('/rrsa/measured', t_ns, cdr_bytes)   # bytes from a raw=True subscription
+        bag.write('/rrsa/measured', t_ns, rosbags_msg)     # a rosbags message object
+
+* The offered QoS stored per topic defaults to the contract's profile for known topics.
+* **Crash safety.** rosbags' MCAP writer has no chunk-size option: it buffers a chunk of
+  1 MiB in memory (schemas and channels included) and writes the summary, footer and
+  ``metadata.yaml`` only on ``close()``; its sqlite3 writer commits only on ``close()``. So a
+  killed recorder would lose up to 1 MiB (MCAP) or everything (sqlite3). BagWriter therefore
+  closes the MCAP chunk itself every ``chunk_size`` bytes (default 256 KiB, about 0.2 s of the
+  4 kHz graph) or ``flush_interval`` seconds, and flushes the file (``fsync`` optional); for
+  sqlite3 it commits at the same points. What was flushed survives a SIGKILL, and
+  :func:`recover_bag` rewrites it into a complete bag (index, summary, metadata.yaml).
+* **Exceptions.** Leaving the ``with`` block by an exception still *closes* the bag (index and
+  metadata written, data kept) and re-raises; ``close()`` is idempotent.
+* **Compression** is off by default (zstd of each chunk, ``compression='zstd'``, costs CPU in
+  the recorder and buys little on float data). Message-level or file-level compression are not
+  offered: ``ros2 bag play`` handles them but the mcap tools and partial recovery do not.
+
+Reading
+-------
+:func:`read_bag` ``-> {topic: [(t_ns, msg), ...]}`` and :func:`iter_messages` use
+``rosbags.highlevel.AnyReader`` with the ROS 2 Jazzy typestore (types also come from the bag's
+own definitions). Deserialisation tolerates the over-long buffers of
+``rclpy.serialization.serialize_message`` (uninitialised tail after messages with empty
+sequences, which rosbags alone refuses; see :func:`deserialize_lenient`). :func:`bag_info`
+gives types and counts.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Qos
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, get_typestore
+
+#: rosbag2 metadata version written (Jazzy).
+BAG_VERSION = 9
+DEFAULT_CHUNK_SIZE = 256 * 1024
+DEFAULT_FLUSH_INTERVAL = 1.0
+
+_typestore: Any = None
+
+
+def jazzy_typestore() -> Any:
+    """The ROS 2 Jazzy typestore (cached)."""
+    global _typestore
+    if _typestore is None:
+        _typestore = get_typestore(Stores.ROS2_JAZZY)
+    return _typestore
+
+
+def contract_qos(topic: str) -> list[Qos]:
+    """Offered QoS of a contract topic as rosbags Qos (empty list for an unknown topic)."""
+    try:
+        from rrsa_msgs_py.contract import TOPIC_BY_NAME
+    except ImportError:  # pragma: no cover - contract always installed alongside
+        return []
+    spec = TOPIC_BY_NAME.get(topic)
+    return [spec.qos_spec.to_rosbags()] if spec is not None else []
+
+
+TopicArg = tuple[str, str] | tuple[str, str, Any]
+
+
+class BagWriter:
+    """A rosbag2 bag being written (context manager). See the module docstring."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        storage: str = 'mcap',
+        topics: Iterable[TopicArg] = (),
+        *,
+        typestore: Any = None,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_interval: float | None = DEFAULT_FLUSH_INTERVAL,
+        fsync: bool = False,
+        compression: str | None = None,
+        custom_data: dict[str, str] | None = None,
+    ) -> None:
+        if storage not in ('mcap', 'sqlite3'):
+            raise ValueError(f"storage must be 'mcap' or 'sqlite3', got {storage!r}")
+        if chunk_size <= 0:
+            raise ValueError(f'chunk_size must be > 0, got {chunk_size}')
+        self.path = Path(path)
+        self.storage_id = storage
+        self.typestore = typestore if typestore is not None else jazzy_typestore()
+        self.chunk_size = int(chunk_size)
+        self.flush_interval = flush_interval
+        self.fsync = fsync
+        self._writer = Writer(
+            self.path,
+            version=BAG_VERSION,
+            storage_plugin=StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3,
+        )
+        if compression not in (None, '', 'none'):
+            if compression != 'zstd' or storage != 'mcap':
+                raise ValueError(f"compression must be None or 'zstd' (mcap only), got {compression!r}")
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        for key, value in (custom_data or {}).items():
+            self._writer.set_custom_data(key, value)
+        self._connections: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self._pending = 0  # bytes written since the last flush
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self._writer.open()
+        self._storage = self._writer.storage
+        try:
+            for t in topics:
+                self.add_topic(*t)
+        except BaseException:
+            self._writer.close()
+            raise
+
+    # -- setup ----------------------------------------------------------------------------------
+
+    def add_topic(self, name: str, type_name: str, qos: Any = None) -> Any:
+        """Register a topic; ``qos``: None (contract default), a QosSpec, a rosbags Qos or a list."""
+        if name in self._connections:
+            raise ValueError(f'topic {name} already added')
+        if qos is None:
+            profiles = contract_qos(name)
+        elif isinstance(qos, Qos):
+            profiles = [qos]
+        elif hasattr(qos, 'to_rosbags'):
+            profiles = [qos.to_rosbags()]
+        else:
+            profiles = list(qos)
+        conn = self._writer.add_connection(name, type_name, typestore=self.typestore, offered_qos_profiles=profiles)
+        self._connections[name] = conn
+        self.counts[name] = 0
+        return conn
+
+    @property
+    def topics(self) -> list[str]:
+        return list(self._connections)
+
+    # -- writing --------------------------------------------------------------------------------
+
+    def write_raw(self, topic: str, t_ns: int, cdr: bytes | bytearray | memoryview) -> None:
+        """Write serialized CDR bytes (with the 4-byte encapsulation header) at ``t_ns``."""
+        try:
+            conn = self._connections[topic]
+        except KeyError:
+            raise KeyError(f'topic {topic} was not added to the bag') from None
+        self._writer.write(conn, t_ns, cdr)
+        self.counts[topic] += 1
+        self._pending += len(cdr) + 31  # MCAP message record overhead
+        if self._pending >= self.chunk_size:
+            self.flush()
+        elif self.flush_interval is not None and self.counts[topic] % 64 == 0:
+            if time.monotonic() - self._last_flush >= self.flush_interval:
+                self.flush()
+
+    def write(self, topic: str, t_ns: int, msg: Any) -> None:
+        """Serialize a rosbags message object with the typestore and write it."""
+        conn = self._connections.get(topic)
+        if conn is None:
+            raise KeyError(f'topic {topic} was not added to the bag')
+        self.write_raw(topic, t_ns, self.typestore.serialize_cdr(msg, conn.msgtype))
+
+    def flush(self) -> None:
+        """Put everything written so far on disk (MCAP: close the chunk; sqlite3: commit)."""
+        if self._closed:
+            return
+        st = self._storage
+        if self.storage_id == 'mcap':
+            if st.chunk.bio.tell():
+                st.close_chunk()
+            st.bio.flush()
+            if self.fsync:
+                os.fsync(st.bio.fileno())
+        else:
+            st.conn.commit()
+        self._pending = 0
+        self._last_flush = time.monotonic()
+
+    # -- closing --------------------------------------------------------------------------------
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Write index, summary and metadata.yaml (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.close()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def storage_file(self) -> Path:
+        """The .mcap / .db3 file inside the bag directory."""
+        return Path(self._storage.path) if self._storage is not None else self.path
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+# ---------------------------------------------------------------------------------------------
+
+
+def deserialize_lenient(typestore: Any, raw: bytes | memoryview, msgtype: str) -> Any:
+    """CDR -> rosbags message, ignoring trailing bytes after the message.
+
+    ``rclpy.serialization.serialize_message`` returns a buffer of the *estimated* size: up to
+    tens of bytes of uninitialised tail after messages with empty sequences (JointState with
+    an empty array, every ParameterEvent); ``deserialize_cdr`` refuses more than 3. (Bytes
+    taken from the wire by a ``raw=True`` subscription are exact and read normally.)
+    """
+    buf = memoryview(raw)
+    if len(buf) < 4 or bytes(buf[:2]) not in (b'\x00\x00', b'\x00\x01'):
+        raise SerdeError(f'Invalid or unsupported CDR encapsulation for {msgtype!r}.')
+    md = typestore.get_msgdef(msgtype)
+    func = md.deserialize_cdr_le if buf[1] else md.deserialize_cdr_be
+    msg, _pos = func(buf[4:], 0, md.cls, typestore)
+    return msg
+
+
+def _deserialize(reader: AnyReader, raw: bytes | memoryview, msgtype: str) -> Any:
+    try:
+        return reader.deserialize(raw, msgtype)
+    except Exception as exc:  # AnyReaderError wrapping SerdeError
+        if 'size mismatch' not in str(exc):
+            raise
+        return deserialize_lenient(reader.typestore, raw, msgtype)
+
+
+def _open(path: str | os.PathLike[str]) -> AnyReader:
+    return AnyReader([Path(path)], default_typestore=jazzy_typestore())
+
+
+def iter_messages(
+    path: str | os.PathLike[str],
+    topics: Sequence[str] | None = None,
+    *,
+    raw: bool = False,
+    start: int | None = None,
+    stop: int | None = None,
+) -> Iterator[tuple[str, int, Any]]:
+    """``(topic, t_ns, msg)`` in time order; ``raw=True`` yields the CDR bytes instead."""
+    with _open(path) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        if not conns:
+            return
+        for conn, t_ns, data in reader.messages(connections=conns, start=start, stop=stop):
+            yield conn.topic, t_ns, (bytes(data) if raw else _deserialize(reader, data, conn.msgtype))
+
+
+def read_bag(
+    path: str | os.PathLike[str], topics: Sequence[str] | None = None, *, raw: bool = False
+) -> dict[str, list[tuple[int, Any]]]:
+    """``{topic: [(t_ns, msg), ...]}`` (every topic of the bag present, possibly empty)."""
+    with _open(path) as reader:
+        out: dict[str, list[tuple[int, Any]]] = {c.topic: [] for c in reader.connections if topics is None or c.topic in topics}
+    for topic, t_ns, msg in iter_messages(path, topics, raw=raw):
+        out[topic].append((t_ns, msg))
+    return out
+
+
+def bag_info(path: str | os.PathLike[str]) -> dict[str, tuple[str, int]]:
+    """``{topic: (type_name, message count)}``."""
+    with _open(path) as reader:
+        info: dict[str, tuple[str, int]] = {}
+        for c in reader.connections:
+            typ, n = info.get(c.topic, (c.msgtype, 0))
+            info[c.topic] = (typ, n + c.msgcount)
+        return info
+
+
+# ---------------------------------------------------------------------------------------------
+# Recovery of a bag whose writer died (no summary / metadata.yaml)
+# ---------------------------------------------------------------------------------------------
+
+
+def _salvage_mcap(file: Path) -> tuple[dict[int, tuple[str, str, str]], list[tuple[int, int, bytes]]]:
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str, str]] = {}
+    msgs: list[tuple[int, int, bytes]] = []
+    with file.open('rb') as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    qos = rec.metadata.get('offered_qos_profiles', '')
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''), qos)
+                elif isinstance(rec, Message) and rec.channel_id in channels:
+                    msgs.append((rec.channel_id, rec.log_time, bytes(rec.data)))
+        except Exception:  # truncated tail: keep what was complete
+            pass
+    return channels, msgs
+
+
+def _salvage_sqlite(file: Path) -> tuple[dict[int, tuple[str, str, str]], list[tuple[int, int, bytes]]]:
+    import sqlite3
+
+    con = sqlite3.connect(f'file:{file}?mode=ro', uri=True)
+    try:
+        channels = {
+            int(i): (name, typ, qos)
+            for i, name, typ, qos in con.execute('SELECT id, name, type, offered_qos_profiles FROM topics')
+        }
+        msgs = [
+            (int(c), int(t), bytes(d)) for c, t, d in con.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id')
+        ]
+    finally:
+        con.close()
+    return channels, msgs
+
+
+def recover_bag(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> Path:
+    """Rewrite what a dead writer left in bag ``path`` into a complete bag; returns its path.
+
+    ``out`` defaults to ``<path>-recovered``. A bag that already has metadata.yaml is returned
+    unchanged. Messages of a partly written MCAP chunk are lost (only flushed ones survive).
+    """
+    from rosbags.rosbag2.metadata import parse_qos
+
+    src = Path(path)
+    if (src / 'metadata.yaml').exists():
+        return src
+    files = sorted(src.glob('*.mcap')) + sorted(src.glob('*.db3'))
+    if not files:
+        raise FileNotFoundError(f'no .mcap or .db3 file in {src}')
+    file = files[0]
+    storage = 'mcap' if file.suffix == '.mcap' else 'sqlite3'
+    channels, msgs = _salvage_mcap(file) if storage == 'mcap' else _salvage_sqlite(file)
+    dst = Path(out) if out is not None else src.with_name(src.name + '-recovered')
+    with BagWriter(dst, storage, flush_interval=None) as bag:
+        names: dict[int, str] = {}
+        for cid, (topic, typ, qos_text) in channels.items():
+            try:
+                qos = parse_qos(qos_text) if qos_text else None
+            except Exception:
+                qos = None
+            if topic not in bag.topics:
+                bag.add_topic(topic, typ, qos)
+            names[cid] = topic
+        for cid, t_ns, data in msgs:
+            bag.write_raw(names[cid], t_ns, data)
+    return dst
+
+
+__all__ = [
+    'BAG_VERSION',
+    'BagWriter',
+    'SerdeError',
+    'bag_info',
+    'contract_qos',
+    'deserialize_lenient',
+    'iter_messages',
+    'jazzy_typestore',
+    'read_bag',
+    'recover_bag',
+]

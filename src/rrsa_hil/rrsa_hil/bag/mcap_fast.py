@@ -1,0 +1,215 @@
+"""Fast path of :func:`rrsa_hil.bag.reader.read_bag` for the MCAP bags the recorder writes.
+
+``bagsignals.read_bag`` decodes message by message through rosbags' MCAP reader: about
+130 us per step (16 s for a 30 s run). This module gives the very same BagRun
+(bit-identical arrays; the tests compare it with read_bag) in about a tenth of the time: it
+walks the MCAP records once (channels, chunks, messages), gathers each per-step topic's
+fixed-layout CDR messages into one (n, size) byte array and decodes it with numpy, checking
+every constant byte of the contract's layout (what CdrLayout.decode checks). Chunks may be
+compressed (zstd/lz4, decompressed by rosbags). Anything it does not expect (sqlite3 storage,
+rosbag2 file/message compression, a message of another layout, gaps, bad stamps) falls back
+to read_bag, which then reads the bag (refusing foreign messages) or raises its own error.
+"""
+
+from __future__ import annotations
+
+import mmap
+import re
+import struct
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rrsa_msgs_py import contract as C
+
+_MCAP_MAGIC = b'\x89MCAP0\r\n'
+_REC = struct.Struct('<BQ')  # opcode, record length
+_U16 = struct.Struct('<H')
+_U32 = struct.Struct('<I')
+_U64 = struct.Struct('<Q')
+
+
+class NotFast(Exception):
+    """The fast path does not apply; use read_bag."""
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Byte map of a fixed CDR layout: stamp offset, float offsets, constant bytes."""
+
+    size: int
+    stamp: int
+    floats: tuple[int, ...]
+    template: np.ndarray
+    const_mask: np.ndarray
+
+
+def _layout_map(layout: Any) -> _Layout:
+    fmt = layout._struct.format
+    items: list[tuple[int, int]] = []  # (offset, size) of each unpacked item
+    off = 0
+    for count, code in re.findall(r'(\d*)([a-zA-Z?])', fmt.lstrip('<=')):
+        n = int(count) if count else 1
+        if code == 'x':
+            off += n
+        elif code == 's':
+            items.append((off, n))
+            off += n
+        else:
+            size = struct.calcsize('<' + code)
+            for _ in range(n):
+                items.append((off, size))
+                off += size
+    if off != layout._struct.size:
+        raise NotFast(f'layout {fmt}')
+    var = set(layout._var)
+    mask = np.zeros(off, dtype=bool)
+    for i, (o, size) in enumerate(items):
+        if i not in var and i not in (layout._stamp, layout._stamp + 1):
+            mask[o : o + size] = True
+    mask[0:2] = True  # encapsulation header (template value of item 0)
+    tmpl = np.frombuffer(layout.encode(0, *([0.0] * layout.n_values)), dtype=np.uint8)[:off]
+    return _Layout(off, items[layout._stamp][0], tuple(items[i][0] for i in layout._var), tmpl, mask)
+
+
+def _decode_rows(data: np.ndarray, lay: _Layout) -> tuple[np.ndarray, np.ndarray]:
+    """(steps (n,), values (n, n_values)) of n messages (rows of ``data``, uint8)."""
+    if data.shape[1] < lay.size or data.shape[1] > lay.size + 7:
+        raise NotFast('message size')
+    body = data[:, : lay.size]
+    if not np.array_equal(
+        body[:, lay.const_mask], np.broadcast_to(lay.template[lay.const_mask], (len(body), int(lay.const_mask.sum())))
+    ):
+        raise NotFast('constant fields')
+    sec = np.ascontiguousarray(body[:, lay.stamp : lay.stamp + 4]).view('<i4').ravel().astype(np.int64)
+    nsec = np.ascontiguousarray(body[:, lay.stamp + 4 : lay.stamp + 8]).view('<u4').ravel().astype(np.int64)
+    if np.any(sec < 0) or np.any(nsec >= 1_000_000_000):
+        raise NotFast('stamp')
+    ns = sec * 1_000_000_000 + nsec
+    if np.any(ns % C.STEP_NS):
+        raise NotFast('stamp off the grid')
+    vals = np.empty((len(body), len(lay.floats)))
+    for j, o in enumerate(lay.floats):
+        vals[:, j] = np.ascontiguousarray(body[:, o : o + 8]).view('<f8').ravel()
+    return ns // C.STEP_NS, vals
+
+
+def _gather(buf: np.ndarray, offsets: list[int]) -> np.ndarray:
+    """Message data (rows, uint8) of the message records at ``offsets`` of ``buf`` (all one size)."""
+    o = np.asarray(offsets, dtype=np.int64)
+    lens = np.ascontiguousarray(buf[(o + 1)[:, None] + np.arange(8)]).view('<u8').ravel()
+    if len(lens) and np.any(lens != lens[0]):
+        raise NotFast('message sizes differ')
+    size = int(lens[0]) - 22 if len(lens) else 0
+    return buf[(o + 31)[:, None] + np.arange(size)]
+
+
+def _scan_mcap(
+    path: Path, want: set[str], parts: dict[str, list[np.ndarray]], counts: dict[str, int], events: list[tuple[int, float, float]]
+) -> None:
+    """Walk one MCAP file: message data of the topics in ``want``, counts of every topic, damping events."""
+    channels: dict[int, str] = {}
+    with open(path, 'rb') as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        if mm[:8] != _MCAP_MAGIC:
+            raise NotFast('not an MCAP file')
+
+        def records(buf: Any, start: int, end: int, top: bool) -> None:
+            pending: dict[int, list[int]] = {}
+            off = start
+            while off < end:
+                op, ln = _REC.unpack_from(buf, off)
+                if op == 0x05:
+                    ch = _U16.unpack_from(buf, off + 9)[0]
+                    lst = pending.get(ch)
+                    if lst is None:
+                        lst = pending[ch] = []
+                    lst.append(off)
+                elif op == 0x04:
+                    cid = _U16.unpack_from(buf, off + 9)[0]
+                    tlen = _U32.unpack_from(buf, off + 13)[0]
+                    channels[cid] = bytes(buf[off + 17 : off + 17 + tlen]).decode()
+                elif op == 0x06:
+                    if not top:
+                        raise NotFast('nested chunk')
+                    usize = _U64.unpack_from(buf, off + 25)[0]
+                    crc = _U32.unpack_from(buf, off + 33)[0]
+                    clen = _U32.unpack_from(buf, off + 37)[0]
+                    comp = bytes(buf[off + 41 : off + 41 + clen]).decode()
+                    p = off + 41 + clen
+                    csize = _U64.unpack_from(buf, p)[0]
+                    chunk = bytes(buf[p + 8 : p + 8 + csize])
+                    if comp:
+                        # rosbags' own chunk decompression (zstd, lz4; checks size and CRC).
+                        from rosbags.rosbag2.storage_mcap import decompress
+
+                        chunk = decompress(chunk, comp, usize, crc)
+                    elif len(chunk) != usize or (crc and zlib.crc32(chunk) != crc):
+                        raise NotFast('chunk size or checksum')
+                    records(chunk, 0, len(chunk), False)
+                elif op == 0x02 and top:  # data end: the summary follows
+                    break
+                off += 9 + ln
+            if not pending:
+                return
+            arr = np.frombuffer(buf, dtype=np.uint8) if not top else np.frombuffer(mm, dtype=np.uint8)
+            for ch, offs in pending.items():
+                topic = channels.get(ch)
+                if topic is None:
+                    raise NotFast('message before its channel')
+                counts[topic] = counts.get(topic, 0) + len(offs)
+                if topic in want:
+                    parts.setdefault(topic, []).append(_gather(arr, offs).copy())
+                elif topic == C.TOPIC_DAMPING:
+                    for row in _gather(arr, offs):
+                        k, value, _, prev = C.CODECS[C.TOPIC_DAMPING].decode(row.tobytes())
+                        events.append((k, value, prev))
+            del arr
+
+        records(mm, 8, len(mm), True)
+
+
+def read_fast(path: Path) -> Any:
+    """The BagRun of an MCAP bag written by the recorder; :class:`NotFast` if the fast path does not apply."""
+    from rrsa_hil.bag.reader import FIELDS, BagRun, _tau_ratio
+
+    meta_file = path / 'metadata.yaml'
+    if not meta_file.is_file():
+        raise NotFast('no metadata')
+    import yaml
+
+    meta = (yaml.safe_load(meta_file.read_text()) or {}).get('rosbag2_bagfile_information', {})
+    if meta.get('storage_identifier') != 'mcap' or str(meta.get('compression_mode') or '').lower() not in ('', 'none'):
+        raise NotFast('storage or compression')
+    files = [path / Path(p).name for p in meta.get('relative_file_paths', [])]
+    if not files or not all(f.is_file() for f in files):
+        raise NotFast('files')
+    parts: dict[str, list[np.ndarray]] = {}
+    counts: dict[str, int] = {}
+    events: list[tuple[int, float, float]] = []
+    for f in files:
+        _scan_mcap(f, set(FIELDS), parts, counts, events)
+    decoded: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    dup = 0
+    for topic in FIELDS:
+        if topic not in parts:
+            continue
+        ks, vals = _decode_rows(np.concatenate(parts[topic]), _layout_map(C.CODECS[topic]))
+        # Last message of a step wins (read_bag's dict assignment in message order).
+        uniq, first_rev = np.unique(ks[::-1], return_index=True)
+        dup += len(ks) - len(uniq)
+        decoded[topic] = (uniq, vals[len(ks) - 1 - first_rev])
+    mode = 'hil' if counts.get(C.TOPIC_MEASURED) else 'vehicle'
+    steps = min((len(u) for u, _ in decoded.values()), default=0)
+    sig: dict[str, np.ndarray] = {}
+    for topic, (uniq, vals) in decoded.items():
+        if steps and uniq[steps - 1] != steps - 1:
+            raise NotFast('gaps')  # read_bag names the topic
+        for j, name in enumerate(FIELDS[topic]):
+            if name is not None:
+                sig[name] = vals[:steps, j].copy()
+    if mode == 'hil' and 'load_cell' in sig:
+        sig['force'] = -sig['load_cell'] * _tau_ratio(path)
+    return BagRun(sig, counts, sorted(events), steps, mode, dup)

@@ -1,0 +1,1 @@
+"""Run configuration: the parameter sections of every node, scenarios (YAML) and their loader."""

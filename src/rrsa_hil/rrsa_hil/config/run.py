@@ -1,0 +1,123 @@
+"""A run's configuration: every block's parameters, from a scenario plus ``node.parameter`` overrides.
+
+Override names are the node parameters of the graph: ``road_profile.*``, ``quarter_car.*``,
+``bench_plant.*``, ``compensator.*``, ``rrsa_controller.*``, ``power_monitor.*`` (the RRSA
+machine and its loss model), plus the run-level ``vehicle`` (jeep|stelvio), ``mode``
+(hil|vehicle), ``duration`` (s) and ``seed``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from rrsa_bench_sim.bench import BenchParams
+from rrsa_bench_sim.rrsa_electric import RrsaParams
+from rrsa_compensator.controller import ControllerParams
+from rrsa_compensator.strategies import StrategyParams
+from rrsa_hil.errors import HilParameterError
+from rrsa_msgs_py.params import ParameterError, ParamSet
+from rrsa_qcm.quarter_car import QuarterCarParams, preset
+from rrsa_qcm.road import RoadParams
+
+FS = 4000.0
+
+#: node name -> parameter dataclass of that node.
+NODE_PARAMS: dict[str, type[ParamSet]] = {
+    'road_profile': RoadParams,
+    'quarter_car': QuarterCarParams,
+    'bench_plant': BenchParams,
+    'compensator': ControllerParams,
+    'rrsa_controller': StrategyParams,
+    'power_monitor': RrsaParams,
+}
+RUN_KEYS = ('mode', 'duration', 'vehicle', 'seed')
+#: Nodes that apply parameter changes while running (the others' parameters are read-only).
+RUNTIME_NODES = ('bench_plant', 'compensator', 'rrsa_controller')
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a run needs. ``duration`` in s; the loop runs at ``fs`` Hz."""
+
+    mode: str
+    duration: float
+    vehicle: str
+    seed: int
+    road: RoadParams
+    quarter_car: QuarterCarParams
+    bench: BenchParams
+    controller: ControllerParams
+    strategy: StrategyParams
+    rrsa: RrsaParams
+    fs: float = FS
+    name: str = ''
+
+    @property
+    def n_steps(self) -> int:
+        """Number of loop steps: samples at 0, 1/fs, ..., duration."""
+        return int(round(self.duration * self.fs)) + 1
+
+    def by_node(self) -> dict[str, ParamSet]:
+        return {
+            'road_profile': self.road,
+            'quarter_car': self.quarter_car,
+            'bench_plant': self.bench,
+            'compensator': self.controller,
+            'rrsa_controller': self.strategy,
+            'power_monitor': self.rrsa,
+        }
+
+    def node_parameters(self) -> dict[str, dict[str, Any]]:
+        """node -> {parameter: value} (what the graph's nodes are started with)."""
+        return {node: ps.as_dict() for node, ps in self.by_node().items()}
+
+
+def _fail(msg: str) -> HilParameterError:
+    return HilParameterError(msg)
+
+
+def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
+    """Build and validate a configuration from flat ``node.parameter`` (and run-level) values."""
+    unknown = [k for k in values if k not in RUN_KEYS and k.split('.', 1)[0] not in NODE_PARAMS]
+    if unknown:
+        raise _fail(f'unknown parameter {unknown[0]!r} (nodes: {", ".join(NODE_PARAMS)}; run: {", ".join(RUN_KEYS)})')
+    mode = values.get('mode', 'hil')
+    if mode not in ('hil', 'vehicle'):
+        raise _fail(f'invalid parameter mode: must be hil or vehicle, got {mode!r}')
+    vehicle = values.get('vehicle', 'jeep' if mode == 'hil' else 'stelvio')
+    duration = values.get('duration', 30.0)
+    if (
+        isinstance(duration, bool)
+        or not isinstance(duration, (int, float))
+        or not math.isfinite(duration)
+        or not 0.0 < duration <= 3600.0
+    ):
+        raise _fail(f'invalid parameter duration: must be a number in (0, 3600] s, got {duration!r}')
+    seed = values.get('seed', 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise _fail(f'invalid parameter seed: must be a non-negative integer, got {seed!r}')
+    per_node: dict[str, dict[str, Any]] = {n: {} for n in NODE_PARAMS}
+    for key, val in values.items():
+        if key in RUN_KEYS:
+            continue
+        node, _, field = key.partition('.')
+        if field not in NODE_PARAMS[node].specs():
+            raise _fail(f'unknown parameter {key!r}; {node} has: {", ".join(NODE_PARAMS[node].specs())}')
+        per_node[node][field] = val
+    try:
+        qc = dataclasses.replace(preset(str(vehicle)), **per_node['quarter_car'])
+        road = RoadParams(**{'seed': seed, **per_node['road_profile']})
+        bench_defaults = {'tau_qc': qc.tau_qc}
+        bench = BenchParams(**{**bench_defaults, **per_node['bench_plant']})
+        controller = ControllerParams(**per_node['compensator'])
+        strategy = StrategyParams(**{'spring_stiffness': qc.spring_stiffness, **per_node['rrsa_controller']})
+        rrsa = RrsaParams(**{'tau_qc': qc.tau_qc, **per_node['power_monitor']})
+    except ParameterError as exc:
+        raise _fail(str(exc)) from None
+    except TypeError as exc:  # dataclass rejected a keyword
+        raise _fail(f'invalid parameter: {exc}') from None
+    return RunConfig(str(mode), float(duration), str(vehicle), int(seed), road, qc, bench, controller, strategy, rrsa, FS, name)

@@ -1,0 +1,107 @@
+"""Scenario files: YAML installed with rrsa_hil, validated field by field.
+
+Format::
+
+    name: iso_b_70                 # optional, defaults to the file stem
+    description: ...               # optional
+    mode: hil | vehicle
+    duration: 30.0                 # s
+    vehicle: jeep | stelvio
+    seed: 1                        # ISO road seed
+    parameters:                    # node -> {parameter: value}, same names as the graph
+      road_profile: {kind: iso, iso_class: B, speed_kmh: 70.0}
+      bench_plant: {damping: 1000.0}
+
+A malformed file is refused with a :class:`ScenarioError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from rrsa_hil.config.run import NODE_PARAMS, RUN_KEYS, RunConfig, build_config
+from rrsa_hil.errors import HilError, HilParameterError
+
+TOP_KEYS = ('name', 'description', *RUN_KEYS, 'parameters')
+
+
+class ScenarioError(HilError):
+    """A scenario file or name is invalid."""
+
+
+def scenario_dir() -> Path:
+    """Folder of the installed scenarios."""
+    return Path(str(resources.files('rrsa_hil.config') / 'scenarios'))
+
+
+def available() -> list[str]:
+    """Names of the installed scenarios."""
+    return sorted(p.stem for p in scenario_dir().glob('*.yaml'))
+
+
+def resolve(name_or_path: str) -> Path:
+    """An installed scenario by name, or a path to a YAML file."""
+    p = Path(name_or_path)
+    if p.suffix in ('.yaml', '.yml') or p.exists():
+        if not p.is_file():
+            msg = f'scenario file {p} not found'
+            raise ScenarioError(msg)
+        return p
+    cand = scenario_dir() / f'{name_or_path}.yaml'
+    if not cand.is_file():
+        msg = f'unknown scenario {name_or_path!r}; available: {", ".join(available())}'
+        raise ScenarioError(msg)
+    return cand
+
+
+def load_values(path: Path) -> tuple[str, dict[str, Any]]:
+    """(name, flat node.parameter values) of a scenario file."""
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        # One line: PyYAML's own text spans several (context, caret, problem).
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark is not None else ''
+        problem = ' '.join(str(getattr(exc, 'problem', None) or exc).split())
+        msg = f'scenario {path}: not valid YAML ({problem}{where})'
+        raise ScenarioError(msg) from None
+    if not isinstance(data, dict):
+        msg = f'scenario {path}: top level must be a mapping of fields ({", ".join(TOP_KEYS)})'
+        raise ScenarioError(msg)
+    for key in data:
+        if key not in TOP_KEYS:
+            msg = f'scenario {path}: unknown field {key!r} (allowed: {", ".join(TOP_KEYS)})'
+            raise ScenarioError(msg)
+    values: dict[str, Any] = {k: data[k] for k in RUN_KEYS if k in data}
+    params = data.get('parameters') or {}
+    if not isinstance(params, dict):
+        msg = f'scenario {path}: field parameters must map node names to parameter mappings'
+        raise ScenarioError(msg)
+    for node, fields in params.items():
+        if node not in NODE_PARAMS:
+            msg = f'scenario {path}: field parameters.{node}: unknown node (nodes: {", ".join(NODE_PARAMS)})'
+            raise ScenarioError(msg)
+        if not isinstance(fields, dict):
+            msg = f'scenario {path}: field parameters.{node} must be a mapping of parameter: value'
+            raise ScenarioError(msg)
+        for field, val in fields.items():
+            values[f'{node}.{field}'] = val
+    return str(data.get('name', path.stem)), values
+
+
+def load(name_or_path: str, overrides: Mapping[str, Any] | None = None, extra: Sequence[tuple[str, Any]] = ()) -> RunConfig:
+    """The run configuration of a scenario with ``overrides`` (``node.parameter`` -> value) applied."""
+    path = resolve(name_or_path)
+    name, values = load_values(path)
+    values.update(overrides or {})
+    values.update(dict(extra))
+    try:
+        return build_config(values, name)
+    except HilParameterError as exc:
+        msg = f'scenario {name}: {exc}'
+        raise ScenarioError(msg) from None

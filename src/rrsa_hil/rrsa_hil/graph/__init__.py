@@ -1,0 +1,1 @@
+"""Running the node graph: the launcher behind scripts/run_graph.sh, ROS domains, the Fast DDS profile."""

@@ -1,0 +1,1 @@
+"""ROS nodes of this package: the recorder and the bag player."""

@@ -1,0 +1,182 @@
+"""recorder node: every topic of the run into a rosbag2 bag (MCAP by default), written with rosbags.
+
+Messages are taken raw (CDR bytes, no deserialisation) and written with their simulated
+header stamp as the bag time, so ``ros2 bag play`` replays them on the run's time base.
+Every 0.25 s of wall clock the storage is checkpointed (MCAP chunk closed and flushed,
+sqlite3 committed), so a SIGKILL of the recorder loses at most those 0.25 s; the run script
+then rebuilds a complete bag from what is on disk (:mod:`rrsa_hil.bag.repair`).
+The recorder knows the run length: once every per-step topic has all its steps it closes
+the bag and exits 0. If no per-step message arrives for ``stall_timeout`` s (diagnostics and
+parameter events do not count: stalled nodes still send them), or the first one not within
+``start_timeout`` s, it closes the bag, names the topics that stopped and exits 3. Ctrl-C /
+SIGTERM close the bag cleanly.
+"""
+
+from __future__ import annotations
+
+import signal
+import struct
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+from rrsa_hil.bag.io import BagWriter
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.lockstep import LockstepNode, spin_lockstep
+
+_STAMP = struct.Struct('<iI')
+EXIT_STALLED = 3
+#: Wall-clock period of the storage checkpoints: the most a crash of the recorder can lose, s.
+CHECKPOINT_S = 0.25
+#: MCAP chunk size: a chunk is closed when it reaches this size or at a checkpoint.
+CHUNK_BYTES = 256 * 1024
+
+
+class RecorderNode(LockstepNode):
+    def __init__(self) -> None:
+        super().__init__(C.NODE_RECORDER)
+        self.bag_path = Path(self.declare_parameter('bag', 'bag').value)
+        storage = self.declare_parameter('storage', 'mcap').value
+        self.stall_timeout = float(self.declare_parameter('stall_timeout', 10.0).value)
+        self.start_timeout = float(self.declare_parameter('start_timeout', 60.0).value)
+        self.stats_file = str(self.declare_parameter('stats_file', '').value)
+        self.t_first: float | None = None
+        if storage not in ('mcap', 'sqlite3'):
+            msg = f'parameter storage must be mcap or sqlite3, got {storage!r}'
+            raise ValueError(msg)
+        self.writer = BagWriter(self.bag_path, storage, chunk_size=CHUNK_BYTES, flush_interval=CHECKPOINT_S)
+        self.closed = False
+        self.per_step = [t.name for t in C.topics_for_mode(self.mode, per_step=True)]
+        self.counts: dict[str, int] = {}
+        #: Distinct steps 0..n-1 recorded per per-step topic (what completion counts).
+        self.distinct: dict[str, int] = {t: 0 for t in self.per_step}
+        self.exit_code: int | None = None
+        self.last_rx = time.monotonic()
+        for spec in C.topics_for_mode(self.mode):
+            self.writer.add_topic(spec.name, spec.type_name)
+            self.counts[spec.name] = 0
+            self.fast_subscription(spec.name, self._callback(spec.name))
+        self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
+        self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
+        self.get_logger().info(f'recording {len(self.counts)} topics into {self.bag_path} ({storage})')
+
+    def _callback(self, name: str) -> Any:
+        write = self.writer.write_raw
+        counts = self.counts
+        unpack = _STAMP.unpack_from
+        n = self.n_steps
+        seen = bytearray(n) if name in self.per_step else None
+        distinct = self.distinct
+        step_ns = C.STEP_NS
+
+        def on_msg(buf: bytes) -> None:
+            sec, nsec = unpack(buf, 4)
+            t_ns = sec * 1_000_000_000 + nsec
+            write(name, t_ns, buf)
+            counts[name] += 1
+            if seen is not None:
+                # Progress is loop messages only: a stalled node still sends diagnostics.
+                self.last_rx = time.monotonic()
+                if self.t_first is None:
+                    self.t_first = self.last_rx
+                # Completion counts distinct steps: a second message for a step (a foreign publisher,
+                # a stale or duplicate stamp) must not close the bag before the loop's last step is in.
+                k, rem = divmod(t_ns, step_ns)
+                if not rem and 0 <= k < n and not seen[k]:
+                    seen[k] = 1
+                    distinct[name] += 1
+                    if distinct[name] >= n and self.complete():
+                        self.finish(0)
+
+        return on_msg
+
+    def complete(self) -> bool:
+        return all(self.distinct[t] >= self.n_steps for t in self.per_step)
+
+    def _watch(self) -> None:
+        if self.closed:
+            return
+        if self.stats_file:
+            # Progress for the run script (written atomically: it reads while we write).
+            import json
+
+            steps = min(self.counts[t] for t in self.per_step)
+            tmp = Path(self.stats_file + '.tmp')
+            tmp.write_text(
+                json.dumps({'steps': steps, 'of': self.n_steps, 'running': True, 'messages': sum(self.counts.values())})
+            )
+            tmp.replace(self.stats_file)
+        idle = time.monotonic() - self.last_rx
+        if self.t_first is None:
+            if idle > self.start_timeout:
+                self.get_logger().error(
+                    f'the run did not start: no loop message for {idle:.1f} s (the nodes log which subscribers they wait for)'
+                )
+                self.finish(EXIT_STALLED)
+        elif idle > self.stall_timeout:
+            low = min(self.counts[t] for t in self.per_step)
+            stalled = [t for t in self.per_step if self.counts[t] == low]
+            self.get_logger().error(f'no loop message for {idle:.1f} s; stalled at step {low}: {", ".join(stalled)}')
+            self.finish(EXIT_STALLED)
+
+    def checkpoint(self) -> None:
+        """Put everything received so far on disk (MCAP: close the chunk and flush; sqlite3: commit).
+
+        rosbags alone writes MCAP in 1 MiB chunks and sqlite3 in one transaction; without this a
+        SIGKILL would lose up to a chunk (about 500 steps) or the whole sqlite3 run.
+        """
+        if not self.closed:
+            self.writer.flush()
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.writer.close()
+
+    def finish(self, code: int) -> None:
+        self.close()
+        self.exit_code = code
+        summary = ', '.join(f'{t}={c}' for t, c in self.counts.items())
+        wall = time.monotonic() - (self.t_first or time.monotonic())
+        steps = min(self.counts[t] for t in self.per_step)
+        rate = steps / wall if wall > 0 else 0.0
+        self.get_logger().info(f'bag closed ({summary}); {steps} steps in {wall:.2f} s wall, {rate:.0f} steps/s')
+        if self.stats_file:
+            import json
+
+            Path(self.stats_file).write_text(
+                json.dumps(
+                    {
+                        'steps': steps,
+                        'wall_s': wall,
+                        'steps_per_second': rate,
+                        'realtime_factor': rate / C.STEP_HZ,
+                        'exit_code': code,
+                    }
+                )
+            )
+        raise SystemExit(code)
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        node = RecorderNode()
+        spin_lockstep(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    sys.exit(code)

@@ -1,0 +1,261 @@
+"""Shared machinery of the lab's studies (:mod:`rrsa_hil.studies.registry`): runs, pools, files, plots.
+
+Every study writes into its output folder a CSV (the swept parameters by their
+``node.parameter`` names, then :data:`rrsa_hil.sim.metrics.METRIC_KEYS`), PNG figures and a
+Markdown report, reports progress on stderr and returns a :class:`StudyResult` whose
+``summary`` lines the CLI prints on stdout.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rrsa_hil.sim.metrics import METRIC_KEYS
+
+#: Default duration of the random-road runs, s (the study's 30 s).
+DEFAULT_DURATION = 30.0
+
+
+@dataclass
+class StudyResult:
+    """What a study produced: its files, the summary lines, and its numbers for tests."""
+
+    name: str
+    out: Path
+    files: list[Path] = field(default_factory=list)
+    summary: list[str] = field(default_factory=list)
+    data: dict[str, Any] = field(default_factory=dict)
+    wall_time: float = 0.0
+
+
+class Log:
+    """Progress lines on stderr, prefixed with the study's name."""
+
+    def __init__(self, name: str, stream: Any = None, t0: float | None = None) -> None:
+        self.name = name
+        self.stream = stream if stream is not None else sys.stderr
+        self.t0 = time.perf_counter() if t0 is None else t0
+
+    def __call__(self, msg: str) -> None:
+        self.stream.write(f'[study {self.name} {time.perf_counter() - self.t0:6.1f} s] {msg}\n')
+        self.stream.flush()
+
+    def batch_progress(self, label: str) -> Callable[[int, int], None]:
+        """An engine progress callback printing at every quarter of the run."""
+        marks: set[int] = set()
+
+        def cb(k: int, n: int) -> None:
+            q = int(4 * k / max(n, 1))
+            if q not in marks:
+                marks.add(q)
+                self(f'{label}: {100.0 * k / max(n, 1):3.0f} % of the steps')
+
+        return cb
+
+
+# --- engine runs in worker processes ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """One engine run: a scenario with ``node.parameter`` overrides.
+
+    ``keep`` names signals to return, cut to ``window`` (t0, t1 in s) and decimated by ``decimate``.
+    """
+
+    scenario: str
+    overrides: Mapping[str, Any]
+    label: str
+    keep: tuple[str, ...] = ()
+    window: tuple[float, float] | None = None
+    decimate: int = 1
+
+
+def run_task(task: RunTask) -> dict[str, Any]:
+    """Run ``task`` (in a worker process): metrics, steps, divergence, bench interlock trip
+    (None or cause/time/message), wall time, kept signals."""
+    from rrsa_hil.config import scenario
+    from rrsa_hil.sim import engine
+
+    cfg = scenario.load(task.scenario, dict(task.overrides))
+    res = engine.run(cfg)
+    out: dict[str, Any] = {
+        'metrics': res.metrics,
+        'steps': res.steps,
+        'diverged': res.diverged,
+        'wall_time': res.wall_time,
+        'duration': (res.steps - 1) / cfg.fs,
+        'signals': {},
+        'trip': None,
+    }
+    trip = getattr(res, 'trip', None)
+    if trip is not None:
+        out['trip'] = {'cause': trip.cause, 'time': trip.time, 'message': trip.message}
+    if task.keep:
+        t = res.t
+        sel = np.ones(len(t), dtype=bool)
+        if task.window is not None:
+            sel = (t >= task.window[0]) & (t <= task.window[1])
+        idx = np.flatnonzero(sel)[:: max(task.decimate, 1)]
+        out['signals'] = {'t': t[idx], **{k: np.asarray(res.signals[k])[idx] for k in task.keep}}
+    return out
+
+
+def pmap(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int, log: Log, label: Callable[[Any], str] = str) -> list[Any]:
+    """``[fn(t) for t in tasks]`` over ``jobs`` worker processes, a stderr line per finished task."""
+    n = len(tasks)
+    results: list[Any] = [None] * n
+    t0 = time.perf_counter()
+    if jobs <= 1 or n <= 1:
+        for i, t in enumerate(tasks):
+            results[i] = fn(t)
+            log(f'{i + 1}/{n} done: {label(t)} ({time.perf_counter() - t0:.1f} s)')
+        return results
+    with ProcessPoolExecutor(max_workers=min(jobs, n)) as pool:
+        futs = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+        for done, fut in enumerate(as_completed(futs), 1):
+            i = futs[fut]
+            results[i] = fut.result()
+            log(f'{done}/{n} done: {label(tasks[i])} ({time.perf_counter() - t0:.1f} s)')
+    for t, r in zip(tasks, results):
+        if isinstance(r, dict) and r.get('trip'):
+            log(f'WARNING: {label(t)}: {r["trip"]["message"]}')
+        elif isinstance(r, dict) and r.get('diverged'):
+            log(f'WARNING: {label(t)}: left the physical range after {r.get("duration", 0.0):.3f} s')
+    return results
+
+
+# --- files --------------------------------------------------------------------------------------
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return ''
+    if isinstance(v, (bool, np.bool_)):
+        return 'true' if v else 'false'
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return '' if not math.isfinite(float(v)) else repr(float(v))
+    return str(v)
+
+
+def write_csv(
+    path: Path, params: Sequence[str], rows: Iterable[Mapping[str, Any]], metric_keys: Sequence[str] = METRIC_KEYS
+) -> Path:
+    """CSV with columns ``params`` (node.parameter names) then ``metric_keys``."""
+    cols = [*params, *metric_keys]
+    with open(path, 'w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for r in rows:
+            w.writerow([_cell(r.get(c)) for c in cols])
+    return path
+
+
+def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    """(header, rows) of a study CSV."""
+    with open(path, newline='') as fh:
+        rd = csv.DictReader(fh)
+        rows = list(rd)
+        return list(rd.fieldnames or []), rows
+
+
+def fmt(v: Any, digits: int = 3) -> str:
+    """A number for a Markdown table (``-`` when missing)."""
+    if v is None:
+        return '-'
+    if isinstance(v, (bool, np.bool_)):
+        return 'yes' if v else 'no'
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        x = float(v)
+        if not math.isfinite(x):
+            return '-'
+        if x != 0.0 and (abs(x) >= 1e6 or abs(x) < 1e-3):
+            return f'{x:.{digits - 1}e}'
+        if abs(x) >= 10**digits:
+            return f'{x:.0f}'
+        return f'{x:.{digits}g}'
+    return str(v)
+
+
+def pct(v: float | None, digits: int = 2) -> str:
+    """A relative change as a signed percentage."""
+    if v is None or not math.isfinite(v):
+        return '-'
+    if v != 0.0 and abs(100.0 * v) < 0.5 * 10.0**-digits:
+        return f'{100.0 * v:+.1e} %'
+    return f'{100.0 * v:+.{digits}f} %'
+
+
+def md_table(headers: Sequence[str], rows: Sequence[Sequence[str]], bold: Iterable[int] = ()) -> str:
+    """A Markdown table; rows whose index is in ``bold`` are set in bold."""
+    bset = set(bold)
+    lines = ['| ' + ' | '.join(headers) + ' |', '|' + '|'.join('---' for _ in headers) + '|']
+    for i, r in enumerate(rows):
+        cells = [f'**{c}**' if i in bset and c else c for c in r]
+        lines.append('| ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
+def write_md(path: Path, title: str, sections: Sequence[str]) -> Path:
+    path.write_text(f'# {title}\n\n' + '\n\n'.join(s.strip() for s in sections) + '\n')
+    return path
+
+
+def rel(x: Any, ref: Any) -> float | None:
+    """(x - ref) / ref, or None when either is missing or ref is 0."""
+    if x is None or ref is None:
+        return None
+    x, ref = float(x), float(ref)
+    if not (math.isfinite(x) and math.isfinite(ref)) or ref == 0.0:
+        return None
+    return (x - ref) / ref
+
+
+# --- figures ------------------------------------------------------------------------------------
+
+
+def figure(nrows: int = 1, ncols: int = 1, size: tuple[float, float] = (8.0, 5.0), **kw: Any) -> tuple[Any, Any]:
+    """A matplotlib Figure (no pyplot state, Agg) and its axes array."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout='constrained')
+    axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
+    return fig, axes
+
+
+def save(fig: Any, path: Path, dpi: int = 120) -> Path:
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+#: Axis labels with units of the metrics.
+METRIC_LABELS = {
+    'comfort_rms': 'comfort RMS (ISO 2631), m/s²',
+    'sprung_acc_rms': 'sprung acceleration RMS, m/s²',
+    'unsprung_acc_rms': 'unsprung acceleration RMS, m/s²',
+    'road_holding': 'road holding η_rh = rms(Ft−Fz0)/Fz0, -',
+    'mean_power_mech': 'mean mechanical power, W',
+    'mean_power_elec': 'mean electric power (− = regenerated), W',
+    'conversion_efficiency': 'conversion efficiency, -',
+    'rrsa_current_rms': 'RRSA current RMS, A',
+    'kollmorgen_current_rms': 'Kollmorgen current RMS, A',
+    'load_cell_peak': 'load-cell peak, N',
+    'tracking_error_nrms': 'tracking error J2 (NRMS), %',
+    'tracking_error_rms': 'tracking error RMS, rad',
+    'tracking_delay_ms': 'tracking delay J1, ms',
+    'tracking_error_peak': 'tracking error J3 (peak), %',
+}

@@ -1,0 +1,117 @@
+"""``rrsa study NAME --out DIR [--duration S] [--jobs N]``: the lab's studies (issue 4, SPEC section 4).
+
+Each study writes into DIR a CSV (swept parameters by their ``node.parameter`` names, then the
+metric keys of :data:`rrsa_hil.sim.metrics.METRIC_KEYS`), PNG figures and a Markdown report;
+progress goes to stderr, a summary to stdout.
+
+=================  ==========================================================================
+study              content
+=================  ==========================================================================
+skyhook            9 x 9 sky-hook grid (c, c_s), Stelvio ISO-B 70 km/h vehicle mode, ideal and
+                   loss-map RRSA: heat maps of comfort, road holding, mean power, efficiency
+spring_negation    spring-negation damping sweep c = 0..5000 Ns/m, each metric vs c
+comparison         passive / sky-hook / spring negation on ISO-B 70 km/h and the bump sequence
+bode               bench and compensated-bench Bode, HIL pole maps and stability verdicts,
+                   Kollmorgen current at inverse f_cut 250 vs 500 Hz
+robustness         one factor at a time +-10 % (unsprung mass, piston mass, bench dissipation),
+                   time domain and spectral expectation
+noise              sensor noise (load cell +-250 N, position +-1.5 mm) vs noiseless
+discrete           continuous (exact) vs discrete (forward Euler) bench
+calibration        bench calibrations (Jm, Ap, V): stability pattern, growth rates, current,
+                   f_cut effect and robustness figures for each (spectral, no time runs)
+all                every study, each into DIR/NAME
+=================  ==========================================================================
+
+``--duration`` sets the length of the time-domain runs on random roads (default 30 s, the
+study's); the bump sequence always runs its scenario's 6 s. ``--jobs`` worker processes run
+independent engine runs in parallel (default: the number of cores); the vehicle grids stay
+batched (one engine call per RRSA model).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from rrsa_hil.errors import HilError
+
+#: study name -> module of rrsa_hil.studies holding its function of the same name (imported on use,
+#: so that the CLI starts without numpy/scipy/matplotlib).
+STUDIES: dict[str, str] = {
+    'skyhook': 'vehicle',
+    'spring_negation': 'vehicle',
+    'comparison': 'vehicle',
+    'bode': 'bench',
+    'robustness': 'bench',
+    'noise': 'bench',
+    'discrete': 'bench',
+    'calibration': 'calibration',
+}
+
+
+def study_function(name: str) -> Callable[..., Any]:
+    """The function running study ``name``: ``f(out, duration=, jobs=, log=) -> StudyResult``."""
+    return getattr(importlib.import_module(f'.{STUDIES[name]}', __package__), name)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('name', choices=[*STUDIES, 'all'], help='study to run')
+    p.add_argument('--out', default='study', help='output folder (created; default ./study)')
+    p.add_argument('--duration', type=float, default=None, help="length of the random-road runs, s (default 30, the study's)")
+    p.add_argument('--jobs', type=int, default=None, help='worker processes (default: number of cores)')
+
+
+class StudyError(HilError):
+    """A study cannot run with the given options (exit code 2 from the CLI)."""
+
+
+def _out_dir(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        msg = f'cannot create output folder {path}: {exc.strerror or exc}'
+        raise StudyError(msg) from None
+    return path
+
+
+def run_study(name: str, out: Path, duration: float | None = None, jobs: int | None = None) -> list[Any]:
+    """Run study ``name`` (or 'all', each into ``out/NAME``); returns the results."""
+    if duration is not None and (not math.isfinite(duration) or not 0.0 < duration <= 3600.0):
+        msg = f'--duration must be in (0, 3600] s, got {duration:g}'
+        raise StudyError(msg)
+    if jobs is not None and jobs < 1:
+        msg = f'--jobs must be at least 1, got {jobs}'
+        raise StudyError(msg)
+    if name != 'all' and name not in STUDIES:
+        msg = f'unknown study {name!r}; available: {", ".join(STUDIES)}, all'
+        raise StudyError(msg)
+    from rrsa_hil.studies.common import Log
+
+    jobs = (os.cpu_count() or 1) if jobs is None else jobs
+    names = list(STUDIES) if name == 'all' else [name]
+    results = []
+    for n in names:
+        folder = _out_dir(out / n if name == 'all' else out)
+        t0 = time.perf_counter()
+        log = Log(n)
+        log(f'start, output in {folder}, {jobs} worker process(es)')
+        r = study_function(n)(folder, duration=duration, jobs=jobs, log=log)
+        r.wall_time = time.perf_counter() - t0
+        log(f'done in {r.wall_time:.1f} s: {", ".join(p.name for p in r.files)}')
+        results.append(r)
+    return results
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    results = run_study(args.name, Path(args.out), args.duration, args.jobs)
+    for r in results:
+        print(f'== study {r.name} ({r.wall_time:.1f} s) -> {r.out}')
+        for line in r.summary:
+            print(line)
+    return 0

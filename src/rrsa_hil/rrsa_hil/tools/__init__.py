@@ -1,0 +1,1 @@
+"""Measurement tools: rclpy round trip, graph speed."""

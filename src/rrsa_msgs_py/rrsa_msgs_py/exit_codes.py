@@ -1,0 +1,43 @@
+"""Process exit codes of every node, the run script, the recorder and the bag player.
+
+One table, so that the launcher's explanation of a node's end and the code the node leaves
+with cannot drift apart. Pure standard library (the launcher imports it without rclpy).
+"""
+
+from __future__ import annotations
+
+import enum
+
+
+class ExitCode(enum.IntEnum):
+    """Why a process of the graph ended."""
+
+    #: The run completed.
+    OK = 0
+    #: A run or a replay did not complete (a node failed, messages were not delivered).
+    FAILED = 1
+    #: Bad input: a parameter, a scenario file, an option (one line on stderr says which).
+    USAGE = 2
+    #: The recorder saw no progress (a stalled loop, or a run that never started).
+    STALLED = 3
+    #: An interlock of the bench tripped (travel, current, load-cell force).
+    TRIPPED = 4
+    #: A node's watchdog stopped it: an input did not arrive in time.
+    WATCHDOG = 5
+    #: Ctrl-C (128 + SIGINT, as a shell reports it).
+    INTERRUPTED = 130
+
+
+#: What the launcher says of a node that ended with a code (negative: killed by that signal).
+_VERBS: dict[int, str] = {
+    ExitCode.STALLED: 'stopped: the run stalled',
+    ExitCode.TRIPPED: 'tripped',
+    ExitCode.WATCHDOG: 'stopped by its watchdog',
+    -9: 'was killed (SIGKILL)',
+    -15: 'was terminated',
+}
+
+
+def describe(code: int) -> str:
+    """The verb phrase of a node's end: ``'tripped'``, ``'died (exit code 7)'``, ..."""
+    return _VERBS.get(code, f'died (exit code {code})')
