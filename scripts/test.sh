@@ -8,4 +8,4 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export MPLBACKEND=Agg
 .venv/bin/ruff check src test scripts
 .venv/bin/mypy
-.venv/bin/python -m pytest -q "$@" test
+.venv/bin/python -m pytest -q "$@"

@@ -32,7 +32,9 @@ from rrsa_hil.sim.engine import run as engine_run
 from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C
 
-ROOT = Path(__file__).resolve().parents[1]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[3]
 RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
 PYTHON = str(ROOT / '.venv' / 'bin' / 'python')
 #: Relative tolerance of "the same metrics" (bag vs engine vs run script).

@@ -25,6 +25,8 @@ from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.runner import GraphRun, bag_metrics, held_domain
 from rrsa_msgs_py import contract as C
 
+pytestmark = pytest.mark.ros
+
 DURATION = 0.25
 N = round(DURATION * C.STEP_HZ) + 1
 DOMAINS = range(90, 98)

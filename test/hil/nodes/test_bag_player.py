@@ -29,6 +29,8 @@ from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.runner import ROOT, GraphRun, bag_metrics, held_domain
 from rrsa_msgs_py import contract as C
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
 LIB = ROOT / 'install' / 'rrsa_hil' / 'lib' / 'rrsa_hil'
 PLAYER = LIB / 'bag_player'
 RECORDER = LIB / 'recorder'

@@ -20,6 +20,8 @@ from rrsa_hil.sim.spectral import predict
 from rrsa_hil.studies.bench import elasticity
 from rrsa_hil.studies.calibration import SPEC_READING, calibration_point, oil_mode_hz
 
+pytestmark = pytest.mark.slow
+
 #: A soft oil column (V 30x SPEC's): oil mode near 23 Hz, the current dominated by f_cut's band.
 SOFT = {'bench_plant.oil_volume': 3e-3}
 

@@ -29,7 +29,7 @@ from typing import Any
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import faultkit as fk  # noqa: E402
 
@@ -44,7 +44,7 @@ from rrsa_msgs_py import contract as C  # noqa: E402
 
 # Timing-sensitive multi-process tests on 2 shared cores (see the closing note): a failed
 # test is run again up to twice before it counts as failed.
-pytestmark = pytest.mark.flaky(reruns=2)
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.flaky(reruns=2)]
 
 LOOP_NODES = (C.NODE_ROAD_PROFILE, C.NODE_QUARTER_CAR, C.NODE_COMPENSATOR, C.NODE_BENCH_PLANT, C.NODE_POWER_MONITOR)
 

@@ -25,6 +25,8 @@ from rrsa_hil.studies.calibration import SPEC_READING
 from rrsa_hil.studies.common import Log, read_csv
 from rrsa_hil.studies.vehicle import SKYHOOK_C, SKYHOOK_CS, SPEC_TRADE_OFF, skyhook
 
+pytestmark = pytest.mark.slow
+
 RRSA = Path(sys.executable).with_name('rrsa')
 ALL_DURATION = 5.0
 STUDY_FILES = {

@@ -16,6 +16,8 @@ from rclpy.serialization import serialize_message
 from rrsa_hil.bag.io import BAG_VERSION, BagWriter, bag_info, iter_messages, read_bag, recover_bag
 from rrsa_msgs_py import contract as C
 
+pytestmark = pytest.mark.ros
+
 N = 400
 TOPICS = [(C.TOPIC_MEASURED, C.T_JOINT_STATE), (C.TOPIC_LOAD_CELL, C.T_WRENCH)]
 

@@ -19,7 +19,9 @@ from rrsa_hil.sim.engine import ParamChange, run
 from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C
 
-ROOT = Path(__file__).resolve().parents[1]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[3]
 SCENARIOS = ROOT / 'src' / 'rrsa_hil' / 'rrsa_hil' / 'config' / 'scenarios'
 RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
 SIGNALS_HIL = (

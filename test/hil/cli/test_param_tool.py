@@ -12,6 +12,8 @@ import pytest
 
 from rrsa_hil.cli.param import close_shared_sessions, parse_parameter_value, run_param
 
+pytestmark = pytest.mark.ros
+
 NODE = '/bench_plant_test'
 
 # A tiny node like bench_plant: a double 'damping' with a 0..20000 range descriptor, a read-only
