@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SRC = ROOT / 'src'
 PACKAGES = ('rrsa_msgs_py', 'rrsa_qcm', 'rrsa_bench_sim', 'rrsa_compensator', 'rrsa_hil')
 
 #: Package dependency direction (a package may import only those listed after it).
@@ -46,8 +45,8 @@ class Import:
     justified: bool
 
 
-def module_name(path: Path) -> str:
-    rel = path.relative_to(SRC)
+def module_name(path: Path, src: Path) -> str:
+    rel = path.relative_to(src)
     parts = list(rel.parts[1:])  # drop the ament package folder
     parts[-1] = parts[-1][:-3]
     if parts[-1] == '__init__':
@@ -55,9 +54,9 @@ def module_name(path: Path) -> str:
     return '.'.join(parts)
 
 
-def source_files() -> Iterator[Path]:
+def source_files(src: Path) -> Iterator[Path]:
     for pkg in PACKAGES:
-        yield from sorted((SRC / pkg / pkg).rglob('*.py'))
+        yield from sorted((src / pkg / pkg).rglob('*.py'))
 
 
 def _known(modules: set[str], dotted: str) -> str | None:
@@ -69,8 +68,16 @@ def _known(modules: set[str], dotted: str) -> str | None:
     return None
 
 
-def imports_of(path: Path, modules: set[str]) -> list[Import]:
-    name = module_name(path)
+def _is_type_checking(node: ast.AST) -> bool:
+    test = getattr(node, 'test', None)
+    return isinstance(node, ast.If) and (
+        (isinstance(test, ast.Name) and test.id == 'TYPE_CHECKING')
+        or (isinstance(test, ast.Attribute) and test.attr == 'TYPE_CHECKING')
+    )
+
+
+def imports_of(path: Path, modules: set[str], src: Path) -> list[Import]:
+    name = module_name(path, src)
     is_pkg = path.name == '__init__.py'
     lines = path.read_text().splitlines()
     tree = ast.parse('\n'.join(lines), str(path))
@@ -78,6 +85,8 @@ def imports_of(path: Path, modules: set[str]) -> list[Import]:
 
     def visit(node: ast.AST, in_func: bool) -> None:
         for child in ast.iter_child_nodes(node):
+            if _is_type_checking(child):
+                continue  # annotations only: never executed, so never a cycle
             func = in_func or isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda)
             if isinstance(child, ast.Import | ast.ImportFrom):
                 targets: list[str] = []
@@ -153,17 +162,23 @@ def find_cycles(edges: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
-def violations() -> list[str]:
-    files = list(source_files())
-    modules = {module_name(p) for p in files}
+def violations(root: Path = ROOT) -> list[str]:
+    """Every layering problem of the workspace under ``root`` (its src/), one line each."""
+    src = root / 'src'
+    files = list(source_files(src))
+    modules = {module_name(p, src) for p in files}
     problems: list[str] = []
     edges: dict[str, set[str]] = {}
     for path in files:
-        for imp in imports_of(path, modules):
+        seen: set[tuple[int, str]] = set()
+        for imp in imports_of(path, modules, src):
+            if (imp.line, imp.target) in seen:
+                continue
+            seen.add((imp.line, imp.target))
             # A package's __init__ is imported by all its modules: edges to it do not make cycles.
             if not (imp.module.startswith(imp.target + '.')):
                 edges.setdefault(imp.module, set()).add(imp.target)
-            where = f'{path.relative_to(ROOT)}:{imp.line}'
+            where = f'{path.relative_to(root)}:{imp.line}'
             if imp.in_function and not imp.justified:
                 problems.append(f'{where}: import of {imp.target} inside a function without a "lazy" reason')
             src_pkg, dst_pkg = imp.module.split('.')[0], imp.target.split('.')[0]
