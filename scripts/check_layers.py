@@ -2,8 +2,9 @@
 subpackages import only downwards (run by scripts/test.sh and by test/test_layers.py).
 
 Every import counts, also one inside a function: a cycle hidden in a function is still a
-cycle. An import inside a function must say why on its line or the line above
-(a comment with "lazy"), e.g. to keep ``rrsa --help`` free of numpy and rclpy.
+cycle. Any import inside a function (of the workspace, a library or the standard library)
+must say why on its line or the line above (a comment with "lazy"), e.g. to keep
+``rrsa --help`` free of numpy and rclpy. Imports under ``if TYPE_CHECKING:`` are not edges.
 
 Usage: python scripts/check_layers.py   (exit 1 and one line per violation)
 """
@@ -101,10 +102,15 @@ def imports_of(path: Path, modules: set[str], src: Path) -> list[Import]:
                         base = f'{pkg}.{base}' if base else pkg
                     targets = [f'{base}.{a.name}' for a in child.names]
                 text = ' '.join(lines[max(0, child.lineno - 2) : child.end_lineno or child.lineno])
+                justified = 'lazy' in text.lower()
                 for t in targets:
                     known = _known(modules, t)
                     if known and known != name:
-                        out.append(Import(name, known, child.lineno, in_func, 'lazy' in text.lower()))
+                        out.append(Import(name, known, child.lineno, in_func, justified))
+                    elif not known and in_func:
+                        # Outside the workspace (numpy, rclpy, stdlib): not an edge, but still an
+                        # import inside a function that must say why.
+                        out.append(Import(name, t.split('.')[0], child.lineno, in_func, justified))
                 continue
             visit(child, func)
 
@@ -175,10 +181,14 @@ def violations(root: Path = ROOT) -> list[str]:
             if (imp.line, imp.target) in seen:
                 continue
             seen.add((imp.line, imp.target))
+            where = f'{path.relative_to(root)}:{imp.line}'
+            if imp.target not in modules:
+                if not imp.justified:
+                    problems.append(f'{where}: import of {imp.target} inside a function without a "lazy" reason')
+                continue
             # A package's __init__ is imported by all its modules: edges to it do not make cycles.
             if not (imp.module.startswith(imp.target + '.')):
                 edges.setdefault(imp.module, set()).add(imp.target)
-            where = f'{path.relative_to(root)}:{imp.line}'
             if imp.in_function and not imp.justified:
                 problems.append(f'{where}: import of {imp.target} inside a function without a "lazy" reason')
             src_pkg, dst_pkg = imp.module.split('.')[0], imp.target.split('.')[0]

@@ -1,6 +1,6 @@
 """Discrete linear time-invariant blocks stepped one sample at a time.
 
-Pure numpy/stdlib. Every linear block of the installation (quarter car, bench plant, PID,
+Pure numpy/scipy/stdlib. Every linear block of the installation (quarter car, bench plant, PID,
 compensators) is held as a discrete state space ``x[k+1] = A x[k] + B u[k]``,
 ``y[k] = C x[k] + D u[k]``. The engine and the nodes step the same objects, one sample per
 call, so their arithmetic is identical.
@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from scipy.linalg import expm
 
 _Step = Callable[[Sequence[Any], Sequence[Any]], tuple[list[Any], list[Any]]]
 
@@ -90,8 +91,6 @@ class DiscreteLti:
 
 def zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation of x' = A x + B u over dt (inputs held)."""
-    from scipy.linalg import expm
-
     n, m = a.shape[0], b.shape[1]
     big = np.zeros((n + m, n + m))
     big[:n, :n] = a
