@@ -11,12 +11,13 @@ the plan's ``trigger`` step, publishes the plan's raw messages (NaN, stale or du
 wrong frame or joint names, off-grid stamps) on the loop topics, logging what it sent into
 ``DIR/injected.jsonl``. It runs in a process of its own so that the pytest process never
 creates a DDS participant (Fast DDS reads its XML profile once per process, see
-:func:`ros_env`). SIGINT or SIGTERM stop it.
+:func:`suite_env`). SIGINT or SIGTERM stop it.
+
+Domains are held with the tests' one domain helper, :func:`rrsa_hil.graph.domain.held_domain`.
 """
 
 from __future__ import annotations
 
-import fcntl
 import json
 import math
 import os
@@ -24,12 +25,24 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterable, Iterator, Mapping
-from contextlib import contextmanager
+from collections import Counter
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from rrsa_hil.graph.runner import FASTDDS_XML as RUN_FASTDDS_XML
+import numpy as np
+from numpy.testing import assert_allclose
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from rrsa_hil.bag.layout import FIELDS
+from rrsa_hil.config.scenario import load
+from rrsa_hil.graph.domain import domain_env
+from rrsa_hil.graph.fastdds import FASTDDS_XML as RUN_FASTDDS_XML
+from rrsa_hil.graph.fastdds import PROFILE_VARS
+from rrsa_hil.graph.runner import stop_processes
+from rrsa_msgs_py import contract as C
+from rrsa_qcm.road import RoadProfile
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = str(ROOT / '.venv' / 'bin' / 'python')
@@ -38,6 +51,9 @@ RUN_GRAPH = str(ROOT / 'scripts' / 'run_graph.sh')
 
 #: Domains of the fault suite (one per ROS test group; groups never run at the same time).
 DOMAIN_KILL, DOMAIN_RECORDER, DOMAIN_INJECT, DOMAIN_PARAMS, DOMAIN_SIGNALS, DOMAIN_TRIP, DOMAIN_WATCHDOG = range(248, 255)
+#: Seconds a test waits for its domain while another run of the suite (another checkout, a CI
+#: job) holds it, instead of joining that run's graph.
+DOMAIN_WAIT = 900.0
 
 #: Fast DDS profile of the suite's processes.
 #:
@@ -50,7 +66,7 @@ DOMAIN_KILL, DOMAIN_RECORDER, DOMAIN_INJECT, DOMAIN_PARAMS, DOMAIN_SIGNALS, DOMA
 #:   7 processes), samples on their way to it are dropped and re-sent only after a heartbeat;
 #:   with 3 s a faulted run's bag regularly misses 100..3000 steps of some topics because the
 #:   writers are gone before the repair. That part is the run script's own profile
-#:   (rrsa_hil.graph.runner.FASTDDS_XML); the suite adds the port block to it.
+#:   (rrsa_hil.graph.fastdds.FASTDDS_XML); the suite adds the port block to it.
 _PORTS_XML = """  <participant profile_name="rrsa_fault_suite" is_default_profile="true">
     <rtps>
       <port>
@@ -77,43 +93,16 @@ ROAD_LEAD = 64
 
 
 # --------------------------------------------------------------------------- environment
-def ros_env(domain: int, tmp: Path) -> dict[str, str]:
-    """Environment of a ROS process of the suite: ``domain``, localhost only, the port profile."""
+def suite_env(domain: int, tmp: Path) -> dict[str, str]:
+    """Environment of a ROS process of the suite: ``domain`` (held by the caller with
+    ``held_domain([domain], wait=...)``), localhost only, the suite's Fast DDS profile."""
     xml = tmp / 'fastdds_fault_suite.xml'
     xml.write_text(FASTDDS_XML)
-    env = dict(os.environ)
-    env.update(
-        {
-            'ROS_DOMAIN_ID': str(domain),
-            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
-            'FASTDDS_DEFAULT_PROFILES_FILE': str(xml),
-            'FASTRTPS_DEFAULT_PROFILES_FILE': str(xml),
-            'PYTHONUNBUFFERED': '1',
-            'MPLBACKEND': 'Agg',
-        }
-    )
+    env = domain_env(domain)
+    env.update({v: str(xml) for v in PROFILE_VARS})
+    env.update({'PYTHONUNBUFFERED': '1', 'MPLBACKEND': 'Agg'})
     env['PATH'] = f'{ROOT / ".venv" / "bin"}:{env.get("PATH", "")}'
     return env
-
-
-@contextmanager
-def hold_domain(domain: int, timeout: float = 900.0) -> Iterator[int]:
-    """Hold ``domain`` for one test: another run of this suite (another checkout, a CI job) waits
-    instead of joining the same graph. Same lock files as the run script's ``pick_domain``."""
-    fh = open(f'/tmp/rrsa-domain-{domain}.lock', 'w')  # noqa: SIM115 - held until the test ends
-    t0 = time.monotonic()
-    try:
-        while True:
-            try:
-                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except OSError:
-                if time.monotonic() - t0 > timeout:
-                    raise AssertionError(f'ROS domain {domain} stayed busy for {timeout:.0f} s') from None
-                time.sleep(0.2)
-        yield domain
-    finally:
-        fh.close()
 
 
 def processes_with(marker: str) -> list[str]:
@@ -158,8 +147,6 @@ def wait_started(logs: Path, node: str, timeout: float = 60.0) -> None:
 # --------------------------------------------------------------------------- bag checks
 def loop_counts(counts: Mapping[str, int], mode: str = 'hil') -> dict[str, int]:
     """Messages of every per-step topic of ``mode`` (0 when absent)."""
-    from rrsa_msgs_py import contract as C
-
     return {t.name: int(counts.get(t.name, 0)) for t in C.topics_for_mode(mode, per_step=True)}
 
 
@@ -168,8 +155,6 @@ POWER_TOPICS = ('/power/mech', '/power/elec', '/power/loss')
 
 def node_topics(node: str) -> tuple[str, ...]:
     """Per-step topics ``node`` publishes (HIL)."""
-    from rrsa_msgs_py import contract as C
-
     return tuple(t.name for t in C.topics_for_mode('hil', per_step=True) if node in t.publishers)
 
 
@@ -219,9 +204,6 @@ def assert_signals_match(
     ),
 ) -> None:
     """The first ``steps`` steps of the bag equal the engine's within 1e-9 (of the signal's scale)."""
-    import numpy as np
-    from numpy.testing import assert_allclose
-
     for name in names:
         if name in ('p_mech',) and name not in bag:
             continue  # power_monitor published nothing (it had not started: see check_counts)
@@ -235,16 +217,8 @@ def loop_view(bag: Path, injected: Iterable[tuple[str, bytes]]) -> tuple[dict[st
     the bag holds per topic. Whatever else is in the bag must be one valid message per step.
 
     (The bag keeps the injected messages as they were on the wire, in arrival order, so which of
-    two messages of a step came first tells nothing; the product's ``read_bag`` keeps the last.)
+    two messages of a step came first tells nothing; the product's ``read_run`` keeps the last.)
     """
-    from collections import Counter
-
-    import numpy as np
-    from rosbags.rosbag2 import Reader
-
-    from rrsa_hil.bag.reader import FIELDS
-    from rrsa_msgs_py import contract as C
-
     skip = Counter(injected)
     rows: dict[str, dict[int, tuple[float, ...]]] = {t: {} for t in FIELDS}
     found: dict[str, int] = {t: 0 for t in FIELDS}
@@ -274,9 +248,6 @@ def loop_view(bag: Path, injected: Iterable[tuple[str, bytes]]) -> tuple[dict[st
 
 def bag_diagnostics(bag: Path) -> list[dict[str, Any]]:
     """Every DiagnosticStatus recorded in ``bag``: name, level, message, values, step (rosbags)."""
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-
     ts = get_typestore(Stores.ROS2_JAZZY)
     out = []
     with Reader(bag) as reader:
@@ -383,13 +354,8 @@ class Monitor:
         wait_for(lambda: self.step() >= k, timeout, f'the loop to reach step {k} (monitor in {self.dir})')
 
     def stop(self) -> None:
-        if self.popen.poll() is None:
-            os.killpg(self.popen.pid, signal.SIGTERM)
-            try:
-                self.popen.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.popen.pid, signal.SIGKILL)
-                self.popen.wait()
+        """Stopped as the run script stops a node (SIGINT, SIGTERM, SIGKILL)."""
+        stop_processes([self.popen])
         self.log.close()
 
 
@@ -400,15 +366,13 @@ def _patch(buf: bytes, old: bytes, new: bytes) -> bytes:
 
 def _build(item: Mapping[str, Any], k: int, road: Any) -> bytes:
     """Raw CDR of one injection at step ``k``."""
-    from rrsa_msgs_py import contract as C
-
     codec = C.CODECS[item['topic']]
     if item.get('values') == 'road':  # the very sample road_profile publishes for step k
         z, w = road.sample(k)
         values: list[float] = [z, w, 0.0]
     else:
         values = [float(v) for v in item['values']]
-    buf = codec.encode(k, *values)
+    buf = codec.encode_values(k, *values)
     if 'replace' in item:
         old, new = item['replace']
         buf = _patch(buf, old.encode(), new.encode())
@@ -419,20 +383,16 @@ def _build(item: Mapping[str, Any], k: int, road: Any) -> bytes:
 
 
 def monitor_main(out: Path, plan_file: Path | None) -> int:
+    # lazy: only the monitor process needs rclpy; the tests import faultkit without it
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    from rrsa_msgs_py import contract as C
+    from rclpy.executors import SingleThreadedExecutor  # lazy: see above
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # lazy: see above
 
     plan: dict[str, Any] = json.loads(plan_file.read_text()) if plan_file else {}
     injections: list[dict[str, Any]] = list(plan.get('injections', []))
     trigger = int(plan.get('trigger', 1 << 62))
     road = None
     if any(i.get('values') == 'road' for i in injections):
-        from rrsa_hil.config.scenario import load
-        from rrsa_qcm.road import RoadProfile
-
         cfg = load(plan['scenario'], plan.get('overrides', {}))
         road = RoadProfile(cfg.road, cfg.n_steps, float(C.STEP_HZ))
 

@@ -63,7 +63,9 @@ def test_upward_imports_sibling_imports_and_unexplained_lazy_imports_are_named(t
         },
     )
     found = _checker().violations(root)
-    assert 'src/rrsa_hil/rrsa_hil/sim/engine.py:1: rrsa_hil.sim.engine (layer (\'sim\',)) imports upwards rrsa_hil.cli.main' in found
+    assert (
+        "src/rrsa_hil/rrsa_hil/sim/engine.py:1: rrsa_hil.sim.engine (layer ('sim',)) imports upwards rrsa_hil.cli.main" in found
+    )
     assert any('graph/runner.py:1' in v and 'independent sibling rrsa_hil.studies.common' in v for v in found)
     assert any('studies/common.py:2' in v and 'without a "lazy" reason' in v for v in found)
     assert any('rrsa_qcm must not import rrsa_hil' in v for v in found)

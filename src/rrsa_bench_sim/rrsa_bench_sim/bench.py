@@ -34,6 +34,7 @@ import numpy as np
 
 from rrsa_msgs_py.lti import DiscreteLti, zoh
 from rrsa_msgs_py.params import ParamSet, param
+from rrsa_msgs_py.timebase import DT
 
 from .errors import BenchSimParameterError
 
@@ -175,7 +176,7 @@ class BenchPlant:
     of this step and moves to the next.
     """
 
-    def __init__(self, params: BenchParams, dt: float = 1.0 / 4000.0) -> None:
+    def __init__(self, params: BenchParams, dt: float = DT) -> None:
         self.dt = dt
         self.params = params
         self._lti = discrete_model(params, dt)
@@ -231,6 +232,7 @@ class BenchPlant:
 
 def frequency_response(p: BenchParams, f_hz: np.ndarray, output: str = 'theta_out') -> np.ndarray:
     """Continuous plant response output / current at f_hz (complex), e.g. rad/A."""
+    # lazy: scipy.signal takes seconds to import and the bench_plant node, which imports this module, never needs it
     import scipy.signal as sig
 
     a, b, c, d = linear_model(p)

@@ -8,12 +8,13 @@ stamped with that step.
 
 On an interlock trip the current is forced to zero, the piston is brought to rest, the cause
 and the step go out on /diagnostics at ERROR (recorded in the bag), and the node exits with
-code 4 so that the run stops.
+:attr:`ExitCode.TRIPPED` (4) so that the run stops.
 """
 
 from __future__ import annotations
 
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.exit_codes import ExitCode
 from rrsa_msgs_py.lockstep import LockstepNode, run_node
 
 from .bench import BenchParams, BenchPlant
@@ -24,8 +25,8 @@ class BenchPlantNode(LockstepNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_BENCH_PLANT)
         params = self.declare_section('bench', BenchParams, runtime=True)
-        self.plant = BenchPlant(params, 1.0 / C.STEP_HZ)
-        self.interlock = Interlock(params, 1.0 / C.STEP_HZ)
+        self.plant = BenchPlant(params, C.DT)
+        self.interlock = Interlock(params, C.DT)
         self.pub_measured = self.loop_publisher(C.TOPIC_MEASURED, 3)
         self.pub_load_cell = self.loop_publisher(C.TOPIC_LOAD_CELL, 2)
         self.pub_current = self.loop_publisher(C.TOPIC_RRSA_CURRENT, 1)
@@ -38,21 +39,21 @@ class BenchPlantNode(LockstepNode):
         self.start_when_ready()
 
     def _outputs(self, k: int) -> None:
-        for key, new in self.take_pending().items():
-            if key == 'bench':
-                old = self.plant.params.damping
-                self.plant.set_params(new)  # type: ignore[arg-type]
-                self.interlock.params = new  # type: ignore[assignment]
-                self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(k, new.damping, float(k), old))
-                self.get_logger().info(f'damping {old:g} -> {new.damping:g} Ns/m from step {k}')
+        new = self.take_pending('bench', BenchParams)
+        if new is not None:
+            old = self.plant.params.damping
+            self.plant.set_params(new)
+            self.interlock.params = new
+            self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(k, damping=new.damping, step=float(k), previous=old))
+            self.get_logger().info(f'damping {old:g} -> {new.damping:g} Ns/m from step {k}')
         b = self.plant.output()
-        self.pub_measured(k, b.theta_out, b.omega_out, b.rrsa_torque)
-        self.pub_load_cell(k, b.load_cell, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.pub_current(k, b.rrsa_current, 0.0, 0.0)
+        self.pub_measured(k, theta_out=b.theta_out, omega_out=b.omega_out, torque=b.rrsa_torque)
+        self.pub_load_cell(k, load_cell=b.load_cell)
+        self.pub_current(k, current=b.rrsa_current)
 
     def on_start(self) -> None:
         d = self.plant.params.damping
-        self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(0, d, 0.0, d))
+        self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(0, damping=d, step=0.0, previous=d))
         self._outputs(0)
 
     def try_step(self) -> None:
@@ -70,7 +71,7 @@ class BenchPlantNode(LockstepNode):
                 self.k += 1
                 if self.k < self.n_steps:
                     self._outputs(self.k)
-                self.stop_with(4, f'TRIP: {trip.message}')
+                self.stop_with(ExitCode.TRIPPED, f'TRIP: {trip.message}')
             self.plant.advance(i)
             self.k += 1
             if self.k >= self.n_steps:

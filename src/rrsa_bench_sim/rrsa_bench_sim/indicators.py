@@ -32,10 +32,12 @@ import numpy.typing as npt
 import scipy.fft
 import scipy.signal
 
+from rrsa_msgs_py.timebase import STEP_HZ
+
 from .errors import BenchSimError
 
-#: Default sample rate of the records (the 4 kHz real-time loop), Hz.
-FS = 4000.0
+#: Default sample rate of the records (the 4 kHz lockstep loop), Hz.
+FS = float(STEP_HZ)
 
 #: Numerator of the ISO 2631 weighting H(s), descending powers of s (s in rad/s).
 ISO2631_NUM = (80.03, 989.0, 0.02108)

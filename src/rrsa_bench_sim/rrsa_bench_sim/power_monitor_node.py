@@ -18,8 +18,8 @@ class PowerMonitorNode(LockstepNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_POWER_MONITOR)
         self.rrsa = self.declare_section('rrsa', RrsaParams)
-        self.machine = RrsaMachine(self.rrsa)  # type: ignore[arg-type]
-        self.tau_qc = self.rrsa.tau_qc  # type: ignore[attr-defined]
+        self.machine = RrsaMachine(self.rrsa)
+        self.tau_qc = self.rrsa.tau_qc
         self.pubs = [self.loop_publisher(t, 1) for t in (C.TOPIC_POWER_MECH, C.TOPIC_POWER_ELEC, C.TOPIC_POWER_LOSS)]
         if self.mode == 'hil':
             self.loop_subscription(C.TOPIC_MEASURED)
@@ -31,7 +31,7 @@ class PowerMonitorNode(LockstepNode):
             self.ref = self.inbox[C.TOPIC_REFERENCE]
         self.energy = [0.0, 0.0, 0.0]
         self.last = [0.0, 0.0, 0.0]
-        self.dt = 1.0 / C.STEP_HZ
+        self.dt = C.DT
         self.start_when_ready()
 
     def _inputs(self, k: int) -> tuple[float, float] | None:
@@ -59,7 +59,7 @@ class PowerMonitorNode(LockstepNode):
                 if k > 0:
                     self.energy[j] += 0.5 * (self.last[j] + p) * self.dt
                 self.last[j] = p
-                self.pubs[j](k, p, self.energy[j], 0.0)
+                self.pubs[j](k, power=p, energy=self.energy[j])
             self.k = k + 1
 
 

@@ -18,7 +18,7 @@ class CompensatorNode(LockstepNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_COMPENSATOR)
         params = self.declare_section('controller', ControllerParams, runtime=True)
-        self.ctrl = KollmorgenController(params, None, 1.0 / C.STEP_HZ)
+        self.ctrl = KollmorgenController(params, None, C.DT)
         self.pub_current = self.loop_publisher(C.TOPIC_KOLLMORGEN_CURRENT, 2)
         self.loop_subscription(C.TOPIC_REFERENCE)
         self.loop_subscription(C.TOPIC_MEASURED)
@@ -32,13 +32,14 @@ class CompensatorNode(LockstepNode):
             return
         while self.k in self.ref and self.k in self.meas:
             k = self.k
-            for new in self.take_pending().values():
-                self.ctrl.set_params(new)  # type: ignore[arg-type]
+            new = self.take_pending('controller', ControllerParams)
+            if new is not None:
+                self.ctrl.set_params(new)
                 self.get_logger().info(f'controller parameters changed from step {k}')
             theta_ref = self.ref.pop(k)[0]
             theta_out = self.meas.pop(k)[0]
             c = self.ctrl.step(theta_ref, theta_out)
-            self.pub_current(k, c.current, c.current_request, c.target)
+            self.pub_current(k, current=c.current, current_request=c.current_request, target=c.target)
             self.peak = max(self.peak, abs(c.current))
             self.k = k + 1
 

@@ -37,6 +37,7 @@ import scipy.signal as sig
 from rrsa_bench_sim.bench import OUTPUTS, BenchParams, linear_model
 from rrsa_msgs_py.lti import DiscreteLti
 from rrsa_msgs_py.params import ParamSet, param
+from rrsa_msgs_py.timebase import DT
 
 from .errors import CompensatorError, CompensatorParameterError
 
@@ -201,7 +202,7 @@ class ControllerSample:
 class KollmorgenController:
     """PID + compensator stepped at ``dt``; ``step(theta_ref, theta_out)`` gives the current of this step."""
 
-    def __init__(self, params: ControllerParams, bench: BenchParams | None = None, dt: float = 1.0 / 4000.0) -> None:
+    def __init__(self, params: ControllerParams, bench: BenchParams | None = None, dt: float = DT) -> None:
         """``bench``: the model the compensator is designed from (default: the nominal bench of
         SPEC section 2, so perturbing the simulated bench tests the design's robustness)."""
         self.dt = dt

@@ -22,10 +22,10 @@ class RrsaControllerNode(LockstepNode):
         super().__init__(C.NODE_RRSA_CONTROLLER)
         self.strategy = self.declare_section('strategy', StrategyParams, runtime=True)
         self.rrsa = self.declare_section('rrsa', RrsaParams)
-        self.machine = RrsaMachine(self.rrsa)  # type: ignore[arg-type]
-        self.ideal = self.rrsa.model == 'ideal'  # type: ignore[attr-defined]
-        self.tau_qc = self.rrsa.tau_qc  # type: ignore[attr-defined]
-        self.gains = strategy_gains(self.strategy)  # type: ignore[arg-type]
+        self.machine = RrsaMachine(self.rrsa)
+        self.ideal = self.rrsa.model == 'ideal'
+        self.tau_qc = self.rrsa.tau_qc
+        self.gains = strategy_gains(self.strategy)
         self.pub_force = self.loop_publisher(C.TOPIC_DAMPER_FORCE, 3)
         self.pub_current = self.loop_publisher(C.TOPIC_RRSA_CURRENT, 1)
         spec = C.topic(C.TOPIC_DAMPING)
@@ -39,20 +39,20 @@ class RrsaControllerNode(LockstepNode):
         self.start_when_ready()
 
     def on_start(self) -> None:
-        c = self.strategy.c  # type: ignore[attr-defined]
-        self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(0, c, 0.0, c))
+        c = self.strategy.c
+        self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(0, damping=c, step=0.0, previous=c))
 
     def try_step(self) -> None:
         if not self.started:
             return
         while self.k < self.n_steps and self.k in self.ref and (self.ideal or self.k == 0 or (self.k - 1) in self.state):
             k = self.k
-            for key, new in self.take_pending().items():
-                if key == 'strategy':
-                    old = self.strategy.c  # type: ignore[attr-defined]
-                    self.strategy = new
-                    self.gains = strategy_gains(new)  # type: ignore[arg-type]
-                    self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(k, new.c, float(k), old))  # type: ignore[attr-defined]
+            new = self.take_pending('strategy', StrategyParams)
+            if new is not None:
+                old = self.strategy.c
+                self.strategy = new
+                self.gains = strategy_gains(new)
+                self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(k, damping=new.c, step=float(k), previous=old))
             theta_ref, zs, omega_ref, vs, _, _ = self.ref.pop(k)
             v_rel = omega_ref * self.tau_qc
             f_cmd = strategy_force(self.gains, theta_ref * self.tau_qc, vs, v_rel)
@@ -65,8 +65,8 @@ class RrsaControllerNode(LockstepNode):
                     a_rel = st[6] - st[7]
                 force = float(self.machine.delivered_force(f_cmd, v_rel, a_rel))
             self.state.pop(k - 1, None)
-            self.pub_force(k, 0.0, 0.0, force, 0.0, 0.0, 0.0)
-            self.pub_current(k, float(self.machine.current_for_force(force)), 0.0, 0.0)
+            self.pub_force(k, force=force)
+            self.pub_current(k, current=float(self.machine.current_for_force(force)))
             self.k = k + 1
 
 

@@ -1,4 +1,4 @@
-"""Terminal and JSON output shared by every command: ``--set`` parsing, JSON emission.
+"""Output shared by every command and report: ``--set`` parsing, JSON emission, the number formatter.
 
 Standard library only (plus the parameter coercion of rrsa_msgs_py), so that any layer may use it.
 """
@@ -50,3 +50,44 @@ def emit(obj: Any, dest: str | None) -> None:
     else:
         with open(dest, 'w') as fh:
             fh.write(text + '\n')
+
+
+# --- numbers in reports, tables and titles ------------------------------------------------------
+
+
+def fmt(v: Any, digits: int = 3, *, plain: bool = False) -> str:
+    """A value for a Markdown table, a report or a figure title.
+
+    ``-`` when missing or not finite, ``yes``/``no`` for a flag, an integer as it is, a string as it
+    is. A float to ``digits`` significant digits: ``plain`` gives ``{:.{digits}g}``; otherwise (the
+    studies' tables) scientific notation below 1e-3 and from 1e6, and no decimals from 10**digits.
+    numpy scalars count as the Python value they hold.
+    """
+    if v is None:
+        return '-'
+    if hasattr(v, 'item') and not isinstance(v, (str, bytes)):
+        v = v.item()  # numpy scalar -> bool / int / float
+    if isinstance(v, bool):
+        return 'yes' if v else 'no'
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return '-'
+        if plain:
+            return f'{v:.{digits}g}'
+        if v != 0.0 and (abs(v) >= 1e6 or abs(v) < 1e-3):
+            return f'{v:.{digits - 1}e}'
+        if abs(v) >= 10**digits:
+            return f'{v:.0f}'
+        return f'{v:.{digits}g}'
+    return str(v)
+
+
+def pct(v: float | None, digits: int = 2) -> str:
+    """A relative change (0.05 -> ``+5.00 %``) as a signed percentage; ``-`` when missing or not finite."""
+    if v is None or not math.isfinite(v):
+        return '-'
+    if v != 0.0 and abs(100.0 * v) < 0.5 * 10.0**-digits:
+        return f'{100.0 * v:+.1e} %'
+    return f'{100.0 * v:+.{digits}f} %'

@@ -20,29 +20,43 @@ A :class:`LockstepNode` is a thin rclpy adapter:
   dropped, counted by reason and reported in the node's diagnostics; publishers of its input
   topics that are not the contract's publishers are reported too;
 - it publishes /diagnostics at a low rate (OK, WARN, ERROR with the cause);
-- a watchdog stops the node (exit code 5, naming the input and the step) when a lockstep
-  input has not arrived within ``watchdog_timeout`` s of wall-clock time.
+- a watchdog stops the node (:attr:`ExitCode.WATCHDOG`, naming the input and the step) when a
+  lockstep input has not arrived within ``watchdog_timeout`` s of wall-clock time.
+
+:func:`run_node` is the ``main()`` of every node of the graph, the recorder and the bag player.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import signal
 import sys
+import time
 from collections.abc import Callable
-from typing import Any
+from contextlib import ExitStack
+from typing import Any, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.executors import ExternalShutdownException
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from . import contract as C
-from .params import ParameterError, ParamSet
+from .backpressure import Backpressure, PublishStalled
+from .exit_codes import ExitCode
+from .params import ParameterError, ParamSet, ParamSpec
 
 RCLError = _rclpy_impl.RCLError
+#: A section's parameter dataclass.
+P = TypeVar('P', bound=ParamSet)
+#: A node that :func:`run_node` runs.
+N = TypeVar('N', bound=Node)
 _TYPES = {
     'float': ParameterType.PARAMETER_DOUBLE,
     'int': ParameterType.PARAMETER_INTEGER,
@@ -55,12 +69,12 @@ START_SETTLE_S = 0.3
 START_WAIT_REPORT_S = 5.0
 #: A message more than this many steps ahead of the node's step breaks the lockstep.
 AHEAD_WINDOW = 4096
-EXIT_TRIPPED = 4
-EXIT_WATCHDOG = 5
 DIAG_PERIOD_S = 1.0
+#: A loop publish waits at most this many watchdog timeouts for a lagging subscriber.
+BACKPRESSURE_WATCHDOGS = 5.0
 
 
-def descriptor(name: str, typ: str, spec: Any) -> ParameterDescriptor:
+def descriptor(name: str, typ: str, spec: ParamSpec) -> ParameterDescriptor:
     """ROS descriptor of one dataclass field."""
     units = f' [{spec.units}]' if spec.units else ''
     choices = f' (one of: {", ".join(spec.choices)})' if spec.choices else ''
@@ -86,13 +100,19 @@ def descriptor(name: str, typ: str, spec: Any) -> ParameterDescriptor:
     return d
 
 
-def _type_name(cls: type, field: str) -> str:
-    import dataclasses
-
+def _type_name(cls: type[ParamSet], field: str) -> str:
     for f in dataclasses.fields(cls):
         if f.name == field:
             return f.type if isinstance(f.type, str) else f.type.__name__
     raise KeyError(field)
+
+
+def _as(cls: type[P], inst: ParamSet) -> P:
+    """``inst`` typed as ``cls`` (a section asked for with another class is a programming error)."""
+    if not isinstance(inst, cls):
+        msg = f'the section holds {type(inst).__name__}, not {cls.__name__}'
+        raise TypeError(msg)
+    return inst
 
 
 class LockstepNode(Node):
@@ -107,7 +127,7 @@ class LockstepNode(Node):
         if self.mode not in C.MODES:
             msg = f'parameter mode must be hil or vehicle, got {self.mode!r}'
             raise ParameterError(msg)
-        ro.description = 'run length [s]; the run has round(duration * 4000) + 1 steps'
+        ro.description = f'run length [s]; the run has round(duration * {C.STEP_HZ}) + 1 steps'
         self.duration: float = float(self.declare_parameter('duration', 30.0, ro).value)
         self.n_steps = int(round(self.duration * C.STEP_HZ)) + 1
         self._sections: dict[str, ParamSet] = {}
@@ -128,10 +148,10 @@ class LockstepNode(Node):
         self.rejected: dict[str, dict[str, int]] = {}
         self.foreign: dict[str, list[str]] = {}
         self.fault: str | None = None
-        #: Publishes that had to wait for a lagging subscriber (reported in diagnostics).
-        self.backpressure = 0
         wd = ParameterDescriptor(description='stop when a lockstep input is missing this long [s]', read_only=True)
         self.watchdog_timeout = float(self.declare_parameter('watchdog_timeout', 2.0, wd).value)
+        #: How the loop publishers wait for a lagging subscriber (its count is in the diagnostics).
+        self.backpressure = Backpressure(BACKPRESSURE_WATCHDOGS * self.watchdog_timeout, context=self.context)
         self._last_progress = 0.0
         self._progress_k = -1
         self._k_at_start = 1 << 62
@@ -139,14 +159,17 @@ class LockstepNode(Node):
         self._pub_diag = self.create_publisher(spec.msg_class, C.TOPIC_DIAGNOSTICS, C.qos_profile(spec.qos_spec))
         self.create_timer(0.25, self._supervise, clock=rclpy.clock.Clock())
         self._last_diag = 0.0
+        # As rclpy's docs and ros2/demos: the on-set callback only validates, the post-set
+        # callback (called once the values are set) acts on them.
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._post_set_parameters)
 
     # ----------------------------------------------------------------------------- parameters
-    def declare_section(self, key: str, cls: type[ParamSet], base: ParamSet | None = None, runtime: bool = False) -> ParamSet:
+    def declare_section(self, key: str, cls: type[P], base: P | None = None, runtime: bool = False) -> P:
         """Declare every field of ``cls`` (defaults from ``base`` when given); return the instance.
 
-        ``runtime``: the node applies changes of this section while running; otherwise every
-        field is read-only (a change would be accepted but never act).
+        ``runtime``: the node applies changes of this section while running (it takes them with
+        :meth:`take_pending`); otherwise every field is read-only (a change would never act).
         """
         base = base if base is not None else cls()
         for name, (_, spec) in cls.specs().items():
@@ -161,51 +184,67 @@ class LockstepNode(Node):
         self._sections[key] = inst
         return inst
 
-    def section(self, key: str) -> ParamSet:
-        return self._sections[key]
+    def section(self, key: str, cls: type[P]) -> P:
+        """The parameters of section ``key`` as the node applies them now (pending changes not included)."""
+        return _as(cls, self._sections[key])
 
-    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+    def _changes(self, params: list[Parameter]) -> dict[str, dict[str, Any]]:
+        """Section -> {field: new value} of the section parameters among ``params``."""
         by_section: dict[str, dict[str, Any]] = {}
         for p in params:
             key = self._owner.get(p.name)
-            if key is None:
-                continue
-            by_section.setdefault(key, {})[p.name] = p.value
-        staged: dict[str, ParamSet] = {}
-        for key, changes in by_section.items():
-            current = self._pending.get(key, self._sections[key])
+            if key is not None:
+                by_section.setdefault(key, {})[p.name] = p.value
+        return by_section
+
+    def _rebuilt(self, key: str, changes: dict[str, Any]) -> ParamSet:
+        """Section ``key`` with ``changes`` on top of what is pending or applied (raises if invalid)."""
+        return self._pending.get(key, self._sections[key]).replace(**changes)
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate only: accept a change if its section's dataclass rebuilds with it."""
+        for key, changes in self._changes(params).items():
             for name, value in changes.items():
                 if isinstance(value, float) and not math.isfinite(value):
                     return SetParametersResult(successful=False, reason=f'{self.get_name()}.{name} must be finite, got {value}')
             try:
-                staged[key] = current.replace(**changes)
+                self._rebuilt(key, changes)
             except ParameterError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             except (TypeError, ValueError) as exc:
                 return SetParametersResult(successful=False, reason=f'{self.get_name()}: {exc}')
-        self._pending.update(staged)
         return SetParametersResult(successful=True)
 
-    def take_pending(self) -> dict[str, ParamSet]:
-        """Accepted changes not applied yet (section -> new parameters); the caller applies them now."""
-        out, self._pending = self._pending, {}
-        for key, inst in out.items():
-            self._sections[key] = inst
-        return out
+    def _post_set_parameters(self, params: list[Parameter]) -> None:
+        """The side effect of an accepted change: stage it; it acts from the node's next step."""
+        for key, changes in self._changes(params).items():
+            self._pending[key] = self._rebuilt(key, changes)
+
+    def take_pending(self, key: str, cls: type[P]) -> P | None:
+        """The accepted change of section ``key`` not applied yet (None if there is none).
+
+        The caller applies it now: from here on it is the section's value.
+        """
+        inst = self._pending.pop(key, None)
+        if inst is None:
+            return None
+        self._sections[key] = inst
+        return _as(cls, inst)
 
     # ------------------------------------------------------------------------------------ I/O
     def loop_publisher(self, topic: str, subscribers: int, required: tuple[str, ...] = ()) -> Callable[..., None]:
-        """A raw publisher of ``topic``; ``publish(k, *values)``. Step 0 waits for ``subscribers``
+        """A raw publisher of ``topic``; ``publish(k, **fields)`` with the field names of the topic's
+        layout (``C.CODECS[topic].fields``; fields not named are 0.0). Step 0 waits for ``subscribers``
         subscriptions from other nodes, the nodes named in ``required`` among them."""
         spec = C.topic(topic)
         pub = self.create_publisher(spec.msg_class, topic, C.qos_profile(spec.qos_spec))
         self._pubs[topic] = pub
         self._gate[topic] = (subscribers, required)
-        enc = C.CODECS[topic].encode
+        enc = C.CODECS[topic].encode_fields
         publish = pub.publish
 
-        def send(k: int, *values: float) -> None:
-            data = enc(k, *values)
+        def send(k: int, /, **fields: float) -> None:
+            data = enc(k, fields)
             try:
                 publish(data)
             except RCLError:
@@ -216,22 +255,10 @@ class LockstepNode(Node):
     def _publish_blocking(self, pub: Any, topic: str, data: bytes) -> None:
         """Backpressure: a keep-all history is full because a subscriber (usually the recorder)
         lags; wait for it rather than drop a sample, up to a watchdog bound."""
-        import time
-
-        t0 = time.monotonic()
-        self.backpressure += 1
-        while True:
-            time.sleep(0.001)
-            try:
-                pub.publish(data)
-                return
-            except RCLError:
-                if time.monotonic() - t0 > 5.0 * self.watchdog_timeout:
-                    self.stop_with(
-                        EXIT_WATCHDOG,
-                        f'WATCHDOG: {topic} could not be published for '
-                        f'{time.monotonic() - t0:.1f} s (a subscriber stopped taking it)',
-                    )
+        try:
+            self.backpressure.wait(pub.publish, data, topic)
+        except PublishStalled as exc:
+            self.stop_with(ExitCode.WATCHDOG, f'WATCHDOG: {exc}')
 
     def loop_subscription(self, topic: str, offset: int = 0) -> None:
         """Subscribe ``topic`` raw; decoded samples land in ``inbox[topic][step]``.
@@ -287,8 +314,6 @@ class LockstepNode(Node):
         self._start_timer = self.create_timer(0.02, self._check_start, clock=rclpy.clock.Clock())
 
     def _check_start(self) -> None:
-        import time
-
         now = time.monotonic()
         missing: dict[str, tuple[int, int, list[str]]] = {}
         me = (self.get_name(), self.get_namespace())
@@ -363,7 +388,7 @@ class LockstepNode(Node):
         values: dict[str, Any] = {
             'step': self.k,
             'steps': self.n_steps,
-            'backpressure_waits': self.backpressure,
+            'backpressure_waits': self.backpressure.waits,
             **self.diag_values(),
         }
         for t, reasons in self.rejected.items():
@@ -375,8 +400,6 @@ class LockstepNode(Node):
         self._pub_diag.publish(C.diagnostic_array(max(self.k, 0) if self.k < self.n_steps else self.n_steps - 1, [st]))
 
     def _supervise(self) -> None:
-        import time
-
         now = time.monotonic()
         if self.k != self._progress_k:
             self._progress_k, self._last_progress = self.k, now
@@ -395,7 +418,7 @@ class LockstepNode(Node):
         ):
             missing = ', '.join(self.waiting_for()) or 'inputs'
             self.stop_with(
-                EXIT_WATCHDOG, f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
+                ExitCode.WATCHDOG, f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
             )
 
     def _check_foreign(self) -> None:
@@ -405,23 +428,19 @@ class LockstepNode(Node):
             if names:
                 self.foreign[topic] = names
 
-    def stop_with(self, code: int, message: str) -> None:
+    def stop_with(self, code: ExitCode, message: str) -> None:
         """Report ``message`` (log, ERROR diagnostics) and leave the process with ``code``."""
         self.fault = message
         self.get_logger().error(message)
         self.publish_diagnostics(2, message)
         # The ERROR status (and the last outputs) are the bag's record of the fault.
         self.flush_outputs()
-        raise SystemExit(code)
+        raise SystemExit(int(code))
 
     def flush_outputs(self, timeout: float = 1.0) -> None:
         """Wait (``timeout`` s at most in all) until the subscribers, the recorder among them, have
         acknowledged every sample of the loop publishers and /diagnostics, so that leaving the
         process loses none of them (a lagging recorder may be hundreds of steps behind)."""
-        import time
-
-        from rclpy.duration import Duration
-
         deadline = time.monotonic() + timeout
         for pub in [*self._pubs.values(), self._pub_diag]:
             left = deadline - time.monotonic()
@@ -452,29 +471,23 @@ def spin_lockstep(node: Node) -> None:
     the loop subscriptions, drained with ``take_message``, halves that. The loop's timing
     never depends on this: steps advance on message arrival only.
     """
-    from contextlib import ExitStack
-
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-
     executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
-    fast = list(getattr(node, '_fast', []))
-    if not fast:
+    fast = list(node._fast) if isinstance(node, LockstepNode) else []
+    ctx = node.context
+    if not fast or ctx.handle is None:
         executor.spin()
         return
-    import time as _time
-
-    ctx = node.context
     with ExitStack() as stack:
         stack.enter_context(ctx.handle)
         entries = []
         for sub, cb in fast:
             stack.enter_context(sub.handle)
             entries.append((sub.handle, sub.msg_type, cb))
-        ws = _rclpy.WaitSet(len(entries), 0, 0, 0, 0, 0, ctx.handle)
+        ws = _rclpy_impl.WaitSet(len(entries), 0, 0, 0, 0, 0, ctx.handle)
         last_slow = 0.0
         wait_ns = int(SLOW_PERIOD_S * 1e9)
+        monotonic = time.monotonic
         while ctx.ok():
             ws.clear_entities()
             for h, _, _ in entries:
@@ -489,41 +502,54 @@ def spin_lockstep(node: Node) -> None:
                             if got is None:
                                 break
                             cb(got[0])
-            now = _time.monotonic()
+            now = monotonic()
             if not ready or now - last_slow > SLOW_PERIOD_S:
                 executor.spin_once(timeout_sec=0.0)
                 last_slow = now
 
 
-def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
+def run_node(
+    factory: Callable[[], N],
+    args: list[str] | None = None,
+    *,
+    spin: Callable[[N], int | None] = spin_lockstep,
+    interrupted: ExitCode = ExitCode.OK,
+) -> None:
     """Jazzy main(): init, spin, clean shutdown on Ctrl-C, SIGTERM or external shutdown.
 
+    ``spin(node)`` runs the node (default :func:`spin_lockstep`); what it returns is the exit
+    code of the process (None: :attr:`ExitCode.OK`). A node ends early with ``SystemExit``
+    (:meth:`LockstepNode.stop_with`). Ctrl-C, SIGTERM or an external shutdown leave with
+    ``interrupted``, a :class:`ParameterError` (bad parameter) with :attr:`ExitCode.USAGE` and
+    its message on stderr. Whatever the end, crash included, ``node.destroy_node()`` runs (the
+    recorder closes its bag there).
+
     SIGINT and SIGTERM (how the run script stops a node) raise KeyboardInterrupt while the
-    context is still valid (rclpy's own handler would shut it down first), so the node waits for
-    its last samples to be acknowledged before it leaves (:meth:`LockstepNode.flush_outputs`).
+    context is still valid (rclpy's own handler would shut it down first), so a lockstep node
+    waits for its last samples to be acknowledged before it leaves
+    (:meth:`LockstepNode.flush_outputs`).
     """
-    import signal
-
-    from rclpy.signals import SignalHandlerOptions
-
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    node = None
+    node: N | None = None
+    code: int = ExitCode.OK
     try:
         node = factory()
-        spin_lockstep(node)
+        code = spin(node) or ExitCode.OK
     except (KeyboardInterrupt, ExternalShutdownException):
-        flush = getattr(node, 'flush_outputs', None)
-        if flush is not None:
+        code = interrupted
+        if isinstance(node, LockstepNode):
             try:
-                flush()
+                node.flush_outputs()
             except KeyboardInterrupt:  # a second Ctrl-C: leave now
                 pass
     except ParameterError as exc:
         sys.stderr.write(f'{exc}\n')
-        raise SystemExit(2) from None
+        code = ExitCode.USAGE
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if code != ExitCode.OK:
+        raise SystemExit(int(code))

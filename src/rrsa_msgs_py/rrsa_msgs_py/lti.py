@@ -45,7 +45,8 @@ def compile_step(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> 
     lines.append(f'    return [{", ".join(f"n{i}" for i in range(n))}], [{", ".join(f"y{i}" for i in range(p))}]')
     scope: dict[str, Any] = {}
     exec('\n'.join(lines), scope)  # noqa: S102 - source built above from float reprs only
-    return scope['step']  # type: ignore[no-any-return]
+    step: _Step = scope['step']
+    return step
 
 
 class DiscreteLti:

@@ -28,6 +28,7 @@ import numpy as np
 
 from rrsa_msgs_py.lti import DiscreteLti, zoh
 from rrsa_msgs_py.params import ParamSet, param
+from rrsa_msgs_py.timebase import DT
 
 from .errors import QcmParameterError
 
@@ -143,14 +144,14 @@ class QcSample:
 
 
 class QuarterCar:
-    """The quarter car stepped at ``dt`` (default 1/4000 s).
+    """The quarter car stepped at ``dt`` s (default the loop step ``DT`` = 1/4000 s).
 
     Schedule: the state at step k gives ``theta_ref`` (no feedthrough); ``step(zr, w, F)``
     takes the road of step k and the damper force of step k, returns the signals of step k
     and advances to step k+1.
     """
 
-    def __init__(self, params: QuarterCarParams, dt: float = 1.0 / 4000.0) -> None:
+    def __init__(self, params: QuarterCarParams, dt: float = DT) -> None:
         self.params = params
         self.dt = dt
         out_c = np.zeros((0, 5))

@@ -25,7 +25,7 @@ class QuarterCarNode(LockstepNode):
             ParameterDescriptor(description='vehicle preset the quarter-car defaults come from (jeep|stelvio)', read_only=True),
         ).value
         params = self.declare_section('qc', QuarterCarParams, preset(vehicle))
-        self.qc = QuarterCar(params, 1.0 / C.STEP_HZ)
+        self.qc = QuarterCar(params, C.DT)
         self.hil = self.mode == 'hil'
         # Force on the sprung mass per unit of the force input: -tau_bench/tau_qc for the load cell.
         self.declare_parameter(
@@ -44,12 +44,12 @@ class QuarterCarNode(LockstepNode):
         self.loop_subscription(force_topic)
         self.road = self.inbox[C.TOPIC_ROAD]
         self.force = self.inbox[force_topic]
-        self.force_index = 0 if self.hil else 2  # fx of the load cell, fz of the damper force
+        self.force_index = C.CODECS[force_topic].index('load_cell' if self.hil else 'force')
         self.start_when_ready()
 
     def _reference(self, k: int) -> None:
         x = self.qc.x
-        self.pub_ref(k, self.qc.theta_ref, x[0], self.qc.omega_ref, x[1], 0.0, 0.0)
+        self.pub_ref(k, theta_ref=self.qc.theta_ref, zs=x[0], omega_ref=self.qc.omega_ref, vs=x[1])
 
     def on_start(self) -> None:
         self._reference(0)
@@ -62,7 +62,9 @@ class QuarterCarNode(LockstepNode):
             zr, w, _ = self.road.pop(k)
             force = self.force.pop(k)[self.force_index] * self.force_gain
             q = self.qc.step(zr, w, force)
-            self.pub_state(k, q.zs, q.zu, zr, q.vs, q.vu, w, q.acc_s, q.acc_u, 0.0, 0.0, 0.0, q.tyre_force)
+            self.pub_state(
+                k, zs=q.zs, zu=q.zu, zr=zr, vs=q.vs, vu=q.vu, vr=w, acc_s=q.acc_s, acc_u=q.acc_u, tyre_force=q.tyre_force
+            )
             k += 1
             self.k = k
             if k < self.n_steps:

@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rrsa_msgs_py.params import ParamSet, param
+from rrsa_msgs_py.timebase import STEP_HZ
 from rrsa_qcm.errors import QcmError, QcmParameterError
 
 __all__ = [
@@ -316,7 +317,7 @@ def _frozen(a: FloatArray) -> FloatArray:
     return out
 
 
-def generate_road(params: RoadParams, n_steps: int, fs: float = 4000.0) -> RoadSignal:
+def generate_road(params: RoadParams, n_steps: int, fs: float = float(STEP_HZ)) -> RoadSignal:
     """Sample the road of ``params`` at ``fs`` (Hz) for ``n_steps`` samples.
 
     ``t = arange(n_steps) / fs`` (s) and ``z[0] = 0``. 'iso': white velocity
@@ -353,7 +354,7 @@ class RoadProfile:
     :meth:`sample` then reads it step by step.
     """
 
-    def __init__(self, params: RoadParams, n_steps: int, fs: float = 4000.0) -> None:
+    def __init__(self, params: RoadParams, n_steps: int, fs: float = float(STEP_HZ)) -> None:
         self.params: RoadParams = params
         self.signal: RoadSignal = generate_road(params, n_steps, fs)
 

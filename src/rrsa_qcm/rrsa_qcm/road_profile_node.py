@@ -41,7 +41,7 @@ class RoadProfileNode(LockstepNode):
         limit = min(self.n_steps, self.k + self.lead)
         while self.k_road < limit:
             z, w = self.road.sample(self.k_road)
-            self.pub_road(self.k_road, z, w, 0.0)
+            self.pub_road(self.k_road, zr=z, vr=w)
             self.k_road += 1
 
     def on_start(self) -> None:

@@ -22,12 +22,13 @@ import pytest
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from rrsa_hil.analysis import plots
+from rrsa_hil.analysis import plots, report
 from rrsa_hil.analysis import run as analyze
 from rrsa_hil.bag.mcap_fast import read_fast
-from rrsa_hil.bag.reader import metrics_of, read_bag, read_bag_messages
+from rrsa_hil.bag.reader import metrics_of, read_bag_messages, read_run
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.runner import GraphRun, bag_metrics, held_domain
+from rrsa_hil.graph.domain import held_domain
+from rrsa_hil.graph.runner import GraphRun, bag_metrics
 from rrsa_hil.sim.engine import run as engine_run
 from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C
@@ -168,7 +169,7 @@ def test_analyze_exits_0_and_prints_the_metrics_of_the_bag_and_of_the_engine(hil
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     cfg = hil['cfg']
-    assert_same_metrics(got, metrics_of(read_bag(hil['bag']), cfg.quarter_car.static_load, cfg.controller.current_limit))
+    assert_same_metrics(got, metrics_of(read_run(hil['bag']), cfg.quarter_car.static_load, cfg.controller.current_limit))
     # What the run script prints for this bag (the same function the script calls).
     assert_same_metrics(got, bag_metrics(hil['bag'], cfg))
     engine = engine_run(cfg)
@@ -197,7 +198,7 @@ def test_every_hil_plot_is_written_as_a_non_empty_png(hil: dict[str, Any]) -> No
 
 
 def test_csv_has_t_s_then_every_signal_and_one_row_per_step_with_the_bags_values(hil: dict[str, Any]) -> None:
-    run = read_bag(hil['bag'])
+    run = read_run(hil['bag'])
     path = hil['out'] / 'signals.csv'
     with open(path, newline='') as fh:
         header = next(csv.reader(fh))
@@ -286,7 +287,7 @@ def test_a_truncated_bag_is_reported_incomplete_with_the_time_it_reached(hil: di
     assert f'| steps recorded | {TRUNCATED_STEPS} of {hil["cfg"].n_steps} (4000 Hz) |' in report
     cfg = hil['cfg']
     got = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert_same_metrics(got, metrics_of(read_bag(bag), cfg.quarter_car.static_load, cfg.controller.current_limit))
+    assert_same_metrics(got, metrics_of(read_run(bag), cfg.quarter_car.static_load, cfg.controller.current_limit))
     with open(out / 'signals.csv') as fh:
         assert sum(1 for _ in fh) == TRUNCATED_STEPS + 1
 
@@ -321,7 +322,7 @@ def test_a_directory_that_is_not_a_bag_exits_2_with_one_line_on_stderr(tmp_path:
 def test_summary_plots_of_a_bag_that_cannot_be_read_gives_no_plots_and_no_exception(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert plots.summary_plots(tmp_path / 'bag', tmp_path) == []
+    assert report.summary_plots(tmp_path / 'bag', tmp_path) == []
     assert 'no summary plots' in capsys.readouterr().err
 
 
@@ -354,7 +355,7 @@ def test_the_run_script_leaves_the_same_summary_plots_beside_the_bag(vehicle: di
     for name in VEHICLE_PNGS:
         assert f'[run_graph] plot {run_dir / name}' in vehicle['script'].stderr, name
     # summary_plots is the analysis' own plotting.
-    again = plots.summary_plots(vehicle['bag'], run_dir / 'again')
+    again = report.summary_plots(vehicle['bag'], run_dir / 'again')
     assert sorted(p.name for p in again) == sorted(VEHICLE_PNGS)
 
 

@@ -2,18 +2,26 @@
 
 from __future__ import annotations
 
-import itertools
-import os
+import sqlite3
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+import rclpy
 import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import serialize_message
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import JointState
 
-from rrsa_hil.bag.io import BAG_VERSION, BagWriter, bag_info, iter_messages, read_bag, recover_bag
+from rrsa_hil.bag.io import BAG_VERSION, BagWriter, bag_info, iter_messages, read_messages, recover_bag
+from rrsa_hil.bag.rosbags_adapter import ROSBAGS_VERSION, installed_version
 from rrsa_msgs_py import contract as C
 
 pytestmark = pytest.mark.ros
@@ -36,7 +44,7 @@ def _write_rclpy(bag: BagWriter, n: int = N) -> None:
 
 
 def _check_rosbags(path: Path, n: int = N) -> None:
-    data = read_bag(path)
+    data = read_messages(path)
     assert set(data) == {C.TOPIC_MEASURED, C.TOPIC_LOAD_CELL}
     assert len(data[C.TOPIC_MEASURED]) == n and len(data[C.TOPIC_LOAD_CELL]) == n
     for k, ((t1, js), (t2, w)) in enumerate(zip(data[C.TOPIC_MEASURED], data[C.TOPIC_LOAD_CELL])):
@@ -67,9 +75,6 @@ def test_raw_rclpy_bytes_roundtrip(tmp_path: Path, storage: str) -> None:
 
 
 def test_mcap_readable_by_independent_readers(tmp_path: Path) -> None:
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
     path = tmp_path / 'run'
     with BagWriter(path, 'mcap', TOPICS, chunk_size=4 * 1024) as bag:
         _write_rclpy(bag)
@@ -99,8 +104,6 @@ def test_mcap_readable_by_independent_readers(tmp_path: Path) -> None:
 
 
 def test_sqlite3_readable_with_plain_sqlite(tmp_path: Path) -> None:
-    import sqlite3
-
     path = tmp_path / 'run'
     with BagWriter(path, 'sqlite3', TOPICS) as bag:
         _write_rclpy(bag)
@@ -114,8 +117,6 @@ def test_sqlite3_readable_with_plain_sqlite(tmp_path: Path) -> None:
 
 def test_write_rosbags_objects_and_contract_codecs(tmp_path: Path) -> None:
     """write() of rosbags message objects; contract codec bytes equal rclpy's in content."""
-    from rosbags.typesys import Stores, get_typestore
-
     ts = get_typestore(Stores.ROS2_JAZZY)
     Vec = ts.types['geometry_msgs/msg/Vector3Stamped']
     Hdr = ts.types['std_msgs/msg/Header']
@@ -130,8 +131,8 @@ def test_write_rosbags_objects_and_contract_codecs(tmp_path: Path) -> None:
                 header=Hdr(stamp=Time(sec=sec, nanosec=nsec), frame_id=C.FRAME_RRSA), vector=Vector3(x=k * 0.5, y=0.0, z=0.0)
             )
             bag.write(C.TOPIC_RRSA_CURRENT, C.ns_of_step(k), msg)
-            bag.write_raw(C.TOPIC_MEASURED, C.ns_of_step(k), C.CODECS[C.TOPIC_MEASURED].encode(k, *_values(k)[:3]))
-    data = read_bag(path)
+            bag.write_raw(C.TOPIC_MEASURED, C.ns_of_step(k), C.CODECS[C.TOPIC_MEASURED].encode_values(k, *_values(k)[:3]))
+    data = read_messages(path)
     assert [C.read_scalar(m) for _, m in data[C.TOPIC_RRSA_CURRENT]] == [(k, k * 0.5) for k in range(50)]
     assert [C.read_rrsa_state(m) for _, m in data[C.TOPIC_MEASURED]] == [(k, *_values(k)[:3]) for k in range(50)]
     raw = list(iter_messages(path, [C.TOPIC_MEASURED], raw=True))
@@ -142,16 +143,12 @@ def test_write_rosbags_objects_and_contract_codecs(tmp_path: Path) -> None:
 
 def test_rclpy_padding_after_empty_array_is_tolerated(tmp_path: Path) -> None:
     """rclpy pads a JointState ending in an empty float64[] by 4 bytes; rosbags alone refuses it."""
-    from rosbags.typesys import Stores, get_typestore
-
     ts = get_typestore(Stores.ROS2_JAZZY)
     msg = C.joint_state(3, ['road'], [0.01], [0.2], [], 'road')  # effort empty
     buf = serialize_message(msg)
     with pytest.raises(Exception, match='size mismatch'):
         ts.deserialize_cdr(buf, C.T_JOINT_STATE)
     # rclpy's own /parameter_events messages have the same padding.
-    from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterValue
-
     event = ParameterEvent(
         node='/bench_plant', changed_parameters=[Parameter(name='damping', value=ParameterValue(type=3, double_value=1500.0))]
     )
@@ -162,11 +159,16 @@ def test_rclpy_padding_after_empty_array_is_tolerated(tmp_path: Path) -> None:
     with BagWriter(path, 'mcap', [('/padded', C.T_JOINT_STATE), (C.TOPIC_PARAMETER_EVENTS, C.T_PARAMETER_EVENT)]) as bag:
         bag.write_raw('/padded', C.ns_of_step(3), buf)
         bag.write_raw(C.TOPIC_PARAMETER_EVENTS, C.ns_of_step(4), ebuf)
-    data = read_bag(path)
+    data = read_messages(path)
     ((t, m),) = data['/padded']
     assert t == C.ns_of_step(3) and C.read_joint(m, 'road')[:3] == (3, 0.01, 0.2)
     ((_, ev),) = data[C.TOPIC_PARAMETER_EVENTS]
     assert ev.node == '/bench_plant' and ev.changed_parameters[0].value.double_value == 1500.0
+
+
+def test_rosbags_is_the_release_the_adapter_was_written_for() -> None:
+    """rosbags internals are used in bag/rosbags_adapter.py only; an upgrade starts there."""
+    assert installed_version() == ROSBAGS_VERSION
 
 
 def test_exception_inside_with_still_closes(tmp_path: Path) -> None:
@@ -199,32 +201,14 @@ def test_killed_writer_keeps_flushed_data(tmp_path: Path, storage: str) -> None:
     assert proc.returncode == 9
     assert not (path / 'metadata.yaml').exists()
     fixed = recover_bag(path)
-    (msgs,) = read_bag(fixed).values()
+    (msgs,) = read_messages(fixed).values()
     # Everything up to the last flush (16 KiB chunks of ~115-byte records) survives, in order.
     assert n - 200 < len(msgs) <= n
     assert [C.read_rrsa_state(m)[0] for _, m in msgs] == list(range(len(msgs)))
 
 
-_counter = itertools.count()
-
-
-@pytest.fixture
-def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
-    """A ROS_DOMAIN_ID of this test's own (150..199: 10 per xdist worker), localhost discovery."""
-    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
-    dom = 150 + (int(worker[2:] or 0) * 10 + 5 + next(_counter) % 5) % 50
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(dom))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    return dom
-
-
 def test_live_raw_subscription_into_bag(tmp_path: Path, ros_domain: int) -> None:
     """The recorder's path: rclpy raw=True subscription bytes -> BagWriter -> rosbags."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import JointState
-
     ctx = Context()
     rclpy.init(args=[], context=ctx, domain_id=ros_domain)
     path = tmp_path / 'live'
@@ -249,12 +233,12 @@ def test_live_raw_subscription_into_bag(tmp_path: Path, ros_domain: int) -> None
                 if k % 2:
                     pub.publish(C.rrsa_state(k, *_values(k)[:3]))  # rclpy message
                 else:
-                    pub.publish(C.CODECS[C.TOPIC_MEASURED].encode(k, *_values(k)[:3]))  # bytes
+                    pub.publish(C.CODECS[C.TOPIC_MEASURED].encode_values(k, *_values(k)[:3]))  # bytes
             while bag.counts[C.TOPIC_MEASURED] < n and time.monotonic() - t0 < 10:
                 ex.spin_once(timeout_sec=0.05)
         ex.shutdown()
         node.destroy_node()
     finally:
         ctx.try_shutdown()
-    (msgs,) = read_bag(path).values()
+    (msgs,) = read_messages(path).values()
     assert [C.read_rrsa_state(m) for _, m in msgs] == [(k, *_values(k)[:3]) for k in range(n)]

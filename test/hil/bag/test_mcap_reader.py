@@ -20,9 +20,10 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from rrsa_hil.bag.io import bag_info
-from rrsa_hil.bag.reader import read_bag
+from rrsa_hil.bag.reader import read_run
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.runner import GraphRun, bag_metrics, held_domain
+from rrsa_hil.graph.domain import held_domain
+from rrsa_hil.graph.runner import GraphRun, bag_metrics
 from rrsa_msgs_py import contract as C
 
 pytestmark = pytest.mark.ros
@@ -97,7 +98,7 @@ def test_every_message_of_a_run_s_mcap_is_found_by_the_independent_mcap_reader_w
     assert all(s == list(range(N)) for s in steps.values())
 
     # Same numbers as the project's own reader.
-    run = read_bag(mcap_bag)
+    run = read_run(mcap_bag)
     assert [th for _, th, _, _ in measured] == list(run.signals['theta_out'])
     assert load_cell == list(run.signals['load_cell'])
 

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 import subprocess
 import sys
 import time
 
 import pytest
+from rcl_interfaces.msg import ParameterType as T
 
 from rrsa_hil.cli.param import close_shared_sessions, parse_parameter_value, run_param
 
@@ -48,21 +48,10 @@ finally:
     rclpy.try_shutdown()
 """
 
-_counter = itertools.count()
-
-
-@pytest.fixture
-def ros_domain(monkeypatch: pytest.MonkeyPatch) -> int:
-    """A ROS_DOMAIN_ID of this test's own (150..199: 10 per xdist worker), localhost discovery."""
-    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
-    dom = 150 + (int(worker[2:] or 0) * 10 + next(_counter) % 10) % 50
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(dom))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    return dom
-
 
 @pytest.fixture
 def param_node(ros_domain: int):
+    """The test node, on the test's domain (conftest's ros_domain)."""
     proc = subprocess.Popen(
         [sys.executable, '-c', NODE_SRC],
         env=dict(os.environ),
@@ -87,8 +76,6 @@ def param_node(ros_domain: int):
 
 
 def test_value_parsing_like_ros2_param() -> None:
-    from rcl_interfaces.msg import ParameterType as T
-
     cases = {
         '1500.0': (T.PARAMETER_DOUBLE, 'double_value', 1500.0),
         '-5.0': (T.PARAMETER_DOUBLE, 'double_value', -5.0),

@@ -243,3 +243,34 @@ def test_cli_spectral_matches_the_library_prediction(capsys: pytest.CaptureFixtu
 def test_cli_lists_the_installed_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(['scenarios']) == 0
     assert capsys.readouterr().out.split() == scenario.available()
+
+
+#: Printed by a child process: the heavy top-level packages ``rrsa ARGS`` imported.
+HEAVY = """
+import sys
+from rrsa_hil.cli import main as m
+try:
+    m.main(sys.argv[1:])
+except SystemExit:
+    pass
+heavy = ('numpy', 'scipy', 'matplotlib', 'rclpy', 'rosbags')
+print(' '.join(sorted({k.split('.')[0] for k in sys.modules} & set(heavy))) or '-')
+"""
+
+
+def _heavy_imports(*args: str) -> tuple[str, str]:
+    proc = subprocess.run([sys.executable, '-c', HEAVY, *args], capture_output=True, text=True, timeout=60, check=False)
+    assert 'Traceback' not in proc.stderr, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    return lines[-1], proc.stdout
+
+
+def test_rrsa_help_imports_neither_numpy_scipy_matplotlib_nor_rclpy() -> None:
+    """The command registry imports a command's module only when that command runs."""
+    heavy, out = _heavy_imports('--help')
+    assert heavy == '-'
+    for command in ('simulate', 'stability', 'spectral', 'analyze', 'study', 'scenarios', 'param'):
+        assert command in out, command
+    assert _heavy_imports('study', '--help')[0] == '-'  # the study names need no numpy either
+    simulate = _heavy_imports('simulate', '--help')[0].split()
+    assert 'matplotlib' not in simulate and 'rclpy' not in simulate  # the engine's command draws nothing, needs no ROS

@@ -3,7 +3,7 @@ process, and a readable bag that holds what was recorded up to the fault (issue 
 
 Each group of ROS tests has a ROS domain of its own in 248..254, localhost only, held by a lock
 file while a test runs (two runs of the suite wait for each other instead of joining one graph).
-The Fast DDS profile of :func:`faultkit.ros_env` makes Fast DDS accept those IDs (port base) and
+The Fast DDS profile of :func:`faultkit.suite_env` makes Fast DDS accept those IDs (port base) and
 shortens the writers' heartbeat (see ``faultkit.FASTDDS_XML``). Every process a test starts is
 stopped, and looked for afterwards with ``ps`` by the test's own tmp path.
 
@@ -35,8 +35,9 @@ import faultkit as fk  # noqa: E402
 
 from rrsa_bench_sim.bench import BenchParams  # noqa: E402
 from rrsa_bench_sim.interlock import Interlock  # noqa: E402
-from rrsa_hil.bag.reader import read_bag  # noqa: E402
+from rrsa_hil.bag.reader import read_run  # noqa: E402
 from rrsa_hil.config.scenario import load  # noqa: E402
+from rrsa_hil.graph.domain import held_domain  # noqa: E402
 from rrsa_hil.graph.runner import GraphRun  # noqa: E402
 from rrsa_hil.nodes.recorder import CHECKPOINT_S  # noqa: E402
 from rrsa_hil.sim.engine import RunResult, run  # noqa: E402
@@ -67,8 +68,8 @@ def ros(tmp_path: Path) -> Iterator[Callable[[int], dict[str, str]]]:
     with ExitStack() as stack:
 
         def make(domain: int) -> dict[str, str]:
-            stack.enter_context(fk.hold_domain(domain))
-            return fk.ros_env(domain, tmp_path)
+            stack.enter_context(held_domain([domain], wait=fk.DOMAIN_WAIT))
+            return fk.suite_env(domain, tmp_path)
 
         yield make
         fk.kill_all(str(tmp_path))  # before the domain is released
@@ -146,7 +147,7 @@ def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_st
     assert all(p.popen.poll() is not None for p in graph.procs), [(p.name, p.popen.poll()) for p in graph.procs]
     assert_no_orphan(tmp_path)
     assert (graph.bag / 'metadata.yaml').is_file() and (graph.bag / 'rrsa_params.yaml').is_file()
-    bag = read_bag(graph.bag)
+    bag = read_run(graph.bag)
     assert bag.duplicates == 0 and bag.refused == 0
     steps = fk.check_counts(bag.counts, cfg.n_steps, killed=victim)
     assert 0 < steps < cfg.n_steps
@@ -180,7 +181,7 @@ def test_a_recorder_killed_mid_run_fails_the_run_and_the_rebuilt_bag_keeps_all_b
     bag = out / 'bag'
     assert (bag / 'metadata.yaml').is_file() and (bag / 'rrsa_params.yaml').is_file()
     assert (out / 'bag.partial').is_dir()  # the original file is kept too
-    run_ = read_bag(bag)  # raises on a gap: every topic holds steps 0..count-1
+    run_ = read_run(bag)  # raises on a gap: every topic holds steps 0..count-1
     cfg = load('iso_b_70', {'duration': 2.0})
     counts = fk.loop_counts(run_.counts)
     assert run_.duplicates == 0 and max(counts.values()) <= cfg.n_steps
@@ -232,11 +233,11 @@ def injected(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """One HIL run (1 s) with a foreign node ``fault_injector`` publishing, once the loop is at
     step 800, a NaN for a step ahead, a stale step and a wrong layout on the loop inputs."""
     tmp = tmp_path_factory.mktemp('injected')
-    env = fk.ros_env(fk.DOMAIN_INJECT, tmp)
+    env = fk.suite_env(fk.DOMAIN_INJECT, tmp)
     cfg = load('iso_b_70', {'duration': 1.0})
     try:
         with (
-            fk.hold_domain(fk.DOMAIN_INJECT),
+            held_domain([fk.DOMAIN_INJECT], wait=fk.DOMAIN_WAIT),
             monitored(tmp, env, _plan()) as mon,
             GraphRun(cfg, tmp / 'run', env=env, quiet=True) as graph,
         ):
@@ -283,10 +284,10 @@ def test_the_run_with_injected_messages_completes_with_the_engine_data(injected:
     fk.assert_signals_match(engine(1.0).signals, sig, n)
     # The bag keeps the refused messages too (as they were on the wire), beside the loop's own.
     sent = {t: sum(1 for i in inj if i['topic'] == t) for t in fk.HIL_INPUTS}
-    bag = read_bag(injected['bag'])
+    bag = read_run(injected['bag'])
     for topic, k in sent.items():
         assert found[topic] == k and bag.counts[topic] == n + k, (topic, found[topic], bag.counts[topic])
-    assert bag.refused == len(LAYOUT_FAULTS)  # read_bag skips the foreign layouts
+    assert bag.refused == len(LAYOUT_FAULTS)  # read_run skips the foreign layouts
     assert bag.steps == n
 
 
@@ -380,7 +381,7 @@ def test_invalid_parameters_set_during_a_run_are_refused_and_the_old_values_stay
     assert damping.stdout.strip() == 'Double value is: 1000.0', damping.stdout + damping.stderr
     assert mass.stdout.strip() == 'Double value is: 12.76', mass.stdout + mass.stderr
     assert all(rc is None for _, rc in alive), alive  # no node suffered from the attempts
-    bag = read_bag(graph.bag)
+    bag = read_run(graph.bag)
     assert bag.damping_events == [(0, 1000.0, 1000.0)]
     fk.check_counts(bag.counts, cfg.n_steps)
     fk.assert_signals_match(engine(5.0).signals, bag.signals, bag.steps)
@@ -444,7 +445,7 @@ def test_ctrl_c_or_sigterm_to_the_run_script_stops_every_node_and_closes_the_bag
     bag = out / 'bag'
     assert (bag / 'metadata.yaml').is_file() and (bag / 'rrsa_params.yaml').is_file()
     assert not (out / 'bag.partial').exists()  # closed by the recorder itself, not rebuilt
-    run_ = read_bag(bag)
+    run_ = read_run(bag)
     cfg = load('iso_b_70', {'duration': 3.0})
     steps = fk.check_counts(run_.counts, cfg.n_steps)
     assert 0 < steps < cfg.n_steps and run_.duplicates == 0
@@ -489,7 +490,7 @@ def test_the_uncompensated_iso_b_run_at_2000_ns_per_m_trips_like_the_engine_and_
     bag = out / 'bag'
     trips = [s for s in fk.bag_diagnostics(bag) if s['name'] == C.NODE_BENCH_PLANT and s['level'] == 2]
     assert trips and 'TRIP: ' + expected.message in trips[-1]['message'], trips
-    run_ = read_bag(bag)
+    run_ = read_run(bag)
     fk.check_counts(run_.counts, cfg.n_steps)
     assert run_.steps >= expected.step + 1
     fk.assert_signals_match(eng.signals, run_.signals, expected.step + 1)
@@ -531,7 +532,7 @@ def test_a_stalled_node_fires_the_watchdogs_of_the_others_which_name_the_missing
     assert node in STALLED_INPUT, message
     assert message.startswith(f'node {node} stopped by its watchdog: WATCHDOG: no {STALLED_INPUT[node]} step '), message
     assert 1.9 <= waited <= 5.0, (waited, message)
-    bag = read_bag(graph.bag)
+    bag = read_run(graph.bag)
     fk.check_counts(bag.counts, cfg.n_steps)
     assert bag.duplicates == 0
     fk.assert_signals_match(engine(2.0).signals, bag.signals, bag.steps)

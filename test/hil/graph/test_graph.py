@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from rrsa_hil.bag.reader import metrics_of, read_bag
+from rrsa_hil.bag.reader import metrics_of, read_run
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.runner import GraphRun, fastdds_profile
+from rrsa_hil.graph.fastdds import fastdds_profile
+from rrsa_hil.graph.runner import GraphRun
 from rrsa_hil.sim.engine import ParamChange, run
 from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C
@@ -79,7 +80,7 @@ def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(ros_env: dict[
     assert bad.returncode == 1 and 'damping' in bad.stderr, bad.stdout + bad.stderr
     assert nan.returncode == 1, nan.stdout + nan.stderr
     assert '1500.0' in got.stdout
-    bag = read_bag(graph.bag)
+    bag = read_run(graph.bag)
     n = cfg.n_steps
     for spec in C.topics_for_mode('hil', per_step=True):
         assert bag.counts[spec.name] == n, spec.name
@@ -106,7 +107,7 @@ def test_vehicle_graph_with_skyhook_matches_the_engine(ros_env: dict[str, str], 
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
         code, message = graph.wait(timeout=300)
     assert code == 0, message
-    bag = read_bag(graph.bag)
+    bag = read_run(graph.bag)
     for spec in C.topics_for_mode('vehicle', per_step=True):
         assert bag.counts[spec.name] == cfg.n_steps, spec.name
     engine = run(cfg)
@@ -132,7 +133,7 @@ def test_run_script_prints_the_bag_metrics_as_its_last_line(ros_env: dict[str, s
     metrics = json.loads(proc.stdout.strip().splitlines()[-1])
     assert set(metrics) == set(METRIC_KEYS)
     cfg = load('bump_30mm_50', {'duration': 0.3})
-    again = metrics_of(read_bag(out / 'bag'), cfg.quarter_car.static_load, cfg.controller.current_limit)
+    again = metrics_of(read_run(out / 'bag'), cfg.quarter_car.static_load, cfg.controller.current_limit)
     for key in METRIC_KEYS:
         if isinstance(again[key], float):
             assert_allclose(metrics[key], again[key], rtol=1e-12, err_msg=key)
@@ -247,5 +248,5 @@ def test_recorder_ends_a_run_that_never_starts_although_diagnostics_keep_coming(
     assert rec.returncode == 3, rec.stderr
     assert 'the run did not start: no loop message for 4.' in rec.stderr, rec.stderr
     assert 4.0 < wall < 20.0
-    bag = read_bag(tmp_path / 'bag')
+    bag = read_run(tmp_path / 'bag')
     assert bag.counts.get('/diagnostics', 0) >= 2  # they arrived, and did not count as progress

@@ -26,7 +26,8 @@ import yaml
 from rosbags.rosbag2 import Reader
 
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.runner import ROOT, GraphRun, bag_metrics, held_domain
+from rrsa_hil.graph.domain import held_domain
+from rrsa_hil.graph.runner import ROOT, GraphRun, bag_metrics
 from rrsa_msgs_py import contract as C
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

@@ -23,7 +23,7 @@ from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_hil.studies.calibration import KEYS as CALIBRATION_KEYS
 from rrsa_hil.studies.calibration import SPEC_READING
 from rrsa_hil.studies.common import Log, read_csv
-from rrsa_hil.studies.vehicle import SKYHOOK_C, SKYHOOK_CS, SPEC_TRADE_OFF, skyhook
+from rrsa_hil.studies.vehicle import SKYHOOK_C, SKYHOOK_CS, SPEC_TRADE_OFF, SkyhookResult, render_skyhook, skyhook
 
 pytestmark = pytest.mark.slow
 
@@ -63,12 +63,17 @@ SWEPT = {
     'calibration': ['bench_plant.motor_inertia', 'bench_plant.piston_area', 'bench_plant.oil_volume'],
 }
 
+#: The sky-hook result and the folder it was rendered into.
+Grid = tuple[SkyhookResult, Path]
+
 
 @pytest.fixture(scope='module')
-def grid(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    """The SPEC sky-hook grid, 30 s, ideal RRSA (one batched engine run)."""
+def grid(tmp_path_factory: pytest.TempPathFactory) -> Grid:
+    """The SPEC sky-hook grid, 30 s, ideal RRSA (one batched engine run), and the folder it is rendered into."""
     out = tmp_path_factory.mktemp('skyhook')
-    return skyhook(out, duration=30.0, jobs=1, log=Log('skyhook', io.StringIO()), models=('ideal',))
+    result = skyhook(duration=30.0, jobs=1, log=Log('skyhook', io.StringIO()), models=('ideal',))
+    render_skyhook(result, out)
+    return result, out
 
 
 @pytest.fixture(scope='module')
@@ -87,24 +92,24 @@ def all_studies(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subproc
     return out, proc
 
 
-def _g(grid: Any, key: str) -> np.ndarray:
-    return grid.data['grids']['ideal'][key]
+def _g(grid: Grid, key: str) -> np.ndarray:
+    return grid[0].grids['ideal'][key]
 
 
 # --- sky-hook: trends (rows: c ascending, columns: c_s ascending) ------------------------------
 
 
-def test_comfort_improves_with_sky_hook_damping_at_every_relative_damping(grid: Any) -> None:
+def test_comfort_improves_with_sky_hook_damping_at_every_relative_damping(grid: Grid) -> None:
     com = _g(grid, 'comfort_rms')
     assert com.shape == (len(SKYHOOK_C), len(SKYHOOK_CS))
     # Every adjacent step along c_s lowers the comfort RMS (fraction 1.0 measured; 0.95 required).
-    assert grid.data['trends']['ideal']['comfort_down_with_cs'] >= 0.95
+    assert grid[0].trends['ideal']['comfort_down_with_cs'] >= 0.95
     assert np.all(com[:, -1] < 0.9 * com[:, 0]), com[:, [0, -1]]  # measured: 0.32-0.83
 
 
-def test_comfort_worsens_with_relative_damping_from_1000_ns_per_m_and_between_the_grid_ends(grid: Any) -> None:
+def test_comfort_worsens_with_relative_damping_from_1000_ns_per_m_and_between_the_grid_ends(grid: Grid) -> None:
     com = _g(grid, 'comfort_rms')
-    tr = grid.data['trends']['ideal']
+    tr = grid[0].trends['ideal']
     # From c = 1000 up, every step in c raises the comfort RMS in every column. Below it, at low
     # c_s, the lightly damped wheel hop makes comfort improve first (c = 100 -> 500): we state it,
     # and require only the end points there.
@@ -113,30 +118,30 @@ def test_comfort_worsens_with_relative_damping_from_1000_ns_per_m_and_between_th
     assert tr['comfort_up_with_c'] >= 0.7, tr
 
 
-def test_road_holding_improves_with_relative_damping(grid: Any) -> None:
+def test_road_holding_improves_with_relative_damping(grid: Grid) -> None:
     rh = _g(grid, 'road_holding')
-    tr = grid.data['trends']['ideal']
+    tr = grid[0].trends['ideal']
     assert tr['road_holding_down_with_c'] >= 0.9, tr
     assert np.all(rh[-1] < 0.85 * rh[0]), rh[[0, -1]]
 
 
-def test_mean_power_rises_with_relative_damping_at_fixed_sky_hook_damping(grid: Any) -> None:
+def test_mean_power_rises_with_relative_damping_at_fixed_sky_hook_damping(grid: Grid) -> None:
     pw = _g(grid, 'mean_power_mech')
-    tr = grid.data['trends']['ideal']
+    tr = grid[0].trends['ideal']
     assert tr['power_up_with_c'] >= 0.9, tr
     assert np.all(pw[-1] > 1.1 * pw[0]), pw[[0, -1]]
 
 
-def test_trade_off_point_matches_the_spec_table_within_10_percent(grid: Any) -> None:
-    m = grid.data['trade_off']['ideal']
+def test_trade_off_point_matches_the_spec_table_within_10_percent(grid: Grid) -> None:
+    m = grid[0].trade_off['ideal']
     dev = {k: m[k] / SPEC_TRADE_OFF[k] - 1.0 for k in ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_rms')}
     assert all(abs(v) < 0.10 for v in dev.values()), dev
-    md = (grid.out / 'skyhook.md').read_text()
+    md = (grid[1] / 'skyhook.md').read_text()
     assert '| **1200 (trade-off)** | **10000** |' in md
 
 
-def test_sky_hook_csv_has_the_swept_parameters_then_the_metric_keys(grid: Any) -> None:
-    header, rows = read_csv(grid.out / 'skyhook.csv')
+def test_sky_hook_csv_has_the_swept_parameters_then_the_metric_keys(grid: Grid) -> None:
+    header, rows = read_csv(grid[1] / 'skyhook.csv')
     assert header == [*SWEPT['skyhook'], *METRIC_KEYS]
     assert len(rows) == len(SKYHOOK_C) * len(SKYHOOK_CS)
     assert {float(r['rrsa_controller.c_s']) for r in rows} == set(SKYHOOK_CS)

@@ -1,7 +1,8 @@
 """The lab's summary plots of a recorded run (PNG, matplotlib Agg, no rclpy).
 
 :func:`make_plots` draws them from an :class:`rrsa_hil.analysis.run.Analysis` (``rrsa analyze
---out``); :func:`summary_plots` is what the run script calls to leave them beside the bag.
+--out``, and :func:`rrsa_hil.analysis.report.summary_plots`, what the run script leaves beside the
+bag). Figures come from the one factory, :mod:`rrsa_hil.analysis.figures`.
 
 Plots (HIL only where marked): ``tracking.png`` (theta_ref vs theta_out and their error,
 HIL), ``load_cell.png`` (with the +-full-scale lines, HIL), ``kollmorgen_current.png`` (with
@@ -19,12 +20,16 @@ quadrant fractions count every sample.
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from rrsa_bench_sim.indicators import four_quadrant, iso2631_filter, mean_power
+from rrsa_hil.analysis.figures import figure, save
+from rrsa_hil.output import fmt
+from rrsa_msgs_py import contract as C
 
 if TYPE_CHECKING:
     from rrsa_hil.analysis.run import Analysis
@@ -54,15 +59,9 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_LINE_POINTS) ->
 
 
 def _figure(rows: int = 1, sharex: bool = True) -> tuple[Any, Any]:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=FIGSIZE if rows == 1 else FIGSIZE_2, dpi=DPI, layout='constrained')
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, 1, sharex=sharex, squeeze=False)[:, 0]
-    for ax in axes:
-        ax.grid(True, alpha=0.35)
-    return fig, axes
+    """A figure of ``rows`` stacked axes (a 1-D array), gridded."""
+    fig, axes = figure(rows, 1, FIGSIZE if rows == 1 else FIGSIZE_2, dpi=DPI, grid=0.35, sharex=sharex)
+    return fig, axes[:, 0]
 
 
 def _line(ax: Any, t: np.ndarray, y: np.ndarray, **kw: Any) -> None:
@@ -93,13 +92,13 @@ def _damping_marks(a: Analysis, axes: Any) -> None:
             )
 
 
-def _fmt(v: Any, spec: str = '.3g') -> str:
-    return '-' if v is None else format(v, spec)
+def _fmt(v: Any) -> str:
+    """A figure in a title or legend: 3 significant digits."""
+    return fmt(v, 3, plain=True)
 
 
 def _save(fig: Any, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
-    return path
+    return save(fig, path, DPI)
 
 
 # --------------------------------------------------------------------------- the plots
@@ -190,8 +189,6 @@ def plot_accelerations(a: Analysis, path: Path) -> Path:
 
 
 def plot_comfort(a: Analysis, path: Path) -> Path:
-    from rrsa_bench_sim.indicators import iso2631_filter
-
     s, t, m = a.run.signals, a.t, a.metrics
     weighted = iso2631_filter(s['acc_s'], a.fs)
     rms = m.get('comfort_rms')
@@ -212,8 +209,6 @@ def plot_comfort(a: Analysis, path: Path) -> Path:
 
 
 def plot_power(a: Analysis, path: Path) -> Path:
-    from rrsa_bench_sim.indicators import mean_power
-
     s, t, m = a.run.signals, a.t, a.metrics
     fig, (ax, axe) = _figure(2)
     rows = (
@@ -245,8 +240,6 @@ def plot_power(a: Analysis, path: Path) -> Path:
 
 
 def plot_four_quadrant(a: Analysis, path: Path) -> Path:
-    from rrsa_bench_sim.indicators import four_quadrant
-
     v, f = a.damper()
     q = four_quadrant(v, f)
     vmax = 1.08 * max(float(np.max(np.abs(v))), 1e-6)
@@ -267,10 +260,10 @@ def plot_four_quadrant(a: Analysis, path: Path) -> Path:
     )
     c = None
     if a.mode == 'hil':
-        c = a.param('bench_plant', 'damping')
+        c = a.param(C.NODE_BENCH_PLANT, 'damping')
         label = f'imposed damping c = {c:g} Ns/m (start)' if c is not None else ''
-    elif a.param('rrsa_controller', 'strategy') == 'passive':
-        c = a.param('rrsa_controller', 'c')
+    elif a.param(C.NODE_RRSA_CONTROLLER, 'strategy') == 'passive':
+        c = a.param(C.NODE_RRSA_CONTROLLER, 'c')
         label = f'passive c = {c:g} Ns/m' if c is not None else ''
     if c:
         vv = np.array([-vmax, vmax])
@@ -363,20 +356,3 @@ def make_plots(a: Analysis, out_dir: Path) -> list[Path]:
         if all(n in sig for n in needs) and f'{name}.png' in expected_plots(a.mode):
             paths.append(fn(a, out_dir / f'{name}.png'))
     return paths
-
-
-def summary_plots(bag_path: str | Path, out_dir: str | Path) -> list[Path]:
-    """The summary PNGs of the bag's run into ``out_dir`` (what the run script leaves beside the bag).
-
-    A bag that cannot be analysed (no step recorded, unreadable) gives no plots and one line
-    on stderr, never an exception: the run script has already reported the run's outcome.
-    """
-    from rrsa_hil.analysis.run import load
-    from rrsa_hil.errors import HilError
-
-    try:
-        a = load(bag_path)
-    except HilError as exc:
-        sys.stderr.write(f'[plots] no summary plots: {exc}\n')
-        return []
-    return make_plots(a, Path(out_dir))

@@ -1,7 +1,9 @@
-"""``rrsa analyze BAG [--out DIR] [--json PATH|-]``: metrics, plots, CSV and a report of a recorded run.
+"""A recorded run and its analysis (``rrsa analyze``, :mod:`rrsa_hil.cli.analyze`): metrics, completeness, CSV.
 
-The bag is read with ``rosbags`` alone (:mod:`rrsa_hil.bag.reader`); nothing here imports
-rclpy, so a bag can be analysed on any machine with the Python dependencies.
+:func:`load` reads a bag into an :class:`Analysis`; :mod:`rrsa_hil.analysis.plots` draws it and
+:mod:`rrsa_hil.analysis.report` writes the plots, the CSV and the Markdown report. The bag is
+read with ``rosbags`` alone (:mod:`rrsa_hil.bag.reader`); nothing here imports rclpy, so a bag
+can be analysed on any machine with the Python dependencies.
 
 * The static wheel load ``(ms + mu) g`` and the Kollmorgen current limit come from the run's
   parameters (``rrsa_params.yaml``, copied into the bag by the run script); without them the
@@ -12,44 +14,26 @@ rclpy, so a bag can be analysed on any machine with the Python dependencies.
   messages (``duration`` from the run's parameters); otherwise stderr and the report say
   ``run incomplete: reached t = X s of Y s``.
 * ``--out DIR`` writes the plots (:mod:`rrsa_hil.analysis.plots`), ``signals.csv`` (column ``t_s``
-  then every recorded signal, one row per step) and ``report.md``.
+  then every recorded signal, one row per step, :func:`write_csv`) and ``report.md``.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rrsa_bench_sim.bench import BenchParams
+from rrsa_hil.bag.reader import metrics_of, params_file, params_of, read_run
+from rrsa_hil.config.run import RunConfig, build_config
 from rrsa_hil.errors import HilError
+from rrsa_hil.sim.engine import COMMON_SIGNALS, HIL_SIGNALS, VEHICLE_SIGNALS
 from rrsa_msgs_py import contract as C
-
-#: Unit of each metric key (see :mod:`rrsa_hil.sim.metrics`).
-METRIC_UNITS: dict[str, str] = {
-    'comfort_rms': 'm/s^2',
-    'comfort_class': '-',
-    'sprung_acc_rms': 'm/s^2',
-    'unsprung_acc_rms': 'm/s^2',
-    'road_holding': '-',
-    'mean_power_mech': 'W',
-    'mean_power_elec': 'W',
-    'conversion_efficiency': '-',
-    'rrsa_current_rms': 'A',
-    'kollmorgen_current_rms': 'A',
-    'kollmorgen_saturation_fraction': '-',
-    'load_cell_peak': 'N',
-    'tracking_error_rms': 'rad',
-    'tracking_delay_ms': 'ms',
-    'tracking_error_nrms': '%',
-    'tracking_error_peak': '%',
-    'diverged': '-',
-}
+from rrsa_qcm.quarter_car import G, QuarterCarParams
 
 #: Unit of each recorded signal (CSV header comment in the report, plot labels).
 SIGNAL_UNITS: dict[str, str] = {
@@ -155,15 +139,11 @@ class Analysis:
     @property
     def tau_qc(self) -> float:
         """Linkage ratio of the run, m/rad."""
-        from rrsa_qcm.quarter_car import QuarterCarParams
-
         return float(self.param(C.NODE_QUARTER_CAR, 'tau_qc', QuarterCarParams().tau_qc))
 
     @property
     def load_cell_full_scale(self) -> float:
         """Load-cell full scale of the run, N (SPEC: 5 kN)."""
-        from rrsa_bench_sim.bench import BenchParams
-
         return float(self.param(C.NODE_BENCH_PLANT, 'load_cell_full_scale', BenchParams().load_cell_full_scale))
 
     def damper(self) -> tuple[np.ndarray, np.ndarray]:
@@ -188,18 +168,14 @@ class Analysis:
 
 def _run_parameters(params: Mapping[str, Mapping[str, Any]], mode: str) -> tuple[float, float | None, list[str]]:
     """(static load N, current limit A or None, notes) from the run's parameters or the defaults."""
-    from rrsa_qcm.quarter_car import G
-
     notes: list[str] = []
     qc = params.get(C.NODE_QUARTER_CAR, {})
     comp = params.get(C.NODE_COMPENSATOR, {})
-    defaults = None
+    defaults: RunConfig | None = None
 
-    def default_cfg() -> Any:
+    def default_cfg() -> RunConfig:
         nonlocal defaults
         if defaults is None:
-            from rrsa_hil.config.run import build_config
-
             defaults = build_config({'mode': mode})
         return defaults
 
@@ -235,14 +211,12 @@ def _duration(params: Mapping[str, Mapping[str, Any]]) -> float | None:
 
 def load(bag: str | Path) -> Analysis:
     """Read and analyse a bag (metrics, completeness); raises :class:`HilError` on a bad bag."""
-    from rrsa_hil.bag.reader import _params_file, metrics_of, params_of, read_bag
-
     path = Path(bag)
     if path.is_dir() and not (path / 'metadata.yaml').is_file():
         msg = f'{path} is not a rosbag2 bag (no metadata.yaml); pass the bag directory, e.g. RUN_DIR/bag'
         raise HilError(msg)
     try:
-        run = read_bag(path)
+        run = read_run(path)
         params = params_of(path)
     except HilError:
         raise
@@ -254,7 +228,7 @@ def load(bag: str | Path) -> Analysis:
         raise HilError(msg)
     static_load, current_limit, notes = _run_parameters(params, run.mode)
     if not params:
-        notes.insert(0, f'no run parameters found ({_params_file(path)} missing): using the defaults')
+        notes.insert(0, f'no run parameters found ({params_file(path)} missing): using the defaults')
     metrics = metrics_of(run, static_load, current_limit)
     a = Analysis(
         path,
@@ -265,7 +239,7 @@ def load(bag: str | Path) -> Analysis:
         _duration(params),
         metrics,
         notes,
-        str(_params_file(path)) if params else 'defaults (no parameter file)',
+        str(params_file(path)) if params else 'defaults (no parameter file)',
     )
     if a.complete is False:
         a.notes.append(f'run incomplete: reached t = {a.t_reached:.6g} s of {a.duration:.6g} s')
@@ -279,8 +253,6 @@ def load(bag: str | Path) -> Analysis:
 
 def signal_names(a: Analysis) -> list[str]:
     """Recorded signals in the engine's order (then any other, in bag order)."""
-    from rrsa_hil.sim.engine import COMMON_SIGNALS, HIL_SIGNALS, VEHICLE_SIGNALS
-
     order = [*COMMON_SIGNALS, *HIL_SIGNALS, *VEHICLE_SIGNALS]
     sig = a.run.signals
     names = [n for n in order if n in sig]
@@ -295,140 +267,3 @@ def write_csv(a: Analysis, path: Path) -> Path:
     # the CSV carries the bag's values unchanged (they parse back to the same doubles).
     np.savetxt(path, data, fmt=['%.5f'] + ['%.17g'] * len(names), delimiter=',', header=','.join(['t_s', *names]), comments='')
     return path
-
-
-# --------------------------------------------------------------------------- report
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return '-'
-    if isinstance(v, bool):
-        return 'yes' if v else 'no'
-    if isinstance(v, float):
-        return f'{v:.6g}'
-    return str(v)
-
-
-def metrics_table(metrics: Mapping[str, Any]) -> str:
-    """Markdown table of the metrics (key, value, unit), in METRIC_KEYS order."""
-    from rrsa_hil.sim.metrics import METRIC_KEYS
-
-    lines = ['| metric | value | unit |', '| --- | ---: | --- |']
-    lines += [f'| {k} | {_fmt(metrics.get(k))} | {METRIC_UNITS.get(k, "")} |' for k in METRIC_KEYS]
-    return '\n'.join(lines)
-
-
-def report_markdown(a: Analysis, plots: Sequence[Path] = (), csv: Path | None = None) -> str:
-    """The short Markdown report of a run."""
-    if a.complete is None:
-        status = 'unknown (no duration parameter)'
-    elif a.complete:
-        status = 'complete'
-    else:
-        status = f'**INCOMPLETE**: reached t = {a.t_reached:.6g} s of {a.duration:.6g} s'
-    vehicle = a.param(C.NODE_QUARTER_CAR, 'vehicle', '-')
-    rows = [
-        ('bag', f'`{a.bag}`'),
-        ('mode', a.mode),
-        ('vehicle', vehicle),
-        ('parameters', f'`{a.params_source}`' if a.params else a.params_source),
-        ('steps recorded', f'{a.steps_recorded} of {a.expected_steps if a.expected_steps else "?"} ({C.STEP_HZ} Hz)'),
-        ('simulated time reached', f'{a.t_reached:.6g} s' + (f' of {a.duration:.6g} s' if a.duration else '')),
-        ('run', status),
-        ('static wheel load (ms + mu) g', f'{a.static_load:.6g} N'),
-    ]
-    if a.mode == 'hil':
-        rows += [
-            ('Kollmorgen current limit', f'{_fmt(a.current_limit)} A'),
-            ('load-cell full scale', f'{a.load_cell_full_scale:g} N'),
-            ('bench damping (start)', f'{_fmt(a.param(C.NODE_BENCH_PLANT, "damping"))} Ns/m'),
-            ('compensator', f'{a.param(C.NODE_COMPENSATOR, "kind", "-")}, f_cut {_fmt(a.param(C.NODE_COMPENSATOR, "f_cut"))} Hz'),
-        ]
-    else:
-        ctl = a.params.get(C.NODE_RRSA_CONTROLLER, {})
-        if ctl:
-            rows.append(
-                ('strategy', f'{ctl.get("strategy", "-")} (c {_fmt(ctl.get("c"))} Ns/m, c_s {_fmt(ctl.get("c_s"))} Ns/m)')
-            )
-    road = a.params.get(C.NODE_ROAD_PROFILE, {})
-    if road:
-        rows.append(
-            (
-                'road',
-                f'{road.get("kind", "-")} class {road.get("iso_class", "-")}, '
-                f'{_fmt(road.get("speed_kmh"))} km/h, seed {road.get("seed", "-")}',
-            )
-        )
-    out = [f'# RRSA run report: {a.bag.name}', '', '## Run', '', '| item | value |', '| --- | --- |']
-    out += [f'| {k} | {v} |' for k, v in rows]
-    short = {t: n for t, n in a.per_step_counts.items() if a.expected_steps and n < a.expected_steps}
-    if short:
-        out += ['', 'Per-step topics short of the run length:', '']
-        out += [f'- `{t}`: {n} messages' for t, n in short.items()]
-    if a.run.duplicates:
-        out += ['', f'Duplicate step messages in the bag: {a.run.duplicates} (the last one kept).']
-    out += ['', '## Damping changes', '']
-    events = a.run.damping_events
-    if a.mode != 'hil':
-        out.append('None (vehicle mode: no bench).')
-    elif not events:
-        out.append('No /bench/damping message in the bag.')
-    else:
-        out += ['| effective step | t (s) | damping (Ns/m) | previous (Ns/m) |', '| ---: | ---: | ---: | ---: |']
-        out += [f'| {k} | {k / a.fs:.6g} | {v:g} | {p:g} |' for k, v, p in events]
-        changes = sum(1 for k, v, p in events if v != p)
-        out += [
-            '',
-            f'{changes} change(s) after the initial value.' if changes else 'No change during the run (initial value only).',
-        ]
-    out += ['', '## Metrics', '', metrics_table(a.metrics)]
-    if a.notes:
-        out += ['', '## Notes', ''] + [f'- {n}' for n in a.notes]
-    if plots or csv:
-        out += ['', '## Files', '']
-        if csv is not None:
-            out.append(
-                f'- [`{csv.name}`]({csv.name}): every recorded signal, one row per step '
-                f'(column `t_s`, then the signal names; SI units: '
-                + ', '.join(f'{n} {SIGNAL_UNITS[n]}' for n in signal_names(a) if n in SIGNAL_UNITS)
-                + ')'
-            )
-        for p in plots:
-            out += ['', f'![{p.stem}]({p.name})']
-    return '\n'.join(out) + '\n'
-
-
-# --------------------------------------------------------------------------- outputs, CLI
-
-
-def write_outputs(a: Analysis, out_dir: str | Path) -> list[Path]:
-    """Plots, CSV and report of ``a`` into ``out_dir``; the files written."""
-    from rrsa_hil.analysis.plots import make_plots
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    pngs = make_plots(a, out)
-    csv = write_csv(a, out / CSV_NAME)
-    report = out / REPORT_NAME
-    report.write_text(report_markdown(a, pngs, csv))
-    return [*pngs, csv, report]
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('bag', help='bag directory (from scripts/run_graph.sh: RUN_DIR/bag)')
-    p.add_argument('--out', metavar='DIR', help='write plots (PNG), signals.csv and report.md here')
-    p.add_argument('--json', default='-', metavar='PATH', help="write the metrics JSON here ('-': stdout)")
-
-
-def cmd_analyze(args: argparse.Namespace) -> int:
-    from rrsa_hil.output import emit
-
-    a = load(args.bag)
-    for note in a.notes:
-        sys.stderr.write(f'rrsa analyze: {note}\n' if not note.startswith('run incomplete') else f'{note}\n')
-    if args.out:
-        files = write_outputs(a, args.out)
-        sys.stderr.write(f'rrsa analyze: wrote {len(files)} files to {args.out}\n')
-    emit(a.metrics, args.json)
-    return 0

@@ -28,22 +28,28 @@ rosbag2 writes, with offered QoS profiles as a list; MCAP profile ``ros2``, sche
 
 Reading
 -------
-:func:`read_bag` ``-> {topic: [(t_ns, msg), ...]}`` and :func:`iter_messages` use
+:func:`read_messages` ``-> {topic: [(t_ns, msg), ...]}`` and :func:`iter_messages` use
 ``rosbags.highlevel.AnyReader`` with the ROS 2 Jazzy typestore (types also come from the bag's
 own definitions). Deserialisation tolerates the over-long buffers of
 ``rclpy.serialization.serialize_message`` (uninitialised tail after messages with empty
 sequences, which rosbags alone refuses; see :func:`deserialize_lenient`). :func:`bag_info`
-gives types and counts.
+gives types and counts. (The run's signals, as arrays, are :func:`rrsa_hil.bag.reader`'s.)
+
+What this needs of rosbags beyond its public API (flushing the writer's storage, the lenient
+deserializer, parsing stored QoS) is in :mod:`rrsa_hil.bag.rosbags_adapter`.
 """
 
 from __future__ import annotations
 
 import os
+import sqlite3
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -51,8 +57,11 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
+from rrsa_hil.bag.rosbags_adapter import deserialize, deserialize_lenient, flush_storage, offered_qos, storage_file
+from rrsa_msgs_py.contract import TOPIC_BY_NAME
+
 #: rosbag2 metadata version written (Jazzy).
-BAG_VERSION = 9
+BAG_VERSION: Final = 9
 DEFAULT_CHUNK_SIZE = 256 * 1024
 DEFAULT_FLUSH_INTERVAL = 1.0
 
@@ -69,10 +78,6 @@ def jazzy_typestore() -> Any:
 
 def contract_qos(topic: str) -> list[Qos]:
     """Offered QoS of a contract topic as rosbags Qos (empty list for an unknown topic)."""
-    try:
-        from rrsa_msgs_py.contract import TOPIC_BY_NAME
-    except ImportError:  # pragma: no cover - contract always installed alongside
-        return []
     spec = TOPIC_BY_NAME.get(topic)
     return [spec.qos_spec.to_rosbags()] if spec is not None else []
 
@@ -123,7 +128,7 @@ class BagWriter:
         self._last_flush = time.monotonic()
         self._closed = False
         self._writer.open()
-        self._storage = self._writer.storage
+        self._file = storage_file(self._writer)
         try:
             for t in topics:
                 self.add_topic(*t)
@@ -162,7 +167,7 @@ class BagWriter:
             conn = self._connections[topic]
         except KeyError:
             raise KeyError(f'topic {topic} was not added to the bag') from None
-        self._writer.write(conn, t_ns, cdr)
+        self._writer.write(conn, t_ns, cdr if isinstance(cdr, bytes | memoryview) else bytes(cdr))
         self.counts[topic] += 1
         self._pending += len(cdr) + 31  # MCAP message record overhead
         if self._pending >= self.chunk_size:
@@ -182,15 +187,7 @@ class BagWriter:
         """Put everything written so far on disk (MCAP: close the chunk; sqlite3: commit)."""
         if self._closed:
             return
-        st = self._storage
-        if self.storage_id == 'mcap':
-            if st.chunk.bio.tell():
-                st.close_chunk()
-            st.bio.flush()
-            if self.fsync:
-                os.fsync(st.bio.fileno())
-        else:
-            st.conn.commit()
+        flush_storage(self._writer, self.fsync)
         self._pending = 0
         self._last_flush = time.monotonic()
 
@@ -216,38 +213,12 @@ class BagWriter:
     @property
     def storage_file(self) -> Path:
         """The .mcap / .db3 file inside the bag directory."""
-        return Path(self._storage.path) if self._storage is not None else self.path
+        return self._file if self._file is not None else self.path
 
 
 # ---------------------------------------------------------------------------------------------
 # Reading
 # ---------------------------------------------------------------------------------------------
-
-
-def deserialize_lenient(typestore: Any, raw: bytes | memoryview, msgtype: str) -> Any:
-    """CDR -> rosbags message, ignoring trailing bytes after the message.
-
-    ``rclpy.serialization.serialize_message`` returns a buffer of the *estimated* size: up to
-    tens of bytes of uninitialised tail after messages with empty sequences (JointState with
-    an empty array, every ParameterEvent); ``deserialize_cdr`` refuses more than 3. (Bytes
-    taken from the wire by a ``raw=True`` subscription are exact and read normally.)
-    """
-    buf = memoryview(raw)
-    if len(buf) < 4 or bytes(buf[:2]) not in (b'\x00\x00', b'\x00\x01'):
-        raise SerdeError(f'Invalid or unsupported CDR encapsulation for {msgtype!r}.')
-    md = typestore.get_msgdef(msgtype)
-    func = md.deserialize_cdr_le if buf[1] else md.deserialize_cdr_be
-    msg, _pos = func(buf[4:], 0, md.cls, typestore)
-    return msg
-
-
-def _deserialize(reader: AnyReader, raw: bytes | memoryview, msgtype: str) -> Any:
-    try:
-        return reader.deserialize(raw, msgtype)
-    except Exception as exc:  # AnyReaderError wrapping SerdeError
-        if 'size mismatch' not in str(exc):
-            raise
-        return deserialize_lenient(reader.typestore, raw, msgtype)
 
 
 def _open(path: str | os.PathLike[str]) -> AnyReader:
@@ -268,10 +239,10 @@ def iter_messages(
         if not conns:
             return
         for conn, t_ns, data in reader.messages(connections=conns, start=start, stop=stop):
-            yield conn.topic, t_ns, (bytes(data) if raw else _deserialize(reader, data, conn.msgtype))
+            yield conn.topic, t_ns, (bytes(data) if raw else deserialize(reader, data, conn.msgtype))
 
 
-def read_bag(
+def read_messages(
     path: str | os.PathLike[str], topics: Sequence[str] | None = None, *, raw: bool = False
 ) -> dict[str, list[tuple[int, Any]]]:
     """``{topic: [(t_ns, msg), ...]}`` (every topic of the bag present, possibly empty)."""
@@ -298,9 +269,6 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, tuple[str, int]]:
 
 
 def _salvage_mcap(file: Path) -> tuple[dict[int, tuple[str, str, str]], list[tuple[int, int, bytes]]]:
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
-
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str, str]] = {}
     msgs: list[tuple[int, int, bytes]] = []
@@ -320,8 +288,6 @@ def _salvage_mcap(file: Path) -> tuple[dict[int, tuple[str, str, str]], list[tup
 
 
 def _salvage_sqlite(file: Path) -> tuple[dict[int, tuple[str, str, str]], list[tuple[int, int, bytes]]]:
-    import sqlite3
-
     con = sqlite3.connect(f'file:{file}?mode=ro', uri=True)
     try:
         channels = {
@@ -342,8 +308,6 @@ def recover_bag(path: str | os.PathLike[str], out: str | os.PathLike[str] | None
     ``out`` defaults to ``<path>-recovered``. A bag that already has metadata.yaml is returned
     unchanged. Messages of a partly written MCAP chunk are lost (only flushed ones survive).
     """
-    from rosbags.rosbag2.metadata import parse_qos
-
     src = Path(path)
     if (src / 'metadata.yaml').exists():
         return src
@@ -357,12 +321,8 @@ def recover_bag(path: str | os.PathLike[str], out: str | os.PathLike[str] | None
     with BagWriter(dst, storage, flush_interval=None) as bag:
         names: dict[int, str] = {}
         for cid, (topic, typ, qos_text) in channels.items():
-            try:
-                qos = parse_qos(qos_text) if qos_text else None
-            except Exception:
-                qos = None
             if topic not in bag.topics:
-                bag.add_topic(topic, typ, qos)
+                bag.add_topic(topic, typ, offered_qos(qos_text))
             names[cid] = topic
         for cid, t_ns, data in msgs:
             bag.write_raw(names[cid], t_ns, data)
@@ -378,6 +338,6 @@ __all__ = [
     'deserialize_lenient',
     'iter_messages',
     'jazzy_typestore',
-    'read_bag',
+    'read_messages',
     'recover_bag',
 ]

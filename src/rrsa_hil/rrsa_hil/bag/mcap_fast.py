@@ -1,20 +1,20 @@
-"""Fast path of :func:`rrsa_hil.bag.reader.read_bag` for the MCAP bags the recorder writes.
+"""Fast path of :func:`rrsa_hil.bag.reader.read_run` for the MCAP bags the recorder writes.
 
-``bagsignals.read_bag`` decodes message by message through rosbags' MCAP reader: about
-130 us per step (16 s for a 30 s run). This module gives the very same BagRun
-(bit-identical arrays; the tests compare it with read_bag) in about a tenth of the time: it
-walks the MCAP records once (channels, chunks, messages), gathers each per-step topic's
-fixed-layout CDR messages into one (n, size) byte array and decodes it with numpy, checking
-every constant byte of the contract's layout (what CdrLayout.decode checks). Chunks may be
-compressed (zstd/lz4, decompressed by rosbags). Anything it does not expect (sqlite3 storage,
-rosbag2 file/message compression, a message of another layout, gaps, bad stamps) falls back
-to read_bag, which then reads the bag (refusing foreign messages) or raises its own error.
+:func:`rrsa_hil.bag.reader.read_bag_messages` decodes message by message through rosbags' MCAP
+reader: about 130 us per step (16 s for a 30 s run). This module gives the very same BagRun
+(bit-identical arrays; the tests compare the two) in about a tenth of the time: it walks the
+MCAP records once (channels, chunks, messages), gathers each per-step topic's fixed-layout CDR
+messages into one (n, size) byte array and decodes it with numpy, checking every constant byte
+of the contract's layout (:meth:`CdrLayout.byte_map`, what ``CdrLayout.decode`` checks). Chunks
+may be compressed (zstd/lz4, decompressed by rosbags). Anything it does not expect (sqlite3
+storage, rosbag2 file/message compression, a message of another layout, bad stamps) raises
+:class:`NotFast`, and ``read_run`` reads the bag message by message instead (refusing foreign
+messages). Both readers end in :func:`rrsa_hil.bag.layout.assemble`.
 """
 
 from __future__ import annotations
 
 import mmap
-import re
 import struct
 import zlib
 from dataclasses import dataclass
@@ -22,7 +22,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
+from rrsa_hil.bag.layout import FIELDS, BagRun, Rows, assemble
+from rrsa_hil.bag.rosbags_adapter import decompress_chunk
 from rrsa_msgs_py import contract as C
 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -33,12 +36,12 @@ _U64 = struct.Struct('<Q')
 
 
 class NotFast(Exception):
-    """The fast path does not apply; use read_bag."""
+    """The fast path does not apply; read the bag message by message."""
 
 
 @dataclass(frozen=True)
 class _Layout:
-    """Byte map of a fixed CDR layout: stamp offset, float offsets, constant bytes."""
+    """A layout's byte map as numpy arrays."""
 
     size: int
     stamp: int
@@ -47,37 +50,20 @@ class _Layout:
     const_mask: np.ndarray
 
 
-def _layout_map(layout: Any) -> _Layout:
-    fmt = layout._struct.format
-    items: list[tuple[int, int]] = []  # (offset, size) of each unpacked item
-    off = 0
-    for count, code in re.findall(r'(\d*)([a-zA-Z?])', fmt.lstrip('<=')):
-        n = int(count) if count else 1
-        if code == 'x':
-            off += n
-        elif code == 's':
-            items.append((off, n))
-            off += n
-        else:
-            size = struct.calcsize('<' + code)
-            for _ in range(n):
-                items.append((off, size))
-                off += size
-    if off != layout._struct.size:
-        raise NotFast(f'layout {fmt}')
-    var = set(layout._var)
-    mask = np.zeros(off, dtype=bool)
-    for i, (o, size) in enumerate(items):
-        if i not in var and i not in (layout._stamp, layout._stamp + 1):
-            mask[o : o + size] = True
-    mask[0:2] = True  # encapsulation header (template value of item 0)
-    tmpl = np.frombuffer(layout.encode(0, *([0.0] * layout.n_values)), dtype=np.uint8)[:off]
-    return _Layout(off, items[layout._stamp][0], tuple(items[i][0] for i in layout._var), tmpl, mask)
+def _layout_map(layout: C.CdrLayout) -> _Layout:
+    bm = layout.byte_map()
+    return _Layout(
+        bm.size,
+        bm.stamp,
+        bm.floats,
+        np.frombuffer(bm.template, dtype=np.uint8),
+        np.frombuffer(bm.const_mask, dtype=np.uint8).astype(bool),
+    )
 
 
 def _decode_rows(data: np.ndarray, lay: _Layout) -> tuple[np.ndarray, np.ndarray]:
     """(steps (n,), values (n, n_values)) of n messages (rows of ``data``, uint8)."""
-    if data.shape[1] < lay.size or data.shape[1] > lay.size + 7:
+    if data.shape[1] < lay.size or data.shape[1] > lay.size + C.MAX_TAIL:
         raise NotFast('message size')
     body = data[:, : lay.size]
     if not np.array_equal(
@@ -142,10 +128,7 @@ def _scan_mcap(
                     csize = _U64.unpack_from(buf, p)[0]
                     chunk = bytes(buf[p + 8 : p + 8 + csize])
                     if comp:
-                        # rosbags' own chunk decompression (zstd, lz4; checks size and CRC).
-                        from rosbags.rosbag2.storage_mcap import decompress
-
-                        chunk = decompress(chunk, comp, usize, crc)
+                        chunk = decompress_chunk(chunk, comp, usize, crc)  # rosbags' own (zstd, lz4; checks size and CRC)
                     elif len(chunk) != usize or (crc and zlib.crc32(chunk) != crc):
                         raise NotFast('chunk size or checksum')
                     records(chunk, 0, len(chunk), False)
@@ -164,22 +147,18 @@ def _scan_mcap(
                     parts.setdefault(topic, []).append(_gather(arr, offs).copy())
                 elif topic == C.TOPIC_DAMPING:
                     for row in _gather(arr, offs):
-                        k, value, _, prev = C.CODECS[C.TOPIC_DAMPING].decode(row.tobytes())
-                        events.append((k, value, prev))
+                        k, v = C.CODECS[C.TOPIC_DAMPING].decode_named(row.tobytes())
+                        events.append((k, v['damping'], v['previous']))
             del arr
 
         records(mm, 8, len(mm), True)
 
 
-def read_fast(path: Path) -> Any:
+def read_fast(path: Path) -> BagRun:
     """The BagRun of an MCAP bag written by the recorder; :class:`NotFast` if the fast path does not apply."""
-    from rrsa_hil.bag.reader import FIELDS, BagRun, _tau_ratio
-
     meta_file = path / 'metadata.yaml'
     if not meta_file.is_file():
         raise NotFast('no metadata')
-    import yaml
-
     meta = (yaml.safe_load(meta_file.read_text()) or {}).get('rosbag2_bagfile_information', {})
     if meta.get('storage_identifier') != 'mcap' or str(meta.get('compression_mode') or '').lower() not in ('', 'none'):
         raise NotFast('storage or compression')
@@ -191,25 +170,14 @@ def read_fast(path: Path) -> Any:
     events: list[tuple[int, float, float]] = []
     for f in files:
         _scan_mcap(f, set(FIELDS), parts, counts, events)
-    decoded: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    rows: dict[str, Rows] = {}
     dup = 0
     for topic in FIELDS:
         if topic not in parts:
             continue
         ks, vals = _decode_rows(np.concatenate(parts[topic]), _layout_map(C.CODECS[topic]))
-        # Last message of a step wins (read_bag's dict assignment in message order).
+        # Last message of a step wins (read_bag_messages' dict assignment in message order).
         uniq, first_rev = np.unique(ks[::-1], return_index=True)
         dup += len(ks) - len(uniq)
-        decoded[topic] = (uniq, vals[len(ks) - 1 - first_rev])
-    mode = 'hil' if counts.get(C.TOPIC_MEASURED) else 'vehicle'
-    steps = min((len(u) for u, _ in decoded.values()), default=0)
-    sig: dict[str, np.ndarray] = {}
-    for topic, (uniq, vals) in decoded.items():
-        if steps and uniq[steps - 1] != steps - 1:
-            raise NotFast('gaps')  # read_bag names the topic
-        for j, name in enumerate(FIELDS[topic]):
-            if name is not None:
-                sig[name] = vals[:steps, j].copy()
-    if mode == 'hil' and 'load_cell' in sig:
-        sig['force'] = -sig['load_cell'] * _tau_ratio(path)
-    return BagRun(sig, counts, sorted(events), steps, mode, dup)
+        rows[topic] = (uniq, vals[len(ks) - 1 - first_rev])
+    return assemble(path, rows, counts, events, dup)

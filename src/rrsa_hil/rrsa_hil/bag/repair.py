@@ -15,6 +15,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+from rrsa_hil.bag.io import bag_info, recover_bag
 from rrsa_hil.errors import HilError
 
 
@@ -34,8 +35,6 @@ def needs_repair(bag: Path) -> bool:
 
 def repair_bag(bag: Path) -> Repair:
     """Rewrite a crashed bag as a complete one in place (same storage kind), keeping the original."""
-    from rrsa_hil.bag.io import bag_info, recover_bag
-
     files = [p for p in bag.iterdir() if p.suffix in ('.mcap', '.db3')]
     if not files:
         msg = f'bag {bag}: no .mcap or .db3 file to recover'

@@ -1,27 +1,16 @@
-"""``rrsa param get|set|list|describe|dump /NODE [NAME [VALUE]]`` without ros2cli.
+"""``rrsa param get|set|list|describe|dump /NODE [NAME [VALUE]]``: ``ros2 param`` without ros2cli.
 
-Talks to a node over the standard rcl_interfaces parameter services (``/NODE/get_parameters``,
-``/NODE/set_parameters``, ``/NODE/list_parameters``, ``/NODE/describe_parameters``), exactly
-what ``ros2 param`` uses, so the same nodes answer both. Output mimics ``ros2 param`` (Jazzy):
-
-* ``get``: ``Double value is: 1500.0`` (``--hide-type``: just the value); an undeclared name
-  prints ``Parameter not set`` on stderr, exit 1.
-* ``set``: ``Set parameter successful`` (stdout, exit 0) or ``Setting parameter failed: <reason>``
-  (stderr, **exit 1**; ``ros2 param set`` of Jazzy exits 0 there, scripts need the status).
-  Several ``NAME VALUE`` pairs may follow (each line prefixed ``NAME: `` as ros2 does).
-* ``list``: two-space indented sorted names (``--param-type``: ``name (type: double)``).
-* ``describe``: ``Parameter name:``, ``Type:``, ``Description:``, ``Constraints:`` block.
-* ``dump``: the node's parameters as a ``ros__parameters`` YAML file.
-
-Values are parsed like ros2param: YAML scalars, so ``1500.0`` is a double, ``1500`` an
-integer, ``true`` a bool, ``[1.0, 2.0]`` a double array, anything else a string.
-
-A node that does not show up in the ROS graph within ``--timeout`` seconds (default 5) gives
-``Node not found`` on stderr and exit 1; a service that does not answer within
-``--service-timeout`` (default 5) likewise exits 1. The tool's own node is hidden
-(``_rrsa_param_<pid>``) and runs on its own rclpy context with no signal handlers, so the
-caller's process is not disturbed. Domain and discovery range come from the environment
-(``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE``).
+Built on rclpy's :class:`~rclpy.parameter_client.AsyncParameterClient` (the standard parameter
+services ``ros2 param`` calls) and its value helpers (:func:`~rclpy.parameter.get_parameter_value`
+parses a value as ``ros2 param set`` does, :func:`~rclpy.parameter.parameter_value_to_python`
+reads one back). Output is ``ros2 param``'s (Jazzy): ``Double value is: 1500.0``, ``Set parameter
+successful``, ``Setting parameter failed: <reason>`` (stderr), ``  name (type: double)``, the
+``describe`` block, a ``ros__parameters`` YAML for ``dump``. Exit codes: 0; 1 for a refused set
+(``ros2 param set`` exits 0 there, scripts need the status), a parameter not set, a node not in
+the graph within ``--timeout`` s or services that do not answer within ``--service-timeout`` s;
+2 for a usage error; 130 on Ctrl-C. The tool's node is hidden (``_rrsa_param_<pid>``) on a
+context of its own without signal handlers, so a calling process is not disturbed; domain and
+discovery range come from the environment.
 """
 
 from __future__ import annotations
@@ -30,106 +19,40 @@ import argparse
 import atexit
 import os
 import sys
-import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
+
+import rclpy
+import yaml
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter as RclpyParameter
+from rclpy.parameter import get_parameter_value, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 DEFAULT_TIMEOUT = 5.0
 DEFAULT_SERVICE_TIMEOUT = 5.0
+PT = ParameterType
 
 
-# ---------------------------------------------------------------------------------------------
-# Value parsing / formatting (ros2param semantics)
-# ---------------------------------------------------------------------------------------------
+def type_name(t: int) -> str:
+    """ros2param's name of a parameter type: 'double', 'boolean array', 'not set', ..."""
+    return RclpyParameter.Type(t).name.lower().replace('_', ' ').replace('bool', 'boolean')
 
 
-def parse_parameter_value(text: str) -> Any:
-    """``rcl_interfaces/ParameterValue`` guessed from ``text`` like ``ros2 param set``."""
-    import yaml
-    from rcl_interfaces.msg import ParameterType, ParameterValue
-
-    value = ParameterValue()
+def parse_parameter_value(text: str) -> ParameterValue:
+    """The ParameterValue ``ros2 param set`` makes of ``text`` (a YAML scalar or list); text that
+    YAML cannot read, or reads as a mapping, is the string itself."""
     try:
-        y = yaml.safe_load(text)
-    except yaml.YAMLError:
-        y = text
-    if isinstance(y, bool):
-        value.type = ParameterType.PARAMETER_BOOL
-        value.bool_value = y
-    elif isinstance(y, int):
-        value.type = ParameterType.PARAMETER_INTEGER
-        value.integer_value = y
-    elif isinstance(y, float):
-        value.type = ParameterType.PARAMETER_DOUBLE
-        value.double_value = y
-    elif isinstance(y, list) and y:
-        if all(isinstance(v, bool) for v in y):
-            value.type = ParameterType.PARAMETER_BOOL_ARRAY
-            value.bool_array_value = y
-        elif all(isinstance(v, int) and not isinstance(v, bool) for v in y):
-            value.type = ParameterType.PARAMETER_INTEGER_ARRAY
-            value.integer_array_value = y
-        elif all(isinstance(v, float) for v in y):
-            value.type = ParameterType.PARAMETER_DOUBLE_ARRAY
-            value.double_array_value = y
-        elif all(isinstance(v, str) for v in y):
-            value.type = ParameterType.PARAMETER_STRING_ARRAY
-            value.string_array_value = y
-        else:
-            value.type = ParameterType.PARAMETER_STRING
-            value.string_value = text
-    else:
-        value.type = ParameterType.PARAMETER_STRING
+        value = get_parameter_value(text)
+    except yaml.YAMLError:  # rclpy catches the parser's errors, not the scanner's ('"x')
+        return ParameterValue(type=PT.PARAMETER_STRING, string_value=text)
+    if value.type == PT.PARAMETER_STRING and not isinstance(value.string_value, str):
         value.string_value = text
     return value
-
-
-_TYPE_NAMES = {
-    1: 'boolean',
-    2: 'integer',
-    3: 'double',
-    4: 'string',
-    5: 'byte array',
-    6: 'boolean array',
-    7: 'integer array',
-    8: 'double array',
-    9: 'string array',
-    0: 'not set',
-}
-
-_GET_LABELS = {
-    1: ('Boolean value is:', 'bool_value'),
-    2: ('Integer value is:', 'integer_value'),
-    3: ('Double value is:', 'double_value'),
-    4: ('String value is:', 'string_value'),
-    5: ('Byte values are:', 'byte_array_value'),
-    6: ('Boolean values are:', 'bool_array_value'),
-    7: ('Integer values are:', 'integer_array_value'),
-    8: ('Double values are:', 'double_array_value'),
-    9: ('String values are:', 'string_array_value'),
-}
-
-
-def parameter_type_string(t: int) -> str:
-    return _TYPE_NAMES.get(int(t), f'unknown ({t})')
-
-
-def plain_value(pv: Any) -> Any:
-    """Python value of a ParameterValue (lists for arrays, None when not set)."""
-    entry = _GET_LABELS.get(int(pv.type))
-    if entry is None:
-        return None
-    v = getattr(pv, entry[1])
-    return list(v) if int(pv.type) >= 5 else v
-
-
-def absolute_node_name(name: str) -> str:
-    return name if name.startswith('/') else '/' + name
-
-
-# ---------------------------------------------------------------------------------------------
-# The ROS side
-# ---------------------------------------------------------------------------------------------
 
 
 class ToolError(Exception):
@@ -137,29 +60,20 @@ class ToolError(Exception):
 
 
 class _Session:
-    """Own rclpy context + hidden node + executor; closed on exit."""
+    """Own rclpy context, hidden node, executor and one parameter client per remote node."""
 
     def __init__(self) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-
-        self._rclpy = rclpy
         self.context = Context()
         rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         try:
-            self.node = rclpy.create_node(
-                f'_rrsa_param_{os.getpid()}',
-                context=self.context,
-                start_parameter_services=False,
-                enable_rosout=False,
-            )
+            name = f'_rrsa_param_{os.getpid()}'
+            self.node = rclpy.create_node(name, context=self.context, start_parameter_services=False, enable_rosout=False)
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
         except BaseException:
             self.context.try_shutdown()
             raise
+        self._clients: dict[str, AsyncParameterClient] = {}
 
     def close(self) -> None:
         try:
@@ -168,145 +82,93 @@ class _Session:
         finally:
             self.context.try_shutdown()
 
-    def __enter__(self) -> _Session:
-        return self
+    def client(self, node_name: str, timeout: float) -> AsyncParameterClient:
+        """The parameter client of ``node_name``, its services ready (kept for the next call)."""
+        client = self._clients.get(node_name)
+        if client is None:
+            client = self._clients[node_name] = AsyncParameterClient(self.node, node_name)
+        if not client.wait_for_services(timeout_sec=timeout):
+            msg = f"Wait for service timed out: '{node_name}' parameter services"
+            raise ToolError(msg)
+        return client
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def node_names(self) -> set[str]:
-        out = set()
-        for name, ns in self.node.get_node_names_and_namespaces():
-            ns = ns if ns.endswith('/') else ns + '/'
-            out.add(ns + name)
-        return out
-
-    def wait_for_node(self, node_name: str, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while True:
-            if node_name in self.node_names():
-                return True
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.02)
-
-    def call(self, srv_type: Any, service: str, request: Any, timeout: float) -> Any:
-        client = self.node.create_client(srv_type, service)
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise ToolError(f"Wait for service timed out: '{service}'")
-            future = client.call_async(request)
-            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
-            if not future.done():
-                future.cancel()
-                raise ToolError(f"Service '{service}' did not answer within {timeout:g} s")
-            response = future.result()
-            if response is None:
-                raise ToolError(f"Exception while calling service '{service}': {future.exception()}")
-            return response
-        finally:
-            self.node.destroy_client(client)
+    def result(self, future: Future, timeout: float) -> Any:
+        """The response ``future`` brings within ``timeout`` s."""
+        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+        if not future.done():
+            future.cancel()
+            msg = f'Parameter service did not answer within {timeout:g} s'
+            raise ToolError(msg)
+        response = future.result()
+        if response is None:
+            msg = f'Exception while calling a parameter service: {future.exception()}'
+            raise ToolError(msg)
+        return response
 
 
-def _get(session: _Session, node: str, names: list[str], timeout: float) -> list[Any]:
-    from rcl_interfaces.srv import GetParameters
-
-    req = GetParameters.Request()
-    req.names = names
-    return list(session.call(GetParameters, f'{node}/get_parameters', req, timeout).values)
-
-
-def _list(session: _Session, node: str, prefixes: list[str], timeout: float) -> list[str]:
-    from rcl_interfaces.srv import ListParameters
-
-    req = ListParameters.Request()
-    req.prefixes = list(prefixes)
-    return sorted(session.call(ListParameters, f'{node}/list_parameters', req, timeout).result.names)
-
-
-def _describe(session: _Session, node: str, names: list[str], timeout: float) -> list[Any]:
-    from rcl_interfaces.srv import DescribeParameters
-
-    req = DescribeParameters.Request()
-    req.names = names
-    return list(session.call(DescribeParameters, f'{node}/describe_parameters', req, timeout).descriptors)
-
-
-# ---------------------------------------------------------------------------------------------
-# Verbs
-# ---------------------------------------------------------------------------------------------
-
-
-def _verb_get(s: _Session, a: argparse.Namespace) -> int:
-    values = _get(s, a.node, [a.name], a.service_timeout)
+def _verb_get(s: _Session, c: AsyncParameterClient, a: argparse.Namespace) -> int:
+    values = s.result(c.get_parameters([a.name]), a.service_timeout).values
     if not values:
         print('Parameter not set', file=sys.stderr)
         return 1
     pv = values[0]
-    t = int(pv.type)
-    if t == 0:
+    if pv.type == PT.PARAMETER_NOT_SET:
         print('Parameter not set.')
         return 0
-    entry = _GET_LABELS.get(t)
-    if entry is None:
-        print(f"Unknown parameter type '{t}'", file=sys.stderr)
+    if not PT.PARAMETER_BOOL <= pv.type <= PT.PARAMETER_STRING_ARRAY:
+        print(f"Unknown parameter type '{pv.type}'", file=sys.stderr)
         return 1
-    value = getattr(pv, entry[1])
-    if a.hide_type:
-        print(value)
-    else:
-        print(entry[0], value)
+    # ros2's label ('Double value is:', 'Byte values are:') and the field as it prints it
+    # (array('d', [...]) for a double array): both follow from the type's name.
+    kind = RclpyParameter.Type(pv.type).name.lower()
+    label = type_name(pv.type).split()[0].capitalize() + (' values are:' if kind.endswith('array') else ' value is:')
+    value = getattr(pv, f'{kind}_value')
+    print(value if a.hide_type else f'{label} {value}')
     return 0
 
 
-def _verb_set(s: _Session, a: argparse.Namespace) -> int:
-    from rcl_interfaces.msg import Parameter
-    from rcl_interfaces.srv import SetParameters
-
+def _verb_set(s: _Session, c: AsyncParameterClient, a: argparse.Namespace) -> int:
     pairs = list(zip(a.params_and_values[::2], a.params_and_values[1::2]))
-    req = SetParameters.Request()
-    for name, text in pairs:
-        p = Parameter()
-        p.name = name
-        p.value = parse_parameter_value(text)
-        req.parameters.append(p)
-    results = s.call(SetParameters, f'{a.node}/set_parameters', req, a.service_timeout).results
+    params = [Parameter(name=name, value=parse_parameter_value(text)) for name, text in pairs]
+    results = s.result(c.set_parameters(params), a.service_timeout).results
     if len(results) != len(pairs):
         print(f'Setting parameter failed: {len(results)} results for {len(pairs)} parameters', file=sys.stderr)
         return 1
-    multi = len(pairs) > 1
     rc = 0
     for (name, _), r in zip(pairs, results):
-        prefix = f'{name}: ' if multi else ''
+        prefix = f'{name}: ' if len(pairs) > 1 else ''
+        reason = f': {r.reason}' if r.reason else ''
         if r.successful:
-            msg = 'Set parameter successful' + (f': {r.reason}' if r.reason else '')
-            print(prefix + msg)
+            print(f'{prefix}Set parameter successful{reason}')
         else:
-            msg = 'Setting parameter failed' + (f': {r.reason}' if r.reason else '')
-            print(prefix + msg, file=sys.stderr)
+            print(f'{prefix}Setting parameter failed{reason}', file=sys.stderr)
             rc = 1
     return rc
 
 
-def _verb_list(s: _Session, a: argparse.Namespace) -> int:
-    names = _list(s, a.node, a.param_prefixes, a.service_timeout)
+def _names(s: _Session, c: AsyncParameterClient, a: argparse.Namespace, prefixes: list[str]) -> list[str]:
+    return sorted(s.result(c.list_parameters(prefixes or None), a.service_timeout).result.names)
+
+
+def _verb_list(s: _Session, c: AsyncParameterClient, a: argparse.Namespace) -> int:
+    names = _names(s, c, a, a.param_prefixes)
     types: dict[str, str] = {}
     if a.param_type and names:
-        for d in _describe(s, a.node, names, a.service_timeout):
-            types[d.name] = parameter_type_string(d.type)
+        for d in s.result(c.describe_parameters(names), a.service_timeout).descriptors:
+            types[d.name] = type_name(d.type)
     for n in names:
         print(f'  {n} (type: {types.get(n, "?")})' if a.param_type else f'  {n}')
     return 0
 
 
-def _verb_describe(s: _Session, a: argparse.Namespace) -> int:
-    descriptors = _describe(s, a.node, list(a.names), a.service_timeout)
+def _verb_describe(s: _Session, c: AsyncParameterClient, a: argparse.Namespace) -> int:
+    descriptors = s.result(c.describe_parameters(list(a.names)), a.service_timeout).descriptors
     if not descriptors:
         print('Parameter not set', file=sys.stderr)
         return 1
     for d in descriptors:
         print('Parameter name:', d.name)
-        print('  Type:', parameter_type_string(d.type))
+        print('  Type:', type_name(d.type))
         if d.description:
             print('  Description:', d.description)
         print('  Constraints:')
@@ -314,33 +176,30 @@ def _verb_describe(s: _Session, a: argparse.Namespace) -> int:
             print('    Read only: true')
         ranges = list(d.floating_point_range) + list(d.integer_range)
         if ranges:
-            r = ranges[0]
-            print('    Min value:', r.from_value)
-            print('    Max value:', r.to_value)
-            if r.step:
-                print('    Step:', r.step)
+            print('    Min value:', ranges[0].from_value)
+            print('    Max value:', ranges[0].to_value)
+            if ranges[0].step:
+                print('    Step:', ranges[0].step)
         if d.additional_constraints:
             print('    Additional constraints:', d.additional_constraints)
     return 0
 
 
-def _verb_dump(s: _Session, a: argparse.Namespace) -> int:
-    import yaml
-
-    names = _list(s, a.node, [], a.service_timeout)
-    values = _get(s, a.node, names, a.service_timeout) if names else []
+def _verb_dump(s: _Session, c: AsyncParameterClient, a: argparse.Namespace) -> int:
+    names = _names(s, c, a, [])
+    values = s.result(c.get_parameters(names), a.service_timeout).values if names else []
     params: dict[str, Any] = {}
     for n, pv in zip(names, values):
+        *path, leaf = n.split('.')
         cur = params
-        parts = n.split('.')
-        for part in parts[:-1]:
+        for part in path:
             cur = cur.setdefault(part, {})
-        cur[parts[-1]] = plain_value(pv)
+        cur[leaf] = parameter_value_to_python(pv)
     print(yaml.safe_dump({a.node: {'ros__parameters': params}}, default_flow_style=False, sort_keys=True), end='')
     return 0
 
 
-_VERBS = {
+_VERBS: dict[str, Callable[[_Session, AsyncParameterClient, argparse.Namespace], int]] = {
     'get': _verb_get,
     'set': _verb_set,
     'list': _verb_list,
@@ -351,42 +210,28 @@ _VERBS = {
 
 def build_parser(prog: str = 'rrsa param') -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
+    common.add_argument('--timeout', type=float, default=DEFAULT_TIMEOUT, metavar='S', help='s to wait for the node')
     common.add_argument(
-        '--timeout',
-        type=float,
-        default=DEFAULT_TIMEOUT,
-        metavar='S',
-        help='seconds to wait for the node to appear in the graph (default %(default)s)',
+        '--service-timeout', type=float, default=DEFAULT_SERVICE_TIMEOUT, metavar='S', help='s to wait for its services'
     )
-    common.add_argument(
-        '--service-timeout',
-        type=float,
-        default=DEFAULT_SERVICE_TIMEOUT,
-        metavar='S',
-        help='seconds to wait for the parameter service and its answer (default %(default)s)',
-    )
-    p = argparse.ArgumentParser(
-        prog=prog,
-        description='Get, set, list, describe or dump parameters of a running node '
-        '(over the standard parameter services, like ros2 param).',
-    )
+    p = argparse.ArgumentParser(prog=prog, description='Parameters of a running node, like ros2 param.')
     sub = p.add_subparsers(dest='verb', required=True, metavar='{get,set,list,describe,dump}')
-    g = sub.add_parser('get', parents=[common], help='print a parameter value')
-    g.add_argument('node', help='node name, e.g. /bench_plant')
-    g.add_argument('name', help='parameter name')
-    g.add_argument('--hide-type', action='store_true', help='print only the value')
-    st = sub.add_parser('set', parents=[common], help='set parameter(s): NAME VALUE [NAME VALUE ...]')
-    st.add_argument('node', help='node name')
-    st.add_argument('params_and_values', nargs='+', metavar='NAME VALUE', help='name/value pair(s)')
-    ls = sub.add_parser('list', parents=[common], help='list parameter names')
-    ls.add_argument('node', help='node name')
-    ls.add_argument('--param-type', action='store_true', help='print types too')
-    ls.add_argument('--param-prefixes', nargs='+', default=[], help='only names with these prefixes')
-    d = sub.add_parser('describe', parents=[common], help='print parameter descriptors')
-    d.add_argument('node', help='node name')
-    d.add_argument('names', nargs='+', help='parameter names')
-    dp = sub.add_parser('dump', parents=[common], help='print all parameters as a ros__parameters YAML')
-    dp.add_argument('node', help='node name')
+    verbs = {
+        'get': 'print a parameter value',
+        'set': 'set parameter(s): NAME VALUE [NAME VALUE ...]',
+        'list': 'list parameter names',
+        'describe': 'print parameter descriptors',
+        'dump': 'print all parameters as a ros__parameters YAML',
+    }
+    v = {verb: sub.add_parser(verb, parents=[common], help=text) for verb, text in verbs.items()}
+    for sp in v.values():
+        sp.add_argument('node', help='node name, e.g. /bench_plant')
+    v['get'].add_argument('name', help='parameter name')
+    v['get'].add_argument('--hide-type', action='store_true', help='print only the value')
+    v['set'].add_argument('params_and_values', nargs='+', metavar='NAME VALUE', help='name/value pair(s)')
+    v['list'].add_argument('--param-type', action='store_true', help='print types too')
+    v['list'].add_argument('--param-prefixes', nargs='+', default=[], help='only names with these prefixes')
+    v['describe'].add_argument('names', nargs='+', help='parameter names')
     return p
 
 
@@ -394,8 +239,9 @@ _shared: dict[tuple[str, str], _Session] = {}
 
 
 def _session(reuse: bool) -> tuple[_Session, bool]:
-    """A session for the current environment; reused across calls when ``reuse`` (like the
-    ros2cli daemon: a participant that stays discovered makes the next call instant)."""
+    """A session for the current environment and whether the caller owns it; with ``reuse``, one
+    kept per (domain, discovery range), like the ros2cli daemon: a participant that stays
+    discovered makes the next call instant."""
     if not reuse:
         return _Session(), True
     key = (os.environ.get('ROS_DOMAIN_ID', ''), os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', ''))
@@ -413,7 +259,7 @@ def close_shared_sessions() -> None:
         _, s = _shared.popitem()
         try:
             s.close()
-        except Exception:  # pragma: no cover - best effort at exit
+        except Exception:  # noqa: BLE001 - best effort at exit
             pass
 
 
@@ -421,34 +267,27 @@ def run_param(argv: Sequence[str], *, reuse_session: bool = False) -> int:
     """Run ``rrsa param ...`` with ``argv`` (without the leading 'param'); returns the exit code.
 
     Each call starts its own DDS participant and waits for discovery (Fast DDS on localhost:
-    0-2.5 s). A process that calls it repeatedly (tests, scripts) may pass
-    ``reuse_session=True`` to keep one participant per (ROS_DOMAIN_ID, discovery range) until
-    exit (:func:`close_shared_sessions`).
+    0-2.5 s); ``reuse_session=True`` keeps one until :func:`close_shared_sessions` (or exit).
     """
-    parser = build_parser()
     try:
-        args = parser.parse_args(list(argv))
+        args = build_parser().parse_args(list(argv))
     except SystemExit as e:  # argparse: --help (0) or usage error (2)
         return int(e.code or 0)
     if args.verb == 'set' and len(args.params_and_values) % 2:
+        n = len(args.params_and_values)
         print(
-            'Parameters must be provided as name/value pairs: name value [name value ...]. '
-            f'Got {len(args.params_and_values)} argument(s).',
-            file=sys.stderr,
+            f'Parameters must be provided as name/value pairs: name value [name value ...]. Got {n} argument(s).', file=sys.stderr
         )
         return 1
-    args.node = absolute_node_name(args.node)
+    args.node = args.node if args.node.startswith('/') else '/' + args.node
     try:
         session, own = _session(reuse_session)
         try:
-            if not session.wait_for_node(args.node, args.timeout):
-                print(
-                    f'Node not found: {args.node} (waited {args.timeout:g} s on ROS_DOMAIN_ID='
-                    f'{os.environ.get("ROS_DOMAIN_ID", "0")})',
-                    file=sys.stderr,
-                )
+            if not session.node.wait_for_node(args.node, args.timeout):
+                domain = os.environ.get('ROS_DOMAIN_ID', '0')
+                print(f'Node not found: {args.node} (waited {args.timeout:g} s on ROS_DOMAIN_ID={domain})', file=sys.stderr)
                 return 1
-            return _VERBS[args.verb](session, args)
+            return _VERBS[args.verb](session, session.client(args.node, args.service_timeout), args)
         finally:
             if own:
                 session.close()
@@ -461,10 +300,8 @@ def run_param(argv: Sequence[str], *, reuse_session: bool = False) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: ``main(['get', '/bench_plant', 'damping'])``; argv defaults to sys.argv[1:]."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ['param']:
-        argv = argv[1:]
-    return run_param(argv)
+    args = list(sys.argv[1:] if argv is None else argv)
+    return run_param(args[1:] if args[:1] == ['param'] else args)
 
 
 if __name__ == '__main__':

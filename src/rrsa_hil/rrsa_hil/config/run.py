@@ -19,24 +19,26 @@ from rrsa_bench_sim.rrsa_electric import RrsaParams
 from rrsa_compensator.controller import ControllerParams
 from rrsa_compensator.strategies import StrategyParams
 from rrsa_hil.errors import HilParameterError
+from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.params import ParameterError, ParamSet
 from rrsa_qcm.quarter_car import QuarterCarParams, preset
 from rrsa_qcm.road import RoadParams
 
-FS = 4000.0
+#: Sample rate of a run (the lockstep rate of the contract's time base), Hz.
+FS = float(C.STEP_HZ)
 
 #: node name -> parameter dataclass of that node.
 NODE_PARAMS: dict[str, type[ParamSet]] = {
-    'road_profile': RoadParams,
-    'quarter_car': QuarterCarParams,
-    'bench_plant': BenchParams,
-    'compensator': ControllerParams,
-    'rrsa_controller': StrategyParams,
-    'power_monitor': RrsaParams,
+    C.NODE_ROAD_PROFILE: RoadParams,
+    C.NODE_QUARTER_CAR: QuarterCarParams,
+    C.NODE_BENCH_PLANT: BenchParams,
+    C.NODE_COMPENSATOR: ControllerParams,
+    C.NODE_RRSA_CONTROLLER: StrategyParams,
+    C.NODE_POWER_MONITOR: RrsaParams,
 }
 RUN_KEYS = ('mode', 'duration', 'vehicle', 'seed')
 #: Nodes that apply parameter changes while running (the others' parameters are read-only).
-RUNTIME_NODES = ('bench_plant', 'compensator', 'rrsa_controller')
+RUNTIME_NODES = (C.NODE_BENCH_PLANT, C.NODE_COMPENSATOR, C.NODE_RRSA_CONTROLLER)
 
 
 @dataclass(frozen=True)
@@ -63,12 +65,12 @@ class RunConfig:
 
     def by_node(self) -> dict[str, ParamSet]:
         return {
-            'road_profile': self.road,
-            'quarter_car': self.quarter_car,
-            'bench_plant': self.bench,
-            'compensator': self.controller,
-            'rrsa_controller': self.strategy,
-            'power_monitor': self.rrsa,
+            C.NODE_ROAD_PROFILE: self.road,
+            C.NODE_QUARTER_CAR: self.quarter_car,
+            C.NODE_BENCH_PLANT: self.bench,
+            C.NODE_COMPENSATOR: self.controller,
+            C.NODE_RRSA_CONTROLLER: self.strategy,
+            C.NODE_POWER_MONITOR: self.rrsa,
         }
 
     def node_parameters(self) -> dict[str, dict[str, Any]]:
@@ -109,13 +111,13 @@ def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
             raise _fail(f'unknown parameter {key!r}; {node} has: {", ".join(NODE_PARAMS[node].specs())}')
         per_node[node][field] = val
     try:
-        qc = dataclasses.replace(preset(str(vehicle)), **per_node['quarter_car'])
-        road = RoadParams(**{'seed': seed, **per_node['road_profile']})
+        qc = dataclasses.replace(preset(str(vehicle)), **per_node[C.NODE_QUARTER_CAR])
+        road = RoadParams(**{'seed': seed, **per_node[C.NODE_ROAD_PROFILE]})
         bench_defaults = {'tau_qc': qc.tau_qc}
-        bench = BenchParams(**{**bench_defaults, **per_node['bench_plant']})
-        controller = ControllerParams(**per_node['compensator'])
-        strategy = StrategyParams(**{'spring_stiffness': qc.spring_stiffness, **per_node['rrsa_controller']})
-        rrsa = RrsaParams(**{'tau_qc': qc.tau_qc, **per_node['power_monitor']})
+        bench = BenchParams(**{**bench_defaults, **per_node[C.NODE_BENCH_PLANT]})
+        controller = ControllerParams(**per_node[C.NODE_COMPENSATOR])
+        strategy = StrategyParams(**{'spring_stiffness': qc.spring_stiffness, **per_node[C.NODE_RRSA_CONTROLLER]})
+        rrsa = RrsaParams(**{'tau_qc': qc.tau_qc, **per_node[C.NODE_POWER_MONITOR]})
     except ParameterError as exc:
         raise _fail(str(exc)) from None
     except TypeError as exc:  # dataclass rejected a keyword

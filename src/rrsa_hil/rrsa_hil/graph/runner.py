@@ -6,41 +6,98 @@ the very executables ``ros2 run`` would start, from the colcon install), on the
 unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is already set; waits for the recorder to close the
 bag at the scenario's end; stops every process; prints the metrics JSON computed from the
 bag as the last line of stdout. If a node dies or the run stalls, it stops the rest, keeps
-the bag, names the node and exits 1; Ctrl-C does the same (exit 130).
+the bag, names the node and exits 1; Ctrl-C does the same (exit 130). Exit codes and the
+words for a node's end come from :mod:`rrsa_msgs_py.exit_codes`.
+
+Stopping a process is ros2/launch's ladder (:func:`stop_processes`): SIGINT, SIGTERM after
+``sigterm_timeout`` (5 s), SIGKILL after another ``sigkill_timeout`` (5 s). The domain lock is
+:mod:`rrsa_hil.graph.domain`, the Fast DDS profile :mod:`rrsa_hil.graph.fastdds`.
 """
 
 from __future__ import annotations
 
 import argparse
-import fcntl
 import json
 import os
-import random
 import shutil
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import FrameType
 from typing import IO, Any
 
 import yaml
 
+from rrsa_hil.analysis.report import summary_plots
+from rrsa_hil.bag.reader import metrics_of, read_run
+from rrsa_hil.bag.repair import needs_repair, repair_bag
+from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
+from rrsa_hil.graph.domain import held_domain, pick_domain
+from rrsa_hil.graph.fastdds import fastdds_profile
+from rrsa_hil.output import UsageError, emit, parse_sets
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.exit_codes import ExitCode, describe
+
+# held_domain is re-exported: tests import it from here (its home is graph.domain).
+__all__ = ['ROOT', 'GraphRun', 'Proc', 'bag_metrics', 'held_domain', 'main', 'stop_processes']
 
 ROOT = Path(__file__).resolve().parents[4]
+
+#: ros2/launch's defaults (``ExecuteLocal``: launch configurations ``sigterm_timeout`` and
+#: ``sigkill_timeout``, 5 s each): seconds from SIGINT to SIGTERM, and from SIGTERM to SIGKILL.
+SIGTERM_TIMEOUT = 5.0
+SIGKILL_TIMEOUT = 5.0
 
 
 @dataclass
 class Proc:
+    """A node's process and its open log file."""
+
     name: str
     popen: subprocess.Popen[bytes]
     log: IO[bytes]
+
+
+def _signal_group(popen: subprocess.Popen[Any], sig: signal.Signals) -> None:
+    """``sig`` to the process group of ``popen`` (its own session: the node and its children)."""
+    try:
+        os.killpg(popen.pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def stop_processes(
+    popens: Sequence[subprocess.Popen[Any]],
+    sigterm_timeout: float = SIGTERM_TIMEOUT,
+    sigkill_timeout: float = SIGKILL_TIMEOUT,
+) -> None:
+    """Stop ``popens`` as ``ros2 launch`` stops its processes, and reap them: SIGINT (a node's
+    clean shutdown), SIGTERM to those still running ``sigterm_timeout`` s later, SIGKILL to
+    those still running another ``sigkill_timeout`` s later. Each signal goes to the process
+    group (every process is started in a session of its own)."""
+    ladder: tuple[tuple[signal.Signals, float | None], ...] = (
+        (signal.SIGINT, sigterm_timeout),
+        (signal.SIGTERM, sigkill_timeout),
+        (signal.SIGKILL, None),
+    )
+    for sig, timeout in ladder:
+        alive = [p for p in popens if p.poll() is None]
+        if not alive:
+            return
+        for p in alive:
+            _signal_group(p, sig)
+        deadline = None if timeout is None else time.monotonic() + timeout
+        for p in alive:
+            try:
+                p.wait(timeout=None if deadline is None else max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
 
 
 def nodes_for(mode: str) -> list[str]:
@@ -87,64 +144,6 @@ def command(node: str, params_file: Path) -> list[str]:
     return [str(exe), *tail]
 
 
-#: Fast DDS profile the run's processes get unless the environment names one: the writers'
-#: heartbeat every 50 ms instead of Fast DDS's 3 s. When the recorder falls behind (seven
-#: processes on two cores) samples on their way to it are dropped and re-sent after the next
-#: heartbeat; with 3 s, the writers of a node that crashed are gone before that repair and
-#: the bag misses steps the loop did run.
-FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <data_writer profile_name="rrsa_run_writer" is_default_profile="true">
-    <times>
-      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
-    </times>
-  </data_writer>
-</profiles>
-"""
-_PROFILE_VARS = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
-
-
-def fastdds_profile(env: dict[str, str], folder: Path) -> Path | None:
-    """Write :data:`FASTDDS_XML` into ``folder`` and point ``env`` at it, unless ``env`` names a
-    profile already or selects another RMW; the path written, or None."""
-    if any(env.get(v) for v in _PROFILE_VARS) or env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') not in (
-        'rmw_fastrtps_cpp',
-        'rmw_fastrtps_dynamic_cpp',
-    ):
-        return None
-    path = folder / 'fastdds.xml'
-    path.write_text(FASTDDS_XML)
-    for v in _PROFILE_VARS:
-        env[v] = str(path)
-    return path
-
-
-def pick_domain(ids: Sequence[int] = range(100, 200)) -> tuple[int, Any]:
-    """A domain ID of ``ids`` no other run or test of ours holds (a lock file per ID), and the
-    open lock file that holds it (close it to release the ID)."""
-    order = list(ids)
-    random.shuffle(order)
-    for d in order:
-        fh = open(f'/tmp/rrsa-domain-{d}.lock', 'w')  # noqa: SIM115 - held for the whole run
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return d, fh
-        except OSError:
-            fh.close()
-    msg = f'no free ROS domain ID in {min(ids)}..{max(ids)}'
-    raise HilError(msg)
-
-
-@contextmanager
-def held_domain(ids: Sequence[int] = range(100, 200)) -> Iterator[int]:
-    """:func:`pick_domain` for a ``with`` block: the ID is released when the block ends."""
-    dom, fh = pick_domain(ids)
-    try:
-        yield dom
-    finally:
-        fh.close()
-
-
 class GraphRun:
     """One run of the graph (a context manager that always stops its processes)."""
 
@@ -168,7 +167,7 @@ class GraphRun:
         self.env = dict(os.environ if env is None else env)
         self.quiet = quiet
         self.procs: list[Proc] = []
-        self._lock: Any = None
+        self._lock: IO[str] | None = None
 
     def log(self, text: str) -> None:
         if not self.quiet:
@@ -176,6 +175,13 @@ class GraphRun:
             sys.stderr.flush()
 
     def __enter__(self) -> GraphRun:
+        try:
+            return self._start()
+        except BaseException:
+            self.__exit__()  # the nodes started so far, the domain lock
+            raise
+
+    def _start(self) -> GraphRun:
         self.out.mkdir(parents=True, exist_ok=True)
         if self.bag.exists():
             shutil.rmtree(self.bag)
@@ -204,7 +210,7 @@ class GraphRun:
         return self
 
     def wait(self, timeout: float | None = None) -> tuple[int, str]:
-        """Wait for the recorder to finish; (exit code, message)."""
+        """Wait for the recorder to finish; (exit code of the run script, message)."""
         rec = self.procs[0]
         t0 = time.monotonic()
         last_report = t0
@@ -224,17 +230,17 @@ class GraphRun:
                     pass
             rc = rec.popen.poll()
             if rc is not None:
-                if rc == 0:
-                    return 0, 'run complete'
-                if rc == 3:
-                    return 1, f'recorder: {self._last_error(rec) or "the run stalled"}; see {self.out / "logs"}'
-                return 1, self.describe_exit(rec, rc)
+                if rc == ExitCode.OK:
+                    return ExitCode.OK, 'run complete'
+                if rc == ExitCode.STALLED:
+                    return ExitCode.FAILED, f'recorder: {self._last_error(rec) or "the run stalled"}; see {self.out / "logs"}'
+                return ExitCode.FAILED, self.describe_exit(rec, rc)
             for p in self.procs[1:]:
                 prc = p.popen.poll()
                 if prc is not None:
-                    return 1, self.describe_exit(p, prc)
+                    return ExitCode.FAILED, self.describe_exit(p, prc)
             if timeout is not None and time.monotonic() - t0 > timeout:
-                return 1, f'run did not finish within {timeout:.0f} s'
+                return ExitCode.FAILED, f'run did not finish within {timeout:.0f} s'
             time.sleep(0.05)
 
     def _log_lines(self, p: Proc) -> tuple[Path, list[str]]:
@@ -256,50 +262,30 @@ class GraphRun:
             for tag in ('TRIP:', 'WATCHDOG:'):
                 if tag in line:
                     cause = line[line.index(tag) :]
-        what = {4: 'tripped', 5: 'stopped by its watchdog', -9: 'was killed (SIGKILL)', -15: 'was terminated'}
-        verb = what.get(code, f'died (exit code {code})')
-        return f'node {p.name} {verb}' + (f': {cause}' if cause else '') + f' (log {log})'
+        return f'node {p.name} {describe(code)}' + (f': {cause}' if cause else '') + f' (log {log})'
 
     def stop(self) -> None:
         """Stop every process: the loop nodes first, then the recorder once it has taken what was
         still on its way to it (it may lag the loop by a few hundred steps; stopping it at once
         would lose them from the bag)."""
         rec, nodes = self.procs[:1], self.procs[1:]
-        self._interrupt(nodes)
+        stop_processes([p.popen for p in nodes])
         if rec and rec[0].popen.poll() is None:
             self._drain()
-        self._interrupt(rec)
+        stop_processes([p.popen for p in rec])
         for p in self.procs:
             p.log.close()
-
-    def _interrupt(self, procs: list[Proc]) -> None:
-        """SIGINT ``procs``, SIGKILL those still there after 5 s."""
-        for p in procs:
-            if p.popen.poll() is None:
-                try:
-                    os.killpg(p.popen.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + 5.0
-        for p in procs:
-            try:
-                p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(p.popen.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.popen.wait()
 
     def _drain(self, quiet_s: float = 1.2, limit_s: float = 5.0) -> None:
         """Until the recorder's message count (its progress file, every 0.5 s) stops growing."""
         stats = self.out / 'logs' / 'recorder_stats.json'
 
-        def received() -> Any:
+        def received() -> int | None:
             try:
-                return json.loads(stats.read_text()).get('messages')
-            except (OSError, ValueError):
+                n = json.loads(stats.read_text()).get('messages')
+            except (OSError, ValueError, AttributeError):
                 return None
+            return int(n) if isinstance(n, int) else None
 
         t0 = time.monotonic()
         last, since = received(), t0
@@ -318,18 +304,20 @@ class GraphRun:
             shutil.copy(self.params_file, self.bag / 'rrsa_params.yaml')
         if self._lock is not None:
             self._lock.close()
+            self._lock = None
 
 
 def bag_metrics(bag: Path, cfg: RunConfig) -> dict[str, Any]:
-    from rrsa_hil.bag.reader import metrics_of, read_bag
+    """The run's metrics (the JSON the run script prints) computed from its bag."""
+    return metrics_of(read_run(bag), cfg.quarter_car.static_load, cfg.controller.current_limit if cfg.mode == 'hil' else None)
 
-    return metrics_of(read_bag(bag), cfg.quarter_car.static_load, cfg.controller.current_limit if cfg.mode == 'hil' else None)
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM handler of the run script: stop the run as Ctrl-C does."""
+    raise KeyboardInterrupt
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from rrsa_hil.config import scenario
-    from rrsa_hil.output import UsageError, emit, parse_sets
-
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='run_graph.sh', description='Run the RRSA node graph on a scenario.')
     ap.add_argument('scenario', nargs='?', default='iso_b_70')
     ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE')
@@ -348,9 +336,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         '--start-timeout', type=float, default=60.0, help='s to the first loop message before the recorder ends the run'
     )
     ap.add_argument('--no-plots', action='store_true')
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The run script; returns its exit code (an :class:`ExitCode`)."""
+    args = _parser().parse_args(argv)
     # SIGTERM stops the run like Ctrl-C: every node stopped, the bag closed.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         overrides = parse_sets(args.set)
         for key in ('duration', 'seed', 'mode'):
@@ -359,20 +352,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = scenario.load(args.scenario, overrides)
     except (UsageError, HilError, ValueError) as exc:
         sys.stderr.write(f'run_graph: error: {exc}\n')
-        return 2
+        return ExitCode.USAGE
     out = args.out or ROOT / 'runs' / f'{cfg.name}-{time.strftime("%Y%m%d-%H%M%S")}'
-    code, message = 1, ''
+    code, message = int(ExitCode.FAILED), ''
     interrupted = False
     t0 = time.monotonic()
     with GraphRun(cfg, out, args.storage, args.stall_timeout, start_timeout=args.start_timeout) as run:
         try:
             code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
         except KeyboardInterrupt:
-            interrupted, code, message = True, 130, 'interrupted (Ctrl-C): stopping every node'
+            interrupted, code, message = True, ExitCode.INTERRUPTED, 'interrupted (Ctrl-C): stopping every node'
     wall = time.monotonic() - t0
     sys.stderr.write(f'[run_graph] {message}; {cfg.n_steps} steps of {cfg.duration:g} s in {wall:.1f} s wall\n')
-    from rrsa_hil.bag.repair import needs_repair, repair_bag
-
     if needs_repair(run.bag):
         rep = repair_bag(run.bag)
         sys.stderr.write(
@@ -381,19 +372,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     if not run.bag.exists():
         sys.stderr.write(f'[run_graph] no bag at {run.bag}\n')
-        return code or 1
+        return code or ExitCode.FAILED
     try:
         metrics = bag_metrics(run.bag, cfg)
     except Exception as exc:  # noqa: BLE001 - report and keep the exit code
         sys.stderr.write(f'[run_graph] could not analyse the bag: {exc}\n')
-        return code or 1
+        return code or ExitCode.FAILED
     if not args.no_plots:
         try:
-            from rrsa_hil.analysis.plots import summary_plots
-
             for png in summary_plots(run.bag, out):
                 sys.stderr.write(f'[run_graph] plot {png}\n')
-        except ImportError:
+        except ImportError:  # no matplotlib: the metrics still count
             pass
     sys.stderr.write(f'[run_graph] bag {run.bag}\n')
     if interrupted:

@@ -58,15 +58,18 @@ Parameters (all read-only, read at start)
                             stopped taking messages (history full), and at the end for every
                             message to be acknowledged, s
 
-Exit codes: 0 at the end of the bag (every message acknowledged by the reliable subscribers),
-1 when the subscribers stopped taking the replay or did not acknowledge it within
-``drain_timeout`` s, 2 for a bad parameter or an unreadable bag, 130 on Ctrl-C / SIGTERM.
+Exit codes (:class:`~rrsa_msgs_py.exit_codes.ExitCode`): 0 at the end of the bag (every message
+acknowledged by the reliable subscribers), 1 (FAILED) when the subscribers stopped taking the
+replay or did not acknowledge it within ``drain_timeout`` s, 2 (USAGE) for a bad parameter or an
+unreadable bag, 130 (INTERRUPTED) on Ctrl-C / SIGTERM.
+
+Every parameter is read-only, read once at start: no parameter change has a side effect, so the
+node has no parameter callbacks.
 """
 
 from __future__ import annotations
 
 import math
-import signal
 import struct
 import sys
 import time
@@ -78,17 +81,18 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rosbags.rosbag2 import Reader
 
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.backpressure import Backpressure, PublishStalled
+from rrsa_msgs_py.exit_codes import ExitCode
+from rrsa_msgs_py.lockstep import run_node
+from rrsa_msgs_py.params import ParameterError
 
 NODE_NAME = 'bag_player'
-EXIT_UNDELIVERED = 1
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
 #: Wall time between two services of the executor (parameter services, ...) while playing, s.
 SERVICE_PERIOD_S = 0.01
 #: Settle time after the subscriber counts are reached (as the lockstep nodes do), s.
@@ -99,12 +103,8 @@ _CLOCK_HEAD = b'\x00\x01\x00\x00'  # CDR little endian encapsulation
 _CLOCK = struct.Struct('<iI')
 
 
-class PlayerError(Exception):
-    """A bad parameter or an unusable bag (exit code 2)."""
-
-
-class PlayerStalled(Exception):
-    """The subscribers stopped taking the replay (exit code 1)."""
+class PlayerError(ParameterError):
+    """A bad parameter or an unusable bag (:attr:`ExitCode.USAGE`, the message on stderr)."""
 
 
 def clock_bytes(ns: int) -> bytes:
@@ -209,12 +209,13 @@ class BagPlayer(Node):
         names = self.selected or list(by_topic)
         self.connections = [c for t in names for c in by_topic[t]]
         self.pubs: dict[str, Any] = {}
-        self._send: dict[int, Callable[[bytes], None]] = {}
+        #: connection id -> (publish, topic)
+        self._send: dict[int, tuple[Callable[[bytes], None], str]] = {}
         for conn in self.connections:
             pub = self.pubs.get(conn.topic)
             if pub is None:
                 pub = self.pubs[conn.topic] = self._publisher(conn.topic, conn.msgtype)
-            self._send[conn.id] = pub.publish
+            self._send[conn.id] = (pub.publish, conn.topic)
         self.pub_clock = None
         if self.clock and C.TOPIC_CLOCK not in self.pubs:
             self.pub_clock = self._publisher(C.TOPIC_CLOCK, C.T_CLOCK)
@@ -227,8 +228,8 @@ class BagPlayer(Node):
                 f'({self.reader.duration / 1e9:g} s of bag time)'
             )
         self.executor_: SingleThreadedExecutor | None = None
-        #: Publishes retried because a writer's history was full (a reliable subscriber behind).
-        self.full_waits = 0
+        #: Publishes wait while a writer's history is full (a reliable subscriber behind), serving the node.
+        self.backpressure = Backpressure(self.drain_timeout, backoff_s=FULL_BACKOFF_S, serve=self.serve, context=self.context)
         self.get_logger().info(
             f'{self.bag}: replaying {len(self.pubs)} of {len(by_topic)} topics '
             f'({sum(c.msgcount for c in self.connections)} messages, {self.reader.duration / 1e9:.4f} s of bag time); '
@@ -239,9 +240,7 @@ class BagPlayer(Node):
 
     # --------------------------------------------------------------------------------- setup
     @staticmethod
-    def _open(bag: str) -> Any:
-        from rosbags.rosbag2 import Reader
-
+    def _open(bag: str) -> Reader:
         if not bag:
             raise PlayerError(f'{NODE_NAME}.bag is required (the bag directory to replay)')
         path = Path(bag)
@@ -298,31 +297,11 @@ class BagPlayer(Node):
         for conn, t, raw in self.reader.messages(connections=self.connections, start=self.t_start):
             yield conn.id, t, raw if isinstance(raw, bytes) else bytes(raw)
 
-    def _publish(self, send: Callable[[bytes], None], buf: bytes) -> None:
-        """Publish, waiting while the writer's history is full (a reliable subscriber is behind),
-        at most ``drain_timeout`` s in a row."""
-        t0 = None
-        while True:
-            try:
-                send(buf)
-                return
-            except _rclpy.RCLError:  # history full (Fast DDS: after a 100 ms blocking write)
-                if not rclpy.ok(context=self.context):
-                    raise ExternalShutdownException() from None
-            now = time.monotonic()
-            if t0 is None:
-                t0 = now
-            elif now - t0 > self.drain_timeout:
-                raise PlayerStalled(f'a subscriber stopped taking messages: could not publish for {now - t0:.1f} s')
-            self.full_waits += 1
-            self.serve()
-            time.sleep(FULL_BACKOFF_S)
-
     def play_once(self) -> tuple[int, float, float, float]:
         """One pass over the bag: (messages, bag seconds, wall seconds, worst lag s)."""
         rate = self.rate
         send_of = self._send
-        publish = self._publish
+        publish = self.backpressure.publish
         clock_send = self.pub_clock.publish if self.pub_clock is not None else None
         monotonic = time.monotonic
         t0 = monotonic()
@@ -348,9 +327,10 @@ class BagPlayer(Node):
                     self.serve()
                     last_service = now
                 if clock_send is not None:
-                    publish(clock_send, clock_bytes(t))
+                    publish(clock_send, clock_bytes(t), C.TOPIC_CLOCK)
                 last_t = t
-            publish(send_of[cid], buf)
+            send, topic = send_of[cid]
+            publish(send, buf, topic)
             n += 1
         wall = monotonic() - t0
         span = 0.0 if last_t is None else (last_t - t_start) / 1e9
@@ -370,7 +350,7 @@ class BagPlayer(Node):
                     return False
         return True
 
-    def run(self) -> int:
+    def run(self) -> ExitCode:
         """Spin: wait for subscribers, play (loop: forever), drain; the exit code."""
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
@@ -378,7 +358,11 @@ class BagPlayer(Node):
         passes = 0
         while rclpy.ok(context=self.context):
             passes += 1
-            n, span, wall, lag = self.play_once()
+            try:
+                n, span, wall, lag = self.play_once()
+            except PublishStalled as exc:
+                self.get_logger().error(str(exc))
+                return ExitCode.FAILED
             steps = span * C.STEP_HZ + 1 if n else 0
             speed = span / wall if wall > 0 else math.inf
             msg = (
@@ -388,15 +372,15 @@ class BagPlayer(Node):
             )
             if self.rate > 0 and lag > 0.05:
                 msg += f'; up to {lag:.2f} s behind the schedule of rate {self.rate:g}'
-            if self.full_waits:
-                msg += f'; {self.full_waits} publishes waited for a subscriber (history full)'
+            if self.backpressure.waits:
+                msg += f'; {self.backpressure.waits} publishes waited for a subscriber (history full)'
             self.get_logger().info(msg)
             if not self.loop or n == 0:
                 break
         if not self.drain():
-            return EXIT_UNDELIVERED
+            return ExitCode.FAILED
         self.get_logger().info('end of bag')
-        return 0
+        return ExitCode.OK
 
     def destroy_node(self) -> None:
         reader = getattr(self, 'reader', None)
@@ -408,27 +392,7 @@ class BagPlayer(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node: BagPlayer | None = None
-    code = 0
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    try:
-        node = BagPlayer()
-        code = node.run()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = EXIT_INTERRUPTED
-    except PlayerError as exc:
-        sys.stderr.write(f'{exc}\n')
-        code = EXIT_USAGE
-    except PlayerStalled as exc:
-        if node is not None:
-            node.get_logger().error(str(exc))
-        code = EXIT_UNDELIVERED
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    sys.exit(code)
+    run_node(BagPlayer, args, spin=BagPlayer.run, interrupted=ExitCode.INTERRUPTED)
 
 
 if __name__ == '__main__':

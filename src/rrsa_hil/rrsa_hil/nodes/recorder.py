@@ -8,28 +8,28 @@ then rebuilds a complete bag from what is on disk (:mod:`rrsa_hil.bag.repair`).
 The recorder knows the run length: once every per-step topic has all its steps it closes
 the bag and exits 0. If no per-step message arrives for ``stall_timeout`` s (diagnostics and
 parameter events do not count: stalled nodes still send them), or the first one not within
-``start_timeout`` s, it closes the bag, names the topics that stopped and exits 3. Ctrl-C /
-SIGTERM close the bag cleanly.
+``start_timeout`` s, it closes the bag, names the topics that stopped and exits
+:attr:`ExitCode.STALLED` (3). Ctrl-C / SIGTERM close the bag cleanly (exit 130), and so does a
+crash of the node (:meth:`RecorderNode.destroy_node`).
 """
 
 from __future__ import annotations
 
-import signal
+import json
 import struct
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 
 from rrsa_hil.bag.io import BagWriter
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.lockstep import LockstepNode, spin_lockstep
+from rrsa_msgs_py.exit_codes import ExitCode
+from rrsa_msgs_py.lockstep import LockstepNode, run_node
+from rrsa_msgs_py.params import ParameterError
 
 _STAMP = struct.Struct('<iI')
-EXIT_STALLED = 3
 #: Wall-clock period of the storage checkpoints: the most a crash of the recorder can lose, s.
 CHECKPOINT_S = 0.25
 #: MCAP chunk size: a chunk is closed when it reaches this size or at a checkpoint.
@@ -47,14 +47,14 @@ class RecorderNode(LockstepNode):
         self.t_first: float | None = None
         if storage not in ('mcap', 'sqlite3'):
             msg = f'parameter storage must be mcap or sqlite3, got {storage!r}'
-            raise ValueError(msg)
+            raise ParameterError(msg)
         self.writer = BagWriter(self.bag_path, storage, chunk_size=CHUNK_BYTES, flush_interval=CHECKPOINT_S)
         self.closed = False
         self.per_step = [t.name for t in C.topics_for_mode(self.mode, per_step=True)]
         self.counts: dict[str, int] = {}
         #: Distinct steps 0..n-1 recorded per per-step topic (what completion counts).
         self.distinct: dict[str, int] = {t: 0 for t in self.per_step}
-        self.exit_code: int | None = None
+        self.exit_code: ExitCode | None = None
         self.last_rx = time.monotonic()
         for spec in C.topics_for_mode(self.mode):
             self.writer.add_topic(spec.name, spec.type_name)
@@ -90,7 +90,7 @@ class RecorderNode(LockstepNode):
                     seen[k] = 1
                     distinct[name] += 1
                     if distinct[name] >= n and self.complete():
-                        self.finish(0)
+                        self.finish(ExitCode.OK)
 
         return on_msg
 
@@ -102,8 +102,6 @@ class RecorderNode(LockstepNode):
             return
         if self.stats_file:
             # Progress for the run script (written atomically: it reads while we write).
-            import json
-
             steps = min(self.counts[t] for t in self.per_step)
             tmp = Path(self.stats_file + '.tmp')
             tmp.write_text(
@@ -116,12 +114,12 @@ class RecorderNode(LockstepNode):
                 self.get_logger().error(
                     f'the run did not start: no loop message for {idle:.1f} s (the nodes log which subscribers they wait for)'
                 )
-                self.finish(EXIT_STALLED)
+                self.finish(ExitCode.STALLED)
         elif idle > self.stall_timeout:
             low = min(self.counts[t] for t in self.per_step)
             stalled = [t for t in self.per_step if self.counts[t] == low]
             self.get_logger().error(f'no loop message for {idle:.1f} s; stalled at step {low}: {", ".join(stalled)}')
-            self.finish(EXIT_STALLED)
+            self.finish(ExitCode.STALLED)
 
     def checkpoint(self) -> None:
         """Put everything received so far on disk (MCAP: close the chunk and flush; sqlite3: commit).
@@ -137,7 +135,15 @@ class RecorderNode(LockstepNode):
             self.closed = True
             self.writer.close()
 
-    def finish(self, code: int) -> None:
+    def flush_outputs(self, timeout: float = 1.0) -> None:
+        """Nothing to wait for: the recorder's output is its bag, which :meth:`destroy_node` closes."""
+
+    def destroy_node(self) -> None:
+        """Close the bag first: on any end of the process (done, stalled, Ctrl-C, SIGTERM, a crash)."""
+        self.close()
+        super().destroy_node()
+
+    def finish(self, code: ExitCode) -> None:
         self.close()
         self.exit_code = code
         summary = ', '.join(f'{t}={c}' for t, c in self.counts.items())
@@ -146,8 +152,6 @@ class RecorderNode(LockstepNode):
         rate = steps / wall if wall > 0 else 0.0
         self.get_logger().info(f'bag closed ({summary}); {steps} steps in {wall:.2f} s wall, {rate:.0f} steps/s')
         if self.stats_file:
-            import json
-
             Path(self.stats_file).write_text(
                 json.dumps(
                     {
@@ -155,28 +159,12 @@ class RecorderNode(LockstepNode):
                         'wall_s': wall,
                         'steps_per_second': rate,
                         'realtime_factor': rate / C.STEP_HZ,
-                        'exit_code': code,
+                        'exit_code': int(code),
                     }
                 )
             )
-        raise SystemExit(code)
+        raise SystemExit(int(code))
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    try:
-        node = RecorderNode()
-        spin_lockstep(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    sys.exit(code)
+    run_node(RecorderNode, args, interrupted=ExitCode.INTERRUPTED)

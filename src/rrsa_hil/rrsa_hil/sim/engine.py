@@ -27,6 +27,7 @@ a change received during step k-1 before it computes step k).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -42,6 +43,7 @@ from rrsa_compensator.controller import KollmorgenController
 from rrsa_compensator.strategies import strategy_force, strategy_gains
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.sim.metrics import compute_metrics
+from rrsa_msgs_py import contract as C
 from rrsa_qcm.quarter_car import QuarterCar
 from rrsa_qcm.road import RoadProfile
 
@@ -117,17 +119,15 @@ def _alloc(names: Sequence[str], n: int, batch: int | None) -> dict[str, np.ndar
 
 def _apply_change(cfg: RunConfig, ch: ParamChange, bench: BenchPlant | None, ctrl: KollmorgenController | None) -> RunConfig:
     node, _, name = ch.name.partition('.')
-    import dataclasses
-
-    if node == 'bench_plant' and bench is not None:
+    if node == C.NODE_BENCH_PLANT and bench is not None:
         new = bench.params.replace(**{name: ch.value})
         bench.set_params(new)
         return dataclasses.replace(cfg, bench=new)
-    if node == 'compensator' and ctrl is not None:
+    if node == C.NODE_COMPENSATOR and ctrl is not None:
         newc = ctrl.params.replace(**{name: ch.value})
         ctrl.set_params(newc)
         return dataclasses.replace(cfg, controller=newc)
-    if node == 'rrsa_controller':
+    if node == C.NODE_RRSA_CONTROLLER:
         return dataclasses.replace(cfg, strategy=cfg.strategy.replace(**{name: ch.value}))
     msg = f'parameter {ch.name} cannot change while running'
     raise ValueError(msg)
@@ -199,7 +199,7 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
         if not abs(q.deflection) < DIVERGENCE_DEFLECTION:
             diverged = True
             break
-        if progress is not None and k % 4000 == 0:
+        if progress is not None and k % C.STEP_HZ == 0:
             progress(k, n)
     steps = k + 1
     sig = {key: v[:steps] for key, v in sig.items()}
@@ -294,7 +294,7 @@ def run_vehicle(
         if not np.all(np.abs(q.deflection) < DIVERGENCE_DEFLECTION):
             diverged = True
             break
-        if progress is not None and k % 4000 == 0:
+        if progress is not None and k % C.STEP_HZ == 0:
             progress(k, n)
     steps = k + 1
     sig = {key: v[..., :steps] for key, v in sig.items()}

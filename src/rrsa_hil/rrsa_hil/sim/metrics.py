@@ -1,59 +1,79 @@
 """The metrics JSON of a run, computed from recorded signals (engine arrays or a bag).
 
-Keys (fixed; ``None`` where a metric does not apply to the mode):
-
-=============================  =====  ======================================================
-key                            unit   meaning
-=============================  =====  ======================================================
-comfort_rms                    m/s^2  RMS of the ISO 2631-filtered sprung acceleration
-comfort_class                  -      ISO 2631 comfort class of comfort_rms
-sprung_acc_rms                 m/s^2  RMS of the unfiltered sprung acceleration
-unsprung_acc_rms               m/s^2  RMS of the unsprung acceleration
-road_holding                   -      rms(Ft - Fz0) / Fz0
-mean_power_mech                W      mean mechanical power absorbed by the damper
-mean_power_elec                W      mean electric power drawn from the battery (negative: regenerated)
-conversion_efficiency          -      from the energies (SPEC section 3)
-rrsa_current_rms               A      RMS RRSA (MPPM) current
-kollmorgen_current_rms         A      RMS Kollmorgen current (HIL)
-kollmorgen_saturation_fraction -      fraction of steps at the current limit (HIL)
-load_cell_peak                 N      max |load-cell force| (HIL)
-tracking_error_rms             rad    rms(theta_out - theta_ref) (HIL)
-tracking_delay_ms              ms     J1: lag maximising the correlation of out and ref (HIL)
-tracking_error_nrms            %      J2: 100 std(out - ref) / std(ref) (HIL)
-tracking_error_peak            %      J3: 100 max|out - ref| / max|ref| (HIL)
-diverged                       -      the run left the physical range or went non-finite
-=============================  =====  ======================================================
+The keys are fixed, in the order of :data:`METRICS`, the one table of what each metric is: its
+unit, its axis label, the modes it applies to (``None`` in the others) and what it means.
+:data:`METRIC_KEYS`, :data:`METRIC_UNITS`, :data:`METRIC_LABELS` and :data:`HIL_ONLY` derive from it.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from rrsa_bench_sim import indicators as ind
 
-METRIC_KEYS = (
-    'comfort_rms',
-    'comfort_class',
-    'sprung_acc_rms',
-    'unsprung_acc_rms',
-    'road_holding',
-    'mean_power_mech',
-    'mean_power_elec',
-    'conversion_efficiency',
-    'rrsa_current_rms',
-    'kollmorgen_current_rms',
-    'kollmorgen_saturation_fraction',
-    'load_cell_peak',
-    'tracking_error_rms',
-    'tracking_delay_ms',
-    'tracking_error_nrms',
-    'tracking_error_peak',
-    'diverged',
+BOTH_MODES = ('hil', 'vehicle')
+
+
+@dataclass(frozen=True)
+class MetricSpec:
+    """One metric of the metrics JSON.
+
+    ``unit``: SI unit ('-' dimensionless); ``label``: axis label with the unit; ``modes``: where
+    the metric applies (``None`` elsewhere); ``numeric``: a number (else a class name or a flag).
+    """
+
+    key: str
+    unit: str
+    label: str
+    meaning: str
+    modes: tuple[str, ...] = BOTH_MODES
+    numeric: bool = True
+
+
+METRICS: tuple[MetricSpec, ...] = (
+    MetricSpec('comfort_rms', 'm/s^2', 'comfort RMS (ISO 2631), m/s²', 'RMS of the ISO 2631-filtered sprung acceleration'),
+    MetricSpec('comfort_class', '-', 'comfort class (ISO 2631)', 'ISO 2631 comfort class of comfort_rms', numeric=False),
+    MetricSpec('sprung_acc_rms', 'm/s^2', 'sprung acceleration RMS, m/s²', 'RMS of the unfiltered sprung acceleration'),
+    MetricSpec('unsprung_acc_rms', 'm/s^2', 'unsprung acceleration RMS, m/s²', 'RMS of the unsprung acceleration'),
+    MetricSpec('road_holding', '-', 'road holding η_rh = rms(Ft−Fz0)/Fz0, -', 'rms(Ft - Fz0) / Fz0'),
+    MetricSpec('mean_power_mech', 'W', 'mean mechanical power, W', 'mean mechanical power absorbed by the damper'),
+    MetricSpec(
+        'mean_power_elec',
+        'W',
+        'mean electric power (− = regenerated), W',
+        'mean electric power drawn from the battery (negative: regenerated)',
+    ),
+    MetricSpec('conversion_efficiency', '-', 'conversion efficiency, -', 'from the energies (SPEC section 3)'),
+    MetricSpec('rrsa_current_rms', 'A', 'RRSA current RMS, A', 'RMS RRSA (MPPM) current'),
+    MetricSpec('kollmorgen_current_rms', 'A', 'Kollmorgen current RMS, A', 'RMS Kollmorgen current', ('hil',)),
+    MetricSpec(
+        'kollmorgen_saturation_fraction',
+        '-',
+        'Kollmorgen saturation fraction, -',
+        'fraction of steps at the current limit',
+        ('hil',),
+    ),
+    MetricSpec('load_cell_peak', 'N', 'load-cell peak, N', 'max |load-cell force|', ('hil',)),
+    MetricSpec('tracking_error_rms', 'rad', 'tracking error RMS, rad', 'rms(theta_out - theta_ref)', ('hil',)),
+    MetricSpec('tracking_delay_ms', 'ms', 'tracking delay J1, ms', 'J1: lag maximising the correlation of out and ref', ('hil',)),
+    MetricSpec('tracking_error_nrms', '%', 'tracking error J2 (NRMS), %', 'J2: 100 std(out - ref) / std(ref)', ('hil',)),
+    MetricSpec('tracking_error_peak', '%', 'tracking error J3 (peak), %', 'J3: 100 max|out - ref| / max|ref|', ('hil',)),
+    MetricSpec('diverged', '-', 'diverged', 'the run left the physical range or went non-finite', numeric=False),
 )
+
+#: The keys of the metrics JSON, in order.
+METRIC_KEYS: tuple[str, ...] = tuple(m.key for m in METRICS)
+#: Unit of each metric ('-' dimensionless).
+METRIC_UNITS: dict[str, str] = {m.key: m.unit for m in METRICS}
+#: Axis label (with unit) of each metric.
+METRIC_LABELS: dict[str, str] = {m.key: m.label for m in METRICS}
+#: The metrics that apply in HIL mode only (``None`` in vehicle mode).
+HIL_ONLY: tuple[str, ...] = tuple(m.key for m in METRICS if m.modes == ('hil',))
 
 
 def _rms(x: np.ndarray) -> float:

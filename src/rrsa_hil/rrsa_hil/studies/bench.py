@@ -6,32 +6,38 @@ designed at 0 Ns/m, bench damping 1000 Ns/m, road seed 1). The compensator is al
 on the nominal bench model (the engine's behaviour), so perturbing the simulated bench tests
 the design's robustness. Frequency responses and poles come from the composed discrete loop
 of :mod:`rrsa_hil.sim.linear` (the very blocks the engine steps).
+
+Each study is a compute function returning a frozen result (``bode`` -> :class:`BodeResult`, ...)
+and ``render_NAME(result, out)`` writing its CSV, PNG and Markdown files.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.signal as sig
 
+from rrsa_hil.analysis.figures import figure, save
+from rrsa_hil.config import scenario
+from rrsa_hil.config.run import RunConfig
+from rrsa_hil.output import fmt, pct
+from rrsa_hil.sim.linear import build_loop
+from rrsa_hil.sim.metrics import METRIC_LABELS
+from rrsa_hil.sim.spectral import predict
+from rrsa_hil.sim.stability import analyse
 from rrsa_hil.studies.common import (
     DEFAULT_DURATION,
-    METRIC_LABELS,
     Log,
     RunTask,
-    StudyResult,
-    figure,
-    fmt,
     md_table,
-    pct,
     pmap,
     rel,
     run_task,
-    save,
     write_csv,
     write_md,
 )
@@ -40,9 +46,7 @@ HIL_SCENARIO = 'iso_b_70'
 DESIGN = {'compensator.design_damping': 0.0}
 
 
-def _cfg(overrides: dict[str, Any]) -> Any:
-    from rrsa_hil.config import scenario
-
+def _cfg(overrides: dict[str, Any]) -> RunConfig:
     return scenario.load(HIL_SCENARIO, {**DESIGN, **overrides})
 
 
@@ -69,8 +73,6 @@ DESIRED_BAND = 50.0
 
 def bench_response(overrides: dict[str, Any], f_hz: np.ndarray) -> np.ndarray:
     """theta_out / theta_ref of the discrete bench loop (compensator + PID + plant) at f_hz."""
-    from rrsa_hil.sim.linear import build_loop
-
     return build_loop(_cfg(overrides), 'bench').freqresp(f_hz, ['theta_out'])['theta_out']
 
 
@@ -86,8 +88,6 @@ def desired_response(overrides: dict[str, Any], f_hz: np.ndarray) -> np.ndarray:
 
 def stability_task(task: tuple[str, float | None, float]) -> list[dict[str, Any]]:
     """HIL poles over :data:`POLE_DAMPINGS` for one (compensator, f_cut, unsprung mass)."""
-    from rrsa_hil.sim.stability import analyse
-
     kind, f_cut, mu = task
     out = []
     for d in POLE_DAMPINGS:
@@ -139,99 +139,171 @@ def _finish_bode(axm: Any, axp: Any, title: str) -> None:
         ax.legend(fontsize=8)
 
 
-def bode(out: Path, duration: float | None = None, jobs: int = 1, log: Log | None = None) -> StudyResult:
-    """Bench and compensated-bench Bode plots, HIL pole maps and stability verdicts, f_cut current."""
-    from rrsa_hil.sim.spectral import predict
+@dataclass(frozen=True)
+class ResponseFigures:
+    """Figures of a bench response theta_out / theta_ref: -3 dB bandwidth (None when it never drops
+    below), phase and gain at the 12.5 Hz wheel-hop region."""
 
+    bandwidth_hz: float | None
+    phase_12_5hz_deg: float
+    gain_12_5hz_db: float
+
+
+def response_figures(f: np.ndarray, h: np.ndarray) -> ResponseFigures:
+    """:class:`ResponseFigures` of the response ``h`` at frequencies ``f`` (Hz)."""
+    return ResponseFigures(_bandwidth(f, h), _phase_at(f, h, 12.5), 20 * math.log10(abs(np.interp(12.5, f, np.abs(h)))))
+
+
+def _pole_tasks() -> list[tuple[str, float | None, float]]:
+    """(compensator, f_cut, unsprung mass) of each pole map, mu major."""
+    return [(k, fc, mu) for mu in POLE_MU for k, fc in POLE_COMPENSATORS]
+
+
+def _pole_label(t: tuple[str, float | None, float]) -> str:
+    return f'HIL poles {t[0]}{"" if t[1] is None else f" f_cut {t[1]:g}"} mu {t[2]:g} kg'
+
+
+FCUTS = (250.0, 500.0)
+
+
+@dataclass(frozen=True)
+class BodeResult:
+    """Bench and compensated-bench responses, HIL stability, f_cut current.
+
+    ``f``: frequencies, Hz; ``bench[d]``: theta_out/theta_ref of the bench alone at damping d Ns/m;
+    ``desired[name]`` and ``compensated[name][d]``: each compensator of :data:`COMPENSATED`'s aim and
+    achieved response; ``deviation[name][d]``: max |H - H_des| for f <= :data:`DESIRED_BAND`;
+    ``stability``: one row per (compensator, f_cut, mu, damping) in :func:`_pole_tasks` order with
+    the verdict and the poles (s = ln z / dt, [re, im] rows); ``fcut_metrics[f_cut]``: metrics JSON of
+    the time run, ``fcut_predicted[f_cut]``: spectral Kollmorgen current RMS, A.
+    """
+
+    duration: float
+    f: np.ndarray
+    bench: Mapping[float, np.ndarray]
+    desired: Mapping[str, np.ndarray]
+    compensated: Mapping[str, Mapping[float, np.ndarray]]
+    deviation: Mapping[str, Mapping[float, float]]
+    stability: Sequence[Mapping[str, Any]]
+    fcut_metrics: Mapping[float, Mapping[str, Any]]
+    fcut_predicted: Mapping[float, float]
+
+    @property
+    def fcut_current(self) -> dict[float, float]:
+        """Kollmorgen current RMS of the time runs, A, by f_cut."""
+        return {fc: m['kollmorgen_current_rms'] for fc, m in self.fcut_metrics.items()}
+
+    def poles_of(self, kind: str, f_cut: float | None, mu: float) -> list[Mapping[str, Any]]:
+        """The stability rows of one pole map (one per bench damping)."""
+        return [
+            r
+            for r in self.stability
+            if (r['compensator.kind'], r['compensator.f_cut'], r['quarter_car.unsprung_mass']) == (kind, f_cut, mu)
+        ]
+
+    @property
+    def summary(self) -> list[str]:
+        i250, i500 = (self.fcut_current[fc] for fc in FCUTS)
+        p250, p500 = (self.fcut_predicted[fc] for fc in FCUTS)
+        unst = [
+            f'{r["compensator.kind"]}{"" if r["compensator.f_cut"] is None else "/" + format(r["compensator.f_cut"], "g")}'
+            f'@{r["bench_plant.damping"]:g}Ns/m,mu{r["quarter_car.unsprung_mass"]:g}'
+            for r in self.stability
+            if not r['stable']
+        ]
+        return [
+            f'bode: {len(self.stability)} HIL configurations, {len(unst)} unstable: {", ".join(unst) or "none"}',
+            f'bode: Kollmorgen current RMS inverse f_cut 250 / 500 Hz: {i250:.2f} / {i500:.2f} A '
+            f'({pct(rel(i250, i500), 1)}; spectral {p250:.2f} / {p500:.2f} A, {pct(rel(p250, p500), 1)})',
+            'bode: max |H - H_des| (f <= 50 Hz) at bench damping 0/500/1000 Ns/m: '
+            + '; '.join(f'{n}: ' + '/'.join(f'{v:.3f}' for v in dv.values()) for n, dv in self.deviation.items()),
+        ]
+
+
+def bode(duration: float | None = None, jobs: int = 1, log: Log | None = None) -> BodeResult:
+    """Bench and compensated-bench responses, HIL poles and stability verdicts, f_cut current."""
     log = log or Log('bode')
     duration = DEFAULT_DURATION if duration is None else duration
-    res = StudyResult('bode', out)
     f = np.logspace(-1.0, 3.0, 500)
-    resp_rows: list[dict[str, Any]] = []
-    bench_rows, comp_rows = [], []
     # Bench alone (PID + plant).
-    fig, axes = figure(2, 1, (8.0, 7.5), sharex=True)
-    for d in BODE_DAMPINGS:
-        h = bench_response({'compensator.kind': 'none', 'bench_plant.damping': d}, f)
-        _bode_axes(axes[0, 0], axes[1, 0], f, h, f'bench damping {d:g} Ns/m')
-        bench_rows.append(
-            [
-                f'{d:g}',
-                fmt(_bandwidth(f, h), 3),
-                fmt(_phase_at(f, h, 12.5), 4),
-                fmt(20 * math.log10(abs(np.interp(12.5, f, np.abs(h)))), 3),
-            ]
-        )
-        resp_rows += [
-            {
-                'compensator.kind': 'none',
-                'compensator.f_cut': None,
-                'bench_plant.damping': d,
-                'frequency_hz': fi,
-                'magnitude_db': 20 * math.log10(abs(hi)),
-                'phase_deg': math.degrees(ph),
-            }
-            for fi, hi, ph in zip(f, h, np.unwrap(np.angle(h)))
-        ]
-    _finish_bode(axes[0, 0], axes[1, 0], 'Bench theta_out/theta_ref (PID + plant, no compensator)')
-    res.files.append(save(fig, out / 'bode_bench.png'))
+    bench = {d: bench_response({'compensator.kind': 'none', 'bench_plant.damping': d}, f) for d in BODE_DAMPINGS}
     log('bench Bode done')
     # Compensated bench, compensator designed at 0 Ns/m.
-    fig, axes = figure(2, len(COMPENSATED), (16.0, 7.5), sharex=True)
+    band = f <= DESIRED_BAND
+    desired: dict[str, np.ndarray] = {}
+    compensated: dict[str, dict[float, np.ndarray]] = {}
     dev: dict[str, dict[float, float]] = {}
-    for col, (name, ov) in enumerate(COMPENSATED):
-        hd = desired_response(ov, f)
-        _bode_axes(axes[0, col], axes[1, col], f, hd, 'desired response', 'k--')
-        band = f <= DESIRED_BAND
-        for d in BODE_DAMPINGS:
-            h = bench_response({**ov, 'bench_plant.damping': d}, f)
-            _bode_axes(axes[0, col], axes[1, col], f, h, f'bench damping {d:g} Ns/m')
-            err = float(np.max(np.abs(h[band] - hd[band])))
-            dev.setdefault(name, {})[d] = err
-            comp_rows.append(
-                [
-                    name,
-                    f'{d:g}',
-                    fmt(_bandwidth(f, h), 3),
-                    fmt(_phase_at(f, h, 12.5), 3),
-                    fmt(20 * math.log10(abs(np.interp(12.5, f, np.abs(h)))), 3),
-                    fmt(err, 3),
-                ]
-            )
-            resp_rows += [
-                {
-                    'compensator.kind': ov['compensator.kind'],
-                    'compensator.f_cut': ov.get('compensator.f_cut'),
-                    'bench_plant.damping': d,
-                    'frequency_hz': fi,
-                    'magnitude_db': 20 * math.log10(abs(hi)),
-                    'phase_deg': math.degrees(ph),
-                }
-                for fi, hi, ph in zip(f, h, np.unwrap(np.angle(h)))
-            ]
-        _finish_bode(axes[0, col], axes[1, col], f'Compensated bench: {name}\n(designed at 0 Ns/m)')
-    res.files.append(save(fig, out / 'bode_compensated.png'))
+    for name, ov in COMPENSATED:
+        hd = desired[name] = desired_response(ov, f)
+        compensated[name] = {d: bench_response({**ov, 'bench_plant.damping': d}, f) for d in BODE_DAMPINGS}
+        dev[name] = {d: float(np.max(np.abs(h[band] - hd[band]))) for d, h in compensated[name].items()}
     log('compensated-bench Bode done')
-    # HIL pole maps.
-    tasks = [(k, fc, mu) for mu in POLE_MU for k, fc in POLE_COMPENSATORS]
-    grids = pmap(
-        stability_task,
-        tasks,
-        jobs,
-        log,
-        label=lambda t: f'HIL poles {t[0]}{"" if t[1] is None else f" f_cut {t[1]:g}"} mu {t[2]:g} kg',
-    )
+    # HIL poles.
+    grids = pmap(stability_task, _pole_tasks(), jobs, log, label=_pole_label)
     stab = [r for g in grids for r in g]
-    from matplotlib import colormaps
+    # f_cut 250 vs 500 Hz: Kollmorgen current.
+    fc_tasks = [
+        RunTask(
+            HIL_SCENARIO,
+            {**DESIGN, 'compensator.kind': 'inverse', 'compensator.f_cut': fc, 'duration': duration},
+            f'HIL iso_b_70 inverse f_cut {fc:g} Hz',
+        )
+        for fc in FCUTS
+    ]
+    fc_runs = pmap(run_task, fc_tasks, jobs, log, label=lambda t: t.label)
+    fc_pred = {
+        fc: predict(_cfg({'compensator.kind': 'inverse', 'compensator.f_cut': fc}))['kollmorgen_current_rms'] for fc in FCUTS
+    }
+    return BodeResult(
+        duration, f, bench, desired, compensated, dev, stab, {fc: r['metrics'] for fc, r in zip(FCUTS, fc_runs)}, fc_pred
+    )
+
+
+def _response_rows(kind: str, f_cut: float | None, d: float, f: np.ndarray, h: np.ndarray) -> list[dict[str, Any]]:
+    """``bode.csv`` rows of one response: magnitude, dB, and unwrapped phase, deg, at each frequency."""
+    return [
+        {
+            'compensator.kind': kind,
+            'compensator.f_cut': f_cut,
+            'bench_plant.damping': d,
+            'frequency_hz': fi,
+            'magnitude_db': 20 * math.log10(abs(hi)),
+            'phase_deg': math.degrees(ph),
+        }
+        for fi, hi, ph in zip(f, h, np.unwrap(np.angle(h)))
+    ]
+
+
+def _plot_bench_bode(r: BodeResult, path: Path) -> Path:
+    fig, axes = figure(2, 1, (8.0, 7.5), sharex=True)
+    for d, h in r.bench.items():
+        _bode_axes(axes[0, 0], axes[1, 0], r.f, h, f'bench damping {d:g} Ns/m')
+    _finish_bode(axes[0, 0], axes[1, 0], 'Bench theta_out/theta_ref (PID + plant, no compensator)')
+    return save(fig, path)
+
+
+def _plot_compensated_bode(r: BodeResult, path: Path) -> Path:
+    fig, axes = figure(2, len(COMPENSATED), (16.0, 7.5), sharex=True)
+    for col, (name, _) in enumerate(COMPENSATED):
+        _bode_axes(axes[0, col], axes[1, col], r.f, r.desired[name], 'desired response', 'k--')
+        for d, h in r.compensated[name].items():
+            _bode_axes(axes[0, col], axes[1, col], r.f, h, f'bench damping {d:g} Ns/m')
+        _finish_bode(axes[0, col], axes[1, col], f'Compensated bench: {name}\n(designed at 0 Ns/m)')
+    return save(fig, path)
+
+
+def _plot_hil_poles(r: BodeResult, path: Path) -> Path:
+    from matplotlib import colormaps  # lazy: matplotlib only when drawing, never in the compute functions
 
     cmap = colormaps['plasma']
     fig, axes = figure(len(POLE_MU), len(POLE_COMPENSATORS), (17.0, 8.5), sharex=True, sharey=True)
     xlim, ylim = (-150.0, 20.0), (0.0, 20.0)
-    for (kind, fc, mu), g in zip(tasks, grids):
+    for kind, fc, mu in _pole_tasks():
+        g = r.poles_of(kind, fc, mu)
         ax = axes[POLE_MU.index(mu), POLE_COMPENSATORS.index((kind, fc))]
         hidden = 0
-        for r in g:
-            p = np.array(r['poles'])
+        for row in g:
+            p = np.array(row['poles'])
             up = p[p[:, 1] >= 0.0]
             x, y = up[:, 0], up[:, 1] / (2.0 * math.pi)
             vis = (x >= xlim[0]) & (x <= xlim[1]) & (y <= ylim[1])
@@ -241,10 +313,10 @@ def bode(out: Path, duration: float | None = None, jobs: int = 1, log: Log | Non
                 y[vis],
                 s=26,
                 marker='x',
-                color=cmap(r['bench_plant.damping'] / 3000.0 * 0.9),
-                label=f'{r["bench_plant.damping"]:g} Ns/m' + ('' if r['stable'] else ' (unstable)'),
+                color=cmap(row['bench_plant.damping'] / 3000.0 * 0.9),
+                label=f'{row["bench_plant.damping"]:g} Ns/m' + ('' if row['stable'] else ' (unstable)'),
             )
-        unstable = [f'{r["bench_plant.damping"]:g}' for r in g if not r['stable']]
+        unstable = [f'{row["bench_plant.damping"]:g}' for row in g if not row['stable']]
         ax.axvline(0.0, color='red', lw=1.0)
         ax.set_xlim(*xlim)
         ax.set_ylim(*ylim)
@@ -256,55 +328,42 @@ def bode(out: Path, duration: float | None = None, jobs: int = 1, log: Log | Non
         ax.set_ylabel('imaginary part / 2π, Hz')
         ax.legend(fontsize=6.5, loc='upper left', title='bench damping', title_fontsize=7)
     fig.suptitle('HIL loop poles (s = ln z / dt, upper half plane; compensators designed at 0 Ns/m)')
-    res.files.append(save(fig, out / 'hil_poles.png'))
-    # f_cut 250 vs 500 Hz: Kollmorgen current.
-    fc_tasks = [
-        RunTask(
-            HIL_SCENARIO,
-            {**DESIGN, 'compensator.kind': 'inverse', 'compensator.f_cut': fc, 'duration': duration},
-            f'HIL iso_b_70 inverse f_cut {fc:g} Hz',
-        )
-        for fc in (250.0, 500.0)
-    ]
-    fc_runs = pmap(run_task, fc_tasks, jobs, log, label=lambda t: t.label)
-    fc_pred = [predict(_cfg({'compensator.kind': 'inverse', 'compensator.f_cut': fc})) for fc in (250.0, 500.0)]
-    i250, i500 = (r['metrics']['kollmorgen_current_rms'] for r in fc_runs)
-    p250, p500 = (p['kollmorgen_current_rms'] for p in fc_pred)
-    res.files.append(
-        write_csv(
-            out / 'stability.csv',
-            ('compensator.kind', 'compensator.f_cut', 'bench_plant.damping', 'quarter_car.unsprung_mass'),
-            stab,
-            STABILITY_KEYS,
-        )
-    )
-    res.files.append(
-        write_csv(
-            out / 'bode.csv',
-            ('compensator.kind', 'compensator.f_cut', 'bench_plant.damping', 'frequency_hz'),
-            resp_rows,
-            ('magnitude_db', 'phase_deg'),
-        )
-    )
-    res.files.append(
-        write_csv(
-            out / 'fcut_current.csv',
-            ('compensator.f_cut',),
-            [{'compensator.f_cut': fc, **r['metrics']} for fc, r in zip((250.0, 500.0), fc_runs)],
-        )
-    )
+    return save(fig, path)
+
+
+def _bode_markdown(r: BodeResult, path: Path) -> Path:
+    bench_rows = []
+    for d, h in r.bench.items():
+        rf = response_figures(r.f, h)
+        bench_rows.append([f'{d:g}', fmt(rf.bandwidth_hz, 3), fmt(rf.phase_12_5hz_deg, 4), fmt(rf.gain_12_5hz_db, 3)])
+    comp_rows = []
+    for name, _ in COMPENSATED:
+        for d, h in r.compensated[name].items():
+            rf = response_figures(r.f, h)
+            comp_rows.append(
+                [
+                    name,
+                    f'{d:g}',
+                    fmt(rf.bandwidth_hz, 3),
+                    fmt(rf.phase_12_5hz_deg, 3),
+                    fmt(rf.gain_12_5hz_db, 3),
+                    fmt(r.deviation[name][d], 3),
+                ]
+            )
     srows = [
         [
-            r['compensator.kind'],
-            '-' if r['compensator.f_cut'] is None else f'{r["compensator.f_cut"]:g}',
-            f'{r["bench_plant.damping"]:g}',
-            f'{r["quarter_car.unsprung_mass"]:g}',
-            f'{r["max_real_part"]:+.3f}',
-            'yes' if r['stable'] else 'NO',
-            fmt(r['dominant_frequency_hz'], 3),
+            s['compensator.kind'],
+            '-' if s['compensator.f_cut'] is None else f'{s["compensator.f_cut"]:g}',
+            f'{s["bench_plant.damping"]:g}',
+            f'{s["quarter_car.unsprung_mass"]:g}',
+            f'{s["max_real_part"]:+.3f}',
+            'yes' if s['stable'] else 'NO',
+            fmt(s['dominant_frequency_hz'], 3),
         ]
-        for r in stab
+        for s in r.stability
     ]
+    i250, i500 = (r.fcut_current[fc] for fc in FCUTS)
+    p250, p500 = (r.fcut_predicted[fc] for fc in FCUTS)
     sections = [
         (
             'Jeep quarter car, bench model of SPEC section 2, loop at 4 kHz. Responses and poles of the composed '
@@ -340,7 +399,7 @@ def bode(out: Path, duration: float | None = None, jobs: int = 1, log: Log | Non
         ),
         '## Kollmorgen current: inverse f_cut 250 vs 500 Hz (`fcut_current.csv`)\n\n'
         + md_table(
-            ['f_cut, Hz', f'time domain ({duration:g} s), A', 'spectral prediction, A'],
+            ['f_cut, Hz', f'time domain ({r.duration:g} s), A', 'spectral prediction, A'],
             [
                 ['250', fmt(i250, 4), fmt(p250, 4)],
                 ['500', fmt(i500, 4), fmt(p500, 4)],
@@ -349,31 +408,39 @@ def bode(out: Path, duration: float | None = None, jobs: int = 1, log: Log | Non
         )
         + '\n\nSPEC section 5 reports about −28 % for the lab bench.',
     ]
-    res.files.append(write_md(out / 'bode.md', 'Bode plots and HIL pole maps', sections))
-    res.data.update(
-        {
-            'stability': stab,
-            'deviation': dev,
-            'fcut_current': {250.0: i250, 500.0: i500},
-            'fcut_current_predicted': {250.0: p250, 500.0: p500},
-        }
-    )
-    unst = [
-        f'{r["compensator.kind"]}{"" if r["compensator.f_cut"] is None else "/" + format(r["compensator.f_cut"], "g")}'
-        f'@{r["bench_plant.damping"]:g}Ns/m,mu{r["quarter_car.unsprung_mass"]:g}'
-        for r in stab
-        if not r['stable']
+    return write_md(path, 'Bode plots and HIL pole maps', sections)
+
+
+def render_bode(r: BodeResult, out: Path) -> list[Path]:
+    """``bode_bench.png``, ``bode_compensated.png``, ``hil_poles.png``, ``stability.csv``, ``bode.csv``
+    (every response, long form), ``fcut_current.csv`` and ``bode.md``."""
+    resp_rows = [row for d, h in r.bench.items() for row in _response_rows('none', None, d, r.f, h)]
+    for name, ov in COMPENSATED:
+        for d, h in r.compensated[name].items():
+            resp_rows += _response_rows(ov['compensator.kind'], ov.get('compensator.f_cut'), d, r.f, h)
+    return [
+        _plot_bench_bode(r, out / 'bode_bench.png'),
+        _plot_compensated_bode(r, out / 'bode_compensated.png'),
+        _plot_hil_poles(r, out / 'hil_poles.png'),
+        write_csv(
+            out / 'stability.csv',
+            ('compensator.kind', 'compensator.f_cut', 'bench_plant.damping', 'quarter_car.unsprung_mass'),
+            r.stability,
+            STABILITY_KEYS,
+        ),
+        write_csv(
+            out / 'bode.csv',
+            ('compensator.kind', 'compensator.f_cut', 'bench_plant.damping', 'frequency_hz'),
+            resp_rows,
+            ('magnitude_db', 'phase_deg'),
+        ),
+        write_csv(
+            out / 'fcut_current.csv',
+            ('compensator.f_cut',),
+            [{'compensator.f_cut': fc, **m} for fc, m in r.fcut_metrics.items()],
+        ),
+        _bode_markdown(r, out / 'bode.md'),
     ]
-    res.summary.append(f'bode: {len(stab)} HIL configurations, {len(unst)} unstable: {", ".join(unst) or "none"}')
-    res.summary.append(
-        f'bode: Kollmorgen current RMS inverse f_cut 250 / 500 Hz: {i250:.2f} / {i500:.2f} A '
-        f'({pct(rel(i250, i500), 1)}; spectral {p250:.2f} / {p500:.2f} A, {pct(rel(p250, p500), 1)})'
-    )
-    res.summary.append(
-        'bode: max |H - H_des| (f <= 50 Hz) at bench damping 0/500/1000 Ns/m: '
-        + '; '.join(f'{n}: ' + '/'.join(f'{v:.3f}' for v in dv.values()) for n, dv in dev.items())
-    )
-    return res
 
 
 # --- robustness ---------------------------------------------------------------------------------
@@ -390,7 +457,7 @@ ROBUST_KEYS = ('kollmorgen_current_rms', 'comfort_rms', 'tracking_error_nrms', '
 SCALES = (0.9, 1.1)
 
 
-def elasticity(dev: dict[float, float]) -> float:
+def elasticity(dev: Mapping[float, float]) -> float:
     """d ln y / d ln x from the deviations at x * 0.9 and x * 1.1 (central difference)."""
     return (math.log1p(dev[1.1]) - math.log1p(dev[0.9])) / (math.log(1.1) - math.log(0.9))
 
@@ -400,15 +467,72 @@ def _nominal(cfg: Any, name: str) -> float:
     return float(getattr(cfg.by_node()[node], field))
 
 
-def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log | None = None) -> StudyResult:
+@dataclass(frozen=True)
+class RobustnessResult:
+    """One factor at a time, +-10 %: HIL time runs and their spectral expectation.
+
+    ``nominal``: each factor's nominal value; ``metrics``: the metrics JSON of every run, the
+    nominal first, then each factor of :data:`FACTORS` at each of :data:`SCALES`; ``expected``: the
+    spectral Kollmorgen current RMS (A) of the same configurations; ``deviation[factor][scale][q]``:
+    relative change of :data:`ROBUST_KEYS` from the nominal run (None where undefined);
+    ``expected_deviation[factor][scale]``: the spectral one of the current; ``ratios[factor]``: the
+    unsprung mass's worst current deviation over the factor's; ``rows``: ``robustness.csv``.
+    """
+
+    duration: float
+    seed: int
+    nominal: Mapping[str, float]
+    metrics: Sequence[Mapping[str, Any]]
+    expected: Sequence[float]
+    deviation: Mapping[str, Mapping[float, Mapping[str, float | None]]]
+    expected_deviation: Mapping[str, Mapping[float, float]]
+    ratios: Mapping[str, float]
+    rows: Sequence[Mapping[str, Any]]
+
+    @property
+    def nominal_metrics(self) -> Mapping[str, Any]:
+        return self.metrics[0]
+
+    def worst(self, name: str, q: str = 'kollmorgen_current_rms') -> float:
+        """Largest |relative change| of ``q`` over the scales of factor ``name``."""
+        return max(abs(self.deviation[name][s][q] or 0.0) for s in SCALES)
+
+    @property
+    def deviation_rows(self) -> list[dict[str, Any]]:
+        """``robustness_deviation.csv``: factor, scale, value, the deviations in %, the expected one."""
+        out = []
+        for name, _ in FACTORS:
+            for s in SCALES:
+                out.append(
+                    {
+                        'parameter': name,
+                        'scale': s,
+                        'value': self.nominal[name] * s,
+                        **{f'{q}_dev_pct': None if (d := self.deviation[name][s][q]) is None else 100.0 * d for q in ROBUST_KEYS},
+                        'kollmorgen_current_rms_expected_dev_pct': 100.0 * self.expected_deviation[name][s],
+                    }
+                )
+        return out
+
+    @property
+    def summary(self) -> list[str]:
+        devs = self.deviation
+        return [
+            'robustness: kollmorgen_current_rms deviation for -10 % / +10 %: '
+            + '; '.join(
+                f'{n.split(".")[1]} {pct(devs[n][0.9]["kollmorgen_current_rms"])} / {pct(devs[n][1.1]["kollmorgen_current_rms"])}'
+                for n, _ in FACTORS
+            ),
+            'robustness: unsprung mass effect on Kollmorgen current vs '
+            + ', '.join(f'{n.split(".")[1]} {v:.1f}x' for n, v in self.ratios.items()),
+        ]
+
+
+def robustness(duration: float | None = None, jobs: int = 1, log: Log | None = None) -> RobustnessResult:
     """One factor at a time, +-10 %, HIL iso_b_70 with inverse compensation, same road seed; the
     Kollmorgen current's deviation also as the spectral expectation (no seed)."""
-    from rrsa_hil.config import scenario
-    from rrsa_hil.sim.spectral import predict as spectral_predict
-
     log = log or Log('robustness')
     duration = DEFAULT_DURATION if duration is None else duration
-    res = StudyResult('robustness', out)
     base_cfg = _cfg({'compensator.kind': 'inverse'})
     nominal = {name: _nominal(base_cfg, name) for name, _ in FACTORS}
     base = {**DESIGN, 'compensator.kind': 'inverse', 'duration': duration, 'seed': base_cfg.seed}
@@ -419,50 +543,44 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
     runs = pmap(run_task, tasks, jobs, log, label=lambda t: t.label)
     # The spectral expectation of the same configurations: the deviation without the road seed's luck.
     expected = [
-        spectral_predict(scenario.load(t.scenario, dict(t.overrides)), points=6000)['kollmorgen_current_rms'] for t in tasks
+        float(predict(scenario.load(t.scenario, dict(t.overrides)), points=6000)['kollmorgen_current_rms']) for t in tasks
     ]
-    rows = []
-    for t, r in zip(tasks, runs):
-        rows.append({**nominal, **{k: v for k, v in t.overrides.items() if k in nominal}, **r['metrics']})
-    nom = runs[0]['metrics']
+    metrics = [r['metrics'] for r in runs]
+    rows = [{**nominal, **{k: v for k, v in t.overrides.items() if k in nominal}, **m} for t, m in zip(tasks, metrics)]
+    nom = metrics[0]
     devs: dict[str, dict[float, dict[str, float | None]]] = {}
     edevs: dict[str, dict[float, float]] = {name: {} for name, _ in FACTORS}
-    drows = []
     k = 1
     for name, _ in FACTORS:
         devs[name] = {}
         for s in SCALES:
-            m = runs[k]['metrics']
-            devs[name][s] = {q: rel(m[q], nom[q]) for q in ROBUST_KEYS}
+            devs[name][s] = {q: rel(metrics[k][q], nom[q]) for q in ROBUST_KEYS}
             edevs[name][s] = (expected[k] - expected[0]) / expected[0]
             k += 1
-            drows.append(
-                {
-                    'parameter': name,
-                    'scale': s,
-                    'value': nominal[name] * s,
-                    **{f'{q}_dev_pct': None if (d := devs[name][s][q]) is None else 100.0 * d for q in ROBUST_KEYS},
-                    'kollmorgen_current_rms_expected_dev_pct': 100.0 * edevs[name][s],
-                }
-            )
 
-    def worst(name: str, q: str = 'kollmorgen_current_rms') -> float:
-        return max(abs(devs[name][s][q] or 0.0) for s in SCALES)
+    def worst(name: str) -> float:
+        return max(abs(devs[name][s]['kollmorgen_current_rms'] or 0.0) for s in SCALES)
 
     ratios = {
         name: worst('quarter_car.unsprung_mass') / max(worst(name), 1e-12)
         for name, _ in FACTORS
         if name != 'quarter_car.unsprung_mass'
     }
-    res.files.append(write_csv(out / 'robustness.csv', tuple(nominal), rows))
-    res.files.append(
+    return RobustnessResult(duration, int(base_cfg.seed), nominal, metrics, expected, devs, edevs, ratios, rows)
+
+
+def render_robustness(r: RobustnessResult, out: Path) -> list[Path]:
+    """``robustness.csv`` (every run), ``robustness_deviation.csv``, ``robustness.png`` and ``.md``."""
+    files = [
+        write_csv(out / 'robustness.csv', tuple(r.nominal), r.rows),
         write_csv(
             out / 'robustness_deviation.csv',
             ('parameter', 'scale', 'value'),
-            drows,
+            r.deviation_rows,
             (*(f'{q}_dev_pct' for q in ROBUST_KEYS), 'kollmorgen_current_rms_expected_dev_pct'),
-        )
-    )
+        ),
+    ]
+    devs, edevs = r.deviation, r.expected_deviation
     fig, axes = figure(1, len(ROBUST_KEYS), (17.0, 5.5))
     x = np.arange(len(FACTORS))
     for ax, q in zip(axes[0], ROBUST_KEYS):
@@ -482,18 +600,19 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
         ax.legend(fontsize=8)
     fig.suptitle(
         f'Robustness, one factor at a time, HIL ISO-B 70 km/h, inverse compensation (nominal design), '
-        f'{duration:g} s, road seed {base_cfg.seed}'
+        f'{r.duration:g} s, road seed {r.seed}'
     )
-    res.files.append(save(fig, out / 'robustness.png'))
+    files.append(save(fig, out / 'robustness.png'))
+    nom = r.nominal_metrics
     trows = [['nominal', '-', *[fmt(nom[q], 4) for q in ROBUST_KEYS]]]
     for name, label in FACTORS:
         for s in SCALES:
             trows.append(
-                [label, f'{nominal[name] * s:g} ({100 * (s - 1):+.0f} %)', *[pct(devs[name][s][q], 2) for q in ROBUST_KEYS]]
+                [label, f'{r.nominal[name] * s:g} ({100 * (s - 1):+.0f} %)', *[pct(devs[name][s][q], 2) for q in ROBUST_KEYS]]
             )
     sections = [
         (
-            f'HIL, Jeep, ISO-B 70 km/h, {duration:g} s, road seed {base_cfg.seed} for every run, inverse compensation '
+            f'HIL, Jeep, ISO-B 70 km/h, {r.duration:g} s, road seed {r.seed} for every run, inverse compensation '
             'f_cut 250 Hz designed at 0 Ns/m on the nominal bench model, bench damping 1000 Ns/m. One factor at a '
             'time by +-10 %; nominal row in absolute values, the others as deviation from nominal.'
         ),
@@ -510,8 +629,8 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
             [
                 [
                     lab,
-                    pct(worst(n), 3),
-                    '-' if n not in ratios else f'{ratios[n]:.1f}x',
+                    pct(r.worst(n), 3),
+                    '-' if n not in r.ratios else f'{r.ratios[n]:.1f}x',
                     f'{pct(edevs[n][0.9], 2)} / {pct(edevs[n][1.1], 2)}',
                     f'{elasticity(edevs[n]):+.3f}',
                 ]
@@ -529,20 +648,8 @@ def robustness(out: Path, duration: float | None = None, jobs: int = 1, log: Log
             'growth rates; the `calibration` study maps that trade-off.'
         ),
     ]
-    res.files.append(write_md(out / 'robustness.md', 'Robustness (one factor at a time)', sections))
-    res.data.update({'nominal': nom, 'deviation': devs, 'expected_deviation': edevs, 'ratios': ratios, 'rows': rows})
-    res.summary.append(
-        'robustness: kollmorgen_current_rms deviation for -10 % / +10 %: '
-        + '; '.join(
-            f'{n.split(".")[1]} {pct(devs[n][0.9]["kollmorgen_current_rms"])} / {pct(devs[n][1.1]["kollmorgen_current_rms"])}'
-            for n, _ in FACTORS
-        )
-    )
-    res.summary.append(
-        'robustness: unsprung mass effect on Kollmorgen current vs '
-        + ', '.join(f'{n.split(".")[1]} {v:.1f}x' for n, v in ratios.items())
-    )
-    return res
+    files.append(write_md(out / 'robustness.md', 'Robustness (one factor at a time)', sections))
+    return files
 
 
 # --- sensor noise and continuous vs discrete ------------------------------------------------------
@@ -563,7 +670,7 @@ COMPARE_KEYS = (
 )
 
 
-def _status(r: dict[str, Any]) -> str:
+def _status(r: Mapping[str, Any]) -> str:
     if r.get('trip'):
         return f'interlock trip at {r["trip"]["time"]:.3f} s ({r["trip"]["cause"]})'
     if r['diverged']:
@@ -571,7 +678,7 @@ def _status(r: dict[str, Any]) -> str:
     return f'ran {r["duration"]:g} s'
 
 
-def _cases_table(names: Sequence[str], runs: Sequence[dict[str, Any]]) -> str:
+def _cases_table(names: Sequence[str], runs: Sequence[Mapping[str, Any]]) -> str:
     """Metrics of each case and, for the others, the relative difference from the first."""
     ms = [r['metrics'] for r in runs]
     hdr = ['metric', *names, *[f'{n} vs {names[0]}' for n in names[1:]]]
@@ -580,7 +687,7 @@ def _cases_table(names: Sequence[str], runs: Sequence[dict[str, Any]]) -> str:
     return md_table(hdr, rows)
 
 
-def _traces(path: Path, runs: Sequence[dict[str, Any]], names: Sequence[str], title: str, limit: float | None = None) -> Path:
+def _traces(path: Path, runs: Sequence[Mapping[str, Any]], names: Sequence[str], title: str, limit: float | None = None) -> Path:
     fig, axes = figure(3, 1, (10.0, 9.0), sharex=True)
     s0 = runs[0]['signals']
     axes[0, 0].plot(s0['t'], np.degrees(s0['theta_ref']), 'k-', lw=1.6, label='theta_ref', zorder=4)
@@ -613,56 +720,84 @@ def _traces(path: Path, runs: Sequence[dict[str, Any]], names: Sequence[str], ti
 
 
 NOISE = {'bench_plant.load_cell_noise': 250.0, 'bench_plant.position_noise': 1.5e-3}
+NOISE_CASES: tuple[tuple[str, dict[str, float]], ...] = (
+    ('noiseless', {'bench_plant.load_cell_noise': 0.0, 'bench_plant.position_noise': 0.0}),
+    ('sensor noise', NOISE),
+)
 
 
-def noise(out: Path, duration: float | None = None, jobs: int = 1, log: Log | None = None) -> StudyResult:
+@dataclass(frozen=True)
+class CasesResult:
+    """HIL time runs of a few cases, the first the reference: ``names``; ``runs``: what
+    :func:`rrsa_hil.studies.common.run_task` returned for each (metrics, trip, divergence and the
+    :data:`TRACE_SIGNALS` in ``window`` (t0, t1), s); ``current_limit``: the Kollmorgen limit, A."""
+
+    duration: float
+    window: tuple[float, float]
+    names: tuple[str, ...]
+    runs: Sequence[Mapping[str, Any]]
+    current_limit: float
+
+    @property
+    def metrics(self) -> dict[str, Mapping[str, Any]]:
+        """The metrics JSON of each case, by name."""
+        return {n: r['metrics'] for n, r in zip(self.names, self.runs)}
+
+
+@dataclass(frozen=True)
+class NoiseResult(CasesResult):
+    """Noiseless vs sensor noise (:data:`NOISE_CASES`)."""
+
+    @property
+    def summary(self) -> list[str]:
+        a, b = (r['metrics'] for r in self.runs)
+        return [
+            'noise: '
+            + ', '.join(
+                f'{q} {fmt(a[q], 4)} -> {fmt(b[q], 4)} ({pct(rel(b[q], a[q]), 1)})'
+                for q in ('kollmorgen_current_rms', 'comfort_rms', 'tracking_error_nrms', 'load_cell_peak')
+            )
+        ]
+
+
+def noise(duration: float | None = None, jobs: int = 1, log: Log | None = None) -> NoiseResult:
     """Sensor-noise test: load cell +-250 N, piston position +-1.5 mm (uniform) vs noiseless."""
     log = log or Log('noise')
     duration = DEFAULT_DURATION if duration is None else duration
-    res = StudyResult('noise', out)
     t1 = min(duration, 5.5)
     window = (max(0.0, t1 - 0.5), t1)
     base = {**DESIGN, 'compensator.kind': 'inverse', 'duration': duration}
-    cases = (('noiseless', {'bench_plant.load_cell_noise': 0.0, 'bench_plant.position_noise': 0.0}), ('sensor noise', NOISE))
-    tasks = [RunTask(HIL_SCENARIO, {**base, **ov}, n, TRACE_SIGNALS, window) for n, ov in cases]
+    tasks = [RunTask(HIL_SCENARIO, {**base, **ov}, n, TRACE_SIGNALS, window) for n, ov in NOISE_CASES]
     runs = pmap(run_task, tasks, jobs, log, label=lambda t: t.label)
-    names = ('noiseless', 'sensor noise')
-    res.files.append(
-        write_csv(
-            out / 'noise.csv',
-            ('bench_plant.load_cell_noise', 'bench_plant.position_noise'),
-            [{**ov, **r['metrics']} for (_, ov), r in zip(cases, runs)],
-        )
-    )
-    limit = _cfg({}).controller.current_limit
-    res.files.append(
-        _traces(
-            out / 'noise.png',
-            runs,
-            names,
-            f'Sensor noise (load cell ±250 N, position ±1.5 mm) vs noiseless, HIL ISO-B 70 km/h, {window[0]:g}-{window[1]:g} s',
-            limit,
-        )
-    )
-    a, b = runs[0]['metrics'], runs[1]['metrics']
+    return NoiseResult(duration, window, tuple(n for n, _ in NOISE_CASES), runs, _cfg({}).controller.current_limit)
+
+
+def render_noise(r: NoiseResult, out: Path) -> list[Path]:
+    """``noise.csv``, ``noise.png`` (traces in the window) and ``noise.md``."""
+    w0, w1 = r.window
     sections = [
         (
-            f'HIL, Jeep, ISO-B 70 km/h, {duration:g} s, road seed 1, inverse compensation f_cut 250 Hz. '
+            f'HIL, Jeep, ISO-B 70 km/h, {r.duration:g} s, road seed 1, inverse compensation f_cut 250 Hz. '
             'Noise: uniform +-250 N on the load cell, +-1.5 mm on the piston position '
             '(`bench_plant.load_cell_noise`, `bench_plant.position_noise`; noise seed fixed).'
         ),
-        _cases_table(names, runs),
+        _cases_table(r.names, r.runs),
     ]
-    res.files.append(write_md(out / 'noise.md', 'Sensor-noise test', sections))
-    res.data.update({'metrics': {'noiseless': a, 'noise': b}})
-    res.summary.append(
-        'noise: '
-        + ', '.join(
-            f'{q} {fmt(a[q], 4)} -> {fmt(b[q], 4)} ({pct(rel(b[q], a[q]), 1)})'
-            for q in ('kollmorgen_current_rms', 'comfort_rms', 'tracking_error_nrms', 'load_cell_peak')
-        )
-    )
-    return res
+    return [
+        write_csv(
+            out / 'noise.csv',
+            ('bench_plant.load_cell_noise', 'bench_plant.position_noise'),
+            [{**ov, **run['metrics']} for (_, ov), run in zip(NOISE_CASES, r.runs)],
+        ),
+        _traces(
+            out / 'noise.png',
+            r.runs,
+            r.names,
+            f'Sensor noise (load cell ±250 N, position ±1.5 mm) vs noiseless, HIL ISO-B 70 km/h, {w0:g}-{w1:g} s',
+            r.current_limit,
+        ),
+        write_md(out / 'noise.md', 'Sensor-noise test', sections),
+    ]
 
 
 INTEGRATIONS: tuple[tuple[str, str], ...] = (
@@ -672,13 +807,41 @@ INTEGRATIONS: tuple[tuple[str, str], ...] = (
 )
 
 
-def discrete(out: Path, duration: float | None = None, jobs: int = 1, log: Log | None = None) -> StudyResult:
-    """Continuous bench (exact ZOH discretisation) vs discrete plant models (Tustin, forward Euler) at 4 kHz."""
-    from rrsa_hil.sim.stability import analyse
+@dataclass(frozen=True)
+class DiscreteResult(CasesResult):
+    """Bench plant integrations (:data:`INTEGRATIONS`), exact first; ``stability``: the
+    :func:`rrsa_hil.sim.stability.analyse` of each (bench and HIL poles, verdicts)."""
 
+    stability: Sequence[Mapping[str, Any]] = ()
+
+    @property
+    def by_integration(self) -> dict[str, Mapping[str, Any]]:
+        """The metrics JSON of each ``bench_plant.integration`` value."""
+        return {k: r['metrics'] for (k, _), r in zip(INTEGRATIONS, self.runs)}
+
+    @property
+    def summary(self) -> list[str]:
+        out = []
+        a = self.runs[0]['metrics']
+        for (key, _), r, st in zip(INTEGRATIONS[1:], self.runs[1:], self.stability[1:]):
+            m = r['metrics']
+            line = f'discrete {key} vs exact: ' + ', '.join(
+                f'{q} {fmt(a[q], 4)} -> {fmt(m[q], 4)} ({pct(rel(m[q], a[q]), 2)})'
+                for q in ('kollmorgen_current_rms', 'comfort_rms', 'tracking_error_nrms', 'load_cell_peak')
+            )
+            if r.get('trip') or r['diverged']:
+                line += (
+                    f'; {_status(r)}, HIL max real part {st["hil"]["max_real_part"]:+.2f} 1/s '
+                    f'(bench {st["bench"]["max_real_part"]:+.2f} 1/s)'
+                )
+            out.append(line)
+        return out
+
+
+def discrete(duration: float | None = None, jobs: int = 1, log: Log | None = None) -> DiscreteResult:
+    """Continuous bench (exact ZOH discretisation) vs discrete plant models (Tustin, forward Euler) at 4 kHz."""
     log = log or Log('discrete')
     duration = DEFAULT_DURATION if duration is None else duration
-    res = StudyResult('discrete', out)
     base = {**DESIGN, 'compensator.kind': 'inverse', 'duration': duration}
     window = (0.0, min(duration, 2.0))
     tasks = [
@@ -686,28 +849,15 @@ def discrete(out: Path, duration: float | None = None, jobs: int = 1, log: Log |
         for key, name in INTEGRATIONS
     ]
     runs = pmap(run_task, tasks, jobs, log, label=lambda t: t.label)
-    names = [n for _, n in INTEGRATIONS]
     stab = [analyse(_cfg({**base, 'bench_plant.integration': key})) for key, _ in INTEGRATIONS]
-    res.files.append(
-        write_csv(
-            out / 'discrete.csv',
-            ('bench_plant.integration',),
-            [{'bench_plant.integration': key, **r['metrics']} for (key, _), r in zip(INTEGRATIONS, runs)],
-        )
-    )
-    limit = _cfg({}).controller.current_limit
-    res.files.append(
-        _traces(
-            out / 'discrete.png',
-            runs,
-            names,
-            f'Bench plant integration at 4 kHz, HIL ISO-B 70 km/h, first {window[1]:g} s',
-            limit,
-        )
-    )
+    names = tuple(n for _, n in INTEGRATIONS)
+    return DiscreteResult(duration, window, names, runs, _cfg({}).controller.current_limit, stab)
+
+
+def _plot_discrete_poles(r: DiscreteResult, path: Path) -> Path:
     fig, axes = figure(1, 2, (12.0, 5.0))
     for ax, part in zip(axes[0], ('bench', 'hil')):
-        for name, st, mk in zip(names, stab, ('o', '+', 'x')):
+        for name, st, mk in zip(r.names, r.stability, ('o', '+', 'x')):
             p = np.array(st[part]['poles'])
             p = p[p[:, 1] >= 0.0]
             ax.scatter(p[:, 0], p[:, 1] / (2.0 * math.pi), marker=mk, s=50, label=name)
@@ -719,7 +869,11 @@ def discrete(out: Path, duration: float | None = None, jobs: int = 1, log: Log |
         ax.set_title(f'{part} poles (s = ln z / dt); the oil mode is near 128 Hz')
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
-    res.files.append(save(fig, out / 'discrete_poles.png'))
+    return save(fig, path)
+
+
+def render_discrete(r: DiscreteResult, out: Path) -> list[Path]:
+    """``discrete.csv``, ``discrete.png`` (traces), ``discrete_poles.png`` and ``discrete.md``."""
     srows = [
         [
             n,
@@ -727,13 +881,13 @@ def discrete(out: Path, duration: float | None = None, jobs: int = 1, log: Log |
             fmt(st['bench']['stable']),
             f'{st["hil"]["max_real_part"]:+.3f}',
             fmt(st['hil']['stable']),
-            _status(r),
+            _status(run),
         ]
-        for n, st, r in zip(names, stab, runs)
+        for n, st, run in zip(r.names, r.stability, r.runs)
     ]
     sections = [
         (
-            f'HIL, Jeep, ISO-B 70 km/h, {duration:g} s, road seed 1, inverse compensation f_cut 250 Hz, bench '
+            f'HIL, Jeep, ISO-B 70 km/h, {r.duration:g} s, road seed 1, inverse compensation f_cut 250 Hz, bench '
             'interlocks armed. `bench_plant.integration`: exact (zero-order-hold discretisation of the '
             'continuous plant, the reference), tustin (trapezoidal) or euler (forward Euler), all at the 4 kHz '
             'loop rate; the controller and compensator are the same in all. A run that trips an interlock '
@@ -743,27 +897,21 @@ def discrete(out: Path, duration: float | None = None, jobs: int = 1, log: Log |
         + md_table(
             ['plant', 'bench max real part, 1/s', 'bench stable', 'HIL max real part, 1/s', 'HIL stable', 'time run'], srows
         ),
-        '## Metrics\n\n' + _cases_table(names, runs),
+        '## Metrics\n\n' + _cases_table(r.names, r.runs),
     ]
-    res.files.append(write_md(out / 'discrete.md', 'Continuous vs discrete bench', sections))
-    res.data.update(
-        {
-            'metrics': {k: r['metrics'] for (k, _), r in zip(INTEGRATIONS, runs)},
-            'runs': dict(zip((k for k, _ in INTEGRATIONS), runs)),
-            'stability': stab,
-        }
-    )
-    a = runs[0]['metrics']
-    for (key, _), r, st in zip(INTEGRATIONS[1:], runs[1:], stab[1:]):
-        m = r['metrics']
-        line = f'discrete {key} vs exact: ' + ', '.join(
-            f'{q} {fmt(a[q], 4)} -> {fmt(m[q], 4)} ({pct(rel(m[q], a[q]), 2)})'
-            for q in ('kollmorgen_current_rms', 'comfort_rms', 'tracking_error_nrms', 'load_cell_peak')
-        )
-        if r.get('trip') or r['diverged']:
-            line += (
-                f'; {_status(r)}, HIL max real part {st["hil"]["max_real_part"]:+.2f} 1/s '
-                f'(bench {st["bench"]["max_real_part"]:+.2f} 1/s)'
-            )
-        res.summary.append(line)
-    return res
+    return [
+        write_csv(
+            out / 'discrete.csv',
+            ('bench_plant.integration',),
+            [{'bench_plant.integration': key, **run['metrics']} for (key, _), run in zip(INTEGRATIONS, r.runs)],
+        ),
+        _traces(
+            out / 'discrete.png',
+            r.runs,
+            r.names,
+            f'Bench plant integration at 4 kHz, HIL ISO-B 70 km/h, first {r.window[1]:g} s',
+            r.current_limit,
+        ),
+        _plot_discrete_poles(r, out / 'discrete_poles.png'),
+        write_md(out / 'discrete.md', 'Continuous vs discrete bench', sections),
+    ]

@@ -28,16 +28,23 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rrsa_bench_sim.bench import BenchParams
+from rrsa_bench_sim.bench import BenchParams, linear_model
+from rrsa_hil.analysis.figures import figure, save
+from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig
+from rrsa_hil.output import fmt
+from rrsa_hil.sim.linear import build_loop
+from rrsa_hil.sim.spectral import predict
+from rrsa_hil.sim.stability import analyse
 from rrsa_hil.studies.bench import DESIGN, FACTORS, HIL_SCENARIO, SCALES, elasticity
-from rrsa_hil.studies.common import Log, StudyResult, figure, fmt, md_table, pmap, save, write_csv, write_md
+from rrsa_hil.studies.common import Log, md_table, pmap, write_csv, write_md
 
 MOTOR_INERTIA = (2e-4, 4e-4, 8e-4)
 PISTON_AREA = (4.6e-4, 9.2e-4, 1.84e-3)
@@ -87,18 +94,12 @@ POINTS = 6000
 
 def oil_mode_hz(bench: BenchParams) -> float:
     """Frequency of the bench plant's highest complex pole pair (the oil column), Hz."""
-    from rrsa_bench_sim.bench import linear_model
-
     ev = np.linalg.eigvals(linear_model(bench.replace(damping=0.0))[0])
     return float(np.max(np.abs(ev.imag))) / (2.0 * math.pi)
 
 
 def calibration_point(cal: dict[str, float]) -> dict[str, Any]:
     """Every figure of one calibration (``node.parameter`` -> value of :data:`SWEPT`)."""
-    from rrsa_hil.config import scenario
-    from rrsa_hil.sim.linear import build_loop
-    from rrsa_hil.sim.spectral import predict
-    from rrsa_hil.sim.stability import analyse
 
     def cfg(**ov: Any) -> RunConfig:
         return scenario.load(HIL_SCENARIO, {**cal, **DESIGN, **ov})
@@ -159,37 +160,79 @@ def calibration_point(cal: dict[str, float]) -> dict[str, Any]:
     return out
 
 
-def _label(cal: dict[str, float]) -> str:
+def _label(cal: Mapping[str, Any]) -> str:
     return 'Jm {:g}, Ap {:g}, V {:g}'.format(*(cal[k] for k in SWEPT))
 
 
+@dataclass(frozen=True)
+class CalibrationResult:
+    """``rows``: one per calibration, the :data:`SWEPT` values then :data:`KEYS` (:func:`calibration_point`)."""
+
+    rows: Sequence[Mapping[str, Any]]
+
+    @property
+    def spec(self) -> Mapping[str, Any]:
+        """The row of SPEC's checked reading."""
+        return next(r for r in self.rows if all(r[k] == v for k, v in SPEC_READING.items()))
+
+    @property
+    def kept(self) -> list[Mapping[str, Any]]:
+        """The calibrations keeping SPEC's stability pattern."""
+        return [r for r in self.rows if r['stability_pattern']]
+
+    @property
+    def strong(self) -> list[Mapping[str, Any]]:
+        """Those of :attr:`kept` with an unsprung-mass effect of at least SPEC_TARGETS['mu_dev_pct']."""
+        return [r for r in self.kept if r['mu_dev_pct'] >= SPEC_TARGETS['mu_dev_pct']]
+
+    @property
+    def best(self) -> Mapping[str, Any]:
+        """Largest unsprung-mass effect among :attr:`kept` (among all when none keeps the pattern)."""
+        return max(self.kept or self.rows, key=lambda r: r['mu_dev_pct'])
+
+    @property
+    def best_all(self) -> Mapping[str, Any]:
+        """Largest unsprung-mass effect over every calibration."""
+        return max(self.rows, key=lambda r: r['mu_dev_pct'])
+
+    @property
+    def summary(self) -> list[str]:
+        best, best_all, spec, strong = self.best, self.best_all, self.spec, self.strong
+        return [
+            f'calibration: {len(self.rows)} calibrations, {len(self.kept)} keep the stability pattern; largest '
+            f'unsprung-mass effect on the Kollmorgen current among them {best["mu_dev_pct"]:.1f} % '
+            f'({_label(best)}), {best_all["mu_dev_pct"]:.1f} % over all; SPEC reading '
+            f'{spec["mu_dev_pct"]:.1f} %',
+            f'calibration: pattern kept and unsprung-mass effect >= {SPEC_TARGETS["mu_dev_pct"]:g} %: '
+            f'{len(strong)} calibrations'
+            + ('' if not strong else f', f_cut 500 -> 250 Hz {_range(strong, "fcut_250_vs_500_pct")} % (SPEC -28 %)'),
+        ]
+
+
+def _range(rs: Sequence[Mapping[str, Any]], key: str, digits: int = 3) -> str:
+    vals = [r[key] for r in rs if r[key] is not None]
+    return f'{fmt(min(vals), digits)} .. {fmt(max(vals), digits)}' if vals else '-'
+
+
 def calibration(
-    out: Path,
     duration: float | None = None,
     jobs: int = 1,
     log: Log | None = None,
     grid: Sequence[Sequence[float]] = (MOTOR_INERTIA, PISTON_AREA, OIL_VOLUME),
-) -> StudyResult:
+) -> CalibrationResult:
     """Sweep (Jm, Ap, V); ``duration`` is unused (no time simulation)."""
     log = log or Log('calibration')
-    res = StudyResult('calibration', out)
     cals = [dict(zip(SWEPT, v)) for v in itertools.product(*grid)]
     if SPEC_READING not in cals:
         cals.insert(0, dict(SPEC_READING))
     figs = pmap(calibration_point, cals, jobs, log, label=_label)
-    rows = [{**c, **r} for c, r in zip(cals, figs)]
-    res.files.append(write_csv(out / 'calibration.csv', SWEPT, rows, KEYS))
-    spec = next(r for r in rows if all(r[k] == v for k, v in SPEC_READING.items()))
-    kept = [r for r in rows if r['stability_pattern']]
-    strong = [r for r in kept if r['mu_dev_pct'] >= SPEC_TARGETS['mu_dev_pct']]
-    best_all = max(rows, key=lambda r: r['mu_dev_pct'])
-    best = max(kept or rows, key=lambda r: r['mu_dev_pct'])
-    res.files.append(_plot(out / 'calibration.png', rows, spec))
+    return CalibrationResult([{**c, **r} for c, r in zip(cals, figs)])
 
-    def rng(rs: Sequence[dict[str, Any]], key: str, digits: int = 3) -> str:
-        vals = [r[key] for r in rs if r[key] is not None]
-        return f'{fmt(min(vals), digits)} .. {fmt(max(vals), digits)}' if vals else '-'
 
+def render_calibration(res: CalibrationResult, out: Path) -> list[Path]:
+    """``calibration.csv``, ``calibration.png`` and ``calibration.md``."""
+    rows, spec, kept, strong, best, best_all = res.rows, res.spec, res.kept, res.strong, res.best, res.best_all
+    files = [write_csv(out / 'calibration.csv', SWEPT, rows, KEYS), _plot(out / 'calibration.png', rows, spec)]
     findings = [
         f"- {len(rows)} calibrations, {len(kept)} keep SPEC's stability pattern, "
         f'{sum(1 for r in kept if r["within_drive_limit"])} of these with a current RMS below a third of the '
@@ -209,9 +252,9 @@ def calibration(
         + (
             '.'
             if not strong
-            else f'; there f_cut 500 -> 250 Hz changes the current by {rng(strong, "fcut_250_vs_500_pct")} % '
-            f'(SPEC about -28 %), the current is {rng(strong, "kollmorgen_current_rms")} A (SPEC about 19 A), '
-            f'the growth rates {rng(strong, "growth_1000_per_s")} / {rng(strong, "growth_2000_per_s")} 1/s '
+            else f'; there f_cut 500 -> 250 Hz changes the current by {_range(strong, "fcut_250_vs_500_pct")} % '
+            f'(SPEC about -28 %), the current is {_range(strong, "kollmorgen_current_rms")} A (SPEC about 19 A), '
+            f'the growth rates {_range(strong, "growth_1000_per_s")} / {_range(strong, "growth_2000_per_s")} 1/s '
             '(SPEC about 0.24 / 1.6).'
         ),
     ]
@@ -263,24 +306,12 @@ def calibration(
         '## Findings\n\n' + '\n'.join(findings),
         md_table(headers, table),
     ]
-    res.files.append(write_md(out / 'calibration.md', 'Bench calibration (Jm, Ap, V)', sections))
-    res.data.update({'rows': rows, 'spec': spec, 'kept': kept, 'strong': strong, 'best': best})
-    res.summary.append(
-        f'calibration: {len(rows)} calibrations, {len(kept)} keep the stability pattern; largest '
-        f'unsprung-mass effect on the Kollmorgen current among them {best["mu_dev_pct"]:.1f} % '
-        f'({_label(best)}), {best_all["mu_dev_pct"]:.1f} % over all; SPEC reading '
-        f'{spec["mu_dev_pct"]:.1f} %'
-    )
-    res.summary.append(
-        f'calibration: pattern kept and unsprung-mass effect >= {SPEC_TARGETS["mu_dev_pct"]:g} %: '
-        f'{len(strong)} calibrations'
-        + ('' if not strong else f', f_cut 500 -> 250 Hz {rng(strong, "fcut_250_vs_500_pct")} % (SPEC -28 %)')
-    )
-    return res
+    files.append(write_md(out / 'calibration.md', 'Bench calibration (Jm, Ap, V)', sections))
+    return files
 
 
-def _plot(path: Path, rows: Sequence[dict[str, Any]], spec: dict[str, Any]) -> Path:
-    from matplotlib.colors import LogNorm
+def _plot(path: Path, rows: Sequence[Mapping[str, Any]], spec: Mapping[str, Any]) -> Path:
+    from matplotlib.colors import LogNorm  # lazy: matplotlib only when drawing, never in the compute functions
 
     fig, axes = figure(1, 3, (17.0, 5.5))
     oil = np.array([r['oil_mode_hz'] for r in rows])

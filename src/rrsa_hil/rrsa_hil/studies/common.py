@@ -1,9 +1,11 @@
-"""Shared machinery of the lab's studies (:mod:`rrsa_hil.studies.registry`): runs, pools, files, plots.
+"""Shared machinery of the lab's studies (:mod:`rrsa_hil.studies.registry`): progress, runs, pools, files.
 
-Every study writes into its output folder a CSV (the swept parameters by their
-``node.parameter`` names, then :data:`rrsa_hil.sim.metrics.METRIC_KEYS`), PNG figures and a
-Markdown report, reports progress on stderr and returns a :class:`StudyResult` whose
-``summary`` lines the CLI prints on stdout.
+A study is two functions: a compute function (``skyhook(duration=, jobs=, log=)``) that runs the
+engine or the linear analyses and returns a frozen result object with named fields (numbers,
+arrays, rows; no matplotlib), and ``render_NAME(result, out)`` that writes its CSV (the swept
+parameters by their ``node.parameter`` names, then :data:`rrsa_hil.sim.metrics.METRIC_KEYS`),
+PNG figures (:mod:`rrsa_hil.analysis.figures`) and Markdown report. Each result's ``summary``
+holds the lines the CLI prints on stdout; progress goes to stderr through :class:`Log`.
 """
 
 from __future__ import annotations
@@ -14,28 +16,25 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
+from rrsa_hil.config import scenario
+from rrsa_hil.sim import engine
 from rrsa_hil.sim.metrics import METRIC_KEYS
 
 #: Default duration of the random-road runs, s (the study's 30 s).
 DEFAULT_DURATION = 30.0
 
 
-@dataclass
-class StudyResult:
-    """What a study produced: its files, the summary lines, and its numbers for tests."""
+class StudyOutcome(Protocol):
+    """What every study's compute function returns: a frozen result with its stdout summary lines."""
 
-    name: str
-    out: Path
-    files: list[Path] = field(default_factory=list)
-    summary: list[str] = field(default_factory=list)
-    data: dict[str, Any] = field(default_factory=dict)
-    wall_time: float = 0.0
+    @property
+    def summary(self) -> list[str]: ...
 
 
 class Log:
@@ -84,9 +83,6 @@ class RunTask:
 def run_task(task: RunTask) -> dict[str, Any]:
     """Run ``task`` (in a worker process): metrics, steps, divergence, bench interlock trip
     (None or cause/time/message), wall time, kept signals."""
-    from rrsa_hil.config import scenario
-    from rrsa_hil.sim import engine
-
     cfg = scenario.load(task.scenario, dict(task.overrides))
     res = engine.run(cfg)
     out: dict[str, Any] = {
@@ -171,35 +167,6 @@ def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
         return list(rd.fieldnames or []), rows
 
 
-def fmt(v: Any, digits: int = 3) -> str:
-    """A number for a Markdown table (``-`` when missing)."""
-    if v is None:
-        return '-'
-    if isinstance(v, (bool, np.bool_)):
-        return 'yes' if v else 'no'
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        x = float(v)
-        if not math.isfinite(x):
-            return '-'
-        if x != 0.0 and (abs(x) >= 1e6 or abs(x) < 1e-3):
-            return f'{x:.{digits - 1}e}'
-        if abs(x) >= 10**digits:
-            return f'{x:.0f}'
-        return f'{x:.{digits}g}'
-    return str(v)
-
-
-def pct(v: float | None, digits: int = 2) -> str:
-    """A relative change as a signed percentage."""
-    if v is None or not math.isfinite(v):
-        return '-'
-    if v != 0.0 and abs(100.0 * v) < 0.5 * 10.0**-digits:
-        return f'{100.0 * v:+.1e} %'
-    return f'{100.0 * v:+.{digits}f} %'
-
-
 def md_table(headers: Sequence[str], rows: Sequence[Sequence[str]], bold: Iterable[int] = ()) -> str:
     """A Markdown table; rows whose index is in ``bold`` are set in bold."""
     bset = set(bold)
@@ -223,39 +190,3 @@ def rel(x: Any, ref: Any) -> float | None:
     if not (math.isfinite(x) and math.isfinite(ref)) or ref == 0.0:
         return None
     return (x - ref) / ref
-
-
-# --- figures ------------------------------------------------------------------------------------
-
-
-def figure(nrows: int = 1, ncols: int = 1, size: tuple[float, float] = (8.0, 5.0), **kw: Any) -> tuple[Any, Any]:
-    """A matplotlib Figure (no pyplot state, Agg) and its axes array."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout='constrained')
-    axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
-    return fig, axes
-
-
-def save(fig: Any, path: Path, dpi: int = 120) -> Path:
-    fig.savefig(path, dpi=dpi)
-    return path
-
-
-#: Axis labels with units of the metrics.
-METRIC_LABELS = {
-    'comfort_rms': 'comfort RMS (ISO 2631), m/s²',
-    'sprung_acc_rms': 'sprung acceleration RMS, m/s²',
-    'unsprung_acc_rms': 'unsprung acceleration RMS, m/s²',
-    'road_holding': 'road holding η_rh = rms(Ft−Fz0)/Fz0, -',
-    'mean_power_mech': 'mean mechanical power, W',
-    'mean_power_elec': 'mean electric power (− = regenerated), W',
-    'conversion_efficiency': 'conversion efficiency, -',
-    'rrsa_current_rms': 'RRSA current RMS, A',
-    'kollmorgen_current_rms': 'Kollmorgen current RMS, A',
-    'load_cell_peak': 'load-cell peak, N',
-    'tracking_error_nrms': 'tracking error J2 (NRMS), %',
-    'tracking_error_rms': 'tracking error RMS, rad',
-    'tracking_delay_ms': 'tracking delay J1, ms',
-    'tracking_error_peak': 'tracking error J3 (peak), %',
-}

@@ -1,8 +1,9 @@
 """``rrsa study NAME --out DIR [--duration S] [--jobs N]``: the lab's studies (issue 4, SPEC section 4).
 
-Each study writes into DIR a CSV (swept parameters by their ``node.parameter`` names, then the
-metric keys of :data:`rrsa_hil.sim.metrics.METRIC_KEYS`), PNG figures and a Markdown report;
-progress goes to stderr, a summary to stdout.
+Each study computes a result object (numbers, arrays, rows; no matplotlib), then renders it into
+DIR: a CSV (swept parameters by their ``node.parameter`` names, then the metric keys of
+:data:`rrsa_hil.sim.metrics.METRIC_KEYS`), PNG figures and a Markdown report; progress goes to
+stderr, the result's summary to stdout.
 
 =================  ==========================================================================
 study              content
@@ -30,19 +31,22 @@ batched (one engine call per RRSA model).
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import math
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rrsa_hil.errors import HilError
 
-#: study name -> module of rrsa_hil.studies holding its function of the same name (imported on use,
-#: so that the CLI starts without numpy/scipy/matplotlib).
+if TYPE_CHECKING:
+    from rrsa_hil.studies.common import StudyOutcome
+
+#: study name -> module of rrsa_hil.studies holding its compute function of the same name and its
+#: ``render_NAME`` (imported on use, so that ``rrsa study --help`` starts without numpy/scipy/matplotlib).
 STUDIES: dict[str, str] = {
     'skyhook': 'vehicle',
     'spring_negation': 'vehicle',
@@ -55,16 +59,36 @@ STUDIES: dict[str, str] = {
 }
 
 
-def study_function(name: str) -> Callable[..., Any]:
-    """The function running study ``name``: ``f(out, duration=, jobs=, log=) -> StudyResult``."""
-    return getattr(importlib.import_module(f'.{STUDIES[name]}', __package__), name)
+@dataclass(frozen=True)
+class Study:
+    """A study's two halves: ``compute(duration=, jobs=, log=) -> result`` (no matplotlib) and
+    ``render(result, out) -> files`` (CSV, PNG, Markdown)."""
+
+    name: str
+    compute: Callable[..., StudyOutcome]
+    render: Callable[[Any, Path], list[Path]]
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('name', choices=[*STUDIES, 'all'], help='study to run')
-    p.add_argument('--out', default='study', help='output folder (created; default ./study)')
-    p.add_argument('--duration', type=float, default=None, help="length of the random-road runs, s (default 30, the study's)")
-    p.add_argument('--jobs', type=int, default=None, help='worker processes (default: number of cores)')
+def study(name: str) -> Study:
+    """The compute and render functions of study ``name`` (imports its module)."""
+    module = importlib.import_module(f'.{STUDIES[name]}', __package__)
+    return Study(name, getattr(module, name), getattr(module, f'render_{name}'))
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """One study run by :func:`run_study`: its result object, the files it wrote into ``out`` and
+    its wall time, s."""
+
+    name: str
+    out: Path
+    result: StudyOutcome
+    files: list[Path]
+    wall_time: float
+
+    @property
+    def summary(self) -> list[str]:
+        return self.result.summary
 
 
 class StudyError(HilError):
@@ -80,8 +104,8 @@ def _out_dir(path: Path) -> Path:
     return path
 
 
-def run_study(name: str, out: Path, duration: float | None = None, jobs: int | None = None) -> list[Any]:
-    """Run study ``name`` (or 'all', each into ``out/NAME``); returns the results."""
+def run_study(name: str, out: Path, duration: float | None = None, jobs: int | None = None) -> list[StudyRun]:
+    """Run study ``name`` (or 'all', each into ``out/NAME``): compute, then render into the folder."""
     if duration is not None and (not math.isfinite(duration) or not 0.0 < duration <= 3600.0):
         msg = f'--duration must be in (0, 3600] s, got {duration:g}'
         raise StudyError(msg)
@@ -91,27 +115,21 @@ def run_study(name: str, out: Path, duration: float | None = None, jobs: int | N
     if name != 'all' and name not in STUDIES:
         msg = f'unknown study {name!r}; available: {", ".join(STUDIES)}, all'
         raise StudyError(msg)
+    # lazy: common imports numpy and the engine; rrsa study --help needs only the names above
     from rrsa_hil.studies.common import Log
 
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     names = list(STUDIES) if name == 'all' else [name]
-    results = []
+    runs = []
     for n in names:
         folder = _out_dir(out / n if name == 'all' else out)
         t0 = time.perf_counter()
         log = Log(n)
         log(f'start, output in {folder}, {jobs} worker process(es)')
-        r = study_function(n)(folder, duration=duration, jobs=jobs, log=log)
-        r.wall_time = time.perf_counter() - t0
-        log(f'done in {r.wall_time:.1f} s: {", ".join(p.name for p in r.files)}')
-        results.append(r)
-    return results
-
-
-def cmd_study(args: argparse.Namespace) -> int:
-    results = run_study(args.name, Path(args.out), args.duration, args.jobs)
-    for r in results:
-        print(f'== study {r.name} ({r.wall_time:.1f} s) -> {r.out}')
-        for line in r.summary:
-            print(line)
-    return 0
+        s = study(n)
+        result = s.compute(duration=duration, jobs=jobs, log=log)
+        files = s.render(result, folder)
+        wall_time = time.perf_counter() - t0
+        log(f'done in {wall_time:.1f} s: {", ".join(p.name for p in files)}')
+        runs.append(StudyRun(n, folder, result, files, wall_time))
+    return runs

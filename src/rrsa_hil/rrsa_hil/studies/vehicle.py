@@ -1,5 +1,8 @@
 """Vehicle-mode studies (Stelvio, no bench): sky-hook grid, spring-negation sweep, strategy comparison.
 
+Each study is a compute function returning a frozen result (``skyhook`` -> :class:`SkyhookResult`, ...)
+and ``render_NAME(result, out)`` writing its CSV, PNG and Markdown files.
+
 The grids are batched: one :func:`rrsa_hil.sim.engine.run_vehicle` call per RRSA model steps every
 configuration of the grid as one array (the two models run in parallel processes when
 ``jobs > 1``). The loss-map RRSA is ``power_monitor.model = loss_map`` with the realistic
@@ -9,7 +12,7 @@ viscous drag and Coulomb friction at the machine shaft).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,21 +20,19 @@ from typing import Any
 import numpy as np
 
 from rrsa_bench_sim.rrsa_electric import RrsaParams
-from rrsa_hil.sim.metrics import METRIC_KEYS
+from rrsa_hil.analysis.figures import figure, save
+from rrsa_hil.config import scenario
+from rrsa_hil.output import fmt, pct
+from rrsa_hil.sim import engine
+from rrsa_hil.sim.metrics import METRIC_LABELS, METRICS
 from rrsa_hil.studies.common import (
     DEFAULT_DURATION,
-    METRIC_LABELS,
     Log,
     RunTask,
-    StudyResult,
-    figure,
-    fmt,
     md_table,
-    pct,
     pmap,
     rel,
     run_task,
-    save,
     write_csv,
     write_md,
 )
@@ -92,9 +93,6 @@ class BatchTask:
 
 def run_batch(task: BatchTask) -> dict[str, Any]:
     """Run a batch (in a worker process; progress lines on the inherited stderr)."""
-    from rrsa_hil.config import scenario
-    from rrsa_hil.sim import engine
-
     cfg = scenario.load(VEHICLE_SCENARIO, task.overrides)
     log = Log(task.study, t0=task.t0)
     res = engine.run_vehicle(
@@ -126,7 +124,7 @@ def monotonic_fraction(a: np.ndarray, axis: int, increasing: bool) -> float:
     return float(np.mean(d > 0.0 if increasing else d < 0.0))
 
 
-def skyhook_trends(g: dict[str, np.ndarray]) -> dict[str, float]:
+def skyhook_trends(g: Mapping[str, np.ndarray]) -> dict[str, float]:
     """Trend measures of a sky-hook grid (rows: c, columns: c_s)."""
     c = np.asarray(SKYHOOK_C)
     hi = c >= 1000.0
@@ -153,7 +151,7 @@ TREND_TEXT = {
 }
 
 
-def _heatmaps(path: Path, grid: dict[str, np.ndarray], title: str) -> Path:
+def _heatmaps(path: Path, grid: Mapping[str, np.ndarray], title: str) -> Path:
     fig, axes = figure(2, 2, (13.0, 10.0))
     nc, ns = len(SKYHOOK_C), len(SKYHOOK_CS)
     i0, j0 = SKYHOOK_C.index(TRADE_OFF[0]), SKYHOOK_CS.index(TRADE_OFF[1])
@@ -189,19 +187,79 @@ def _heatmaps(path: Path, grid: dict[str, np.ndarray], title: str) -> Path:
 
 
 def _rect(j: int, i: int) -> Any:
-    from matplotlib.patches import Rectangle
+    from matplotlib.patches import Rectangle  # lazy: matplotlib only when drawing, never in the compute functions
 
     return Rectangle((j - 0.5, i - 0.5), 1.0, 1.0, fill=False, edgecolor='red', linewidth=2.5)
 
 
+#: Metrics of the sky-hook and spring-negation grid tables (and the grids of the result).
+GRID_KEYS = ('comfort_rms', 'road_holding', 'mean_power_mech', 'mean_power_elec', 'conversion_efficiency', 'rrsa_current_rms')
+SKYHOOK_SWEPT = ('power_monitor.model', 'rrsa_controller.c', 'rrsa_controller.c_s')
+
+
+def _skyhook_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """(c, c_s) of every grid configuration, rows: c, columns: c_s."""
+    return np.meshgrid(SKYHOOK_C, SKYHOOK_CS, indexing='ij')
+
+
+def _skyhook_pairs() -> list[tuple[float, float]]:
+    """(c, c_s) of the configurations in the batch's (and the CSV's) order: c major."""
+    cc, ss = _skyhook_mesh()
+    return list(zip(cc.ravel(), ss.ravel()))
+
+
+@dataclass(frozen=True)
+class SkyhookResult:
+    """The sky-hook grid of each RRSA model.
+
+    ``metrics[model]``: the metrics JSON of every configuration in :func:`_skyhook_pairs` order;
+    ``grids[model][key]``: the :data:`GRID_KEYS` as len(SKYHOOK_C) x len(SKYHOOK_CS) arrays (NaN where
+    None); ``trends[model]``: :func:`skyhook_trends`; ``trade_off[model]``: the metrics at
+    :data:`TRADE_OFF`; ``rows``: the CSV rows (swept parameters, then the metrics).
+    """
+
+    duration: float
+    models: tuple[str, ...]
+    metrics: Mapping[str, Sequence[Mapping[str, Any]]]
+    grids: Mapping[str, Mapping[str, np.ndarray]]
+    trends: Mapping[str, Mapping[str, float]]
+    trade_off: Mapping[str, Mapping[str, Any]]
+    rows: Sequence[Mapping[str, Any]]
+
+    @property
+    def summary(self) -> list[str]:
+        out = []
+        for model in self.models:
+            m = self.trade_off[model]
+            line = (
+                f'skyhook {model}: trade-off c=1200 c_s=10000: comfort {m["comfort_rms"]:.3f} m/s^2, '
+                f'eta_rh {m["road_holding"]:.4f}, P_mech {m["mean_power_mech"]:.2f} W, '
+                f'I_rrsa {m["rrsa_current_rms"]:.2f} A, efficiency {fmt(m["conversion_efficiency"], 3)}'
+            )
+            if model == 'ideal':
+                line += ' (vs SPEC: ' + ', '.join(f'{k} {pct(rel(m[k], SPEC_TRADE_OFF[k]), 1)}' for k in TABLE_KEYS) + ')'
+            out.append(line)
+            tr = self.trends[model]
+            out.append(
+                f'skyhook {model}: trends: comfort down with c_s {tr["comfort_down_with_cs"]:.2f}, '
+                f'up with c {tr["comfort_up_with_c"]:.2f} (c>=1000: {tr["comfort_up_with_c_from_1000"]:.2f}), '
+                f'eta_rh down with c {tr["road_holding_down_with_c"]:.2f}, '
+                f'power up with c {tr["power_up_with_c"]:.2f}'
+            )
+        return out
+
+
+def _grid_of(ms: Sequence[Mapping[str, Any]], keys: Sequence[str], shape: tuple[int, ...]) -> dict[str, np.ndarray]:
+    return {k: np.array([np.nan if m[k] is None else float(m[k]) for m in ms]).reshape(shape) for k in keys}
+
+
 def skyhook(
-    out: Path, duration: float | None = None, jobs: int = 1, log: Log | None = None, models: Sequence[str] = MODELS
-) -> StudyResult:
+    duration: float | None = None, jobs: int = 1, log: Log | None = None, models: Sequence[str] = MODELS
+) -> SkyhookResult:
     """Sky-hook grid (SPEC): c x c_s, Stelvio ISO-B 70 km/h vehicle mode, ideal and loss-map RRSA."""
     log = log or Log('skyhook')
     duration = DEFAULT_DURATION if duration is None else duration
-    res = StudyResult('skyhook', out)
-    cc, ss = np.meshgrid(SKYHOOK_C, SKYHOOK_CS, indexing='ij')
+    cc, ss = _skyhook_mesh()
     tasks = [
         BatchTask(
             'skyhook',
@@ -215,47 +273,44 @@ def skyhook(
     ]
     log(f'{len(models)} batched runs of {cc.size} configurations, {duration:g} s each')
     batches = pmap(run_batch, tasks, jobs, log, label=lambda t: t.label)
+    i0, j0 = SKYHOOK_C.index(TRADE_OFF[0]), SKYHOOK_CS.index(TRADE_OFF[1])
     rows: list[dict[str, Any]] = []
-    grids: dict[str, dict[str, np.ndarray]] = {}
-    trade: dict[str, dict[str, Any]] = {}
+    metrics, grids, trends, trade = {}, {}, {}, {}
+    for model, b in zip(models, batches):
+        ms = _metric_list(b)
+        if b['diverged']:
+            log(f'WARNING: {model} batch left the physical range at {b["duration"]:.2f} s')
+        for (c, cs), m in zip(_skyhook_pairs(), ms):
+            rows.append({'power_monitor.model': model, 'rrsa_controller.c': c, 'rrsa_controller.c_s': cs, **m})
+        metrics[model] = ms
+        grids[model] = _grid_of(ms, GRID_KEYS, cc.shape)
+        trends[model] = skyhook_trends(grids[model])
+        trade[model] = ms[i0 * len(SKYHOOK_CS) + j0]
+    return SkyhookResult(duration, tuple(models), metrics, grids, trends, trade, rows)
+
+
+def render_skyhook(r: SkyhookResult, out: Path) -> list[Path]:
+    """``skyhook.csv``, a heat-map PNG per RRSA model and ``skyhook.md``."""
     sections = [
         (
-            f'Stelvio quarter car, ISO-B road at 70 km/h, vehicle mode, {duration:g} s, road seed 1, '
+            f'Stelvio quarter car, ISO-B road at 70 km/h, vehicle mode, {r.duration:g} s, road seed 1, '
             f"sky-hook `F = -c_s zs' - c (zs' - zu')`. Grid of SPEC section 3 "
             f'({len(SKYHOOK_C)} x {len(SKYHOOK_CS)}), one batched engine run per RRSA model. '
             'loss_map: `power_monitor.model = loss_map` with the refined inertia, viscous drag and '
             'friction of `RrsaParams.refined()`.'
         )
     ]
-    for model, b in zip(models, batches):
-        ms = _metric_list(b)
-        if b['diverged']:
-            log(f'WARNING: {model} batch left the physical range at {b["duration"]:.2f} s')
-        for (c, cs), m in zip(zip(cc.ravel(), ss.ravel()), ms):
-            rows.append({'power_monitor.model': model, 'rrsa_controller.c': c, 'rrsa_controller.c_s': cs, **m})
-        grid = {
-            k: np.array([np.nan if m[k] is None else float(m[k]) for m in ms]).reshape(cc.shape)
-            for k in (
-                'comfort_rms',
-                'road_holding',
-                'mean_power_mech',
-                'mean_power_elec',
-                'conversion_efficiency',
-                'rrsa_current_rms',
-            )
-        }
-        grids[model] = grid
-        i0, j0 = SKYHOOK_C.index(TRADE_OFF[0]), SKYHOOK_CS.index(TRADE_OFF[1])
-        trade[model] = ms[i0 * len(SKYHOOK_CS) + j0]
-        png = _heatmaps(out / f'skyhook_{model}.png', grid, f'Sky-hook grid, Stelvio ISO-B 70 km/h, {model} RRSA, {duration:g} s')
-        res.files.append(png)
-        tr = skyhook_trends(grid)
-        res.data.setdefault('trends', {})[model] = tr
+    pngs = []
+    for model in r.models:
+        ms = r.metrics[model]
+        title = f'Sky-hook grid, Stelvio ISO-B 70 km/h, {model} RRSA, {r.duration:g} s'
+        pngs.append(_heatmaps(out / f'skyhook_{model}.png', r.grids[model], title))
         sections.append(
-            f'## {model} RRSA: trends\n\n' + md_table(['trend', 'fraction'], [[TREND_TEXT[k], f'{v:.2f}'] for k, v in tr.items()])
+            f'## {model} RRSA: trends\n\n'
+            + md_table(['trend', 'fraction'], [[TREND_TEXT[k], f'{v:.2f}'] for k, v in r.trends[model].items()])
         )
         if model == 'ideal':
-            m = trade[model]
+            m = r.trade_off[model]
             sections.append(
                 '## Trade-off point c = 1200, c_s = 10000 Ns/m vs SPEC section 5 (ideal RRSA)\n\n'
                 + md_table(
@@ -263,13 +318,12 @@ def skyhook(
                     [[k, fmt(m[k], 4), fmt(SPEC_TRADE_OFF[k], 4), pct(rel(m[k], SPEC_TRADE_OFF[k]), 1)] for k in TABLE_KEYS],
                 )
             )
-        keys = ('comfort_rms', 'road_holding', 'mean_power_mech', 'mean_power_elec', 'conversion_efficiency', 'rrsa_current_rms')
         trows, bold = [], []
-        for n, ((c, cs), m) in enumerate(zip(zip(cc.ravel(), ss.ravel()), ms)):
+        for n, ((c, cs), m) in enumerate(zip(_skyhook_pairs(), ms)):
             mark = ' (trade-off)' if (c, cs) == TRADE_OFF else ''
             if mark:
                 bold.append(n)
-            trows.append([f'{c:g}{mark}', f'{cs:g}', *[fmt(m[k], 3) for k in keys]])
+            trows.append([f'{c:g}{mark}', f'{cs:g}', *[fmt(m[k], 3) for k in GRID_KEYS]])
         sections.append(
             f'## {model} RRSA: grid (`skyhook.csv`, `skyhook_{model}.png`)\n\n'
             + md_table(
@@ -278,39 +332,58 @@ def skyhook(
                 bold,
             )
         )
-    res.files.insert(0, write_csv(out / 'skyhook.csv', ('power_monitor.model', 'rrsa_controller.c', 'rrsa_controller.c_s'), rows))
-    res.files.append(write_md(out / 'skyhook.md', 'Sky-hook grid study', sections))
-    res.data.update({'grids': grids, 'trade_off': trade, 'rows': rows})
-    for model in models:
-        m = trade[model]
-        line = (
-            f'skyhook {model}: trade-off c=1200 c_s=10000: comfort {m["comfort_rms"]:.3f} m/s^2, '
-            f'eta_rh {m["road_holding"]:.4f}, P_mech {m["mean_power_mech"]:.2f} W, '
-            f'I_rrsa {m["rrsa_current_rms"]:.2f} A, efficiency {fmt(m["conversion_efficiency"], 3)}'
-        )
-        if model == 'ideal':
-            line += ' (vs SPEC: ' + ', '.join(f'{k} {pct(rel(m[k], SPEC_TRADE_OFF[k]), 1)}' for k in TABLE_KEYS) + ')'
-        res.summary.append(line)
-        tr = res.data['trends'][model]
-        res.summary.append(
-            f'skyhook {model}: trends: comfort down with c_s {tr["comfort_down_with_cs"]:.2f}, '
-            f'up with c {tr["comfort_up_with_c"]:.2f} (c>=1000: {tr["comfort_up_with_c_from_1000"]:.2f}), '
-            f'eta_rh down with c {tr["road_holding_down_with_c"]:.2f}, '
-            f'power up with c {tr["power_up_with_c"]:.2f}'
-        )
-    return res
+    csv = write_csv(out / 'skyhook.csv', SKYHOOK_SWEPT, r.rows)
+    return [csv, *pngs, write_md(out / 'skyhook.md', 'Sky-hook grid study', sections)]
 
 
 # --- spring negation ----------------------------------------------------------------------------
 
+#: Metrics of the spring-negation figure's panels.
+SPRING_NEGATION_PLOT = (
+    'comfort_rms',
+    'road_holding',
+    'mean_power_mech',
+    'conversion_efficiency',
+    'rrsa_current_rms',
+    'unsprung_acc_rms',
+)
+
+
+@dataclass(frozen=True)
+class SpringNegationResult:
+    """The spring-negation sweep of each RRSA model.
+
+    ``metrics[model]``: the metrics JSON at each c of :data:`SPRING_NEGATION_C`; ``curves[model][key]``:
+    every numeric metric as an array over c (NaN where None); ``rows``: the CSV rows.
+    """
+
+    duration: float
+    models: tuple[str, ...]
+    metrics: Mapping[str, Sequence[Mapping[str, Any]]]
+    curves: Mapping[str, Mapping[str, np.ndarray]]
+    rows: Sequence[Mapping[str, Any]]
+
+    @property
+    def summary(self) -> list[str]:
+        out = []
+        i = SPRING_NEGATION_C.index(1000.0)
+        for model in self.models:
+            k = self.curves[model]
+            out.append(
+                f'spring_negation {model}: c=1000: comfort {k["comfort_rms"][i]:.3f} m/s^2, eta_rh '
+                f'{k["road_holding"][i]:.4f}, P_mech {k["mean_power_mech"][i]:.2f} W, I_rrsa '
+                f'{k["rrsa_current_rms"][i]:.2f} A; comfort {k["comfort_rms"][1]:.3f} (c=50) .. '
+                f'{k["comfort_rms"][-1]:.3f} (c=5000)'
+            )
+        return out
+
 
 def spring_negation(
-    out: Path, duration: float | None = None, jobs: int = 1, log: Log | None = None, models: Sequence[str] = MODELS
-) -> StudyResult:
+    duration: float | None = None, jobs: int = 1, log: Log | None = None, models: Sequence[str] = MODELS
+) -> SpringNegationResult:
     """Spring-negation damping sweep (SPEC): c in 0..5000 Ns/m, Stelvio ISO-B 70 km/h, vehicle mode."""
     log = log or Log('spring_negation')
     duration = DEFAULT_DURATION if duration is None else duration
-    res = StudyResult('spring_negation', out)
     tasks = [
         BatchTask(
             'spring_negation',
@@ -325,37 +398,45 @@ def spring_negation(
     log(f'{len(models)} batched runs of {len(SPRING_NEGATION_C)} configurations, {duration:g} s each')
     batches = pmap(run_batch, tasks, jobs, log, label=lambda t: t.label)
     rows: list[dict[str, Any]] = []
-    curves: dict[str, dict[str, np.ndarray]] = {}
-    sections = [
-        (
-            f'Stelvio quarter car, ISO-B 70 km/h, vehicle mode, {duration:g} s, road seed 1, spring negation '
-            "`F = ks (zs - zu) - c (zs' - zu')`, damping sweep of SPEC section 3."
-        )
-    ]
-    c = np.asarray(SPRING_NEGATION_C)
+    metrics, curves = {}, {}
+    numeric = [spec.key for spec in METRICS if spec.numeric]
     for model, b in zip(models, batches):
         ms = _metric_list(b)
         if b['diverged']:
             log(f'WARNING: {model} batch left the physical range at {b["duration"]:.2f} s')
-        for cv, m in zip(c, ms):
+        for cv, m in zip(SPRING_NEGATION_C, ms):
             rows.append({'power_monitor.model': model, 'rrsa_controller.c': cv, **m})
-        curves[model] = {
-            k: np.array([np.nan if m[k] is None else float(m[k]) for m in ms]) for k in METRIC_KEYS if k in METRIC_LABELS
-        }
-        keys = ('comfort_rms', 'road_holding', 'mean_power_mech', 'mean_power_elec', 'conversion_efficiency', 'rrsa_current_rms')
+        metrics[model] = ms
+        curves[model] = _grid_of(ms, numeric, (len(ms),))
+    return SpringNegationResult(duration, tuple(models), metrics, curves, rows)
+
+
+def _spec_spring_negation() -> list[tuple[float, Mapping[str, float | None]]]:
+    """(c, SPEC figures) of the spring-negation rows of :data:`SPEC_TABLE`."""
+    return [(float(n.rsplit('=', 1)[1]), ref) for n, ref in SPEC_TABLE.items() if n.startswith('spring')]
+
+
+def render_spring_negation(r: SpringNegationResult, out: Path) -> list[Path]:
+    """``spring_negation.csv``, ``.png`` (each metric vs c) and ``.md``."""
+    c = np.asarray(SPRING_NEGATION_C)
+    sections = [
+        (
+            f'Stelvio quarter car, ISO-B 70 km/h, vehicle mode, {r.duration:g} s, road seed 1, spring negation '
+            "`F = ks (zs - zu) - c (zs' - zu')`, damping sweep of SPEC section 3."
+        )
+    ]
+    for model in r.models:
+        ms = r.metrics[model]
         sections.append(
             f'## {model} RRSA\n\n'
             + md_table(
                 ['c, Ns/m', 'comfort, m/s^2', 'eta_rh', 'P_mech, W', 'P_elec, W', 'efficiency', 'I_rrsa, A'],
-                [[f'{cv:g}', *[fmt(m[k], 3) for k in keys]] for cv, m in zip(c, ms)],
+                [[f'{cv:g}', *[fmt(m[k], 3) for k in GRID_KEYS]] for cv, m in zip(c, ms)],
             )
         )
         if model == 'ideal':
             spec_rows = []
-            for name, ref in SPEC_TABLE.items():
-                if not name.startswith('spring'):
-                    continue
-                cv = float(name.rsplit('=', 1)[1])
+            for cv, ref in _spec_spring_negation():
                 m = ms[SPRING_NEGATION_C.index(cv)]
                 spec_rows.append(
                     [f'{cv:g}', *[f'{fmt(m[k], 3)} / {fmt(ref[k], 3)} ({pct(rel(m[k], ref[k]), 1)})' for k in TABLE_KEYS]]
@@ -364,47 +445,25 @@ def spring_negation(
                 '## Against SPEC section 5 (ideal RRSA; this run / SPEC (deviation))\n\n'
                 + md_table(['c, Ns/m', 'comfort, m/s^2', 'eta_rh', 'P_mech, W', 'I_rrsa, A'], spec_rows)
             )
-            res.data['spec_rows'] = spec_rows
     fig, axes = figure(2, 3, (14.0, 8.0))
-    plot_keys = (
-        'comfort_rms',
-        'road_holding',
-        'mean_power_mech',
-        'conversion_efficiency',
-        'rrsa_current_rms',
-        'unsprung_acc_rms',
-    )
-    for ax, key in zip(axes.ravel(), plot_keys):
-        for model, style in zip(models, ('o-', 's--')):
-            ax.plot(c, curves[model][key], style, label=f'{model} RRSA')
+    for ax, key in zip(axes.ravel(), SPRING_NEGATION_PLOT):
+        for model, style in zip(r.models, ('o-', 's--')):
+            ax.plot(c, r.curves[model][key], style, label=f'{model} RRSA')
             if key == 'mean_power_mech' and model == 'loss_map':
-                ax.plot(c, -curves[model]['mean_power_elec'], 'v:', label='loss_map: regenerated power −P_elec')
+                ax.plot(c, -r.curves[model]['mean_power_elec'], 'v:', label='loss_map: regenerated power −P_elec')
         if key in TABLE_KEYS:
-            pts = [
-                (float(n.rsplit('=', 1)[1]), r[key])
-                for n, r in SPEC_TABLE.items()
-                if n.startswith('spring') and r[key] is not None
-            ]
+            pts = [(cv, ref[key]) for cv, ref in _spec_spring_negation() if ref[key] is not None]
             ax.plot([p[0] for p in pts], [p[1] for p in pts], 'kx', ms=9, mew=2, label='SPEC table (ideal)')
         ax.set_xlabel('relative damping c, Ns/m')
         ax.set_ylabel(METRIC_LABELS[key])
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f'Spring negation, Stelvio ISO-B 70 km/h, vehicle mode, {duration:g} s')
-    res.files.append(write_csv(out / 'spring_negation.csv', ('power_monitor.model', 'rrsa_controller.c'), rows))
-    res.files.append(save(fig, out / 'spring_negation.png'))
-    res.files.append(write_md(out / 'spring_negation.md', 'Spring-negation damping sweep', sections))
-    res.data.update({'curves': curves, 'rows': rows})
-    for model in models:
-        k = curves[model]
-        i = SPRING_NEGATION_C.index(1000.0)
-        res.summary.append(
-            f'spring_negation {model}: c=1000: comfort {k["comfort_rms"][i]:.3f} m/s^2, eta_rh '
-            f'{k["road_holding"][i]:.4f}, P_mech {k["mean_power_mech"][i]:.2f} W, I_rrsa '
-            f'{k["rrsa_current_rms"][i]:.2f} A; comfort {k["comfort_rms"][1]:.3f} (c=50) .. '
-            f'{k["comfort_rms"][-1]:.3f} (c=5000)'
-        )
-    return res
+    fig.suptitle(f'Spring negation, Stelvio ISO-B 70 km/h, vehicle mode, {r.duration:g} s')
+    return [
+        write_csv(out / 'spring_negation.csv', ('power_monitor.model', 'rrsa_controller.c'), r.rows),
+        save(fig, out / 'spring_negation.png'),
+        write_md(out / 'spring_negation.md', 'Spring-negation damping sweep', sections),
+    ]
 
 
 # --- strategy comparison ------------------------------------------------------------------------
@@ -417,36 +476,55 @@ STRATEGIES: tuple[tuple[str, dict[str, Any]], ...] = (
     ),
     ('spring negation c=1000', {'rrsa_controller.strategy': 'spring_negation', 'rrsa_controller.c': 1000.0}),
 )
+#: The comparison's roads: (label, scenario).
+ROADS: tuple[tuple[str, str], ...] = (('ISO-B 70 km/h', VEHICLE_SCENARIO), ('3 x 30 mm bumps 50 km/h', BUMP_SCENARIO))
+COMPARISON_SWEPT = ('road_profile.kind', 'rrsa_controller.strategy', 'rrsa_controller.c', 'rrsa_controller.c_s')
 
 
-def comparison(out: Path, duration: float | None = None, jobs: int = 1, log: Log | None = None) -> StudyResult:
+def _road_overrides(scen: str, duration: float) -> dict[str, Any]:
+    """The random road runs ``duration``; the bump sequence its scenario's own 6 s, on the Stelvio."""
+    return {'duration': duration} if scen == VEHICLE_SCENARIO else {'mode': 'vehicle', 'vehicle': 'stelvio'}
+
+
+@dataclass(frozen=True)
+class ComparisonResult:
+    """``table[road][strategy]``: the metrics JSON of each strategy of :data:`STRATEGIES` on each road
+    of :data:`ROADS`; ``rows``: the CSV rows."""
+
+    duration: float
+    table: Mapping[str, Mapping[str, Mapping[str, Any]]]
+    rows: Sequence[Mapping[str, Any]]
+
+    @property
+    def summary(self) -> list[str]:
+        names = [n for n, _ in STRATEGIES]
+        return [
+            f'comparison {road}: '
+            + '; '.join(
+                f'{n}: comfort {self.table[road][n]["comfort_rms"]:.3f}, eta_rh {self.table[road][n]["road_holding"]:.3f}, '
+                f'P {self.table[road][n]["mean_power_mech"]:.1f} W'
+                for n in names
+            )
+            for road, _ in ROADS
+        ]
+
+
+def comparison(duration: float | None = None, jobs: int = 1, log: Log | None = None) -> ComparisonResult:
     """Passive / sky-hook / spring negation on ISO-B 70 km/h and on the bump sequence (vehicle mode)."""
     log = log or Log('comparison')
     duration = DEFAULT_DURATION if duration is None else duration
-    res = StudyResult('comparison', out)
-    roads = (
-        ('ISO-B 70 km/h', VEHICLE_SCENARIO, {'duration': duration}),
-        ('3 x 30 mm bumps 50 km/h', BUMP_SCENARIO, {'mode': 'vehicle', 'vehicle': 'stelvio'}),
-    )
-    tasks = [RunTask(scen, {**base, **ov}, f'{road}: {name}') for road, scen, base in roads for name, ov in STRATEGIES]
-    results = pmap(run_task, tasks, jobs, log, label=lambda t: t.label)
-    rows: list[dict[str, Any]] = []
-    table: dict[str, dict[str, dict[str, Any]]] = {}
-    k = 0
-    sections = [
-        (
-            'Stelvio quarter car, vehicle mode, ideal RRSA. ISO-B at 70 km/h: '
-            f'{duration:g} s, road seed 1; bump sequence: scenario `bump_30mm_50` with mode = vehicle, '
-            'vehicle = stelvio (its own 6 s, three 30 mm bumps).'
-        )
+    tasks = [
+        RunTask(scen, {**_road_overrides(scen, duration), **ov}, f'{road}: {name}')
+        for road, scen in ROADS
+        for name, ov in STRATEGIES
     ]
-    for road, scen, _ in roads:
+    results = iter(pmap(run_task, tasks, jobs, log, label=lambda t: t.label))
+    rows: list[dict[str, Any]] = []
+    table: dict[str, dict[str, Mapping[str, Any]]] = {}
+    for road, scen in ROADS:
         table[road] = {}
-        trows = []
         for name, ov in STRATEGIES:
-            r = results[k]
-            k += 1
-            m = r['metrics']
+            m = next(results)['metrics']
             table[road][name] = m
             rows.append(
                 {
@@ -457,6 +535,22 @@ def comparison(out: Path, duration: float | None = None, jobs: int = 1, log: Log
                     **m,
                 }
             )
+    return ComparisonResult(duration, table, rows)
+
+
+def render_comparison(r: ComparisonResult, out: Path) -> list[Path]:
+    """``comparison.csv``, ``.png`` (bars against the SPEC table) and ``.md``."""
+    sections = [
+        (
+            'Stelvio quarter car, vehicle mode, ideal RRSA. ISO-B at 70 km/h: '
+            f'{r.duration:g} s, road seed 1; bump sequence: scenario `bump_30mm_50` with mode = vehicle, '
+            'vehicle = stelvio (its own 6 s, three 30 mm bumps).'
+        )
+    ]
+    for road, scen in ROADS:
+        trows = []
+        for name, _ in STRATEGIES:
+            m = r.table[road][name]
             cells = [
                 name,
                 fmt(m['comfort_rms'], 3),
@@ -477,16 +571,16 @@ def comparison(out: Path, duration: float | None = None, jobs: int = 1, log: Log
     fig, axes = figure(2, 4, (15.0, 7.5))
     names = [n for n, _ in STRATEGIES]
     x = np.arange(len(names))
-    for row, (road, scen, _) in enumerate(roads):
+    for row, (road, scen) in enumerate(ROADS):
         for col, key in enumerate(TABLE_KEYS):
             ax = axes[row, col]
-            vals = [table[road][n][key] for n in names]
+            vals = [r.table[road][n][key] for n in names]
             ax.bar(x, vals, color=['tab:gray', 'tab:blue', 'tab:orange'], label='this run')
             if scen == VEHICLE_SCENARIO:
                 refs = [SPEC_TABLE[n][key] for n in names]
                 ax.plot(
-                    [i for i, r in enumerate(refs) if r is not None],
-                    [r for r in refs if r is not None],
+                    [i for i, ref in enumerate(refs) if ref is not None],
+                    [ref for ref in refs if ref is not None],
                     'k_',
                     ms=30,
                     mew=2.5,
@@ -498,23 +592,8 @@ def comparison(out: Path, duration: float | None = None, jobs: int = 1, log: Log
             ax.set_title(road, fontsize=10)
             ax.grid(True, axis='y', alpha=0.3)
     fig.suptitle('RRSA control strategies, Stelvio, vehicle mode, ideal RRSA')
-    res.files.append(
-        write_csv(
-            out / 'comparison.csv',
-            ('road_profile.kind', 'rrsa_controller.strategy', 'rrsa_controller.c', 'rrsa_controller.c_s'),
-            rows,
-        )
-    )
-    res.files.append(save(fig, out / 'comparison.png'))
-    res.files.append(write_md(out / 'comparison.md', 'Control-strategy comparison', sections))
-    res.data.update({'table': table, 'rows': rows})
-    for road, _, _ in roads:
-        res.summary.append(
-            f'comparison {road}: '
-            + '; '.join(
-                f'{n}: comfort {table[road][n]["comfort_rms"]:.3f}, eta_rh {table[road][n]["road_holding"]:.3f}, '
-                f'P {table[road][n]["mean_power_mech"]:.1f} W'
-                for n in names
-            )
-        )
-    return res
+    return [
+        write_csv(out / 'comparison.csv', COMPARISON_SWEPT, r.rows),
+        save(fig, out / 'comparison.png'),
+        write_md(out / 'comparison.md', 'Control-strategy comparison', sections),
+    ]

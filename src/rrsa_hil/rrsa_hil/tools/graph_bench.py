@@ -10,6 +10,7 @@ from typing import Any
 
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.runner import GraphRun
+from rrsa_hil.tools.roundtrip import measure_roundtrip_us
 
 
 def graph_figures(duration: float = 10.0) -> dict[str, Any]:
@@ -25,12 +26,7 @@ def graph_figures(duration: float = 10.0) -> dict[str, Any]:
         out['graph_steps_per_second'] = stats['steps_per_second']
         out['graph_realtime_factor'] = stats['realtime_factor']
         out['graph_run_ok'] = code == 0
-    try:
-        from rrsa_hil.tools.roundtrip import measure_roundtrip_us
-
-        rt = measure_roundtrip_us()
-        out['rclpy_roundtrip_us'] = rt.get('median_us', rt.get('rclpy_roundtrip_us'))
-        out['rclpy_roundtrip_detail'] = rt
-    except ImportError:
-        out['rclpy_roundtrip_us'] = None
+    rt = measure_roundtrip_us()
+    out['rclpy_roundtrip_us'] = rt['median_us']
+    out['rclpy_roundtrip_detail'] = rt
     return out

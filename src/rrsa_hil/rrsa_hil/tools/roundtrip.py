@@ -62,11 +62,24 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import statistics
 import subprocess
 import sys
 import time
+from contextlib import ExitStack
+from types import FrameType
 from typing import Any
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+
+from rrsa_hil.graph.domain import held_domain
+from rrsa_msgs_py import contract as C
 
 PING = '/rrsa_roundtrip/ping'
 PONG = '/rrsa_roundtrip/pong'
@@ -83,22 +96,11 @@ class _Endpoint:
     """One side: a node with a publisher on ``out_topic`` and a subscription on ``in_topic``."""
 
     def __init__(self, name: str, method: str, in_topic: str, out_topic: str, domain_id: int) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-        from rclpy.signals import SignalHandlerOptions
-        from sensor_msgs.msg import JointState
-
-        from rrsa_msgs_py import contract as C
-
         if method not in ALL_METHODS:
             raise ValueError(f'unknown method {method!r}; one of {ALL_METHODS}')
         self.method = method
         self.raw = method not in _TYPED
-        self.C = C
         self.codec = C.CODECS[C.TOPIC_MEASURED]
-        self.rclpy = rclpy
         # rclpy.spin_once uses the global executor, bound to the default context.
         self.context = rclpy.get_default_context() if method == 'spin_once' else Context()
         rclpy.init(args=[], context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
@@ -125,7 +127,7 @@ class _Endpoint:
         m = self.method
         if m == 'spin_once':
             if not self.inbox:
-                self.rclpy.spin_once(self.node, timeout_sec=timeout_s)
+                rclpy.spin_once(self.node, timeout_sec=timeout_s)
         elif self.waitset is not None:
             ws = self.waitset
             got = self._take(self._msg_type, self.raw)
@@ -157,14 +159,14 @@ class _Endpoint:
 
     def send(self, k: int, theta: float, omega: float, torque: float) -> None:
         if self.raw:
-            self.pub.publish(self.codec.encode(k, theta, omega, torque))
+            self.pub.publish(self.codec.encode_values(k, theta, omega, torque))
         else:
-            self.pub.publish(self.C.rrsa_state(k, theta, omega, torque))
+            self.pub.publish(C.rrsa_state(k, theta, omega, torque))
 
     def decode(self, msg: Any) -> tuple[int, float, float, float]:
         if self.raw:
             return self.codec.decode(msg)
-        return self.C.read_rrsa_state(msg)
+        return C.read_rrsa_state(msg)
 
     def close(self) -> None:
         try:
@@ -175,22 +177,21 @@ class _Endpoint:
             self.context.try_shutdown()
 
 
-def _domain(domain_id: int | None) -> int:
+def _domain(domain_id: int | None) -> int | None:
+    """``domain_id``, else ``$ROS_DOMAIN_ID``, else None (a free one is to be held)."""
     if domain_id is not None:
         return int(domain_id)
     env = os.environ.get('ROS_DOMAIN_ID')
-    if env:
-        return int(env)
-    return 150 + os.getpid() % 50
+    return int(env) if env else None
+
+
+def _stop(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM handler of the echo process: leave its loop as Ctrl-C does."""
+    raise KeyboardInterrupt
 
 
 def echo_main(method: str, domain_id: int, idle_timeout: float = 30.0) -> int:
     """Echo side: every ping (decoded, then re-encoded) straight back as a pong."""
-    import signal
-
-    def _stop(*_: object) -> None:
-        raise KeyboardInterrupt
-
     signal.signal(signal.SIGTERM, _stop)
     ep = _Endpoint(f'rrsa_roundtrip_echo_{os.getpid()}', method, PING, PONG, domain_id)
     parent = os.getppid()
@@ -300,12 +301,16 @@ def measure_roundtrip_us(
     """Round-trip latency per method; top level: the fastest method's median / p90 (us).
 
     Returns ``{'median_us', 'p90_us', 'method', 'methods': {name: stats}, 'n', 'domain_id',
-    'loadavg'}``. The domain is ``domain_id``, else ``$ROS_DOMAIN_ID``, else 150 + pid % 50.
+    'loadavg'}``. The domain is ``domain_id``, else ``$ROS_DOMAIN_ID``, else a free one held
+    for the measurement (:func:`rrsa_hil.graph.domain.held_domain`).
     """
-    dom = _domain(domain_id)
     results: dict[str, Any] = {}
-    for m in methods:
-        results[m] = _measure_one(m, n, warmup, dom, timeout_s)
+    with ExitStack() as stack:
+        dom = _domain(domain_id)
+        if dom is None:
+            dom = stack.enter_context(held_domain())
+        for m in methods:
+            results[m] = _measure_one(m, n, warmup, dom, timeout_s)
     best = min(results, key=lambda m: results[m]['median_us'])
     return {
         'median_us': results[best]['median_us'],
@@ -328,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--method', default='executor_raw', choices=ALL_METHODS, help='echo method (internal)')
     a = p.parse_args(argv)
     if a.echo:
-        return echo_main(a.method, _domain(a.domain_id))
+        return echo_main(a.method, _domain(a.domain_id) or 0)  # the parent sets $ROS_DOMAIN_ID
     print(json.dumps(measure_roundtrip_us(a.n, methods=tuple(a.methods), warmup=a.warmup, domain_id=a.domain_id)))
     return 0
 

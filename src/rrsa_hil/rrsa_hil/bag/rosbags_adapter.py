@@ -1,0 +1,112 @@
+"""Every use of rosbags' non-public API, in one place.
+
+Written for **rosbags 0.11.9** (pinned in requirements.txt); :data:`ROSBAGS_VERSION` names it and
+a test checks the installed version against it, so an upgrade starts here. The rest of
+``rrsa_hil`` uses only rosbags' public API (``rosbags.rosbag2.Writer`` / ``Reader``,
+``rosbags.highlevel.AnyReader``, ``rosbags.typesys``, ``rosbags.interfaces``).
+
+What this module relies on, and why:
+
+* **The writer's storage plugin** (``Writer.storage``: ``McapWriter`` / ``Sqlite3Writer`` of
+  ``rosbags.rosbag2.storage_mcap`` / ``storage_sqlite3``). rosbags has no flush: its MCAP writer
+  buffers a chunk of 1 MiB and writes the summary only on ``close()``, its sqlite3 writer
+  commits only on ``close()``. :func:`flush_storage` closes the pending MCAP chunk
+  (``.chunk.bio``, ``.close_chunk()``) and flushes the file (``.bio``), or commits the sqlite3
+  connection (``.conn``), so that what a killed recorder wrote survives. :func:`storage_file` is
+  the plugin's ``.path`` (the .mcap / .db3 file).
+* **The message definition's CDR deserializer** (``Typestore.get_msgdef(...)`` and its
+  ``Msgdef.deserialize_cdr_le`` / ``_be`` and ``cls``): :func:`deserialize_lenient` reads a
+  message and ignores trailing bytes, which ``deserialize_cdr`` refuses beyond 3 (rclpy's
+  ``serialize_message`` leaves up to tens of bytes of tail after empty sequences). AnyReader
+  reports that refusal as an error whose text contains ``size mismatch``; :func:`deserialize`
+  falls back on that text.
+* ``rosbags.rosbag2.metadata.parse_qos``: the offered QoS profiles stored as YAML text in a
+  bag's topic metadata back into ``Qos`` objects (recovery of a crashed bag).
+* ``rosbags.rosbag2.storage_mcap.decompress``: rosbags' chunk decompression (zstd, lz4; checks
+  size and CRC), for the fast MCAP reader.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Qos
+from rosbags.rosbag2 import Writer
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.rosbag2.storage_mcap import McapWriter, decompress
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+from rosbags.serde import SerdeError
+
+#: The rosbags release this module was written against (requirements.txt pins it).
+ROSBAGS_VERSION = '0.11.9'
+
+
+def installed_version() -> str:
+    """The rosbags version installed (compare with :data:`ROSBAGS_VERSION`)."""
+    return version('rosbags')
+
+
+def flush_storage(writer: Writer, fsync: bool = False) -> None:
+    """Put everything ``writer`` (open) has written on disk: MCAP: close the pending chunk and
+    flush the file (``os.fsync`` too with ``fsync``); sqlite3: commit."""
+    st = writer.storage
+    if isinstance(st, McapWriter):
+        if st.chunk.bio.tell():
+            st.close_chunk()
+        st.bio.flush()
+        if fsync:
+            os.fsync(st.bio.fileno())
+    elif isinstance(st, Sqlite3Writer):
+        st.conn.commit()
+
+
+def storage_file(writer: Writer) -> Path | None:
+    """The .mcap / .db3 file ``writer`` (open) writes, None when it is closed."""
+    st = writer.storage
+    return Path(st.path) if isinstance(st, McapWriter | Sqlite3Writer) else None
+
+
+def deserialize_lenient(typestore: Any, raw: bytes | memoryview, msgtype: str) -> Any:
+    """CDR -> rosbags message, ignoring trailing bytes after the message.
+
+    ``rclpy.serialization.serialize_message`` returns a buffer of the *estimated* size: up to
+    tens of bytes of uninitialised tail after messages with empty sequences (JointState with
+    an empty array, every ParameterEvent); ``deserialize_cdr`` refuses more than 3. (Bytes
+    taken from the wire by a ``raw=True`` subscription are exact and read normally.)
+    """
+    buf = memoryview(raw)
+    if len(buf) < 4 or bytes(buf[:2]) not in (b'\x00\x00', b'\x00\x01'):
+        msg = f'Invalid or unsupported CDR encapsulation for {msgtype!r}.'
+        raise SerdeError(msg)
+    md = typestore.get_msgdef(msgtype)
+    func = md.deserialize_cdr_le if buf[1] else md.deserialize_cdr_be
+    msg, _pos = func(buf[4:], 0, md.cls, typestore)
+    return msg
+
+
+def deserialize(reader: AnyReader, raw: bytes | memoryview, msgtype: str) -> Any:
+    """A message of ``reader``'s bag; rclpy's over-long buffers too (:func:`deserialize_lenient`)."""
+    try:
+        return reader.deserialize(bytes(raw), msgtype)
+    except Exception as exc:  # AnyReaderError wrapping SerdeError
+        if 'size mismatch' not in str(exc):
+            raise
+        return deserialize_lenient(reader.typestore, raw, msgtype)
+
+
+def offered_qos(text: str) -> list[Qos] | None:
+    """Offered QoS profiles from a bag's topic metadata (YAML text); None when unreadable."""
+    try:
+        return parse_qos(text) if text else None
+    except Exception:  # noqa: BLE001 - a crashed bag's metadata may be cut short: no QoS then
+        return None
+
+
+def decompress_chunk(data: bytes, compression: str, size: int, crc: int) -> bytes:
+    """An MCAP chunk's records: ``data`` decompressed (``compression``: 'zstd', 'lz4'), its
+    ``size`` and CRC (0: none) checked."""
+    return decompress(data, compression, size, crc)

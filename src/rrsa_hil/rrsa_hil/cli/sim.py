@@ -1,0 +1,98 @@
+"""``rrsa simulate | stability | spectral | scenarios``: the in-process engine and its analyses.
+
+``simulate`` runs a scenario and prints the metrics JSON; ``stability`` the poles of the bench
+and of the HIL loop; ``spectral`` the metrics predicted from the road PSD (no time simulation);
+``scenarios`` lists the installed scenarios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from rrsa_hil.config import scenario
+from rrsa_hil.config.run import RunConfig, build_config
+from rrsa_hil.output import emit, parse_sets
+from rrsa_hil.sim import spectral, stability
+from rrsa_hil.sim.engine import realtime_factor, run
+
+
+def _common(p: argparse.ArgumentParser, scenario_required: bool = True) -> None:
+    p.add_argument('--scenario', required=scenario_required, default=None, help='installed scenario name or YAML path')
+    p.add_argument(
+        '--set',
+        action='append',
+        metavar='NAME=VALUE',
+        help='override node.parameter (repeatable), e.g. bench_plant.damping=1500',
+    )
+    p.add_argument('--json', default='-', metavar='PATH', help="write the JSON here ('-': stdout)")
+
+
+def _config(args: argparse.Namespace) -> RunConfig:
+    overrides = parse_sets(args.set or [])
+    for key in ('mode', 'duration', 'seed'):
+        val = getattr(args, key, None)
+        if val is not None:
+            overrides[key] = val
+    return scenario.load(args.scenario, overrides)
+
+
+def _progress(k: int, n: int) -> None:
+    sys.stderr.write(f'\r[rrsa] step {k}/{n} ({100.0 * k / max(n, 1):5.1f} %)')
+    sys.stderr.flush()
+
+
+def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
+    _common(p)
+    p.add_argument('--mode', choices=('hil', 'vehicle'))
+    p.add_argument('--duration', type=float)
+    p.add_argument('--seed', type=int)
+    p.add_argument('--quiet', action='store_true', help='no progress on stderr')
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    cfg = _config(args)
+    show = sys.stderr.isatty() and not args.quiet
+    res = run(cfg, progress=_progress if show else None)
+    if show:
+        sys.stderr.write('\n')
+    sys.stderr.write(
+        f'[rrsa] {cfg.name}: {res.steps} steps ({res.steps / cfg.fs:.2f} s simulated) in '
+        f'{res.wall_time:.2f} s, real-time factor {realtime_factor(res):.1f}\n'
+    )
+    if res.trip is not None:
+        sys.stderr.write(f'[rrsa] {res.trip.message}: the run stopped there\n')
+    emit(res.metrics, args.json)
+    return 0
+
+
+def add_stability_arguments(p: argparse.ArgumentParser) -> None:
+    _common(p, scenario_required=False)
+
+
+def cmd_stability(args: argparse.Namespace) -> int:
+    values = parse_sets(args.set or [])
+    cfg = scenario.load(args.scenario, values) if args.scenario else build_config(values)
+    emit(stability.analyse(cfg), args.json)
+    return 0
+
+
+def add_spectral_arguments(p: argparse.ArgumentParser) -> None:
+    _common(p)
+    p.add_argument('--mode', choices=('hil', 'vehicle'))
+    p.set_defaults(duration=None, seed=None)
+
+
+def cmd_spectral(args: argparse.Namespace) -> int:
+    emit(spectral.predict(_config(args)), args.json)
+    return 0
+
+
+def add_scenarios_arguments(p: argparse.ArgumentParser) -> None:
+    """No options."""
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    for name in scenario.available():
+        print(name)
+    return 0

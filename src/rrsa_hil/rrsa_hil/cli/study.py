@@ -1,0 +1,24 @@
+"""``rrsa study NAME --out DIR [--duration S] [--jobs N]``: the lab's studies (:mod:`rrsa_hil.studies.registry`)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rrsa_hil.studies.registry import STUDIES, run_study
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument('name', choices=[*STUDIES, 'all'], help='study to run')
+    p.add_argument('--out', default='study', help='output folder (created; default ./study)')
+    p.add_argument('--duration', type=float, default=None, help="length of the random-road runs, s (default 30, the study's)")
+    p.add_argument('--jobs', type=int, default=None, help='worker processes (default: number of cores)')
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    """Run the study (or all); progress on stderr, each study's summary on stdout."""
+    for r in run_study(args.name, Path(args.out), args.duration, args.jobs):
+        print(f'== study {r.name} ({r.wall_time:.1f} s) -> {r.out}')
+        for line in r.summary:
+            print(line)
+    return 0

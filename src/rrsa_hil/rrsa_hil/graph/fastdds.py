@@ -1,0 +1,39 @@
+"""The Fast DDS profile of a run's processes (writer heartbeat 50 ms).
+
+Fast DDS's writers send a heartbeat every 3 s. When the recorder falls behind (seven
+processes on two cores) samples on their way to it are dropped and re-sent after the next
+heartbeat; with 3 s, the writers of a node that crashed are gone before that repair and the
+bag misses steps the loop did run. With 50 ms the repair comes in time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import MutableMapping
+from pathlib import Path
+
+#: Fast DDS profile the run's processes get unless the environment names one.
+FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="rrsa_run_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
+</profiles>
+"""
+#: Environment variables naming a Fast DDS profile file (current and legacy name).
+PROFILE_VARS = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
+#: RMW implementations that read :data:`PROFILE_VARS`.
+FASTDDS_RMWS = ('rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp')
+
+
+def fastdds_profile(env: MutableMapping[str, str], folder: Path) -> Path | None:
+    """Write :data:`FASTDDS_XML` into ``folder`` and point ``env`` at it, unless ``env`` names a
+    profile already or selects another RMW; the path written, or None."""
+    if any(env.get(v) for v in PROFILE_VARS) or env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') not in FASTDDS_RMWS:
+        return None
+    path = folder / 'fastdds.xml'
+    path.write_text(FASTDDS_XML)
+    for v in PROFILE_VARS:
+        env[v] = str(path)
+    return path
