@@ -9,6 +9,7 @@ import pytest
 import scipy.signal
 from numpy.testing import assert_allclose
 
+from rrsa_bench_sim import indicators as ind
 from rrsa_bench_sim import iso2631 as iso
 from rrsa_bench_sim.errors import BenchSimError
 from rrsa_bench_sim.indicators import iso2631_gain
@@ -95,3 +96,15 @@ def test_bad_records_are_refused_with_the_reason() -> None:
         iso.vibration_measures([1.0, math.nan, 0.0], FS)
     with pytest.raises(BenchSimError, match='fs must be finite and above 400 Hz'):
         iso.wk_sos(200.0)
+
+
+def test_the_indicators_dispatch_to_the_chosen_weighting() -> None:
+    t = np.arange(int(10 * FS)) / FS
+    a = np.sin(2 * np.pi * 2.0 * t)
+    assert np.array_equal(ind.comfort_weighted(a, FS, 'thesis'), ind.iso2631_filter(a, FS))
+    assert np.array_equal(ind.comfort_weighted(a, FS, 'iso2631'), iso.wk_filter(a, FS))
+    f = np.array([0.5, 2.0, 8.0, 80.0])
+    assert_allclose(np.abs(ind.comfort_response(f, FS, 'iso2631')), iso.wk_gain(f), rtol=5e-3)
+    assert_allclose(np.abs(ind.comfort_response(f, FS, 'thesis')), iso2631_gain(f), rtol=5e-3)
+    with pytest.raises(BenchSimError, match='comfort weighting must be one of thesis, iso2631'):
+        ind.comfort_rms(a, FS, 'wk')

@@ -5,8 +5,9 @@ Every function takes 1-D arrays sampled at a constant rate ``fs`` (Hz; the loop 
 
 Indicators:
 
-- comfort: sprung-mass acceleration (m/s^2) weighted by the ISO 2631 filter
-  :data:`ISO2631_NUM` / :data:`ISO2631_DEN`, its RMS and the ISO 2631 comfort class;
+- comfort: sprung-mass acceleration (m/s^2) weighted by the study's ISO 2631 filter
+  :data:`ISO2631_NUM` / :data:`ISO2631_DEN` (``'thesis'``) or by the standard's Wk
+  (``'iso2631'``, :mod:`rrsa_bench_sim.iso2631`), its RMS and the ISO 2631 comfort class;
 - road holding ``eta_rh = rms(Ft - Fz0) / Fz0`` (dimensionless);
 - energy (J, trapezoidal) and mean power (W) of a power record;
 - conversion efficiency from the mechanical and electric energies;
@@ -34,6 +35,7 @@ import scipy.signal
 
 from rrsa_msgs_py.timebase import STEP_HZ
 
+from . import iso2631
 from .errors import BenchSimError
 
 #: Default sample rate of the records (the 4 kHz lockstep loop), Hz.
@@ -115,9 +117,40 @@ def iso2631_filter(acc: npt.ArrayLike, fs: float = FS) -> FloatArray:
     return np.asarray(scipy.signal.lfilter(b, a, a_in), dtype=float)
 
 
-def comfort_rms(acc: npt.ArrayLike, fs: float = FS) -> float:
-    """RMS of the ISO 2631 weighted acceleration over the whole record, m/s^2."""
-    return _rms(iso2631_filter(acc, fs))
+#: Comfort weightings: the study's third-order filter (``'thesis'``, the default: the study's
+#: tables reproduce with it) or ISO 2631-1's Wk (``'iso2631'``, :mod:`rrsa_bench_sim.iso2631`).
+WEIGHTINGS = ('thesis', 'iso2631')
+
+
+def check_weighting(weighting: str) -> str:
+    """``weighting`` if it is one of :data:`WEIGHTINGS`, else :class:`BenchSimError` naming them."""
+    if weighting not in WEIGHTINGS:
+        msg = f'comfort weighting must be one of {", ".join(WEIGHTINGS)}, got {weighting!r}'
+        raise BenchSimError(msg)
+    return weighting
+
+
+def comfort_weighted(acc: npt.ArrayLike, fs: float = FS, weighting: str = 'thesis') -> FloatArray:
+    """The sprung acceleration ``acc`` (m/s^2, shape (n,)) weighted for comfort, from rest, shape (n,)."""
+    if check_weighting(weighting) == 'iso2631':
+        return iso2631.wk_filter(_series(acc, 'acceleration'), _fs(fs))
+    return iso2631_filter(acc, fs)
+
+
+def comfort_rms(acc: npt.ArrayLike, fs: float = FS, weighting: str = 'thesis') -> float:
+    """RMS of the comfort-weighted acceleration over the whole record, m/s^2."""
+    return _rms(comfort_weighted(acc, fs, weighting))
+
+
+def comfort_response(f_hz: npt.ArrayLike, fs: float = FS, weighting: str = 'thesis') -> npt.NDArray[np.complex128]:
+    """Complex frequency response of the *discrete* comfort weighting at ``f_hz`` (Hz), for the
+    spectral predictor (the same filter the time-domain metric applies)."""
+    f = np.asarray(f_hz, dtype=float)
+    if check_weighting(weighting) == 'iso2631':
+        _, h = scipy.signal.sosfreqz(iso2631.wk_sos(_fs(fs)), worN=f, fs=fs)
+    else:
+        _, h = scipy.signal.freqz(*iso2631_coefficients(fs), worN=f, fs=fs)
+    return np.asarray(h, dtype=np.complex128)
 
 
 def comfort_class(rms: float) -> str:

@@ -220,6 +220,7 @@ def test_report_has_the_run_info_the_damping_changes_and_the_metrics_table(hil: 
     assert '| mode | hil |' in report
     assert '| simulated time reached | 0.5 s of 0.5 s |' in report
     assert '## Damping changes' in report
+    assert "## Comfort by ISO 2631-1\n\nWeighting: the study's third-order filter (thesis)." in report
     assert '| 0 | 0 | 1000 | 1000 |' in report  # the initial value at step 0
     assert '| metric | value | unit |' in report
     for key in METRIC_KEYS:

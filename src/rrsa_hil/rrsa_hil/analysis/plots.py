@@ -26,7 +26,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rrsa_bench_sim.indicators import four_quadrant, iso2631_filter, mean_power
+from rrsa_bench_sim.indicators import COMFORT_CLASSES, WEIGHTINGS, comfort_weighted, four_quadrant, mean_power
+from rrsa_bench_sim.iso2631 import running_rms
 from rrsa_hil.analysis.figures import figure, save
 from rrsa_hil.output import fmt
 from rrsa_msgs_py import contract as C
@@ -189,21 +190,42 @@ def plot_accelerations(a: Analysis, path: Path) -> Path:
 
 
 def plot_comfort(a: Analysis, path: Path) -> Path:
+    """Both weightings of the sprung acceleration, the 1 s running RMS (MTVV is its maximum) and
+    ISO 2631's comfort bands, for the weighting the metrics use."""
     s, t, m = a.run.signals, a.t, a.metrics
-    weighted = iso2631_filter(s['acc_s'], a.fs)
+    used = str(m.get('comfort_weighting') or 'thesis')
+    weighted = {w: comfort_weighted(s['acc_s'], a.fs, w) for w in WEIGHTINGS}
+    label = {'thesis': "study's filter (thesis)", 'iso2631': 'ISO 2631-1 Wk'}
     rms = m.get('comfort_rms')
-    fig, (ax,) = _figure(1)
-    _line(ax, t, s['acc_s'], color=C_AUX, lw=0.6, alpha=0.5, label='unweighted sprung acceleration')
-    _line(ax, t, weighted, color=C_REF, lw=0.9, label='ISO 2631 weighted')
-    if rms is not None:
-        for sign in (1, -1):
-            ax.axhline(sign * rms, color=C_LIM, ls='--', lw=1.1, label=f'±RMS {rms:.3g} m/s²' if sign > 0 else None)
+    fig, (ax, axr) = _figure(2)
+    _line(ax, t, s['acc_s'], color=C_AUX, lw=0.5, alpha=0.4, label='unweighted sprung acceleration')
+    for w, color in zip(WEIGHTINGS, (C_REF, C_OUT)):
+        _line(ax, t, weighted[w], color=color, lw=0.8, alpha=1.0 if w == used else 0.6, label=f'weighted: {label[w]}')
     ax.set_ylabel('acceleration (m/s²)')
-    ax.set_xlabel('time t (s)')
-    ax.legend(loc='upper right', fontsize=8)
+    ax.legend(loc='upper right', fontsize=7)
+    for w, color in zip(WEIGHTINGS, (C_REF, C_OUT)):
+        _line(axr, t, running_rms(weighted[w], a.fs), color=color, lw=1.0, label=f'1 s running RMS, {label[w]}')
+    if rms is not None:
+        axr.axhline(rms, color=C_LIM, ls='--', lw=1.0, label=f'a_w {rms:.3g} m/s² ({label.get(used, used)})')
+    top = max(float(np.max(running_rms(weighted[used], a.fs))), float(rms or 0.0)) * 1.3
+    lo = 0.0
+    for (limit, name), shade in zip(COMFORT_CLASSES, (0.0, 0.06, 0.12, 0.18, 0.24)):
+        if lo < top:
+            axr.axhspan(lo, min(limit, top), color='tab:red', alpha=shade, lw=0)
+            axr.text(t[-1] if len(t) else 0.0, min(limit, top), f' {name} ', fontsize=6, va='top', ha='right', color='0.3')
+        lo = limit
+    axr.set_ylim(0.0, top if top > 0 else 1.0)
+    axr.set_ylabel('running RMS (m/s²)')
+    axr.set_xlabel('time t (s)')
+    axr.legend(loc='upper left', fontsize=7)
+    crest, mtvv, vdv = m.get('comfort_crest_factor'), m.get('comfort_mtvv'), m.get('comfort_vdv')
     ax.set_title(
-        _title(a, f'Comfort (ISO 2631 weighted sprung acceleration): RMS {_fmt(rms)} m/s², {m.get("comfort_class") or "-"}'),
-        fontsize=10,
+        _title(
+            a,
+            f'Comfort ({label.get(used, used)}): a_w {_fmt(rms)} m/s², {m.get("comfort_class") or "-"}; '
+            f'crest {_fmt(crest)}, MTVV {_fmt(mtvv)} m/s², VDV {_fmt(vdv)} m/s^1.75',
+        ),
+        fontsize=9,
     )
     return _save(fig, path)
 

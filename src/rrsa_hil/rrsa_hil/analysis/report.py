@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from rrsa_bench_sim.iso2631 import CREST_FACTOR_LIMIT, MTVV_RATIO_LIMIT, VDV_RATIO_LIMIT
 from rrsa_hil.analysis.plots import make_plots
 from rrsa_hil.analysis.run import CSV_NAME, REPORT_NAME, SIGNAL_UNITS, Analysis, load, signal_names, write_csv
 from rrsa_hil.errors import HilError
@@ -30,6 +31,47 @@ def metrics_table(metrics: Mapping[str, Any]) -> str:
     lines = ['| metric | value | unit |', '| --- | ---: | --- |']
     lines += [f'| {k} | {fmt6(metrics.get(k))} | {METRIC_UNITS[k]} |' for k in METRIC_KEYS]
     return '\n'.join(lines)
+
+
+def comfort_lines(metrics: Mapping[str, Any]) -> list[str]:
+    """What the report says of comfort: the weighting used and whether the RMS is enough by the
+    standard's rule (crest factor > 9, MTVV/a_w > 1.5, VDV/(a_w T^1/4) > 1.75 ask for MTVV and VDV)."""
+    m = metrics
+    weighting = m.get('comfort_weighting')
+    name = {'thesis': "the study's third-order filter (thesis)", 'iso2631': "ISO 2631-1's Wk (iso2631)"}.get(
+        str(weighting), str(weighting)
+    )
+    lines = [
+        f'Weighting: {name}. a_w = {fmt6(m.get("comfort_rms"))} m/s^2 ({m.get("comfort_class") or "-"}), '
+        f'crest factor {fmt6(m.get("comfort_crest_factor"))}, MTVV {fmt6(m.get("comfort_mtvv"))} m/s^2, '
+        f'VDV {fmt6(m.get("comfort_vdv"))} m/s^1.75.',
+        '',
+    ]
+    sufficient = m.get('comfort_rms_sufficient')
+    if sufficient is None:
+        lines.append("The standard's measures could not be computed (diverged or too short a run).")
+        return lines
+    crest, r_mtvv, r_vdv = (m.get(k) for k in ('comfort_crest_factor', 'comfort_mtvv_ratio', 'comfort_vdv_ratio'))
+    reasons = []
+    if crest is not None and crest > CREST_FACTOR_LIMIT:
+        reasons.append(f'the crest factor {fmt6(crest)} is above {CREST_FACTOR_LIMIT:g}')
+    if r_mtvv is not None and r_mtvv > MTVV_RATIO_LIMIT:
+        reasons.append(f'MTVV/a_w = {fmt6(r_mtvv)} is above {MTVV_RATIO_LIMIT:g}')
+    if r_vdv is not None and r_vdv > VDV_RATIO_LIMIT:
+        reasons.append(f'VDV/(a_w T^1/4) = {fmt6(r_vdv)} is above {VDV_RATIO_LIMIT:g}')
+    if sufficient:
+        lines.append(
+            f'The RMS alone is enough by ISO 2631-1: crest factor {fmt6(crest)} <= {CREST_FACTOR_LIMIT:g}, '
+            f'MTVV/a_w {fmt6(r_mtvv)} <= {MTVV_RATIO_LIMIT:g}, VDV/(a_w T^1/4) {fmt6(r_vdv)} <= {VDV_RATIO_LIMIT:g}.'
+        )
+    else:
+        lines.append(
+            '**The RMS alone is not enough by ISO 2631-1** (it underestimates shocks): '
+            + '; '.join(reasons)
+            + f'. Judge comfort by MTVV {fmt6(m.get("comfort_mtvv"))} m/s^2'
+            + f' and VDV {fmt6(m.get("comfort_vdv"))} m/s^1.75 as well.'
+        )
+    return lines
 
 
 def report_markdown(a: Analysis, plots: Sequence[Path] = (), csv: Path | None = None) -> str:
@@ -95,6 +137,7 @@ def report_markdown(a: Analysis, plots: Sequence[Path] = (), csv: Path | None = 
             '',
             f'{changes} change(s) after the initial value.' if changes else 'No change during the run (initial value only).',
         ]
+    out += ['', '## Comfort by ISO 2631-1', '', *comfort_lines(a.metrics)]
     out += ['', '## Metrics', '', metrics_table(a.metrics)]
     if a.notes:
         out += ['', '## Notes', ''] + [f'- {n}' for n in a.notes]

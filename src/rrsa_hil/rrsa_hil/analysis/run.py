@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from rrsa_bench_sim.bench import BenchParams
+from rrsa_bench_sim.indicators import WEIGHTINGS
 from rrsa_hil.bag.reader import metrics_of, params_file, params_of, read_run
 from rrsa_hil.config.run import RunConfig, build_config
 from rrsa_hil.errors import HilError
@@ -209,8 +210,12 @@ def _duration(params: Mapping[str, Mapping[str, Any]]) -> float | None:
     return None
 
 
-def load(bag: str | Path) -> Analysis:
-    """Read and analyse a bag (metrics, completeness); raises :class:`HilError` on a bad bag."""
+def load(bag: str | Path, weighting: str | None = None) -> Analysis:
+    """Read and analyse a bag (metrics, completeness); raises :class:`HilError` on a bad bag.
+
+    ``weighting``: comfort weighting (thesis|iso2631); default: the run's own (the recorder's
+    ``comfort_weighting`` parameter), else 'thesis'.
+    """
     path = Path(bag)
     if path.is_dir() and not (path / 'metadata.yaml').is_file():
         msg = f'{path} is not a rosbag2 bag (no metadata.yaml); pass the bag directory, e.g. RUN_DIR/bag'
@@ -229,7 +234,12 @@ def load(bag: str | Path) -> Analysis:
     static_load, current_limit, notes = _run_parameters(params, run.mode)
     if not params:
         notes.insert(0, f'no run parameters found ({params_file(path)} missing): using the defaults')
-    metrics = metrics_of(run, static_load, current_limit)
+    if weighting is None:
+        weighting = str(params.get(C.NODE_RECORDER, {}).get('comfort_weighting', 'thesis'))
+    if weighting not in WEIGHTINGS:
+        msg = f'comfort weighting must be one of {", ".join(WEIGHTINGS)}, got {weighting!r}'
+        raise HilError(msg)
+    metrics = metrics_of(run, static_load, current_limit, weighting)
     a = Analysis(
         path,
         run,

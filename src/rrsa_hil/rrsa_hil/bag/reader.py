@@ -72,8 +72,8 @@ def read_bag_messages(path: Path) -> BagRun:
     return assemble(path, rows, counts, events, dup, refused)
 
 
-def metrics_of(run: BagRun, static_load: float, current_limit: float | None) -> dict[str, Any]:
-    """The metrics JSON of a bag's run."""
+def metrics_of(run: BagRun, static_load: float, current_limit: float | None, weighting: str = 'thesis') -> dict[str, Any]:
+    """The metrics JSON of a bag's run (``weighting``: the comfort weighting, thesis|iso2631)."""
     sig = run.signals
     diverged = not all(np.all(np.isfinite(v)) for v in sig.values())
     if 'zs' in sig:
@@ -82,4 +82,4 @@ def metrics_of(run: BagRun, static_load: float, current_limit: float | None) -> 
         if len(out):
             diverged = True
             sig = {k: v[: out[0] + 1] for k, v in sig.items()}
-    return compute_metrics(sig, run.mode, float(C.STEP_HZ), static_load, current_limit, diverged)
+    return compute_metrics(sig, run.mode, float(C.STEP_HZ), static_load, current_limit, diverged, weighting)

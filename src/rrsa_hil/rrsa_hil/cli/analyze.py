@@ -15,11 +15,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('bag', help='bag directory (from scripts/run_graph.sh: RUN_DIR/bag)')
     p.add_argument('--out', metavar='DIR', help='write plots (PNG), signals.csv and report.md here')
     p.add_argument('--json', default='-', metavar='PATH', help="write the metrics JSON here ('-': stdout)")
+    p.add_argument(
+        '--comfort-weighting',
+        default=None,
+        metavar='thesis|iso2631',
+        help="comfort weighting: the study's filter or ISO 2631-1's Wk (default: the run's own, else thesis)",
+    )
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     """Notes (defaults used, incomplete run) on stderr, the files with ``--out``, the metrics JSON."""
-    a = load(args.bag)
+    a = load(args.bag, args.comfort_weighting)
     for note in a.notes:
         sys.stderr.write(f'rrsa analyze: {note}\n' if not note.startswith('run incomplete') else f'{note}\n')
     if args.out:

@@ -3,7 +3,8 @@
 Override names are the node parameters of the graph: ``road_profile.*``, ``quarter_car.*``,
 ``bench_plant.*``, ``compensator.*``, ``rrsa_controller.*``, ``power_monitor.*`` (the RRSA
 machine and its loss model), plus the run-level ``vehicle`` (jeep|stelvio), ``mode``
-(hil|vehicle), ``duration`` (s) and ``seed``.
+(hil|vehicle), ``duration`` (s), ``seed`` and ``comfort_weighting`` (thesis|iso2631: how the
+comfort metrics weight the sprung acceleration; it changes the analysis, never the run).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rrsa_bench_sim.bench import BenchParams
+from rrsa_bench_sim.indicators import WEIGHTINGS
 from rrsa_bench_sim.rrsa_electric import RrsaParams
 from rrsa_compensator.controller import ControllerParams
 from rrsa_compensator.strategies import StrategyParams
@@ -36,7 +38,7 @@ NODE_PARAMS: dict[str, type[ParamSet]] = {
     C.NODE_RRSA_CONTROLLER: StrategyParams,
     C.NODE_POWER_MONITOR: RrsaParams,
 }
-RUN_KEYS = ('mode', 'duration', 'vehicle', 'seed')
+RUN_KEYS = ('mode', 'duration', 'vehicle', 'seed', 'comfort_weighting')
 #: Nodes that apply parameter changes while running (the others' parameters are read-only).
 RUNTIME_NODES = (C.NODE_BENCH_PLANT, C.NODE_COMPENSATOR, C.NODE_RRSA_CONTROLLER)
 
@@ -57,6 +59,8 @@ class RunConfig:
     rrsa: RrsaParams
     fs: float = FS
     name: str = ''
+    #: Weighting of the comfort metrics (:data:`rrsa_bench_sim.indicators.WEIGHTINGS`); analysis only.
+    comfort_weighting: str = 'thesis'
 
     @property
     def n_steps(self) -> int:
@@ -102,6 +106,9 @@ def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
     seed = values.get('seed', 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise _fail(f'invalid parameter seed: must be a non-negative integer, got {seed!r}')
+    weighting = values.get('comfort_weighting', 'thesis')
+    if weighting not in WEIGHTINGS:
+        raise _fail(f'invalid parameter comfort_weighting: must be one of {", ".join(WEIGHTINGS)}, got {weighting!r}')
     per_node: dict[str, dict[str, Any]] = {n: {} for n in NODE_PARAMS}
     for key, val in values.items():
         if key in RUN_KEYS:
@@ -122,4 +129,6 @@ def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
         raise _fail(str(exc)) from None
     except TypeError as exc:  # dataclass rejected a keyword
         raise _fail(f'invalid parameter: {exc}') from None
-    return RunConfig(str(mode), float(duration), str(vehicle), int(seed), road, qc, bench, controller, strategy, rrsa, FS, name)
+    return RunConfig(
+        str(mode), float(duration), str(vehicle), int(seed), road, qc, bench, controller, strategy, rrsa, FS, name, str(weighting)
+    )

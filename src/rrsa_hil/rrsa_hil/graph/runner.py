@@ -126,6 +126,7 @@ def node_parameters(
             'stall_timeout': stall_timeout,
             'start_timeout': start_timeout,
             'stats_file': str(bag.parent / 'logs' / 'recorder_stats.json'),
+            'comfort_weighting': cfg.comfort_weighting,
         },
     }
     return {n: {'ros__parameters': p} for n, p in out.items() if n in nodes_for(cfg.mode)}
@@ -309,7 +310,8 @@ class GraphRun:
 
 def bag_metrics(bag: Path, cfg: RunConfig) -> dict[str, Any]:
     """The run's metrics (the JSON the run script prints) computed from its bag."""
-    return metrics_of(read_run(bag), cfg.quarter_car.static_load, cfg.controller.current_limit if cfg.mode == 'hil' else None)
+    limit = cfg.controller.current_limit if cfg.mode == 'hil' else None
+    return metrics_of(read_run(bag), cfg.quarter_car.static_load, limit, cfg.comfort_weighting)
 
 
 def _interrupt(signum: int, frame: FrameType | None) -> None:

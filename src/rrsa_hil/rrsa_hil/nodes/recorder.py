@@ -44,6 +44,8 @@ class RecorderNode(LockstepNode):
         self.stall_timeout = float(self.declare_parameter('stall_timeout', 10.0).value)
         self.start_timeout = float(self.declare_parameter('start_timeout', 60.0).value)
         self.stats_file = str(self.declare_parameter('stats_file', '').value)
+        # Not used while recording: it travels with the bag's parameters to tell `rrsa analyze` how to weight comfort.
+        self.declare_parameter('comfort_weighting', 'thesis')
         self.t_first: float | None = None
         if storage not in ('mcap', 'sqlite3'):
             msg = f'parameter storage must be mcap or sqlite3, got {storage!r}'

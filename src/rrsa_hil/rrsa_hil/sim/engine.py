@@ -210,7 +210,9 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     pw = machine.power(f_eq, v_eq)
     sig['p_mech'], sig['p_elec'], sig['p_loss'] = pw.p_mech, pw.p_elec, pw.p_loss
     wall = time.perf_counter() - t0
-    metrics = compute_metrics(sig, 'hil', cfg.fs, cfg.quarter_car.static_load, cfg.controller.current_limit, diverged)
+    metrics = compute_metrics(
+        sig, 'hil', cfg.fs, cfg.quarter_car.static_load, cfg.controller.current_limit, diverged, cfg.comfort_weighting
+    )
     return RunResult(cfg, sig, metrics, steps, diverged, wall, list(changes), trip)
 
 
@@ -308,10 +310,11 @@ def run_vehicle(
     wall = time.perf_counter() - t0
     fz0 = cfg.quarter_car.static_load
     if batch is None:
-        metrics: Any = compute_metrics(sig, 'vehicle', cfg.fs, fz0, None, diverged)
+        metrics: Any = compute_metrics(sig, 'vehicle', cfg.fs, fz0, None, diverged, cfg.comfort_weighting)
     else:
         metrics = [
-            compute_metrics({key: v[j] for key, v in sig.items()}, 'vehicle', cfg.fs, fz0, None, diverged) for j in range(batch)
+            compute_metrics({key: v[j] for key, v in sig.items()}, 'vehicle', cfg.fs, fz0, None, diverged, cfg.comfort_weighting)
+            for j in range(batch)
         ]
     return RunResult(cfg, sig, metrics, steps, diverged, wall, list(changes))
 

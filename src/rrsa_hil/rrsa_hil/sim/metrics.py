@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from rrsa_bench_sim import indicators as ind
+from rrsa_bench_sim import iso2631
 
 BOTH_MODES = ('hil', 'vehicle')
 
@@ -36,8 +37,27 @@ class MetricSpec:
 
 
 METRICS: tuple[MetricSpec, ...] = (
-    MetricSpec('comfort_rms', 'm/s^2', 'comfort RMS (ISO 2631), m/s²', 'RMS of the ISO 2631-filtered sprung acceleration'),
+    MetricSpec('comfort_rms', 'm/s^2', 'comfort RMS (ISO 2631), m/s²', 'RMS a_w of the comfort-weighted sprung acceleration'),
     MetricSpec('comfort_class', '-', 'comfort class (ISO 2631)', 'ISO 2631 comfort class of comfort_rms', numeric=False),
+    MetricSpec(
+        'comfort_weighting',
+        '-',
+        'comfort weighting',
+        "weighting of every comfort_* metric: 'thesis' (the study's filter) or 'iso2631' (the standard's Wk)",
+        numeric=False,
+    ),
+    MetricSpec('comfort_crest_factor', '-', 'crest factor (ISO 2631-1), -', 'peak / RMS of the weighted acceleration'),
+    MetricSpec('comfort_mtvv', 'm/s^2', 'MTVV (ISO 2631-1), m/s²', 'maximum transient vibration value: largest 1 s running RMS'),
+    MetricSpec('comfort_vdv', 'm/s^1.75', 'VDV (ISO 2631-1), m/s^1.75', 'vibration dose value (integral a_w^4 dt)^(1/4)'),
+    MetricSpec('comfort_mtvv_ratio', '-', 'MTVV / a_w, -', 'the standard asks for MTVV besides the RMS above 1.5'),
+    MetricSpec('comfort_vdv_ratio', '-', 'VDV / (a_w T^1/4), -', 'the standard asks for VDV besides the RMS above 1.75'),
+    MetricSpec(
+        'comfort_rms_sufficient',
+        '-',
+        'RMS sufficient (ISO 2631-1)',
+        'false when the standard asks for MTVV and VDV: crest factor > 9, MTVV/a_w > 1.5 or VDV/(a_w T^1/4) > 1.75',
+        numeric=False,
+    ),
     MetricSpec('sprung_acc_rms', 'm/s^2', 'sprung acceleration RMS, m/s²', 'RMS of the unfiltered sprung acceleration'),
     MetricSpec('unsprung_acc_rms', 'm/s^2', 'unsprung acceleration RMS, m/s²', 'RMS of the unsprung acceleration'),
     MetricSpec('road_holding', '-', 'road holding η_rh = rms(Ft−Fz0)/Fz0, -', 'rms(Ft - Fz0) / Fz0'),
@@ -85,20 +105,37 @@ def _num(x: float) -> float | None:
 
 
 def compute_metrics(
-    sig: Mapping[str, np.ndarray], mode: str, fs: float, static_load: float, current_limit: float | None, diverged: bool
+    sig: Mapping[str, np.ndarray],
+    mode: str,
+    fs: float,
+    static_load: float,
+    current_limit: float | None,
+    diverged: bool,
+    weighting: str = 'thesis',
 ) -> dict[str, Any]:
-    """Metrics of one run from its 1-D signals (see :mod:`rrsa_hil.sim.engine` for the names)."""
+    """Metrics of one run from its 1-D signals (see :mod:`rrsa_hil.sim.engine` for the names).
+
+    ``weighting``: comfort weighting, one of :data:`rrsa_bench_sim.indicators.WEIGHTINGS`.
+    """
     out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     out['diverged'] = bool(diverged)
+    out['comfort_weighting'] = ind.check_weighting(weighting)
     n = len(sig['acc_s'])
     # A bag may lack the power topics (power_monitor killed or not started): those metrics stay None.
     power = 'p_mech' in sig and 'p_elec' in sig
     if n < 2 or not all(np.all(np.isfinite(sig[k])) for k in ('acc_s', 'acc_u', 'tyre_force', 'p_mech') if k in sig):
         out['diverged'] = True
         return out
-    c = ind.comfort_rms(sig['acc_s'], fs)
-    out['comfort_rms'] = c
-    out['comfort_class'] = ind.comfort_class(c)
+    aw = ind.comfort_weighted(sig['acc_s'], fs, weighting)
+    vib = iso2631.vibration_measures(aw, fs)
+    out['comfort_rms'] = vib.a_w
+    out['comfort_class'] = ind.comfort_class(vib.a_w)
+    out['comfort_crest_factor'] = _num(vib.crest_factor)
+    out['comfort_mtvv'] = vib.mtvv
+    out['comfort_vdv'] = vib.vdv
+    out['comfort_mtvv_ratio'] = _num(vib.mtvv_ratio)
+    out['comfort_vdv_ratio'] = _num(vib.vdv_ratio)
+    out['comfort_rms_sufficient'] = vib.rms_sufficient
     out['sprung_acc_rms'] = _rms(sig['acc_s'])
     out['unsprung_acc_rms'] = _rms(sig['acc_u'])
     out['road_holding'] = ind.road_holding(sig['tyre_force'], static_load)

@@ -7,7 +7,7 @@ as the road profile synthesises it. For each output y of the composed discrete l
     var(y)      = integral_0^{fs/2} |H_y(f)|^2 Gw df
     E[F_d v]    = -integral_0^{fs/2} Re(H_F(f) conj(H_v(f))) Gw df
 
-Comfort uses the same discrete ISO 2631 filter as the time-domain metric. RMS values equal
+Comfort uses the same discrete weighting as the time-domain metric (``comfort_weighting``). RMS values equal
 the stationary expectation of the time simulation (which starts from rest: its first
 second or so is a transient, negligible over 30 s).
 """
@@ -18,10 +18,9 @@ import math
 from typing import Any
 
 import numpy as np
-import scipy.signal as sig
 
 from rrsa_bench_sim.bench import BenchParams
-from rrsa_bench_sim.indicators import ISO2631_DEN, ISO2631_NUM, comfort_class
+from rrsa_bench_sim.indicators import comfort_class, comfort_response
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
 from rrsa_hil.sim.linear import build_loop
@@ -55,8 +54,8 @@ def predict(cfg: RunConfig, design_bench: BenchParams | None = None, points: int
     if hil:
         names += ['koll_current', 'theta_ref', 'theta_out', 'rrsa_force', 'omega_out', 'rrsa_current']
     h = loop.freqresp(f, names)
-    bz, az = sig.bilinear(ISO2631_NUM, ISO2631_DEN, cfg.fs)
-    _, hiso = sig.freqz(bz, az, worN=f, fs=cfg.fs)
+    # The discrete weighting the time-domain metric applies (the study's filter or ISO's Wk).
+    hiso = comfort_response(f, cfg.fs, cfg.comfort_weighting)
 
     def rms(hy: np.ndarray) -> float:
         return float(math.sqrt(np.trapezoid(np.abs(hy) ** 2 * gw, f)))
@@ -64,6 +63,8 @@ def predict(cfg: RunConfig, design_bench: BenchParams | None = None, points: int
     out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     out['comfort_rms'] = rms(h['acc_s'] * hiso)
     out['comfort_class'] = comfort_class(out['comfort_rms'])
+    # Crest factor, MTVV and VDV are properties of a record, not of a PSD: null here.
+    out['comfort_weighting'] = cfg.comfort_weighting
     out['sprung_acc_rms'] = rms(h['acc_s'])
     out['unsprung_acc_rms'] = rms(h['acc_u'])
     out['road_holding'] = rms(h['tyre_dyn']) / cfg.quarter_car.static_load

@@ -177,8 +177,16 @@ def md_table(headers: Sequence[str], rows: Sequence[Sequence[str]], bold: Iterab
     return '\n'.join(lines)
 
 
+#: What every study report says of its comfort figures (the studies run the default weighting).
+COMFORT_NOTE = (
+    "Comfort figures (comfort_*) use the study's third-order ISO 2631 filter (comfort_weighting = thesis), "
+    "with which the study's tables reproduce; ISO 2631-1's Wk is `--set comfort_weighting=iso2631` in "
+    '`rrsa simulate` and the run script.'
+)
+
+
 def write_md(path: Path, title: str, sections: Sequence[str]) -> Path:
-    path.write_text(f'# {title}\n\n' + '\n\n'.join(s.strip() for s in sections) + '\n')
+    path.write_text(f'# {title}\n\n' + '\n\n'.join(s.strip() for s in [*sections, COMFORT_NOTE]) + '\n')
     return path
 
 
