@@ -299,9 +299,17 @@ def test_hil_metrics_json_has_exactly_the_documented_keys_all_filled(tmp_path: P
 
 
 def test_metric_keys_are_the_ones_documented_in_issue_2() -> None:
+    # Issue 2's keys, with issue 14's ISO 2631-1 measures after comfort_class.
     assert METRIC_KEYS == (
         'comfort_rms',
         'comfort_class',
+        'comfort_weighting',
+        'comfort_crest_factor',
+        'comfort_mtvv',
+        'comfort_vdv',
+        'comfort_mtvv_ratio',
+        'comfort_vdv_ratio',
+        'comfort_rms_sufficient',
         'sprung_acc_rms',
         'unsprung_acc_rms',
         'road_holding',
