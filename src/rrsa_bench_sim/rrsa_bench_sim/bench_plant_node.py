@@ -6,9 +6,10 @@ checks the interlocks and advances to k+1. A damping change accepted while step 
 progress acts from step k+1 (outputs and dynamics) and is announced on /bench/damping
 stamped with that step.
 
-On an interlock trip the current is forced to zero, the piston is brought to rest, the cause
-and the step go out on /diagnostics at ERROR (recorded in the bag), and the node exits with
-:attr:`ExitCode.TRIPPED` (4) so that the run stops.
+On an interlock trip at step k the current is forced to zero, the piston is brought to rest, the
+cause and the step go out on /diagnostics at ERROR (values ``trip_cause``, ``trip_step``,
+``trip_time_s``; recorded in the bag), and the node exits with :attr:`ExitCode.TRIPPED` (4) so that
+the run stops. Step k is the run's last (no outputs of k+1), as in the in-process engine.
 """
 
 from __future__ import annotations
@@ -65,12 +66,10 @@ class BenchPlantNode(LockstepNode):
             b = self.plant.output()
             trip = self.interlock.check(self.k, i, request, theta_ref, b.theta_out, b.load_cell)
             if trip is not None:
-                # Current forced to zero, piston at rest: the bag shows the bench stopped.
+                # Current forced to zero, piston at rest. Step k is the run's last, as in the engine:
+                # no outputs of step k+1, so no node computes (and the bag holds) a step after the trip.
                 self.plant.bring_to_rest()
                 self.plant.advance(0.0)
-                self.k += 1
-                if self.k < self.n_steps:
-                    self._outputs(self.k)
                 self.stop_with(ExitCode.TRIPPED, f'TRIP: {trip.message}')
             self.plant.advance(i)
             self.k += 1
@@ -85,7 +84,11 @@ class BenchPlantNode(LockstepNode):
         return level, msg
 
     def diag_values(self) -> dict[str, object]:
-        return {'damping_ns_per_m': self.plant.params.damping}
+        values: dict[str, object] = {'damping_ns_per_m': self.plant.params.damping}
+        trip = self.interlock.trip
+        if trip is not None:  # what rrsa_hil.bag.reader.read_trip takes from the bag
+            values.update(trip_cause=trip.cause, trip_step=trip.step, trip_time_s=repr(trip.time))
+        return values
 
 
 def main(args: list[str] | None = None) -> None:

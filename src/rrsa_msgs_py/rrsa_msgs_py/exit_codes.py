@@ -24,6 +24,9 @@ class ExitCode(enum.IntEnum):
     TRIPPED = 4
     #: A node's watchdog stopped it: an input did not arrive in time.
     WATCHDOG = 5
+    #: The recorder could not write its bag: the disk is full (ENOSPC, EDQUOT). The bag is kept up to
+    #: its last checkpoint; the run script repairs it.
+    DISK_FULL = 6
     #: Ctrl-C (128 + SIGINT, as a shell reports it).
     INTERRUPTED = 130
 
@@ -33,6 +36,7 @@ _VERBS: dict[int, str] = {
     ExitCode.STALLED: 'stopped: the run stalled',
     ExitCode.TRIPPED: 'tripped',
     ExitCode.WATCHDOG: 'stopped by its watchdog',
+    ExitCode.DISK_FULL: 'stopped: the disk is full',
     -9: 'was killed (SIGKILL)',
     -15: 'was terminated',
 }

@@ -21,20 +21,29 @@ A :class:`LockstepNode` is a thin rclpy adapter:
   topics that are not the contract's publishers are reported too;
 - it publishes /diagnostics at a low rate (OK, WARN, ERROR with the cause);
 - a watchdog stops the node (:attr:`ExitCode.WATCHDOG`, naming the input and the step) when a
-  lockstep input has not arrived within ``watchdog_timeout`` s of wall-clock time.
+  lockstep input has not arrived within ``watchdog_timeout`` s of wall-clock time;
+- a node whose run is complete (every step made, its outputs acknowledged by their
+  subscribers) leaves by itself, exit 0, :data:`DONE_LINGER_S` s after its last step.
 
 :func:`run_node` is the ``main()`` of every node of the graph, the recorder and the bag player.
+It ties the node's lifetime to the process that started it (:class:`ParentWatch`): when the
+launcher is gone (SIGKILL, OOM kill, closed terminal) the node stops as on SIGTERM, so a run
+never leaves a node behind to join the next run on its domain.
 """
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import math
+import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
+from pathlib import Path
 from typing import Any, TypeVar
 
 import rclpy
@@ -72,6 +81,17 @@ AHEAD_WINDOW = 4096
 DIAG_PERIOD_S = 1.0
 #: A loop publish waits at most this many watchdog timeouts for a lagging subscriber.
 BACKPRESSURE_WATCHDOGS = 5.0
+#: A node whose run is complete leaves this many seconds (wall clock) after its last step: time for
+#: a late diagnostics round and for ``rrsa param`` to read its final state.
+DONE_LINGER_S = 1.0
+#: ... after waiting at most this long for its subscribers (the recorder may lag by hundreds of
+#: steps under load) to acknowledge its last samples, s.
+DONE_FLUSH_S = 10.0
+#: Environment variable naming the launcher's pid: the process whose end ends the node (set by the
+#: run script; covers ``ros2 run`` and a shell script between the launcher and the node).
+PARENT_PID_ENV = 'RRSA_LAUNCHER_PID'
+#: Wall-clock period of the parent watch, s (a few syscalls a period).
+PARENT_WATCH_S = 0.5
 
 
 def descriptor(name: str, typ: str, spec: ParamSpec) -> ParameterDescriptor:
@@ -155,6 +175,7 @@ class LockstepNode(Node):
         self._last_progress = 0.0
         self._progress_k = -1
         self._k_at_start = 1 << 62
+        self._done_at: float | None = None
         spec = C.topic(C.TOPIC_DIAGNOSTICS)
         self._pub_diag = self.create_publisher(spec.msg_class, C.TOPIC_DIAGNOSTICS, C.qos_profile(spec.qos_spec))
         self.create_timer(0.25, self._supervise, clock=rclpy.clock.Clock())
@@ -420,6 +441,23 @@ class LockstepNode(Node):
             self.stop_with(
                 ExitCode.WATCHDOG, f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
             )
+        if self.started and self.finished:
+            if self._done_at is None:
+                self._done_at = now
+            elif now - self._done_at >= DONE_LINGER_S:
+                self.leave_done()
+
+    def leave_done(self) -> None:
+        """The run is complete for this node: report it, wait until the subscribers hold every
+        output (at most :data:`DONE_FLUSH_S`), and leave with :attr:`ExitCode.OK`.
+
+        Why: a node that outlived its run (its launcher killed) would otherwise idle until someone
+        kills it, and the next run on its domain would take its diagnostics and parameters.
+        """
+        self.get_logger().info(f'run complete ({self.n_steps} steps): leaving')
+        self.publish_diagnostics()
+        self.flush_outputs(DONE_FLUSH_S)
+        raise SystemExit(int(ExitCode.OK))
 
     def _check_foreign(self) -> None:
         for topic in self._offsets:
@@ -508,6 +546,97 @@ def spin_lockstep(node: Node) -> None:
                 last_slow = now
 
 
+_PR_SET_PDEATHSIG = 1
+#: Set once this process got SIGINT or SIGTERM (from the launcher, the kernel's parent-death signal
+#: or :class:`ParentWatch`): the watch then sends nothing more, as a second signal would cut the
+#: node's clean stop (the recorder closing its bag) short.
+TERMINATING = threading.Event()
+
+
+def _on_stop_signal(signum: int, frame: object) -> None:
+    """SIGINT and SIGTERM: KeyboardInterrupt in the main thread (rclpy's context still valid)."""
+    TERMINATING.set()
+    raise KeyboardInterrupt
+
+
+def set_parent_death_signal(sig: signal.Signals = signal.SIGTERM) -> bool:
+    """Linux: have the kernel send ``sig`` to this process when its parent dies (``prctl``).
+
+    Only the direct parent counts (and its thread that started us): with ``ros2 run`` or a shell
+    script in between, :class:`ParentWatch` covers the launcher. False where unsupported.
+    """
+    if not sys.platform.startswith('linux'):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _start_time(pid: int) -> str | None:
+    """Start time of ``pid`` (``/proc/PID/stat`` field 22, clock ticks since boot), None if gone.
+
+    With the pid it tells a process from a later one that reuses the pid.
+    """
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rfind(')') + 2 :].split()
+    return fields[19] if len(fields) > 19 and fields[0] != 'Z' else None
+
+
+class ParentWatch:
+    """A daemon thread that sends SIGTERM to this process once the process that started it is gone.
+
+    Gone means: the parent changed (``os.getppid()``: we were re-parented to init or a subreaper),
+    or the launcher named by :data:`PARENT_PID_ENV` no longer runs (or is a zombie, or its pid
+    now belongs to another process). SIGTERM, not an exit from the thread: the node then stops in
+    its main thread exactly as when the launcher stops it (the recorder closes its bag).
+    Checked every :data:`PARENT_WATCH_S` s of wall clock; nothing is watched without a parent
+    (started by init, e.g. a container's entry point).
+    """
+
+    def __init__(self, period: float = PARENT_WATCH_S, env: dict[str, str] | None = None) -> None:
+        self.period = period
+        self.ppid = os.getppid()
+        raw = (os.environ if env is None else env).get(PARENT_PID_ENV, '')
+        self.launcher = int(raw) if raw.isdigit() else None
+        self.launcher_start = _start_time(self.launcher) if self.launcher else None
+        self.reason: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='parent-watch', daemon=True)
+
+    def gone(self) -> str | None:
+        """Why the parent counts as gone (None while it runs)."""
+        if self.ppid > 1 and os.getppid() != self.ppid:
+            return f'parent process {self.ppid} is gone'
+        if self.launcher is not None and (self.launcher_start is None or _start_time(self.launcher) != self.launcher_start):
+            return f'launcher process {self.launcher} is gone'
+        return None
+
+    def start(self) -> ParentWatch:
+        if self.ppid > 1 or self.launcher is not None:
+            self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period):
+            reason = self.gone()
+            if TERMINATING.is_set():
+                return
+            if reason is not None:
+                self.reason = reason
+                sys.stderr.write(f'[parent-watch] {reason}: stopping\n')
+                sys.stderr.flush()
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+
+
 def run_node(
     factory: Callable[[], N],
     args: list[str] | None = None,
@@ -528,13 +657,27 @@ def run_node(
     context is still valid (rclpy's own handler would shut it down first), so a lockstep node
     waits for its last samples to be acknowledged before it leaves
     (:meth:`LockstepNode.flush_outputs`).
+
+    The node's lifetime is its parent's: the kernel sends SIGTERM when the parent dies
+    (:func:`set_parent_death_signal`) and :class:`ParentWatch` does when the parent or the
+    launcher (:data:`PARENT_PID_ENV`) is gone; both end as a SIGTERM from the launcher does.
+    Once the node is being destroyed, SIGINT and SIGTERM are ignored (run_node is a process's
+    main, never called twice): only SIGKILL cuts the recorder's closing of its bag short.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    signal.signal(signal.SIGINT, _on_stop_signal)
+    signal.signal(signal.SIGTERM, _on_stop_signal)
+    set_parent_death_signal(signal.SIGTERM)
+    watch = ParentWatch().start()
+    # The parent may have died before the death signal was armed.
+    gone = watch.gone()
+    if gone:
+        watch.stop()
+        sys.stderr.write(f'[parent-watch] {gone}: not starting\n')
+        raise SystemExit(int(interrupted))
     node: N | None = None
     code: int = ExitCode.OK
     try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = factory()
         code = spin(node) or ExitCode.OK
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -548,6 +691,11 @@ def run_node(
         sys.stderr.write(f'{exc}\n')
         code = ExitCode.USAGE
     finally:
+        watch.stop()
+        # Nothing cuts the end short (a parent-death signal after the launcher's own, a watch
+        # that fired meanwhile): the recorder closes its bag here. SIGKILL still ends it.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

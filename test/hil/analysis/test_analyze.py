@@ -169,7 +169,11 @@ def test_analyze_exits_0_and_prints_the_metrics_of_the_bag_and_of_the_engine(hil
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     cfg = hil['cfg']
-    assert_same_metrics(got, metrics_of(read_run(hil['bag']), cfg.quarter_car.static_load, cfg.controller.current_limit))
+    assert_same_metrics(
+        got, metrics_of(read_run(hil['bag']), cfg.quarter_car.static_load, cfg.controller.current_limit, 'thesis', cfg.n_steps)
+    )
+    assert got['complete'] is True and got['steps'] == cfg.n_steps and got['trip'] is None
+    assert got['duration_reached'] == HIL_DURATION
     # What the run script prints for this bag (the same function the script calls).
     assert_same_metrics(got, bag_metrics(hil['bag'], cfg))
     engine = engine_run(cfg)
@@ -288,7 +292,13 @@ def test_a_truncated_bag_is_reported_incomplete_with_the_time_it_reached(hil: di
     assert f'| steps recorded | {TRUNCATED_STEPS} of {hil["cfg"].n_steps} (4000 Hz) |' in report
     cfg = hil['cfg']
     got = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert_same_metrics(got, metrics_of(read_run(bag), cfg.quarter_car.static_load, cfg.controller.current_limit))
+    assert_same_metrics(
+        got, metrics_of(read_run(bag), cfg.quarter_car.static_load, cfg.controller.current_limit, 'thesis', cfg.n_steps)
+    )
+    assert got['complete'] is False and got['diverged'] is False and got['trip'] is None
+    assert got['steps'] == TRUNCATED_STEPS and got['duration_reached'] == reached
+    # A 0.25 s fragment is measured, not rated.
+    assert got['comfort_rms'] is not None and got['comfort_class'] is None
     with open(out / 'signals.csv') as fh:
         assert sum(1 for _ in fh) == TRUNCATED_STEPS + 1
 
@@ -299,8 +309,13 @@ def test_without_run_parameters_the_defaults_are_used_and_stderr_says_so(hil: di
     assert proc.returncode == 0, proc.stderr
     assert 'defaults' in proc.stderr
     assert 'static load' in proc.stderr and 'current_limit' in proc.stderr
-    # The scenario's Jeep and 90 A are the HIL defaults: the same metrics.
-    assert_same_metrics(json.loads(proc.stdout.strip().splitlines()[-1]), json.loads(hil['proc'].stdout.strip().splitlines()[-1]))
+    # The scenario's Jeep and 90 A are the HIL defaults: the same metrics; without the duration
+    # completeness is unknown (null), not guessed.
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got['complete'] is None
+    want = json.loads(hil['proc'].stdout.strip().splitlines()[-1])
+    assert want['complete'] is True
+    assert_same_metrics(got, {**want, 'complete': None})
 
 
 def test_a_missing_bag_exits_2_with_one_line_on_stderr(tmp_path: Path) -> None:

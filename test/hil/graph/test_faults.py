@@ -480,7 +480,7 @@ def test_the_uncompensated_iso_b_run_at_2000_ns_per_m_trips_like_the_engine_and_
         code, stdout, err = finish(proc, 300)
     finally:
         reap(proc)
-    assert code == 1, err
+    assert code == 4, err  # ExitCode.TRIPPED, as rrsa simulate for the same trip
     assert_no_orphan(tmp_path)
     line = next(x for x in err.splitlines() if 'TRIP:' in x)
     assert 'node bench_plant tripped: TRIP: bench interlock trip: ' in line, line
@@ -494,12 +494,14 @@ def test_the_uncompensated_iso_b_run_at_2000_ns_per_m_trips_like_the_engine_and_
     fk.check_counts(run_.counts, cfg.n_steps)
     assert run_.steps >= expected.step + 1
     fk.assert_signals_match(eng.signals, run_.signals, expected.step + 1)
-    k = expected.step + 1  # the bench's last outputs: current forced to zero, piston at rest
-    assert run_.steps == k + 1, run_.steps
-    assert run_.signals['omega_out'][k] == 0.0 and run_.signals['load_cell'][k] == 0.0
-    assert run_.signals['rrsa_current'][k] == 0.0
-    # The metrics JSON still comes out (last line), from what was recorded.
-    assert json.loads(stdout.strip().splitlines()[-1])['comfort_rms'] is not None
+    # The trip step is the run's last, as in the engine: no commanded current after it.
+    assert run_.steps == eng.steps == expected.step + 1, run_.steps
+    assert run_.counts['/kollmorgen/current'] == expected.step + 1
+    # The metrics JSON still comes out (last line), from what was recorded, and says why it stopped.
+    metrics = json.loads(stdout.strip().splitlines()[-1])
+    assert metrics['comfort_rms'] is not None
+    assert metrics['complete'] is False and metrics['diverged'] is False and metrics['steps'] == expected.step + 1
+    assert metrics['trip'] == {'cause': expected.cause, 'step': expected.step, 'time': expected.time}
 
 
 # ---------------------------------------------------------------------------------- 9. watchdog

@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from rrsa_hil.bag.reader import metrics_of, read_run
+from rrsa_hil.bag.reader import metrics_of, read_run, read_trip
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.fastdds import fastdds_profile
 from rrsa_hil.graph.runner import GraphRun
 from rrsa_hil.sim.engine import ParamChange, run
 from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.exit_codes import ExitCode
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -94,12 +95,43 @@ def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(ros_env: dict[
     engine = run(cfg, [ParamChange(k_change, 'bench_plant.damping', 1500.0)])
     assert engine.signals['damping'][k_change - 1] == 1000.0 and engine.signals['damping'][k_change] == 1500.0
     _assert_signals_equal(engine.signals, bag.signals, SIGNALS_HIL)
-    m_bag = metrics_of(bag, cfg.quarter_car.static_load, cfg.controller.current_limit)
+    m_bag = metrics_of(bag, cfg.quarter_car.static_load, cfg.controller.current_limit, expected_steps=n)
+    _assert_metrics_equal(engine.metrics, m_bag)
+    assert m_bag['complete'] is True and m_bag['trip'] is None and m_bag['steps'] == n
+
+
+def _assert_metrics_equal(engine: dict[str, object], bag: dict[str, object]) -> None:
     for key in METRIC_KEYS:
-        if isinstance(engine.metrics[key], float):
-            assert_allclose(m_bag[key], engine.metrics[key], rtol=1e-9, err_msg=key)
+        if isinstance(engine[key], float):
+            assert_allclose(bag[key], engine[key], rtol=1e-9, err_msg=key)
         else:
-            assert m_bag[key] == engine.metrics[key], key
+            assert bag[key] == engine[key], key
+
+
+def test_a_tripped_hil_graph_stops_at_the_engines_step_and_matches_it(ros_env: dict[str, str], tmp_path: Path) -> None:
+    # Uncompensated at 4000 Ns/m the bench trips (tracking) at 0.83 s: the trip step is the last
+    # step of both, with the same signals, and no commanded current after the trip in the bag.
+    cfg = load('iso_b_70', {'duration': 1.5, 'compensator.kind': 'none', 'bench_plant.damping': 4000.0})
+    engine = run(cfg)
+    trip = engine.trip
+    assert trip is not None and trip.step < cfg.n_steps - 1
+    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
+        code, message = graph.wait(timeout=300)
+    assert code == ExitCode.TRIPPED, message
+    assert 'node bench_plant tripped: TRIP: ' + trip.message in message, message
+    bag = read_run(graph.bag)
+    assert bag.steps == engine.steps == trip.step + 1
+    for spec in C.topics_for_mode('hil', per_step=True):
+        # No node computes a step after the trip (road_profile and quarter_car publish ahead).
+        if spec.name in (C.TOPIC_KOLLMORGEN_CURRENT, C.TOPIC_MEASURED, C.TOPIC_LOAD_CELL):
+            assert bag.counts[spec.name] == trip.step + 1, spec.name
+    _assert_signals_equal(engine.signals, bag.signals, SIGNALS_HIL)
+    found = read_trip(graph.bag)
+    assert found == {'cause': trip.cause, 'step': trip.step, 'time': trip.time}
+    m_bag = metrics_of(bag, cfg.quarter_car.static_load, cfg.controller.current_limit, 'thesis', cfg.n_steps, found)
+    _assert_metrics_equal(engine.metrics, m_bag)
+    assert m_bag['complete'] is False and m_bag['diverged'] is False and m_bag['trip'] == found
+    assert m_bag['steps'] == trip.step + 1 and m_bag['duration_reached'] == pytest.approx(trip.time, rel=1e-12)
 
 
 def test_vehicle_graph_with_skyhook_matches_the_engine(ros_env: dict[str, str], tmp_path: Path) -> None:

@@ -284,8 +284,9 @@ def test_vehicle_metrics_json_has_exactly_the_documented_keys_and_null_hil_metri
     assert list(out) == list(METRIC_KEYS)
     for key in HIL_ONLY:
         assert out[key] is None, key
-    for key in set(METRIC_KEYS) - set(HIL_ONLY):
+    for key in set(METRIC_KEYS) - set(HIL_ONLY) - {'trip'}:
         assert out[key] is not None, key
+    assert out['trip'] is None  # vehicle mode: no bench, no interlock
     assert isinstance(out['comfort_class'], str) and out['diverged'] is False
 
 
@@ -294,12 +295,15 @@ def test_hil_metrics_json_has_exactly_the_documented_keys_all_filled(tmp_path: P
     out = _json_metrics(res.metrics, tmp_path)
     assert list(out) == list(METRIC_KEYS)
     for key in METRIC_KEYS:
-        assert out[key] is not None, key
+        if key == 'trip':  # null: the bench did not trip
+            assert out[key] is None
+        else:
+            assert out[key] is not None, key
     assert 0.0 <= out['kollmorgen_saturation_fraction'] <= 1.0
 
 
 def test_metric_keys_are_the_ones_documented_in_issue_2() -> None:
-    # Issue 2's keys, with issue 14's ISO 2631-1 measures after comfort_class.
+    # Issue 2's keys, with issue 14's ISO 2631-1 measures after comfort_class and issue 11's run status at the end.
     assert METRIC_KEYS == (
         'comfort_rms',
         'comfort_class',
@@ -325,4 +329,8 @@ def test_metric_keys_are_the_ones_documented_in_issue_2() -> None:
         'tracking_error_nrms',
         'tracking_error_peak',
         'diverged',
+        'complete',
+        'steps',
+        'duration_reached',
+        'trip',
     )

@@ -17,7 +17,7 @@ from rrsa_hil.analysis.plots import make_plots
 from rrsa_hil.analysis.run import CSV_NAME, REPORT_NAME, SIGNAL_UNITS, Analysis, load, signal_names, write_csv
 from rrsa_hil.errors import HilError
 from rrsa_hil.output import fmt
-from rrsa_hil.sim.metrics import METRIC_KEYS, METRIC_UNITS
+from rrsa_hil.sim.metrics import METRIC_KEYS, METRIC_UNITS, MIN_RATED_DURATION, trip_text
 from rrsa_msgs_py import contract as C
 
 
@@ -29,7 +29,8 @@ def fmt6(v: Any) -> str:
 def metrics_table(metrics: Mapping[str, Any]) -> str:
     """Markdown table of the metrics (key, value, unit), in METRIC_KEYS order."""
     lines = ['| metric | value | unit |', '| --- | ---: | --- |']
-    lines += [f'| {k} | {fmt6(metrics.get(k))} | {METRIC_UNITS[k]} |' for k in METRIC_KEYS]
+    cells = {k: trip_text(v) if isinstance(v, Mapping) else fmt6(v) for k, v in ((k, metrics.get(k)) for k in METRIC_KEYS)}
+    lines += [f'| {k} | {cells[k]} | {METRIC_UNITS[k]} |' for k in METRIC_KEYS]
     return '\n'.join(lines)
 
 
@@ -49,7 +50,10 @@ def comfort_lines(metrics: Mapping[str, Any]) -> list[str]:
     ]
     sufficient = m.get('comfort_rms_sufficient')
     if sufficient is None:
-        lines.append("The standard's measures could not be computed (diverged or too short a run).")
+        lines.append(
+            "The standard's measures could not be computed or rated (diverged, or a run shorter than "
+            f'{MIN_RATED_DURATION:g} s: measured, not rated, so no comfort class).'
+        )
         return lines
     crest, r_mtvv, r_vdv = (m.get(k) for k in ('comfort_crest_factor', 'comfort_mtvv_ratio', 'comfort_vdv_ratio'))
     reasons = []
@@ -91,6 +95,7 @@ def report_markdown(a: Analysis, plots: Sequence[Path] = (), csv: Path | None = 
         ('steps recorded', f'{a.steps_recorded} of {a.expected_steps if a.expected_steps else "?"} ({C.STEP_HZ} Hz)'),
         ('simulated time reached', f'{a.t_reached:.6g} s' + (f' of {a.duration:.6g} s' if a.duration else '')),
         ('run', status),
+        *([('interlock trip', trip_text(a.metrics['trip']))] if a.metrics.get('trip') else []),
         ('static wheel load (ms + mu) g', f'{a.static_load:.6g} N'),
     ]
     if a.mode == 'hil':

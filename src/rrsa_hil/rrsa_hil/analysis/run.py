@@ -11,8 +11,13 @@ can be analysed on any machine with the Python dependencies.
   says so. The metrics are :func:`rrsa_hil.bag.reader.metrics_of` of the bag, i.e. the very
   numbers the run script prints.
 * A run is *complete* when every per-step topic holds ``round(duration * 4000) + 1``
-  messages (``duration`` from the run's parameters); otherwise stderr and the report say
-  ``run incomplete: reached t = X s of Y s``.
+  messages (``duration`` from the run's parameters) and the bench did not trip; otherwise stderr
+  and the report say ``run incomplete: reached t = X s of Y s``, and the metrics JSON has
+  ``complete: false`` with ``steps``, ``duration_reached`` and ``trip`` (bench_plant's ERROR
+  status in the bag, :func:`rrsa_hil.bag.reader.read_trip`). ``complete`` is null when the
+  duration is unknown (no parameters). ``rrsa analyze`` still exits 0: the analysis succeeded.
+* A fragment shorter than :data:`rrsa_hil.sim.metrics.MIN_RATED_DURATION` (1 s) keeps its
+  measured numbers but no comfort rating (``comfort_class``, ``comfort_rms_sufficient`` null).
 * ``--out DIR`` writes the plots (:mod:`rrsa_hil.analysis.plots`), ``signals.csv`` (column ``t_s``
   then every recorded signal, one row per step, :func:`write_csv`) and ``report.md``.
 """
@@ -29,7 +34,7 @@ import numpy as np
 
 from rrsa_bench_sim.bench import BenchParams
 from rrsa_bench_sim.indicators import WEIGHTINGS
-from rrsa_hil.bag.reader import metrics_of, params_file, params_of, read_run
+from rrsa_hil.bag.reader import metrics_of, params_file, params_of, read_run, read_trip
 from rrsa_hil.config.run import RunConfig, build_config
 from rrsa_hil.errors import HilError
 from rrsa_hil.sim.engine import COMMON_SIGNALS, HIL_SIGNALS, VEHICLE_SIGNALS
@@ -130,9 +135,10 @@ class Analysis:
 
     @property
     def complete(self) -> bool | None:
-        """True when every per-step topic has all the run's steps (None: duration unknown)."""
+        """True when every per-step topic has all the run's steps and the metrics found no trip and
+        no divergence (None: duration unknown)."""
         n = self.expected_steps
-        return None if n is None else self.steps_recorded >= n
+        return None if n is None else bool(self.steps_recorded >= n and self.metrics.get('complete') is not False)
 
     def param(self, node: str, name: str, default: Any = None) -> Any:
         return self.params.get(node, {}).get(name, default)
@@ -239,20 +245,27 @@ def load(bag: str | Path, weighting: str | None = None) -> Analysis:
     if weighting not in WEIGHTINGS:
         msg = f'comfort weighting must be one of {", ".join(WEIGHTINGS)}, got {weighting!r}'
         raise HilError(msg)
-    metrics = metrics_of(run, static_load, current_limit, weighting)
+    duration = _duration(params)
+    expected = None if duration is None else int(round(duration * C.STEP_HZ)) + 1
+    trip = read_trip(path) if run.mode == 'hil' else None
+    metrics = metrics_of(run, static_load, current_limit, weighting, expected, trip)
     a = Analysis(
         path,
         run,
         params,
         static_load,
         current_limit,
-        _duration(params),
+        duration,
         metrics,
         notes,
         str(params_file(path)) if params else 'defaults (no parameter file)',
     )
     if a.complete is False:
+        # Every per-step topic counts (the power topics too), not only those the metrics read.
+        metrics['complete'] = False
         a.notes.append(f'run incomplete: reached t = {a.t_reached:.6g} s of {a.duration:.6g} s')
+    if trip is not None:
+        a.notes.append(f'bench interlock trip ({trip["cause"]}) at step {trip["step"]} (t = {trip["time"]:.4f} s)')
     elif a.complete is None:
         a.notes.append('run duration unknown (no parameters): completeness not checked')
     return a

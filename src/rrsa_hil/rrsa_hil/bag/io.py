@@ -22,9 +22,16 @@ rosbag2 writes, with offered QoS profiles as a list; MCAP profile ``ros2``, sche
   :func:`recover_bag` rewrites it into a complete bag (index, summary, metadata.yaml).
 * **Exceptions.** Leaving the ``with`` block by an exception still *closes* the bag (index and
   metadata written, data kept) and re-raises; ``close()`` is idempotent.
-* **Compression** is off by default (zstd of each chunk, ``compression='zstd'``, costs CPU in
-  the recorder and buys little on float data). Message-level or file-level compression are not
-  offered: ``ros2 bag play`` handles them but the mcap tools and partial recovery do not.
+* **Compression**: ``compression='zstd'`` compresses each MCAP chunk (rosbag2's storage-level
+  compression; every MCAP reader, rosbags and ``ros2 bag play`` read it). BagWriter's own default
+  is off; the recorder and :func:`recover_bag` turn it on (the run's signals compress ~3:1, see the
+  README "Speed" section). Message-level or file-level compression are not offered: ``ros2 bag
+  play`` handles them but the mcap tools and partial recovery do not.
+* **A full disk.** A failed write or flush raises the ``OSError`` (ENOSPC; sqlite3's "database or
+  disk is full" becomes one too). :meth:`BagWriter.abandon` then closes the file without a summary,
+  cut back to the end of the last successful flush, so that :func:`recover_bag` reads every
+  flushed message. :func:`describe_disk` names a path's file system; :func:`expected_bag_bytes`
+  is what a run's bag will take (measured rates, :data:`BAG_BYTES_PER_SIM_S`).
 
 Reading
 -------
@@ -41,7 +48,9 @@ deserializer, parsing stored QoS) is in :mod:`rrsa_hil.bag.rosbags_adapter`.
 
 from __future__ import annotations
 
+import errno
 import os
+import shutil
 import sqlite3
 import time
 from collections.abc import Iterable, Iterator, Sequence
@@ -57,7 +66,15 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
-from rrsa_hil.bag.rosbags_adapter import deserialize, deserialize_lenient, flush_storage, offered_qos, storage_file
+from rrsa_hil.bag.rosbags_adapter import (
+    abandon_storage,
+    deserialize,
+    deserialize_lenient,
+    flush_storage,
+    offered_qos,
+    storage_file,
+    storage_offset,
+)
 from rrsa_msgs_py.contract import TOPIC_BY_NAME
 
 #: rosbag2 metadata version written (Jazzy).
@@ -129,6 +146,8 @@ class BagWriter:
         self._closed = False
         self._writer.open()
         self._file = storage_file(self._writer)
+        #: Bytes of the MCAP file known to be on disk (end of the last successful flush).
+        self._on_disk = storage_offset(self._writer)
         try:
             for t in topics:
                 self.add_topic(*t)
@@ -188,6 +207,7 @@ class BagWriter:
         if self._closed:
             return
         flush_storage(self._writer, self.fsync)
+        self._on_disk = storage_offset(self._writer)
         self._pending = 0
         self._last_flush = time.monotonic()
 
@@ -202,7 +222,20 @@ class BagWriter:
         if self._closed:
             return
         self._closed = True
-        self._writer.close()
+        try:
+            self._writer.close()
+        except BaseException:
+            # A full disk: release the file (an open handle would keep its space taken after a delete).
+            abandon_storage(self._writer, None)
+            raise
+
+    def abandon(self) -> None:
+        """After a failed write (disk full): close without summary or metadata.yaml, the file cut back to
+        its last successful flush (what :func:`recover_bag` reads). Never raises; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        abandon_storage(self._writer, self._on_disk)
 
     def __enter__(self) -> BagWriter:
         return self
@@ -318,7 +351,7 @@ def recover_bag(path: str | os.PathLike[str], out: str | os.PathLike[str] | None
     storage = 'mcap' if file.suffix == '.mcap' else 'sqlite3'
     channels, msgs = _salvage_mcap(file) if storage == 'mcap' else _salvage_sqlite(file)
     dst = Path(out) if out is not None else src.with_name(src.name + '-recovered')
-    with BagWriter(dst, storage, flush_interval=None) as bag:
+    with BagWriter(dst, storage, flush_interval=None, compression='zstd' if storage == 'mcap' else None) as bag:
         names: dict[int, str] = {}
         for cid, (topic, typ, qos_text) in channels.items():
             if topic not in bag.topics:
@@ -329,15 +362,85 @@ def recover_bag(path: str | os.PathLike[str], out: str | os.PathLike[str] | None
     return dst
 
 
+# ---------------------------------------------------------------------------------------------
+# Disk space
+# ---------------------------------------------------------------------------------------------
+
+#: Bag bytes per simulated second, measured on a 10 s HIL run of the graph (iso_b_70, README "Speed":
+#: 5.56 MB/s uncompressed, 1.85 MB/s with zstd chunks), rounded up: ``(mode, compressed)`` -> bytes/s.
+#: Vehicle mode records fewer topics and is given the HIL figures; sqlite3 is taken as uncompressed MCAP.
+BAG_BYTES_PER_SIM_S: Final[dict[tuple[str, bool], float]] = {
+    ('hil', False): 5.6e6,
+    ('hil', True): 1.9e6,
+    ('vehicle', False): 5.6e6,
+    ('vehicle', True): 1.9e6,
+}
+#: Margin on the measured rate (the signals of another scenario may compress less).
+BAG_SIZE_SAFETY: Final = 1.5
+
+
+def expected_bag_bytes(mode: str, duration: float, compressed: bool) -> float:
+    """What a run's bag will take on disk, bytes: ``duration`` (simulated s) at the measured rate of
+    :data:`BAG_BYTES_PER_SIM_S` (no margin: see :data:`BAG_SIZE_SAFETY`)."""
+    return BAG_BYTES_PER_SIM_S[(mode if mode in ('hil', 'vehicle') else 'hil', compressed)] * max(0.0, duration)
+
+
+def existing_parent(path: str | os.PathLike[str]) -> Path:
+    """``path`` itself, or its nearest ancestor that exists (where a new ``path`` would be created)."""
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def mount_point(path: str | os.PathLike[str]) -> Path:
+    """The mount point of the file system that holds ``path`` (or would hold it)."""
+    p = existing_parent(path).resolve()
+    while not os.path.ismount(p) and p != p.parent:
+        p = p.parent
+    return p
+
+
+def describe_disk(path: str | os.PathLike[str]) -> str:
+    """``path``'s file system in words: ``'/mnt/x (tmpfs, 1.2 MB free of 20.0 MB)'``."""
+    mnt = mount_point(path)
+    kind = ''
+    try:
+        for line in Path('/proc/mounts').read_text().splitlines():
+            f = line.split()
+            if len(f) >= 3 and f[1] == str(mnt):
+                kind = f[2]  # the last entry for a mount point is the one in effect
+    except OSError:
+        pass
+    try:
+        du = shutil.disk_usage(mnt)
+        space = f'{du.free / 1e6:.1f} MB free of {du.total / 1e6:.1f} MB'
+    except OSError:
+        space = 'size unknown'
+    return f'{mnt} ({kind + ", " if kind else ""}{space})'
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """True for the OSErrors of a full disk or quota (ENOSPC, EDQUOT)."""
+    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
 __all__ = [
+    'BAG_BYTES_PER_SIM_S',
+    'BAG_SIZE_SAFETY',
     'BAG_VERSION',
     'BagWriter',
     'SerdeError',
     'bag_info',
     'contract_qos',
+    'describe_disk',
     'deserialize_lenient',
+    'existing_parent',
+    'expected_bag_bytes',
+    'is_disk_full',
     'iter_messages',
     'jazzy_typestore',
+    'mount_point',
     'read_messages',
     'recover_bag',
 ]

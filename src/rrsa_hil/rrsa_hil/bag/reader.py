@@ -9,6 +9,7 @@ numbers from a bag as from an in-process run. (The bag's messages themselves are
 
 from __future__ import annotations
 
+import re
 import struct
 from pathlib import Path
 from typing import Any
@@ -16,14 +17,15 @@ from typing import Any
 import numpy as np
 from rosbags.rosbag2 import Reader
 
+from rrsa_hil.bag.io import iter_messages
 from rrsa_hil.bag.layout import FIELDS, BagRun, Rows, assemble, params_file, params_of
 from rrsa_hil.bag.mcap_fast import NotFast, read_fast
 from rrsa_hil.errors import HilError
 from rrsa_hil.sim.engine import DIVERGENCE_DEFLECTION
-from rrsa_hil.sim.metrics import compute_metrics
+from rrsa_hil.sim.metrics import compute_metrics, trip_json
 from rrsa_msgs_py import contract as C
 
-__all__ = ['FIELDS', 'BagRun', 'metrics_of', 'params_file', 'params_of', 'read_bag_messages', 'read_run']
+__all__ = ['FIELDS', 'BagRun', 'metrics_of', 'params_file', 'params_of', 'read_bag_messages', 'read_run', 'read_trip']
 
 
 def read_run(path: str | Path) -> BagRun:
@@ -72,8 +74,41 @@ def read_bag_messages(path: Path) -> BagRun:
     return assemble(path, rows, counts, events, dup, refused)
 
 
-def metrics_of(run: BagRun, static_load: float, current_limit: float | None, weighting: str = 'thesis') -> dict[str, Any]:
-    """The metrics JSON of a bag's run (``weighting``: the comfort weighting, thesis|iso2631)."""
+#: The values bench_plant's ERROR /diagnostics status carries on an interlock trip.
+TRIP_VALUES = ('trip_cause', 'trip_step', 'trip_time_s')
+_TRIP_TEXT = re.compile(r'at step (\d+) \(t = ([0-9.eE+-]+) s\)')
+
+
+def read_trip(path: str | Path) -> dict[str, Any] | None:
+    """The interlock trip recorded in a bag (bench_plant's ERROR /diagnostics status): {cause, step,
+    time s}, or None. The cause is ``None`` when the status predates the trip values (text only)."""
+    found: dict[str, Any] | None = None
+    try:
+        for _, _, msg in iter_messages(path, [C.TOPIC_DIAGNOSTICS]):
+            for st in msg.status:
+                level = int.from_bytes(bytes(st.level), 'little') if isinstance(st.level, bytes | bytearray) else int(st.level)
+                if st.name != C.NODE_BENCH_PLANT or level != 2 or 'TRIP:' not in st.message:
+                    continue
+                values = {v.key: v.value for v in st.values}
+                if all(k in values for k in TRIP_VALUES):
+                    found = trip_json(values['trip_cause'], int(values['trip_step']), float(values['trip_time_s']))
+                elif (m := _TRIP_TEXT.search(st.message)) is not None:
+                    found = {'cause': None, 'step': int(m.group(1)), 'time': float(m.group(2))}
+    except Exception:  # noqa: BLE001 - an unreadable /diagnostics is no trip; the steps still say incomplete
+        return found
+    return found
+
+
+def metrics_of(
+    run: BagRun,
+    static_load: float,
+    current_limit: float | None,
+    weighting: str = 'thesis',
+    expected_steps: int | None = None,
+    trip: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The metrics JSON of a bag's run (``weighting``: the comfort weighting, thesis|iso2631;
+    ``expected_steps``: the steps of the run's duration, None if unknown; ``trip``: :func:`read_trip`)."""
     sig = run.signals
     diverged = not all(np.all(np.isfinite(v)) for v in sig.values())
     if 'zs' in sig:
@@ -82,4 +117,4 @@ def metrics_of(run: BagRun, static_load: float, current_limit: float | None, wei
         if len(out):
             diverged = True
             sig = {k: v[: out[0] + 1] for k, v in sig.items()}
-    return compute_metrics(sig, run.mode, float(C.STEP_HZ), static_load, current_limit, diverged, weighting)
+    return compute_metrics(sig, run.mode, float(C.STEP_HZ), static_load, current_limit, diverged, weighting, expected_steps, trip)

@@ -13,7 +13,9 @@ What this module relies on, and why:
   commits only on ``close()``. :func:`flush_storage` closes the pending MCAP chunk
   (``.chunk.bio``, ``.close_chunk()``) and flushes the file (``.bio``), or commits the sqlite3
   connection (``.conn``), so that what a killed recorder wrote survives. :func:`storage_file` is
-  the plugin's ``.path`` (the .mcap / .db3 file).
+  the plugin's ``.path`` (the .mcap / .db3 file). :func:`storage_offset` is the MCAP file's
+  position (``.bio.tell()``) after a flush, what is safely on disk; :func:`abandon_storage` closes
+  the plugin's file without summary after a failed write (disk full), cut back to that offset.
 * **The message definition's CDR deserializer** (``Typestore.get_msgdef(...)`` and its
   ``Msgdef.deserialize_cdr_le`` / ``_be`` and ``cls``): :func:`deserialize_lenient` reads a
   message and ignores trailing bytes, which ``deserialize_cdr`` refuses beyond 3 (rclpy's
@@ -28,7 +30,10 @@ What this module relies on, and why:
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
+import sqlite3
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -61,7 +66,37 @@ def flush_storage(writer: Writer, fsync: bool = False) -> None:
         if fsync:
             os.fsync(st.bio.fileno())
     elif isinstance(st, Sqlite3Writer):
-        st.conn.commit()
+        try:
+            st.conn.commit()
+        except sqlite3.OperationalError as exc:
+            # sqlite3 reports a full disk as its own error: make it the OSError a full MCAP file gives.
+            if 'full' not in str(exc):
+                raise
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(st.path)) from exc
+
+
+def storage_offset(writer: Writer) -> int | None:
+    """Bytes of the MCAP file ``writer`` has written so far (right after :func:`flush_storage`: what is on
+    disk, a whole number of records); None for sqlite3 or a closed writer."""
+    st = writer.storage
+    return st.bio.tell() if isinstance(st, McapWriter) else None
+
+
+def abandon_storage(writer: Writer, keep: int | None) -> None:
+    """Close ``writer``'s storage after a failed write, without summary, index or metadata.yaml (they would
+    fail too): MCAP: its file is closed and cut back to ``keep`` bytes (the end of the last complete flush,
+    dropping a half-written chunk); sqlite3: the connection is closed (committed rows stay). Never raises."""
+    st = writer.storage
+    if isinstance(st, McapWriter):
+        path = Path(st.path)
+        with contextlib.suppress(OSError, ValueError):
+            st.bio.close()  # its buffered tail may not fit either
+        if keep is not None:
+            with contextlib.suppress(OSError):
+                os.truncate(path, keep)
+    elif isinstance(st, Sqlite3Writer):
+        with contextlib.suppress(sqlite3.Error):
+            st.conn.close()
 
 
 def storage_file(writer: Writer) -> Path | None:

@@ -14,7 +14,8 @@ from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig, build_config
 from rrsa_hil.output import emit, parse_sets
 from rrsa_hil.sim import spectral, stability
-from rrsa_hil.sim.engine import realtime_factor, run
+from rrsa_hil.sim.engine import RunResult, realtime_factor, run
+from rrsa_msgs_py.exit_codes import ExitCode
 
 
 def _common(p: argparse.ArgumentParser, scenario_required: bool = True) -> None:
@@ -62,8 +63,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     if res.trip is not None:
         sys.stderr.write(f'[rrsa] {res.trip.message}: the run stopped there\n')
+    elif res.diverged:
+        sys.stderr.write(f'[rrsa] the run left the physical range at t = {(res.steps - 1) / cfg.fs:.4f} s: it stopped there\n')
     emit(res.metrics, args.json)
-    return 0
+    return exit_code(res)
+
+
+def exit_code(res: RunResult) -> int:
+    """The exit code of a run, the run script's for the same end: 0 complete, :attr:`ExitCode.TRIPPED`
+    (4) on an interlock trip, :attr:`ExitCode.FAILED` (1) when it diverged (the JSON is printed in
+    every case, with ``complete`` false)."""
+    if res.trip is not None:
+        return ExitCode.TRIPPED
+    if res.diverged:
+        return ExitCode.FAILED
+    return ExitCode.OK
 
 
 def add_stability_arguments(p: argparse.ArgumentParser) -> None:

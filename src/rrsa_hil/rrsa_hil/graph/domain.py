@@ -9,13 +9,21 @@ another ID, or waits for this one.
 Domain IDs: the run script picks from 100..199 (:data:`RUN_DOMAINS`); Fast DDS's default
 port mapping refuses IDs above 232 (UDP ports past 65535), so IDs above that need a profile
 with another port base (the fault suite has one).
+
+A lock only keeps out runs that take it. Nodes of a run whose launcher was killed before
+issue 11, or a graph started by hand with ``ros2 run``, hold no lock: :func:`nodes_on_domain`
+asks the domain itself which nodes are alive (a short graph query in a process of its own, as
+``ros2 node list`` does), and the run script refuses a domain where nodes of its graph run.
 """
 
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import random
+import subprocess
+import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -25,6 +33,17 @@ from rrsa_hil.errors import HilError
 
 #: Domain IDs the run script picks from when the environment names none.
 RUN_DOMAINS = range(100, 200)
+#: Longest a graph query listens for the nodes of its domain, s. Fast DDS on localhost discovers a
+#: live participant and its node names in well under 0.5 s; 1.5 s leaves margin on a loaded machine.
+PROBE_S = 1.5
+#: Longest a graph query may take in all (interpreter and rclpy start included), s.
+PROBE_TIMEOUT_S = 30.0
+#: Once a wanted node is seen, the query ends when no new name came for this long, s.
+PROBE_SETTLE_S = 0.3
+
+
+class DomainBusy(HilError):
+    """Nodes of another run are alive on the domain (the message names them)."""
 
 
 def lock_path(domain: int) -> str:
@@ -80,3 +99,63 @@ def domain_env(domain: int, base: Mapping[str, str] | None = None) -> dict[str, 
     env['ROS_DOMAIN_ID'] = str(domain)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     return env
+
+
+def nodes_on_domain(env: Mapping[str, str], wanted: Sequence[str] = (), listen: float = PROBE_S) -> list[str]:
+    """Names of the ROS nodes alive on the domain of ``env`` (its ``ROS_DOMAIN_ID``, discovery
+    range and Fast DDS profile), sorted.
+
+    The query runs in a process of its own: a DDS participant in the caller would stay on the
+    domain for the caller's lifetime, and Fast DDS reads its profile once per process. It
+    listens ``listen`` s at most, less once nodes of ``wanted`` are seen (then until the names
+    found have not changed for :data:`PROBE_SETTLE_S`, so that all of them are named). A query that fails
+    (no rclpy, a broken RMW) raises :class:`HilError`: the run would fail the same way.
+    """
+    cmd = [sys.executable, '-P', '-m', 'rrsa_hil.graph.domain', 'nodes', str(listen), *wanted]
+    try:
+        res = subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=PROBE_TIMEOUT_S, check=False)
+    except subprocess.TimeoutExpired as exc:
+        msg = f'the ROS graph query on domain {env.get("ROS_DOMAIN_ID", "0")} did not answer in {PROBE_TIMEOUT_S:g} s'
+        raise HilError(msg) from exc
+    lines = res.stdout.strip().splitlines()
+    if res.returncode != 0 or not lines:
+        tail = (res.stderr.strip().splitlines() or ['no output'])[-1]
+        msg = f'the ROS graph query on domain {env.get("ROS_DOMAIN_ID", "0")} failed: {tail}'
+        raise HilError(msg)
+    return sorted(json.loads(lines[-1]))
+
+
+def _probe(listen: float, wanted: Sequence[str]) -> list[str]:
+    """The query of :func:`nodes_on_domain`, run in its own process: names of live nodes."""
+    # lazy: rclpy only in the probe process; the run script itself never joins a domain
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions  # lazy: see above
+
+    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node(f'rrsa_domain_probe_{os.getpid()}', start_parameter_services=False, enable_rosout=False)
+        me = node.get_name()
+        deadline = time.monotonic() + listen
+        names: set[str] = set()
+        changed = time.monotonic()
+        # No spinning needed: the RMW keeps the graph up to date in its own threads.
+        while True:
+            now = time.monotonic()
+            seen = {n for n, _ in node.get_node_names_and_namespaces() if n != me}
+            if seen != names:
+                names, changed = seen, now
+            if now >= deadline or (names & set(wanted) and now - changed >= PROBE_SETTLE_S):
+                break
+            time.sleep(0.05)
+        node.destroy_node()
+        return sorted(names)
+    finally:
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    if len(sys.argv) >= 3 and sys.argv[1] == 'nodes':
+        print(json.dumps(_probe(float(sys.argv[2]), sys.argv[3:])))
+        sys.exit(0)
+    sys.stderr.write('usage: python -m rrsa_hil.graph.domain nodes LISTEN_S [NODE ...]\n')
+    sys.exit(2)

@@ -6,17 +6,44 @@ the very executables ``ros2 run`` would start, from the colcon install), on the
 unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is already set; waits for the recorder to close the
 bag at the scenario's end; stops every process; prints the metrics JSON computed from the
 bag as the last line of stdout. If a node dies or the run stalls, it stops the rest, keeps
-the bag, names the node and exits 1; Ctrl-C does the same (exit 130). Exit codes and the
+the bag, names the node and exits 1 (4, :attr:`ExitCode.TRIPPED`, when the bench's interlock
+tripped: ``rrsa simulate``'s code for the same trip); Ctrl-C does the same (exit 130). Exit codes and the
 words for a node's end come from :mod:`rrsa_msgs_py.exit_codes`.
 
 Stopping a process is ros2/launch's ladder (:func:`stop_processes`): SIGINT, SIGTERM after
 ``sigterm_timeout`` (5 s), SIGKILL after another ``sigkill_timeout`` (5 s). The domain lock is
 :mod:`rrsa_hil.graph.domain`, the Fast DDS profile :mod:`rrsa_hil.graph.fastdds`.
+
+Disk (issue 11): a run whose bag will not fit on ``--out``'s file system is refused before it
+starts, with both figures (:func:`check_disk_space`, exit 2). A disk that fills during the run
+stops the recorder with one line naming the disk and the step reached (:attr:`ExitCode.DISK_FULL`,
+the run script's exit code too); the bag is repaired (:func:`rrsa_hil.bag.repair.repair_bag`) and
+keeps its ``rrsa_params.yaml`` (copied atomically by the recorder at the start); the cleanup
+does not fail on the full disk (no plots then).
+
+No run outlives its launcher, and no run overwrites another (issue 11):
+
+* SIGTERM and SIGHUP (a closed terminal, a dropped ssh session) stop the run as Ctrl-C does.
+  A SIGKILL of the launcher cannot be caught: each node then stops by itself (the kernel's
+  parent-death signal, and a watch of the launcher's pid, :data:`LAUNCHER_PID_ENV`; see
+  ``rrsa_msgs_py.lockstep.run_node``), and the recorder closes the bag. A node whose run is
+  complete leaves by itself too.
+* Before starting, the launcher asks its domain which nodes are alive
+  (:func:`~rrsa_hil.graph.domain.nodes_on_domain`). Nodes of the graph found there (orphans of
+  a killed run, a graph started by hand) would join this run: with a ``ROS_DOMAIN_ID`` from the
+  environment it refuses with one line naming them (exit 2); on a domain it picked itself it
+  says so and picks another.
+* ``--out`` must be empty or new (a non-empty one is refused, exit 2, unless ``--force``, which
+  replaces a previous run's output and nothing else), and it is locked for the whole run
+  (:data:`OUT_LOCK`, ``flock``): a second run on the same ``--out`` is refused while the first
+  runs. The default ``runs/<scenario>-<time>`` gets a ``-2``, ``-3``, ... suffix when it exists.
+  An ``--out`` that cannot be created or written gives one line, exit 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import os
 import shutil
@@ -33,19 +60,20 @@ from typing import IO, Any
 import yaml
 
 from rrsa_hil.analysis.report import summary_plots
-from rrsa_hil.bag.reader import metrics_of, read_run
-from rrsa_hil.bag.repair import needs_repair, repair_bag
+from rrsa_hil.bag.io import BAG_SIZE_SAFETY, describe_disk, existing_parent, expected_bag_bytes
+from rrsa_hil.bag.reader import metrics_of, read_run, read_trip
+from rrsa_hil.bag.repair import copy_atomic, needs_repair, repair_bag
 from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
-from rrsa_hil.graph.domain import held_domain, pick_domain
+from rrsa_hil.graph.domain import DomainBusy, held_domain, nodes_on_domain, pick_domain
 from rrsa_hil.graph.fastdds import fastdds_profile
 from rrsa_hil.output import UsageError, emit, parse_sets
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode, describe
 
 # held_domain is re-exported: tests import it from here (its home is graph.domain).
-__all__ = ['ROOT', 'GraphRun', 'Proc', 'bag_metrics', 'held_domain', 'main', 'stop_processes']
+__all__ = ['ROOT', 'GraphRun', 'OutDirError', 'Proc', 'bag_metrics', 'claim_out', 'held_domain', 'main', 'stop_processes']
 
 ROOT = Path(__file__).resolve().parents[4]
 
@@ -53,6 +81,121 @@ ROOT = Path(__file__).resolve().parents[4]
 #: ``sigkill_timeout``, 5 s each): seconds from SIGINT to SIGTERM, and from SIGTERM to SIGKILL.
 SIGTERM_TIMEOUT = 5.0
 SIGKILL_TIMEOUT = 5.0
+#: The launcher's pid in the nodes' environment: a node stops when that process is gone.
+#: Same name as ``rrsa_msgs_py.lockstep.PARENT_PID_ENV`` (not imported: that module needs rclpy).
+LAUNCHER_PID_ENV = 'RRSA_LAUNCHER_PID'
+#: Lock file of a run inside its output folder (holds the pid of the run that has it).
+OUT_LOCK = '.rrsa-run.lock'
+#: What a run writes into its output folder: a folder holding one of these is a previous run's.
+RUN_MARKERS = ('params.yaml', 'bag', 'logs')
+#: Domains the launcher tries, when it picks one, before it gives up on finding one without nodes.
+DOMAIN_TRIES = 5
+#: Every node name of the graph (both modes): any of these alive on the domain belongs to another run.
+GRAPH_NODES = (
+    C.NODE_RECORDER,
+    C.NODE_POWER_MONITOR,
+    C.NODE_BENCH_PLANT,
+    C.NODE_COMPENSATOR,
+    C.NODE_RRSA_CONTROLLER,
+    C.NODE_QUARTER_CAR,
+    C.NODE_ROAD_PROFILE,
+)
+
+
+class OutDirError(HilError):
+    """The output folder cannot be used: not empty, in use by another run, not writable."""
+
+
+def _names(entries: Sequence[Path], most: int = 4) -> str:
+    names = sorted(e.name for e in entries)
+    return ', '.join(names[:most]) + (f' and {len(names) - most} more' if len(names) > most else '')
+
+
+def claim_out(out: Path, force: bool = False) -> IO[str]:
+    """Create ``out`` if needed and lock it for one run; the open lock file (close it to release).
+
+    Refused (:class:`OutDirError`, one sentence): another run holds the lock; ``out`` is not
+    empty and ``force`` is not set; ``force`` is set but ``out`` is not a previous run's output
+    (it holds none of :data:`RUN_MARKERS`: ``--force`` never empties an arbitrary folder);
+    ``out`` cannot be created or written (read-only, a file, a path through a file). With
+    ``force`` a previous run's output is deleted once the lock is held.
+    """
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        msg = f'--out {out} is a file, not a folder'
+        raise OutDirError(msg) from None
+    except OSError as exc:
+        msg = f'--out {out} cannot be created: {exc.strerror or exc}'
+        raise OutDirError(msg) from None
+    was_run = any((out / m).exists() for m in RUN_MARKERS)
+    new_lock = not (out / OUT_LOCK).exists()
+    try:
+        fh = open(out / OUT_LOCK, 'a+')  # noqa: SIM115 - returned open: it holds the lock
+    except OSError as exc:
+        msg = f'--out {out} is not writable: {exc.strerror or exc}'
+        raise OutDirError(msg) from None
+    locked = False
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            locked = True
+        except OSError:
+            fh.seek(0)
+            holder = fh.read().strip()
+            msg = f'--out {out} is in use by another run' + (f' (pid {holder})' if holder.isdigit() else '')
+            raise OutDirError(msg) from None
+        entries = [e for e in out.iterdir() if e.name != OUT_LOCK]
+        if entries and not force:
+            msg = (
+                f'--out {out} is not empty ({_names(entries)}): a run never overwrites another; '
+                'choose another --out or pass --force'
+            )
+            raise OutDirError(msg)
+        if entries and not was_run:
+            msg = f'--out {out} is not a run folder ({_names(entries)}): --force replaces only the output of a previous run'
+            raise OutDirError(msg)
+        for e in entries:
+            if e.is_dir() and not e.is_symlink():
+                shutil.rmtree(e)
+            else:
+                e.unlink()
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f'{os.getpid()}\n')
+        fh.flush()
+    except OutDirError:
+        if new_lock and locked:  # a refused folder is left as it was (our lock file removed while we hold it)
+            (out / OUT_LOCK).unlink(missing_ok=True)
+        fh.close()
+        raise
+    except OSError as exc:
+        fh.close()
+        msg = f'--out {out} is not writable: {exc.strerror or exc}'
+        raise OutDirError(msg) from None
+    return fh
+
+
+def unique_out(base: Path) -> Path:
+    """``base``, or ``base-2``, ``base-3``, ... : the first that did not exist, created here (atomically:
+    two runs started in the same second get two folders)."""
+    try:
+        base.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        msg = f'{base.parent} cannot be created: {exc.strerror or exc}'
+        raise OutDirError(msg) from None
+    for i in range(1, 1000):
+        path = base if i == 1 else base.with_name(f'{base.name}-{i}')
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            msg = f'{path} cannot be created: {exc.strerror or exc}'
+            raise OutDirError(msg) from None
+        return path
+    msg = f'no free output folder name for {base}'
+    raise OutDirError(msg)
 
 
 @dataclass
@@ -126,6 +269,11 @@ def node_parameters(
             'stall_timeout': stall_timeout,
             'start_timeout': start_timeout,
             'stats_file': str(bag.parent / 'logs' / 'recorder_stats.json'),
+            # Disk full: the recorder frees this reserve for its last line and the repair; it copies the run's
+            # parameters into the bag as soon as it is created (see nodes/recorder.py).
+            'reserve_file': str(bag.parent / 'logs' / 'recorder.reserve'),
+            'run_params': str(bag.parent / 'params.yaml'),
+            'compression': 'zstd',
             'comfort_weighting': cfg.comfort_weighting,
         },
     }
@@ -157,7 +305,9 @@ class GraphRun:
         env: dict[str, str] | None = None,
         quiet: bool = False,
         start_timeout: float = 60.0,
+        force: bool = False,
     ) -> None:
+        """``force``: replace a previous run's output in ``out`` (else a non-empty ``out`` is refused)."""
         self.cfg = cfg
         # Absolute: the path goes into the nodes' parameters and travels with the bag.
         self.out = out.resolve()
@@ -169,38 +319,59 @@ class GraphRun:
         self.quiet = quiet
         self.procs: list[Proc] = []
         self._lock: IO[str] | None = None
+        self.force = force
+        #: The lock of ``out`` (:func:`claim_out`), held from the start to the end of the run.
+        self._out_lock: IO[str] | None = None
+        #: Loop nodes that left by themselves with their run complete (not a failure).
+        self._done: set[str] = set()
 
     def log(self, text: str) -> None:
         if not self.quiet:
-            sys.stderr.write(f'[run_graph] {text}\n')
-            sys.stderr.flush()
+            try:
+                sys.stderr.write(f'[run_graph] {text}\n')
+                sys.stderr.flush()
+            except OSError:  # a closed terminal (SIGHUP): the run must still stop cleanly
+                pass
 
     def __enter__(self) -> GraphRun:
+        existed = self.out.exists()
         try:
             return self._start()
         except BaseException:
+            if not self.procs:
+                self._unclaim(existed)
             self.__exit__()  # the nodes started so far, the domain lock
             raise
 
+    def _unclaim(self, existed: bool) -> None:
+        """A run refused before any node started (domain busy, no install) leaves ``out`` as it
+        found it: empty (:func:`claim_out` made sure), or not there at all. Done while the lock is
+        still held, so that no other run can have taken the lock file we remove."""
+        if self._out_lock is None:
+            return
+        shutil.rmtree(self.out / 'logs', ignore_errors=True)
+        for name in ('params.yaml', OUT_LOCK):
+            (self.out / name).unlink(missing_ok=True)
+        if not existed:
+            try:
+                self.out.rmdir()
+            except OSError:  # something else was put there meanwhile: keep it
+                pass
+
     def _start(self) -> GraphRun:
-        self.out.mkdir(parents=True, exist_ok=True)
-        if self.bag.exists():
-            shutil.rmtree(self.bag)
-        if 'ROS_DOMAIN_ID' not in self.env:
-            dom, self._lock = pick_domain()
-            self.env['ROS_DOMAIN_ID'] = str(dom)
-            self.log(f'ROS_DOMAIN_ID={dom} (picked)')
-        else:
-            self.log(f'ROS_DOMAIN_ID={self.env["ROS_DOMAIN_ID"]} (from the environment)')
+        self._out_lock = claim_out(self.out, self.force)
         self.env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.env.setdefault('PYTHONUNBUFFERED', '1')
-        params = node_parameters(self.cfg, self.bag, self.storage, self.stall_timeout, self.start_timeout)
-        self.params_file = self.out / 'params.yaml'
-        self.params_file.write_text(yaml.safe_dump(params, sort_keys=False))
+        # A node stops when this process is gone, even killed by SIGKILL (lockstep.run_node).
+        self.env[LAUNCHER_PID_ENV] = str(os.getpid())
         (self.out / 'logs').mkdir(exist_ok=True)
         profile = fastdds_profile(self.env, self.out / 'logs')
         if profile is not None:
             self.log(f'Fast DDS profile {profile} (writer heartbeat 50 ms)')
+        self._take_domain()
+        params = node_parameters(self.cfg, self.bag, self.storage, self.stall_timeout, self.start_timeout)
+        self.params_file = self.out / 'params.yaml'
+        write_atomic(self.params_file, yaml.safe_dump(params, sort_keys=False))
         for node in nodes_for(self.cfg.mode):
             cmd = command(node, self.params_file)
             log = open(self.out / 'logs' / f'{node}.log', 'wb')  # noqa: SIM115 - closed in stop()
@@ -209,6 +380,48 @@ class GraphRun:
         how = ' '.join(command(C.NODE_ROAD_PROFILE, self.params_file)[:3])
         self.log(f'started {", ".join(p.name for p in self.procs)} ({how} ...)')
         return self
+
+    def _others(self) -> list[str]:
+        """Nodes of the graph alive on the domain of ``self.env`` (another run's)."""
+        return [n for n in nodes_on_domain(self.env, GRAPH_NODES) if n in GRAPH_NODES]
+
+    def _take_domain(self) -> None:
+        """Settle the run's domain: the environment's, refused (:class:`DomainBusy`) if nodes of the
+        graph are alive on it, or one picked and locked here without such nodes."""
+        if 'ROS_DOMAIN_ID' in self.env:
+            dom = self.env['ROS_DOMAIN_ID']
+            self.log(f'ROS_DOMAIN_ID={dom} (from the environment)')
+            found = self._others()
+            if found:
+                msg = (
+                    f'nodes of another run are alive on ROS domain {dom}: {", ".join(found)} '
+                    '(stop them, or set another ROS_DOMAIN_ID)'
+                )
+                raise DomainBusy(msg)
+            return
+        busy: list[IO[str]] = []  # held while we look further, so that no other ID repeats
+        try:
+            for _ in range(DOMAIN_TRIES):
+                picked, fh = pick_domain()
+                self.env['ROS_DOMAIN_ID'] = str(picked)
+                found = self._others()
+                if not found:
+                    self._lock = fh
+                    self.log(f'ROS_DOMAIN_ID={picked} (picked)')
+                    return
+                busy.append(fh)
+                self.log(f'ROS domain {picked} has nodes of another run alive ({", ".join(found)}): picking another')
+        finally:
+            for fh in busy:
+                fh.close()
+        msg = f'nodes of other runs are alive on {DOMAIN_TRIES} ROS domains in a row; stop them (ros2 node list names them)'
+        raise DomainBusy(msg)
+
+    def _left_done(self, p: Proc) -> bool:
+        """Whether loop node ``p`` (ended with exit 0) left because its run was complete."""
+        if p.name not in self._done and 'run complete' in '\n'.join(self._log_lines(p)[1][-20:]):
+            self._done.add(p.name)
+        return p.name in self._done
 
     def wait(self, timeout: float | None = None) -> tuple[int, str]:
         """Wait for the recorder to finish; (exit code of the run script, message)."""
@@ -233,13 +446,19 @@ class GraphRun:
             if rc is not None:
                 if rc == ExitCode.OK:
                     return ExitCode.OK, 'run complete'
+                if rc == ExitCode.DISK_FULL:
+                    return ExitCode.DISK_FULL, f'recorder: {self._last_error(rec) or "disk full"}'
                 if rc == ExitCode.STALLED:
                     return ExitCode.FAILED, f'recorder: {self._last_error(rec) or "the run stalled"}; see {self.out / "logs"}'
                 return ExitCode.FAILED, self.describe_exit(rec, rc)
             for p in self.procs[1:]:
                 prc = p.popen.poll()
-                if prc is not None:
-                    return ExitCode.FAILED, self.describe_exit(p, prc)
+                # A loop node leaves by itself once its run is complete: the recorder may still be
+                # taking its last samples (a node that stops short makes the recorder stall).
+                if prc is not None and not (prc == ExitCode.OK and self._left_done(p)):
+                    # A trip keeps its code (rrsa simulate's for the same trip); any other end is FAILED.
+                    code = ExitCode.TRIPPED if prc == ExitCode.TRIPPED else ExitCode.FAILED
+                    return code, self.describe_exit(p, prc)
             if timeout is not None and time.monotonic() - t0 > timeout:
                 return ExitCode.FAILED, f'run did not finish within {timeout:.0f} s'
             time.sleep(0.05)
@@ -300,22 +519,77 @@ class GraphRun:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-        if self.bag.is_dir():
+        # Only a folder this run claimed: a refused --out holds another run's bag.
+        if self._out_lock is not None and self.bag.is_dir():
             # The run's parameters travel with the bag (analysis needs masses, limits, ratios).
-            shutil.copy(self.params_file, self.bag / 'rrsa_params.yaml')
+            # Atomic, and a full disk only costs this copy (the recorder made one at the start).
+            try:
+                copy_atomic(self.params_file, self.bag / 'rrsa_params.yaml')
+            except OSError as exc:
+                self.log(f'could not refresh {self.bag / "rrsa_params.yaml"}: {exc.strerror}')
         if self._lock is not None:
             self._lock.close()
             self._lock = None
+        if self._out_lock is not None:
+            self._out_lock.close()
+            self._out_lock = None
 
 
 def bag_metrics(bag: Path, cfg: RunConfig) -> dict[str, Any]:
     """The run's metrics (the JSON the run script prints) computed from its bag."""
     limit = cfg.controller.current_limit if cfg.mode == 'hil' else None
-    return metrics_of(read_run(bag), cfg.quarter_car.static_load, limit, cfg.comfort_weighting)
+    trip = read_trip(bag) if cfg.mode == 'hil' else None
+    return metrics_of(read_run(bag), cfg.quarter_car.static_load, limit, cfg.comfort_weighting, cfg.n_steps, trip)
+
+
+#: Bytes a run takes besides its bag: node logs, parameter files, the recorder's reserve (1 MiB).
+RUN_OVERHEAD_BYTES = 3_000_000
+
+
+def check_disk_space(out: Path, cfg: RunConfig, storage: str = 'mcap') -> None:
+    """Refuse a run whose bag will not fit on ``out``'s file system (:class:`UsageError`, both figures):
+    the measured bag rate (:func:`rrsa_hil.bag.io.expected_bag_bytes`, zstd for MCAP) times
+    :data:`BAG_SIZE_SAFETY`, plus :data:`RUN_OVERHEAD_BYTES`."""
+    rate = expected_bag_bytes(cfg.mode, 1.0, compressed=storage == 'mcap')
+    need = rate * cfg.duration * BAG_SIZE_SAFETY + RUN_OVERHEAD_BYTES
+    try:
+        free = shutil.disk_usage(existing_parent(out)).free
+    except OSError:  # an unusable --out is reported when the run creates it
+        return
+    if need > free:
+        msg = (
+            f'not enough disk space for the run on {describe_disk(out)}: {free / 1e6:.1f} MB free, '
+            f'the run needs about {need / 1e6:.1f} MB ({cfg.duration:g} s at {rate / 1e6:.1f} MB per simulated second '
+            f'x {BAG_SIZE_SAFETY:g} margin + {RUN_OVERHEAD_BYTES / 1e6:.0f} MB); free some space, '
+            'pick another --out or a shorter --duration'
+        )
+        raise UsageError(msg)
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """``text`` into ``path`` through a temporary file and ``os.replace``: never a truncated file."""
+    tmp = path.with_name(f'.{path.name}.tmp')
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+#: Names of the signals that interrupted the run (empty: Ctrl-C, Python's own SIGINT handler).
+_INTERRUPTED_BY: list[str] = []
 
 
 def _interrupt(signum: int, frame: FrameType | None) -> None:
-    """SIGTERM handler of the run script: stop the run as Ctrl-C does."""
+    """SIGTERM and SIGHUP handler of the run script: stop the run as Ctrl-C does.
+
+    A closed terminal may send SIGHUP more than once: the repeats are ignored, so that they
+    cannot cut the stopping of the nodes short.
+    """
+    _INTERRUPTED_BY.append(signal.Signals(signum).name)
+    if signum == signal.SIGHUP:
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
     raise KeyboardInterrupt
 
 
@@ -326,7 +600,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument('--duration', type=float)
     ap.add_argument('--seed', type=int)
     ap.add_argument('--mode', choices=('hil', 'vehicle'))
-    ap.add_argument('--out', type=Path)
+    ap.add_argument(
+        '--out',
+        type=Path,
+        help='output folder: new or empty (default runs/<scenario>-<time>); locked for the whole run',
+    )
+    ap.add_argument('--force', action='store_true', help="replace a previous run's output in --out")
     ap.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     ap.add_argument(
         '--stall-timeout',
@@ -344,8 +623,9 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """The run script; returns its exit code (an :class:`ExitCode`)."""
     args = _parser().parse_args(argv)
-    # SIGTERM stops the run like Ctrl-C: every node stopped, the bag closed.
+    # SIGTERM and SIGHUP (a closed terminal) stop the run like Ctrl-C: every node stopped, the bag closed.
     signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGHUP, _interrupt)
     try:
         overrides = parse_sets(args.set)
         for key in ('duration', 'seed', 'mode'):
@@ -356,21 +636,44 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f'run_graph: error: {exc}\n')
         return ExitCode.USAGE
     out = args.out or ROOT / 'runs' / f'{cfg.name}-{time.strftime("%Y%m%d-%H%M%S")}'
+    if args.force and args.out is None:
+        sys.stderr.write('run_graph: error: --force needs --out (the default output folder is always new)\n')
+        return ExitCode.USAGE
+    try:
+        check_disk_space(out, cfg, args.storage)
+    except UsageError as exc:
+        sys.stderr.write(f'run_graph: error: {exc}\n')
+        return ExitCode.USAGE
     code, message = int(ExitCode.FAILED), ''
     interrupted = False
     t0 = time.monotonic()
-    with GraphRun(cfg, out, args.storage, args.stall_timeout, start_timeout=args.start_timeout) as run:
-        try:
-            code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
-        except KeyboardInterrupt:
-            interrupted, code, message = True, ExitCode.INTERRUPTED, 'interrupted (Ctrl-C): stopping every node'
+    try:
+        if args.out is None:
+            out = unique_out(out)  # never a previous run's folder, even one started the same second
+        with GraphRun(cfg, out, args.storage, args.stall_timeout, start_timeout=args.start_timeout, force=args.force) as run:
+            try:
+                code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
+            except KeyboardInterrupt:
+                by = _INTERRUPTED_BY[0] if _INTERRUPTED_BY else 'Ctrl-C'
+                interrupted, code, message = True, ExitCode.INTERRUPTED, f'interrupted ({by}): stopping every node'
+    except (OutDirError, DomainBusy) as exc:
+        sys.stderr.write(f'run_graph: error: {exc}\n')
+        return ExitCode.USAGE
+    except HilError as exc:  # no free domain, no install, a failed graph query: nothing was started
+        sys.stderr.write(f'run_graph: error: {exc}\n')
+        return ExitCode.FAILED
     wall = time.monotonic() - t0
     sys.stderr.write(f'[run_graph] {message}; {cfg.n_steps} steps of {cfg.duration:g} s in {wall:.1f} s wall\n')
     if needs_repair(run.bag):
-        rep = repair_bag(run.bag)
+        try:
+            rep = repair_bag(run.bag)
+        except (HilError, OSError) as exc:
+            sys.stderr.write(f'[run_graph] could not repair the bag {run.bag}: {exc}\n')
+            return code or ExitCode.FAILED
+        kept = f'original kept in {rep.partial}' if rep.partial is not None else 'original deleted: the disk was full'
         sys.stderr.write(
             f'[run_graph] recorder did not close the bag: rebuilt it from what was on disk '
-            f'({sum(rep.counts.values())} messages; original kept in {rep.partial})\n'
+            f'({sum(rep.counts.values())} messages; {kept})\n'
         )
     if not run.bag.exists():
         sys.stderr.write(f'[run_graph] no bag at {run.bag}\n')
@@ -386,6 +689,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 sys.stderr.write(f'[run_graph] plot {png}\n')
         except ImportError:  # no matplotlib: the metrics still count
             pass
+        except OSError as exc:  # a full disk: the metrics still count
+            sys.stderr.write(f'[run_graph] no plots: {exc.strerror} on {describe_disk(out)}\n')
     sys.stderr.write(f'[run_graph] bag {run.bag}\n')
     if interrupted:
         return code

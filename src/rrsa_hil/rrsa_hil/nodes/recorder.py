@@ -11,10 +11,22 @@ parameter events do not count: stalled nodes still send them), or the first one 
 ``start_timeout`` s, it closes the bag, names the topics that stopped and exits
 :attr:`ExitCode.STALLED` (3). Ctrl-C / SIGTERM close the bag cleanly (exit 130), and so does a
 crash of the node (:meth:`RecorderNode.destroy_node`).
+
+MCAP chunks are zstd-compressed by default (parameter ``compression``: zstd | none; about a
+third of the uncompressed size on the run's signals, see the README "Speed" section).
+
+A full disk (ENOSPC, EDQUOT) does not crash the recorder: it abandons the bag at its last
+checkpoint (no summary: :mod:`rrsa_hil.bag.repair` rebuilds it), deletes its reserve file
+(parameter ``reserve_file``, :data:`RESERVE_BYTES` written at start so that its last log line,
+its stats and the repair find room), logs one ERROR line naming the disk and the step reached
+and exits :attr:`ExitCode.DISK_FULL`. The run's parameters (parameter ``run_params``, the run
+script's params.yaml) are copied into the bag as ``rrsa_params.yaml`` atomically right after the
+bag is created, while there is room.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import struct
 import time
@@ -23,7 +35,8 @@ from typing import Any
 
 import rclpy
 
-from rrsa_hil.bag.io import BagWriter
+from rrsa_hil.bag.io import BagWriter, describe_disk, is_disk_full
+from rrsa_hil.bag.repair import copy_atomic
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
 from rrsa_msgs_py.lockstep import LockstepNode, run_node
@@ -34,6 +47,8 @@ _STAMP = struct.Struct('<iI')
 CHECKPOINT_S = 0.25
 #: MCAP chunk size: a chunk is closed when it reaches this size or at a checkpoint.
 CHUNK_BYTES = 256 * 1024
+#: Bytes of the reserve file, deleted on a full disk to make room for the last log line, stats and repair.
+RESERVE_BYTES = 1024 * 1024
 
 
 class RecorderNode(LockstepNode):
@@ -46,12 +61,37 @@ class RecorderNode(LockstepNode):
         self.stats_file = str(self.declare_parameter('stats_file', '').value)
         # Not used while recording: it travels with the bag's parameters to tell `rrsa analyze` how to weight comfort.
         self.declare_parameter('comfort_weighting', 'thesis')
+        compression = str(self.declare_parameter('compression', 'zstd').value)
+        reserve = str(self.declare_parameter('reserve_file', '').value)
+        run_params = str(self.declare_parameter('run_params', '').value)
         self.t_first: float | None = None
+        self.closed = True  # until the bag is open: destroy_node after a failed start has nothing to close
         if storage not in ('mcap', 'sqlite3'):
             msg = f'parameter storage must be mcap or sqlite3, got {storage!r}'
             raise ParameterError(msg)
-        self.writer = BagWriter(self.bag_path, storage, chunk_size=CHUNK_BYTES, flush_interval=CHECKPOINT_S)
-        self.closed = False
+        if compression not in ('zstd', 'none'):
+            msg = f'parameter compression must be zstd or none, got {compression!r}'
+            raise ParameterError(msg)
+        self.reserve = Path(reserve) if reserve else None
+        compressed = storage == 'mcap' and compression != 'none'
+        try:
+            if self.reserve is not None:
+                self.reserve.write_bytes(bytes(RESERVE_BYTES))
+            self.writer = BagWriter(
+                self.bag_path,
+                storage,
+                chunk_size=CHUNK_BYTES,
+                flush_interval=CHECKPOINT_S,
+                compression='zstd' if compressed else None,
+            )
+            self.closed = False
+            if run_params:
+                # Now, while there is room: a disk that fills later cannot leave the bag without its parameters.
+                copy_atomic(Path(run_params), self.bag_path / 'rrsa_params.yaml')
+        except OSError as exc:
+            self._drop_reserve()
+            msg = f'cannot start the bag {self.bag_path} on {describe_disk(self.bag_path)}: {exc.strerror or exc}'
+            raise ParameterError(msg) from None
         self.per_step = [t.name for t in C.topics_for_mode(self.mode, per_step=True)]
         self.counts: dict[str, int] = {}
         #: Distinct steps 0..n-1 recorded per per-step topic (what completion counts).
@@ -64,7 +104,9 @@ class RecorderNode(LockstepNode):
             self.fast_subscription(spec.name, self._callback(spec.name))
         self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
         self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
-        self.get_logger().info(f'recording {len(self.counts)} topics into {self.bag_path} ({storage})')
+        self.get_logger().info(
+            f'recording {len(self.counts)} topics into {self.bag_path} ({storage}{", zstd" if compressed else ""})'
+        )
 
     def _callback(self, name: str) -> Any:
         write = self.writer.write_raw
@@ -76,9 +118,14 @@ class RecorderNode(LockstepNode):
         step_ns = C.STEP_NS
 
         def on_msg(buf: bytes) -> None:
+            if self.closed:
+                return
             sec, nsec = unpack(buf, 4)
             t_ns = sec * 1_000_000_000 + nsec
-            write(name, t_ns, buf)
+            try:
+                write(name, t_ns, buf)
+            except OSError as exc:
+                self.disk_failed(exc)
             counts[name] += 1
             if seen is not None:
                 # Progress is loop messages only: a stalled node still sends diagnostics.
@@ -103,13 +150,17 @@ class RecorderNode(LockstepNode):
         if self.closed:
             return
         if self.stats_file:
-            # Progress for the run script (written atomically: it reads while we write).
+            # Progress for the run script (written atomically: it reads while we write). A full disk
+            # only costs this progress report: the bag's own write reports it.
             steps = min(self.counts[t] for t in self.per_step)
             tmp = Path(self.stats_file + '.tmp')
-            tmp.write_text(
-                json.dumps({'steps': steps, 'of': self.n_steps, 'running': True, 'messages': sum(self.counts.values())})
-            )
-            tmp.replace(self.stats_file)
+            try:
+                tmp.write_text(
+                    json.dumps({'steps': steps, 'of': self.n_steps, 'running': True, 'messages': sum(self.counts.values())})
+                )
+                tmp.replace(self.stats_file)
+            except OSError:
+                tmp.unlink(missing_ok=True)
         idle = time.monotonic() - self.last_rx
         if self.t_first is None:
             if idle > self.start_timeout:
@@ -130,12 +181,47 @@ class RecorderNode(LockstepNode):
         SIGKILL would lose up to a chunk (about 500 steps) or the whole sqlite3 run.
         """
         if not self.closed:
-            self.writer.flush()
+            try:
+                self.writer.flush()
+            except OSError as exc:
+                self.disk_failed(exc)
+
+    def disk_failed(self, exc: OSError) -> None:
+        """A write of the bag failed (disk full): abandon the bag at its last checkpoint, free the reserve,
+        one line naming the disk and the step reached, exit DISK_FULL (other OSErrors: FAILED)."""
+        self.closed = True
+        self.writer.abandon()
+        self._drop_reserve()
+        # The loop's step: the road profile runs ahead of it, the power monitor may lag it.
+        steps = max(self.counts[t] for t in self.per_step if t != C.TOPIC_ROAD)
+        every = min(self.counts[t] for t in self.per_step)
+        what = 'disk full' if is_disk_full(exc) else 'cannot write the bag'
+        t_reached = max(steps - 1, 0) * C.STEP_NS / 1e9
+        self.get_logger().error(
+            f'{what}: {exc.strerror or exc} writing {self.bag_path} on {describe_disk(self.bag_path)}; '
+            f'stopped at step {steps} of {self.n_steps} (t = {t_reached:.2f} s of {self.duration:g} s; '
+            f'every topic up to step {every}); the bag is kept up to its last checkpoint'
+        )
+        self.finish(ExitCode.DISK_FULL if is_disk_full(exc) else ExitCode.FAILED)
+
+    def _drop_reserve(self) -> None:
+        if self.reserve is not None:
+            with contextlib.suppress(OSError):
+                self.reserve.unlink(missing_ok=True)
 
     def close(self) -> None:
         if not self.closed:
             self.closed = True
-            self.writer.close()
+            try:
+                self.writer.close()
+            except OSError as exc:
+                # The summary did not fit: what was flushed stays for the repair; say so, don't crash.
+                self.writer.abandon()
+                self._drop_reserve()
+                self.get_logger().error(f'disk full: closing {self.bag_path} on {describe_disk(self.bag_path)}: {exc.strerror}')
+                if self.exit_code is None and is_disk_full(exc):
+                    self.exit_code = ExitCode.DISK_FULL
+        self._drop_reserve()
 
     def flush_outputs(self, timeout: float = 1.0) -> None:
         """Nothing to wait for: the recorder's output is its bag, which :meth:`destroy_node` closes."""
@@ -147,6 +233,8 @@ class RecorderNode(LockstepNode):
 
     def finish(self, code: ExitCode) -> None:
         self.close()
+        if self.exit_code == ExitCode.DISK_FULL and code == ExitCode.OK:
+            code = ExitCode.DISK_FULL  # every step arrived, but the bag's summary did not fit
         self.exit_code = code
         summary = ', '.join(f'{t}={c}' for t, c in self.counts.items())
         wall = time.monotonic() - (self.t_first or time.monotonic())
@@ -154,17 +242,19 @@ class RecorderNode(LockstepNode):
         rate = steps / wall if wall > 0 else 0.0
         self.get_logger().info(f'bag closed ({summary}); {steps} steps in {wall:.2f} s wall, {rate:.0f} steps/s')
         if self.stats_file:
-            Path(self.stats_file).write_text(
-                json.dumps(
-                    {
-                        'steps': steps,
-                        'wall_s': wall,
-                        'steps_per_second': rate,
-                        'realtime_factor': rate / C.STEP_HZ,
-                        'exit_code': int(code),
-                    }
-                )
-            )
+            stats = {
+                'steps': steps,
+                'wall_s': wall,
+                'steps_per_second': rate,
+                'realtime_factor': rate / C.STEP_HZ,
+                'exit_code': int(code),
+            }
+            tmp = Path(self.stats_file + '.tmp')
+            try:
+                tmp.write_text(json.dumps(stats))
+                tmp.replace(self.stats_file)
+            except OSError:
+                tmp.unlink(missing_ok=True)
         raise SystemExit(int(code))
 
 

@@ -42,7 +42,7 @@ from rrsa_bench_sim.rrsa_electric import RrsaMachine
 from rrsa_compensator.controller import KollmorgenController
 from rrsa_compensator.strategies import strategy_force, strategy_gains
 from rrsa_hil.config.run import RunConfig
-from rrsa_hil.sim.metrics import compute_metrics
+from rrsa_hil.sim.metrics import compute_metrics, trip_json
 from rrsa_msgs_py import contract as C
 from rrsa_qcm.quarter_car import QuarterCar
 from rrsa_qcm.road import RoadProfile
@@ -134,7 +134,8 @@ def _apply_change(cfg: RunConfig, ch: ParamChange, bench: BenchPlant | None, ctr
 
 
 def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progress | None = None) -> RunResult:
-    """Run the HIL loop for ``cfg.n_steps`` steps (stops early on divergence)."""
+    """Run the HIL loop for ``cfg.n_steps`` steps (stops early on divergence, and on an interlock trip
+    at the step that tripped: that step is the run's last, as in the graph)."""
     n, dt = cfg.n_steps, 1.0 / cfg.fs
     road = RoadProfile(cfg.road, n, cfg.fs)
     qc = QuarterCar(cfg.quarter_car, dt)
@@ -211,7 +212,15 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     sig['p_mech'], sig['p_elec'], sig['p_loss'] = pw.p_mech, pw.p_elec, pw.p_loss
     wall = time.perf_counter() - t0
     metrics = compute_metrics(
-        sig, 'hil', cfg.fs, cfg.quarter_car.static_load, cfg.controller.current_limit, diverged, cfg.comfort_weighting
+        sig,
+        'hil',
+        cfg.fs,
+        cfg.quarter_car.static_load,
+        cfg.controller.current_limit,
+        diverged,
+        cfg.comfort_weighting,
+        cfg.n_steps,
+        None if trip is None else trip_json(trip.cause, trip.step, trip.time),
     )
     return RunResult(cfg, sig, metrics, steps, diverged, wall, list(changes), trip)
 
@@ -310,10 +319,12 @@ def run_vehicle(
     wall = time.perf_counter() - t0
     fz0 = cfg.quarter_car.static_load
     if batch is None:
-        metrics: Any = compute_metrics(sig, 'vehicle', cfg.fs, fz0, None, diverged, cfg.comfort_weighting)
+        metrics: Any = compute_metrics(sig, 'vehicle', cfg.fs, fz0, None, diverged, cfg.comfort_weighting, n)
     else:
         metrics = [
-            compute_metrics({key: v[j] for key, v in sig.items()}, 'vehicle', cfg.fs, fz0, None, diverged, cfg.comfort_weighting)
+            compute_metrics(
+                {key: v[j] for key, v in sig.items()}, 'vehicle', cfg.fs, fz0, None, diverged, cfg.comfort_weighting, n
+            )
             for j in range(batch)
         ]
     return RunResult(cfg, sig, metrics, steps, diverged, wall, list(changes))

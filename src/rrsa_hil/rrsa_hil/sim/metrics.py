@@ -84,6 +84,22 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec('tracking_error_nrms', '%', 'tracking error J2 (NRMS), %', 'J2: 100 std(out - ref) / std(ref)', ('hil',)),
     MetricSpec('tracking_error_peak', '%', 'tracking error J3 (peak), %', 'J3: 100 max|out - ref| / max|ref|', ('hil',)),
     MetricSpec('diverged', '-', 'diverged', 'the run left the physical range or went non-finite', numeric=False),
+    MetricSpec(
+        'complete',
+        '-',
+        'complete',
+        'the run did every step of its duration: no trip, no divergence, no step missing (null: duration unknown)',
+        numeric=False,
+    ),
+    MetricSpec('steps', '-', 'steps, -', 'steps run (engine) or recorded on every per-step topic (bag)'),
+    MetricSpec('duration_reached', 's', 'duration reached, s', 'simulated time of the last step: (steps - 1) / 4000'),
+    MetricSpec(
+        'trip',
+        '-',
+        'interlock trip',
+        'the bench interlock trip that stopped the run, {cause, step, time (s)}, or null',
+        numeric=False,
+    ),
 )
 
 #: The keys of the metrics JSON, in order.
@@ -94,6 +110,11 @@ METRIC_UNITS: dict[str, str] = {m.key: m.unit for m in METRICS}
 METRIC_LABELS: dict[str, str] = {m.key: m.label for m in METRICS}
 #: The metrics that apply in HIL mode only (``None`` in vehicle mode).
 HIL_ONLY: tuple[str, ...] = tuple(m.key for m in METRICS if m.modes == ('hil',))
+#: The keys that say how the run went (not what it measured): complete, steps, duration_reached, trip.
+STATUS_KEYS: tuple[str, ...] = ('complete', 'steps', 'duration_reached', 'trip')
+#: Shortest stretch of run, s, whose comfort is rated (comfort_class, comfort_rms_sufficient); a
+#: shorter one keeps its measured numbers but no rating (ISO 2631-1's MTVV alone takes a 1 s window).
+MIN_RATED_DURATION = 1.0
 
 
 def _rms(x: np.ndarray) -> float:
@@ -112,19 +133,24 @@ def compute_metrics(
     current_limit: float | None,
     diverged: bool,
     weighting: str = 'thesis',
+    expected_steps: int | None = None,
+    trip: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Metrics of one run from its 1-D signals (see :mod:`rrsa_hil.sim.engine` for the names).
 
-    ``weighting``: comfort weighting, one of :data:`rrsa_bench_sim.indicators.WEIGHTINGS`.
+    ``weighting``: comfort weighting, one of :data:`rrsa_bench_sim.indicators.WEIGHTINGS`;
+    ``expected_steps``: the steps of the run's whole duration (None: unknown, ``complete`` null);
+    ``trip``: the interlock trip that stopped the run ({cause, step, time s}) or None.
     """
     out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
-    out['diverged'] = bool(diverged)
-    out['comfort_weighting'] = ind.check_weighting(weighting)
     n = len(sig['acc_s'])
     # A bag may lack the power topics (power_monitor killed or not started): those metrics stay None.
     power = 'p_mech' in sig and 'p_elec' in sig
-    if n < 2 or not all(np.all(np.isfinite(sig[k])) for k in ('acc_s', 'acc_u', 'tyre_force', 'p_mech') if k in sig):
-        out['diverged'] = True
+    finite = all(np.all(np.isfinite(sig[k])) for k in ('acc_s', 'acc_u', 'tyre_force', 'p_mech') if k in sig)
+    out.update(run_status(n, fs, diverged or not finite, expected_steps, trip))
+    out['comfort_weighting'] = ind.check_weighting(weighting)
+    # Fewer than two steps is too short to measure, not a divergence.
+    if n < 2 or not finite:
         return out
     aw = ind.comfort_weighted(sig['acc_s'], fs, weighting)
     vib = iso2631.vibration_measures(aw, fs)
@@ -136,6 +162,9 @@ def compute_metrics(
     out['comfort_mtvv_ratio'] = _num(vib.mtvv_ratio)
     out['comfort_vdv_ratio'] = _num(vib.vdv_ratio)
     out['comfort_rms_sufficient'] = vib.rms_sufficient
+    if out['duration_reached'] < MIN_RATED_DURATION:
+        # A fragment is measured, not rated: its class would pass for the run's comfort.
+        out['comfort_class'] = out['comfort_rms_sufficient'] = None
     out['sprung_acc_rms'] = _rms(sig['acc_s'])
     out['unsprung_acc_rms'] = _rms(sig['acc_u'])
     out['road_holding'] = ind.road_holding(sig['tyre_force'], static_load)
@@ -157,3 +186,29 @@ def compute_metrics(
         out['tracking_error_nrms'] = _num(tr.nrms)
         out['tracking_error_peak'] = _num(tr.peak)
     return out
+
+
+def trip_json(cause: str, step: int, time: float) -> dict[str, Any]:
+    """The ``trip`` of the metrics JSON: interlock ``cause``, ``step`` and simulated ``time`` (s)."""
+    return {'cause': str(cause), 'step': int(step), 'time': float(time)}
+
+
+def run_status(
+    steps: int, fs: float, diverged: bool, expected_steps: int | None, trip: Mapping[str, Any] | None
+) -> dict[str, Any]:
+    """The keys of the metrics JSON that say how a run went: ``diverged``, ``complete`` (every step
+    of ``expected_steps`` done with no trip and no divergence; None when ``expected_steps`` is
+    unknown), ``steps``, ``duration_reached`` (s, time of the last step) and ``trip``."""
+    complete = None if expected_steps is None else bool(steps >= expected_steps and trip is None and not diverged)
+    return {
+        'diverged': bool(diverged),
+        'complete': complete,
+        'steps': int(steps),
+        'duration_reached': max(int(steps) - 1, 0) / fs,
+        'trip': None if trip is None else trip_json(trip['cause'], trip['step'], trip['time']),
+    }
+
+
+def trip_text(trip: Mapping[str, Any]) -> str:
+    """A ``trip`` of the metrics JSON in words (a CSV cell, a report line): ``saturation at step 43720 (t = 10.93 s)``."""
+    return f'{trip.get("cause") or "trip"} at step {trip.get("step")} (t = {float(trip.get("time", math.nan)):.6g} s)'

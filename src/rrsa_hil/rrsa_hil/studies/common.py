@@ -4,7 +4,9 @@ A study is two functions: a compute function (``skyhook(duration=, jobs=, log=)`
 engine or the linear analyses and returns a frozen result object with named fields (numbers,
 arrays, rows; no matplotlib), and ``render_NAME(result, out)`` that writes its CSV (the swept
 parameters by their ``node.parameter`` names, then :data:`rrsa_hil.sim.metrics.METRIC_KEYS`),
-PNG figures (:mod:`rrsa_hil.analysis.figures`) and Markdown report. Each result's ``summary``
+PNG figures (:mod:`rrsa_hil.analysis.figures`) and Markdown report. Every CSV row carries the
+run's ``complete``, ``steps``, ``duration_reached`` and ``trip`` columns (of METRIC_KEYS): a point
+that did not complete is marked there, and :func:`pmap` warns of it on stderr. Each result's ``summary``
 holds the lines the CLI prints on stdout; progress goes to stderr through :class:`Log`.
 """
 
@@ -24,7 +26,7 @@ import numpy as np
 
 from rrsa_hil.config import scenario
 from rrsa_hil.sim import engine
-from rrsa_hil.sim.metrics import METRIC_KEYS
+from rrsa_hil.sim.metrics import METRIC_KEYS, trip_text
 
 #: Default duration of the random-road runs, s (the study's 30 s).
 DEFAULT_DURATION = 30.0
@@ -137,6 +139,8 @@ def pmap(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int, log: Log, la
 def _cell(v: Any) -> str:
     if v is None:
         return ''
+    if isinstance(v, Mapping):  # the trip of the metrics JSON
+        return trip_text(v)
     if isinstance(v, (bool, np.bool_)):
         return 'true' if v else 'false'
     if isinstance(v, (int, np.integer)):
