@@ -4,6 +4,8 @@ hil_realtime_factor: simulated s per wall s of a 30 s HIL run (iso_b_70) in the 
 skyhook_grid_seconds: wall time of the 81-point sky-hook grid of 30 s vehicle runs, batched.
 graph_steps_per_second, graph_realtime_factor: the node graph in 4 kHz lockstep over a 10 s
 HIL scenario (separate processes, recorder included), measured by the recorder.
+graph_live_overhead: 1 - steps/s of the same run with --live and one Foxglove client subscribed to
+every channel over steps/s without (0.05: 5 % slower; target within 0.10).
 rclpy_roundtrip_us: median rclpy round trip between two processes (the floor per hop pair).
 ``--no-graph`` skips the graph figures.
 """

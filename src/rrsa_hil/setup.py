@@ -8,11 +8,12 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
-    package_data={package_name: ['config/scenarios/*.yaml']},
+    package_data={package_name: ['config/scenarios/*.yaml', 'config/foxglove_layout.json']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/scenarios', glob('rrsa_hil/config/scenarios/*.yaml')),
+        ('share/' + package_name, ['rrsa_hil/config/foxglove_layout.json']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -24,6 +25,7 @@ setup(
         'console_scripts': [
             'recorder = rrsa_hil.nodes.recorder:main',
             'bag_player = rrsa_hil.nodes.bag_player:main',
+            'live_view = rrsa_hil.nodes.live_view:main',
             'rrsa = rrsa_hil.cli.main:main',
         ],
     },

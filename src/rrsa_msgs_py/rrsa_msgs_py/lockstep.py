@@ -79,6 +79,8 @@ START_WAIT_REPORT_S = 5.0
 #: A message more than this many steps ahead of the node's step breaks the lockstep.
 AHEAD_WINDOW = 4096
 DIAG_PERIOD_S = 1.0
+#: What rclpy reports as the node name of an endpoint whose node is not discovered yet.
+UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
 #: A loop publish waits at most this many watchdog timeouts for a lagging subscriber.
 BACKPRESSURE_WATCHDOGS = 5.0
 #: A node whose run is complete leaves this many seconds (wall clock) after its last step: time for
@@ -462,7 +464,10 @@ class LockstepNode(Node):
     def _check_foreign(self) -> None:
         for topic in self._offsets:
             expected = set(C.topic(topic).publishers)
-            names = sorted({i.node_name for i in self.get_publishers_info_by_topic(topic)} - expected)
+            # A publisher whose participant's node names are not discovered yet reads as
+            # _NODE_NAME_UNKNOWN_: not foreign, just early (it was reported once as a false WARN).
+            found = {i.node_name for i in self.get_publishers_info_by_topic(topic)} - {UNKNOWN_NODE_NAME}
+            names = sorted(found - expected)
             if names:
                 self.foreign[topic] = names
 

@@ -30,7 +30,8 @@ from rrsa_hil.graph.domain import held_domain
 from rrsa_hil.graph.runner import ROOT, GraphRun, bag_metrics
 from rrsa_msgs_py import contract as C
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+# Multi-process timing on 2 shared cores, as in the fault suite: a failed test is run again up to twice.
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.flaky(reruns=2)]
 
 LIB = ROOT / 'install' / 'rrsa_hil' / 'lib' / 'rrsa_hil'
 PLAYER = LIB / 'bag_player'

@@ -38,6 +38,11 @@ No run outlives its launcher, and no run overwrites another (issue 11):
   (:data:`OUT_LOCK`, ``flock``): a second run on the same ``--out`` is refused while the first
   runs. The default ``runs/<scenario>-<time>`` gets a ``-2``, ``-3``, ... suffix when it exists.
   An ``--out`` that cannot be created or written gives one line, exit 2.
+
+``--live [PORT]`` (issue 15) also starts the live view (:mod:`rrsa_hil.nodes.live_view`, a
+Foxglove WebSocket server on ``PORT``, default 8765), first, with its own parameter file
+(``logs/live_view_params.yaml``). It is outside the run: nothing waits for it, its exit is
+logged and is no failure of the run, and it is stopped with the loop nodes.
 """
 
 from __future__ import annotations
@@ -280,9 +285,19 @@ def node_parameters(
     return {n: {'ros__parameters': p} for n, p in out.items() if n in nodes_for(cfg.mode)}
 
 
+#: The live view's executable (package rrsa_hil): not a loop node, started only with ``--live``.
+LIVE_VIEW = 'live_view'
+
+
+def live_view_parameters(cfg: RunConfig, port: int) -> dict[str, dict[str, Any]]:
+    """ros__parameters of the live view (its own file: the run's params.yaml travels with the bag)."""
+    limit = float(cfg.controller.current_limit)
+    return {LIVE_VIEW: {'ros__parameters': {'mode': cfg.mode, 'port': int(port), 'current_limit': limit, 'use_sim_time': True}}}
+
+
 def command(node: str, params_file: Path) -> list[str]:
     """``ros2 run`` command line of a node, or the installed executable itself."""
-    pkg = C.NODE_PACKAGES[node]
+    pkg = 'rrsa_hil' if node == LIVE_VIEW else C.NODE_PACKAGES[node]
     tail = ['--ros-args', '--params-file', str(params_file)]
     if shutil.which('ros2') and not os.environ.get('RRSA_NO_ROS2CLI'):
         return ['ros2', 'run', pkg, node, *tail]
@@ -306,8 +321,11 @@ class GraphRun:
         quiet: bool = False,
         start_timeout: float = 60.0,
         force: bool = False,
+        live_port: int | None = None,
     ) -> None:
-        """``force``: replace a previous run's output in ``out`` (else a non-empty ``out`` is refused)."""
+        """``force``: replace a previous run's output in ``out`` (else a non-empty ``out`` is refused);
+        ``live_port``: also start the live view (Foxglove WebSocket server on that port), outside the
+        run: its end is no failure of the run, and the loop does not wait for it."""
         self.cfg = cfg
         # Absolute: the path goes into the nodes' parameters and travels with the bag.
         self.out = out.resolve()
@@ -324,6 +342,9 @@ class GraphRun:
         self._out_lock: IO[str] | None = None
         #: Loop nodes that left by themselves with their run complete (not a failure).
         self._done: set[str] = set()
+        self.live_port = live_port
+        #: The live view's process (not in ``procs``: nothing of the run waits for it or counts its exit).
+        self.live: Proc | None = None
 
     def log(self, text: str) -> None:
         if not self.quiet:
@@ -372,6 +393,15 @@ class GraphRun:
         params = node_parameters(self.cfg, self.bag, self.storage, self.stall_timeout, self.start_timeout)
         self.params_file = self.out / 'params.yaml'
         write_atomic(self.params_file, yaml.safe_dump(params, sort_keys=False))
+        if self.live_port is not None:
+            # First: it subscribes (best-effort) while the loop nodes start, so it sees the run from step 0 on.
+            live_params = self.out / 'logs' / 'live_view_params.yaml'
+            write_atomic(live_params, yaml.safe_dump(live_view_parameters(self.cfg, self.live_port), sort_keys=False))
+            log = open(self.out / 'logs' / f'{LIVE_VIEW}.log', 'wb')  # noqa: SIM115 - closed in stop()
+            cmd = command(LIVE_VIEW, live_params)
+            p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            self.live = Proc(LIVE_VIEW, p, log)
+            self.log(f'live view on ws://localhost:{self.live_port} (Foxglove: Open connection)')
         for node in nodes_for(self.cfg.mode):
             cmd = command(node, self.params_file)
             log = open(self.out / 'logs' / f'{node}.log', 'wb')  # noqa: SIM115 - closed in stop()
@@ -429,6 +459,7 @@ class GraphRun:
         t0 = time.monotonic()
         last_report = t0
         stats = self.out / 'logs' / 'recorder_stats.json'
+        live_reported = False
         while True:
             now = time.monotonic()
             if not self.quiet and now - last_report > 2.0 and stats.exists():
@@ -442,6 +473,10 @@ class GraphRun:
                     )
                 except (ValueError, KeyError, OSError):
                     pass
+            if self.live is not None and not live_reported and self.live.popen.poll() is not None:
+                # Not a failure of the run (the loop never waits for the view): say so once and go on.
+                live_reported = True
+                self.log(f'live view ended ({describe(self.live.popen.returncode)}); the run goes on: see {self.out / "logs"}')
             rc = rec.popen.poll()
             if rc is not None:
                 if rc == ExitCode.OK:
@@ -489,11 +524,12 @@ class GraphRun:
         still on its way to it (it may lag the loop by a few hundred steps; stopping it at once
         would lose them from the bag)."""
         rec, nodes = self.procs[:1], self.procs[1:]
-        stop_processes([p.popen for p in nodes])
+        live = [self.live] if self.live is not None else []
+        stop_processes([p.popen for p in nodes + live])
         if rec and rec[0].popen.poll() is None:
             self._drain()
         stop_processes([p.popen for p in rec])
-        for p in self.procs:
+        for p in self.procs + live:
             p.log.close()
 
     def _drain(self, quiet_s: float = 1.2, limit_s: float = 5.0) -> None:
@@ -617,6 +653,15 @@ def _parser() -> argparse.ArgumentParser:
         '--start-timeout', type=float, default=60.0, help='s to the first loop message before the recorder ends the run'
     )
     ap.add_argument('--no-plots', action='store_true')
+    ap.add_argument(
+        '--live',
+        nargs='?',
+        type=int,
+        const=8765,
+        default=None,
+        metavar='PORT',
+        help='watch the run in Foxglove: a live view on ws://localhost:PORT (default 8765)',
+    )
     return ap
 
 
@@ -650,7 +695,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.out is None:
             out = unique_out(out)  # never a previous run's folder, even one started the same second
-        with GraphRun(cfg, out, args.storage, args.stall_timeout, start_timeout=args.start_timeout, force=args.force) as run:
+        with GraphRun(
+            cfg, out, args.storage, args.stall_timeout, start_timeout=args.start_timeout, force=args.force, live_port=args.live
+        ) as run:
             try:
                 code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
             except KeyboardInterrupt:

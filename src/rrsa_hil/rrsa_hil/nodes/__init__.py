@@ -1,1 +1,1 @@
-"""ROS nodes of this package: the recorder and the bag player."""
+"""ROS nodes of this package: the recorder, the bag player and the live view (Foxglove WebSocket)."""

@@ -1,0 +1,82 @@
+"""A run with --live: a Foxglove WebSocket client sees the channels and the bag's values at the same steps."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rrsa_hil.bag.reader import read_run
+from rrsa_hil.nodes.live_view import CHANNELS, LOG_TOPIC
+from rrsa_hil.tools.live_client import LiveClient
+from rrsa_msgs_py import contract as C
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[3]
+EVERY = round(C.STEP_HZ / 200.0)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return int(s.getsockname()[1])
+
+
+def test_a_live_run_serves_the_bags_values_to_a_foxglove_client(ros_env: dict[str, str], tmp_path: Path) -> None:
+    port = _free_port()
+    out = tmp_path / 'run'
+    cmd = ['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'iso_b_70', '--duration', '1.5', '--no-plots', '--out', str(out)]
+    proc = subprocess.Popen([*cmd, '--live', str(port)], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        client = LiveClient(f'ws://127.0.0.1:{port}', timeout=60.0)
+        client.wait_channels([*CHANNELS, LOG_TOPIC], timeout=30.0)
+        client.subscribe(['/live/tracking', '/live/load_cell', LOG_TOPIC])
+        # Until the run ends and the run script stops the live view (the server closes the connection).
+        client.run(time.monotonic() + 300.0)
+        client.close()
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    assert json.loads(stdout.strip().splitlines()[-1])['complete'] is True
+    assert client.got.channels['/live/tracking']['encoding'] == 'json'
+    sig = read_run(out / 'bag').signals
+    tracking = client.got.messages['/live/tracking']
+    # Best-effort: the first steps may go by before the subscription is matched; most must be there.
+    n_due = len(sig['theta_ref']) // EVERY + 1
+    assert len(tracking) > n_due // 2, (len(tracking), n_due)
+    for log_time, m in tracking:
+        k = m['step']
+        assert k % EVERY == 0
+        assert log_time == k * C.STEP_NS
+        assert m['theta_ref'] == sig['theta_ref'][k]
+        assert m['theta_out'] == sig['theta_out'][k]
+        assert m['error'] == pytest.approx(sig['theta_out'][k] - sig['theta_ref'][k], rel=1e-12, abs=1e-15)
+    steps = [m['step'] for _, m in tracking]
+    assert steps == sorted(steps)
+    for _, m in client.got.messages['/live/load_cell']:
+        assert m['force'] == sig['load_cell'][m['step']]
+    assert client.got.raw.get(LOG_TOPIC), 'no diagnostics log message'
+    assert np.isfinite([m['error'] for _, m in tracking]).all()
+
+
+def test_a_live_view_that_cannot_serve_costs_the_run_nothing(ros_env: dict[str, str], tmp_path: Path) -> None:
+    """The port is taken: the live view exits, the run script says so and the run completes (exit 0)."""
+    out = tmp_path / 'run'
+    with socket.socket() as busy:
+        busy.bind(('127.0.0.1', 0))
+        busy.listen()
+        port = int(busy.getsockname()[1])
+        cmd = ['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'iso_b_70', '--duration', '0.3', '--no-plots', '--out', str(out)]
+        proc = subprocess.run([*cmd, '--live', str(port)], env=ros_env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout.strip().splitlines()[-1])['complete'] is True
+    assert 'live view ended' in proc.stderr
+    assert 'cannot serve on' in (out / 'logs' / 'live_view.log').read_text()
