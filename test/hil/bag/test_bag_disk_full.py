@@ -11,7 +11,6 @@ import errno
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -25,21 +24,6 @@ from rrsa_hil.cli.main import main as rrsa_main
 
 TOPIC, TYPE = '/filler', 'std_msgs/msg/UInt8MultiArray'
 PARAMS = {'recorder': {'ros__parameters': {'duration': 3.0, 'mode': 'hil'}}}
-
-
-@pytest.fixture
-def tmpfs(tmp_path: Path) -> Iterator[Path]:
-    """A 20 MB tmpfs mounted for the test, always unmounted after it."""
-    mnt = tmp_path / 'tmpfs'
-    mnt.mkdir()
-    r = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=20m', 'tmpfs', str(mnt)], capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f'cannot mount a tmpfs (needs root): {r.stderr.strip() or r.returncode}')
-    try:
-        yield mnt
-    finally:
-        if subprocess.run(['umount', str(mnt)], capture_output=True).returncode != 0:
-            subprocess.run(['umount', '-l', str(mnt)], capture_output=True)
 
 
 def _free(path: Path) -> int:

@@ -9,7 +9,6 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -24,21 +23,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 #: Simulated s: short enough for the run script's space check to pass on 20 MB, long enough not to end
 #: before the disk is filled (the graph runs at ~0.2-0.3 x real time).
 DURATION = 5.0
-
-
-@pytest.fixture
-def tmpfs(tmp_path: Path) -> Iterator[Path]:
-    """A 20 MB tmpfs mounted for the test, always unmounted after it."""
-    mnt = tmp_path / 'tmpfs'
-    mnt.mkdir()
-    r = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=20m', 'tmpfs', str(mnt)], capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f'cannot mount a tmpfs (needs root): {r.stderr.strip() or r.returncode}')
-    try:
-        yield mnt
-    finally:
-        if subprocess.run(['umount', str(mnt)], capture_output=True).returncode != 0:
-            subprocess.run(['umount', '-l', str(mnt)], capture_output=True)
 
 
 def _fill_disk(path: Path) -> None:
