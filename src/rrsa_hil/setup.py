@@ -26,6 +26,7 @@ setup(
             'recorder = rrsa_hil.nodes.recorder:main',
             'bag_player = rrsa_hil.nodes.bag_player:main',
             'live_view = rrsa_hil.nodes.live_view:main',
+            'graph = rrsa_hil.nodes.composed:main',
             'rrsa = rrsa_hil.cli.main:main',
         ],
     },

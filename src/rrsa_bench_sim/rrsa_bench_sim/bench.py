@@ -23,12 +23,20 @@ loop rate: the current really is held over the step by the 4 kHz controller). Fo
 continuous-vs-discrete study, ``integration='tustin'`` (trapezoidal, a typical discrete plant
 model) and ``'euler'`` (forward Euler: unstable at 4 kHz, the ~128 Hz oil mode grows by
 1.2 % per step) are available.
+
+Sensor bandwidth: the encoder (theta_out) and the load cell each have an optional low-pass
+Butterworth filter of ``*_filter_order`` (0 = none, the default: the reading is the model
+value) at ``*_cutoff`` Hz, discretised at the loop rate by the bilinear transform with the
+cut-off pre-warped (``scipy.signal.butter(..., fs=)``) and realised as second-order sections.
+The filter acts on the reading with its noise; omega_out, rrsa_force and rrsa_current are not
+filtered. The interlocks see the filtered readings, as the lab's would.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -84,6 +92,16 @@ class BenchParams(ParamSet):
     )
     warn_fraction: float = param(
         0.8, 'warn at this fraction of the load-cell full scale and tracking limit', '', lo=0.0, lo_open=True, hi=1.0
+    )
+    encoder_filter_order: int = param(
+        0, 'encoder (theta_out) Butterworth low-pass order, 0 = no filter', '', lo=0, hi=8, read_only=True
+    )
+    encoder_cutoff: float = param(
+        1000.0, 'encoder low-pass cut-off (-3 dB)', 'Hz', lo=0.0, lo_open=True, hi=1900.0, read_only=True
+    )
+    load_cell_filter_order: int = param(0, 'load-cell Butterworth low-pass order, 0 = no filter', '', lo=0, hi=8, read_only=True)
+    load_cell_cutoff: float = param(
+        1000.0, 'load-cell low-pass cut-off (-3 dB)', 'Hz', lo=0.0, lo_open=True, hi=1900.0, read_only=True
     )
     integration: str = param(
         'exact',
@@ -152,6 +170,52 @@ def discrete_model(p: BenchParams, dt: float) -> DiscreteLti:
     return DiscreteLti(ad, bd, c, d, dt)
 
 
+#: Filtered sensor -> (order parameter, cut-off parameter) of :class:`BenchParams`.
+SENSOR_FILTERS: dict[str, tuple[str, str]] = {
+    'theta_out': ('encoder_filter_order', 'encoder_cutoff'),
+    'load_cell': ('load_cell_filter_order', 'load_cell_cutoff'),
+}
+
+
+def _sos_lti(sos: Any, dt: float) -> DiscreteLti:
+    """Second-order sections in series as one state space (each state near unit scale)."""
+    # lazy: scipy.signal takes seconds to import and the bench_plant node needs it only with a sensor filter
+    import scipy.signal as sig
+
+    a = np.zeros((0, 0))
+    b = np.zeros((0, 1))
+    c = np.zeros((1, 0))
+    d = np.ones((1, 1))
+    for sec in np.atleast_2d(sos):
+        ai, bi, ci, di = sig.tf2ss(sec[:3], sec[3:])
+        n0, n1 = a.shape[0], ai.shape[0]
+        a_new = np.zeros((n0 + n1, n0 + n1))
+        a_new[:n0, :n0] = a
+        a_new[n0:, :n0] = bi @ c
+        a_new[n0:, n0:] = ai
+        b = np.vstack([b, bi @ d])
+        c = np.hstack([di @ c, ci])
+        d = di @ d
+        a = a_new
+    return DiscreteLti(a, b, c, d, dt)
+
+
+def sensor_filter(p: BenchParams, sensor: str, dt: float) -> DiscreteLti | None:
+    """The discrete low-pass of ``sensor`` ('theta_out' or 'load_cell'), reading in, filtered reading
+    out (unit DC gain), or None when its order is 0."""
+    order_name, cutoff_name = SENSOR_FILTERS[sensor]
+    order, cutoff = getattr(p, order_name), getattr(p, cutoff_name)
+    if order == 0:
+        return None
+    if not cutoff < 0.5 / dt:
+        msg = f'invalid parameter bench_plant.{cutoff_name}: must be below the Nyquist frequency {0.5 / dt:g} Hz, got {cutoff:g}'
+        raise BenchSimParameterError(msg)
+    # lazy: as in _sos_lti
+    import scipy.signal as sig
+
+    return _sos_lti(sig.butter(order, cutoff, btype='low', fs=1.0 / dt, output='sos'), dt)
+
+
 @dataclass(frozen=True)
 class BenchSample:
     """Bench signals at one step. theta_out (rad, measured, with position noise),
@@ -180,6 +244,10 @@ class BenchPlant:
         self.dt = dt
         self.params = params
         self._lti = discrete_model(params, dt)
+        self._filters = {name: sensor_filter(params, name, dt) for name in SENSOR_FILTERS}
+        self._filters_on = any(f is not None for f in self._filters.values())
+        #: Next states of the sensor filters, computed with this step's readings by output().
+        self._filter_next: dict[str, list[Any]] = {}
         self._rng = np.random.default_rng(params.noise_seed)
         self.k = 0
         self._cache: tuple[int, BenchSample] | None = None
@@ -187,13 +255,21 @@ class BenchPlant:
     def set_params(self, params: BenchParams) -> None:
         """Swap parameters (e.g. a new damping) from the next ``advance`` on; the state is kept."""
         x = self._lti.x
+        old = self.params
         self.params = params
         self._lti = discrete_model(params, self.dt)
         self._lti.x = x
+        if any(getattr(params, f) != getattr(old, f) for pair in SENSOR_FILTERS.values() for f in pair):
+            self._filters = {name: sensor_filter(params, name, self.dt) for name in SENSOR_FILTERS}
+            self._filters_on = any(f is not None for f in self._filters.values())
+            self._filter_next = {}
         self._cache = None
 
     def reset(self) -> None:
         self._lti.reset()
+        for f in self._filters.values():
+            if f is not None:
+                f.reset()
         self._rng = np.random.default_rng(self.params.noise_seed)
         self.k = 0
         self._cache = None
@@ -213,6 +289,11 @@ class BenchPlant:
             theta += self._rng.uniform(-p.position_noise, p.position_noise) / p.tau_bench
         if p.load_cell_noise > 0.0:
             f_lc += self._rng.uniform(-p.load_cell_noise, p.load_cell_noise)
+        flt = self._filters
+        if flt['theta_out'] is not None:
+            self._filter_next['theta_out'], (theta,) = flt['theta_out'].peek([theta])
+        if flt['load_cell'] is not None:
+            self._filter_next['load_cell'], (f_lc,) = flt['load_cell'].peek([f_lc])
         x = self._lti.x
         s = BenchSample(theta, omega, f_lc, f_r, f_r * p.tau_bench, i_r, x[2], x[3])
         self._cache = (self.k, s)
@@ -226,6 +307,14 @@ class BenchPlant:
 
     def advance(self, current: float) -> None:
         """Apply the Kollmorgen current of this step and move to the next step."""
+        if self._filters_on:
+            if self._cache is None or self._cache[0] != self.k:
+                self.output()  # the sensor filters take this step's readings
+            for name, xn in self._filter_next.items():
+                blk = self._filters[name]
+                if blk is not None:
+                    blk.x = xn
+            self._filter_next = {}
         self._lti.step([current])
         self.k += 1
 

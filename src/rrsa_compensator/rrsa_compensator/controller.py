@@ -23,11 +23,19 @@ Compensators (SPEC section 3), designed in continuous time from the nominal benc
   feed-forward ``i_ff = G_des(s)/G_p(s) theta_ref`` (G_p: current -> theta_out of the
   plant), and the PID on ``theta_des - theta_out``; ``i = clip(i_ff + u_pid)``.
 - ``none``: the PID tracks theta_ref directly.
+
+Transport delay (``delay_steps`` = k, read-only, default 0): a bench on another host. The
+controller then works on the theta_out it received k steps ago and its current reaches the
+bench k steps after it was computed (delay lines of k samples, at rest before the run: 0 rad,
+0 A), a round trip of 2k steps. theta_ref (computed with the compensator) and the load cell
+(read by the quarter car) are not delayed. With k = 0 no delay line exists and every number is
+the undelayed loop's.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,6 +69,14 @@ class ControllerParams(ParamSet):
     f_cut: float = param(250.0, 'inverse compensator closure-pole frequency', 'Hz', lo=1.0, hi=1900.0)
     design_damping: float = param(0.0, 'bench damping the compensator is designed for', 'Ns/m', lo=0.0, hi=20000.0)
     bessel_frequency: float = param(500.0, 'model-following Bessel frequency', 'Hz', lo=1.0, hi=1900.0)
+    delay_steps: int = param(
+        0,
+        'transport delay between compensator and bench, each direction (current out, theta_out in)',
+        'steps',
+        lo=0,
+        hi=4000,
+        read_only=True,
+    )
 
     @property
     def error_gain(self) -> float:
@@ -210,10 +226,23 @@ class KollmorgenController:
         self.params = params
         self.pid = pid_lti(params, dt)
         self.design = design(params, self.bench, dt)
+        self._meas_line: deque[float] = deque()
+        self._cmd_line: deque[tuple[float, float, bool]] = deque()
+        self._fill_delay_lines()
+
+    def _fill_delay_lines(self) -> None:
+        """The k samples in flight, at rest (the run starts from rest on both sides)."""
+        k = self.params.delay_steps
+        self._meas_line = deque([0.0] * k)
+        self._cmd_line = deque([(0.0, 0.0, False)] * k)
 
     def set_params(self, params: ControllerParams) -> None:
         """New gains or a new design from the next step; the PID state is kept, a new
-        compensator starts from rest."""
+        compensator starts from rest. ``delay_steps`` is read-only (the samples in flight would
+        have no defined value)."""
+        if params.delay_steps != self.params.delay_steps:
+            msg = 'compensator.delay_steps is read-only: it cannot change while running'
+            raise CompensatorParameterError(msg)
         x = self.pid.x
         self.pid = pid_lti(params, self.dt)
         self.pid.x = x
@@ -226,9 +255,19 @@ class KollmorgenController:
         for blk in (self.design.reference, self.design.feedforward):
             if blk is not None:
                 blk.reset()
+        self._fill_delay_lines()
 
     def step(self, theta_ref: float, theta_out: float) -> ControllerSample:
+        """The current of this step for theta_ref and the bench's theta_out of this step (rad).
+
+        With ``delay_steps`` = k > 0, at step n the controller uses the theta_out of step n - k,
+        and the sample's current, current_request and saturated are those it computed at step
+        n - k (what reaches the bench now); target and feedforward are step n's.
+        """
         p = self.params
+        if p.delay_steps:
+            self._meas_line.append(theta_out)
+            theta_out = self._meas_line.popleft()
         ref, ff = self.design.reference, self.design.feedforward
         target = ref.step([theta_ref])[0] if ref is not None else theta_ref
         i_ff = ff.step([theta_ref])[0] if ff is not None else 0.0
@@ -243,6 +282,9 @@ class KollmorgenController:
             i = lim if u > 0.0 else -lim
         else:
             i = u
+        if p.delay_steps:
+            self._cmd_line.append((i, u, sat))
+            i, u, sat = self._cmd_line.popleft()
         return ControllerSample(i, u, sat, target, i_ff)
 
 

@@ -49,7 +49,8 @@ from typing import Any, TypeVar
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, ShutdownException, SingleThreadedExecutor, TimeoutException
+from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -58,8 +59,9 @@ from rclpy.signals import SignalHandlerOptions
 
 from . import contract as C
 from .backpressure import Backpressure, PublishStalled
-from .exit_codes import ExitCode
+from .exit_codes import ExitCode, describe
 from .params import ParameterError, ParamSet, ParamSpec
+from .profiling import PROFILE
 
 RCLError = _rclpy_impl.RCLError
 #: A section's parameter dataclass.
@@ -94,6 +96,17 @@ DONE_FLUSH_S = 10.0
 PARENT_PID_ENV = 'RRSA_LAUNCHER_PID'
 #: Wall-clock period of the parent watch, s (a few syscalls a period).
 PARENT_WATCH_S = 0.5
+
+
+class NodeExit(SystemExit):
+    """A node leaves with exit ``code``: its run is complete (:attr:`ExitCode.OK`) or it stopped on
+    a fault (``message``). A ``SystemExit``: a node alone in its process ends the process with
+    ``code``; in a composed process (:func:`run_nodes`) the spin loop knows the node by ``node``."""
+
+    def __init__(self, code: int, node: str, message: str = '') -> None:
+        super().__init__(int(code))
+        self.node = node
+        self.message = message
 
 
 def descriptor(name: str, typ: str, spec: ParamSpec) -> ParameterDescriptor:
@@ -178,6 +191,9 @@ class LockstepNode(Node):
         self._progress_k = -1
         self._k_at_start = 1 << 62
         self._done_at: float | None = None
+        #: Wall-clock time (``time.monotonic()``) at which the spin loop calls :meth:`try_step` even
+        #: without a message (None: no such wake-up). How a paced node waits for its next release.
+        self.wake_at: float | None = None
         spec = C.topic(C.TOPIC_DIAGNOSTICS)
         self._pub_diag = self.create_publisher(spec.msg_class, C.TOPIC_DIAGNOSTICS, C.qos_profile(spec.qos_spec))
         self.create_timer(0.25, self._supervise, clock=rclpy.clock.Clock())
@@ -265,6 +281,9 @@ class LockstepNode(Node):
         self._gate[topic] = (subscribers, required)
         enc = C.CODECS[topic].encode_fields
         publish = pub.publish
+        if PROFILE is not None:
+            enc = PROFILE.timed(self.get_name(), 'encode', enc)
+            publish = PROFILE.timed(self.get_name(), 'publish', publish)
 
         def send(k: int, /, **fields: float) -> None:
             data = enc(k, fields)
@@ -294,6 +313,8 @@ class LockstepNode(Node):
         self._offsets[topic] = offset
         self.rejected[topic] = {}
         dec = C.CODECS[topic].decode
+        if PROFILE is not None:
+            dec = PROFILE.timed(self.get_name(), 'decode', dec)
         step = self.try_step
         isfinite = math.isfinite
         reject = self.rejected[topic]
@@ -459,7 +480,7 @@ class LockstepNode(Node):
         self.get_logger().info(f'run complete ({self.n_steps} steps): leaving')
         self.publish_diagnostics()
         self.flush_outputs(DONE_FLUSH_S)
-        raise SystemExit(int(ExitCode.OK))
+        raise NodeExit(ExitCode.OK, self.get_name(), 'run complete')
 
     def _check_foreign(self) -> None:
         for topic in self._offsets:
@@ -478,7 +499,7 @@ class LockstepNode(Node):
         self.publish_diagnostics(2, message)
         # The ERROR status (and the last outputs) are the bag's record of the fault.
         self.flush_outputs()
-        raise SystemExit(int(code))
+        raise NodeExit(code, self.get_name(), message)
 
     def flush_outputs(self, timeout: float = 1.0) -> None:
         """Wait (``timeout`` s at most in all) until the subscribers, the recorder among them, have
@@ -503,52 +524,200 @@ class LockstepNode(Node):
 
 #: Longest the hot loop waits before it serves the rest of the node (services, timers), s.
 SLOW_PERIOD_S = 0.01
+#: Environment variable choosing how the lockstep nodes are spun (:data:`EXECUTORS`).
+EXECUTOR_ENV = 'RRSA_EXECUTOR'
+#: ``waitset`` (default): the loop subscriptions on a wait set of their own, the rest through a
+#: ``SingleThreadedExecutor`` every :data:`SLOW_PERIOD_S`; ``events``: everything through
+#: ``rclpy.experimental.EventsExecutor``. Both give the same bag; see tools/roundtrip.py for the speeds.
+EXECUTORS = ('waitset', 'events')
+#: ``0`` turns off the wait-set loop's sweep after a wake-up (kept to measure what it saves).
+SWEEP_ENV = 'RRSA_WAITSET_SWEEP'
+
+
+class ExecutorError(ValueError):
+    """An unknown :data:`EXECUTOR_ENV` value."""
+
+
+def executor_kind(env: dict[str, str] | None = None) -> str:
+    """The executor the environment asks for (:data:`EXECUTORS`; default ``waitset``)."""
+    kind = (os.environ if env is None else env).get(EXECUTOR_ENV, '') or 'waitset'
+    if kind not in EXECUTORS:
+        msg = f'{EXECUTOR_ENV}={kind!r}: must be one of {", ".join(EXECUTORS)}'
+        raise ExecutorError(msg)
+    return kind
 
 
 def spin_lockstep(node: Node) -> None:
-    """Spin ``node``: its loop subscriptions on a dedicated wait set, everything else
-    (parameter services, timers, /clock) through a regular executor every 10 ms.
+    """Spin one node as :func:`spin_nodes` does."""
+    spin_nodes([node])
+
+
+def spin_nodes(nodes: list[Node], kind: str | None = None, idle_s: float | None = None) -> None:
+    """Spin ``nodes`` (one process: one node, or the composed graph) until the context shuts
+    down, every node has left (:class:`NodeExit` with code 0), or, with ``idle_s``, no loop
+    message came for that long (a drain).
+
+    A node that leaves with its run complete is taken out and destroyed while the others go
+    on (its name leaves the ROS graph as a node process's would); the last one's
+    :class:`NodeExit` is raised, as is any node's :class:`NodeExit` with a fault code.
+    ``kind``: :data:`EXECUTORS` (default: :func:`executor_kind` of the environment).
+    """
+    kind = kind or executor_kind()
+    live = list(nodes)
+    while live:
+        try:
+            if kind == 'events' and idle_s is None:
+                _spin_events(live)
+            else:
+                _spin_waitset(live, idle_s)
+            return
+        except NodeExit as exc:
+            gone = [n for n in live if n.get_name() == exc.node]
+            if exc.code != ExitCode.OK or len(live) == 1 or not gone:
+                raise
+            live.remove(gone[0])
+            gone[0].destroy_node()
+            DESTROYED.add(id(gone[0]))
+
+
+#: ``id()`` of the nodes :func:`spin_nodes` destroyed (a composed process must not destroy them twice).
+DESTROYED: set[int] = set()
+
+
+def _wake(nodes: list[Node], now: float) -> float | None:
+    """Call :meth:`LockstepNode.try_step` of the nodes whose :attr:`~LockstepNode.wake_at` has come;
+    return the earliest wake-up still ahead (None if none)."""
+    nxt: float | None = None
+    for n in nodes:
+        w = getattr(n, 'wake_at', None)
+        if w is None:
+            continue
+        if w <= now:
+            n.wake_at = None  # type: ignore[attr-defined]
+            n.try_step()  # type: ignore[attr-defined]
+            w = n.wake_at  # type: ignore[attr-defined]
+            if w is None:
+                continue
+        nxt = w if nxt is None or w < nxt else nxt
+    return nxt
+
+
+def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
+    """The loop subscriptions of ``nodes`` on one wait set, everything else (parameter services,
+    timers, /clock) through a regular executor every :data:`SLOW_PERIOD_S`.
 
     Why: rclpy's executor rebuilds its wait set and runs generator machinery for every
     callback, which costs ~0.8 ms per round trip between two processes here; a wait set over
     the loop subscriptions, drained with ``take_message``, halves that. The loop's timing
-    never depends on this: steps advance on message arrival only.
+    never depends on this: steps advance on message arrival (and, paced, on
+    :attr:`LockstepNode.wake_at`) only.
     """
-    executor = SingleThreadedExecutor(context=node.context)
-    executor.add_node(node)
-    fast = list(node._fast) if isinstance(node, LockstepNode) else []
-    ctx = node.context
-    if not fast or ctx.handle is None:
+    ctx = nodes[0].context
+    executor = SingleThreadedExecutor(context=ctx)
+    for n in nodes:
+        executor.add_node(n)
+    fast = [(n.get_name(), *f) for n in nodes if isinstance(n, LockstepNode) for f in n._fast]
+    if ctx.handle is None or (not fast and idle_s is None):
         executor.spin()
         return
     with ExitStack() as stack:
         stack.enter_context(ctx.handle)
         entries = []
-        for sub, cb in fast:
+        for name, sub, cb in fast:
             stack.enter_context(sub.handle)
-            entries.append((sub.handle, sub.msg_type, cb))
+            take = sub.handle.take_message
+            if PROFILE is not None:
+                take = PROFILE.timed(name, 'take', take)
+                cb = PROFILE.timed(name, 'record' if name == C.NODE_RECORDER else 'callback', cb)
+            entries.append((sub.handle, take, sub.msg_type, cb))
         ws = _rclpy_impl.WaitSet(len(entries), 0, 0, 0, 0, 0, ctx.handle)
         last_slow = 0.0
-        wait_ns = int(SLOW_PERIOD_S * 1e9)
         monotonic = time.monotonic
+        last_msg = monotonic()
+        wait_ns = int(SLOW_PERIOD_S * 1e9)
+        paced = any(isinstance(n, LockstepNode) for n in nodes)
+        sweep = os.environ.get(SWEEP_ENV, '1') != '0'
+        # Every node's timers and services, and its TimeSource's /clock (one sample a step, kept 1 deep).
+        budget = 4 * len(nodes)
+
         while ctx.ok():
             ws.clear_entities()
-            for h, _, _ in entries:
+            for h, _, _, _ in entries:
                 ws.add_subscription(h)
             ws.wait(wait_ns)
             ready = ws.get_ready_entities('subscription')
             if ready:
-                for h, typ, cb in entries:
+                for h, take, typ, cb in entries:
                     if h.pointer in ready:
                         while True:
-                            got = h.take_message(typ, True)
+                            got = take(typ, True)
                             if got is None:
                                 break
                             cb(got[0])
+                if sweep:
+                    # Messages that came while we ran callbacks (in one process: what the callbacks
+                    # published) are taken now; a wait costs more than a take that finds nothing.
+                    more = True
+                    while more:
+                        more = False
+                        for _, take, typ, cb in entries:
+                            while True:
+                                got = take(typ, True)
+                                if got is None:
+                                    break
+                                more = True
+                                cb(got[0])
             now = monotonic()
+            wait_ns = int(SLOW_PERIOD_S * 1e9)
+            if paced:
+                nxt = _wake(nodes, now)
+                if nxt is not None:
+                    wait_ns = max(0, min(wait_ns, int((nxt - now) * 1e9)))
+            if ready:
+                last_msg = now
+            elif idle_s is not None and now - last_msg > idle_s:
+                return
             if not ready or now - last_slow > SLOW_PERIOD_S:
-                executor.spin_once(timeout_sec=0.0)
+                _serve(executor, budget)
                 last_slow = now
+
+
+def _serve(executor: SingleThreadedExecutor, budget: int) -> None:
+    """Run the callbacks ready in ``executor`` now (timers, services, /clock), at most ``budget``.
+
+    Why not ``spin_once(0)``: it runs one callback; in a composed process the TimeSource /clock
+    callbacks of every node are always ready and would starve the start and watchdog timers.
+    """
+    for _ in range(budget):
+        try:
+            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+        except (TimeoutException, ShutdownException):
+            return
+        handler()
+        exc = handler.exception()
+        if exc is not None:
+            raise exc
+        handler.result()
+
+
+def _spin_events(nodes: list[Node]) -> None:
+    """Every callback of ``nodes`` through ``rclpy.experimental.EventsExecutor`` (C++ event queue),
+    and the nodes' :attr:`~LockstepNode.wake_at` wake-ups between events."""
+    ctx = nodes[0].context
+    executor = EventsExecutor(context=ctx)
+    for n in nodes:
+        executor.add_node(n)
+    monotonic = time.monotonic
+    timeout = SLOW_PERIOD_S
+    try:
+        while ctx.ok():
+            executor.spin_once(timeout_sec=timeout)
+            now = monotonic()
+            nxt = _wake(nodes, now)
+            timeout = SLOW_PERIOD_S if nxt is None else max(0.0, min(SLOW_PERIOD_S, nxt - now))
+    finally:
+        for n in nodes:
+            executor.remove_node(n)
 
 
 _PR_SET_PDEATHSIG = 1
@@ -575,6 +744,54 @@ def set_parent_death_signal(sig: signal.Signals = signal.SIGTERM) -> bool:
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         return int(libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+#: Environment variable: the nice value (0..19) of a node's loop thread relative to rmw's own threads.
+LOOP_NICE_ENV = 'RRSA_LOOP_NICE'
+#: Default of :data:`LOOP_NICE_ENV`. Why: a graph running as fast as it goes keeps every core busy
+#: with its loop threads; discovery (answering a new participant: ``ros2 node list``, ``ros2 topic
+#: echo``) and message reception run in rmw's threads, which then waited behind the loops. Lowering
+#: only the loop threads lets those run first; the loops keep their order among themselves.
+LOOP_NICE = 5
+
+
+def lower_loop_priority(env: dict[str, str] | None = None) -> int:
+    """Lower the calling thread's priority by :data:`LOOP_NICE_ENV` (Linux nice is per thread);
+    returns the nice value set (0: unchanged or unsupported)."""
+    raw = (os.environ if env is None else env).get(LOOP_NICE_ENV, '')
+    nice = int(raw) if raw.strip().lstrip('-').isdigit() else LOOP_NICE
+    nice = max(0, min(19, nice))
+    if nice == 0 or not sys.platform.startswith('linux'):
+        return 0
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
+    except OSError:
+        return 0
+    return nice
+
+
+_PR_SET_TIMERSLACK = 29
+#: Timer slack of a paced node's main thread, ns (Linux default 50 000).
+TIMER_SLACK_NS = 1000
+
+
+def set_timer_slack(ns: int = TIMER_SLACK_NS) -> bool:
+    """Linux: let timed waits of the calling thread wake within ``ns`` of their time.
+
+    Why: with the default 50 us slack, a wait set's wait that finds nothing ready costs ~100 us even
+    with a zero timeout (rmw_fastrtps waits on a condition variable; 30 us with 1 us slack), and a
+    paced step's release comes up to that late. Only the paced step driver's thread sets it: for
+    every thread of every node (DDS threads inherit it) it cost throughput in the measurements
+    (more, shorter sleeps). False where unsupported.
+    """
+    if not sys.platform.startswith('linux'):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(_PR_SET_TIMERSLACK, int(ns), 0, 0, 0)) == 0
     except (OSError, AttributeError):
         return False
 
@@ -649,24 +866,47 @@ def run_node(
     spin: Callable[[N], int | None] = spin_lockstep,
     interrupted: ExitCode = ExitCode.OK,
 ) -> None:
+    """Jazzy main() of one node: :func:`run_nodes` with ``factory`` alone, spun by ``spin(node)``."""
+
+    def spin_one(nodes: list[Node]) -> int | None:
+        return spin(nodes[0])  # type: ignore[arg-type]
+
+    run_nodes([factory], args, spin=spin_one, interrupted=interrupted)
+
+
+def run_nodes(
+    factories: list[Callable[[], Node]],
+    args: list[str] | None = None,
+    *,
+    spin: Callable[[list[Node]], int | None] = spin_nodes,
+    interrupted: ExitCode = ExitCode.OK,
+    drain: tuple[str, ...] = (),
+) -> None:
     """Jazzy main(): init, spin, clean shutdown on Ctrl-C, SIGTERM or external shutdown.
 
-    ``spin(node)`` runs the node (default :func:`spin_lockstep`); what it returns is the exit
-    code of the process (None: :attr:`ExitCode.OK`). A node ends early with ``SystemExit``
-    (:meth:`LockstepNode.stop_with`). Ctrl-C, SIGTERM or an external shutdown leave with
-    ``interrupted``, a :class:`ParameterError` (bad parameter) with :attr:`ExitCode.USAGE` and
-    its message on stderr. Whatever the end, crash included, ``node.destroy_node()`` runs (the
-    recorder closes its bag there).
+    One node per process (``ros2 run``, :func:`run_node`), or several in one (composition,
+    ``rrsa_hil``'s ``graph`` executable): the nodes are built in order in one context and spun
+    together by ``spin(nodes)`` (default :func:`spin_nodes`); what it returns is the exit code
+    of the process (None: :attr:`ExitCode.OK`). A node ends early with :class:`NodeExit`
+    (:meth:`LockstepNode.stop_with`): alone in its process it ends the process with its code;
+    composed, a node whose run is complete leaves the others running, and a fault of one
+    ends the process with that node's code after one stderr line naming it
+    (``[graph] node NAME ...``), the others' outputs flushed and the nodes named in ``drain``
+    (the recorder) spun until their inputs are quiet, so the bag keeps the last samples.
+    Ctrl-C, SIGTERM or an external shutdown leave with ``interrupted``, a
+    :class:`ParameterError` (bad parameter) with :attr:`ExitCode.USAGE` and its message on
+    stderr. Whatever the end, crash included, every node's ``destroy_node()`` runs (the
+    recorder closes its bag there), in reverse order of construction.
 
     SIGINT and SIGTERM (how the run script stops a node) raise KeyboardInterrupt while the
     context is still valid (rclpy's own handler would shut it down first), so a lockstep node
     waits for its last samples to be acknowledged before it leaves
     (:meth:`LockstepNode.flush_outputs`).
 
-    The node's lifetime is its parent's: the kernel sends SIGTERM when the parent dies
+    The process's lifetime is its parent's: the kernel sends SIGTERM when the parent dies
     (:func:`set_parent_death_signal`) and :class:`ParentWatch` does when the parent or the
     launcher (:data:`PARENT_PID_ENV`) is gone; both end as a SIGTERM from the launcher does.
-    Once the node is being destroyed, SIGINT and SIGTERM are ignored (run_node is a process's
+    Once the nodes are being destroyed, SIGINT and SIGTERM are ignored (run_nodes is a process's
     main, never called twice): only SIGKILL cuts the recorder's closing of its bag short.
     """
     signal.signal(signal.SIGINT, _on_stop_signal)
@@ -679,19 +919,33 @@ def run_node(
         watch.stop()
         sys.stderr.write(f'[parent-watch] {gone}: not starting\n')
         raise SystemExit(int(interrupted))
-    node: N | None = None
+    nodes: list[Node] = []
     code: int = ExitCode.OK
+    composed = len(factories) > 1
+    spun = False  # the CPU line only for a process that ran (not after a refused parameter)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-        node = factory()
-        code = spin(node) or ExitCode.OK
+        for factory in factories:
+            nodes.append(factory())
+        # Now that rmw's threads exist (they keep their priority): see LOOP_NICE.
+        lower_loop_priority()
+        spun = True
+        code = spin(nodes) or ExitCode.OK
+    except NodeExit as exc:
+        code = int(exc.code) if isinstance(exc.code, int) else ExitCode.FAILED
+        if composed and code != ExitCode.OK:
+            sys.stderr.write(f'[graph] node {exc.node} {describe(code)}' + (f': {exc.message}' if exc.message else '') + '\n')
+            sys.stderr.flush()
+            _after_fault(nodes, exc.node, drain)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = interrupted
-        if isinstance(node, LockstepNode):
-            try:
-                node.flush_outputs()
-            except KeyboardInterrupt:  # a second Ctrl-C: leave now
-                pass
+        try:
+            for n in nodes:
+                if isinstance(n, LockstepNode) and id(n) not in DESTROYED:
+                    n.flush_outputs()
+            _drain([n for n in nodes if id(n) not in DESTROYED and n.get_name() in drain])
+        except (KeyboardInterrupt, NodeExit):  # a second Ctrl-C: leave now
+            pass
     except ParameterError as exc:
         sys.stderr.write(f'{exc}\n')
         code = ExitCode.USAGE
@@ -701,8 +955,59 @@ def run_node(
         # that fired meanwhile): the recorder closes its bag here. SIGKILL still ends it.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        if node is not None:
-            node.destroy_node()
+        name = EXE_NAME if composed else (nodes[0].get_name() if nodes and id(nodes[0]) not in DESTROYED else '')
+        for n in reversed(nodes):
+            if id(n) not in DESTROYED:
+                DESTROYED.add(id(n))
+                n.destroy_node()
         rclpy.try_shutdown()
+        if spun:
+            _report_cpu(name)
+            if PROFILE is not None:
+                PROFILE.write(max((getattr(n, 'n_steps', 0) for n in nodes), default=0))
     if code != ExitCode.OK:
         raise SystemExit(int(code))
+
+
+#: How a composed process names itself in its CPU line when its nodes have left.
+EXE_NAME = 'graph'
+
+
+def _report_cpu(name: str) -> None:
+    """One stderr line with the process's CPU time (user + system, s) and its threads' count: the
+    run's profile table (README "Speed") is made of these lines of the nodes' logs."""
+    t = os.times()
+    try:
+        sys.stderr.write(f'[cpu] {name or "process"} {t.user + t.system:.3f} s (user {t.user:.3f}, system {t.system:.3f})\n')
+        sys.stderr.flush()
+    except OSError:
+        pass
+
+
+def _after_fault(nodes: list[Node], culprit: str, drain: tuple[str, ...]) -> None:
+    """A composed node stopped on a fault: the others flush what they sent, the draining nodes
+    (the recorder) take it; a second fault meanwhile changes nothing (the first one is the cause)."""
+    try:
+        for n in nodes:
+            if isinstance(n, LockstepNode) and id(n) not in DESTROYED and n.get_name() != culprit:
+                n.flush_outputs()
+        _drain([n for n in nodes if id(n) not in DESTROYED and n.get_name() in drain])
+    except (NodeExit, KeyboardInterrupt):
+        pass
+
+
+#: A draining node is spun until no loop message came for this long, s (at most :data:`DRAIN_LIMIT_S`).
+DRAIN_QUIET_S = 0.3
+DRAIN_LIMIT_S = 5.0
+
+
+def _drain(nodes: list[Node]) -> None:
+    """Spin ``nodes`` (the recorder of a composed process) until their loop inputs are quiet."""
+    if not nodes or not nodes[0].context.ok():
+        return
+    deadline = time.monotonic() + DRAIN_LIMIT_S
+    while time.monotonic() < deadline:
+        before = sum(getattr(n, 'received', 0) for n in nodes)
+        spin_nodes(nodes, kind='waitset', idle_s=DRAIN_QUIET_S)
+        if sum(getattr(n, 'received', 0) for n in nodes) == before:
+            return

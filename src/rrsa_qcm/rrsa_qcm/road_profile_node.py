@@ -5,14 +5,23 @@ k-1 (its /quarter_car/state of step k-1), so simulated time never runs ahead of 
 road samples themselves are known in advance and go out up to ``lead_steps`` ahead of the
 quarter car (keep-all QoS: nothing is dropped), which keeps the road off the loop's critical
 path without changing any value.
+
+Paced (parameter ``rate`` > 0, the run script's ``--rate``): the road sample of step k goes out
+no earlier than its release on the wall clock (:class:`rrsa_msgs_py.pacing.Pacer`, step 0 at the
+start), so the whole loop, which needs it, follows the wall clock; simulated time still advances
+in exact steps. ``rate`` 0 (default): as fast as the loop goes.
 """
 
 from __future__ import annotations
 
+import time
+
 from rcl_interfaces.msg import ParameterDescriptor
 
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.lockstep import LockstepNode, run_node
+from rrsa_msgs_py.lockstep import LockstepNode, run_node, set_timer_slack
+from rrsa_msgs_py.pacing import Pacer, PacingError, check_rate
+from rrsa_msgs_py.params import ParameterError
 
 from .road import RoadParams, RoadProfile
 
@@ -28,6 +37,17 @@ class RoadProfileNode(LockstepNode):
                 ParameterDescriptor(description='road samples published ahead of the quarter car [steps]', read_only=True),
             ).value
         )
+        rate_desc = ParameterDescriptor(
+            description='pace: factor of real time (1.0 real time, 0.25 quarter speed; 0 as fast as possible)',
+            read_only=True,
+        )
+        try:
+            rate = check_rate(self.declare_parameter('rate', 0.0, rate_desc).value)
+        except PacingError as exc:
+            raise ParameterError(f'road_profile: {exc}') from None
+        self.pacer = Pacer(rate) if rate > 0.0 else None
+        if self.pacer is not None:
+            set_timer_slack()  # releases within ~1 us of their time, not the default 50 us
         self.road = RoadProfile(params, self.n_steps, float(C.STEP_HZ))
         self.k_road = 0
         # The recorder must hold /clock from step 0; other nodes' TimeSources may come and go.
@@ -39,12 +59,21 @@ class RoadProfileNode(LockstepNode):
 
     def _road_ahead(self) -> None:
         limit = min(self.n_steps, self.k + self.lead)
+        pacer = self.pacer
+        if pacer is not None:
+            released = pacer.released(time.monotonic())
+            if released < limit:
+                limit = released
+                # Woken by the spin loop at the next release, message or not.
+                self.wake_at = pacer.release(released)
         while self.k_road < limit:
             z, w = self.road.sample(self.k_road)
             self.pub_road(self.k_road, zr=z, vr=w)
             self.k_road += 1
 
     def on_start(self) -> None:
+        if self.pacer is not None:
+            self.pacer.start(time.monotonic())
         self.pub_clock(0)
         self._road_ahead()
         self.k = 1

@@ -46,6 +46,7 @@ STUDY_FILES = {
     'noise': ('noise.csv', 'noise.png', 'noise.md'),
     'discrete': ('discrete.csv', 'discrete.png', 'discrete_poles.png', 'discrete.md'),
     'calibration': ('calibration.csv', 'calibration.png', 'calibration.md'),
+    'margins': ('margins.csv', 'margins.png', 'margins.md'),
 }
 SWEPT = {
     'skyhook': ['power_monitor.model', 'rrsa_controller.c', 'rrsa_controller.c_s'],

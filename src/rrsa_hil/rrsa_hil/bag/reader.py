@@ -25,7 +25,17 @@ from rrsa_hil.sim.engine import DIVERGENCE_DEFLECTION
 from rrsa_hil.sim.metrics import compute_metrics, trip_json
 from rrsa_msgs_py import contract as C
 
-__all__ = ['FIELDS', 'BagRun', 'metrics_of', 'params_file', 'params_of', 'read_bag_messages', 'read_run', 'read_trip']
+__all__ = [
+    'FIELDS',
+    'BagRun',
+    'metrics_of',
+    'params_file',
+    'params_of',
+    'read_bag_messages',
+    'read_run',
+    'read_timing',
+    'read_trip',
+]
 
 
 def read_run(path: str | Path) -> BagRun:
@@ -95,6 +105,39 @@ def read_trip(path: str | Path) -> dict[str, Any] | None:
                 elif (m := _TRIP_TEXT.search(st.message)) is not None:
                     found = {'cause': None, 'step': int(m.group(1)), 'time': float(m.group(2))}
     except Exception:  # noqa: BLE001 - an unreadable /diagnostics is no trip; the steps still say incomplete
+        return found
+    return found
+
+
+#: Prefix of the recorder's step-timing values in its last /diagnostics status (nodes/recorder.py).
+TIMING_PREFIX = 'timing '
+
+
+def read_timing(path: str | Path) -> dict[str, Any] | None:
+    """The step timing the recorder wrote into the bag as it closed it (its last /diagnostics status):
+    ``rate``, ``steps``, ``wall_per_step_{p50,p99,max}_us``, ``late_steps``, ``late_fraction``, ...
+    (see ``rrsa_msgs_py.pacing.StepTiming``), plus ``complete``; None for a bag without it (an older
+    bag, a recorder that was killed)."""
+    found: dict[str, Any] | None = None
+    try:
+        for _, _, msg in iter_messages(path, [C.TOPIC_DIAGNOSTICS]):
+            for st in msg.status:
+                if st.name != C.NODE_RECORDER:
+                    continue
+                values = {v.key[len(TIMING_PREFIX) :]: v.value for v in st.values if v.key.startswith(TIMING_PREFIX)}
+                if not values:
+                    continue
+                out: dict[str, Any] = {}
+                for k, v in values.items():
+                    try:
+                        num = float(v)
+                    except ValueError:
+                        out[k] = v
+                        continue
+                    out[k] = int(num) if num.is_integer() and k in ('steps', 'late_steps', 'late_over_period') else num
+                out['complete'] = {v.key: v.value for v in st.values}.get('complete') == 'True'
+                found = out
+    except Exception:  # noqa: BLE001 - an unreadable /diagnostics has no timing; the run's figures still stand
         return found
     return found
 

@@ -41,7 +41,7 @@ COMMANDS: dict[str, Command] = {
         'run a scenario in the in-process engine, print metrics JSON',
     ),
     'stability': Command(
-        'rrsa_hil.cli.sim', 'add_stability_arguments', 'cmd_stability', 'poles of the bench and of the HIL loop'
+        'rrsa_hil.cli.sim', 'add_stability_arguments', 'cmd_stability', 'poles and margins of the bench and of the HIL loop'
     ),
     'spectral': Command(
         'rrsa_hil.cli.sim',
@@ -54,6 +54,12 @@ COMMANDS: dict[str, Command] = {
         'add_arguments',
         'cmd_analyze',
         'metrics, plots, CSV and a report of a recorded bag (rosbags only)',
+    ),
+    'identify': Command(
+        'rrsa_hil.cli.identify',
+        'add_arguments',
+        'cmd_identify',
+        "fit the bench model's parameters to a recorded run (fit, intervals, plots, parameter file)",
     ),
     'bag': Command(
         'rrsa_hil.cli.bag', 'add_arguments', 'cmd_bag', 'bag tools: repair BAG rebuilds an unclosed bag (a crash, a full disk)'

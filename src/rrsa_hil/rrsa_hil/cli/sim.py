@@ -1,7 +1,9 @@
 """``rrsa simulate | stability | spectral | scenarios``: the in-process engine and its analyses.
 
 ``simulate`` runs a scenario and prints the metrics JSON; ``stability`` the poles of the bench
-and of the HIL loop; ``spectral`` the metrics predicted from the road PSD (no time simulation);
+and of the HIL loop and their gain, phase and delay margins (loop broken at the Kollmorgen current
+where it enters the bench, key ``margins``, see :mod:`rrsa_hil.sim.stability`); ``spectral`` the
+metrics predicted from the road PSD (no time simulation);
 ``scenarios`` lists the installed scenarios.
 """
 
@@ -30,7 +32,10 @@ def _common(p: argparse.ArgumentParser, scenario_required: bool = True) -> None:
 
 
 def _config(args: argparse.Namespace) -> RunConfig:
-    overrides = parse_sets(args.set or [])
+    # A parameter file (e.g. rrsa identify's bench_params.yaml) sits between the scenario and --set.
+    params_file = getattr(args, 'params', None)
+    overrides = scenario.load_params_file(params_file) if params_file else {}
+    overrides.update(parse_sets(args.set or []))
     for key in ('mode', 'duration', 'seed'):
         val = getattr(args, key, None)
         if val is not None:
@@ -49,6 +54,11 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--duration', type=float)
     p.add_argument('--seed', type=int)
     p.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    p.add_argument(
+        '--params',
+        metavar='FILE',
+        help='parameter file (node: {ros__parameters: {...}}, e.g. rrsa identify --out DIR: DIR/bench_params.yaml), before --set',
+    )
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

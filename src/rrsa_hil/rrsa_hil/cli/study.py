@@ -1,4 +1,5 @@
-"""``rrsa study NAME --out DIR [--duration S] [--jobs N]``: the lab's studies (:mod:`rrsa_hil.studies.registry`)."""
+"""``rrsa study NAME --out DIR [--duration S] [--jobs N | --scheduler tcp://HOST:PORT]``: the lab's studies
+(:mod:`rrsa_hil.studies.registry`), in local worker processes or on a dask.distributed cluster."""
 
 from __future__ import annotations
 
@@ -12,12 +13,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('name', choices=[*STUDIES, 'all'], help='study to run')
     p.add_argument('--out', default='study', help='output folder (created; default ./study)')
     p.add_argument('--duration', type=float, default=None, help="length of the random-road runs, s (default 30, the study's)")
-    p.add_argument('--jobs', type=int, default=None, help='worker processes (default: number of cores)')
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        '--jobs',
+        '--workers',
+        dest='jobs',
+        type=int,
+        default=None,
+        metavar='N',
+        help='local worker processes (default: number of cores)',
+    )
+    where.add_argument(
+        '--scheduler',
+        default=None,
+        metavar='tcp://HOST:PORT',
+        help='run the points on this running dask.distributed scheduler (`dask scheduler`; workers: `dask worker ADDR`)',
+    )
 
 
 def cmd_study(args: argparse.Namespace) -> int:
     """Run the study (or all); progress on stderr, each study's summary on stdout."""
-    for r in run_study(args.name, Path(args.out), args.duration, args.jobs):
+    for r in run_study(args.name, Path(args.out), args.duration, args.jobs, args.scheduler):
         print(f'== study {r.name} ({r.wall_time:.1f} s) -> {r.out}')
         for line in r.summary:
             print(line)

@@ -105,3 +105,48 @@ def load(name_or_path: str, overrides: Mapping[str, Any] | None = None, extra: S
     except HilParameterError as exc:
         msg = f'scenario {name}: {exc}'
         raise ScenarioError(msg) from None
+
+
+def load_params_file(path: str | Path) -> dict[str, Any]:
+    """Flat ``node.parameter`` overrides from a parameter file, validated against the nodes' parameters.
+
+    Format: the run's params.yaml structure, ``node: {ros__parameters: {parameter: value}}`` (what
+    ``rrsa identify`` writes), or the shorter ``node: {parameter: value}``. A file that is no such
+    mapping, an unknown node or an unknown parameter is refused with a :class:`ScenarioError`
+    naming the file and the key; values are checked (type, range) when applied (:func:`load`).
+    """
+    p = Path(path)
+    if not p.is_file():
+        msg = f'parameter file {p} not found'
+        raise ScenarioError(msg)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        problem = ' '.join(str(getattr(exc, 'problem', None) or exc).split())
+        msg = f'parameter file {p}: not valid YAML ({problem})'
+        raise ScenarioError(msg) from None
+    if not isinstance(data, dict):
+        msg = f'parameter file {p}: top level must map node names ({", ".join(NODE_PARAMS)}) to parameters'
+        raise ScenarioError(msg)
+    out: dict[str, Any] = {}
+    for node, body in data.items():
+        if node not in NODE_PARAMS:
+            msg = f'parameter file {p}: unknown node {node!r} (nodes: {", ".join(NODE_PARAMS)})'
+            raise ScenarioError(msg)
+        fields = body
+        if isinstance(body, dict) and 'ros__parameters' in body:
+            extra = [str(k) for k in body if k != 'ros__parameters']
+            if extra:
+                msg = f'parameter file {p}: {node} has keys beside ros__parameters: {", ".join(extra)}'
+                raise ScenarioError(msg)
+            fields = body['ros__parameters']
+        if not isinstance(fields, dict):
+            msg = f'parameter file {p}: {node} must map parameter names to values'
+            raise ScenarioError(msg)
+        specs = NODE_PARAMS[node].specs()
+        for field, val in fields.items():
+            if field not in specs:
+                msg = f'parameter file {p}: unknown parameter {node}.{field} ({node} has: {", ".join(specs)})'
+                raise ScenarioError(msg)
+            out[f'{node}.{field}'] = val
+    return out

@@ -27,7 +27,7 @@ import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from typing import IO
+from typing import IO, Any
 
 from rrsa_hil.errors import HilError
 
@@ -153,9 +153,79 @@ def _probe(listen: float, wanted: Sequence[str]) -> list[str]:
         rclpy.try_shutdown()
 
 
+#: How long ros2cli's commands spin a fresh node before they read the graph (``ros2 node list``,
+#: ``ros2 topic list``/``echo`` without a daemon), s.
+ROS2CLI_SPIN_S = 0.5
+
+
+def what_a_tool_sees(env: Mapping[str, str], spin: float = ROS2CLI_SPIN_S) -> dict[str, Any]:
+    """What ``ros2 node list`` / ``ros2 topic list`` would print on the domain of ``env``, done as
+    ros2cli does it without a daemon: a fresh process and node, spun ``spin`` s, then
+    ``get_node_names_and_namespaces`` and ``get_topic_names_and_types``.
+
+    Returns ``{'nodes': [...], 'topics': {name: [types]}, 'first_seen_s': {name: s}}`` where
+    ``first_seen_s`` is when each node or topic first showed up after the node was created
+    (polled every 10 ms while spinning), and ``startup_s`` the time from process start to the
+    node (not counted: ros2cli pays it too, before its spin starts).
+    """
+    cmd = [sys.executable, '-P', '-m', 'rrsa_hil.graph.domain', 'tool', str(spin)]
+    try:
+        res = subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=PROBE_TIMEOUT_S, check=False)
+    except subprocess.TimeoutExpired as exc:
+        msg = f'the ROS graph query on domain {env.get("ROS_DOMAIN_ID", "0")} did not answer in {PROBE_TIMEOUT_S:g} s'
+        raise HilError(msg) from exc
+    lines = res.stdout.strip().splitlines()
+    if res.returncode != 0 or not lines:
+        tail = (res.stderr.strip().splitlines() or ['no output'])[-1]
+        msg = f'the ROS graph query on domain {env.get("ROS_DOMAIN_ID", "0")} failed: {tail}'
+        raise HilError(msg)
+    out: dict[str, Any] = json.loads(lines[-1])
+    return out
+
+
+def _tool(spin: float) -> dict[str, Any]:
+    """The query of :func:`what_a_tool_sees`, in its own process."""
+    t_start = time.monotonic()
+    # lazy: rclpy only in the probe process; the run script itself never joins a domain
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor  # lazy: see above
+    from rclpy.signals import SignalHandlerOptions  # lazy: see above
+
+    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node(f'rrsa_tool_probe_{os.getpid()}', start_parameter_services=False)
+        me = node.get_name()
+        t0 = time.monotonic()
+        first: dict[str, float] = {}
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while (now := time.monotonic()) - t0 < spin:
+            executor.spin_once(timeout_sec=0.01)
+            for n, _ in node.get_node_names_and_namespaces():
+                first.setdefault(n, now - t0)
+            for t, _ in node.get_topic_names_and_types():
+                first.setdefault(t, now - t0)
+        nodes = sorted(n for n, _ in node.get_node_names_and_namespaces() if n != me)
+        topics = {t: list(types) for t, types in node.get_topic_names_and_types()}
+        first.pop(me, None)
+        executor.remove_node(node)
+        node.destroy_node()
+        return {
+            'nodes': nodes,
+            'topics': topics,
+            'first_seen_s': {k: round(v, 3) for k, v in first.items()},
+            'startup_s': round(t0 - t_start, 3),
+        }
+    finally:
+        rclpy.try_shutdown()
+
+
 if __name__ == '__main__':
     if len(sys.argv) >= 3 and sys.argv[1] == 'nodes':
         print(json.dumps(_probe(float(sys.argv[2]), sys.argv[3:])))
         sys.exit(0)
-    sys.stderr.write('usage: python -m rrsa_hil.graph.domain nodes LISTEN_S [NODE ...]\n')
+    if len(sys.argv) == 3 and sys.argv[1] == 'tool':
+        print(json.dumps(_tool(float(sys.argv[2]))))
+        sys.exit(0)
+    sys.stderr.write('usage: python -m rrsa_hil.graph.domain nodes LISTEN_S [NODE ...] | tool SPIN_S\n')
     sys.exit(2)

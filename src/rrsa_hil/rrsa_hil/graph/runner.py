@@ -66,7 +66,7 @@ import yaml
 
 from rrsa_hil.analysis.report import summary_plots
 from rrsa_hil.bag.io import BAG_SIZE_SAFETY, describe_disk, existing_parent, expected_bag_bytes
-from rrsa_hil.bag.reader import metrics_of, read_run, read_trip
+from rrsa_hil.bag.reader import metrics_of, read_run, read_timing, read_trip
 from rrsa_hil.bag.repair import copy_atomic, needs_repair, repair_bag
 from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig
@@ -255,13 +255,14 @@ def nodes_for(mode: str) -> list[str]:
 
 
 def node_parameters(
-    cfg: RunConfig, bag: Path, storage: str, stall_timeout: float, start_timeout: float = 60.0
+    cfg: RunConfig, bag: Path, storage: str, stall_timeout: float, start_timeout: float = 60.0, rate: float | None = None
 ) -> dict[str, dict[str, Any]]:
-    """node -> ros__parameters for a run."""
+    """node -> ros__parameters for a run (``rate``: the pace, for the step driver and the recorder; None: full speed)."""
     run = {'mode': cfg.mode, 'duration': float(cfg.duration), 'use_sim_time': True}
+    pace = {'rate': float(rate or 0.0)}
     by = cfg.node_parameters()
     out = {
-        C.NODE_ROAD_PROFILE: {**run, **by['road_profile']},
+        C.NODE_ROAD_PROFILE: {**run, **pace, **by['road_profile']},
         C.NODE_QUARTER_CAR: {**run, 'vehicle': cfg.vehicle, 'tau_bench': cfg.bench.tau_bench, **by['quarter_car']},
         C.NODE_BENCH_PLANT: {**run, **by['bench_plant']},
         C.NODE_COMPENSATOR: {**run, **by['compensator']},
@@ -280,6 +281,7 @@ def node_parameters(
             'run_params': str(bag.parent / 'params.yaml'),
             'compression': 'zstd',
             'comfort_weighting': cfg.comfort_weighting,
+            **pace,
         },
     }
     return {n: {'ros__parameters': p} for n, p in out.items() if n in nodes_for(cfg.mode)}
@@ -287,6 +289,15 @@ def node_parameters(
 
 #: The live view's executable (package rrsa_hil): not a loop node, started only with ``--live``.
 LIVE_VIEW = 'live_view'
+#: The composed graph's executable (package rrsa_hil, :mod:`rrsa_hil.nodes.composed`): the loop
+#: nodes (``--compose loop``), or the loop nodes and the recorder (``--compose all``), in one process.
+COMPOSED = 'graph'
+#: ``--compose`` choices: what goes into the one process.
+COMPOSE_MODES = ('loop', 'all')
+#: Environment variable naming the executor of the lockstep nodes (``rrsa_msgs_py.lockstep.EXECUTOR_ENV``;
+#: not imported: that module needs rclpy).
+EXECUTOR_ENV = 'RRSA_EXECUTOR'
+EXECUTORS = ('waitset', 'events')
 
 
 def live_view_parameters(cfg: RunConfig, port: int) -> dict[str, dict[str, Any]]:
@@ -295,10 +306,11 @@ def live_view_parameters(cfg: RunConfig, port: int) -> dict[str, dict[str, Any]]
     return {LIVE_VIEW: {'ros__parameters': {'mode': cfg.mode, 'port': int(port), 'current_limit': limit, 'use_sim_time': True}}}
 
 
-def command(node: str, params_file: Path) -> list[str]:
-    """``ros2 run`` command line of a node, or the installed executable itself."""
-    pkg = 'rrsa_hil' if node == LIVE_VIEW else C.NODE_PACKAGES[node]
-    tail = ['--ros-args', '--params-file', str(params_file)]
+def command(node: str, params_file: Path, options: Sequence[str] = ()) -> list[str]:
+    """``ros2 run`` command line of a node (or of :data:`LIVE_VIEW`, :data:`COMPOSED`), or the
+    installed executable itself; ``options`` go before ``--ros-args``."""
+    pkg = 'rrsa_hil' if node in (LIVE_VIEW, COMPOSED) else C.NODE_PACKAGES[node]
+    tail = [*options, '--ros-args', '--params-file', str(params_file)]
     if shutil.which('ros2') and not os.environ.get('RRSA_NO_ROS2CLI'):
         return ['ros2', 'run', pkg, node, *tail]
     exe = ROOT / 'install' / pkg / 'lib' / pkg / node
@@ -322,10 +334,29 @@ class GraphRun:
         start_timeout: float = 60.0,
         force: bool = False,
         live_port: int | None = None,
+        compose: str | None = None,
+        executor: str | None = None,
+        rate: float | None = None,
     ) -> None:
         """``force``: replace a previous run's output in ``out`` (else a non-empty ``out`` is refused);
         ``live_port``: also start the live view (Foxglove WebSocket server on that port), outside the
-        run: its end is no failure of the run, and the loop does not wait for it."""
+        run: its end is no failure of the run, and the loop does not wait for it;
+        ``compose``: None (a process per node, the default), ``loop`` (the loop nodes in one process,
+        the recorder in its own) or ``all`` (the recorder in that process too);
+        ``executor``: how the nodes spin (:data:`EXECUTORS`; None: the environment's, else ``waitset``);
+        ``rate``: pace the loop to the wall clock at this factor of real time (None: as fast as it goes)."""
+        if compose is not None and compose not in COMPOSE_MODES:
+            msg = f'compose must be one of {", ".join(COMPOSE_MODES)}, got {compose!r}'
+            raise UsageError(msg)
+        if executor is not None and executor not in EXECUTORS:
+            msg = f'executor must be one of {", ".join(EXECUTORS)}, got {executor!r}'
+            raise UsageError(msg)
+        if rate is not None and not (rate > 0.0 and rate < float('inf')):
+            msg = f'--rate must be a positive factor of real time (1.0: real time), got {rate}'
+            raise UsageError(msg)
+        self.compose = compose
+        self.executor = executor
+        self.rate = rate
         self.cfg = cfg
         # Absolute: the path goes into the nodes' parameters and travels with the bag.
         self.out = out.resolve()
@@ -383,6 +414,8 @@ class GraphRun:
         self._out_lock = claim_out(self.out, self.force)
         self.env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.env.setdefault('PYTHONUNBUFFERED', '1')
+        if self.executor is not None:
+            self.env[EXECUTOR_ENV] = self.executor
         # A node stops when this process is gone, even killed by SIGKILL (lockstep.run_node).
         self.env[LAUNCHER_PID_ENV] = str(os.getpid())
         (self.out / 'logs').mkdir(exist_ok=True)
@@ -390,7 +423,7 @@ class GraphRun:
         if profile is not None:
             self.log(f'Fast DDS profile {profile} (writer heartbeat 50 ms)')
         self._take_domain()
-        params = node_parameters(self.cfg, self.bag, self.storage, self.stall_timeout, self.start_timeout)
+        params = node_parameters(self.cfg, self.bag, self.storage, self.stall_timeout, self.start_timeout, self.rate)
         self.params_file = self.out / 'params.yaml'
         write_atomic(self.params_file, yaml.safe_dump(params, sort_keys=False))
         if self.live_port is not None:
@@ -402,14 +435,30 @@ class GraphRun:
             p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
             self.live = Proc(LIVE_VIEW, p, log)
             self.log(f'live view on ws://localhost:{self.live_port} (Foxglove: Open connection)')
-        for node in nodes_for(self.cfg.mode):
-            cmd = command(node, self.params_file)
-            log = open(self.out / 'logs' / f'{node}.log', 'wb')  # noqa: SIM115 - closed in stop()
+        for name, cmd in self.commands():
+            log = open(self.out / 'logs' / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
             p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-            self.procs.append(Proc(node, p, log))
-        how = ' '.join(command(C.NODE_ROAD_PROFILE, self.params_file)[:3])
-        self.log(f'started {", ".join(p.name for p in self.procs)} ({how} ...)')
+            self.procs.append(Proc(name, p, log))
+        how = ' '.join(self.commands()[-1][1][:3])
+        what = ', '.join(p.name for p in self.procs)
+        if self.compose is not None:
+            loop = ', '.join(n for n in nodes_for(self.cfg.mode) if n != C.NODE_RECORDER or self.compose == 'all')
+            what += f' ({COMPOSED}: {loop} in one process)'
+        self.log(f'started {what} ({how} ...)' + (f', paced at {self.rate:g} x real time' if self.rate else ''))
         return self
+
+    def commands(self) -> list[tuple[str, list[str]]]:
+        """(process name, command line) of each process of the run, the recorder's process first
+        (:meth:`wait` watches it for the run's end)."""
+        if self.compose is None:
+            return [(node, command(node, self.params_file)) for node in nodes_for(self.cfg.mode)]
+        opts = ['--mode', self.cfg.mode]
+        if self.compose == 'all':
+            return [(COMPOSED, command(COMPOSED, self.params_file, [*opts, '--recorder']))]
+        return [
+            (C.NODE_RECORDER, command(C.NODE_RECORDER, self.params_file)),
+            (COMPOSED, command(COMPOSED, self.params_file, opts)),
+        ]
 
     def _others(self) -> list[str]:
         """Nodes of the graph alive on the domain of ``self.env`` (another run's)."""
@@ -485,7 +534,8 @@ class GraphRun:
                     return ExitCode.DISK_FULL, f'recorder: {self._last_error(rec) or "disk full"}'
                 if rc == ExitCode.STALLED:
                     return ExitCode.FAILED, f'recorder: {self._last_error(rec) or "the run stalled"}; see {self.out / "logs"}'
-                return ExitCode.FAILED, self.describe_exit(rec, rc)
+                # A composed process (--compose all) holds the bench: its trip keeps its code.
+                return ExitCode.TRIPPED if rc == ExitCode.TRIPPED else ExitCode.FAILED, self.describe_exit(rec, rc)
             for p in self.procs[1:]:
                 prc = p.popen.poll()
                 # A loop node leaves by itself once its run is complete: the recorder may still be
@@ -512,6 +562,12 @@ class GraphRun:
     def describe_exit(self, p: Proc, code: int) -> str:
         """One sentence on why node ``p`` ended (its TRIP or WATCHDOG line when it left one)."""
         log, lines = self._log_lines(p)
+        named = [line for line in lines if line.startswith('[graph] node ')]
+        if named:  # a composed process: the node that ended it, in its own words (lockstep.run_nodes)
+            return f'{named[0][len("[graph] ") :]} (in the composed process {p.name}; log {log})'
+        if p.name == COMPOSED:  # killed, or died without a word: every node in it is gone
+            inside = [n for n in nodes_for(self.cfg.mode) if n != C.NODE_RECORDER or self.compose == 'all']
+            return f'composed process {p.name} ({", ".join(inside)}) {describe(code)} (log {log})'
         cause = ''
         for line in lines:
             for tag in ('TRIP:', 'WATCHDOG:'):
@@ -569,6 +625,25 @@ class GraphRun:
         if self._out_lock is not None:
             self._out_lock.close()
             self._out_lock = None
+
+
+def timing_line(timing: dict[str, Any]) -> str:
+    """The run summary's sentence on the step timing the recorder measured (:func:`read_timing`)."""
+    text = (
+        f'wall time per step p50 {timing.get("wall_per_step_p50_us", 0):.0f} us, '
+        f'p99 {timing.get("wall_per_step_p99_us", 0):.0f} us, max {timing.get("wall_per_step_max_us", 0):.0f} us'
+    )
+    rate = float(timing.get('rate', 0.0))
+    if rate > 0:
+        steps = int(timing.get('steps', 0))
+        late = int(timing.get('late_steps', 0))
+        text += (
+            f'; paced at {rate:g} x real time: {late} of {steps} steps late '
+            f'({100.0 * float(timing.get("late_fraction", 0.0)):.2f} %; '
+            f'{int(timing.get("late_over_period", 0))} by more than a further step), '
+            f'latest by {float(timing.get("lateness_max_us", 0.0)):.0f} us'
+        )
+    return text
 
 
 def bag_metrics(bag: Path, cfg: RunConfig) -> dict[str, Any]:
@@ -654,6 +729,23 @@ def _parser() -> argparse.ArgumentParser:
     )
     ap.add_argument('--no-plots', action='store_true')
     ap.add_argument(
+        '--compose',
+        nargs='?',
+        const='loop',
+        choices=COMPOSE_MODES,
+        default=None,
+        help='the loop nodes in one process (loop, the default of --compose; the recorder in its own) '
+        'or the recorder too (all); without it: one process per node',
+    )
+    ap.add_argument('--executor', choices=EXECUTORS, default=None, help='how the nodes spin (default waitset)')
+    ap.add_argument(
+        '--rate',
+        type=float,
+        default=None,
+        metavar='FACTOR',
+        help='pace the loop to the wall clock: 1.0 real time, 0.25 quarter speed (default: as fast as it goes)',
+    )
+    ap.add_argument(
         '--live',
         nargs='?',
         type=int,
@@ -696,14 +788,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.out is None:
             out = unique_out(out)  # never a previous run's folder, even one started the same second
         with GraphRun(
-            cfg, out, args.storage, args.stall_timeout, start_timeout=args.start_timeout, force=args.force, live_port=args.live
+            cfg,
+            out,
+            args.storage,
+            args.stall_timeout,
+            start_timeout=args.start_timeout,
+            force=args.force,
+            live_port=args.live,
+            compose=args.compose,
+            executor=args.executor,
+            rate=args.rate,
         ) as run:
             try:
                 code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
             except KeyboardInterrupt:
                 by = _INTERRUPTED_BY[0] if _INTERRUPTED_BY else 'Ctrl-C'
                 interrupted, code, message = True, ExitCode.INTERRUPTED, f'interrupted ({by}): stopping every node'
-    except (OutDirError, DomainBusy) as exc:
+    except (OutDirError, DomainBusy, UsageError) as exc:
         sys.stderr.write(f'run_graph: error: {exc}\n')
         return ExitCode.USAGE
     except HilError as exc:  # no free domain, no install, a failed graph query: nothing was started
@@ -738,6 +839,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             pass
         except OSError as exc:  # a full disk: the metrics still count
             sys.stderr.write(f'[run_graph] no plots: {exc.strerror} on {describe_disk(out)}\n')
+    timing = read_timing(run.bag)
+    if timing is not None:
+        sys.stderr.write(f'[run_graph] {timing_line(timing)}\n')
     sys.stderr.write(f'[run_graph] bag {run.bag}\n')
     if interrupted:
         return code

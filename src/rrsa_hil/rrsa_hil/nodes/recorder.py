@@ -34,12 +34,14 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from rclpy.serialization import serialize_message
 
 from rrsa_hil.bag.io import BagWriter, describe_disk, is_disk_full
 from rrsa_hil.bag.repair import copy_atomic
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.exit_codes import ExitCode
-from rrsa_msgs_py.lockstep import LockstepNode, run_node
+from rrsa_msgs_py.exit_codes import ExitCode, describe
+from rrsa_msgs_py.lockstep import LockstepNode, NodeExit, run_node
+from rrsa_msgs_py.pacing import PacingError, StepTimes, check_rate
 from rrsa_msgs_py.params import ParameterError
 
 _STAMP = struct.Struct('<iI')
@@ -64,6 +66,10 @@ class RecorderNode(LockstepNode):
         compression = str(self.declare_parameter('compression', 'zstd').value)
         reserve = str(self.declare_parameter('reserve_file', '').value)
         run_params = str(self.declare_parameter('run_params', '').value)
+        try:
+            rate = check_rate(self.declare_parameter('rate', 0.0).value)
+        except PacingError as exc:
+            raise ParameterError(f'recorder: {exc}') from None
         self.t_first: float | None = None
         self.closed = True  # until the bag is open: destroy_node after a failed start has nothing to close
         if storage not in ('mcap', 'sqlite3'):
@@ -97,6 +103,10 @@ class RecorderNode(LockstepNode):
         #: Distinct steps 0..n-1 recorded per per-step topic (what completion counts).
         self.distinct: dict[str, int] = {t: 0 for t in self.per_step}
         self.exit_code: ExitCode | None = None
+        #: Wall-clock completion of each step (every per-step topic of it taken): wall time per
+        #: step, and with ``rate`` > 0 the steps that missed their deadline.
+        self.times = StepTimes(self.n_steps, rate)
+        self._parts = bytearray(self.n_steps)
         self.last_rx = time.monotonic()
         for spec in C.topics_for_mode(self.mode):
             self.writer.add_topic(spec.name, spec.type_name)
@@ -116,6 +126,9 @@ class RecorderNode(LockstepNode):
         seen = bytearray(n) if name in self.per_step else None
         distinct = self.distinct
         step_ns = C.STEP_NS
+        parts = self._parts
+        whole = len(self.per_step)
+        times = self.times
 
         def on_msg(buf: bytes) -> None:
             if self.closed:
@@ -132,16 +145,25 @@ class RecorderNode(LockstepNode):
                 self.last_rx = time.monotonic()
                 if self.t_first is None:
                     self.t_first = self.last_rx
+                    times.release_seen(self.last_rx)
                 # Completion counts distinct steps: a second message for a step (a foreign publisher,
                 # a stale or duplicate stamp) must not close the bag before the loop's last step is in.
                 k, rem = divmod(t_ns, step_ns)
                 if not rem and 0 <= k < n and not seen[k]:
                     seen[k] = 1
                     distinct[name] += 1
+                    parts[k] += 1
+                    if parts[k] == whole:
+                        times.complete(k, self.last_rx)
                     if distinct[name] >= n and self.complete():
                         self.finish(ExitCode.OK)
 
         return on_msg
+
+    @property
+    def received(self) -> int:
+        """Messages taken so far (all topics)."""
+        return sum(self.counts.values())
 
     def complete(self) -> bool:
         return all(self.distinct[t] >= self.n_steps for t in self.per_step)
@@ -231,7 +253,28 @@ class RecorderNode(LockstepNode):
         self.close()
         super().destroy_node()
 
+    def _record_timing(self, code: ExitCode) -> None:
+        """The run's step timing as the recorder's last /diagnostics message in the bag (written
+        directly: the bag closes next), so the bag itself says how the run kept pace."""
+        if self.closed:
+            return
+        timing = self.times.timing()
+        late = timing.rate > 0 and timing.late_over_period_fraction > 0.01
+        level = 2 if code not in (ExitCode.OK,) else (1 if late else 0)
+        text = 'run complete' if code == ExitCode.OK else f'run ended: {describe(code)}'
+        if timing.rate > 0:
+            text += f'; paced at {timing.rate:g} x real time, {timing.late_steps} of {timing.steps} steps late'
+        values = {f'timing {k}': str(v) for k, v in timing.as_dict().items()}
+        values['complete'] = str(code == ExitCode.OK)
+        k = max(0, min(self.n_steps - 1, int(self.times.steps_done()) - 1))
+        msg = C.diagnostic_array(k, [C.diagnostic_status(self.get_name(), text, level, self.get_name(), values)])
+        try:
+            self.writer.write_raw(C.TOPIC_DIAGNOSTICS, k * C.STEP_NS, serialize_message(msg))
+        except OSError as exc:
+            self.disk_failed(exc)
+
     def finish(self, code: ExitCode) -> None:
+        self._record_timing(code)
         self.close()
         if self.exit_code == ExitCode.DISK_FULL and code == ExitCode.OK:
             code = ExitCode.DISK_FULL  # every step arrived, but the bag's summary did not fit
@@ -240,7 +283,17 @@ class RecorderNode(LockstepNode):
         wall = time.monotonic() - (self.t_first or time.monotonic())
         steps = min(self.counts[t] for t in self.per_step)
         rate = steps / wall if wall > 0 else 0.0
-        self.get_logger().info(f'bag closed ({summary}); {steps} steps in {wall:.2f} s wall, {rate:.0f} steps/s')
+        timing = self.times.timing()
+        self.get_logger().info(
+            f'bag closed ({summary}); {steps} steps in {wall:.2f} s wall, {rate:.0f} steps/s; wall per step '
+            f'p50 {timing.wall_per_step_p50_us:.0f} us, p99 {timing.wall_per_step_p99_us:.0f} us, '
+            f'max {timing.wall_per_step_max_us:.0f} us'
+            + (
+                f'; paced at {timing.rate:g}: {timing.late_steps} steps late ({100 * timing.late_fraction:.2f} %)'
+                if timing.rate > 0
+                else ''
+            )
+        )
         if self.stats_file:
             stats = {
                 'steps': steps,
@@ -248,6 +301,7 @@ class RecorderNode(LockstepNode):
                 'steps_per_second': rate,
                 'realtime_factor': rate / C.STEP_HZ,
                 'exit_code': int(code),
+                'timing': timing.as_dict(),
             }
             tmp = Path(self.stats_file + '.tmp')
             try:
@@ -255,7 +309,7 @@ class RecorderNode(LockstepNode):
                 tmp.replace(self.stats_file)
             except OSError:
                 tmp.unlink(missing_ok=True)
-        raise SystemExit(int(code))
+        raise NodeExit(code, self.get_name(), '' if code == ExitCode.OK else f'recorder: {describe(code)}')
 
 
 def main(args: list[str] | None = None) -> None:

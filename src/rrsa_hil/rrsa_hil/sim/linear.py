@@ -4,8 +4,15 @@ The blocks are the very objects the engine steps (same discrete matrices, same s
 see :mod:`rrsa_hil.sim.engine`), with the tyre in contact and no saturation. Used for the
 stability analysis (poles) and the spectral predictor (frequency responses to the road).
 
-Total state: quarter car ``[zs, vs, zu, vu, zr]``, then bench, compensator blocks and PID
-(HIL), exogenous input: the road velocity w (or theta_ref for the bench alone).
+Total state: quarter car ``[zs, vs, zu, vu, zr]``, then bench, the sensor filters (encoder, load
+cell; only with an order > 0), compensator blocks, PID and the transport-delay lines
+(``compensator.delay_steps`` = k: k samples of theta_out on the way in, k of the current on the
+way out, i.e. z^-k in each direction; none with k = 0), exogenous input: the road velocity w (or
+theta_ref for the bench alone).
+
+The loop can be broken at the bench input (the Kollmorgen current as the bench receives it, after
+the delay line): :meth:`LinearLoop.open_loop` gives that open loop for the margins of
+:mod:`rrsa_hil.sim.stability`.
 """
 
 from __future__ import annotations
@@ -15,10 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rrsa_bench_sim.bench import OUTPUTS, BenchParams, discrete_model
+from rrsa_bench_sim.bench import OUTPUTS, BenchParams, discrete_model, sensor_filter
 from rrsa_compensator.controller import KollmorgenController
 from rrsa_compensator.strategies import strategy_gains
 from rrsa_hil.config.run import RunConfig
+from rrsa_msgs_py.lti import DiscreteLti
 from rrsa_qcm.quarter_car import QuarterCar
 
 
@@ -33,6 +41,19 @@ class LinearLoop:
     #: Indices of states that are pure integrators of the input (the road height), excluded
     #: from stability.
     free_states: tuple[int, ...] = ()
+    #: The bench input (Kollmorgen current) as (column of A it enters by, row of the state giving
+    #: it): ``A = A_open + outer(column, row)``; None without a bench.
+    bench_input: tuple[np.ndarray, np.ndarray] | None = None
+
+    def open_loop(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C) of the loop broken at the bench input, exogenous input at zero: u is the current
+        injected into the bench, y the current the controller sends back. The negative-feedback loop
+        gain is ``L(z) = -C (zI - A)^-1 B``; closing ``u = y`` gives :attr:`a` again."""
+        if self.bench_input is None:
+            msg = 'this loop has no bench: there is no Kollmorgen current to break it at'
+            raise ValueError(msg)
+        col, row = self.bench_input
+        return self.a - np.outer(col, row), col[:, None].copy(), row[None, :].copy()
 
     def freqresp(self, f_hz: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
         """Complex response of each named output to the input at f_hz (discrete, z = e^{j w dt})."""
@@ -70,16 +91,27 @@ def build_loop(cfg: RunConfig, part: str = 'hil', design_bench: BenchParams | No
     if part in ('hil', 'vehicle'):
         sizes.append(('qc', 5))
     ctrl = None
+    filters: dict[str, DiscreteLti] = {}
+    delay = 0
     if part in ('hil', 'bench'):
         bench = discrete_model(cfg.bench, dt)
         ctrl = KollmorgenController(cfg.controller, design_bench, dt)
         sizes.append(('bench', 4))
+        for nm in ('theta_out', 'load_cell'):
+            flt = sensor_filter(cfg.bench, nm, dt)
+            if flt is not None:
+                filters[nm] = flt
+                sizes.append((f'filter_{nm}', flt.n_states))
         ref, ff = ctrl.design.reference, ctrl.design.feedforward
         if ref is not None:
             sizes.append(('ref', ref.n_states))
         if ff is not None:
             sizes.append(('ff', ff.n_states))
         sizes.append(('pid', 3))
+        delay = cfg.controller.delay_steps
+        if delay:
+            sizes.append(('delay_meas', delay))
+            sizes.append(('delay_cmd', delay))
     total = sum(n for _, n in sizes)
     sl: dict[str, slice] = {}
     start = 0
@@ -98,6 +130,17 @@ def build_loop(cfg: RunConfig, part: str = 'hil', design_bench: BenchParams | No
 
     a_rows = np.zeros((total, total + 1))
     out: dict[str, np.ndarray] = {}
+    bench_col: np.ndarray | None = None
+    bench_row = zero()
+
+    def delay_line(name: str, signal: np.ndarray) -> np.ndarray:
+        """Rows of a k-sample shift register fed by ``signal``; returns its output (k steps old)."""
+        d0 = sl[name].start
+        a_rows[d0] = signal
+        for j in range(1, delay):
+            a_rows[d0 + j] = unit(d0 + j - 1)
+        return unit(d0 + delay - 1)
+
     if 'qc' in sl:
         q0 = sl['qc'].start
         zs, vs, zu, vu, zr = (unit(q0 + i) for i in range(5))
@@ -114,6 +157,12 @@ def build_loop(cfg: RunConfig, part: str = 'hil', design_bench: BenchParams | No
         brows = _state_rows(total, bsl, bench.c)
         for i, nm in enumerate(OUTPUTS):
             out[nm] = brows[i]
+        for nm, flt in filters.items():
+            fsl = sl[f'filter_{nm}']
+            raw = out[nm]
+            a_rows[fsl] = _state_rows(total, fsl, flt.a) + np.outer(flt.b[:, 0], raw)
+            out[nm] = _state_rows(total, fsl, flt.c)[0] + flt.d[0, 0] * raw
+        measured = delay_line('delay_meas', out['theta_out']) if delay else out['theta_out']
         target = theta_ref
         i_ff = zero()
         if 'ref' in sl:
@@ -126,11 +175,16 @@ def build_loop(cfg: RunConfig, part: str = 'hil', design_bench: BenchParams | No
             assert f is not None
             i_ff = _state_rows(total, sl['ff'], f.c)[0] + f.d[0, 0] * theta_ref
             a_rows[sl['ff']] = _state_rows(total, sl['ff'], f.a) + np.outer(f.b[:, 0], theta_ref)
-        e = ctrl.params.error_gain * (target - out['theta_out'])
+        e = ctrl.params.error_gain * (target - measured)
         pid = ctrl.pid
         current = _state_rows(total, sl['pid'], pid.c)[0] + pid.d[0, 0] * e + i_ff
         a_rows[sl['pid']] = _state_rows(total, sl['pid'], pid.a) + np.outer(pid.b[:, 0], e)
+        if delay:
+            current = delay_line('delay_cmd', current)
         a_rows[bsl] = _state_rows(total, bsl, bench.a) + np.outer(bench.b[:, 0], current)
+        bench_col = np.zeros(total)
+        bench_col[bsl] = bench.b[:, 0]
+        bench_row = current
         out['koll_current'] = current
         out['theta_target'] = target
         force = -out['load_cell'] * cfg.bench.tau_bench / qcp.tau_qc
@@ -150,4 +204,7 @@ def build_loop(cfg: RunConfig, part: str = 'hil', design_bench: BenchParams | No
     b = a_rows[:, total:]
     outputs = {k: (v[:total], float(v[total])) for k, v in out.items()}
     free = (sl['qc'].start + 4,) if 'qc' in sl else ()
-    return LinearLoop(a, b, outputs, dt, free)
+    # The break is taken with the exogenous input at zero (the current's input coefficient is not
+    # part of the loop gain).
+    brk = None if bench_col is None else (bench_col, bench_row[:total].copy())
+    return LinearLoop(a, b, outputs, dt, free, brk)

@@ -8,6 +8,13 @@ PNG figures (:mod:`rrsa_hil.analysis.figures`) and Markdown report. Every CSV ro
 run's ``complete``, ``steps``, ``duration_reached`` and ``trip`` columns (of METRIC_KEYS): a point
 that did not complete is marked there, and :func:`pmap` warns of it on stderr. Each result's ``summary``
 holds the lines the CLI prints on stdout; progress goes to stderr through :class:`Log`.
+
+The points of :func:`pmap` run in local worker processes, or, inside :func:`on_scheduler`, on a
+dask.distributed cluster (``rrsa study NAME --scheduler tcp://HOST:8786``) through
+``Client.get_executor(pure=False)``; the results come back in task order either way, so the files
+are the same. A point whose worker dies is rerun by the scheduler on another worker (up to the
+scheduler's ``distributed.scheduler.allowed-failures`` deaths, default 3); a point lost beyond that
+fails the study with a :class:`ClusterError` naming it, never a CSV with a hole.
 """
 
 from __future__ import annotations
@@ -16,8 +23,9 @@ import csv
 import math
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import CancelledError, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -25,6 +33,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from rrsa_hil.config import scenario
+from rrsa_hil.errors import HilError
 from rrsa_hil.sim import engine
 from rrsa_hil.sim.metrics import METRIC_KEYS, trip_text
 
@@ -109,27 +118,130 @@ def run_task(task: RunTask) -> dict[str, Any]:
     return out
 
 
+# --- where the points run: local processes or a dask.distributed cluster ---------------------
+
+
+class ClusterError(HilError):
+    """The points cannot run on the dask.distributed scheduler: it cannot be reached, a worker lacks
+    the project, or points were lost with their workers (exit code 2 from the CLI)."""
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """The dask.distributed client :func:`pmap` submits to inside :func:`on_scheduler`."""
+
+    address: str
+    client: Any  # distributed.Client (typed Any: dask is imported only for --scheduler)
+
+    def describe(self) -> str:
+        """Workers and threads now connected, for the progress log."""
+        nthreads = self.client.nthreads()
+        return f'points on the dask scheduler {self.address} ({len(nthreads)} worker(s), {sum(nthreads.values())} thread(s))'
+
+
+#: The cluster of the innermost :func:`on_scheduler` block (None: local worker processes).
+_cluster: Cluster | None = None
+
+
+@contextmanager
+def on_scheduler(address: str | None, timeout: float = 10.0) -> Iterator[Cluster | None]:
+    """Inside the block, :func:`pmap` runs its points on the dask.distributed scheduler at ``address``
+    (``tcp://HOST:PORT``; None: local worker processes as before). Connects within ``timeout`` s."""
+    global _cluster
+    if address is None:
+        yield None
+        return
+    # lazy: dask.distributed is needed only with --scheduler; rrsa --help and local studies never load it
+    from distributed import Client
+    from distributed.comm.addressing import get_address_host_port  # lazy: as above
+
+    try:
+        get_address_host_port(address)
+    except ValueError as exc:
+        # checked before Client(): a Client that failed on a bad address hangs 20 s in __del__
+        msg = f'--scheduler wants tcp://HOST:PORT, got {address!r}: {exc}'
+        raise ClusterError(msg) from None
+    try:
+        client = Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        msg = f'cannot reach the dask scheduler at {address} within {timeout:g} s: {exc}'
+        raise ClusterError(msg) from None
+    outer = _cluster
+    try:
+        _cluster = Cluster(address, client)
+        yield _cluster
+    finally:
+        _cluster = outer
+        client.close()
+
+
 def pmap(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int, log: Log, label: Callable[[Any], str] = str) -> list[Any]:
-    """``[fn(t) for t in tasks]`` over ``jobs`` worker processes, a stderr line per finished task."""
+    """``[fn(t) for t in tasks]`` over ``jobs`` worker processes (or the cluster of :func:`on_scheduler`,
+    whatever ``jobs``), a stderr line per finished task; results in task order."""
     n = len(tasks)
     results: list[Any] = [None] * n
     t0 = time.perf_counter()
-    if jobs <= 1 or n <= 1:
+    if _cluster is not None:
+        results = _pmap_cluster(_cluster, fn, tasks, log, label, t0)
+    elif jobs <= 1 or n <= 1:
         for i, t in enumerate(tasks):
             results[i] = fn(t)
             log(f'{i + 1}/{n} done: {label(t)} ({time.perf_counter() - t0:.1f} s)')
         return results
-    with ProcessPoolExecutor(max_workers=min(jobs, n)) as pool:
-        futs = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
-        for done, fut in enumerate(as_completed(futs), 1):
-            i = futs[fut]
-            results[i] = fut.result()
-            log(f'{done}/{n} done: {label(tasks[i])} ({time.perf_counter() - t0:.1f} s)')
+    else:
+        with ProcessPoolExecutor(max_workers=min(jobs, n)) as pool:
+            futs = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+            for done, fut in enumerate(as_completed(futs), 1):
+                i = futs[fut]
+                results[i] = fut.result()
+                log(f'{done}/{n} done: {label(tasks[i])} ({time.perf_counter() - t0:.1f} s)')
     for t, r in zip(tasks, results):
         if isinstance(r, dict) and r.get('trip'):
             log(f'WARNING: {label(t)}: {r["trip"]["message"]}')
         elif isinstance(r, dict) and r.get('diverged'):
             log(f'WARNING: {label(t)}: left the physical range after {r.get("duration", 0.0):.3f} s')
+    return results
+
+
+def _pmap_cluster(
+    cluster: Cluster, fn: Callable[[Any], Any], tasks: Sequence[Any], log: Log, label: Callable[[Any], str], t0: float
+) -> list[Any]:
+    """:func:`pmap` on the cluster: every point, or a :class:`ClusterError` naming the lost ones."""
+    # lazy: only reached inside on_scheduler, which has imported distributed already
+    from distributed import KilledWorker
+
+    n = len(tasks)
+    results: list[Any] = [None] * n
+    lost: dict[int, str] = {}
+    # pure=False: two equal tasks are two points, as in the local pool. A worker's death is not a task
+    # error: the scheduler reruns the points it was running elsewhere (allowed-failures), so no retries=.
+    with cluster.client.get_executor(pure=False) as pool:
+        futs = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+        done = 0
+        for fut in as_completed(futs):
+            i = futs[fut]
+            try:
+                results[i] = fut.result()
+            except KilledWorker as exc:
+                lost[i] = f'its worker died {exc.allowed_failures + 1} time(s)'
+            except CancelledError:
+                lost[i] = 'cancelled: the connection to the scheduler was lost'
+            except ImportError as exc:
+                msg = (
+                    f'a dask worker of {cluster.address} cannot import the study code ({exc}); '
+                    'install the project on every worker host the same way (scripts/setup.sh) and start '
+                    '`dask worker` from its .venv'
+                )
+                raise ClusterError(msg) from None
+            else:
+                done += 1
+                log(f'{done}/{n} done: {label(tasks[i])} ({time.perf_counter() - t0:.1f} s)')
+                continue
+            log(f'LOST: {label(tasks[i])}: {lost[i]}')
+    if lost:
+        names = '; '.join(f'{label(tasks[i])} ({why})' for i, why in sorted(lost.items()))
+        msg = f'{len(lost)} of {n} points lost on the dask cluster at {cluster.address}: {names}'
+        raise ClusterError(msg)
     return results
 
 

@@ -1,4 +1,4 @@
-"""``rrsa study NAME --out DIR [--duration S] [--jobs N]``: the lab's studies (issue 4, SPEC section 4).
+"""``rrsa study NAME --out DIR [--duration S] [--jobs N | --scheduler ADDR]``: the lab's studies (issue 4, SPEC section 4).
 
 Each study computes a result object (numbers, arrays, rows; no matplotlib), then renders it into
 DIR: a CSV (swept parameters by their ``node.parameter`` names, then the metric keys of
@@ -20,13 +20,17 @@ noise              sensor noise (load cell +-250 N, position +-1.5 mm) vs noisel
 discrete           continuous (exact) vs discrete (forward Euler) bench
 calibration        bench calibrations (Jm, Ap, V): stability pattern, growth rates, current,
                    f_cut effect and robustness figures for each (spectral, no time runs)
+margins            stable region and gain / phase / delay margins per compensator kind over
+                   (design damping, bench damping), over the transport delay and over the
+                   encoder / load-cell cut-off (linearised loop, no time runs)
 all                every study, each into DIR/NAME
 =================  ==========================================================================
 
 ``--duration`` sets the length of the time-domain runs on random roads (default 30 s, the
 study's); the bump sequence always runs its scenario's 6 s. ``--jobs`` worker processes run
 independent engine runs in parallel (default: the number of cores); the vehicle grids stay
-batched (one engine call per RRSA model).
+batched (one engine call per RRSA model). ``--scheduler`` runs those runs on a dask.distributed
+cluster instead (:func:`rrsa_hil.studies.common.on_scheduler`); the files are the same.
 """
 
 from __future__ import annotations
@@ -56,6 +60,7 @@ STUDIES: dict[str, str] = {
     'noise': 'bench',
     'discrete': 'bench',
     'calibration': 'calibration',
+    'margins': 'margins',
 }
 
 
@@ -104,32 +109,41 @@ def _out_dir(path: Path) -> Path:
     return path
 
 
-def run_study(name: str, out: Path, duration: float | None = None, jobs: int | None = None) -> list[StudyRun]:
-    """Run study ``name`` (or 'all', each into ``out/NAME``): compute, then render into the folder."""
+def run_study(
+    name: str, out: Path, duration: float | None = None, jobs: int | None = None, scheduler: str | None = None
+) -> list[StudyRun]:
+    """Run study ``name`` (or 'all', each into ``out/NAME``): compute, then render into the folder.
+
+    ``scheduler`` (``tcp://HOST:PORT``): the points run on that dask.distributed scheduler's workers,
+    not in ``jobs`` local processes."""
     if duration is not None and (not math.isfinite(duration) or not 0.0 < duration <= 3600.0):
         msg = f'--duration must be in (0, 3600] s, got {duration:g}'
         raise StudyError(msg)
     if jobs is not None and jobs < 1:
         msg = f'--jobs must be at least 1, got {jobs}'
         raise StudyError(msg)
+    if jobs is not None and scheduler is not None:
+        msg = "--jobs/--workers sets local processes; with --scheduler the cluster's `dask worker --nworkers` does"
+        raise StudyError(msg)
     if name != 'all' and name not in STUDIES:
         msg = f'unknown study {name!r}; available: {", ".join(STUDIES)}, all'
         raise StudyError(msg)
     # lazy: common imports numpy and the engine; rrsa study --help needs only the names above
-    from rrsa_hil.studies.common import Log
+    from rrsa_hil.studies.common import Log, on_scheduler
 
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     names = list(STUDIES) if name == 'all' else [name]
     runs = []
-    for n in names:
-        folder = _out_dir(out / n if name == 'all' else out)
-        t0 = time.perf_counter()
-        log = Log(n)
-        log(f'start, output in {folder}, {jobs} worker process(es)')
-        s = study(n)
-        result = s.compute(duration=duration, jobs=jobs, log=log)
-        files = s.render(result, folder)
-        wall_time = time.perf_counter() - t0
-        log(f'done in {wall_time:.1f} s: {", ".join(p.name for p in files)}')
-        runs.append(StudyRun(n, folder, result, files, wall_time))
+    with on_scheduler(scheduler) as cluster:
+        for n in names:
+            folder = _out_dir(out / n if name == 'all' else out)
+            t0 = time.perf_counter()
+            log = Log(n)
+            log(f'start, output in {folder}, {cluster.describe() if cluster else f"{jobs} worker process(es)"}')
+            s = study(n)
+            result = s.compute(duration=duration, jobs=jobs, log=log)
+            files = s.render(result, folder)
+            wall_time = time.perf_counter() - t0
+            log(f'done in {wall_time:.1f} s: {", ".join(p.name for p in files)}')
+            runs.append(StudyRun(n, folder, result, files, wall_time))
     return runs

@@ -1,9 +1,10 @@
-"""Graph speed figures for scripts/bench.sh: lockstep steps per second over a 10 s scenario."""
+"""Graph speed figures for scripts/bench.sh: lockstep steps per second per mode, pacing, the message path."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import tempfile
 import threading
@@ -13,26 +14,179 @@ from typing import Any
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.runner import GraphRun
 from rrsa_hil.tools.live_client import LiveClient, LiveClientError
-from rrsa_hil.tools.roundtrip import measure_roundtrip_us
+from rrsa_hil.tools.roundtrip import measure_inprocess_us, measure_roundtrip_us
+from rrsa_msgs_py.profiling import PROFILE_ENV, PROFILE_TAG
 
 
-def graph_figures(duration: float = 10.0) -> dict[str, Any]:
-    """graph_steps_per_second, graph_realtime_factor (HIL iso_b_70) and rclpy_roundtrip_us."""
+def _log_cpu(logs: Path) -> dict[str, float]:
+    """Process name -> CPU seconds (user + system) from the ``[cpu]`` lines the processes leave in their logs."""
+    cpu: dict[str, float] = {}
+    for log in sorted(logs.glob('*.log')):
+        for line in log.read_text(errors='replace').splitlines():
+            m = _CPU_LINE.match(line)
+            if m:
+                cpu[m.group(1)] = float(m.group(2))
+    return cpu
+
+
+def _log_profiles(logs: Path) -> dict[str, dict[str, Any]]:
+    """Log name -> the ``[profile]`` JSON its process printed at its end."""
+    found: dict[str, dict[str, Any]] = {}
+    for log in sorted(logs.glob('*.log')):
+        for line in log.read_text(errors='replace').splitlines():
+            if line.startswith(PROFILE_TAG):
+                found[log.stem] = json.loads(line[len(PROFILE_TAG) :])
+    return found
+
+
+#: Columns of the profile table: kind -> heading.
+KINDS = {
+    'take': 'take',
+    'decode': 'decode',
+    'physics': 'physics + node logic',
+    'encode': 'encode',
+    'publish': 'publish',
+    'record': 'recording',
+    'loop': 'wait set, timers, loop',
+    'dds': 'DDS threads',
+}
+
+
+def profile_rows(profiles: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per node (us per step by kind of :data:`KINDS`), plus per process its loop overhead and
+    DDS threads (attributed to the process, first node's row ``process``)."""
+    rows: list[dict[str, Any]] = []
+    for proc, prof in profiles.items():
+        steps = max(int(prof['steps']), 1)
+        main = prof['main_thread_ns']
+        accounted = 0
+        for node, ns in prof['nodes'].items():
+            row = {'process': proc, 'node': node}
+            callback = ns.get('callback', 0)
+            inside = ns.get('decode', 0) + ns.get('encode', 0) + ns.get('publish', 0)
+            row['take'] = ns.get('take', 0) / steps / 1e3
+            row['decode'] = ns.get('decode', 0) / steps / 1e3
+            row['encode'] = ns.get('encode', 0) / steps / 1e3
+            row['publish'] = ns.get('publish', 0) / steps / 1e3
+            row['physics'] = max(callback - inside, 0) / steps / 1e3 if callback else 0.0
+            row['record'] = ns.get('record', 0) / steps / 1e3
+            # Outside the loop callback (publishes at start and from timers, e.g. the road's step driver).
+            accounted += ns.get('take', 0) + max(callback, inside) + ns.get('record', 0)
+            rows.append(row)
+        rest = {
+            'process': proc,
+            'node': f'({proc}: rest)',
+            'loop': max(main - accounted, 0) / steps / 1e3,
+            'dds': max(prof['process_ns'] - main, 0) / steps / 1e3,
+        }
+        rows.append(rest)
+    for row in rows:
+        row['total'] = sum(float(row.get(k, 0.0)) for k in KINDS)
+    return rows
+
+
+def profile_markdown(rows: list[dict[str, Any]]) -> str:
+    """The README's profile table (us of CPU per step)."""
+    head = ['process', 'node', *KINDS.values(), 'total']
+    lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    for r in rows:
+        cells = [r['process'], r['node'], *(f'{float(r.get(k, 0.0)):.0f}' if r.get(k) else '' for k in KINDS)]
+        lines.append('| ' + ' | '.join([*cells, f'{r["total"]:.0f}']) + ' |')
+    return '\n'.join(lines)
+
+
+def profile_figures(duration: float = 5.0) -> dict[str, Any]:
+    """The profile table of each mode: ``{mode: {'steps_per_second', 'rows', 'markdown'}}``."""
     out: dict[str, Any] = {}
+    for mode, compose in (('processes', None), ('composed', 'all'), ('composed_loop', 'loop')):
+        r = graph_run(duration, compose=compose, profile=True)
+        rows = profile_rows(r['profiles'])
+        out[mode] = {'steps_per_second': round(r['steps_per_second'], 1), 'rows': rows, 'markdown': profile_markdown(rows)}
+    return out
+
+
+_CPU_LINE = re.compile(r'\[cpu\] (\S+) ([0-9.]+) s')
+
+
+def graph_run(
+    duration: float = 10.0,
+    compose: str | None = None,
+    executor: str | None = None,
+    rate: float | None = None,
+    profile: bool = False,
+) -> dict[str, Any]:
+    """One HIL run of iso_b_70 in the given mode: the recorder's stats (steps/s, timing) and CPU per step
+    of each process (us), ``ok`` False when it did not complete; with ``profile`` also the step profile
+    of every process (``profiles``: process -> the ``[profile]`` JSON of rrsa_msgs_py.profiling)."""
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if profile:
+        env[PROFILE_ENV] = '1'
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load('iso_b_70', {'duration': duration})
-        with GraphRun(cfg, Path(tmp) / 'run', env=env, quiet=True) as run:
+        out = Path(tmp) / 'run'
+        with GraphRun(cfg, out, env=env, quiet=True, compose=compose, executor=executor, rate=rate) as run:
             code, message = run.wait(timeout=max(600.0, duration * 400.0))
-        stats = json.loads((Path(tmp) / 'run' / 'logs' / 'recorder_stats.json').read_text())
-        out['graph_steps_per_second'] = stats['steps_per_second']
-        out['graph_realtime_factor'] = stats['realtime_factor']
-        out['graph_run_ok'] = code == 0
-    out.update(live_overhead(duration, out['graph_steps_per_second']))
+        stats = json.loads((out / 'logs' / 'recorder_stats.json').read_text())
+        cpu = _log_cpu(out / 'logs')
+        profiles = _log_profiles(out / 'logs')
+    steps = max(int(stats.get('steps', 0)), 1)
+    return {
+        'profiles': profiles,
+        'ok': code == 0,
+        'message': message,
+        'steps_per_second': float(stats.get('steps_per_second', 0.0)),
+        'realtime_factor': float(stats.get('realtime_factor', 0.0)),
+        'timing': stats.get('timing', {}),
+        'cpu_us_per_step': {k: round(v / steps * 1e6, 1) for k, v in cpu.items()},
+    }
+
+
+def graph_figures(duration: float = 10.0, paced_duration: float = 30.0) -> dict[str, Any]:
+    """The graph's speed keys of scripts/bench.sh (issue 10; README "Speed").
+
+    graph_realtime_factor: a process per node, recorder included (the lab's way);
+    graph_composed_realtime_factor: everything in one process (``--compose all``, recorder included);
+    graph_composed_loop_realtime_factor: the loop nodes in one process, the recorder in its own;
+    graph_events_*: the same runs with ``--executor events``;
+    paced_late_fraction, paced_step_p99_us: ``--rate 1.0`` over ``paced_duration`` s in the fastest mode
+    (steps complete after their deadline, the release of the next step; wall time per step, p99);
+    rclpy_roundtrip_us / rclpy_inprocess_roundtrip_us: the message path's floor between processes and in one.
+    """
+    out: dict[str, Any] = {}
+    runs = {
+        'graph': graph_run(duration),
+        'graph_composed': graph_run(duration, compose='all'),
+        'graph_composed_loop': graph_run(duration, compose='loop'),
+        'graph_events': graph_run(duration, executor='events'),
+        'graph_composed_events': graph_run(duration, compose='all', executor='events'),
+    }
+    for key, r in runs.items():
+        out[f'{key}_steps_per_second'] = round(r['steps_per_second'], 1)
+        out[f'{key}_realtime_factor'] = round(r['realtime_factor'], 3)
+        out[f'{key}_run_ok'] = r['ok']
+        out[f'{key}_cpu_us_per_step'] = r['cpu_us_per_step']
+    out['graph_run_ok'] = runs['graph']['ok']
+    fastest = max(('graph_composed', 'graph_composed_events'), key=lambda k: runs[k]['steps_per_second'])
+    executor = 'events' if fastest.endswith('events') else 'waitset'
+    paced = graph_run(paced_duration, compose='all', executor=executor, rate=1.0)
+    timing = paced['timing']
+    out['paced_mode'] = f'--compose all --executor {executor} --rate 1.0'
+    out['paced_run_ok'] = paced['ok']
+    out['paced_late_fraction'] = timing.get('late_fraction')
+    out['paced_late_over_period_fraction'] = timing.get('late_over_period_fraction')
+    out['paced_step_p50_us'] = timing.get('wall_per_step_p50_us')
+    out['paced_step_p99_us'] = timing.get('wall_per_step_p99_us')
+    out['paced_step_max_us'] = timing.get('wall_per_step_max_us')
+    out['paced_lateness_max_us'] = timing.get('lateness_max_us')
+    out['paced_cpu_us_per_step'] = paced['cpu_us_per_step']
+    out.update(live_overhead(duration, runs['graph']['steps_per_second']))
     rt = measure_roundtrip_us()
     out['rclpy_roundtrip_us'] = rt['median_us']
     out['rclpy_roundtrip_detail'] = rt
+    inproc = measure_inprocess_us()
+    out['rclpy_inprocess_roundtrip_us'] = inproc['median_us']
+    out['rclpy_inprocess_roundtrip_detail'] = inproc
     return out
 
 

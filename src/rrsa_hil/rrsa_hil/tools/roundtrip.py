@@ -13,6 +13,7 @@ Methods
 ``executor``        a dedicated ``SingleThreadedExecutor.spin_once(timeout_sec)``, typed.
 ``executor_raw``    the same with ``raw=True`` subscriptions and ``publish(bytes)``; payloads
                     decoded / encoded with the contract's fixed-layout CDR codecs.
+``events_raw``      ``rclpy.experimental.EventsExecutor.spin_once`` (C++ event queue), raw.
 ``waitset``         no executor: one ``_rclpy.WaitSet`` built once around the subscription,
                     ``wait`` then ``take_message`` directly, typed messages.
 ``waitset_raw``     the same with raw bytes + contract codecs.
@@ -73,7 +74,8 @@ from typing import Any
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
@@ -83,7 +85,7 @@ from rrsa_msgs_py import contract as C
 
 PING = '/rrsa_roundtrip/ping'
 PONG = '/rrsa_roundtrip/pong'
-METHODS = ('spin_once', 'executor', 'executor_raw', 'waitset', 'waitset_raw', 'waitset_raw_srv')
+METHODS = ('spin_once', 'executor', 'executor_raw', 'events_raw', 'waitset', 'waitset_raw', 'waitset_raw_srv')
 ALL_METHODS = METHODS + ('poll_raw',)
 _TYPED = ('spin_once', 'executor', 'waitset')
 
@@ -111,9 +113,12 @@ class _Endpoint:
         self.inbox: list[Any] = []
         self.pub = self.node.create_publisher(JointState, out_topic, qos)
         self.sub = self.node.create_subscription(JointState, in_topic, self.inbox.append, qos, raw=self.raw)
-        self.executor = None
+        self.executor: Executor | None = None
         if method in ('executor', 'executor_raw', 'waitset_raw_srv'):
             self.executor = SingleThreadedExecutor(context=self.context)
+            self.executor.add_node(self.node)
+        elif method == 'events_raw':
+            self.executor = EventsExecutor(context=self.context)
             self.executor.add_node(self.node)
         self.waitset = None
         self.services = [srv.handle for srv in self.node.services] if method == 'waitset_raw_srv' else []
@@ -323,17 +328,119 @@ def measure_roundtrip_us(
     }
 
 
+#: Ways to spin two nodes of one process (composition): see :func:`measure_inprocess_us`.
+INPROCESS_METHODS = ('executor_raw', 'events_raw', 'waitset_raw')
+
+
+def _inprocess_one(method: str, n: int, warmup: int, domain_id: int) -> dict[str, Any]:
+    """Round trips between two nodes of this process (a ping node and an echo node, raw)."""
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    codec = C.CODECS[C.TOPIC_MEASURED]
+    qos = C.qos_profile('loop')
+    try:
+        a = rclpy.create_node('rrsa_rt_ping', context=ctx, enable_rosout=False)
+        b = rclpy.create_node('rrsa_rt_echo', context=ctx, enable_rosout=False)
+        pa = a.create_publisher(JointState, PING, qos)
+        pb = b.create_publisher(JointState, PONG, qos)
+        state: dict[str, Any] = {'k': 0, 'samples': [], 't0': 0}
+        perf = time.perf_counter_ns
+
+        def on_ping(buf: bytes) -> None:
+            pb.publish(codec.encode_values(*codec.decode(buf)))
+
+        def on_pong(buf: bytes) -> None:
+            k = codec.decode(buf)[0]
+            now = perf()
+            if k > warmup:
+                state['samples'].append(now - state['t0'])
+            if k < warmup + n:
+                state['t0'] = perf()
+                pa.publish(codec.encode_values(k + 1, *_values(k + 1)))
+            else:
+                state['done'] = True
+
+        sb = b.create_subscription(JointState, PING, on_ping, qos, raw=True)
+        sa = a.create_subscription(JointState, PONG, on_pong, qos, raw=True)
+        t_wait = time.monotonic()
+        while pa.get_subscription_count() < 1 or pb.get_subscription_count() < 1:
+            if time.monotonic() - t_wait > 10.0:
+                raise RuntimeError('in-process endpoints did not match within 10 s')
+            time.sleep(0.01)
+        state['t0'] = perf()
+        pa.publish(codec.encode_values(0, *_values(0)))
+        cpu0 = time.process_time()
+        if method == 'waitset_raw':
+            entries = [(sb.handle, on_ping), (sa.handle, on_pong)]
+            ws = _rclpy.WaitSet(2, 0, 0, 0, 0, 0, ctx.handle)
+            while not state.get('done'):
+                ws.clear_entities()
+                for h, _ in entries:
+                    ws.add_subscription(h)
+                ws.wait(100_000_000)
+                ready = ws.get_ready_entities('subscription')
+                for h, cb in entries:
+                    if h.pointer in ready:
+                        while (got := h.take_message(JointState, True)) is not None:
+                            cb(got[0])
+        else:
+            ex: Any = EventsExecutor(context=ctx) if method == 'events_raw' else SingleThreadedExecutor(context=ctx)
+            ex.add_node(a)
+            ex.add_node(b)
+            while not state.get('done'):
+                ex.spin_once(timeout_sec=0.1)
+            ex.remove_node(a)
+            ex.remove_node(b)
+        cpu = time.process_time() - cpu0
+        out = _stats(state['samples'])
+        out['cpu_us'] = round(cpu / (n + warmup) * 1e6, 1)
+        a.destroy_node()
+        b.destroy_node()
+        return out
+    finally:
+        ctx.try_shutdown()
+
+
+def measure_inprocess_us(
+    n: int = 2000, *, methods: tuple[str, ...] = INPROCESS_METHODS, warmup: int = 200, domain_id: int | None = None
+) -> dict[str, Any]:
+    """Round-trip latency between two nodes of one process (what composition costs per hop pair),
+    per method; ``cpu_us`` is the CPU time per round trip. Same result shape as :func:`measure_roundtrip_us`."""
+    results: dict[str, Any] = {}
+    with ExitStack() as stack:
+        dom = _domain(domain_id)
+        if dom is None:
+            dom = stack.enter_context(held_domain())
+        for m in methods:
+            results[m] = _inprocess_one(m, n, warmup, dom)
+    best = min(results, key=lambda m: results[m]['median_us'])
+    return {
+        'median_us': results[best]['median_us'],
+        'p90_us': results[best]['p90_us'],
+        'method': best,
+        'methods': results,
+        'n': n,
+        'domain_id': dom,
+        'loadavg': [round(x, 2) for x in os.getloadavg()],
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog='python -m rrsa_hil.tools.roundtrip', description=__doc__.split('\n')[0])
     p.add_argument('-n', type=int, default=2000, help='round trips per method (default %(default)s)')
     p.add_argument('--warmup', type=int, default=200)
     p.add_argument('--methods', nargs='+', default=list(METHODS), choices=ALL_METHODS)
     p.add_argument('--domain-id', type=int, default=None)
+    p.add_argument('--inprocess', action='store_true', help='two nodes in this process (composition) instead')
     p.add_argument('--echo', action='store_true', help='run the echo side (internal)')
     p.add_argument('--method', default='executor_raw', choices=ALL_METHODS, help='echo method (internal)')
     a = p.parse_args(argv)
     if a.echo:
         return echo_main(a.method, _domain(a.domain_id) or 0)  # the parent sets $ROS_DOMAIN_ID
+    if a.inprocess:
+        methods = tuple(m for m in a.methods if m in INPROCESS_METHODS) or INPROCESS_METHODS
+        print(json.dumps(measure_inprocess_us(a.n, methods=methods, warmup=a.warmup, domain_id=a.domain_id)))
+        return 0
     print(json.dumps(measure_roundtrip_us(a.n, methods=tuple(a.methods), warmup=a.warmup, domain_id=a.domain_id)))
     return 0
 

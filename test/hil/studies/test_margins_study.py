@@ -1,0 +1,124 @@
+"""``rrsa study margins`` (issue 12): stable region, delay and sensor margins per compensator kind.
+
+The compute function runs on a reduced grid (module constants patched); the full grid is the
+study's own (``rrsa study margins``, about a minute and a half on two cores).
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rrsa_hil.config import scenario
+from rrsa_hil.sim.linear import build_loop
+from rrsa_hil.studies import margins as mg
+from rrsa_hil.studies.common import Log, read_csv
+from rrsa_hil.studies.registry import STUDIES, study
+
+
+@pytest.fixture(scope='module')
+def result(tmp_path_factory: pytest.TempPathFactory) -> tuple[mg.MarginsResult, Path]:
+    patch = pytest.MonkeyPatch()
+    patch.setattr(mg, 'DESIGN_DAMPINGS', (0.0, 3000.0))
+    patch.setattr(mg, 'BENCH_DAMPINGS', (0.0, 1000.0, 2000.0))
+    patch.setattr(mg, 'DELAYS', (0, 30, 90))
+    patch.setattr(mg, 'CUTOFFS', (60.0, 1500.0))
+    try:
+        res = mg.margins(jobs=1, log=Log('margins', io.StringIO()))
+        out = tmp_path_factory.mktemp('margins')
+        files = mg.render_margins(res, out)
+    finally:
+        patch.undo()
+    assert [p.name for p in files] == ['margins.csv', 'margins.png', 'margins.md']
+    return res, out
+
+
+def test_margins_is_a_registered_study() -> None:
+    assert STUDIES['margins'] == 'margins'
+    s = study('margins')
+    assert s.compute is mg.margins and s.render is mg.render_margins
+
+
+def test_every_kind_has_its_grid_and_none_ignores_the_design_damping(result: tuple[mg.MarginsResult, Path]) -> None:
+    res, _ = result
+    for kind in mg.KINDS:
+        pts = [r for r in res.damping if r['compensator.kind'] == kind]
+        assert len(pts) == 2 * 3, kind
+    none = {
+        (r['compensator.design_damping'], r['bench_plant.damping']): r for r in res.damping if r['compensator.kind'] == 'none'
+    }
+    for c in (0.0, 1000.0, 2000.0):
+        assert none[(0.0, c)]['delay_margin_ms'] == none[(3000.0, c)]['delay_margin_ms']
+
+
+def test_compensated_loops_are_stable_with_margins_that_shrink_with_the_bench_damping(
+    result: tuple[mg.MarginsResult, Path],
+) -> None:
+    res, _ = result
+    for kind in ('inverse', 'model_following'):
+        dm = {
+            r['bench_plant.damping']: r['delay_margin_ms']
+            for r in res.damping
+            if r['compensator.kind'] == kind and r['compensator.design_damping'] == 0.0
+        }
+        assert all(v is not None and v > 0.0 for v in dm.values()), kind
+        assert dm[0.0] > dm[1000.0] > dm[2000.0], kind
+    # The jeep's 40 kg wheel: without compensation the loop is unstable at 1000 and 2000 Ns/m (SPEC).
+    assert not res.limit('none', 1000.0)['stable'] and res.limit('none', 1000.0)['delay_limit_steps'] is None
+
+
+def test_delay_limit_is_the_last_stable_delay_steps(result: tuple[mg.MarginsResult, Path]) -> None:
+    res, _ = result
+    r = res.limit('model_following', 2000.0)
+    k = r['delay_limit_steps']
+    assert 20 < k < 200
+
+    def rho(steps: int) -> float:
+        cfg = scenario.load(
+            mg.HIL_SCENARIO,
+            {
+                'compensator.kind': 'model_following',
+                'compensator.design_damping': 0.0,
+                'bench_plant.damping': 2000.0,
+                'compensator.delay_steps': steps,
+            },
+        )
+        return float(np.max(np.abs(build_loop(cfg, 'hil').poles())))
+
+    assert rho(k) < 1.0 < rho(k + 1)
+    # The delay sweep agrees: stable at 0 and 30 steps, unstable at 90.
+    sweep = {
+        p['compensator.delay_steps']: p['stable']
+        for p in res.delay
+        if p['compensator.kind'] == 'model_following' and p['bench_plant.damping'] == 2000.0
+    }
+    assert sweep == {0: True, 30: True, 90: False}
+
+
+def test_a_slow_load_cell_costs_delay_margin(result: tuple[mg.MarginsResult, Path]) -> None:
+    res, _ = result
+    for kind in ('inverse', 'model_following'):
+        lc = {
+            r['bench_plant.load_cell_cutoff']: r['delay_margin_ms']
+            for r in res.sensor
+            if r['compensator.kind'] == kind and r.get('bench_plant.load_cell_cutoff')
+        }
+        base = res.limit(kind, 1000.0)['delay_margin_ms']
+        assert lc[60.0] < lc[1500.0] <= base + 1e-9, kind
+
+
+def test_files_csv_markdown_and_png(result: tuple[mg.MarginsResult, Path]) -> None:
+    res, out = result
+    header, rows = read_csv(out / 'margins.csv')
+    assert header == [*mg.PARAMS, *mg.KEYS]
+    assert len(rows) == len(res.damping) + len(res.delay) + len(res.limits) + len(res.sensor)
+    assert {r['sweep'] for r in rows} == {'damping', 'delay', 'delay_limit', 'sensor'}
+    md = (out / 'margins.md').read_text()
+    assert '|---|' in md and '## Delay margins, design damping 0' in md
+    for kind in mg.KINDS:
+        assert f'| {kind} |' in md
+    assert (out / 'margins.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert len(res.summary) == len(mg.KINDS)
