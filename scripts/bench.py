@@ -3,11 +3,15 @@
 hil_realtime_factor: simulated s per wall s of a 30 s HIL run (iso_b_70) in the engine.
 skyhook_grid_seconds: wall time of the 81-point sky-hook grid of 30 s vehicle runs, batched.
 graph_steps_per_second, graph_realtime_factor: the node graph in 4 kHz lockstep over a 10 s
-HIL scenario (separate processes, recorder included), measured by the recorder.
+HIL scenario (separate processes, recorder included), measured by the recorder;
+graph_composed_realtime_factor: the same with every node in one process (--compose all), and the
+other modes and executors (see rrsa_hil.tools.graph_bench.graph_figures);
+paced_late_fraction, paced_step_p99_us: a 30 s run at --rate 1.0 in the fastest mode.
 graph_live_overhead: 1 - steps/s of the same run with --live and one Foxglove client subscribed to
 every channel over steps/s without (0.05: 5 % slower; target within 0.10).
 rclpy_roundtrip_us: median rclpy round trip between two processes (the floor per hop pair).
-``--no-graph`` skips the graph figures.
+``--no-graph`` skips the graph figures; ``--profile`` adds the profile table of each mode (CPU per
+step by node and kind, JSON key ``profile``, and as Markdown on stderr).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ SKYHOOK_CS = (1000, 2000, 3000, 5000, 10000, 20000, 30000, 40000, 50000)
 
 
 def main() -> int:
-    out: dict[str, float] = {}
+    out: dict[str, object] = {}
     res = run(load('iso_b_70', {'duration': 30.0}))
     out['hil_realtime_factor'] = realtime_factor(res)
     cc, ss = np.meshgrid(SKYHOOK_C, SKYHOOK_CS, indexing='ij')
@@ -34,9 +38,16 @@ def main() -> int:
     run_vehicle(load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook'}), c=cc.ravel(), c_s=ss.ravel())
     out['skyhook_grid_seconds'] = time.perf_counter() - t0
     if '--no-graph' not in sys.argv:
-        from rrsa_hil.tools.graph_bench import graph_figures
+        from rrsa_hil.tools.graph_bench import graph_figures, profile_figures
 
         out.update(graph_figures())
+        if '--profile' in sys.argv:
+            # The README's profile table: CPU per step by node and kind, per mode (RRSA_PROFILE=1 runs).
+            prof = profile_figures()
+            out['profile'] = {m: {'steps_per_second': v['steps_per_second'], 'rows': v['rows']} for m, v in prof.items()}
+            for mode, v in prof.items():
+                head = f'profile, {mode} ({v["steps_per_second"]:.0f} steps/s; us of CPU per step)'
+                sys.stderr.write(f'\n{head}:\n{v["markdown"]}\n')
     print(json.dumps(out))
     return 0
 

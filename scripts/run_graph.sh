@@ -2,6 +2,8 @@
 # The main job: run the full node graph on a scenario (default iso_b_70: ISO-B 70 km/h, HIL,
 # inverse compensation), record a bag, print the metrics JSON as the last line of stdout.
 #   scripts/run_graph.sh [SCENARIO|FILE.yaml] [--set node.param=VALUE ...] [--duration S] [--seed N] [--out DIR] [--live [PORT]]
+#                        [--compose [loop|all]] [--executor waitset|events] [--rate FACTOR] [--params FILE]
+# --compose: the loop nodes in one process (all: the recorder too); --rate 1.0: paced to real time (README "Running the graph").
 # --live: also serve the run on a Foxglove WebSocket (ws://localhost:PORT, default 8765; README "Watch a run live").
 # Relative paths (a scenario file, --out) are taken from the directory it is called from.
 set -euo pipefail

@@ -67,17 +67,15 @@ DOMAIN_WAIT = 900.0
 #:   with 3 s a faulted run's bag regularly misses 100..3000 steps of some topics because the
 #:   writers are gone before the repair. That part is the run script's own profile
 #:   (rrsa_hil.graph.fastdds.FASTDDS_XML); the suite adds the port block to it.
-_PORTS_XML = """  <participant profile_name="rrsa_fault_suite" is_default_profile="true">
-    <rtps>
-      <port>
+_PORTS_XML = """      <port>
         <portBase>1525</portBase>
         <domainIDGain>250</domainIDGain>
         <participantIDGain>2</participantIDGain>
       </port>
-    </rtps>
-  </participant>
 """
-FASTDDS_XML = RUN_FASTDDS_XML.replace('  <data_writer', _PORTS_XML + '  <data_writer', 1)
+# Into the run profile's own participant (a second default participant profile would not be read).
+FASTDDS_XML = RUN_FASTDDS_XML.replace('    <rtps>\n', '    <rtps>\n' + _PORTS_XML, 1)
+assert _PORTS_XML in FASTDDS_XML
 
 #: Loop topics of a HIL run and the nodes that take each as a lockstep input.
 HIL_INPUTS: dict[str, tuple[str, ...]] = {

@@ -457,6 +457,19 @@ class RrsaMachine:
         not reach the battery. The power absorbed from the suspension by the whole RRSA is
         ``-delivered_force * v_rel``.
         """
+        if self.loss_map is None and type(force) is float and type(v_rel) is float:
+            # One step of a node (the power monitor, 4 kHz): the same IEEE operations in floats,
+            # without the ~20 us of array construction per call.
+            pm = -force * v_rel
+            pp = self.params
+            return RrsaPower(
+                p_mech=np.float64(pm),
+                p_loss=np.float64(0.0),
+                p_elec=np.float64(-pm + 0.0),
+                current=np.float64(force * pp.tau_qc / (pp.tau_gb * pp.kt)),
+                torque=np.float64(force / self.ratio),
+                speed=np.float64(v_rel * self.ratio),
+            )
         f, v = np.broadcast_arrays(np.asarray(force, dtype=float), np.asarray(v_rel, dtype=float))
         p_mech = -f * v
         torque = f / self.ratio

@@ -49,7 +49,8 @@ from typing import Any, TypeVar
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, ShutdownException, SingleThreadedExecutor, TimeoutException
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.node import Node
@@ -589,16 +590,15 @@ def _wake(nodes: list[Node], now: float) -> float | None:
     return the earliest wake-up still ahead (None if none)."""
     nxt: float | None = None
     for n in nodes:
-        w = getattr(n, 'wake_at', None)
-        if w is None:
+        if not isinstance(n, LockstepNode) or n.wake_at is None:
             continue
-        if w <= now:
-            n.wake_at = None  # type: ignore[attr-defined]
-            n.try_step()  # type: ignore[attr-defined]
-            w = n.wake_at  # type: ignore[attr-defined]
-            if w is None:
-                continue
-        nxt = w if nxt is None or w < nxt else nxt
+        w: float | None = n.wake_at
+        if w is not None and w <= now:
+            n.wake_at = None
+            n.try_step()
+            w = n.wake_at
+        if w is not None:
+            nxt = w if nxt is None or w < nxt else nxt
     return nxt
 
 
@@ -613,13 +613,17 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
     :attr:`LockstepNode.wake_at`) only.
     """
     ctx = nodes[0].context
-    executor = SingleThreadedExecutor(context=ctx)
-    for n in nodes:
-        executor.add_node(n)
     fast = [(n.get_name(), *f) for n in nodes if isinstance(n, LockstepNode) for f in n._fast]
+    # In the order the loop schedule produces the topics, the recorder's last: one sweep then takes
+    # most of what the callbacks before it published (composed, a pass less per step).
+    fast.sort(key=_schedule_rank)
     if ctx.handle is None or (not fast and idle_s is None):
+        executor = SingleThreadedExecutor(context=ctx)
+        for n in nodes:
+            executor.add_node(n)
         executor.spin()
         return
+    slow = _SlowPath(nodes, {id(sub) for _, sub, _ in fast})
     with ExitStack() as stack:
         stack.enter_context(ctx.handle)
         entries = []
@@ -637,8 +641,6 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
         wait_ns = int(SLOW_PERIOD_S * 1e9)
         paced = any(isinstance(n, LockstepNode) for n in nodes)
         sweep = os.environ.get(SWEEP_ENV, '1') != '0'
-        # Every node's timers and services, and its TimeSource's /clock (one sample a step, kept 1 deep).
-        budget = 4 * len(nodes)
 
         while ctx.ok():
             ws.clear_entities()
@@ -657,8 +659,10 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
                 if sweep:
                     # Messages that came while we ran callbacks (in one process: what the callbacks
                     # published) are taken now; a wait costs more than a take that finds nothing.
+                    # Bounded by the slow period: composed, the loop never runs dry, and timers,
+                    # services (ros2 param set) and wake-ups must still be served.
                     more = True
-                    while more:
+                    while more and monotonic() - last_slow <= SLOW_PERIOD_S:
                         more = False
                         for _, take, typ, cb in entries:
                             while True:
@@ -677,27 +681,103 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
                 last_msg = now
             elif idle_s is not None and now - last_msg > idle_s:
                 return
-            if not ready or now - last_slow > SLOW_PERIOD_S:
-                _serve(executor, budget)
+            # By time only: a paced loop's waits end without a message at every release.
+            if now - last_slow > SLOW_PERIOD_S:
+                slow.poll()
                 last_slow = now
 
 
-def _serve(executor: SingleThreadedExecutor, budget: int) -> None:
-    """Run the callbacks ready in ``executor`` now (timers, services, /clock), at most ``budget``.
+#: Loop topics in the order a step produces them (README "The loop schedule").
+SCHEDULE = (
+    C.TOPIC_CLOCK,
+    C.TOPIC_ROAD,
+    C.TOPIC_REFERENCE,
+    C.TOPIC_MEASURED,
+    C.TOPIC_LOAD_CELL,
+    C.TOPIC_KOLLMORGEN_CURRENT,
+    C.TOPIC_DAMPER_FORCE,
+    C.TOPIC_QC_STATE,
+    C.TOPIC_RRSA_CURRENT,
+)
 
-    Why not ``spin_once(0)``: it runs one callback; in a composed process the TimeSource /clock
-    callbacks of every node are always ready and would starve the start and watchdog timers.
+
+def _schedule_rank(entry: tuple[str, Any, Any]) -> tuple[int, int]:
+    """Sort key of a fast entry (node name, subscription, callback): the recorder's after every
+    other node's, then by :data:`SCHEDULE` (topics not in it last)."""
+    name, sub, _ = entry
+    topic = sub.topic_name
+    return (name == C.NODE_RECORDER, SCHEDULE.index(topic) if topic in SCHEDULE else len(SCHEDULE))
+
+
+class _SlowPath:
+    """The nodes' timers, services and other (non-loop) subscriptions (/clock of the TimeSources) on a
+    wait set of their own, polled without blocking every :data:`SLOW_PERIOD_S` by :func:`_spin_waitset`.
+
+    Why not an rclpy executor: ``wait_for_ready_callbacks`` rebuilds its wait set from every entity of
+    every node in Python on each call; with the six nodes of a composed process that took 1-2.5 ms per
+    call here, a stall of the loop every 10 ms (ten steps late at real time). This does the same work
+    (the executor's own calls: ``call_timer``, ``take_message``, ``service_take_request``,
+    ``send_response``) with one wait and no tasks; ~50 us per poll for six nodes.
     """
-    for _ in range(budget):
-        try:
-            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
-        except (TimeoutException, ShutdownException):
-            return
-        handler()
-        exc = handler.exception()
-        if exc is not None:
-            raise exc
-        handler.result()
+
+    def __init__(self, nodes: list[Node], fast_ids: set[int]) -> None:
+        self.nodes = nodes
+        self.fast_ids = fast_ids
+        self.ctx = nodes[0].context
+
+    def poll(self) -> None:
+        """Run what is ready now: timers, then (non-loop) subscriptions, then service requests."""
+        subs: list[Any] = [e for n in self.nodes for e in n.subscriptions if id(e) not in self.fast_ids]
+        timers: list[Any] = [e for n in self.nodes for e in n.timers]
+        services: list[Any] = [e for n in self.nodes for e in n.services]
+        with ExitStack() as stack:
+            live: tuple[list[Any], list[Any], list[Any]] = ([], [], [])
+            groups: tuple[list[Any], list[Any], list[Any]] = (subs, timers, services)
+            for group, entities in zip(live, groups, strict=True):
+                for e in entities:
+                    try:
+                        stack.enter_context(e.handle)
+                    except InvalidHandle:  # destroyed meanwhile (a start timer)
+                        continue
+                    group.append(e)
+            subs, timers, services = live
+            ws = _rclpy_impl.WaitSet(len(subs), 0, len(timers), 0, len(services), 0, self.ctx.handle)
+            for e in subs:
+                ws.add_subscription(e.handle)
+            for e in timers:
+                ws.add_timer(e.handle)
+            for e in services:
+                ws.add_service(e.handle)
+            ws.wait(0)
+            ready_t = ws.get_ready_entities('timer')
+            ready_s = ws.get_ready_entities('subscription')
+            ready_v = ws.get_ready_entities('service')
+            due_t = [e for e in timers if e.handle.pointer in ready_t and e.handle.is_timer_ready()]
+            due_s = [e for e in subs if e.handle.pointer in ready_s]
+            due_v = [e for e in services if e.handle.pointer in ready_v]
+        for tmr in due_t:
+            try:
+                with tmr.handle:
+                    tmr.handle.call_timer()
+            except InvalidHandle:
+                continue
+            tmr.callback()
+        for sub in due_s:
+            try:
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, sub.raw)
+            except InvalidHandle:
+                continue
+            if got is not None:
+                sub.callback(got[0])
+        for srv in due_v:
+            try:
+                with srv.handle:
+                    request, header = srv.handle.service_take_request(srv.srv_type.Request)
+            except InvalidHandle:
+                continue
+            if header is not None:
+                srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
 
 
 def _spin_events(nodes: list[Node]) -> None:
@@ -929,6 +1009,7 @@ def run_nodes(
             nodes.append(factory())
         # Now that rmw's threads exist (they keep their priority): see LOOP_NICE.
         lower_loop_priority()
+
         spun = True
         code = spin(nodes) or ExitCode.OK
     except NodeExit as exc:

@@ -15,10 +15,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from .timebase import DT
+
+#: File name of the recorder's per-step completion times, next to its stats file.
+STEP_TIMES_FILE = 'step_times.npy'
 
 
 class PacingError(ValueError):
@@ -107,6 +111,12 @@ class StepTimes:
 
     def complete(self, k: int, now: float) -> None:
         self.done[k] = now
+
+    def save(self, path: Path) -> None:
+        """The completion times as ``.npy`` (float64, s after step 0's release, NaN where not complete)."""
+        t0 = self.t0 if self.t0 is not None else 0.0
+        with path.open('wb') as fh:
+            np.save(fh, self.done - t0)
 
     def steps_done(self) -> int:
         """Steps complete so far."""

@@ -156,6 +156,30 @@ def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_st
     fk.assert_signals_match(engine(1.0).signals, bag.signals, bag.steps)
 
 
+def test_the_composed_process_killed_mid_run_ends_the_run_naming_its_nodes_and_the_bag_keeps_every_step_reached(
+    tmp_path: Path, ros: Callable[[int], dict[str, str]]
+) -> None:
+    # Composed, a node's death is its process's: the run names the process and the nodes it held.
+    cfg = load('iso_b_70', {'duration': 1.0})
+    env = ros(fk.DOMAIN_KILL)
+    with monitored(tmp_path, env) as mon, GraphRun(cfg, tmp_path / 'run', env=env, quiet=True, compose='loop') as graph:
+        mon.wait_step(400)
+        proc = next(p.popen for p in graph.procs if p.name == 'graph')
+        proc.send_signal(signal.SIGKILL)
+        code, message = graph.wait(timeout=60)
+    assert code == 1
+    assert message.startswith(
+        'composed process graph (power_monitor, bench_plant, compensator, quarter_car, road_profile) was killed (SIGKILL)'
+    ), message
+    assert all(p.popen.poll() is not None for p in graph.procs), [(p.name, p.popen.poll()) for p in graph.procs]
+    assert_no_orphan(tmp_path)
+    assert (graph.bag / 'metadata.yaml').is_file() and (graph.bag / 'rrsa_params.yaml').is_file()
+    bag = read_run(graph.bag)
+    assert bag.duplicates == 0 and bag.refused == 0
+    assert 400 <= bag.steps < cfg.n_steps
+    fk.assert_signals_match(engine(1.0).signals, bag.signals, bag.steps)
+
+
 # ---------------------------------------------------------------------------------- 2. recorder killed
 def test_a_recorder_killed_mid_run_fails_the_run_and_the_rebuilt_bag_keeps_all_but_the_last_checkpoint(
     tmp_path: Path, ros: Callable[[int], dict[str, str]]

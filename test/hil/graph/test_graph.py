@@ -42,11 +42,12 @@ SIGNALS_HIL = (
 )
 
 
-def _wait_started(run: GraphRun, node: str, timeout: float = 30.0) -> None:
-    log = run.out / 'logs' / f'{node}.log'
+def _wait_started(run: GraphRun, node: str, timeout: float = 30.0, log_name: str | None = None) -> None:
+    """Until ``node`` logged its start (in its own log, or in ``log_name``'s: a composed process)."""
+    log = run.out / 'logs' / f'{log_name or node}.log'
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
-        if log.exists() and 'starting' in log.read_text():
+        if log.exists() and any(f'[{node}]' in line and 'starting' in line for line in log.read_text().splitlines()):
             return
         time.sleep(0.05)
     pytest.fail(f'{node} did not start: {log.read_text() if log.exists() else "no log"}')
@@ -64,12 +65,25 @@ def _assert_signals_equal(engine: dict[str, np.ndarray], graph: dict[str, np.nda
         assert_allclose(g, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))), err_msg=name)
 
 
-def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(ros_env: dict[str, str], tmp_path: Path) -> None:
+#: The ways to run the graph (issue 10): a process per node (the default), the loop nodes composed
+#: in one process with the recorder in its own, and everything in one process.
+MODES = pytest.mark.parametrize('compose', [None, 'loop', 'all'], ids=['processes', 'composed', 'composed_with_recorder'])
+
+
+def _log_of(compose: str | None, node: str) -> str:
+    """The log a node writes into: its own, or the composed process's."""
+    return node if compose is None else 'graph'
+
+
+@MODES
+def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(
+    ros_env: dict[str, str], tmp_path: Path, compose: str | None
+) -> None:
     # 3 s of simulated time (~12 s of wall time on 2 cores): the three parameter calls (~1 s each)
     # must land before the run ends, also on a loaded machine.
     cfg = load('iso_b_70', {'duration': 3.0})
-    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
-        _wait_started(graph, C.NODE_BENCH_PLANT)
+    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose) as graph:
+        _wait_started(graph, C.NODE_BENCH_PLANT, log_name=_log_of(compose, C.NODE_BENCH_PLANT))
         time.sleep(0.5)
         ok = _param(ros_env, 'set', '/bench_plant', 'damping', '1500.0')
         bad = _param(ros_env, 'set', '/bench_plant', 'damping', '-5.0')
@@ -108,14 +122,17 @@ def _assert_metrics_equal(engine: dict[str, object], bag: dict[str, object]) -> 
             assert bag[key] == engine[key], key
 
 
-def test_a_tripped_hil_graph_stops_at_the_engines_step_and_matches_it(ros_env: dict[str, str], tmp_path: Path) -> None:
+@MODES
+def test_a_tripped_hil_graph_stops_at_the_engines_step_and_matches_it(
+    ros_env: dict[str, str], tmp_path: Path, compose: str | None
+) -> None:
     # Uncompensated at 4000 Ns/m the bench trips (tracking) at 0.83 s: the trip step is the last
     # step of both, with the same signals, and no commanded current after the trip in the bag.
     cfg = load('iso_b_70', {'duration': 1.5, 'compensator.kind': 'none', 'bench_plant.damping': 4000.0})
     engine = run(cfg)
     trip = engine.trip
     assert trip is not None and trip.step < cfg.n_steps - 1
-    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
+    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose) as graph:
         code, message = graph.wait(timeout=300)
     assert code == ExitCode.TRIPPED, message
     assert 'node bench_plant tripped: TRIP: ' + trip.message in message, message
@@ -134,9 +151,10 @@ def test_a_tripped_hil_graph_stops_at_the_engines_step_and_matches_it(ros_env: d
     assert m_bag['steps'] == trip.step + 1 and m_bag['duration_reached'] == pytest.approx(trip.time, rel=1e-12)
 
 
-def test_vehicle_graph_with_skyhook_matches_the_engine(ros_env: dict[str, str], tmp_path: Path) -> None:
+@pytest.mark.parametrize('compose', [None, 'all'], ids=['processes', 'composed_with_recorder'])
+def test_vehicle_graph_with_skyhook_matches_the_engine(ros_env: dict[str, str], tmp_path: Path, compose: str | None) -> None:
     cfg = load('vehicle_iso_b_70', {'duration': 0.5, 'rrsa_controller.strategy': 'skyhook', 'rrsa_controller.c': 1200.0})
-    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
+    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose) as graph:
         code, message = graph.wait(timeout=300)
     assert code == 0, message
     bag = read_run(graph.bag)

@@ -53,7 +53,7 @@ import os
 import shutil
 import sqlite3
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, Final
 
@@ -70,6 +70,7 @@ from rrsa_hil.bag.rosbags_adapter import (
     abandon_storage,
     deserialize,
     deserialize_lenient,
+    fast_writer,
     flush_storage,
     offered_qos,
     storage_file,
@@ -140,6 +141,8 @@ class BagWriter:
         for key, value in (custom_data or {}).items():
             self._writer.set_custom_data(key, value)
         self._connections: dict[str, Any] = {}
+        #: topic -> the MCAP fast path of rosbags_adapter.fast_writer (None: the writer's own write).
+        self._fast: dict[str, Callable[[int, bytes | memoryview], None] | None] = {}
         self.counts: dict[str, int] = {}
         self._pending = 0  # bytes written since the last flush
         self._last_flush = time.monotonic()
@@ -171,6 +174,7 @@ class BagWriter:
             profiles = list(qos)
         conn = self._writer.add_connection(name, type_name, typestore=self.typestore, offered_qos_profiles=profiles)
         self._connections[name] = conn
+        self._fast[name] = fast_writer(self._writer, conn)
         self.counts[name] = 0
         return conn
 
@@ -183,10 +187,14 @@ class BagWriter:
     def write_raw(self, topic: str, t_ns: int, cdr: bytes | bytearray | memoryview) -> None:
         """Write serialized CDR bytes (with the 4-byte encapsulation header) at ``t_ns``."""
         try:
-            conn = self._connections[topic]
+            fast = self._fast[topic]
         except KeyError:
             raise KeyError(f'topic {topic} was not added to the bag') from None
-        self._writer.write(conn, t_ns, cdr if isinstance(cdr, bytes | memoryview) else bytes(cdr))
+        data = cdr if isinstance(cdr, bytes | memoryview) else bytes(cdr)
+        if fast is not None:
+            fast(t_ns, data)
+        else:
+            self._writer.write(self._connections[topic], t_ns, data)
         self.counts[topic] += 1
         self._pending += len(cdr) + 31  # MCAP message record overhead
         if self._pending >= self.chunk_size:

@@ -32,17 +32,24 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import itertools
 import os
 import sqlite3
+import struct
+import types
+from collections import defaultdict
+from collections.abc import Callable
 from importlib.metadata import version
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import Writer
+from rosbags.rosbag2.enums import CompressionMode
 from rosbags.rosbag2.metadata import parse_qos
-from rosbags.rosbag2.storage_mcap import McapWriter, decompress
+from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk, decompress
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.serde import SerdeError
 
@@ -53,6 +60,93 @@ ROSBAGS_VERSION = '0.11.9'
 def installed_version() -> str:
     """The rosbags version installed (compare with :data:`ROSBAGS_VERSION`)."""
     return version('rosbags')
+
+
+#: An MCAP Message record's header: opcode, record length, channel id, sequence, log time, publish time.
+_MCAP_MESSAGE = struct.Struct('<BQHIQQ')
+_MCAP_MESSAGE_FIELDS = _MCAP_MESSAGE.size - 9  # what the record length counts besides the data
+
+
+def fast_writer(writer: Writer, connection: Any) -> Callable[[int, bytes | memoryview], None] | None:
+    """``write(timestamp_ns, data)`` of ``connection`` that does what ``Writer.write`` and
+    ``McapWriter.write`` do (same records, same indexes, same bytes), in one ``struct.pack``
+    instead of a ``BytesIO`` and five small writes per message: ~1 us instead of ~5 us, for a
+    recorder taking 14 messages a step. None where it does not apply (sqlite3 storage, per-message
+    compression): use ``writer.write`` then. rosbags 0.11.9 internals (``storage.chunk``,
+    ``channel_stats``, ``counts``), checked by the test of :data:`ROSBAGS_VERSION` and by a test that
+    the bytes are identical."""
+    storage = writer.storage
+    if not isinstance(storage, McapWriter) or writer.compression_mode == CompressionMode.MESSAGE:
+        return None
+    if 'close_chunk' not in vars(storage):
+        storage.close_chunk = types.MethodType(_close_chunk, storage)  # type: ignore[method-assign]
+    cid = connection.id
+    pack = _MCAP_MESSAGE.pack
+    extra = _MCAP_MESSAGE_FIELDS
+    stats = storage.channel_stats
+    counts = writer.counts
+
+    def write(timestamp: int, data: bytes | memoryview) -> None:
+        if timestamp < storage.message_start_time:
+            storage.message_start_time = timestamp
+        if timestamp > storage.message_end_time:
+            storage.message_end_time = timestamp
+        stats[cid] += 1
+        chunk = storage.chunk
+        if timestamp < chunk.message_start_time:
+            chunk.message_start_time = timestamp
+        if timestamp > chunk.message_end_time:
+            chunk.message_end_time = timestamp
+        bio = chunk.bio
+        chunk.msgs[cid].append((timestamp, bio.tell()))
+        bio.write(pack(0x05, extra + len(data), cid, 0, timestamp, timestamp))
+        bio.write(data)
+        if bio.tell() > 2**20:
+            storage.close_chunk()
+        counts[cid] += 1
+        if timestamp < writer.min_timestamp:
+            writer.min_timestamp = timestamp
+        if timestamp > writer.max_timestamp:
+            writer.max_timestamp = timestamp
+
+    return write
+
+
+def _close_chunk(self: McapWriter) -> None:
+    """``McapWriter.close_chunk`` with the message indexes packed in one ``struct.pack`` per channel
+    (rosbags writes two 8-byte integers per message through ``BytesIO``, ~1 us each: a ~3 ms stall
+    of the recorder's loop per 256 KiB chunk, which a paced composed run felt as late steps).
+    The bytes are rosbags' own (checked by a test)."""
+    chunk = self.chunk
+    raw = chunk.bio.getvalue()
+    compressed = self.compressor(raw)
+    name = self.compression.encode()
+    head = struct.pack('<QQQI', chunk.message_start_time, chunk.message_end_time, len(raw), 0)
+    body = head + struct.pack('<I', len(name)) + name + struct.pack('<Q', len(compressed)) + compressed
+    chunk_start = self.bio.tell()
+    self.bio.write(struct.pack('<BQ', 0x06, len(body)))
+    self.bio.write(body)
+    chunk_end = self.bio.tell()
+    offsets: list[tuple[int, int]] = []
+    for cid, msgs in chunk.msgs.items():
+        offsets.append((cid, self.bio.tell()))
+        n = len(msgs)
+        index = struct.pack(f'<HI{2 * n}Q', cid, n * 16, *itertools.chain.from_iterable(msgs))
+        self.bio.write(struct.pack('<BQ', 0x07, len(index)))
+        self.bio.write(index)
+    rec = BytesIO()
+    rec.write(
+        struct.pack(
+            '<QQQQI', chunk.message_start_time, chunk.message_end_time, chunk_start, chunk_end - chunk_start, len(offsets) * 10
+        )
+    )
+    for cid, offset in offsets:
+        rec.write(struct.pack('<HQ', cid, offset))
+    rec.write(struct.pack('<Q', self.bio.tell() - chunk_end))
+    rec.write(struct.pack('<I', len(name)) + name)
+    rec.write(struct.pack('<QQ', len(compressed), len(raw)))
+    self.chunks.append(rec)
+    self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
 def flush_storage(writer: Writer, fsync: bool = False) -> None:

@@ -1,9 +1,14 @@
-"""The Fast DDS profile of a run's processes (writer heartbeat 50 ms).
+"""The Fast DDS profile of a run's processes (writer heartbeat 50 ms, participant announcement 100 ms).
 
 Fast DDS's writers send a heartbeat every 3 s. When the recorder falls behind (seven
 processes on two cores) samples on their way to it are dropped and re-sent after the next
 heartbeat; with 3 s, the writers of a node that crashed are gone before that repair and the
 bag misses steps the loop did run. With 50 ms the repair comes in time.
+
+Participants announce themselves every 100 ms instead of 3 s (``leaseAnnouncement``; the lease stays
+20 s): a new process (``ros2 node list``, ``ros2 topic echo``: a fresh node spun 0.5 s) that misses
+the first exchange with a busy graph otherwise waits up to 3 s for the next announcement, and
+lists 0 to 5 of the six nodes (issue 10; test/hil/graph/test_tools_discovery.py).
 """
 
 from __future__ import annotations
@@ -14,6 +19,15 @@ from pathlib import Path
 #: Fast DDS profile the run's processes get unless the environment names one.
 FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="rrsa_run_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseAnnouncement><sec>0</sec><nanosec>100000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
   <data_writer profile_name="rrsa_run_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>

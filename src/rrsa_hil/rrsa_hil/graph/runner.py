@@ -255,9 +255,24 @@ def nodes_for(mode: str) -> list[str]:
 
 
 def node_parameters(
-    cfg: RunConfig, bag: Path, storage: str, stall_timeout: float, start_timeout: float = 60.0, rate: float | None = None
+    cfg: RunConfig,
+    bag: Path,
+    storage: str,
+    stall_timeout: float,
+    start_timeout: float = 60.0,
+    rate: float | None = None,
+    compression: str | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """node -> ros__parameters for a run (``rate``: the pace, for the step driver and the recorder; None: full speed)."""
+    """node -> ros__parameters for a run (``rate``: the pace, for the step driver and the recorder; None: full
+    speed; ``compression``: the bag's chunk compression, zstd|none, default zstd, or none when paced).
+
+    Why none when paced: compressing a 256 KiB chunk holds the recorder's thread ~1-2 ms; composed at
+    real time that made 3x more late steps (README "Speed")."""
+    if compression is None:
+        compression = 'none' if rate else 'zstd'
+    if compression not in COMPRESSIONS:
+        msg = f'compression must be one of {", ".join(COMPRESSIONS)}, got {compression!r}'
+        raise UsageError(msg)
     run = {'mode': cfg.mode, 'duration': float(cfg.duration), 'use_sim_time': True}
     pace = {'rate': float(rate or 0.0)}
     by = cfg.node_parameters()
@@ -279,7 +294,7 @@ def node_parameters(
             # parameters into the bag as soon as it is created (see nodes/recorder.py).
             'reserve_file': str(bag.parent / 'logs' / 'recorder.reserve'),
             'run_params': str(bag.parent / 'params.yaml'),
-            'compression': 'zstd',
+            'compression': compression,
             'comfort_weighting': cfg.comfort_weighting,
             **pace,
         },
@@ -292,6 +307,8 @@ LIVE_VIEW = 'live_view'
 #: The composed graph's executable (package rrsa_hil, :mod:`rrsa_hil.nodes.composed`): the loop
 #: nodes (``--compose loop``), or the loop nodes and the recorder (``--compose all``), in one process.
 COMPOSED = 'graph'
+#: Chunk compressions of the recorder's MCAP bag (its parameter ``compression``).
+COMPRESSIONS = ('zstd', 'none')
 #: ``--compose`` choices: what goes into the one process.
 COMPOSE_MODES = ('loop', 'all')
 #: Environment variable naming the executor of the lockstep nodes (``rrsa_msgs_py.lockstep.EXECUTOR_ENV``;
@@ -337,6 +354,7 @@ class GraphRun:
         compose: str | None = None,
         executor: str | None = None,
         rate: float | None = None,
+        compression: str | None = None,
     ) -> None:
         """``force``: replace a previous run's output in ``out`` (else a non-empty ``out`` is refused);
         ``live_port``: also start the live view (Foxglove WebSocket server on that port), outside the
@@ -357,6 +375,7 @@ class GraphRun:
         self.compose = compose
         self.executor = executor
         self.rate = rate
+        self.compression = compression
         self.cfg = cfg
         # Absolute: the path goes into the nodes' parameters and travels with the bag.
         self.out = out.resolve()
@@ -423,7 +442,9 @@ class GraphRun:
         if profile is not None:
             self.log(f'Fast DDS profile {profile} (writer heartbeat 50 ms)')
         self._take_domain()
-        params = node_parameters(self.cfg, self.bag, self.storage, self.stall_timeout, self.start_timeout, self.rate)
+        params = node_parameters(
+            self.cfg, self.bag, self.storage, self.stall_timeout, self.start_timeout, self.rate, self.compression
+        )
         self.params_file = self.out / 'params.yaml'
         write_atomic(self.params_file, yaml.safe_dump(params, sort_keys=False))
         if self.live_port is not None:
@@ -657,11 +678,11 @@ def bag_metrics(bag: Path, cfg: RunConfig) -> dict[str, Any]:
 RUN_OVERHEAD_BYTES = 3_000_000
 
 
-def check_disk_space(out: Path, cfg: RunConfig, storage: str = 'mcap') -> None:
+def check_disk_space(out: Path, cfg: RunConfig, storage: str = 'mcap', compressed: bool = True) -> None:
     """Refuse a run whose bag will not fit on ``out``'s file system (:class:`UsageError`, both figures):
     the measured bag rate (:func:`rrsa_hil.bag.io.expected_bag_bytes`, zstd for MCAP) times
     :data:`BAG_SIZE_SAFETY`, plus :data:`RUN_OVERHEAD_BYTES`."""
-    rate = expected_bag_bytes(cfg.mode, 1.0, compressed=storage == 'mcap')
+    rate = expected_bag_bytes(cfg.mode, 1.0, compressed=storage == 'mcap' and compressed)
     need = rate * cfg.duration * BAG_SIZE_SAFETY + RUN_OVERHEAD_BYTES
     try:
         free = shutil.disk_usage(existing_parent(out)).free
@@ -708,6 +729,12 @@ def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='run_graph.sh', description='Run the RRSA node graph on a scenario.')
     ap.add_argument('scenario', nargs='?', default='iso_b_70')
     ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE')
+    ap.add_argument(
+        '--params',
+        type=Path,
+        metavar='FILE',
+        help="parameter file (node: {ros__parameters: {...}}, e.g. rrsa identify's bench_params.yaml), before --set",
+    )
     ap.add_argument('--duration', type=float)
     ap.add_argument('--seed', type=int)
     ap.add_argument('--mode', choices=('hil', 'vehicle'))
@@ -737,6 +764,12 @@ def _parser() -> argparse.ArgumentParser:
         help='the loop nodes in one process (loop, the default of --compose; the recorder in its own) '
         'or the recorder too (all); without it: one process per node',
     )
+    ap.add_argument(
+        '--compression',
+        choices=COMPRESSIONS,
+        default=None,
+        help="the bag's MCAP chunk compression (default zstd; none with --rate: it keeps the pace)",
+    )
     ap.add_argument('--executor', choices=EXECUTORS, default=None, help='how the nodes spin (default waitset)')
     ap.add_argument(
         '--rate',
@@ -764,7 +797,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     signal.signal(signal.SIGHUP, _interrupt)
     try:
-        overrides = parse_sets(args.set)
+        # A parameter file (e.g. rrsa identify's bench_params.yaml) sits between the scenario and --set.
+        overrides = scenario.load_params_file(args.params) if args.params else {}
+        overrides.update(parse_sets(args.set))
         for key in ('duration', 'seed', 'mode'):
             if getattr(args, key) is not None:
                 overrides[key] = getattr(args, key)
@@ -777,7 +812,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write('run_graph: error: --force needs --out (the default output folder is always new)\n')
         return ExitCode.USAGE
     try:
-        check_disk_space(out, cfg, args.storage)
+        compressed = (args.compression or ('none' if args.rate else 'zstd')) == 'zstd'
+        check_disk_space(out, cfg, args.storage, compressed)
     except UsageError as exc:
         sys.stderr.write(f'run_graph: error: {exc}\n')
         return ExitCode.USAGE
@@ -798,6 +834,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             compose=args.compose,
             executor=args.executor,
             rate=args.rate,
+            compression=args.compression,
         ) as run:
             try:
                 code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))

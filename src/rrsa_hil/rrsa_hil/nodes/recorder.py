@@ -41,10 +41,11 @@ from rrsa_hil.bag.repair import copy_atomic
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode, describe
 from rrsa_msgs_py.lockstep import LockstepNode, NodeExit, run_node
-from rrsa_msgs_py.pacing import PacingError, StepTimes, check_rate
+from rrsa_msgs_py.pacing import STEP_TIMES_FILE, PacingError, StepTimes, check_rate
 from rrsa_msgs_py.params import ParameterError
 
 _STAMP = struct.Struct('<iI')
+
 #: Wall-clock period of the storage checkpoints: the most a crash of the recorder can lose, s.
 CHECKPOINT_S = 0.25
 #: MCAP chunk size: a chunk is closed when it reaches this size or at a checkpoint.
@@ -128,6 +129,7 @@ class RecorderNode(LockstepNode):
         step_ns = C.STEP_NS
         parts = self._parts
         whole = len(self.per_step)
+        is_driver = name == C.TOPIC_ROAD
         times = self.times
 
         def on_msg(buf: bytes) -> None:
@@ -145,7 +147,6 @@ class RecorderNode(LockstepNode):
                 self.last_rx = time.monotonic()
                 if self.t_first is None:
                     self.t_first = self.last_rx
-                    times.release_seen(self.last_rx)
                 # Completion counts distinct steps: a second message for a step (a foreign publisher,
                 # a stale or duplicate stamp) must not close the bag before the loop's last step is in.
                 k, rem = divmod(t_ns, step_ns)
@@ -153,6 +154,10 @@ class RecorderNode(LockstepNode):
                     seen[k] = 1
                     distinct[name] += 1
                     parts[k] += 1
+                    if k == 0 and is_driver:
+                        # The step driver's first sample: step 0's release (other nodes publish their
+                        # step-0 outputs as they start, before it).
+                        times.release_seen(self.last_rx)
                     if parts[k] == whole:
                         times.complete(k, self.last_rx)
                     if distinct[name] >= n and self.complete():
@@ -307,6 +312,8 @@ class RecorderNode(LockstepNode):
             try:
                 tmp.write_text(json.dumps(stats))
                 tmp.replace(self.stats_file)
+                # Wall-clock completion of every step, s from step 0's release (NaN: not complete).
+                self.times.save(Path(self.stats_file).with_name(STEP_TIMES_FILE))
             except OSError:
                 tmp.unlink(missing_ok=True)
         raise NodeExit(code, self.get_name(), '' if code == ExitCode.OK else f'recorder: {describe(code)}')
