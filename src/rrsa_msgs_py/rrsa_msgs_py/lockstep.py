@@ -709,6 +709,10 @@ def _schedule_rank(entry: tuple[str, Any, Any]) -> tuple[int, int]:
     return (name == C.NODE_RECORDER, SCHEDULE.index(topic) if topic in SCHEDULE else len(SCHEDULE))
 
 
+#: The slow path takes the TimeSources' /clock every this many polls (every 100 ms).
+CLOCK_POLLS = 10
+
+
 class _SlowPath:
     """The nodes' timers, services and other (non-loop) subscriptions (/clock of the TimeSources) on a
     wait set of their own, polled without blocking every :data:`SLOW_PERIOD_S` by :func:`_spin_waitset`.
@@ -724,12 +728,32 @@ class _SlowPath:
         self.nodes = nodes
         self.fast_ids = fast_ids
         self.ctx = nodes[0].context
+        self._key: tuple[int, ...] = ()
+        self._entities: tuple[list[Any], list[Any], list[Any]] = ([], [], [])
+        self._polls = 0
+
+    def _current(self) -> tuple[list[Any], list[Any], list[Any]]:
+        """(subscriptions, timers, services) of the nodes now; the lists are rebuilt only when the
+        nodes' entities changed (a start timer destroyed)."""
+        subs = [e for n in self.nodes for e in n.subscriptions if id(e) not in self.fast_ids]
+        timers = [e for n in self.nodes for e in n.timers]
+        services = [e for n in self.nodes for e in n.services]
+        key = (*map(id, subs), 0, *map(id, timers), 0, *map(id, services))
+        if key != self._key:
+            self._key, self._entities = key, (subs, timers, services)
+        return self._entities
 
     def poll(self) -> None:
-        """Run what is ready now: timers, then (non-loop) subscriptions, then service requests."""
-        subs: list[Any] = [e for n in self.nodes for e in n.subscriptions if id(e) not in self.fast_ids]
-        timers: list[Any] = [e for n in self.nodes for e in n.timers]
-        services: list[Any] = [e for n in self.nodes for e in n.services]
+        """Run what is ready now: timers, then (non-loop) subscriptions, then service requests.
+
+        The non-loop subscriptions (the TimeSources' /clock: one sample a step, kept one deep,
+        ~30 us a node to take and apply) only every :data:`CLOCK_POLLS`-th poll: node clocks are
+        for log stamps only (every loop message carries its own step).
+        """
+        self._polls += 1
+        subs, timers, services = self._current()
+        if self._polls % CLOCK_POLLS:
+            subs = []
         with ExitStack() as stack:
             live: tuple[list[Any], list[Any], list[Any]] = ([], [], [])
             groups: tuple[list[Any], list[Any], list[Any]] = (subs, timers, services)
@@ -807,8 +831,24 @@ _PR_SET_PDEATHSIG = 1
 TERMINATING = threading.Event()
 
 
+#: A stop signal this soon after the first is the same stop signalled twice (the kernel's parent-death
+#: signal and the parent watch, or those and the launcher's own), s: ignored. Later ones (a second
+#: Ctrl-C) still cut the flush short.
+REPEAT_SIGNAL_S = 1.0
+_FIRST_STOP: list[float] = []
+
+
 def _on_stop_signal(signum: int, frame: object) -> None:
-    """SIGINT and SIGTERM: KeyboardInterrupt in the main thread (rclpy's context still valid)."""
+    """SIGINT and SIGTERM: KeyboardInterrupt in the main thread (rclpy's context still valid).
+
+    Why the repeat rule: a second SIGTERM a few ms after the first once landed in ``run_nodes``'
+    ``finally`` before it ignored the signals, and the recorder left without closing its bag.
+    """
+    now = time.monotonic()
+    if _FIRST_STOP and now - _FIRST_STOP[0] < REPEAT_SIGNAL_S:
+        return
+    if not _FIRST_STOP:
+        _FIRST_STOP.append(now)
     TERMINATING.set()
     raise KeyboardInterrupt
 
@@ -1031,11 +1071,11 @@ def run_nodes(
         sys.stderr.write(f'{exc}\n')
         code = ExitCode.USAGE
     finally:
-        watch.stop()
         # Nothing cuts the end short (a parent-death signal after the launcher's own, a watch
         # that fired meanwhile): the recorder closes its bag here. SIGKILL still ends it.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        watch.stop()
         name = EXE_NAME if composed else (nodes[0].get_name() if nodes and id(nodes[0]) not in DESTROYED else '')
         for n in reversed(nodes):
             if id(n) not in DESTROYED:

@@ -28,10 +28,16 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_a_live_run_serves_the_bags_values_to_a_foxglove_client(ros_env: dict[str, str], tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    'extra', [[], ['--compose', 'all', '--rate', '1.0']], ids=['full_speed_processes', 'paced_real_time_composed']
+)
+def test_a_live_run_serves_the_bags_values_to_a_foxglove_client(
+    ros_env: dict[str, str], tmp_path: Path, extra: list[str]
+) -> None:
     port = _free_port()
     out = tmp_path / 'run'
     cmd = ['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'iso_b_70', '--duration', '1.5', '--no-plots', '--out', str(out)]
+    cmd += extra
     proc = subprocess.Popen([*cmd, '--live', str(port)], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         client = LiveClient(f'ws://127.0.0.1:{port}', timeout=60.0)
@@ -65,6 +71,9 @@ def test_a_live_run_serves_the_bags_values_to_a_foxglove_client(ros_env: dict[st
         assert m['force'] == sig['load_cell'][m['step']]
     assert client.got.raw.get(LOG_TOPIC), 'no diagnostics log message'
     assert np.isfinite([m['error'] for _, m in tracking]).all()
+    if '--rate' in extra:  # paced: the view watched a run that took its simulated time on the wall clock
+        stats = json.loads((out / 'logs' / 'recorder_stats.json').read_text())
+        assert stats['wall_s'] >= 1.5 * 0.999 and stats['timing']['rate'] == 1.0
 
 
 def test_a_live_view_that_cannot_serve_costs_the_run_nothing(ros_env: dict[str, str], tmp_path: Path) -> None:
