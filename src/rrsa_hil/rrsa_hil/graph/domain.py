@@ -111,7 +111,15 @@ def nodes_on_domain(env: Mapping[str, str], wanted: Sequence[str] = (), listen: 
     found have not changed for :data:`PROBE_SETTLE_S`, so that all of them are named). A query that fails
     (no rclpy, a broken RMW) raises :class:`HilError`: the run would fail the same way.
     """
-    cmd = [sys.executable, '-P', '-m', 'rrsa_hil.graph.domain', 'nodes', str(listen), *wanted]
+    return sorted(_query(env, 'nodes', str(listen), *wanted))
+
+
+def _query(env: Mapping[str, str], *args: str) -> Any:
+    """``python -m rrsa_hil.graph.domain ARGS`` in ``env``: the JSON of its last stdout line.
+
+    A query that times out or fails raises :class:`HilError` naming the domain.
+    """
+    cmd = [sys.executable, '-P', '-m', 'rrsa_hil.graph.domain', *args]
     try:
         res = subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=PROBE_TIMEOUT_S, check=False)
     except subprocess.TimeoutExpired as exc:
@@ -122,7 +130,7 @@ def nodes_on_domain(env: Mapping[str, str], wanted: Sequence[str] = (), listen: 
         tail = (res.stderr.strip().splitlines() or ['no output'])[-1]
         msg = f'the ROS graph query on domain {env.get("ROS_DOMAIN_ID", "0")} failed: {tail}'
         raise HilError(msg)
-    return sorted(json.loads(lines[-1]))
+    return json.loads(lines[-1])
 
 
 def _probe(listen: float, wanted: Sequence[str]) -> list[str]:
@@ -168,18 +176,7 @@ def what_a_tool_sees(env: Mapping[str, str], spin: float = ROS2CLI_SPIN_S) -> di
     (polled every 10 ms while spinning), and ``startup_s`` the time from process start to the
     node (not counted: ros2cli pays it too, before its spin starts).
     """
-    cmd = [sys.executable, '-P', '-m', 'rrsa_hil.graph.domain', 'tool', str(spin)]
-    try:
-        res = subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=PROBE_TIMEOUT_S, check=False)
-    except subprocess.TimeoutExpired as exc:
-        msg = f'the ROS graph query on domain {env.get("ROS_DOMAIN_ID", "0")} did not answer in {PROBE_TIMEOUT_S:g} s'
-        raise HilError(msg) from exc
-    lines = res.stdout.strip().splitlines()
-    if res.returncode != 0 or not lines:
-        tail = (res.stderr.strip().splitlines() or ['no output'])[-1]
-        msg = f'the ROS graph query on domain {env.get("ROS_DOMAIN_ID", "0")} failed: {tail}'
-        raise HilError(msg)
-    out: dict[str, Any] = json.loads(lines[-1])
+    out: dict[str, Any] = _query(env, 'tool', str(spin))
     return out
 
 
