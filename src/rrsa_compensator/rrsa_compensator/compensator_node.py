@@ -2,8 +2,18 @@
 
 Step k: on /rrsa/reference(k) and /rrsa/measured(k) it publishes /kollmorgen/current(k)
 (x: saturated command, y: request before saturation). The compensator is designed from the
-nominal bench model (bench_plant defaults) at ``design_damping``; changing kind, f_cut,
-design_damping or the gains re-designs it from the next step.
+nominal bench model (bench_plant defaults, or ``design_model``) at ``design_damping``; changing
+kind, f_cut, design_damping or the gains re-designs it from the next step.
+
+/bench/damping (latched; bench_plant announces the value of step 0 and each change, stamped with
+the step it acts from) is taken on the hot path: before computing step k the node applies every
+announcement for a step <= k (``KollmorgenController.observe_damping``), so a ``scheduled``
+compensator switches at the step the bench's damping changes, as in the engine. bench_plant sends
+the announcement of step k before its /rrsa/measured(k), on the same participant, so it arrives
+first; a ``scheduled`` compensator also waits for the announcement of step 0 before its step 0. An
+announcement that still arrives after its step is applied at once and logged as an error with
+both steps (the run then differs from the engine from there on), and counted in /diagnostics
+(``late_damping``).
 """
 
 from __future__ import annotations
@@ -25,13 +35,58 @@ class CompensatorNode(LockstepNode):
         self.ref = self.inbox[C.TOPIC_REFERENCE]
         self.peak = 0.0
         self.meas = self.inbox[C.TOPIC_MEASURED]
+        #: (step it acts from, damping Ns/m) announced on /bench/damping and not applied yet.
+        self.damping_due: list[tuple[int, float]] = []
+        self.damping_seen = False
+        self.late_damping = 0
+        dec = C.CODECS[C.TOPIC_DAMPING].decode
+
+        def note_damping(buf: bytes) -> None:
+            k, value, _, _ = dec(buf)
+            self.damping_due.append((k, value))
+            self.damping_due.sort()
+            self.damping_seen = True
+
+        def on_damping(buf: bytes) -> None:
+            note_damping(buf)
+            self.try_step()
+
+        self._note_damping = note_damping
+        self._damping_sub = self.fast_subscription(C.TOPIC_DAMPING, on_damping)
         self.start_when_ready()
+
+    def _drain_damping(self) -> None:
+        """Take what /bench/damping holds now: the wait set may hand this node /rrsa/measured(k)
+        before the announcement of step k that arrived ahead of it (seen: one step late)."""
+        sub = self._damping_sub
+        while True:
+            got = sub.handle.take_message(sub.msg_type, True)
+            if got is None:
+                return
+            self._note_damping(got[0])
+
+    def _apply_damping(self, k: int) -> None:
+        due = self.damping_due
+        while due and due[0][0] <= k:
+            step, value = due.pop(0)
+            if step < k and self.ctrl.params.kind == 'scheduled':  # the others only note the value
+                self.late_damping += 1
+                self.get_logger().error(
+                    f'/bench/damping {value:g} Ns/m for step {step} arrived at step {k}: applied {k - step} steps late '
+                    '(the engine applies it at its step)'
+                )
+            self.ctrl.observe_damping(value)
 
     def try_step(self) -> None:
         if not self.started:
             return
         while self.k in self.ref and self.k in self.meas:
             k = self.k
+            if self.ctrl.params.kind == 'scheduled':
+                self._drain_damping()
+                if not self.damping_seen:
+                    return  # its design needs the damping of step 0 (on_damping steps again)
+            self._apply_damping(k)
             new = self.take_pending('controller', ControllerParams)
             if new is not None:
                 self.ctrl.set_params(new)
@@ -51,7 +106,14 @@ class CompensatorNode(LockstepNode):
         return level, msg
 
     def diag_values(self) -> dict[str, object]:
-        out = {'current_peak_a': f'{self.peak:.2f}', 'current_limit_a': self.ctrl.params.current_limit}
+        ctrl = self.ctrl
+        out: dict[str, object] = {'current_peak_a': f'{self.peak:.2f}', 'current_limit_a': ctrl.params.current_limit}
+        if ctrl.params.kind in ('scheduled', 'adaptive'):
+            out['late_damping'] = self.late_damping
+            out['design_switches'] = ctrl.switches
+            if ctrl.ats is not None:
+                c = ctrl.ats.coefficients
+                out.update(ats_a0=repr(c.a0), ats_a1=repr(c.a1), ats_a2=repr(c.a2), ats_updates=ctrl.ats.updates)
         self.peak = 0.0
         return out
 

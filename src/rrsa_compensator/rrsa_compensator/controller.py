@@ -23,6 +23,22 @@ Compensators (SPEC section 3), designed in continuous time from the nominal benc
   feed-forward ``i_ff = G_des(s)/G_p(s) theta_ref`` (G_p: current -> theta_out of the
   plant), and the PID on ``theta_des - theta_out``; ``i = clip(i_ff + u_pid)``.
 - ``none``: the PID tracks theta_ref directly.
+- ``scheduled``: the ``base_design`` (inverse or model following) redesigned for the bench's
+  damping each time it changes (:meth:`KollmorgenController.observe_damping`; the graph's
+  compensator takes it from /bench/damping, value and the step it acts from). The switch is
+  bumpless: the new design's filters take the state they would have if they had run all along,
+  by replaying the last ``schedule_replay`` s of theta_ref from their steady state at its first
+  sample (0: the new filters start from rest, for comparison).
+- ``adaptive``: the ``base_design`` at ``design_damping``, fed through an adaptive time series
+  (:mod:`.ats`): u = a0 theta_ref + a1 theta_ref' + a2 theta_ref'', the coefficients identified
+  online from u and theta_out so that theta_out follows theta_ref; needs no damping message.
+  The fixed design removes the bench's modelled dynamics (a 5 Hz closed-loop pair and a 127 Hz
+  resonance, beyond what three coefficients can invert); ATS removes what is left: the
+  damping mismatch and the design's own closure lag (2.5 ms for the inverse at 250 Hz).
+
+``design_model``: the bench calibration the designs are made on: empty for SPEC's nominal bench,
+else a parameter file (the ``bench_plant`` section of ``rrsa identify``'s bench_params.yaml, the
+format ``--params`` takes).
 
 Transport delay (``delay_steps`` = k, read-only, default 0): a bench on another host. The
 controller then works on the theta_out it received k steps ago and its current reaches the
@@ -34,22 +50,28 @@ the undelayed loop's.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.signal as sig
+import yaml
 
 from rrsa_bench_sim.bench import OUTPUTS, BenchParams, linear_model
 from rrsa_msgs_py.lti import DiscreteLti
 from rrsa_msgs_py.params import ParamSet, param
 from rrsa_msgs_py.timebase import DT
 
+from .ats import AtsCoefficients, AtsCompensator, AtsSettings, fir, fit_inverse
 from .errors import CompensatorError, CompensatorParameterError
 
 DEG = 180.0 / math.pi
+#: compensator.kind values: fixed designs, then those that follow the bench.
+KINDS = ('none', 'inverse', 'model_following', 'scheduled', 'adaptive')
 
 
 @dataclass(frozen=True)
@@ -65,10 +87,32 @@ class ControllerParams(ParamSet):
     derivative_filter: float = param(600.0, 'derivative filter N', '1/s', lo=1.0, hi=1e5)
     current_limit: float = param(90.0, 'Kollmorgen current saturation (lab UI: 70 A)', 'A', lo=0.1, hi=1000.0)
     error_unit: str = param('deg', 'unit of the PID error', choices=('deg', 'rad'), read_only=True)
-    kind: str = param('inverse', 'compensator kind', choices=('none', 'inverse', 'model_following'))
+    kind: str = param('inverse', 'compensator kind', choices=KINDS)
     f_cut: float = param(250.0, 'inverse compensator closure-pole frequency', 'Hz', lo=1.0, hi=1900.0)
     design_damping: float = param(0.0, 'bench damping the compensator is designed for', 'Ns/m', lo=0.0, hi=20000.0)
     bessel_frequency: float = param(500.0, 'model-following Bessel frequency', 'Hz', lo=1.0, hi=1900.0)
+    base_design: str = param(
+        'inverse',
+        'design the scheduled compensator recomputes for the bench damping, and the adaptive one corrects',
+        choices=('inverse', 'model_following'),
+    )
+    schedule_replay: float = param(
+        1.0, 'theta_ref history replayed into a new scheduled design (0: start at rest)', 's', lo=0.0, hi=60.0
+    )
+    design_model: str = param(
+        '', 'bench calibration the designs use: empty = SPEC nominal bench, else a parameter file (bench_plant section)'
+    )
+    ats_window: float = param(1.0, 'adaptive: least-squares window', 's', lo=0.005, hi=10.0)
+    ats_update: float = param(0.01, 'adaptive: time between coefficient updates', 's', lo=0.00025, hi=1.0)
+    ats_filter: float = param(100.0, 'adaptive: low-pass of the regression signals', 'Hz', lo=1.0, hi=1900.0)
+    ats_band: float = param(20.0, 'adaptive: band of the initial fit to the design model inverse', 'Hz', lo=0.5, hi=500.0)
+    ats_min_ratio: float = param(0.2, 'adaptive: lower bound of each coefficient, times its initial value', lo=0.0, hi=1.0)
+    ats_max_ratio: float = param(10.0, 'adaptive: upper bound of each coefficient, times its initial value', lo=1.0, hi=100.0)
+    ats_rate: float = param(5.0, 'adaptive: fastest coefficient change, initial values per second', '1/s', lo=0.0, hi=1e4)
+    ats_min_motion: float = param(
+        1e-4, 'adaptive: least theta_out standard deviation in the window to update', 'rad', lo=0.0, hi=1.0
+    )
+    ats_ridge: float = param(1e-3, 'adaptive: ridge weight pulling each fit toward the current coefficients', lo=0.0, hi=1e3)
     delay_steps: int = param(
         0,
         'transport delay between compensator and bench, each direction (current out, theta_out in)',
@@ -82,6 +126,59 @@ class ControllerParams(ParamSet):
     def error_gain(self) -> float:
         """PID error per rad of rotation error."""
         return DEG if self.error_unit == 'deg' else 1.0
+
+    @property
+    def ats(self) -> AtsSettings:
+        return AtsSettings(
+            self.ats_window,
+            self.ats_update,
+            self.ats_filter,
+            self.ats_min_ratio,
+            self.ats_max_ratio,
+            self.ats_rate,
+            self.ats_min_motion,
+            self.ats_ridge,
+        )
+
+    def _check(self) -> None:
+        if self.design_model:
+            try:
+                design_bench(self.design_model)
+            except CompensatorError as exc:
+                raise self.fail('design_model', str(exc)) from None
+
+
+def design_bench(path: str) -> BenchParams:
+    """The bench model designs are made on: SPEC's nominal bench for ``''``, else the ``bench_plant``
+    section of the parameter file ``path`` (``bench_plant: {ros__parameters: {...}}`` or
+    ``bench_plant: {...}``; other sections are ignored)."""
+    if not path:
+        return BenchParams()
+    p = Path(path)
+    if not p.is_file():
+        msg = f'design model file {path} not found'
+        raise CompensatorError(msg)
+    return _bench_from_file(str(p.resolve()), p.stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=16)
+def _bench_from_file(path: str, mtime_ns: int) -> BenchParams:
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as exc:
+        msg = f'design model file {path}: not valid YAML ({" ".join(str(exc).split())})'
+        raise CompensatorError(msg) from None
+    body = data.get('bench_plant') if isinstance(data, dict) else None
+    if isinstance(body, dict) and 'ros__parameters' in body:
+        body = body['ros__parameters']
+    if not isinstance(body, dict):
+        msg = f'design model file {path}: no bench_plant section mapping parameters to values'
+        raise CompensatorError(msg)
+    try:
+        return BenchParams().replace(**body)
+    except ValueError as exc:
+        msg = f'design model file {path}: {exc}'
+        raise CompensatorError(msg) from None
 
 
 def pid_lti(p: ControllerParams, dt: float) -> DiscreteLti:
@@ -176,8 +273,24 @@ class Design:
     continuous: dict[str, tuple[np.ndarray, np.ndarray, float]]
 
 
-def design(p: ControllerParams, bench: BenchParams, dt: float) -> Design:
-    """Design the compensator of ``p.kind`` for ``bench`` at ``p.design_damping``."""
+def design(p: ControllerParams, bench: BenchParams, dt: float, damping: float | None = None) -> Design:
+    """Design the compensator of ``p.kind`` for ``bench`` at ``p.design_damping``.
+
+    ``scheduled``: the ``base_design`` at ``damping`` (the bench's, when known). ``adaptive``:
+    the ATS block with its initial coefficients in series with the ``base_design`` at
+    ``design_damping``, for the linear analyses (the controller steps :class:`AtsCompensator`
+    and the base blocks instead).
+    """
+    at = p.design_damping if damping is None else damping
+    if p.kind == 'scheduled':
+        d = design(p.replace(kind=p.base_design, design_damping=at), bench, dt)
+        return Design('scheduled', d.reference, d.feedforward, d.continuous)
+    if p.kind == 'adaptive':
+        base = design(p.replace(kind=p.base_design), bench, dt)
+        front = fir(ats_initial(p, bench, at), dt)
+        ref = _series(front, base.reference) if base.reference is not None else None
+        ff = _series(front, base.feedforward) if base.feedforward is not None else None
+        return Design('adaptive', ref, ff, base.continuous)
     model = bench.replace(damping=p.design_damping)
     if p.kind == 'none':
         return Design('none', None, None, {})
@@ -203,6 +316,32 @@ def design(p: ControllerParams, bench: BenchParams, dt: float) -> Design:
     )
 
 
+def ats_initial(p: ControllerParams, bench: BenchParams, damping: float) -> AtsCoefficients:
+    """Initial ATS coefficients: the inverse of theta_ref -> theta_out that the base design gives on
+    its own model (inverse: the closure filter (1/(tau s + 1))^4; model following: the Bessel),
+    fitted over ``(0, ats_band]`` Hz. ``damping`` is unused: on the model the design is made for,
+    the loop is the designed one at any damping."""
+    del bench, damping
+    if p.base_design == 'inverse':
+        wc = 2.0 * math.pi * p.f_cut
+        return fit_inverse(np.zeros(0), np.full(4, -wc), wc**4, p.ats_band)
+    wb = 2.0 * math.pi * p.bessel_frequency
+    zb, pb, kb = sig.bessel(4, wb, analog=True, norm='phase', output='zpk')
+    return fit_inverse(np.asarray(zb), np.asarray(pb), float(kb), p.ats_band)
+
+
+def _series(first: DiscreteLti, second: DiscreteLti) -> DiscreteLti:
+    """``second`` after ``first`` (single input, single output), states [first, second]."""
+    n0, n1 = first.n_states, second.n_states
+    a = np.zeros((n0 + n1, n0 + n1))
+    a[:n0, :n0] = first.a
+    a[n0:, :n0] = second.b @ first.c
+    a[n0:, n0:] = second.a
+    b = np.vstack([first.b, second.b @ first.d])
+    c = np.hstack([second.d @ first.c, second.c])
+    return DiscreteLti(a, b, c, second.d @ first.d, first.dt)
+
+
 @dataclass(frozen=True)
 class ControllerSample:
     """Controller signals at one step: current (A, saturated), current_request (A, before
@@ -219,16 +358,39 @@ class KollmorgenController:
     """PID + compensator stepped at ``dt``; ``step(theta_ref, theta_out)`` gives the current of this step."""
 
     def __init__(self, params: ControllerParams, bench: BenchParams | None = None, dt: float = DT) -> None:
-        """``bench``: the model the compensator is designed from (default: the nominal bench of
-        SPEC section 2, so perturbing the simulated bench tests the design's robustness)."""
+        """``bench``: the model the compensator is designed from (default: ``params.design_model``,
+        SPEC section 2's nominal bench unless it names a file, so perturbing the simulated bench tests
+        the design's robustness)."""
         self.dt = dt
-        self.bench = bench if bench is not None else BenchParams()
+        self.bench = bench if bench is not None else design_bench(params.design_model)
         self.params = params
         self.pid = pid_lti(params, dt)
+        #: The bench's damping as last observed (Ns/m), None before the first observation.
+        self.damping: float | None = None
+        #: Scheduled designs made (one per damping switched to); ATS updates are in :attr:`ats`.
+        self.switches = 0
         self.design = design(params, self.bench, dt)
+        #: The fixed blocks stepped (for adaptive: the base design's, behind the ATS).
+        self._blocks = self._stepped_blocks()
+        self.ats: AtsCompensator | None = None
+        self._history: deque[float] = deque(maxlen=1)
         self._meas_line: deque[float] = deque()
         self._cmd_line: deque[tuple[float, float, bool]] = deque()
+        self._init_kind()
         self._fill_delay_lines()
+
+    def _stepped_blocks(self) -> tuple[DiscreteLti | None, DiscreteLti | None]:
+        if self.params.kind == 'adaptive':
+            base = design(self.params.replace(kind=self.params.base_design), self.bench, self.dt)
+            return base.reference, base.feedforward
+        return self.design.reference, self.design.feedforward
+
+    def _init_kind(self) -> None:
+        p = self.params
+        self.ats = None
+        if p.kind == 'adaptive':
+            self.ats = AtsCompensator(ats_initial(p, self.bench, p.design_damping), p.ats, self.dt)
+        self._history = deque(maxlen=max(1, round(p.schedule_replay / self.dt)) if p.kind == 'scheduled' else 1)
 
     def _fill_delay_lines(self) -> None:
         """The k samples in flight, at rest (the run starts from rest on both sides)."""
@@ -238,23 +400,58 @@ class KollmorgenController:
 
     def set_params(self, params: ControllerParams) -> None:
         """New gains or a new design from the next step; the PID state is kept, a new
-        compensator starts from rest. ``delay_steps`` is read-only (the samples in flight would
-        have no defined value)."""
+        compensator starts from rest (a scheduled one at the damping last observed). ``delay_steps``
+        is read-only (the samples in flight would have no defined value)."""
         if params.delay_steps != self.params.delay_steps:
             msg = 'compensator.delay_steps is read-only: it cannot change while running'
             raise CompensatorParameterError(msg)
         x = self.pid.x
         self.pid = pid_lti(params, self.dt)
         self.pid.x = x
-        if any(getattr(params, f) != getattr(self.params, f) for f in ('kind', 'f_cut', 'design_damping', 'bessel_frequency')):
-            self.design = design(params, self.bench, self.dt)
+        redesign = ('kind', 'f_cut', 'design_damping', 'bessel_frequency', 'base_design', 'design_model')
+        changed = any(getattr(params, f) != getattr(self.params, f) for f in redesign)
+        retune = params.kind == 'adaptive' and params.ats != self.params.ats
+        if params.design_model != self.params.design_model:
+            self.bench = design_bench(params.design_model)
         self.params = params
+        if changed or retune:
+            self.design = design(params, self.bench, self.dt, self.damping if params.kind == 'scheduled' else None)
+            self._blocks = self._stepped_blocks()
+            self._init_kind()
+
+    def observe_damping(self, damping: float) -> None:
+        """The bench's damping (Ns/m) from this step on. A scheduled compensator switches to the
+        design for it, bumplessly (see the module docstring); the others only note it."""
+        if damping == self.damping:
+            return
+        self.damping = damping
+        if self.params.kind != 'scheduled':
+            return
+        new = design(self.params, self.bench, self.dt, damping)
+        hist = list(self._history) if self.params.schedule_replay > 0.0 else []
+        for blk in (new.reference, new.feedforward):
+            if blk is None or not hist:
+                continue
+            eye = np.eye(blk.n_states)
+            try:
+                x0 = np.linalg.solve(eye - blk.a, blk.b[:, 0] * hist[0])
+            except np.linalg.LinAlgError:
+                x0 = np.zeros(blk.n_states)
+            blk.reset([float(v) for v in x0])
+            for u in hist:
+                blk.step([u])
+        self.design = new
+        self._blocks = (new.reference, new.feedforward)
+        self.switches += 1
 
     def reset(self) -> None:
         self.pid.reset()
-        for blk in (self.design.reference, self.design.feedforward):
+        for blk in self._blocks:
             if blk is not None:
                 blk.reset()
+        if self.ats is not None:
+            self.ats.reset()
+        self._history.clear()
         self._fill_delay_lines()
 
     def step(self, theta_ref: float, theta_out: float) -> ControllerSample:
@@ -268,9 +465,12 @@ class KollmorgenController:
         if p.delay_steps:
             self._meas_line.append(theta_out)
             theta_out = self._meas_line.popleft()
-        ref, ff = self.design.reference, self.design.feedforward
-        target = ref.step([theta_ref])[0] if ref is not None else theta_ref
-        i_ff = ff.step([theta_ref])[0] if ff is not None else 0.0
+        ats = self.ats
+        u_ref = theta_ref if ats is None else ats.command(theta_ref)
+        ref, ff = self._blocks
+        target = ref.step([u_ref])[0] if ref is not None else u_ref
+        i_ff = ff.step([u_ref])[0] if ff is not None else 0.0
+        self._history.append(theta_ref)
         e = (target - theta_out) * p.error_gain
         x_prev = self.pid.x
         u = self.pid.step([e])[0] + i_ff
@@ -282,6 +482,8 @@ class KollmorgenController:
             i = lim if u > 0.0 else -lim
         else:
             i = u
+        if ats is not None:
+            ats.observe(u_ref, theta_out, sat)
         if p.delay_steps:
             self._cmd_line.append((i, u, sat))
             i, u, sat = self._cmd_line.popleft()

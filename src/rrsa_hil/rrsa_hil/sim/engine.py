@@ -141,6 +141,8 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     qc = QuarterCar(cfg.quarter_car, dt)
     bench = BenchPlant(cfg.bench, dt)
     ctrl = KollmorgenController(cfg.controller, None, dt)
+    # What the graph's compensator takes from /bench/damping: the value of step 0, then each change.
+    ctrl.observe_damping(cfg.bench.damping)
     machine = RrsaMachine(cfg.rrsa)
     interlock = Interlock(cfg.bench, dt)
     trip = None
@@ -167,6 +169,7 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
         while pending and pending[0].step <= k:
             cfg = _apply_change(cfg, pending.pop(0), bench, ctrl)
             interlock.params = bench.params  # the interlock's thresholds are bench_plant parameters
+            ctrl.observe_damping(bench.params.damping)
         zr, w = float(zr_all[k]), float(w_all[k])
         theta_ref = qc.theta_ref
         b = bench.output()

@@ -183,7 +183,7 @@ TOPICS: tuple[TopicSpec, ...] = (
         TOPIC_DAMPING,
         T_VECTOR3,
         (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER),
-        _ALL,
+        (NODE_RECORDER, NODE_COMPENSATOR),
         'stamp: step the value acts from; x: damping Ns/m; y: that step; z: previous damping Ns/m',
         'Active damping: one message at step 0 and one per accepted change.',
         qos='latched',
