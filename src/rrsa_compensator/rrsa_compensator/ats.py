@@ -61,10 +61,30 @@ def fit_inverse(z: np.ndarray, pl: np.ndarray, k: float, band_hz: float, n: int 
     return AtsCoefficients(float(sol[0]), float(sol[1]), float(sol[2]))
 
 
-def fir(c: AtsCoefficients, dt: float) -> DiscreteLti:
-    """The ATS command with frozen coefficients as a discrete block theta_ref -> theta_cmd (x = [u[k-1], u[k-2]])."""
+def derivative_filter(filter_hz: float, dt: float) -> DiscreteLti:
+    """F: the second-order Butterworth low-pass the ATS differences act on (state near unit scale)."""
+    b, a = sig.butter(2, filter_hz, fs=1.0 / dt)
+    ai, bi, ci, di = sig.tf2ss(b, a)
+    return DiscreteLti(ai, bi, ci, di, dt)
+
+
+def command_lti(c: AtsCoefficients, filter_hz: float, dt: float) -> DiscreteLti:
+    """:meth:`AtsCompensator.command` with frozen coefficients as one block theta_ref -> u.
+
+    States [F's two, F x of the step before, of two steps before]; what the linear analyses use.
+    """
+    f = derivative_filter(filter_hz, dt)
     g1, g2 = c.a1 / dt, c.a2 / dt**2
-    return DiscreteLti([[0.0, 0.0], [1.0, 0.0]], [[1.0], [0.0]], [[-g1 - 2.0 * g2, g2]], [[c.a0 + g1 + g2]], dt)
+    cf, df = f.c[0], float(f.d[0, 0])
+    a = np.zeros((4, 4))
+    a[:2, :2] = f.a
+    a[2, :2] = cf
+    a[3, 2] = 1.0
+    b = np.array([[f.b[0, 0]], [f.b[1, 0]], [df], [0.0]])
+    # u = a0 x + (g1 + g2) xf - (g1 + 2 g2) x1 + g2 x2, xf = cf xF + df x
+    cc = np.concatenate([(g1 + g2) * cf, [-(g1 + 2.0 * g2), g2]])[None, :]
+    d = np.array([[c.a0 + (g1 + g2) * df]])
+    return DiscreteLti(a, b, cc, d, dt)
 
 
 #: Time after a saturated current that is left out of the fit, s.
@@ -110,13 +130,7 @@ class AtsCompensator:
         self.window = max(8, round(settings.window / dt))
         self.every = max(1, round(settings.update / dt))
         self.holdoff = round(HOLDOFF_S / dt)
-        b, a = sig.butter(2, settings.filter_hz, fs=1.0 / dt)
-        ai, bi, ci, di = sig.tf2ss(b, a)
-
-        def flt() -> DiscreteLti:
-            return DiscreteLti(ai, bi, ci, di, dt)
-
-        self._f_cmd, self._f_u, self._f_y1, self._f_y2 = flt(), flt(), flt(), flt()
+        self._f_cmd, self._f_u, self._f_y1, self._f_y2 = (derivative_filter(settings.filter_hz, dt) for _ in range(4))
         self._reg = np.zeros((self.window, 3))
         self._rhs = np.zeros(self.window)
         self._rows = 0

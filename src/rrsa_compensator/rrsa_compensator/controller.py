@@ -66,7 +66,7 @@ from rrsa_msgs_py.lti import DiscreteLti
 from rrsa_msgs_py.params import ParamSet, param
 from rrsa_msgs_py.timebase import DT
 
-from .ats import AtsCoefficients, AtsCompensator, AtsSettings, fir, fit_inverse
+from .ats import AtsCoefficients, AtsCompensator, AtsSettings, command_lti, fit_inverse
 from .errors import CompensatorError, CompensatorParameterError
 
 DEG = 180.0 / math.pi
@@ -287,7 +287,7 @@ def design(p: ControllerParams, bench: BenchParams, dt: float, damping: float | 
         return Design('scheduled', d.reference, d.feedforward, d.continuous)
     if p.kind == 'adaptive':
         base = design(p.replace(kind=p.base_design), bench, dt)
-        front = fir(ats_initial(p, bench, at), dt)
+        front = command_lti(ats_initial(p, bench, at), p.ats_filter, dt)
         ref = _series(front, base.reference) if base.reference is not None else None
         ff = _series(front, base.feedforward) if base.feedforward is not None else None
         return Design('adaptive', ref, ff, base.continuous)

@@ -42,16 +42,47 @@ def test_margins_is_a_registered_study() -> None:
     assert s.compute is mg.margins and s.render is mg.render_margins
 
 
-def test_every_kind_has_its_grid_and_none_ignores_the_design_damping(result: tuple[mg.MarginsResult, Path]) -> None:
+def test_every_kind_has_its_grid_and_none_and_scheduled_ignore_the_design_damping(result: tuple[mg.MarginsResult, Path]) -> None:
     res, _ = result
+    assert mg.KINDS == ('none', 'inverse', 'model_following', 'scheduled', 'adaptive')
     for kind in mg.KINDS:
         pts = [r for r in res.damping if r['compensator.kind'] == kind]
         assert len(pts) == 2 * 3, kind
-    none = {
-        (r['compensator.design_damping'], r['bench_plant.damping']): r for r in res.damping if r['compensator.kind'] == 'none'
-    }
-    for c in (0.0, 1000.0, 2000.0):
-        assert none[(0.0, c)]['delay_margin_ms'] == none[(3000.0, c)]['delay_margin_ms']
+    for kind in mg.DESIGN_FREE:
+        grid = {
+            (r['compensator.design_damping'], r['bench_plant.damping']): r for r in res.damping if r['compensator.kind'] == kind
+        }
+        for c in (0.0, 1000.0, 2000.0):
+            assert grid[(0.0, c)]['delay_margin_ms'] == grid[(3000.0, c)]['delay_margin_ms']
+
+
+def test_the_scheduled_loop_is_the_inverse_designed_for_the_bench_damping(result: tuple[mg.MarginsResult, Path]) -> None:
+    res, _ = result
+    for c in (1000.0, 2000.0):
+        sched = res.limit('scheduled', c)
+        matched = mg.margin_point(mg._task('check', 'inverse', c, c))
+        assert sched['delay_margin_ms'] == pytest.approx(matched['delay_margin_ms'], rel=1e-12)
+    # Redesigned for 2000 Ns/m it keeps more delay margin than the design made at 0 (11.41 ms).
+    assert res.limit('scheduled', 2000.0)['delay_margin_ms'] > res.limit('inverse', 2000.0)['delay_margin_ms']
+
+
+def test_time_runs_are_stable_at_the_delay_limit_and_grow_beyond_it(result: tuple[mg.MarginsResult, Path]) -> None:
+    res, _ = result
+    for c in mg.TABLE_DAMPINGS:
+        k = res.limit('inverse', c)['delay_limit_steps']
+        inside, out = res.time_run('inverse', c, k), res.time_run('inverse', c, mg.beyond(k))
+        assert inside is not None and out is not None
+        # Measured: x0.96-0.98 inside; beyond (k + 3) the error grows into a limit cycle at the current limit.
+        assert inside['stable'] and inside['growth'] < 1.2, inside
+        assert not out['stable'] and out['saturated'], out
+    # The adaptive limit comes from time runs: stable at it, not 5 % beyond.
+    for c in mg.TABLE_DAMPINGS:
+        lim = res.limit('adaptive', c)
+        assert lim['delay_limit_source'] == 'time runs'
+        k = lim['delay_limit_steps']
+        assert k <= mg.delay_limit(mg._task('check', 'adaptive', 0.0, c))['delay_limit_steps']
+        inside, out = res.time_run('adaptive', c, k), res.time_run('adaptive', c, mg.beyond(k))
+        assert inside is not None and inside['stable'] and out is not None and not out['stable'], (inside, out)
 
 
 def test_compensated_loops_are_stable_with_margins_that_shrink_with_the_bench_damping(
@@ -114,8 +145,8 @@ def test_files_csv_markdown_and_png(result: tuple[mg.MarginsResult, Path]) -> No
     res, out = result
     header, rows = read_csv(out / 'margins.csv')
     assert header == [*mg.PARAMS, *mg.KEYS]
-    assert len(rows) == len(res.damping) + len(res.delay) + len(res.limits) + len(res.sensor)
-    assert {r['sweep'] for r in rows} == {'damping', 'delay', 'delay_limit', 'sensor'}
+    assert len(rows) == len(res.damping) + len(res.delay) + len(res.limits) + len(res.sensor) + len(res.times)
+    assert {r['sweep'] for r in rows} == {'damping', 'delay', 'delay_limit', 'sensor', 'delay_time'}
     md = (out / 'margins.md').read_text()
     assert '|---|' in md and '## Delay margins, design damping 0' in md
     for kind in mg.KINDS:

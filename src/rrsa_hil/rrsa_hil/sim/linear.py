@@ -96,6 +96,9 @@ def build_loop(cfg: RunConfig, part: str = 'hil', design_bench: BenchParams | No
     if part in ('hil', 'bench'):
         bench = discrete_model(cfg.bench, dt)
         ctrl = KollmorgenController(cfg.controller, design_bench, dt)
+        # scheduled: the design for the bench's damping; adaptive: the ATS at its initial coefficients
+        # (the loop is linear only with the coefficients frozen).
+        ctrl.observe_damping(cfg.bench.damping)
         sizes.append(('bench', 4))
         for nm in ('theta_out', 'load_cell'):
             flt = sensor_filter(cfg.bench, nm, dt)

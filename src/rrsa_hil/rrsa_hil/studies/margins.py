@@ -1,8 +1,9 @@
 """Margins study (issue 12, items 2 and 4): where each compensator keeps the HIL loop stable, and by how much.
 
-For each compensator kind (none, inverse, model following) on the HIL scenario (ISO-B 70 km/h, the
-jeep), from the linearised discrete loop only (no time runs; :mod:`rrsa_hil.sim.stability`, loop
-broken at the Kollmorgen current where it enters the bench):
+For each compensator kind (none, inverse, model following, scheduled, adaptive) on the HIL scenario
+(ISO-B 70 km/h, the jeep), from the linearised discrete loop (:mod:`rrsa_hil.sim.stability`, loop
+broken at the Kollmorgen current where it enters the bench; scheduled: the design for the bench's
+damping; adaptive: the ATS at its initial coefficients, in front of the base design):
 
 - ``damping``: the stable region and the gain, phase and delay margins over a grid of design
   damping (``compensator.design_damping``) x bench damping (``bench_plant.damping``); ``none`` has
@@ -10,7 +11,10 @@ broken at the Kollmorgen current where it enters the bench):
 - ``delay``: the growth rate of the loop (largest real part of its poles, 1/s) against
   ``compensator.delay_steps`` (k steps each way) at bench damping 1000 and 2000 Ns/m, design 0,
   and ``delay_limit``: the largest k with a stable loop (found step by step upwards from the
-  margin's estimate; None when the loop is unstable without delay);
+  margin's estimate; None when the loop is unstable without delay), checked by ``delay_time``: time
+  runs of the engine (``sine_1hz_10mm``, 20 s: a slow road, so that the delay's own tracking error
+  stays below the tracking interlock) at the limit and 5 % beyond (:func:`beyond`); the verdict is the growth
+  of the tracking error (RMS of its last 2 s over that of 2-4 s), a limit cycle at the current limit, or a trip;
 - ``sensor``: the margins against the encoder and the load-cell cut-off (2nd-order Butterworth,
   ``bench_plant.encoder_cutoff`` / ``load_cell_cutoff``) at bench damping 1000 Ns/m, design 0.
 
@@ -36,7 +40,13 @@ from rrsa_hil.studies.bench import HIL_SCENARIO
 from rrsa_hil.studies.common import Log, md_table, pmap, write_csv, write_md
 
 #: Compensator kinds mapped (those of compensator.kind the linear loop models).
-KINDS = ('none', 'inverse', 'model_following')
+KINDS = ('none', 'inverse', 'model_following', 'scheduled', 'adaptive')
+#: Kinds whose loop does not depend on compensator.design_damping (none: no design; scheduled: designed for the bench).
+DESIGN_FREE = ('none', 'scheduled')
+#: Time runs of the delay limits: scenario, length (s), growth beyond which the loop is called unstable.
+TIME_SCENARIO = 'sine_1hz_10mm'
+TIME_S = 20.0
+GROWTH_UNSTABLE = 1.5
 DESIGN_DAMPINGS = (0.0, 1000.0, 2000.0, 3000.0, 4000.0, 5000.0)
 BENCH_DAMPINGS = tuple(float(c) for c in np.arange(0.0, 5001.0, 500.0))
 #: Bench dampings of the delay sweep and of the README's delay-margin table, Ns/m.
@@ -66,6 +76,11 @@ KEYS = (
     'delay_margin_ms',
     'delay_margin_steps',
     'delay_limit_steps',
+    'delay_limit_source',
+    'growth',
+    'tripped',
+    'diverged',
+    'saturated',
 )
 
 
@@ -116,7 +131,56 @@ def delay_limit(task: Mapping[str, Any]) -> dict[str, Any]:
         k -= 1
     while _poles({**task, 'compensator.delay_steps': k + 1}).stable and k < 4000:
         k += 1
-    return {**m, 'delay_limit_steps': k}
+    return {**m, 'delay_limit_steps': k, 'delay_limit_source': 'poles'}
+
+
+def adaptive_time_limit(row: Mapping[str, Any]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """``row`` (a ``delay_limit`` row) with ``delay_limit_steps`` the largest k, at most the poles' limit,
+    whose time run is stable (``delay_limit_source`` 'time runs'), and the runs made."""
+    base = _task('delay_time', row['compensator.kind'], 0.0, row['bench_plant.damping'])
+    runs = []
+    k = int(row['delay_limit_steps'])
+    while k > 0:
+        r = delay_time({**base, 'compensator.delay_steps': k})
+        runs.append(r)
+        if r['stable']:
+            break
+        k -= 1
+    return {**row, 'delay_limit_steps': k, 'delay_limit_source': 'time runs'}, runs
+
+
+def beyond(limit: int) -> int:
+    """The delay of the "just beyond" time run: 5 % (at least 2 steps) past the limit. One step past
+    it, the growth rate is so small (inverse at 1000 Ns/m: x1.4 in 16 s) that a 20 s run cannot tell."""
+    return limit + max(2, math.ceil(0.05 * limit))
+
+
+def delay_time(task: Mapping[str, Any]) -> dict[str, Any]:
+    """A time run of the engine at ``task``'s delay on :data:`TIME_SCENARIO`: growth of the tracking
+    error (RMS of the last 2 s over that of 2-4 s), trip, and the verdict (stable: no trip and growth
+    below :data:`GROWTH_UNSTABLE`)."""
+    # lazy: the engine is needed by this sweep only (the others are linear)
+    from rrsa_hil.sim.engine import run
+
+    cfg = scenario.load(TIME_SCENARIO, {**_overrides(task), 'duration': TIME_S})
+    r = run(cfg)
+    e = r.signals['theta_out'] - r.signals['theta_ref']
+    w = round(2.0 * cfg.fs)
+    early = float(np.sqrt(np.mean(e[w : 2 * w] ** 2))) if len(e) >= 2 * w else math.nan
+    late = float(np.sqrt(np.mean(e[-w:] ** 2)))
+    growth = late / early if early > 0.0 else math.inf
+    tripped = r.trip is not None
+    # A fast instability reaches the current limit within 2 s and stays in a limit cycle there:
+    # no growth left to see, so saturation in the last 2 s counts as unstable too.
+    at_limit = bool(np.any(np.abs(r.signals['koll_current'][-w:]) >= cfg.controller.current_limit))
+    return {
+        **task,
+        'growth': growth,
+        'tripped': tripped,
+        'diverged': r.diverged,
+        'saturated': at_limit,
+        'stable': not tripped and not r.diverged and not at_limit and growth < GROWTH_UNSTABLE,
+    }
 
 
 def _task(sweep: str, kind: str, design: float, bench: float, **extra: Any) -> dict[str, Any]:
@@ -149,9 +213,21 @@ class MarginsResult:
     limits: Sequence[Mapping[str, Any]]
     sensor: Sequence[Mapping[str, Any]]
     dt: float
+    #: Time runs at each delay limit (``compensator.delay_steps`` = limit) and one step beyond.
+    times: Sequence[Mapping[str, Any]] = ()
 
     def limit(self, kind: str, damping: float) -> Mapping[str, Any]:
         return next(r for r in self.limits if r['compensator.kind'] == kind and r['bench_plant.damping'] == damping)
+
+    def time_run(self, kind: str, damping: float, steps: int) -> Mapping[str, Any] | None:
+        return next(
+            (
+                r
+                for r in self.times
+                if r['compensator.kind'] == kind and r['bench_plant.damping'] == damping and r['compensator.delay_steps'] == steps
+            ),
+            None,
+        )
 
     @property
     def summary(self) -> list[str]:
@@ -162,7 +238,12 @@ class MarginsResult:
                 r = self.limit(kind, c)
                 cells.append(
                     f'{c:g} Ns/m: '
-                    + ('unstable' if not r['stable'] else f'{r["delay_margin_ms"]:.2f} ms, k <= {r["delay_limit_steps"]}')
+                    + (
+                        'unstable'
+                        if not r['stable']
+                        else f'{r["delay_margin_ms"]:.2f} ms, k <= {r["delay_limit_steps"]} '
+                        f'(time runs: {_time_cell(self, kind, c, r["delay_limit_steps"])})'
+                    )
                 )
             n_st = sum(1 for r in self.damping if r['compensator.kind'] == kind and r['stable'])
             lines.append(f'margins: {kind}: stable at {n_st}/{sum(1 for r in self.damping if r["compensator.kind"] == kind)} '
@@ -176,15 +257,15 @@ def margins(duration: float | None = None, jobs: int = 1, log: Log | None = None
     damping_tasks = [
         _task('damping', kind, design, bench)
         for kind in KINDS
-        for design in (DESIGN_DAMPINGS if kind != 'none' else (0.0,))
+        for design in (DESIGN_DAMPINGS if kind not in DESIGN_FREE else (0.0,))
         for bench in BENCH_DAMPINGS
     ]
     rows = pmap(margin_point, damping_tasks, jobs, log, label=_label)
-    # 'none' has no design: the same loop for every design damping.
+    # The same loop for every design damping.
     rows += [
         {**r, 'compensator.design_damping': design}
         for r in rows
-        if r['compensator.kind'] == 'none'
+        if r['compensator.kind'] in DESIGN_FREE
         for design in DESIGN_DAMPINGS[1:]
     ]
     delay_tasks = [
@@ -201,8 +282,22 @@ def margins(duration: float | None = None, jobs: int = 1, log: Log | None = None
         for fc in CUTOFFS
     ]
     sensor = pmap(margin_point, sensor_tasks, jobs, log, label=_label)
+    # The adaptive loop's poles are those at its initial coefficients; it adapts away from them, so its
+    # limit is searched with time runs, downwards from the poles' (measured: 2-4 steps lower).
+    adaptive = [r for r in limits if r['compensator.kind'] == 'adaptive' and r['delay_limit_steps'] is not None]
+    searched = pmap(adaptive_time_limit, adaptive, jobs, log, label=_label)
+    by_key = {(r['compensator.kind'], r['bench_plant.damping']): r for r, _ in searched}
+    limits = [by_key.get((r['compensator.kind'], r['bench_plant.damping']), r) for r in limits]
+    time_tasks = [
+        {**_task('delay_time', r['compensator.kind'], 0.0, r['bench_plant.damping']), 'compensator.delay_steps': k}
+        for r in limits
+        if r['delay_limit_steps'] is not None
+        for k in (r['delay_limit_steps'], beyond(r['delay_limit_steps']))
+    ]
+    times = [t for _, runs in searched for t in runs if t['compensator.delay_steps'] != runs[-1]['compensator.delay_steps']]
+    times += pmap(delay_time, time_tasks, jobs, log, label=_label)
     dt = 1.0 / scenario.load(HIL_SCENARIO).fs
-    return MarginsResult(rows, delay, limits, sensor, dt)
+    return MarginsResult(rows, delay, limits, sensor, dt, times)
 
 
 def _ms(v: Any) -> str:
@@ -215,6 +310,7 @@ def delay_table(res: MarginsResult) -> tuple[list[str], list[list[str]]]:
         'compensator',
         *(f'{c:g} Ns/m: delay margin ms' for c in TABLE_DAMPINGS),
         *(f'{c:g} Ns/m: delay_steps limit' for c in TABLE_DAMPINGS),
+        *(f'{c:g} Ns/m: time run at limit / beyond' for c in TABLE_DAMPINGS),
     ]
     rows = []
     for kind in KINDS:
@@ -226,17 +322,35 @@ def delay_table(res: MarginsResult) -> tuple[list[str], list[list[str]]]:
                 *(
                     '-'
                     if r['delay_limit_steps'] is None
-                    else f'{r["delay_limit_steps"]} ({2e3 * r["delay_limit_steps"] * res.dt:.1f} ms round trip)'
+                    else f'{r["delay_limit_steps"]} ({2e3 * r["delay_limit_steps"] * res.dt:.1f} ms round trip'
+                    + (', from time runs)' if r.get('delay_limit_source') == 'time runs' else ')')
                     for r in lim
                 ),
+                *(_time_cell(res, kind, c, r['delay_limit_steps']) for c, r in zip(TABLE_DAMPINGS, lim)),
             ]
         )
     return headers, rows
 
 
+def _verdict(r: Mapping[str, Any] | None) -> str:
+    if r is None:
+        return 'not run'
+    if r['tripped']:
+        return 'trips'
+    if r['saturated']:
+        return f'limit cycle at the current limit (x{r["growth"]:.2f})'
+    return f'{"stable" if r["stable"] else "grows"} (x{r["growth"]:.2f})'
+
+
+def _time_cell(res: MarginsResult, kind: str, damping: float, limit: int | None) -> str:
+    if limit is None:
+        return '-'
+    return f'{_verdict(res.time_run(kind, damping, limit))} / {_verdict(res.time_run(kind, damping, beyond(limit)))}'
+
+
 def render_margins(res: MarginsResult, out: Path) -> list[Path]:
     """``margins.csv``, ``margins.png`` and ``margins.md``."""
-    all_rows = [*res.damping, *res.delay, *res.limits, *res.sensor]
+    all_rows = [*res.damping, *res.delay, *res.limits, *res.sensor, *res.times]
     files = [write_csv(out / 'margins.csv', PARAMS, all_rows, KEYS), _plot(out / 'margins.png', res)]
     dh, drows = delay_table(res)
     sections = [
@@ -244,7 +358,13 @@ def render_margins(res: MarginsResult, out: Path) -> list[Path]:
         'where it enters the bench (after the transport delay). Delay margin: the smallest PM / w over the gain '
         'crossovers, the extra delay at that point the loop tolerates. `compensator.delay_steps` = k puts k steps '
         'into each direction (current out, theta_out back); its limit is the largest k with a stable loop (poles). '
-        'No time simulation.',
+        f'Time runs: the engine on {TIME_SCENARIO} for {TIME_S:g} s at the limit and 5 % (at least 2 steps) beyond; '
+        '"grows (xG)": the '
+        'tracking error RMS of the last 2 s is G times that of 2-4 s (unstable above '
+        f'{GROWTH_UNSTABLE:g}); "limit cycle": the current reaches its limit in the last 2 s; "trips": a bench interlock '
+        'ended the run. Scheduled: the design for the bench damping; adaptive: linearised at its initial ATS '
+        'coefficients, which it adapts away from: its delay_steps limit is searched with time runs downwards from '
+        "the poles' limit (its delay margin in ms is still the linearised one).",
         '## Delay margins, design damping 0\n\n' + md_table(dh, drows),
     ]
     for kind in KINDS:
@@ -277,8 +397,9 @@ def render_margins(res: MarginsResult, out: Path) -> list[Path]:
 
 
 def _plot(path: Path, res: MarginsResult) -> Path:
-    fig, axes = figure(2, 3, (17.0, 10.0))
-    for ax, kind in zip(axes[0], KINDS):
+    fig, grid_axes = figure(3, 3, (17.0, 15.0))
+    flat = [a for row in grid_axes for a in row]
+    for ax, kind in zip(flat, KINDS):
         grid = {
             (r['compensator.design_damping'], r['bench_plant.damping']): r for r in res.damping if r['compensator.kind'] == kind
         }
@@ -294,7 +415,7 @@ def _plot(path: Path, res: MarginsResult) -> Path:
         ax.set_xlabel('bench damping, Ns/m')
         ax.set_ylabel('design damping, Ns/m')
         ax.set_title(f'{kind}: delay margin (gray: unstable)')
-    ax = axes[1][0]
+    ax = flat[len(KINDS)]
     for kind in KINDS:
         for c, ls in zip(TABLE_DAMPINGS, ('-', '--')):
             pts = [r for r in res.delay if r['compensator.kind'] == kind and r['bench_plant.damping'] == c]
@@ -307,7 +428,7 @@ def _plot(path: Path, res: MarginsResult) -> Path:
     ax.set_yscale('symlog', linthresh=0.1)
     ax.set_title('growth rate vs transport delay (design 0)')
     ax.legend(fontsize=7)
-    for ax, (name, prefix) in zip(axes[1][1:], SENSORS.items()):
+    for ax, (name, prefix) in zip(flat[len(KINDS) + 1 :], SENSORS.items()):
         for kind in KINDS:
             pts = sorted(
                 (r for r in res.sensor if r['compensator.kind'] == kind and r.get(f'{prefix}_cutoff') is not None),
@@ -323,8 +444,7 @@ def _plot(path: Path, res: MarginsResult) -> Path:
         ax.set_ylabel('delay margin, ms')
         ax.set_title(f'{name} bandwidth (bench 1000 Ns/m; dotted: no filter)')
         ax.legend(fontsize=7)
-    for row in axes:
-        for a in row:
-            a.grid(True, alpha=0.3)
+    for a in flat:
+        a.grid(True, alpha=0.3)
     fig.suptitle('HIL loop margins, broken at the Kollmorgen current (linearised, ISO-B 70 km/h scenario)')
     return save(fig, path)
