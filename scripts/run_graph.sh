@@ -5,6 +5,8 @@
 #                        [--compose [loop|all]] [--executor waitset|events] [--rate FACTOR] [--params FILE]
 # --compose: the loop nodes in one process (all: the recorder too); --rate 1.0: paced to real time (README "Running the graph").
 # --live: also serve the run on a Foxglove WebSocket (ws://localhost:PORT, default 8765; README "Watch a run live").
+# Across hosts (README "A graph across hosts"): --nodes NAME[,NAME...] runs only those nodes here, --peers ADDR[,ADDR...]
+# discovers those hosts too (ROS_STATIC_PEERS), --discovery subnet the whole LAN, --domain N the ROS domain (the same on each host).
 # Relative paths (a scenario file, --out) are taken from the directory it is called from.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

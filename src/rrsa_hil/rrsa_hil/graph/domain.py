@@ -14,6 +14,12 @@ A lock only keeps out runs that take it. Nodes of a run whose launcher was kille
 issue 11, or a graph started by hand with ``ros2 run``, hold no lock: :func:`nodes_on_domain`
 asks the domain itself which nodes are alive (a short graph query in a process of its own, as
 ``ros2 node list`` does), and the run script refuses a domain where nodes of its graph run.
+
+A graph split across hosts (``run_graph.sh --nodes ...`` on each, issue 13) needs one domain ID on
+every host: a lock here is per machine, so such a run takes its ID from ``--domain`` or
+``ROS_DOMAIN_ID`` and never picks one. Discovery stays on this machine unless asked otherwise
+(:func:`set_discovery`): ``--peers`` adds named hosts (``ROS_STATIC_PEERS``), ``--discovery subnet``
+opens it to the LAN.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ import random
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, MutableMapping, Sequence
 from contextlib import contextmanager
 from typing import IO, Any
 
@@ -93,6 +99,51 @@ def held_domain(ids: Sequence[int] = RUN_DOMAINS, wait: float = 0.0) -> Iterator
         fh.close()
 
 
+#: ``--discovery`` choices: ``localhost`` (the default: this machine, plus any ``--peers``) or
+#: ``subnet`` (Fast DDS's multicast discovery on every interface).
+DISCOVERY_RANGES = ('localhost', 'subnet')
+#: Highest domain ID Fast DDS's default port mapping accepts (7400 + 250 * ID + ... <= 65535).
+MAX_DOMAIN_ID = 232
+
+
+class DiscoveryError(HilError):
+    """A ``--peers`` or ``--discovery`` value that cannot be used (the message says why)."""
+
+
+def set_discovery(env: MutableMapping[str, str], peers: Sequence[str] = (), discovery: str | None = None) -> str:
+    """Set the discovery variables of a run's processes in ``env``; one line for the run's log.
+
+    * no ``peers``, no ``discovery``: ``ROS_AUTOMATIC_DISCOVERY_RANGE`` as the environment has it, else
+      ``LOCALHOST`` (as before issue 13);
+    * ``peers``: ``ROS_STATIC_PEERS=A;B`` and ``LOCALHOST``: rmw_fastrtps (Jazzy, participant.cpp) then
+      drops multicast discovery, keeps this machine (127.0.0.1 as a peer, shared memory and UDP) and
+      adds each peer to the initial peers, so the named hosts and nothing else are reached;
+    * ``discovery='subnet'``: ``SUBNET`` (multicast on the LAN; ``peers`` are added as well).
+
+    Our Fast DDS profile (:mod:`rrsa_hil.graph.fastdds`) does not undo this: rmw_fastrtps loads the
+    XML default participant profile first and applies range and peers on top of it.
+    """
+    if discovery is not None and discovery not in DISCOVERY_RANGES:
+        msg = f'--discovery must be one of {", ".join(DISCOVERY_RANGES)}, got {discovery!r}'
+        raise DiscoveryError(msg)
+    bad = [p for p in peers if not p or any(c in p for c in '; \t,')]
+    if bad:
+        msg = f'--peers takes addresses or host names separated by commas, got {", ".join(repr(b) for b in bad)}'
+        raise DiscoveryError(msg)
+    if discovery == 'subnet':
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
+    elif peers:
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    else:
+        env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if peers:
+        env['ROS_STATIC_PEERS'] = ';'.join(peers)
+    text = f'discovery {env["ROS_AUTOMATIC_DISCOVERY_RANGE"]}'
+    if env.get('ROS_STATIC_PEERS'):
+        text += f', static peers {env["ROS_STATIC_PEERS"]}'
+    return text
+
+
 def domain_env(domain: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
     """``base`` (default: this process's environment) on ``domain``, discovery on localhost only."""
     env = dict(os.environ if base is None else base)
@@ -114,6 +165,29 @@ def nodes_on_domain(env: Mapping[str, str], wanted: Sequence[str] = (), listen: 
     return sorted(_query(env, 'nodes', str(listen), *wanted))
 
 
+#: Longest :func:`absent_nodes` listens for nodes that should be there, s: a node on another host
+#: (``--peers``) is found well within 0.5 s (participants announce every 100 ms, graph/fastdds.py);
+#: 2 s is margin for a slow link. It is asked only once a run failed (its loop stopped: CPU is free),
+#: and a node that is absent costs the whole wait, which delays the launcher's end by as much.
+ABSENT_LISTEN_S = 2.0
+
+
+def absent_nodes(env: Mapping[str, str], expected: Sequence[str], listen: float = ABSENT_LISTEN_S) -> list[str]:
+    """The nodes of ``expected`` not alive on the domain of ``env``, sorted: the query listens until
+    every one of them is seen (then it answers at once, ``[]``) or ``listen`` s have passed.
+
+    Unlike :func:`nodes_on_domain` it waits for all of them, not for the first: a node missing from
+    the answer is one that did not announce itself for ``listen`` s (a fresh participant only learns
+    of a participant from that participant's own announcements, so a killed process, whose peers
+    still hold it until its 20 s lease ends, is not seen). Raises :class:`HilError` as
+    :func:`nodes_on_domain` does.
+    """
+    if not expected:
+        return []
+    seen = set(_query(env, 'all', str(listen), *expected))
+    return sorted(set(expected) - seen)
+
+
 def _query(env: Mapping[str, str], *args: str) -> Any:
     """``python -m rrsa_hil.graph.domain ARGS`` in ``env``: the JSON of its last stdout line.
 
@@ -133,8 +207,9 @@ def _query(env: Mapping[str, str], *args: str) -> Any:
     return json.loads(lines[-1])
 
 
-def _probe(listen: float, wanted: Sequence[str]) -> list[str]:
-    """The query of :func:`nodes_on_domain`, run in its own process: names of live nodes."""
+def _probe(listen: float, wanted: Sequence[str], every: bool = False) -> list[str]:
+    """The query of :func:`nodes_on_domain` (``every``: of :func:`absent_nodes`, until every node of
+    ``wanted`` is seen), run in its own process: names of live nodes."""
     # lazy: rclpy only in the probe process; the run script itself never joins a domain
     import rclpy
     from rclpy.signals import SignalHandlerOptions  # lazy: see above
@@ -152,7 +227,9 @@ def _probe(listen: float, wanted: Sequence[str]) -> list[str]:
             seen = {n for n, _ in node.get_node_names_and_namespaces() if n != me}
             if seen != names:
                 names, changed = seen, now
-            if now >= deadline or (names & set(wanted) and now - changed >= PROBE_SETTLE_S):
+            if now >= deadline or (every and set(wanted) <= names):
+                break
+            if not every and names & set(wanted) and now - changed >= PROBE_SETTLE_S:
                 break
             time.sleep(0.05)
         node.destroy_node()
@@ -221,8 +298,11 @@ if __name__ == '__main__':
     if len(sys.argv) >= 3 and sys.argv[1] == 'nodes':
         print(json.dumps(_probe(float(sys.argv[2]), sys.argv[3:])))
         sys.exit(0)
+    if len(sys.argv) >= 3 and sys.argv[1] == 'all':
+        print(json.dumps(_probe(float(sys.argv[2]), sys.argv[3:], every=True)))
+        sys.exit(0)
     if len(sys.argv) == 3 and sys.argv[1] == 'tool':
         print(json.dumps(_tool(float(sys.argv[2]))))
         sys.exit(0)
-    sys.stderr.write('usage: python -m rrsa_hil.graph.domain nodes LISTEN_S [NODE ...] | tool SPIN_S\n')
+    sys.stderr.write('usage: python -m rrsa_hil.graph.domain nodes|all LISTEN_S [NODE ...] | tool SPIN_S\n')
     sys.exit(2)

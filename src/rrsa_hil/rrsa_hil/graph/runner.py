@@ -39,6 +39,20 @@ No run outlives its launcher, and no run overwrites another (issue 11):
   runs. The default ``runs/<scenario>-<time>`` gets a ``-2``, ``-3``, ... suffix when it exists.
   An ``--out`` that cannot be created or written gives one line, exit 2.
 
+A graph across hosts (issue 13): ``--nodes NAME[,NAME...]`` starts only those nodes here; another
+host runs the rest with its own launcher, on the same ROS domain (``--domain N`` or ``ROS_DOMAIN_ID``:
+required, as a domain picked here would not be the other host's). ``--peers ADDR[,ADDR...]`` adds
+those hosts to discovery (``ROS_STATIC_PEERS``; it stays ``LOCALHOST`` for everything else),
+``--discovery subnet`` opens it to the LAN (:func:`rrsa_hil.graph.domain.set_discovery`). The start
+gate of every node counts remote subscribers as local ones (DDS matching knows no hosts), so both
+sides start together. The side without the recorder ends when each of its nodes has made its
+``n_steps`` and left (exit 0; one line says the bag is on the other host); it ends the run itself if
+none of its nodes starts within ``--start-timeout``. When a node of this host stops on a watchdog or
+the recorder on a stall, the launcher asks the domain which of the other host's nodes are gone
+(:func:`rrsa_hil.graph.domain.absent_nodes`) and names them: ``[graph] remote node bench_plant
+(other host) vanished at step 849`` (exit 1; 4 when the bag shows that remote bench's trip).
+``--compose`` is refused with ``--nodes``: the composed executable builds the whole loop.
+
 ``--live [PORT]`` (issue 15) also starts the live view (:mod:`rrsa_hil.nodes.live_view`, a
 Foxglove WebSocket server on ``PORT``, default 8765), first, with its own parameter file
 (``logs/live_view_params.yaml``). It is outside the run: nothing waits for it, its exit is
@@ -51,10 +65,13 @@ import argparse
 import fcntl
 import json
 import os
+import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -71,7 +88,17 @@ from rrsa_hil.bag.repair import copy_atomic, needs_repair, repair_bag
 from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
-from rrsa_hil.graph.domain import DomainBusy, held_domain, nodes_on_domain, pick_domain
+from rrsa_hil.graph.domain import (
+    DISCOVERY_RANGES,
+    MAX_DOMAIN_ID,
+    DiscoveryError,
+    DomainBusy,
+    absent_nodes,
+    held_domain,
+    nodes_on_domain,
+    pick_domain,
+    set_discovery,
+)
 from rrsa_hil.graph.fastdds import fastdds_profile
 from rrsa_hil.output import UsageError, emit, parse_sets
 from rrsa_msgs_py import contract as C
@@ -323,6 +350,23 @@ def live_view_parameters(cfg: RunConfig, port: int) -> dict[str, dict[str, Any]]
     return {LIVE_VIEW: {'ros__parameters': {'mode': cfg.mode, 'port': int(port), 'current_limit': limit, 'use_sim_time': True}}}
 
 
+def check_nodes(nodes: Sequence[str] | None, mode: str, compose: str | None = None) -> None:
+    """Refuse (:class:`UsageError`, naming the name and the valid ones) a ``--nodes`` list with a name
+    that is not a node of a ``mode`` run, an empty one, or one with ``--compose`` (a split graph runs a
+    process per node: the composed executable builds the whole loop)."""
+    if nodes is None:
+        return
+    every = nodes_for(mode)
+    unknown = [n for n in nodes if n not in every]
+    if unknown or not nodes:
+        what = f'unknown node {", ".join(repr(n) for n in unknown)}' if unknown else 'no node named'
+        msg = f'--nodes: {what} (the nodes of a {mode} run: {", ".join(every)})'
+        raise UsageError(msg)
+    if compose is not None and set(nodes) != set(every):
+        msg = '--compose cannot be combined with --nodes: a graph split across hosts runs one process per node'
+        raise UsageError(msg)
+
+
 def command(node: str, params_file: Path, options: Sequence[str] = ()) -> list[str]:
     """``ros2 run`` command line of a node (or of :data:`LIVE_VIEW`, :data:`COMPOSED`), or the
     installed executable itself; ``options`` go before ``--ros-args``."""
@@ -355,6 +399,9 @@ class GraphRun:
         executor: str | None = None,
         rate: float | None = None,
         compression: str | None = None,
+        nodes: Sequence[str] | None = None,
+        peers: Sequence[str] = (),
+        discovery: str | None = None,
     ) -> None:
         """``force``: replace a previous run's output in ``out`` (else a non-empty ``out`` is refused);
         ``live_port``: also start the live view (Foxglove WebSocket server on that port), outside the
@@ -362,7 +409,11 @@ class GraphRun:
         ``compose``: None (a process per node, the default), ``loop`` (the loop nodes in one process,
         the recorder in its own) or ``all`` (the recorder in that process too);
         ``executor``: how the nodes spin (:data:`EXECUTORS`; None: the environment's, else ``waitset``);
-        ``rate``: pace the loop to the wall clock at this factor of real time (None: as fast as it goes)."""
+        ``rate``: pace the loop to the wall clock at this factor of real time (None: as fast as it goes);
+        ``nodes``: the nodes of the graph this host runs (None: all; issue 13, a graph across hosts: the
+        others run on another host, on the same ``ROS_DOMAIN_ID``, which the environment must name);
+        ``peers``: hosts to discover besides this one (``ROS_STATIC_PEERS``), ``discovery``: ``subnet`` to
+        discover on the LAN (:func:`rrsa_hil.graph.domain.set_discovery`)."""
         if compose is not None and compose not in COMPOSE_MODES:
             msg = f'compose must be one of {", ".join(COMPOSE_MODES)}, got {compose!r}'
             raise UsageError(msg)
@@ -372,6 +423,15 @@ class GraphRun:
         if rate is not None and not (rate > 0.0 and rate < float('inf')):
             msg = f'--rate must be a positive factor of real time (1.0: real time), got {rate}'
             raise UsageError(msg)
+        every = nodes_for(cfg.mode)
+        check_nodes(nodes, cfg.mode, compose)
+        #: The nodes this host runs (recorder first, as :func:`nodes_for`), and those another host runs.
+        self.local = [n for n in every if nodes is None or n in nodes]
+        self.remote = [n for n in every if n not in self.local]
+        self.peers = tuple(peers)
+        self.discovery = discovery
+        #: Set when the run ended because nodes of the other host vanished (their names).
+        self.vanished: list[str] = []
         self.compose = compose
         self.executor = executor
         self.rate = rate
@@ -430,8 +490,14 @@ class GraphRun:
                 pass
 
     def _start(self) -> GraphRun:
+        if (self.remote or self.peers) and 'ROS_DOMAIN_ID' not in self.env:
+            msg = (
+                'a run across hosts (--nodes, --peers) needs the same ROS domain on every host: '
+                f'pass --domain N (0..{MAX_DOMAIN_ID}) or set ROS_DOMAIN_ID, the same on each host'
+            )
+            raise UsageError(msg)
         self._out_lock = claim_out(self.out, self.force)
-        self.env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        discovery = set_discovery(self.env, self.peers, self.discovery)
         self.env.setdefault('PYTHONUNBUFFERED', '1')
         if self.executor is not None:
             self.env[EXECUTOR_ENV] = self.executor
@@ -442,6 +508,8 @@ class GraphRun:
         if profile is not None:
             self.log(f'Fast DDS profile {profile} (writer heartbeat 50 ms)')
         self._take_domain()
+        if self.peers or self.discovery or self.remote:
+            self.log(discovery)
         params = node_parameters(
             self.cfg, self.bag, self.storage, self.stall_timeout, self.start_timeout, self.rate, self.compression
         )
@@ -462,6 +530,8 @@ class GraphRun:
             self.procs.append(Proc(name, p, log))
         how = ' '.join(self.commands()[-1][1][:3])
         what = ', '.join(p.name for p in self.procs)
+        if self.remote:
+            what += f" (this host's part; the other host runs {', '.join(self.remote)})"
         if self.compose is not None:
             loop = ', '.join(n for n in nodes_for(self.cfg.mode) if n != C.NODE_RECORDER or self.compose == 'all')
             what += f' ({COMPOSED}: {loop} in one process)'
@@ -472,7 +542,7 @@ class GraphRun:
         """(process name, command line) of each process of the run, the recorder's process first
         (:meth:`wait` watches it for the run's end)."""
         if self.compose is None:
-            return [(node, command(node, self.params_file)) for node in nodes_for(self.cfg.mode)]
+            return [(node, command(node, self.params_file)) for node in self.local]
         opts = ['--mode', self.cfg.mode]
         if self.compose == 'all':
             return [(COMPOSED, command(COMPOSED, self.params_file, [*opts, '--recorder']))]
@@ -482,8 +552,13 @@ class GraphRun:
         ]
 
     def _others(self) -> list[str]:
-        """Nodes of the graph alive on the domain of ``self.env`` (another run's)."""
-        return [n for n in nodes_on_domain(self.env, GRAPH_NODES) if n in GRAPH_NODES]
+        """Nodes of the graph alive on the domain of ``self.env`` (another run's), the other host's part
+        of this run (:attr:`remote`) left out."""
+        found = [n for n in nodes_on_domain(self.env, GRAPH_NODES) if n in GRAPH_NODES]
+        there = [n for n in found if n in self.remote]
+        if there:
+            self.log(f"the other host's part is on the domain already: {', '.join(there)}")
+        return [n for n in found if n not in self.remote]
 
     def _take_domain(self) -> None:
         """Settle the run's domain: the environment's, refused (:class:`DomainBusy`) if nodes of the
@@ -493,9 +568,10 @@ class GraphRun:
             self.log(f'ROS_DOMAIN_ID={dom} (from the environment)')
             found = self._others()
             if found:
-                msg = (
-                    f'nodes of another run are alive on ROS domain {dom}: {", ".join(found)} '
-                    '(stop them, or set another ROS_DOMAIN_ID)'
+                msg = f'nodes of another run are alive on ROS domain {dom}: {", ".join(found)} ' + (
+                    '(stop them, or pass another --domain on every host)'
+                    if self.remote
+                    else '(stop them, or set another ROS_DOMAIN_ID)'
                 )
                 raise DomainBusy(msg)
             return
@@ -523,13 +599,30 @@ class GraphRun:
             self._done.add(p.name)
         return p.name in self._done
 
+    @property
+    def recorder(self) -> Proc | None:
+        """The process holding the recorder (its own, or the composed one with ``--compose all``), None when
+        another host records (``--nodes`` without it)."""
+        if self.procs and (self.procs[0].name == C.NODE_RECORDER or self.compose == 'all'):
+            return self.procs[0]
+        return None
+
     def wait(self, timeout: float | None = None) -> tuple[int, str]:
-        """Wait for the recorder to finish; (exit code of the run script, message)."""
-        rec = self.procs[0]
+        """Wait for the recorder to finish (without a recorder here: for this host's nodes to finish
+        their run); (exit code of the run script, message). In a run across hosts a failure here is
+        checked against the other host's nodes: those that vanished are named (:meth:`_blame_remote`)."""
+        code, message = self._wait(timeout)
+        if code != ExitCode.OK and self.remote:
+            code, message = self._blame_remote(code, message)
+        return code, message
+
+    def _wait(self, timeout: float | None) -> tuple[int, str]:
+        rec = self.recorder
         t0 = time.monotonic()
         last_report = t0
         stats = self.out / 'logs' / 'recorder_stats.json'
         live_reported = False
+        started = False
         while True:
             now = time.monotonic()
             if not self.quiet and now - last_report > 2.0 and stats.exists():
@@ -547,8 +640,8 @@ class GraphRun:
                 # Not a failure of the run (the loop never waits for the view): say so once and go on.
                 live_reported = True
                 self.log(f'live view ended ({describe(self.live.popen.returncode)}); the run goes on: see {self.out / "logs"}')
-            rc = rec.popen.poll()
-            if rc is not None:
+            rc = rec.popen.poll() if rec is not None else None
+            if rec is not None and rc is not None:
                 if rc == ExitCode.OK:
                     return ExitCode.OK, 'run complete'
                 if rc == ExitCode.DISK_FULL:
@@ -557,7 +650,8 @@ class GraphRun:
                     return ExitCode.FAILED, f'recorder: {self._last_error(rec) or "the run stalled"}; see {self.out / "logs"}'
                 # A composed process (--compose all) holds the bench: its trip keeps its code.
                 return ExitCode.TRIPPED if rc == ExitCode.TRIPPED else ExitCode.FAILED, self.describe_exit(rec, rc)
-            for p in self.procs[1:]:
+            loop = [p for p in self.procs if p is not rec]
+            for p in loop:
                 prc = p.popen.poll()
                 # A loop node leaves by itself once its run is complete: the recorder may still be
                 # taking its last samples (a node that stops short makes the recorder stall).
@@ -565,9 +659,78 @@ class GraphRun:
                     # A trip keeps its code (rrsa simulate's for the same trip); any other end is FAILED.
                     code = ExitCode.TRIPPED if prc == ExitCode.TRIPPED else ExitCode.FAILED
                     return code, self.describe_exit(p, prc)
+            if rec is None:
+                # The other host records: this host's part ends when each of its nodes has left with its run complete.
+                if all(p.popen.poll() is not None for p in loop):
+                    return ExitCode.OK, f"this host's part of the run complete ({', '.join(p.name for p in loop)})"
+                # No recorder here to end a run that never starts (its start_timeout): the launcher does.
+                started = started or any(self._started(p) for p in loop)
+                if not started and now - t0 > self.start_timeout:
+                    return ExitCode.FAILED, f'the run did not start within {self.start_timeout:g} s'
             if timeout is not None and time.monotonic() - t0 > timeout:
                 return ExitCode.FAILED, f'run did not finish within {timeout:.0f} s'
             time.sleep(0.05)
+
+    def _started(self, p: Proc) -> bool:
+        """Whether node ``p`` passed its start gate (its 'starting' log line)."""
+        return any(f'[{p.name}]' in line and ': starting' in line for line in self._log_lines(p)[1])
+
+    def _step_reached(self) -> int | None:
+        """The step this host's part stopped at: the lowest 'stalled at step K' of its nodes' logs (a
+        watchdog, the recorder's stall), else the recorder's step count; None if neither says."""
+        steps = [int(m) for p in self.procs for line in self._log_lines(p)[1] for m in re.findall(r'stalled at step (\d+)', line)]
+        if steps:
+            return min(steps)
+        try:
+            return int(json.loads((self.out / 'logs' / 'recorder_stats.json').read_text())['steps'])
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+
+    def _blame_remote(self, code: int, message: str) -> tuple[int, str]:
+        """A run across hosts failed here: ask the domain which nodes of the other host are gone.
+
+        Why ask: this host only sees its own nodes stop (a watchdog: an input stopped coming; the
+        recorder's stall); the cause is usually a node of the other host that vanished (killed, its
+        host down, the link cut). Those not on the domain any more are named with the step reached;
+        a trip of the other host's bench is named by :func:`main` from the bag. A failure of a node of
+        this host (killed, crashed, tripped) keeps its own message: the other host's nodes are alive."""
+        if any(p.popen.poll() not in (None, ExitCode.OK, ExitCode.WATCHDOG, ExitCode.STALLED) for p in self.procs):
+            return code, message
+        answer: list[list[str] | HilError] = []
+
+        def ask() -> None:
+            try:
+                answer.append(absent_nodes(self.env, self.remote))
+            except HilError as exc:
+                answer.append(exc)
+
+        asking = threading.Thread(target=ask, name='absent-nodes', daemon=True)
+        asking.start()
+        # Meanwhile the loop nodes here stop (the run is over; the recorder drains in stop()): the
+        # question, ~2 s when a node is gone, then costs the launcher no time of its own.
+        stop_processes([p.popen for p in self.procs if p is not self.recorder])
+        asking.join()
+        gone = answer[0] if answer else HilError('no answer')
+        if isinstance(gone, HilError):
+            return code, f"{message} (could not ask the domain for the other host's nodes: {gone})"
+        if not gone:
+            return code, message
+        self.vanished = gone
+        step = self._step_reached()
+        who = f'remote node {gone[0]}' if len(gone) == 1 else f'remote nodes {", ".join(gone)}'
+        if step:
+            line = f'[graph] {who} (other host) vanished at step {step}'
+        else:  # no step made: they never came
+            line = (
+                f'[graph] {who} (other host) not found on ROS domain {self.env.get("ROS_DOMAIN_ID")}: '
+                "check --peers, --domain and that the other host's launcher runs"
+            )
+        try:
+            sys.stderr.write(line + '\n')
+            sys.stderr.flush()
+        except OSError:
+            pass
+        return ExitCode.FAILED, f'{line[len("[graph] ") :]}; here: {message}'
 
     def _log_lines(self, p: Proc) -> tuple[Path, list[str]]:
         """Node ``p``'s log file and its lines so far."""
@@ -600,7 +763,8 @@ class GraphRun:
         """Stop every process: the loop nodes first, then the recorder once it has taken what was
         still on its way to it (it may lag the loop by a few hundred steps; stopping it at once
         would lose them from the bag)."""
-        rec, nodes = self.procs[:1], self.procs[1:]
+        rec = [self.recorder] if self.recorder is not None else []
+        nodes = [p for p in self.procs if p not in rec]
         live = [self.live] if self.live is not None else []
         stop_processes([p.popen for p in nodes + live])
         if rec and rec[0].popen.poll() is None:
@@ -787,7 +951,47 @@ def _parser() -> argparse.ArgumentParser:
         metavar='PORT',
         help='watch the run in Foxglove: a live view on ws://localhost:PORT (default 8765)',
     )
+    ap.add_argument(
+        '--nodes',
+        metavar='NAME[,NAME...]',
+        help='run only these nodes of the graph on this host (the others on another host, same --domain): '
+        'bench_plant, road_profile, quarter_car, compensator, power_monitor, recorder (default: all)',
+    )
+    ap.add_argument(
+        '--peers',
+        metavar='ADDR[,ADDR...]',
+        help='hosts to discover besides this one (ROS_STATIC_PEERS; discovery stays off the rest of the network)',
+    )
+    ap.add_argument(
+        '--discovery',
+        choices=DISCOVERY_RANGES,
+        default=None,
+        help='localhost (default: this machine and the --peers) or subnet (multicast discovery on the LAN)',
+    )
+    ap.add_argument(
+        '--domain',
+        type=int,
+        metavar='N',
+        help=f'ROS domain ID of the run (0..{MAX_DOMAIN_ID}; default: ROS_DOMAIN_ID, else a free one picked here); '
+        'a run across hosts needs the same one on every host',
+    )
     return ap
+
+
+def split_names(text: str | None) -> list[str]:
+    """``'a, b,,c'`` -> ``['a', 'b', 'c']`` (a comma-separated option; None: [])."""
+    return [t.strip() for t in (text or '').split(',') if t.strip()]
+
+
+def check_peers(peers: Sequence[str]) -> None:
+    """Refuse (:class:`UsageError`) a ``--peers`` entry this host cannot resolve: rmw_fastrtps would
+    fail every node with 'Unable to resolve peer' instead."""
+    for peer in peers:
+        try:
+            socket.getaddrinfo(peer, None, socket.AF_INET)
+        except (OSError, UnicodeError) as exc:
+            msg = f'--peers: cannot resolve {peer!r} to an IPv4 address ({exc})'
+            raise UsageError(msg) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -811,9 +1015,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.force and args.out is None:
         sys.stderr.write('run_graph: error: --force needs --out (the default output folder is always new)\n')
         return ExitCode.USAGE
+    nodes = split_names(args.nodes) if args.nodes is not None else None
+    peers = split_names(args.peers)
+    env = dict(os.environ)
     try:
+        check_nodes(nodes, cfg.mode, args.compose)
+        if args.domain is not None:
+            if not 0 <= args.domain <= MAX_DOMAIN_ID:
+                msg = f'--domain must be 0..{MAX_DOMAIN_ID} (Fast DDS ports), got {args.domain}'
+                raise UsageError(msg)
+            env['ROS_DOMAIN_ID'] = str(args.domain)
+        if nodes is not None or peers:
+            if 'ROS_DOMAIN_ID' not in env:
+                msg = (
+                    f'{"--nodes" if nodes is not None else "--peers"}: a run across hosts needs the same ROS domain on '
+                    f'every host: pass --domain N (0..{MAX_DOMAIN_ID}) or set ROS_DOMAIN_ID, the same on each host'
+                )
+                raise UsageError(msg)
+            check_peers(peers)
         compressed = (args.compression or ('none' if args.rate else 'zstd')) == 'zstd'
-        check_disk_space(out, cfg, args.storage, compressed)
+        if nodes is None or C.NODE_RECORDER in nodes:
+            check_disk_space(out, cfg, args.storage, compressed)
     except UsageError as exc:
         sys.stderr.write(f'run_graph: error: {exc}\n')
         return ExitCode.USAGE
@@ -835,13 +1057,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             executor=args.executor,
             rate=args.rate,
             compression=args.compression,
+            env=env,
+            nodes=nodes,
+            peers=peers,
+            discovery=args.discovery,
         ) as run:
             try:
                 code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
             except KeyboardInterrupt:
                 by = _INTERRUPTED_BY[0] if _INTERRUPTED_BY else 'Ctrl-C'
                 interrupted, code, message = True, ExitCode.INTERRUPTED, f'interrupted ({by}): stopping every node'
-    except (OutDirError, DomainBusy, UsageError) as exc:
+    except (OutDirError, DomainBusy, UsageError, DiscoveryError) as exc:
         sys.stderr.write(f'run_graph: error: {exc}\n')
         return ExitCode.USAGE
     except HilError as exc:  # no free domain, no install, a failed graph query: nothing was started
@@ -849,6 +1075,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return ExitCode.FAILED
     wall = time.monotonic() - t0
     sys.stderr.write(f'[run_graph] {message}; {cfg.n_steps} steps of {cfg.duration:g} s in {wall:.1f} s wall\n')
+    if run.recorder is None:
+        # The other host records: no bag here to check, analyse or plot.
+        sys.stderr.write(
+            f'[run_graph] ran part of the graph on this host ({", ".join(run.local)}); the other host runs '
+            f'{", ".join(run.remote)}: the bag is on the other host, in the --out of its run; logs here in {run.out / "logs"}\n'
+        )
+        return code
     if needs_repair(run.bag):
         try:
             rep = repair_bag(run.bag)
@@ -863,6 +1096,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not run.bag.exists():
         sys.stderr.write(f'[run_graph] no bag at {run.bag}\n')
         return code or ExitCode.FAILED
+    if run.vanished and C.NODE_BENCH_PLANT in run.vanished and cfg.mode == 'hil':
+        # The other host's bench may have tripped (its ERROR status reached our recorder before it left).
+        try:
+            found = read_trip(run.bag)
+        except Exception:  # noqa: BLE001 - an unreadable bag is reported by the metrics below
+            found = None
+        if found is not None:
+            code = ExitCode.TRIPPED
+            sys.stderr.write(
+                f'[run_graph] remote node bench_plant (other host) tripped at step {found["step"]}: {found["cause"]}\n'
+            )
     try:
         metrics = bag_metrics(run.bag, cfg)
     except Exception as exc:  # noqa: BLE001 - report and keep the exit code
