@@ -213,3 +213,20 @@ def test_a_bad_design_model_file_is_refused_naming_the_parameter(tmp_path: Path,
         path.write_text(text)
     with pytest.raises(CompensatorParameterError, match=match):
         ControllerParams(design_model=str(path))
+
+
+def test_designing_on_the_benchs_calibration_restores_the_tracking(tmp_path: Path) -> None:
+    # lazy: the engine lives in rrsa_hil (above this package); only this test needs it
+    from rrsa_hil.config.scenario import load
+    from rrsa_hil.sim.engine import run
+
+    b = BenchParams()
+    pert = {'motor_inertia': b.motor_inertia * 1.3, 'oil_volume': b.oil_volume * 2.5, 'piston_viscous': b.piston_viscous * 0.7}
+    f = _write(tmp_path / 'bench.yaml', 'bench_plant:\n' + ''.join(f'  {k}: {v!r}\n' for k, v in pert.items()))
+    over = {f'bench_plant.{k}': v for k, v in pert.items()}
+    j2 = {}
+    for dm in ('', f):
+        r = run(load('iso_b_70', {'duration': 5.0, 'compensator.kind': 'inverse', 'compensator.design_model': dm, **over}))
+        j2[dm] = r.metrics['tracking_error_nrms']
+    # Measured: 10.65 % designed on the nominal bench, 4.80 % on the bench's own calibration.
+    assert j2[f] < 0.5 * j2[''], j2

@@ -104,7 +104,7 @@ class ControllerParams(ParamSet):
     )
     ats_window: float = param(1.0, 'adaptive: least-squares window', 's', lo=0.005, hi=10.0)
     ats_update: float = param(0.01, 'adaptive: time between coefficient updates', 's', lo=0.00025, hi=1.0)
-    ats_filter: float = param(100.0, 'adaptive: low-pass of the regression signals', 'Hz', lo=1.0, hi=1900.0)
+    ats_filter: float = param(50.0, 'adaptive: low-pass of the differences (command and fit)', 'Hz', lo=1.0, hi=1900.0)
     ats_band: float = param(20.0, 'adaptive: band of the initial fit to the design model inverse', 'Hz', lo=0.5, hi=500.0)
     ats_min_ratio: float = param(0.2, 'adaptive: lower bound of each coefficient, times its initial value', lo=0.0, hi=1.0)
     ats_max_ratio: float = param(10.0, 'adaptive: upper bound of each coefficient, times its initial value', lo=1.0, hi=100.0)
