@@ -47,6 +47,7 @@ STUDY_FILES = {
     'discrete': ('discrete.csv', 'discrete.png', 'discrete_poles.png', 'discrete.md'),
     'calibration': ('calibration.csv', 'calibration.png', 'calibration.md'),
     'margins': ('margins.csv', 'margins.png', 'margins.md'),
+    'following': ('following.csv', 'following.png', 'following.md'),
 }
 SWEPT = {
     'skyhook': ['power_monitor.model', 'rrsa_controller.c', 'rrsa_controller.c_s'],

@@ -23,6 +23,10 @@ calibration        bench calibrations (Jm, Ap, V): stability pattern, growth rat
 margins            stable region and gain / phase / delay margins per compensator kind over
                    (design damping, bench damping), over the transport delay and over the
                    encoder / load-cell cut-off (linearised loop, no time runs)
+following          damping sweep 0..5000 Ns/m, design 0: fixed inverse / model following against
+                   scheduled and adaptive (on both bases), damping set at the start and changed
+                   mid-run (a staircase); J2, trips, current, delay margin (engine; the graph's
+                   staircase through the parameter service: python -m rrsa_hil.tools.following_graph)
 all                every study, each into DIR/NAME
 =================  ==========================================================================
 
@@ -61,6 +65,7 @@ STUDIES: dict[str, str] = {
     'discrete': 'bench',
     'calibration': 'calibration',
     'margins': 'margins',
+    'following': 'following',
 }
 
 
