@@ -10,10 +10,11 @@ the step it acts from) is taken on the hot path: before computing step k the nod
 announcement for a step <= k (``KollmorgenController.observe_damping``), so a ``scheduled``
 compensator switches at the step the bench's damping changes, as in the engine. bench_plant sends
 the announcement of step k before its /rrsa/measured(k), on the same participant, so it arrives
-first; a ``scheduled`` compensator also waits for the announcement of step 0 before its step 0. An
-announcement that still arrives after its step is applied at once and logged as an error with
-both steps (the run then differs from the engine from there on), and counted in /diagnostics
-(``late_damping``).
+first on one host (DDS orders one writer's samples, not two topics': across hosts a lost and resent
+announcement could come after /rrsa/measured(k)); a ``scheduled`` compensator also waits for the
+announcement of step 0 before its step 0. An announcement that still arrives after its step is
+applied at once and, for a scheduled compensator, logged as an error with both steps (the run then
+differs from the engine from there on) and counted in /diagnostics (``late_damping``).
 """
 
 from __future__ import annotations
@@ -42,7 +43,11 @@ class CompensatorNode(LockstepNode):
         dec = C.CODECS[C.TOPIC_DAMPING].decode
 
         def note_damping(buf: bytes) -> None:
-            k, value, _, _ = dec(buf)
+            try:
+                k, value, _, _ = dec(buf)
+            except ValueError as exc:  # e.g. a hand-typed `ros2 topic pub`: the bench's own never is
+                self.get_logger().error(f'/bench/damping message refused: {exc}')
+                return
             self.damping_due.append((k, value))
             self.damping_due.sort()
             self.damping_seen = True
@@ -82,10 +87,10 @@ class CompensatorNode(LockstepNode):
             return
         while self.k in self.ref and self.k in self.meas:
             k = self.k
-            if self.ctrl.params.kind == 'scheduled':
-                self._drain_damping()
-                if not self.damping_seen:
-                    return  # its design needs the damping of step 0 (on_damping steps again)
+            # Every kind (a change to scheduled may land at this step); one empty take costs ~2 us.
+            self._drain_damping()
+            if not self.damping_seen and self.ctrl.params.kind == 'scheduled':
+                return  # its design needs the damping of step 0 (on_damping steps again)
             self._apply_damping(k)
             new = self.take_pending('controller', ControllerParams)
             if new is not None:

@@ -50,7 +50,6 @@ the undelayed loop's.
 
 from __future__ import annotations
 
-import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -154,15 +153,23 @@ def design_bench(path: str) -> BenchParams:
     ``bench_plant: {...}``; other sections are ignored)."""
     if not path:
         return BenchParams()
-    p = Path(path)
+    p = Path(path).absolute()
+    if str(p) in _LOADED:
+        return _LOADED[str(p)]
     if not p.is_file():
         msg = f'design model file {path} not found'
         raise CompensatorError(msg)
-    return _bench_from_file(str(p.resolve()), p.stat().st_mtime_ns)
+    bench = _bench_from_file(str(p))
+    _LOADED[str(p)] = bench
+    return bench
 
 
-@functools.lru_cache(maxsize=16)
-def _bench_from_file(path: str, mtime_ns: int) -> BenchParams:
+#: Design models read so far, by absolute path: a file is read once per process, so that a
+#: redesign mid-run (every scheduled switch re-validates the parameters) never touches the disk.
+_LOADED: dict[str, BenchParams] = {}
+
+
+def _bench_from_file(path: str) -> BenchParams:
     try:
         data = yaml.safe_load(Path(path).read_text())
     except yaml.YAMLError as exc:
@@ -400,17 +407,20 @@ class KollmorgenController:
 
     def set_params(self, params: ControllerParams) -> None:
         """New gains or a new design from the next step; the PID state is kept, a new
-        compensator starts from rest (a scheduled one at the damping last observed). ``delay_steps``
-        is read-only (the samples in flight would have no defined value)."""
+        compensator starts from rest (a scheduled one at the damping last observed). A change of an
+        ``ats_*`` parameter restarts the adaptive compensator from its initial coefficients (its
+        window would mix two settings). ``delay_steps`` is read-only (the samples in flight would
+        have no defined value)."""
         if params.delay_steps != self.params.delay_steps:
             msg = 'compensator.delay_steps is read-only: it cannot change while running'
             raise CompensatorParameterError(msg)
         x = self.pid.x
         self.pid = pid_lti(params, self.dt)
         self.pid.x = x
-        redesign = ('kind', 'f_cut', 'design_damping', 'bessel_frequency', 'base_design', 'design_model')
+        redesign = ('kind', 'f_cut', 'design_damping', 'bessel_frequency', 'base_design', 'design_model', 'ats_band')
         changed = any(getattr(params, f) != getattr(self.params, f) for f in redesign)
         retune = params.kind == 'adaptive' and params.ats != self.params.ats
+        resize = params.schedule_replay != self.params.schedule_replay
         if params.design_model != self.params.design_model:
             self.bench = design_bench(params.design_model)
         self.params = params
@@ -418,6 +428,8 @@ class KollmorgenController:
             self.design = design(params, self.bench, self.dt, self.damping if params.kind == 'scheduled' else None)
             self._blocks = self._stepped_blocks()
             self._init_kind()
+        elif resize and params.kind == 'scheduled':
+            self._history = deque(self._history, maxlen=max(1, round(params.schedule_replay / self.dt)))
 
     def observe_damping(self, damping: float) -> None:
         """The bench's damping (Ns/m) from this step on. A scheduled compensator switches to the

@@ -375,3 +375,16 @@ def test_a_trip_of_the_bench_on_the_other_host_ends_both_sides_with_the_trip_cod
     assert bag.steps == engine.steps == trip.step + 1
     _assert_signals_equal(engine.signals, bag.signals, SIGNALS_HIL)
     assert read_trip(tmp_path / 'b' / 'bag') == {'cause': trip.cause, 'step': trip.step, 'time': trip.time}
+
+
+def test_discovery_stays_local_unless_asked_and_an_explicit_localhost_wins_over_the_environment() -> None:
+    from rrsa_hil.graph.domain import set_discovery
+
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+    set_discovery(env)
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'  # as the environment has it
+    set_discovery(env, discovery='localhost')
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    env2: dict[str, str] = {}
+    set_discovery(env2, peers=('10.0.0.2', '10.0.0.3'))
+    assert env2 == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_STATIC_PEERS': '10.0.0.2;10.0.0.3'}

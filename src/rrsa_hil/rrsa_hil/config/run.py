@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -116,6 +117,9 @@ def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
         node, _, field = key.partition('.')
         if field not in NODE_PARAMS[node].specs():
             raise _fail(f'unknown parameter {key!r}; {node} has: {", ".join(NODE_PARAMS[node].specs())}')
+        if key == 'compensator.design_model' and isinstance(val, str) and val:
+            # Taken from where the run is started: the nodes' and workers' directories may differ.
+            val = os.path.abspath(val)
         per_node[node][field] = val
     try:
         qc = dataclasses.replace(preset(str(vehicle)), **per_node[C.NODE_QUARTER_CAR])

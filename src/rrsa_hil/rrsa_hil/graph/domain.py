@@ -132,7 +132,7 @@ def set_discovery(env: MutableMapping[str, str], peers: Sequence[str] = (), disc
         raise DiscoveryError(msg)
     if discovery == 'subnet':
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
-    elif peers:
+    elif peers or discovery == 'localhost':
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     else:
         env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

@@ -718,7 +718,7 @@ class GraphRun:
         self.vanished = gone
         step = self._step_reached()
         who = f'remote node {gone[0]}' if len(gone) == 1 else f'remote nodes {", ".join(gone)}'
-        if step:
+        if step is not None:
             line = f'[graph] {who} (other host) vanished at step {step}'
         else:  # no step made: they never came
             line = (

@@ -341,8 +341,10 @@ def fmt_num(v: Any, fmt: str = '.2f') -> str:
 def claim(res: FollowingResult, name: str) -> tuple[int, int, float]:
     """(start-set points with J2 <= the reference design's J2 at its design point, points, largest J2 / that value)."""
     ref = res.design_point(variant(name).reference)
-    j2 = [float(x) for x in res.curve(name) if x is not None]
-    return sum(1 for x in j2 if x <= ref), len(res.levels), max(j2) / ref
+    tripped = {r['bench_plant.damping'] for r in res.start if r['variant'] == name and r['tripped']}
+    pts = [(c, float(x)) for c, x in zip(res.levels, res.curve(name)) if x is not None]
+    # A tripped run's J2 covers only the steps before the trip: it never meets the claim.
+    return sum(1 for c, x in pts if x <= ref and c not in tripped), len(res.levels), max(x for _, x in pts) / ref
 
 
 def midrun_claim(res: FollowingResult, name: str) -> tuple[int, int, float]:
@@ -515,12 +517,16 @@ def findings(res: FollowingResult) -> list[str]:
             f'at or below {v.reference} at its design point ({ref:.2f} %) at {ok}/{n} dampings (worst x{worst:.2f})'
         )
         if v.kind == 'scheduled' and f'{v.base} matched' in {r['variant'] for r in res.start}:
-            diff = max(abs(float(a) - float(b)) for a, b in zip(res.curve(name), res.curve(f'{v.base} matched')) if a is not None)
-            line += (
-                f'; it equals the fixed {v.base} designed for the bench at each damping (largest J2 difference {diff:.2g} %): '
-                'where J2 rises, it is the matched design that rises (the reference spectrum against the bench loop), '
-                'not a mismatch'
-            )
+            pairs = [(a, b) for a, b in zip(res.curve(name), res.curve(f'{v.base} matched')) if a is not None and b is not None]
+            diff = max((abs(float(a) - float(b)) for a, b in pairs), default=math.inf)
+            if diff <= 1e-9:
+                line += (
+                    f'; it equals the fixed {v.base} designed for the bench at each damping (largest J2 difference '
+                    f'{diff:.2g} %): where J2 rises, it is the matched design that rises (the reference spectrum against '
+                    'the bench loop), not a mismatch'
+                )
+            else:
+                line += f'; it differs from the fixed {v.base} designed for the bench by up to {diff:.3g} % J2'
         trips = sum(1 for r in res.start if r['variant'] == name and r['tripped'])
         mtrip = res.midrun_trips.get(name)
         mok, mn, mworst = midrun_claim(res, name)

@@ -140,13 +140,13 @@ def adaptive_time_limit(row: Mapping[str, Any]) -> tuple[dict[str, Any], list[di
     base = _task('delay_time', row['compensator.kind'], 0.0, row['bench_plant.damping'])
     runs = []
     k = int(row['delay_limit_steps'])
-    while k > 0:
+    while k >= 0:
         r = delay_time({**base, 'compensator.delay_steps': k})
         runs.append(r)
         if r['stable']:
-            break
+            return {**row, 'delay_limit_steps': k, 'delay_limit_source': 'time runs'}, runs
         k -= 1
-    return {**row, 'delay_limit_steps': k, 'delay_limit_source': 'time runs'}, runs
+    return {**row, 'delay_limit_steps': None, 'delay_limit_source': 'time runs: none stable'}, runs
 
 
 def beyond(limit: int) -> int:
@@ -213,7 +213,8 @@ class MarginsResult:
     limits: Sequence[Mapping[str, Any]]
     sensor: Sequence[Mapping[str, Any]]
     dt: float
-    #: Time runs at each delay limit (``compensator.delay_steps`` = limit) and one step beyond.
+    #: Time runs at each delay limit (``compensator.delay_steps`` = limit) and just beyond (:func:`beyond`),
+    #: and the adaptive search's.
     times: Sequence[Mapping[str, Any]] = ()
 
     def limit(self, kind: str, damping: float) -> Mapping[str, Any]:
@@ -283,7 +284,7 @@ def margins(duration: float | None = None, jobs: int = 1, log: Log | None = None
     ]
     sensor = pmap(margin_point, sensor_tasks, jobs, log, label=_label)
     # The adaptive loop's poles are those at its initial coefficients; it adapts away from them, so its
-    # limit is searched with time runs, downwards from the poles' (measured: 2-4 steps lower).
+    # limit is searched with time runs, downwards from the poles' (measured: 1-4 steps lower).
     adaptive = [r for r in limits if r['compensator.kind'] == 'adaptive' and r['delay_limit_steps'] is not None]
     searched = pmap(adaptive_time_limit, adaptive, jobs, log, label=_label)
     by_key = {(r['compensator.kind'], r['bench_plant.damping']): r for r, _ in searched}
@@ -294,8 +295,15 @@ def margins(duration: float | None = None, jobs: int = 1, log: Log | None = None
         if r['delay_limit_steps'] is not None
         for k in (r['delay_limit_steps'], beyond(r['delay_limit_steps']))
     ]
-    times = [t for _, runs in searched for t in runs if t['compensator.delay_steps'] != runs[-1]['compensator.delay_steps']]
-    times += pmap(delay_time, time_tasks, jobs, log, label=_label)
+    times = pmap(delay_time, time_tasks, jobs, log, label=_label)
+    # The search's other runs, unless a time task ran the same delay (the limit and the one beyond it).
+    done = {(t['compensator.kind'], t['bench_plant.damping'], t['compensator.delay_steps']) for t in times}
+    times += [
+        t
+        for _, runs in searched
+        for t in runs
+        if (t['compensator.kind'], t['bench_plant.damping'], t['compensator.delay_steps']) not in done
+    ]
     dt = 1.0 / scenario.load(HIL_SCENARIO).fs
     return MarginsResult(rows, delay, limits, sensor, dt, times)
 
@@ -337,6 +345,8 @@ def _verdict(r: Mapping[str, Any] | None) -> str:
         return 'not run'
     if r['tripped']:
         return 'trips'
+    if r['diverged']:
+        return 'diverges'
     if r['saturated']:
         return f'limit cycle at the current limit (x{r["growth"]:.2f})'
     return f'{"stable" if r["stable"] else "grows"} (x{r["growth"]:.2f})'

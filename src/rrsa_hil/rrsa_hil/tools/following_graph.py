@@ -127,7 +127,11 @@ def recorded_steps(out: Path) -> int | None:
 def param(env: Mapping[str, str], *args: str) -> subprocess.CompletedProcess[str]:
     """``rrsa param ARGS...`` on the run's domain (a process of its own)."""
     cmd = [sys.executable, '-m', 'rrsa_hil.cli.main', 'param', *args]
-    return subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=60)
+    try:
+        return subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        # A set that never answered is a failed set of the staircase (its run is then not ok), not a crash.
+        return subprocess.CompletedProcess(cmd, 124, '', f'rrsa param {" ".join(args)}: no answer within 60 s')
 
 
 def param_set(env: Mapping[str, str], value: float) -> subprocess.CompletedProcess[str]:
@@ -162,6 +166,10 @@ def _run_staircase(
     # start-up and discovery), then from each set. Measured once the loop runs.
     before = 0
     while before == 0 and time.monotonic() - t0 < limit:
+        rec = graph.recorder
+        if rec is not None and rec.popen.poll() is not None:
+            log(f'{name}: the run ended before its first step was recorded')
+            return sets
         before = recorded_steps(graph.out) or 0
         time.sleep(0.05)
     got = param(graph.env, 'get', f'/{C.NODE_BENCH_PLANT}', 'damping')

@@ -230,3 +230,24 @@ def test_designing_on_the_benchs_calibration_restores_the_tracking(tmp_path: Pat
         j2[dm] = r.metrics['tracking_error_nrms']
     # Measured: 10.65 % designed on the nominal bench, 4.80 % on the bench's own calibration.
     assert j2[f] < 0.5 * j2[''], j2
+
+
+def test_runtime_changes_of_schedule_replay_and_ats_band_take_effect() -> None:
+    ctrl = KollmorgenController(ControllerParams(kind='scheduled', schedule_replay=0.01), None, DT)
+    ctrl.set_params(ctrl.params.replace(schedule_replay=0.5))
+    assert ctrl._history.maxlen == 2000
+    ada = KollmorgenController(ControllerParams(kind='adaptive'), None, DT)
+    assert ada.ats is not None
+    a1 = ada.ats.initial.a1
+    ada.set_params(ada.params.replace(ats_band=5.0))
+    assert ada.ats is not None and ada.ats.initial.a1 != a1
+
+
+def test_a_relative_design_model_is_taken_from_where_the_run_starts(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # lazy: the run configuration lives in rrsa_hil (above this package)
+    from rrsa_hil.config.run import build_config
+
+    _write(tmp_path / 'cal.yaml', 'bench_plant:\n  motor_inertia: 0.001\n')
+    monkeypatch.chdir(tmp_path)
+    cfg = build_config({'compensator.design_model': 'cal.yaml'})
+    assert cfg.controller.design_model == str(tmp_path / 'cal.yaml')
