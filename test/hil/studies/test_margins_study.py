@@ -75,12 +75,13 @@ def test_time_runs_are_stable_at_the_delay_limit_and_grow_beyond_it(result: tupl
         # Measured: x0.96-0.98 inside; beyond (k + 3) the error grows into a limit cycle at the current limit.
         assert inside['stable'] and inside['growth'] < 1.2, inside
         assert not out['stable'] and out['saturated'], out
-    # The adaptive limit comes from time runs: stable at it, not 5 % beyond.
+    # The adaptive limit comes from time runs (it adapts away from the poles' coefficients; measured: 65 and
+    # 56 against the poles' 68 and 53): stable at it, not 5 % beyond.
     for c in mg.TABLE_DAMPINGS:
         lim = res.limit('adaptive', c)
         assert lim['delay_limit_source'] == 'time runs'
         k = lim['delay_limit_steps']
-        assert k <= mg.delay_limit(mg._task('check', 'adaptive', 0.0, c))['delay_limit_steps']
+        assert abs(k - mg.delay_limit(mg._task('check', 'adaptive', 0.0, c))['delay_limit_steps']) <= mg.SEARCH_UP
         inside, out = res.time_run('adaptive', c, k), res.time_run('adaptive', c, mg.beyond(k))
         assert inside is not None and inside['stable'] and out is not None and not out['stable'], (inside, out)
 

@@ -134,18 +134,31 @@ def delay_limit(task: Mapping[str, Any]) -> dict[str, Any]:
     return {**m, 'delay_limit_steps': k, 'delay_limit_source': 'poles'}
 
 
+#: Steps above the poles' limit the adaptive search goes at most.
+SEARCH_UP = 20
+
+
 def adaptive_time_limit(row: Mapping[str, Any]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """``row`` (a ``delay_limit`` row) with ``delay_limit_steps`` the largest k, at most the poles' limit,
-    whose time run is stable (``delay_limit_source`` 'time runs'), and the runs made."""
+    """``row`` (a ``delay_limit`` row) with ``delay_limit_steps`` the largest k whose time run is stable, searched
+    from the poles' limit (down while unstable, up while stable; ``delay_limit_source`` 'time runs'), and the runs."""
     base = _task('delay_time', row['compensator.kind'], 0.0, row['bench_plant.damping'])
-    runs = []
-    k = int(row['delay_limit_steps'])
-    while k >= 0:
+    runs: list[dict[str, Any]] = []
+
+    def stable(k: int) -> bool:
         r = delay_time({**base, 'compensator.delay_steps': k})
         runs.append(r)
-        if r['stable']:
-            return {**row, 'delay_limit_steps': k, 'delay_limit_source': 'time runs'}, runs
+        return bool(r['stable'])
+
+    k = int(row['delay_limit_steps'])
+    if stable(k):
+        # It may retune itself stable beyond the poles' limit: up while stable (at most SEARCH_UP steps).
+        while k < row['delay_limit_steps'] + SEARCH_UP and stable(k + 1):
+            k += 1
+        return {**row, 'delay_limit_steps': k, 'delay_limit_source': 'time runs'}, runs
+    while k > 0:
         k -= 1
+        if stable(k):
+            return {**row, 'delay_limit_steps': k, 'delay_limit_source': 'time runs'}, runs
     return {**row, 'delay_limit_steps': None, 'delay_limit_source': 'time runs: none stable'}, runs
 
 
@@ -284,7 +297,7 @@ def margins(duration: float | None = None, jobs: int = 1, log: Log | None = None
     ]
     sensor = pmap(margin_point, sensor_tasks, jobs, log, label=_label)
     # The adaptive loop's poles are those at its initial coefficients; it adapts away from them, so its
-    # limit is searched with time runs, downwards from the poles' (measured: 1-4 steps lower).
+    # limit is searched with time runs from the poles' (measured: within a few steps, either way).
     adaptive = [r for r in limits if r['compensator.kind'] == 'adaptive' and r['delay_limit_steps'] is not None]
     searched = pmap(adaptive_time_limit, adaptive, jobs, log, label=_label)
     by_key = {(r['compensator.kind'], r['bench_plant.damping']): r for r, _ in searched}
@@ -373,8 +386,8 @@ def render_margins(res: MarginsResult, out: Path) -> list[Path]:
         'tracking error RMS of the last 2 s is G times that of 2-4 s (unstable above '
         f'{GROWTH_UNSTABLE:g}); "limit cycle": the current reaches its limit in the last 2 s; "trips": a bench interlock '
         'ended the run. Scheduled: the design for the bench damping; adaptive: linearised at its initial ATS '
-        'coefficients, which it adapts away from: its delay_steps limit is searched with time runs downwards from '
-        "the poles' limit (its delay margin in ms is still the linearised one).",
+        'coefficients, which it adapts away from: its delay_steps limit is searched with time runs from the '
+        "poles' limit, either way (its delay margin in ms is still the linearised one).",
         '## Delay margins, design damping 0\n\n' + md_table(dh, drows),
     ]
     for kind in KINDS:
