@@ -41,6 +41,7 @@ from rrsa_hil.graph.domain import domain_env
 from rrsa_hil.graph.fastdds import FASTDDS_XML as RUN_FASTDDS_XML
 from rrsa_hil.graph.fastdds import PROFILE_VARS
 from rrsa_hil.graph.runner import stop_processes
+from rrsa_hil.sim.engine import LOOP_SIGNALS_HIL
 from rrsa_msgs_py import contract as C
 from rrsa_qcm.road import RoadProfile
 
@@ -186,20 +187,7 @@ def assert_signals_match(
     engine: Mapping[str, Any],
     bag: Mapping[str, Any],
     steps: int,
-    names: Iterable[str] = (
-        'theta_ref',
-        'theta_out',
-        'load_cell',
-        'koll_current',
-        'acc_s',
-        'acc_u',
-        'tyre_force',
-        'rrsa_current',
-        'p_mech',
-        'zr',
-        'zs',
-        'zu',
-    ),
+    names: Iterable[str] = LOOP_SIGNALS_HIL,
 ) -> None:
     """The first ``steps`` steps of the bag equal the engine's within 1e-9 (of the signal's scale)."""
     for name in names:

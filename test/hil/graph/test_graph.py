@@ -16,7 +16,7 @@ from rrsa_hil.bag.reader import metrics_of, read_run, read_trip
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.fastdds import fastdds_profile
 from rrsa_hil.graph.runner import GraphRun
-from rrsa_hil.sim.engine import ParamChange, run
+from rrsa_hil.sim.engine import LOOP_SIGNALS_HIL, ParamChange, run
 from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
@@ -26,20 +26,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[3]
 SCENARIOS = ROOT / 'src' / 'rrsa_hil' / 'rrsa_hil' / 'config' / 'scenarios'
 RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
-SIGNALS_HIL = (
-    'theta_ref',
-    'theta_out',
-    'load_cell',
-    'koll_current',
-    'acc_s',
-    'acc_u',
-    'tyre_force',
-    'rrsa_current',
-    'p_mech',
-    'zr',
-    'zs',
-    'zu',
-)
+SIGNALS_HIL = LOOP_SIGNALS_HIL
 
 
 def _wait_started(run: GraphRun, node: str, timeout: float = 30.0, log_name: str | None = None) -> None:

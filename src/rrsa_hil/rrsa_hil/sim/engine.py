@@ -77,6 +77,22 @@ HIL_SIGNALS = (
     'damping',
 )
 VEHICLE_SIGNALS = ('force_cmd',)
+#: The HIL loop's signals through every node (road, quarter car, bench, compensator, power monitor)
+#: that the graph's bag must hold equal to the engine's (tests and tools compare these to 1e-9).
+LOOP_SIGNALS_HIL = (
+    'theta_ref',
+    'theta_out',
+    'load_cell',
+    'koll_current',
+    'acc_s',
+    'acc_u',
+    'tyre_force',
+    'rrsa_current',
+    'p_mech',
+    'zr',
+    'zs',
+    'zu',
+)
 #: Beyond these the run has left the physical range (suspension travel, m; current, A).
 DIVERGENCE_DEFLECTION = 0.5
 

@@ -42,7 +42,7 @@ from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
 from rrsa_hil.graph.runner import GraphRun
 from rrsa_hil.sim import engine
-from rrsa_hil.sim.engine import ParamChange
+from rrsa_hil.sim.engine import LOOP_SIGNALS_HIL, ParamChange
 from rrsa_hil.studies import following as fol
 from rrsa_hil.studies.common import Log, md_table, write_csv, write_md
 from rrsa_msgs_py import contract as C
@@ -51,22 +51,7 @@ from rrsa_msgs_py import contract as C
 LEVELS = (0.0, 1000.0, 2000.0, 3000.0, 4000.0, 5000.0)
 SEGMENT = 1.5
 #: Signals compared with the engine replay.
-COMPARED = (
-    'theta_ref',
-    'theta_out',
-    'load_cell',
-    'koll_current',
-    'theta_target',
-    'acc_s',
-    'acc_u',
-    'tyre_force',
-    'rrsa_current',
-    'p_mech',
-    'zr',
-    'zs',
-    'zu',
-    'damping',
-)
+COMPARED = (*LOOP_SIGNALS_HIL, 'theta_target', 'damping')
 EQUAL = 1e-9
 KEYS = (*fol.KEYS, 'event_step', 'engine_max_rel_diff')
 

@@ -74,6 +74,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from types import FrameType
 from typing import Any
@@ -315,13 +316,21 @@ def measure_roundtrip_us(
     'loadavg'}``. The domain is ``domain_id``, else ``$ROS_DOMAIN_ID``, else a free one held
     for the measurement (:func:`rrsa_hil.graph.domain.held_domain`).
     """
+    return _measure_methods(lambda m, dom: _measure_one(m, n, warmup, dom, timeout_s), methods, n, domain_id)
+
+
+def _measure_methods(
+    one: Callable[[str, int], dict[str, Any]], methods: tuple[str, ...], n: int, domain_id: int | None
+) -> dict[str, Any]:
+    """``one(method, domain)`` for each method on the run's domain (held if none is given); the summary of
+    :func:`measure_roundtrip_us` around the fastest method's figures."""
     results: dict[str, Any] = {}
     with ExitStack() as stack:
         dom = _domain(domain_id)
         if dom is None:
             dom = stack.enter_context(held_domain())
         for m in methods:
-            results[m] = _measure_one(m, n, warmup, dom, timeout_s)
+            results[m] = one(m, dom)
     best = min(results, key=lambda m: results[m]['median_us'])
     return {
         'median_us': results[best]['median_us'],
@@ -412,23 +421,7 @@ def measure_inprocess_us(
 ) -> dict[str, Any]:
     """Round-trip latency between two nodes of one process (what composition costs per hop pair),
     per method; ``cpu_us`` is the CPU time per round trip. Same result shape as :func:`measure_roundtrip_us`."""
-    results: dict[str, Any] = {}
-    with ExitStack() as stack:
-        dom = _domain(domain_id)
-        if dom is None:
-            dom = stack.enter_context(held_domain())
-        for m in methods:
-            results[m] = _inprocess_one(m, n, warmup, dom)
-    best = min(results, key=lambda m: results[m]['median_us'])
-    return {
-        'median_us': results[best]['median_us'],
-        'p90_us': results[best]['p90_us'],
-        'method': best,
-        'methods': results,
-        'n': n,
-        'domain_id': dom,
-        'loadavg': [round(x, 2) for x in os.getloadavg()],
-    }
+    return _measure_methods(lambda m, dom: _inprocess_one(m, n, warmup, dom), methods, n, domain_id)
 
 
 def main(argv: list[str] | None = None) -> int:
