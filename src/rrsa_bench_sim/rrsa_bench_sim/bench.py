@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from rrsa_msgs_py.lti import DiscreteLti, zoh
+from rrsa_msgs_py.lti import DiscreteLti, sos_lti, zoh
 from rrsa_msgs_py.params import ParamSet, param
 from rrsa_msgs_py.timebase import DT
 
@@ -177,29 +177,6 @@ SENSOR_FILTERS: dict[str, tuple[str, str]] = {
 }
 
 
-def _sos_lti(sos: Any, dt: float) -> DiscreteLti:
-    """Second-order sections in series as one state space (each state near unit scale)."""
-    # lazy: scipy.signal takes seconds to import and the bench_plant node needs it only with a sensor filter
-    import scipy.signal as sig
-
-    a = np.zeros((0, 0))
-    b = np.zeros((0, 1))
-    c = np.zeros((1, 0))
-    d = np.ones((1, 1))
-    for sec in np.atleast_2d(sos):
-        ai, bi, ci, di = sig.tf2ss(sec[:3], sec[3:])
-        n0, n1 = a.shape[0], ai.shape[0]
-        a_new = np.zeros((n0 + n1, n0 + n1))
-        a_new[:n0, :n0] = a
-        a_new[n0:, :n0] = bi @ c
-        a_new[n0:, n0:] = ai
-        b = np.vstack([b, bi @ d])
-        c = np.hstack([di @ c, ci])
-        d = di @ d
-        a = a_new
-    return DiscreteLti(a, b, c, d, dt)
-
-
 def sensor_filter(p: BenchParams, sensor: str, dt: float) -> DiscreteLti | None:
     """The discrete low-pass of ``sensor`` ('theta_out' or 'load_cell'), reading in, filtered reading
     out (unit DC gain), or None when its order is 0."""
@@ -210,10 +187,10 @@ def sensor_filter(p: BenchParams, sensor: str, dt: float) -> DiscreteLti | None:
     if not cutoff < 0.5 / dt:
         msg = f'invalid parameter bench_plant.{cutoff_name}: must be below the Nyquist frequency {0.5 / dt:g} Hz, got {cutoff:g}'
         raise BenchSimParameterError(msg)
-    # lazy: as in _sos_lti
+    # lazy: scipy.signal takes seconds to import and the bench_plant node needs it only with a sensor filter
     import scipy.signal as sig
 
-    return _sos_lti(sig.butter(order, cutoff, btype='low', fs=1.0 / dt, output='sos'), dt)
+    return sos_lti(sig.butter(order, cutoff, btype='low', fs=1.0 / dt, output='sos'), dt)
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ import scipy.signal as sig
 import yaml
 
 from rrsa_bench_sim.bench import OUTPUTS, BenchParams, linear_model
-from rrsa_msgs_py.lti import DiscreteLti
+from rrsa_msgs_py.lti import DiscreteLti, series, sos_lti
 from rrsa_msgs_py.params import ParamSet, param
 from rrsa_msgs_py.timebase import DT
 
@@ -245,24 +245,7 @@ def _tustin(z: np.ndarray, pl: np.ndarray, k: float, dt: float) -> DiscreteLti:
     to ~1e7 per rad and the DC gain is off by 6e-4. Biquads keep each state near unit scale.
     """
     zd, pd, kd = sig.bilinear_zpk(z, pl, k, 1.0 / dt)
-    sos = sig.zpk2sos(zd, pd, kd)
-    a = np.zeros((0, 0))
-    b = np.zeros((0, 1))
-    c = np.zeros((1, 0))
-    d = np.ones((1, 1))
-    for sec in sos:
-        ai, bi, ci, di = sig.tf2ss(sec[:3], sec[3:])
-        # Series connection: previous block's output feeds this section.
-        n0, n1 = a.shape[0], ai.shape[0]
-        a_new = np.zeros((n0 + n1, n0 + n1))
-        a_new[:n0, :n0] = a
-        a_new[n0:, :n0] = bi @ c
-        a_new[n0:, n0:] = ai
-        b = np.vstack([b, bi @ d])
-        c = np.hstack([di @ c, ci])
-        d = di @ d
-        a = a_new
-    return DiscreteLti(a, b, c, d, dt)
+    return sos_lti(sig.zpk2sos(zd, pd, kd), dt)
 
 
 @dataclass(frozen=True)
@@ -271,13 +254,16 @@ class Design:
 
     ``reference`` gives the PID's target (theta_cmd or theta_des); ``feedforward`` the
     feed-forward current (A), or None. ``continuous`` holds the continuous designs as
-    (zeros, poles, gain) by name, for Bode plots.
+    (zeros, poles, gain) by name, for Bode plots. ``base`` (adaptive only): the fixed design behind
+    the ATS, whose blocks the controller steps (``reference``/``feedforward`` hold the ATS at its
+    initial coefficients in front of them, for the linear analyses).
     """
 
     kind: str
     reference: DiscreteLti | None
     feedforward: DiscreteLti | None
     continuous: dict[str, tuple[np.ndarray, np.ndarray, float]]
+    base: Design | None = None
 
 
 def design(p: ControllerParams, bench: BenchParams, dt: float, damping: float | None = None) -> Design:
@@ -295,9 +281,9 @@ def design(p: ControllerParams, bench: BenchParams, dt: float, damping: float | 
     if p.kind == 'adaptive':
         base = design(p.replace(kind=p.base_design), bench, dt)
         front = command_lti(ats_initial(p, bench, at), p.ats_filter, dt)
-        ref = _series(front, base.reference) if base.reference is not None else None
-        ff = _series(front, base.feedforward) if base.feedforward is not None else None
-        return Design('adaptive', ref, ff, base.continuous)
+        ref = series(front, base.reference) if base.reference is not None else None
+        ff = series(front, base.feedforward) if base.feedforward is not None else None
+        return Design('adaptive', ref, ff, base.continuous, base)
     model = bench.replace(damping=p.design_damping)
     if p.kind == 'none':
         return Design('none', None, None, {})
@@ -335,18 +321,6 @@ def ats_initial(p: ControllerParams, bench: BenchParams, damping: float) -> AtsC
     wb = 2.0 * math.pi * p.bessel_frequency
     zb, pb, kb = sig.bessel(4, wb, analog=True, norm='phase', output='zpk')
     return fit_inverse(np.asarray(zb), np.asarray(pb), float(kb), p.ats_band)
-
-
-def _series(first: DiscreteLti, second: DiscreteLti) -> DiscreteLti:
-    """``second`` after ``first`` (single input, single output), states [first, second]."""
-    n0, n1 = first.n_states, second.n_states
-    a = np.zeros((n0 + n1, n0 + n1))
-    a[:n0, :n0] = first.a
-    a[n0:, :n0] = second.b @ first.c
-    a[n0:, n0:] = second.a
-    b = np.vstack([first.b, second.b @ first.d])
-    c = np.hstack([second.d @ first.c, second.c])
-    return DiscreteLti(a, b, c, second.d @ first.d, first.dt)
 
 
 @dataclass(frozen=True)
@@ -387,10 +361,8 @@ class KollmorgenController:
         self._fill_delay_lines()
 
     def _stepped_blocks(self) -> tuple[DiscreteLti | None, DiscreteLti | None]:
-        if self.params.kind == 'adaptive':
-            base = design(self.params.replace(kind=self.params.base_design), self.bench, self.dt)
-            return base.reference, base.feedforward
-        return self.design.reference, self.design.feedforward
+        d = self.design.base if self.design.base is not None else self.design
+        return d.reference, d.feedforward
 
     def _init_kind(self) -> None:
         p = self.params
@@ -453,7 +425,7 @@ class KollmorgenController:
             for u in hist:
                 blk.step([u])
         self.design = new
-        self._blocks = (new.reference, new.feedforward)
+        self._blocks = self._stepped_blocks()
         self.switches += 1
 
     def reset(self) -> None:

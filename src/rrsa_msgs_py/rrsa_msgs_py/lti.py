@@ -90,6 +90,42 @@ class DiscreteLti:
         return self.c @ np.linalg.solve(eye - self.a, self.b) + self.d
 
 
+#: (A, B, C, D) of a state space.
+Matrices = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def series_matrices(first: Matrices, second: Matrices) -> Matrices:
+    """(A, B, C, D) of ``second`` fed by the output of ``first`` (single input, single output),
+    states [first's, second's]."""
+    a0, b0, c0, d0 = first
+    a1, b1, c1, d1 = second
+    n0, n1 = a0.shape[0], a1.shape[0]
+    a = np.zeros((n0 + n1, n0 + n1))
+    a[:n0, :n0] = a0
+    a[n0:, :n0] = b1 @ c0
+    a[n0:, n0:] = a1
+    return a, np.vstack([b0, b1 @ d0]), np.hstack([d1 @ c0, c1]), d1 @ d0
+
+
+def series(first: DiscreteLti, second: DiscreteLti) -> DiscreteLti:
+    """``second`` after ``first`` as one block (see :func:`series_matrices`)."""
+    return DiscreteLti(*series_matrices((first.a, first.b, first.c, first.d), (second.a, second.b, second.c, second.d)), first.dt)
+
+
+def sos_lti(sos: Any, dt: float) -> DiscreteLti:
+    """Second-order sections (``scipy.signal`` sos rows) in series as one block: each section its own
+    two states, so that every state stays near unit scale (a single companion form of the product
+    does not: see rrsa_compensator.controller's Tustin designs)."""
+    # lazy: scipy.signal takes seconds to import; the bench_plant node needs it only with a sensor filter
+    import scipy.signal as sig
+
+    m: Matrices = (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1)))
+    for sec in np.atleast_2d(sos):
+        ai, bi, ci, di = sig.tf2ss(sec[:3], sec[3:])
+        m = series_matrices(m, (np.asarray(ai), np.asarray(bi), np.asarray(ci), np.asarray(di)))
+    return DiscreteLti(*m, dt)
+
+
 def zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation of x' = A x + B u over dt (inputs held)."""
     n, m = a.shape[0], b.shape[1]
