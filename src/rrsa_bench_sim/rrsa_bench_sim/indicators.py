@@ -332,6 +332,14 @@ def _normalised_xcorr(out: FloatArray, ref: FloatArray, max_lag: int) -> FloatAr
     return np.where(valid, raw / np.where(valid, den, 1.0), -np.inf)
 
 
+def tracking_nrms(ref: np.ndarray, out: np.ndarray) -> float:
+    """J2: 100 std(out - ref) / std(ref), % (shapes (n,)); nan for a constant reference."""
+    std_ref = float(np.std(ref))
+    if std_ref == 0.0:
+        return math.nan
+    return 100.0 * float(np.std(out - ref)) / std_ref
+
+
 def tracking_errors(
     ref: npt.ArrayLike,
     out: npt.ArrayLike,
@@ -358,10 +366,9 @@ def tracking_errors(
     rms = _rms(err)
     max_ref = float(np.max(np.abs(r)))
     peak = 100.0 * float(np.max(np.abs(err))) / max_ref if max_ref > 0.0 else math.nan
-    std_ref = float(np.std(r))
-    if std_ref == 0.0:
+    nrms = tracking_nrms(r, o)
+    if math.isnan(nrms):  # a constant reference
         return Tracking(rms, math.nan, math.nan, peak, math.nan)
-    nrms = 100.0 * float(np.std(err)) / std_ref
 
     max_lag = min(round(max_lag_s * rate), r.size - 2)
     rho = _normalised_xcorr(o - np.mean(o), r - np.mean(r), max_lag)

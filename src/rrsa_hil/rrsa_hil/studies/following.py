@@ -200,10 +200,7 @@ def nrms(ref: np.ndarray, out: np.ndarray) -> float | None:
     samples, a constant reference or a non-finite result."""
     if len(ref) < 3:
         return None
-    s = float(np.std(ref))
-    if s == 0.0:
-        return None
-    j2 = 100.0 * float(np.std(out - ref)) / s
+    j2 = ind.tracking_nrms(np.asarray(ref), np.asarray(out))
     return j2 if math.isfinite(j2) else None
 
 
