@@ -275,6 +275,19 @@ def stop_processes(
                 pass
 
 
+#: The recorder's progress file in a run's folder (rewritten every 0.5 s: steps, messages, ...).
+STATS_FILE = Path('logs') / 'recorder_stats.json'
+
+
+def recorder_progress(out: Path, key: str = 'steps') -> int | None:
+    """``key`` of the recorder's progress file of the run in ``out`` (``steps``: steps taken on every
+    per-step topic; ``messages``: messages received), None before its first report or on a torn read."""
+    try:
+        return int(json.loads((out / STATS_FILE).read_text())[key])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def nodes_for(mode: str) -> list[str]:
     """Nodes of a run, recorder first (it must be subscribed before step 0)."""
     loop = [C.NODE_BENCH_PLANT, C.NODE_COMPENSATOR] if mode == 'hil' else [C.NODE_RRSA_CONTROLLER]
@@ -316,7 +329,7 @@ def node_parameters(
             'storage': storage,
             'stall_timeout': stall_timeout,
             'start_timeout': start_timeout,
-            'stats_file': str(bag.parent / 'logs' / 'recorder_stats.json'),
+            'stats_file': str(bag.parent / STATS_FILE),
             # Disk full: the recorder frees this reserve for its last line and the repair; it copies the run's
             # parameters into the bag as soon as it is created (see nodes/recorder.py).
             'reserve_file': str(bag.parent / 'logs' / 'recorder.reserve'),
@@ -620,22 +633,18 @@ class GraphRun:
         rec = self.recorder
         t0 = time.monotonic()
         last_report = t0
-        stats = self.out / 'logs' / 'recorder_stats.json'
         live_reported = False
         started = False
         while True:
             now = time.monotonic()
-            if not self.quiet and now - last_report > 2.0 and stats.exists():
+            if not self.quiet and now - last_report > 2.0 and (self.out / STATS_FILE).exists():
                 last_report = now
-                try:
-                    st = json.loads(stats.read_text())
-                    done = int(st['steps'])
+                done = recorder_progress(self.out)
+                if done is not None:
                     self.log(
                         f'step {done}/{self.cfg.n_steps} ({100.0 * done / self.cfg.n_steps:.0f} %, '
                         f't = {done / self.cfg.fs:.2f} s of {self.cfg.duration:g} s)'
                     )
-                except (ValueError, KeyError, OSError):
-                    pass
             if self.live is not None and not live_reported and self.live.popen.poll() is not None:
                 # Not a failure of the run (the loop never waits for the view): say so once and go on.
                 live_reported = True
@@ -681,10 +690,7 @@ class GraphRun:
         steps = [int(m) for p in self.procs for line in self._log_lines(p)[1] for m in re.findall(r'stalled at step (\d+)', line)]
         if steps:
             return min(steps)
-        try:
-            return int(json.loads((self.out / 'logs' / 'recorder_stats.json').read_text())['steps'])
-        except (OSError, ValueError, KeyError, TypeError):
-            return None
+        return recorder_progress(self.out)
 
     def _blame_remote(self, code: int, message: str) -> tuple[int, str]:
         """A run across hosts failed here: ask the domain which nodes of the other host are gone.
@@ -775,20 +781,11 @@ class GraphRun:
 
     def _drain(self, quiet_s: float = 1.2, limit_s: float = 5.0) -> None:
         """Until the recorder's message count (its progress file, every 0.5 s) stops growing."""
-        stats = self.out / 'logs' / 'recorder_stats.json'
-
-        def received() -> int | None:
-            try:
-                n = json.loads(stats.read_text()).get('messages')
-            except (OSError, ValueError, AttributeError):
-                return None
-            return int(n) if isinstance(n, int) else None
-
         t0 = time.monotonic()
-        last, since = received(), t0
+        last, since = recorder_progress(self.out, 'messages'), t0
         while self.procs[0].popen.poll() is None and time.monotonic() - t0 < limit_s:
             time.sleep(0.1)
-            now, n = time.monotonic(), received()
+            now, n = time.monotonic(), recorder_progress(self.out, 'messages')
             if n != last:
                 last, since = n, now
             elif now - since > quiet_s:

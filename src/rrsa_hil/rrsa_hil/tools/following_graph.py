@@ -23,7 +23,6 @@ on stdout; exit code 0 when every run completed and equals its replay, 1 otherwi
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import subprocess
@@ -40,7 +39,7 @@ from rrsa_hil.analysis.figures import figure, save
 from rrsa_hil.bag.reader import read_run, read_trip
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
-from rrsa_hil.graph.runner import GraphRun
+from rrsa_hil.graph.runner import GraphRun, recorder_progress
 from rrsa_hil.sim import engine
 from rrsa_hil.sim.engine import LOOP_SIGNALS_HIL, ParamChange
 from rrsa_hil.studies import following as fol
@@ -101,14 +100,6 @@ class GraphStaircase:
         return self.max_rel_diff <= EQUAL
 
 
-def recorded_steps(out: Path) -> int | None:
-    """Steps the recorder has taken on every per-step topic (its progress file), None before the first report."""
-    try:
-        return int(json.loads((out / 'logs' / 'recorder_stats.json').read_text())['steps'])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
 def param(env: Mapping[str, str], *args: str) -> subprocess.CompletedProcess[str]:
     """``rrsa param ARGS...`` on the run's domain (a process of its own)."""
     cmd = [sys.executable, '-m', 'rrsa_hil.cli.main', 'param', *args]
@@ -155,10 +146,10 @@ def _run_staircase(
         if rec is not None and rec.popen.poll() is not None:
             log(f'{name}: the run ended before its first step was recorded')
             return sets
-        before = recorded_steps(graph.out) or 0
+        before = recorder_progress(graph.out) or 0
         time.sleep(0.05)
     got = param(graph.env, 'get', f'/{C.NODE_BENCH_PLANT}', 'damping')
-    lead = max((recorded_steps(graph.out) or 0) - before, 0)
+    lead = max((recorder_progress(graph.out) or 0) - before, 0)
     log(f'{name}: rrsa param get took {lead} steps ({got.stdout.strip() or got.stderr.strip()})')
     for i, v in enumerate(levels):
         if i == 0:
@@ -171,13 +162,13 @@ def _run_staircase(
                 return sets
             if time.monotonic() - t0 > limit:
                 return sets
-            now = recorded_steps(graph.out) or 0
+            now = recorder_progress(graph.out) or 0
             if (interval is not None and time.monotonic() - t0 >= i * interval) or (interval is None and now >= target - lead):
                 break
             time.sleep(0.05)
         w0 = time.monotonic()
         done = param_set(graph.env, v)
-        after = recorded_steps(graph.out) or now
+        after = recorder_progress(graph.out) or now
         lead = max(after - now, 0)
         out = (done.stdout + done.stderr).strip()
         sets.append(ParamSet(float(v), now, after, time.monotonic() - w0, done.returncode, out))
