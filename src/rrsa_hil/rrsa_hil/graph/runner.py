@@ -1078,6 +1078,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             f'[run_graph] ran part of the graph on this host ({", ".join(run.local)}); the other host runs '
             f'{", ".join(run.remote)}: the bag is on the other host, in the --out of its run; logs here in {run.out / "logs"}\n'
         )
+        if C.NODE_BENCH_PLANT in run.vanished:
+            # Without the bag this host cannot tell a trip from a loss; the recording side can.
+            sys.stderr.write(
+                '[run_graph] whether the remote bench_plant tripped or was lost: see the launcher on the other '
+                'host (exit 4 and a "tripped at step" line when its bag shows a trip)\n'
+            )
         return code
     if needs_repair(run.bag):
         try:
