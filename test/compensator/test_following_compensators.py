@@ -176,6 +176,55 @@ def test_ats_does_not_update_without_motion_or_while_saturated() -> None:
     assert saturated.state()['rows'] == 0
 
 
+def test_a_new_ats_fit_is_ramped_into_the_command_over_one_update_period() -> None:
+    wc = 2.0 * math.pi * 250.0
+    c0 = fit_inverse(np.zeros(0), np.full(4, -wc), wc**4, 20.0)
+    ats = AtsCompensator(c0, SETTINGS, DT)
+    sos = _closure(120.0)
+    zi = np.zeros((sos.shape[0], 2))
+    applied, fitted, y = [], [], 0.0
+    for r in _ref(2 * N):
+        u = ats.command(float(r))
+        applied.append(ats.applied.copy())
+        fitted.append(ats.coefficients.as_array())
+        ats.observe(u, y, False)
+        out, zi = sig.sosfilt(sos, [u], zi=zi)
+        y = float(out[0])
+    a, f = np.array(applied), np.array(fitted)
+    assert ats.updates > 100
+    every = ats.every
+    # The command never jumps to a fit: it moves 1/every of the way per step ...
+    step = np.max(np.abs(np.diff(a, axis=0)) / ats.initial.as_array(), axis=0)
+    assert np.all(step <= SETTINGS.rate * SETTINGS.update / every + 1e-12), step
+    # ... and lands on it exactly one update period after the fit (made after step k's command).
+    fits = [k - 1 for k in range(1, len(f)) if not np.array_equal(f[k], f[k - 1])]
+    assert fits
+    for k in fits[:-1]:
+        assert not np.array_equal(a[k + every - 1], f[k + every]), k
+        assert np.array_equal(a[k + every], f[k + every]), k
+
+
+@pytest.mark.slow
+def test_adaptive_on_the_model_following_base_beats_that_design_at_its_own_design_point_across_the_sweep() -> None:
+    # lazy: the engine lives in rrsa_hil (above this package); only this test needs it
+    from rrsa_hil.config.scenario import load
+    from rrsa_hil.sim.engine import run
+
+    def j2(kind: str, bench: float) -> tuple[float, float]:
+        over = {'duration': 10.0, 'compensator.kind': kind, 'compensator.base_design': 'model_following',
+                'bench_plant.damping': bench}  # fmt: skip
+        m = run(load('iso_b_70', over)).metrics
+        return m['tracking_error_nrms'], m['kollmorgen_saturation_fraction']
+
+    design_point, _ = j2('model_following', 0.0)
+    # Measured: model following at 0 Ns/m 2.2 %; adaptive 0.44 / 0.65 / 1.19 % at 0 / 2500 / 5000 Ns/m,
+    # current saturated <= 0.03 % of the steps (with the fit stepped in: 1.95-2.96 %, 1-2 % saturated).
+    for bench in (0.0, 2500.0, 5000.0):
+        got, saturated = j2('adaptive', bench)
+        assert got < 0.7 * design_point, (bench, got, design_point)
+        assert saturated < 0.002, (bench, saturated)
+
+
 def _write(path: Path, text: str) -> str:
     path.write_text(text)
     return str(path)

@@ -116,6 +116,12 @@ class AtsCompensator:
     on the measured side, all of it once more through F: ``F u = a0 F y + a1 D F F y + a2 D^2 F F y``.
     Steps with the current saturated, and ``holdoff`` s after them, are left out of the window
     (the loop is not linear there).
+
+    A new fit is not applied at once: the coefficients the command uses ramp to it over the next
+    update period (:attr:`applied`). Stepped, each update was a step in u, which the model-following
+    base's feed-forward (Bessel times the plant's inverse) turns into a current spike: ISO-B 70 km/h,
+    10 s, bench at 0 / 5000 Ns/m, J2 1.95 / 2.96 % with the current saturated 2.0 / 1.1 % of the
+    steps; ramped 0.44 / 1.19 %, 0.03 / 0 % (the inverse base: 0.81 / 1.57 % either way).
     """
 
     def __init__(self, initial: AtsCoefficients, settings: AtsSettings, dt: float) -> None:
@@ -126,6 +132,10 @@ class AtsCompensator:
         self._scale = np.where(a0 != 0.0, a0, 1.0)
         self.ratio = np.ones(3)
         self.coefficients = initial
+        #: The coefficients the command uses this step (a0, a1, a2): ramping to :attr:`coefficients`.
+        self.applied = initial.as_array().copy()
+        self._ramp = np.zeros(3)
+        self._ramp_left = 0
         self.updates = 0
         self.window = max(8, round(settings.window / dt))
         self.every = max(1, round(settings.update / dt))
@@ -144,11 +154,16 @@ class AtsCompensator:
 
     def command(self, theta_ref: float) -> float:
         """u of this step from theta_ref (rad)."""
-        c, dt = self.coefficients, self.dt
+        if self._ramp_left > 0:
+            self._ramp_left -= 1
+            # the last step lands on the fit exactly, not on a sum of increments
+            self.applied = self.applied + self._ramp if self._ramp_left else self.coefficients.as_array()
+        a0, a1, a2 = self.applied
+        dt = self.dt
         xf = self._f_cmd.step([theta_ref])[0]
         x1, x2 = self._cmd_prev
         self._cmd_prev = [xf, x1]
-        return c.a0 * theta_ref + c.a1 * (xf - x1) / dt + c.a2 * (xf - 2.0 * x1 + x2) / (dt * dt)
+        return float(a0 * theta_ref + a1 * (xf - x1) / dt + a2 * (xf - 2.0 * x1 + x2) / (dt * dt))
 
     def observe(self, u: float, theta_out: float, saturated: bool) -> None:
         """The ATS output of this step, the rotation it measured (rad), and whether the current saturated."""
@@ -188,15 +203,19 @@ class AtsCompensator:
         self.ratio = np.clip(sol, s.min_ratio, s.max_ratio)
         a = self.ratio * self._scale
         self.coefficients = AtsCoefficients(float(a[0]), float(a[1]), float(a[2]))
+        self._ramp = (a - self.applied) / self.every
+        self._ramp_left = self.every
         self.updates += 1
 
     def state(self) -> dict[str, Any]:
-        """Coefficients now, their ratios to the initial ones, updates made, rows fitted."""
+        """Coefficients of the last fit, their ratios to the initial ones, those the command uses now
+        (``applied``: ramping to the fit), updates made, rows fitted."""
         c = self.coefficients
         return {
             'a0': c.a0,
             'a1': c.a1,
             'a2': c.a2,
+            'applied': [float(v) for v in self.applied],
             'ratio': [float(r) for r in self.ratio],
             'updates': self.updates,
             'rows': self._rows,
