@@ -60,6 +60,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from . import contract as C
 from .backpressure import Backpressure, PublishStalled
+from .envvars import EXECUTOR_ENV, EXECUTORS, LAUNCHER_PID_ENV, LOOP_NICE_ENV, SWEEP_ENV
 from .exit_codes import ExitCode, describe
 from .params import ParameterError, ParamSet, ParamSpec
 from .profiling import PROFILE
@@ -94,7 +95,7 @@ DONE_LINGER_S = 1.0
 DONE_FLUSH_S = 10.0
 #: Environment variable naming the launcher's pid: the process whose end ends the node (set by the
 #: run script; covers ``ros2 run`` and a shell script between the launcher and the node).
-PARENT_PID_ENV = 'RRSA_LAUNCHER_PID'
+PARENT_PID_ENV = LAUNCHER_PID_ENV
 #: Wall-clock period of the parent watch, s (a few syscalls a period).
 PARENT_WATCH_S = 0.5
 
@@ -525,14 +526,10 @@ class LockstepNode(Node):
 
 #: Longest the hot loop waits before it serves the rest of the node (services, timers), s.
 SLOW_PERIOD_S = 0.01
-#: Environment variable choosing how the lockstep nodes are spun (:data:`EXECUTORS`).
-EXECUTOR_ENV = 'RRSA_EXECUTOR'
-#: ``waitset`` (default): the loop subscriptions on a wait set of their own, the rest through a
-#: ``SingleThreadedExecutor`` every :data:`SLOW_PERIOD_S`; ``events``: everything through
-#: ``rclpy.experimental.EventsExecutor``. Both give the same bag; see tools/roundtrip.py for the speeds.
-EXECUTORS = ('waitset', 'events')
-#: ``0`` turns off the wait-set loop's sweep after a wake-up (kept to measure what it saves).
-SWEEP_ENV = 'RRSA_WAITSET_SWEEP'
+# EXECUTOR_ENV (envvars) chooses how the lockstep nodes are spun: ``waitset`` (default): the loop
+# subscriptions on a wait set of their own, the rest through a ``SingleThreadedExecutor`` every
+# SLOW_PERIOD_S; ``events``: everything through ``rclpy.experimental.EventsExecutor``. Both give the
+# same bag; see tools/roundtrip.py for the speeds. SWEEP_ENV=0 turns off the wait-set loop's sweep.
 
 
 class ExecutorError(ValueError):
@@ -868,8 +865,7 @@ def set_parent_death_signal(sig: signal.Signals = signal.SIGTERM) -> bool:
         return False
 
 
-#: Environment variable: the nice value (0..19) of a node's loop thread relative to rmw's own threads.
-LOOP_NICE_ENV = 'RRSA_LOOP_NICE'
+# LOOP_NICE_ENV (envvars): the nice value (0..19) of a node's loop thread relative to rmw's own threads.
 #: Default of :data:`LOOP_NICE_ENV`. Why: a graph running as fast as it goes keeps every core busy
 #: with its loop threads; discovery (answering a new participant: ``ros2 node list``, ``ros2 topic
 #: echo``) and message reception run in rmw's threads, which then waited behind the loops. Lowering

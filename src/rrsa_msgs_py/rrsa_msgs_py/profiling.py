@@ -28,8 +28,8 @@ from collections import defaultdict
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-#: Environment variable that turns the profile on (any value but empty or ``0``).
-PROFILE_ENV = 'RRSA_PROFILE'
+from .envvars import PROFILE_ENV
+
 #: Prefix of the profile's stderr line.
 PROFILE_TAG = '[profile] '
 F = TypeVar('F', bound=Callable[..., Any])

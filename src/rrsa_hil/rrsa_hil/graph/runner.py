@@ -102,6 +102,7 @@ from rrsa_hil.graph.domain import (
 from rrsa_hil.graph.fastdds import fastdds_profile
 from rrsa_hil.output import UsageError, emit, parse_sets
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.envvars import EXECUTOR_ENV, EXECUTORS, LAUNCHER_PID_ENV, NO_ROS2CLI_ENV
 from rrsa_msgs_py.exit_codes import ExitCode, describe
 
 # held_domain is re-exported: tests import it from here (its home is graph.domain).
@@ -113,9 +114,6 @@ ROOT = Path(__file__).resolve().parents[4]
 #: ``sigkill_timeout``, 5 s each): seconds from SIGINT to SIGTERM, and from SIGTERM to SIGKILL.
 SIGTERM_TIMEOUT = 5.0
 SIGKILL_TIMEOUT = 5.0
-#: The launcher's pid in the nodes' environment: a node stops when that process is gone.
-#: Same name as ``rrsa_msgs_py.lockstep.PARENT_PID_ENV`` (not imported: that module needs rclpy).
-LAUNCHER_PID_ENV = 'RRSA_LAUNCHER_PID'
 #: Lock file of a run inside its output folder (holds the pid of the run that has it).
 OUT_LOCK = '.rrsa-run.lock'
 #: What a run writes into its output folder: a folder holding one of these is a previous run's.
@@ -351,10 +349,6 @@ COMPOSED = 'graph'
 COMPRESSIONS = ('zstd', 'none')
 #: ``--compose`` choices: what goes into the one process.
 COMPOSE_MODES = ('loop', 'all')
-#: Environment variable naming the executor of the lockstep nodes (``rrsa_msgs_py.lockstep.EXECUTOR_ENV``;
-#: not imported: that module needs rclpy).
-EXECUTOR_ENV = 'RRSA_EXECUTOR'
-EXECUTORS = ('waitset', 'events')
 
 
 def live_view_parameters(cfg: RunConfig, port: int) -> dict[str, dict[str, Any]]:
@@ -385,7 +379,7 @@ def command(node: str, params_file: Path, options: Sequence[str] = ()) -> list[s
     installed executable itself; ``options`` go before ``--ros-args``."""
     pkg = 'rrsa_hil' if node in (LIVE_VIEW, COMPOSED) else C.NODE_PACKAGES[node]
     tail = [*options, '--ros-args', '--params-file', str(params_file)]
-    if shutil.which('ros2') and not os.environ.get('RRSA_NO_ROS2CLI'):
+    if shutil.which('ros2') and not os.environ.get(NO_ROS2CLI_ENV):
         return ['ros2', 'run', pkg, node, *tail]
     exe = ROOT / 'install' / pkg / 'lib' / pkg / node
     if not exe.exists():
