@@ -71,7 +71,8 @@ def exit_code_table() -> str:
         verb = '' if member == exit_codes.ExitCode.OK else exit_codes.describe(int(member))
         rows.append(f'| {int(member)} | `{member.name}` | {comments.get(member.name, "")} | {verb} |')
     for signal, name in ((9, 'SIGKILL'), (15, 'SIGTERM')):
-        rows.append(f'| -{signal} | ({name}) | killed by {name}: the code a process killed by that signal reports | {exit_codes.describe(-signal)} |')
+        meaning = f'killed by {name}: the code a process killed by that signal reports'
+        rows.append(f'| -{signal} | ({name}) | {meaning} | {exit_codes.describe(-signal)} |')
     return '\n'.join(rows)
 
 
@@ -84,7 +85,8 @@ BLOCKS: dict[str, Callable[[], str]] = {
 
 
 def _pattern(name: str) -> re.Pattern[str]:
-    return re.compile(rf'(<!-- BEGIN GENERATED: {re.escape(name)} [^>]*-->\n)(.*?)(<!-- END GENERATED: {re.escape(name)} -->)', re.S)
+    n = re.escape(name)
+    return re.compile(rf'(<!-- BEGIN GENERATED: {n} [^>]*-->\n)(.*?)(<!-- END GENERATED: {n} -->)', re.S)
 
 
 def rewrite(text: str) -> str:
@@ -95,7 +97,8 @@ def rewrite(text: str) -> str:
     for name, gen in BLOCKS.items():
         pat = _pattern(name)
         if not pat.search(text):
-            msg = f'{INTERFACE.relative_to(ROOT)}: no "<!-- BEGIN GENERATED: {name} ... -->" / "<!-- END GENERATED: {name} -->" block'
+            where = INTERFACE.relative_to(ROOT)
+            msg = f'{where}: no "<!-- BEGIN GENERATED: {name} ... -->" / "<!-- END GENERATED: {name} -->" block'
             raise ValueError(msg)
         body = gen()
         text = pat.sub(lambda m, body=body: m.group(1) + body + '\n' + m.group(3), text)
