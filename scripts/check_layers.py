@@ -1,5 +1,6 @@
 """Import layering of the workspace: no import cycle anywhere in src/, and rrsa_hil's
-subpackages import only downwards (run by scripts/test.sh and by test/test_layers.py).
+subpackages import only downwards, and so do the modules of a stacked subpackage (:data:`STACKED`,
+e.g. rrsa_msgs_py.lockstep) (run by scripts/test.sh and by test/test_layers.py).
 
 Every import counts, also one inside a function: a cycle hidden in a function is still a
 cycle. Any import inside a function (of the workspace, a library or the standard library)
@@ -35,6 +36,13 @@ HIL_LAYERS: tuple[tuple[str, ...], ...] = (
     ('config',),
     ('errors', 'output', '__init__'),
 )
+
+#: Subpackages whose modules are stacked, top to bottom: a module imports only the modules below
+#: it, and never its own package (the package's ``__init__`` re-exports them all, so that import
+#: would be a cycle, hidden by the rule that edges to a package's ``__init__`` make none).
+STACKED: dict[str, tuple[str, ...]] = {
+    'rrsa_msgs_py.lockstep': ('lifetime', 'spin', 'node', 'parameters'),
+}
 
 
 @dataclass(frozen=True)
@@ -129,6 +137,26 @@ def hil_layer(module: str) -> int | None:
     return -1
 
 
+def stacked_problem(module: str, target: str) -> str | None:
+    """What is wrong with ``module`` importing ``target`` by :data:`STACKED` (None: nothing)."""
+    pkg, _, own = module.rpartition('.')
+    layers = STACKED.get(pkg)
+    if layers is None:
+        return None
+    if own not in layers:
+        return f'{module} is in no layer of STACKED[{pkg!r}]'
+    if target == pkg:
+        return f'{module} imports its own package {pkg} (import the module below it)'
+    if not target.startswith(pkg + '.'):
+        return None
+    other = target[len(pkg) + 1 :].split('.')[0]
+    if other not in layers:
+        return f'{target} is in no layer of STACKED[{pkg!r}]'
+    if layers.index(other) <= layers.index(own):
+        return f'{module} imports {target}, not below it in STACKED[{pkg!r}]'
+    return None
+
+
 def find_cycles(edges: dict[str, set[str]]) -> list[list[str]]:
     """Strongly connected components with more than one module (Tarjan)."""
     index: dict[str, int] = {}
@@ -194,6 +222,9 @@ def violations(root: Path = ROOT) -> list[str]:
             src_pkg, dst_pkg = imp.module.split('.')[0], imp.target.split('.')[0]
             if PACKAGE_ORDER.index(dst_pkg) < PACKAGE_ORDER.index(src_pkg):
                 problems.append(f'{where}: {src_pkg} must not import {dst_pkg}')
+            stacked = stacked_problem(imp.module, imp.target)
+            if stacked:
+                problems.append(f'{where}: {stacked}')
             a, b = hil_layer(imp.module), hil_layer(imp.target)
             if a is not None and b is not None:
                 if a < 0 or b < 0:

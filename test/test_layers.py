@@ -83,3 +83,23 @@ def test_imports_for_type_annotations_only_are_not_edges(tmp_path: Path) -> None
         },
     )
     assert _checker().violations(root) == []
+
+
+def test_a_lockstep_module_that_imports_its_own_package_or_a_module_above_it_is_named(tmp_path: Path) -> None:
+    ls = 'rrsa_msgs_py/rrsa_msgs_py/lockstep/'
+    root = _tree(
+        tmp_path,
+        {
+            'rrsa_msgs_py/rrsa_msgs_py/__init__.py': '',
+            ls + '__init__.py': 'from .lifetime import run_node\n',
+            ls + 'lifetime.py': 'from .spin import spin_nodes\n',
+            ls + 'spin.py': 'from .node import LockstepNode\n',
+            ls + 'node.py': 'from . import spin\nfrom rrsa_msgs_py.lockstep import run_node\n',
+            ls + 'parameters.py': '',
+        },
+    )
+    found = _checker().violations(root)
+    assert any('node.py:1' in v and 'not below it' in v for v in found), found
+    assert any('node.py:2' in v and 'imports its own package rrsa_msgs_py.lockstep' in v for v in found), found
+    assert 'import cycle: rrsa_msgs_py.lockstep.node <-> rrsa_msgs_py.lockstep.spin' in found
+    assert len(found) == 3, found

@@ -1,0 +1,372 @@
+"""The node base of every graph node: raw lockstep I/O, the start gate, diagnostics, the watchdog.
+
+A :class:`LockstepNode` (a :class:`~rrsa_msgs_py.lockstep.parameters.SectionNode`: parameters
+from the core dataclasses) is a thin rclpy adapter:
+
+- it publishes and subscribes the per-step loop topics as raw CDR bytes with the contract's
+  fixed-layout codecs (no Python message objects on the hot path);
+- it holds incoming samples by step and calls :meth:`try_step` whenever one arrives, so each
+  node advances exactly when the inputs of its next step are there (no timers, no skipped or
+  repeated step);
+- it waits, before its first step, until every loop topic it publishes has its subscribers
+  (otherwise a volatile reliable topic would lose step 0);
+- it refuses bad input and never lets it through: a message that is not the contract's
+  layout (other joint or frame names), carries a non-finite value, or whose stamp breaks the
+  lockstep (a step already consumed, a second message for the same step, a step far ahead) is
+  dropped, counted by reason and reported in the node's diagnostics; publishers of its input
+  topics that are not the contract's publishers are reported too;
+- it publishes /diagnostics at a low rate (OK, WARN, ERROR with the cause);
+- a watchdog stops the node (:attr:`ExitCode.WATCHDOG`, naming the input and the step) when a
+  lockstep input has not arrived within ``watchdog_timeout`` s of wall-clock time;
+- a node whose run is complete (every step made, its outputs acknowledged by their
+  subscribers) leaves by itself, exit 0, :data:`DONE_LINGER_S` s after its last step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
+from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
+
+from .. import contract as C
+from ..backpressure import Backpressure, PublishStalled
+from ..exit_codes import ExitCode
+from ..params import ParameterError
+from ..profiling import PROFILE
+from .parameters import SectionNode
+
+RCLError = _rclpy_impl.RCLError
+#: Settle time after the subscriber counts are met, s (endpoint matching completes after discovery).
+START_SETTLE_S = 0.3
+#: A node still missing subscribers for its gated outputs says so every this many seconds.
+START_WAIT_REPORT_S = 5.0
+#: A message more than this many steps ahead of the node's step breaks the lockstep.
+AHEAD_WINDOW = 4096
+DIAG_PERIOD_S = 1.0
+#: What rclpy reports as the node name of an endpoint whose node is not discovered yet.
+UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
+#: A loop publish waits at most this many watchdog timeouts for a lagging subscriber.
+BACKPRESSURE_WATCHDOGS = 5.0
+#: A node whose run is complete leaves this many seconds (wall clock) after its last step: time for
+#: a late diagnostics round and for ``rrsa param`` to read its final state.
+DONE_LINGER_S = 1.0
+#: ... after waiting at most this long for its subscribers (the recorder may lag by hundreds of
+#: steps under load) to acknowledge its last samples, s.
+DONE_FLUSH_S = 10.0
+
+
+class NodeExit(SystemExit):
+    """A node leaves with exit ``code``: its run is complete (:attr:`ExitCode.OK`) or it stopped on
+    a fault (``message``). A ``SystemExit``: a node alone in its process ends the process with
+    ``code``; in a composed process (:func:`run_nodes`) the spin loop knows the node by ``node``."""
+
+    def __init__(self, code: int, node: str, message: str = '') -> None:
+        super().__init__(int(code))
+        self.node = node
+        self.message = message
+
+
+class LockstepNode(SectionNode):
+    """Base of the graph nodes. Subclasses set up I/O, then call :meth:`start_when_ready`."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name, parameter_overrides=[Parameter('use_sim_time', value=True)])
+        ro = ParameterDescriptor(read_only=True)
+        self.mode: str = self.declare_parameter(
+            'mode', 'hil', ParameterDescriptor(description='hil or vehicle', read_only=True)
+        ).value
+        if self.mode not in C.MODES:
+            msg = f'parameter mode must be hil or vehicle, got {self.mode!r}'
+            raise ParameterError(msg)
+        ro.description = f'run length [s]; the run has round(duration * {C.STEP_HZ}) + 1 steps'
+        self.duration: float = float(self.declare_parameter('duration', 30.0, ro).value)
+        self.n_steps = int(round(self.duration * C.STEP_HZ)) + 1
+        self._pubs: dict[str, Any] = {}
+        #: topic -> (subscribers from other nodes needed, node names that must be among them)
+        self._gate: dict[str, tuple[int, tuple[str, ...]]] = {}
+        self.inbox: dict[str, dict[int, tuple[Any, ...]]] = {}
+        self.k = 0
+        self.started = False
+        self._start_timer: Any = None
+        self._ready_since: float | None = None
+        self._waiting_since: float | None = None
+        self._wait_reports = 0
+        self._fast: list[tuple[Any, Callable[[bytes], None]]] = []
+        self._offsets: dict[str, int] = {}
+        self.rejected: dict[str, dict[str, int]] = {}
+        self.foreign: dict[str, list[str]] = {}
+        self.fault: str | None = None
+        wd = ParameterDescriptor(description='stop when a lockstep input is missing this long [s]', read_only=True)
+        self.watchdog_timeout = float(self.declare_parameter('watchdog_timeout', 2.0, wd).value)
+        #: How the loop publishers wait for a lagging subscriber (its count is in the diagnostics).
+        self.backpressure = Backpressure(BACKPRESSURE_WATCHDOGS * self.watchdog_timeout, context=self.context)
+        self._last_progress = 0.0
+        self._progress_k = -1
+        self._k_at_start = 1 << 62
+        self._done_at: float | None = None
+        #: Wall-clock time (``time.monotonic()``) at which the spin loop calls :meth:`try_step` even
+        #: without a message (None: no such wake-up). How a paced node waits for its next release.
+        self.wake_at: float | None = None
+        spec = C.topic(C.TOPIC_DIAGNOSTICS)
+        self._pub_diag = self.create_publisher(spec.msg_class, C.TOPIC_DIAGNOSTICS, C.qos_profile(spec.qos_spec))
+        self.create_timer(0.25, self._supervise, clock=rclpy.clock.Clock())
+        self._last_diag = 0.0
+
+    # ------------------------------------------------------------------------------------ I/O
+    def loop_publisher(self, topic: str, subscribers: int, required: tuple[str, ...] = ()) -> Callable[..., None]:
+        """A raw publisher of ``topic``; ``publish(k, **fields)`` with the field names of the topic's
+        layout (``C.CODECS[topic].fields``; fields not named are 0.0). Step 0 waits for ``subscribers``
+        subscriptions from other nodes, the nodes named in ``required`` among them."""
+        spec = C.topic(topic)
+        pub = self.create_publisher(spec.msg_class, topic, C.qos_profile(spec.qos_spec))
+        self._pubs[topic] = pub
+        self._gate[topic] = (subscribers, required)
+        enc = C.CODECS[topic].encode_fields
+        publish = pub.publish
+        if PROFILE is not None:
+            enc = PROFILE.timed(self.get_name(), 'encode', enc)
+            publish = PROFILE.timed(self.get_name(), 'publish', publish)
+
+        def send(k: int, /, **fields: float) -> None:
+            data = enc(k, fields)
+            try:
+                publish(data)
+            except RCLError:
+                self._publish_blocking(pub, topic, data)
+
+        return send
+
+    def _publish_blocking(self, pub: Any, topic: str, data: bytes) -> None:
+        """Backpressure: a keep-all history is full because a subscriber (usually the recorder)
+        lags; wait for it rather than drop a sample, up to a watchdog bound."""
+        try:
+            self.backpressure.wait(pub.publish, data, topic)
+        except PublishStalled as exc:
+            self.stop_with(ExitCode.WATCHDOG, f'WATCHDOG: {exc}')
+
+    def loop_subscription(self, topic: str, offset: int = 0) -> None:
+        """Subscribe ``topic`` raw; decoded samples land in ``inbox[topic][step]``.
+
+        ``offset``: the step of this input the node needs next is ``self.k + offset`` (-1 for
+        an input of the previous step); anything older is stale.
+        """
+        box: dict[int, tuple[Any, ...]] = {}
+        self.inbox[topic] = box
+        self._offsets[topic] = offset
+        self.rejected[topic] = {}
+        dec = C.CODECS[topic].decode
+        if PROFILE is not None:
+            dec = PROFILE.timed(self.get_name(), 'decode', dec)
+        step = self.try_step
+        isfinite = math.isfinite
+        reject = self.rejected[topic]
+
+        def refuse(reason: str) -> None:
+            reject[reason] = reject.get(reason, 0) + 1
+
+        def on_msg(buf: bytes) -> None:
+            try:
+                k, *vals = dec(buf)
+            except ValueError:  # StampError is a ValueError too
+                refuse('layout or stamp')
+                return
+            if not all(isfinite(v) for v in vals):
+                refuse('non-finite value')
+                return
+            low = self.k + offset
+            if k < low:
+                refuse('stale step')
+                return
+            if k in box:
+                refuse('duplicate step')
+                return
+            if k > low + AHEAD_WINDOW:
+                refuse('step too far ahead')
+                return
+            box[k] = tuple(vals)
+            step()
+
+        self.fast_subscription(topic, on_msg)
+
+    def fast_subscription(self, topic: str, on_msg: Callable[[bytes], None]) -> Any:
+        """A raw subscription served by :func:`spin_lockstep`'s own wait set (the hot path)."""
+        spec = C.topic(topic)
+        sub = self.create_subscription(spec.msg_class, topic, on_msg, C.qos_profile(spec.qos_spec), raw=True)
+        self._fast.append((sub, on_msg))
+        return sub
+
+    def start_when_ready(self) -> None:
+        """Call :meth:`on_start` once every gated publisher has its subscribers."""
+        self._start_timer = self.create_timer(0.02, self._check_start, clock=rclpy.clock.Clock())
+
+    def _check_start(self) -> None:
+        now = time.monotonic()
+        missing: dict[str, tuple[int, int, list[str]]] = {}
+        me = (self.get_name(), self.get_namespace())
+        for topic, (n, required) in self._gate.items():
+            # Reliable subscriptions of other nodes only: with use_sim_time every node has a
+            # best-effort /clock subscription (its TimeSource), the recorder's included, and a
+            # best-effort reader may miss step 0 anyway.
+            names = [
+                i.node_name
+                for i in self.get_subscriptions_info_by_topic(topic)
+                if (i.node_name, i.node_namespace) != me and i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+            ]
+            absent = [r for r in required if r not in names]
+            if len(names) < n or absent or self._pubs[topic].get_subscription_count() < n:
+                missing[topic] = (len(names), n, absent)
+        if missing:
+            self._ready_since = None
+            # A start that never comes stalls the whole run: say which subscriber is not there.
+            if self._waiting_since is None:
+                self._waiting_since = now
+            elif now - self._waiting_since > START_WAIT_REPORT_S * (self._wait_reports + 1):
+                self._wait_reports += 1
+                self.get_logger().warning(
+                    f'waiting to start for {now - self._waiting_since:.0f} s: '
+                    + ', '.join(
+                        f'{t} has {c} of {n} subscriber(s)' + (f' (not yet: {", ".join(a)})' if a else '')
+                        for t, (c, n, a) in missing.items()
+                    )
+                )
+            return
+        if self._ready_since is None:
+            self._ready_since = now
+            return
+        if now - self._ready_since < START_SETTLE_S:
+            return
+        self.destroy_timer(self._start_timer)
+        self.started = True
+        self.get_logger().info(f'{self.mode} run of {self.n_steps} steps: starting')
+        self.on_start()
+        self._k_at_start = self.k
+        self.try_step()
+
+    # ------------------------------------------------------------------------ supervision
+    @property
+    def finished(self) -> bool:
+        return self.k >= self.n_steps
+
+    def waiting_for(self) -> list[str]:
+        """Inputs missing for the node's next step, as 'topic step k'."""
+        return [
+            f'{t} step {self.k + off}'
+            for t, off in self._offsets.items()
+            if self.k + off >= 0 and (self.k + off) not in self.inbox[t]
+        ]
+
+    def diag_level(self) -> tuple[int, str]:
+        """(level, message) of the node's own state; subclasses add WARN conditions."""
+        return 0, 'running' if self.started and not self.finished else ('done' if self.finished else 'waiting to start')
+
+    def diag_values(self) -> dict[str, Any]:
+        return {}
+
+    def publish_diagnostics(self, level: int | None = None, message: str | None = None) -> None:
+        lvl, msg = self.diag_level()
+        if level is not None:
+            lvl, msg = level, message or msg
+        bad = sum(sum(r.values()) for r in self.rejected.values())
+        if bad and lvl == 0:
+            lvl, msg = 1, f'{msg}; {bad} input messages refused'
+        if self.foreign and lvl == 0:
+            lvl, msg = 1, f'{msg}; foreign publishers on inputs'
+        values: dict[str, Any] = {
+            'step': self.k,
+            'steps': self.n_steps,
+            'backpressure_waits': self.backpressure.waits,
+            **self.diag_values(),
+        }
+        for t, reasons in self.rejected.items():
+            for reason, n in reasons.items():
+                values[f'refused {t} ({reason})'] = n
+        for t, names in self.foreign.items():
+            values[f'foreign publishers on {t}'] = ', '.join(names)
+        st = C.diagnostic_status(f'{self.get_name()}', msg, lvl, self.get_name(), {k: str(v) for k, v in values.items()})
+        self._pub_diag.publish(C.diagnostic_array(max(self.k, 0) if self.k < self.n_steps else self.n_steps - 1, [st]))
+
+    def _supervise(self) -> None:
+        now = time.monotonic()
+        if self.k != self._progress_k:
+            self._progress_k, self._last_progress = self.k, now
+        if now - self._last_diag > DIAG_PERIOD_S:
+            self._last_diag = now
+            self._check_foreign()
+            self.publish_diagnostics()
+        # Armed once the node has made two steps on its inputs, i.e. once the whole loop has gone
+        # round (its first step may need only inputs published at start: a peer that starts late,
+        # e.g. the compensator under CPU load, must not fire it).
+        if (
+            self.started
+            and self.k > self._k_at_start + 1
+            and not self.finished
+            and now - self._last_progress > self.watchdog_timeout
+        ):
+            missing = ', '.join(self.waiting_for()) or 'inputs'
+            self.stop_with(
+                ExitCode.WATCHDOG, f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
+            )
+        if self.started and self.finished:
+            if self._done_at is None:
+                self._done_at = now
+            elif now - self._done_at >= DONE_LINGER_S:
+                self.leave_done()
+
+    def leave_done(self) -> None:
+        """The run is complete for this node: report it, wait until the subscribers hold every
+        output (at most :data:`DONE_FLUSH_S`), and leave with :attr:`ExitCode.OK`.
+
+        Why: a node that outlived its run (its launcher killed) would otherwise idle until someone
+        kills it, and the next run on its domain would take its diagnostics and parameters.
+        """
+        self.get_logger().info(f'run complete ({self.n_steps} steps): leaving')
+        self.publish_diagnostics()
+        self.flush_outputs(DONE_FLUSH_S)
+        raise NodeExit(ExitCode.OK, self.get_name(), 'run complete')
+
+    def _check_foreign(self) -> None:
+        for topic in self._offsets:
+            expected = set(C.topic(topic).publishers)
+            # A publisher whose participant's node names are not discovered yet reads as
+            # _NODE_NAME_UNKNOWN_: not foreign, just early (it was reported once as a false WARN).
+            found = {i.node_name for i in self.get_publishers_info_by_topic(topic)} - {UNKNOWN_NODE_NAME}
+            names = sorted(found - expected)
+            if names:
+                self.foreign[topic] = names
+
+    def stop_with(self, code: ExitCode, message: str) -> None:
+        """Report ``message`` (log, ERROR diagnostics) and leave the process with ``code``."""
+        self.fault = message
+        self.get_logger().error(message)
+        self.publish_diagnostics(2, message)
+        # The ERROR status (and the last outputs) are the bag's record of the fault.
+        self.flush_outputs()
+        raise NodeExit(code, self.get_name(), message)
+
+    def flush_outputs(self, timeout: float = 1.0) -> None:
+        """Wait (``timeout`` s at most in all) until the subscribers, the recorder among them, have
+        acknowledged every sample of the loop publishers and /diagnostics, so that leaving the
+        process loses none of them (a lagging recorder may be hundreds of steps behind)."""
+        deadline = time.monotonic() + timeout
+        for pub in [*self._pubs.values(), self._pub_diag]:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                pub.wait_for_all_acked(Duration(seconds=left))
+            except RCLError:  # the context is gone already
+                return
+
+    def on_start(self) -> None:
+        """Publish what step 0 needs from this node (outputs that depend on state only)."""
+
+    def try_step(self) -> None:
+        """Advance while the inputs of the next step are present (subclasses)."""
