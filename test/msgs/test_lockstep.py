@@ -10,15 +10,17 @@ import textwrap
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import pytest
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.parameter import Parameter
 
+from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.backpressure import Backpressure, PublishStalled, RCLError
 from rrsa_msgs_py.exit_codes import ExitCode
-from rrsa_msgs_py.lockstep import LockstepNode
+from rrsa_msgs_py.lockstep import WAITING_KEY, LockstepNode, NodeExit
 from rrsa_msgs_py.params import ParamSet, param
 
 
@@ -130,6 +132,59 @@ def test_a_change_is_validated_then_staged_and_applied_when_the_node_takes_it(no
     new = node.take_pending('gains', Gains)
     assert new == Gains(kp=4.0, ki=3.5)
     assert node.section('gains', Gains) == new and node.take_pending('gains', Gains) is None
+
+
+# ---------------------------------------------------------------------------------- watchdog
+class LoadCellReader(LockstepNode):
+    """Waits on the load cell as the quarter car does."""
+
+    def __init__(self) -> None:
+        super().__init__(C.NODE_QUARTER_CAR)
+        self.loop_subscription(C.TOPIC_LOAD_CELL)
+
+
+def state_report(node: str, waiting: str = '') -> Any:
+    values = {'step': '812', **({WAITING_KEY: waiting} if waiting else {})}
+    return C.diagnostic_array(812, [C.diagnostic_status(node, 'running', 0, node, values)])
+
+
+@pytest.fixture
+def reader(ros_env: dict[str, str]) -> Iterator[LoadCellReader]:
+    rclpy.init()
+    n = LoadCellReader()
+    try:
+        yield n
+    finally:
+        n.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+def test_the_others_waiting_reports_are_kept_until_a_report_without_one_and_parameter_changes_do_not_count(
+    reader: LoadCellReader,
+) -> None:
+    reader._on_peer_diagnostics(state_report(C.NODE_BENCH_PLANT, '/kollmorgen/current step 812, /rrsa/reference step 812'))
+    change = C.diagnostic_array(812, [C.param_change_status(C.NODE_COMPENSATOR, 'kp', 1.0, 900)])
+    reader._on_peer_diagnostics(change)
+    assert reader.peers_waiting == {C.NODE_BENCH_PLANT: (C.TOPIC_KOLLMORGEN_CURRENT, C.TOPIC_REFERENCE)}
+    reader._on_peer_diagnostics(state_report(C.NODE_BENCH_PLANT))
+    assert reader.peers_waiting == {}
+
+
+@pytest.mark.ros
+def test_the_watchdog_names_the_node_that_stopped_not_the_publisher_that_waits_on_it(reader: LoadCellReader) -> None:
+    reader._on_peer_diagnostics(state_report(C.NODE_BENCH_PLANT, '/kollmorgen/current step 812'))
+    # Stalled at step 812 for 3 s, the watchdog armed (two steps made since the start).
+    reader.started, reader.k, reader._k_at_start = True, 812, 0
+    reader._progress_k, reader._last_progress = 812, time.monotonic() - 3.0
+    with pytest.raises(NodeExit) as stop:
+        reader._supervise()
+    assert stop.value.code == ExitCode.WATCHDOG and stop.value.node == C.NODE_QUARTER_CAR
+    assert stop.value.message.startswith('WATCHDOG: no /bench/load_cell step 812 for 3.0 s (stalled at step 812); ')
+    assert stop.value.message.endswith(
+        '; the node that stopped: compensator (quarter_car waits on bench_plant, bench_plant waits on compensator, '
+        'which waits on no input)'
+    )
 
 
 # ---------------------------------------------------------------------------------- run_node

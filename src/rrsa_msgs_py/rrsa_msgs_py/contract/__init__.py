@@ -11,7 +11,9 @@ message objects and :func:`qos_profile` load ROS on first use. The modules, bott
 * :mod:`.builders`: rclpy message objects (tests, tools, diagnostics), ROS imported on first use;
 * :mod:`.topics`: the topic table (TopicSpec: type, publishers, subscribers, units, QoS, modes);
 * :mod:`.layouts`: fixed CDR layouts of the per-step topics with named fields (:data:`CODECS`);
-* :mod:`.readers`: duck-typed readers of rclpy and rosbags messages.
+* :mod:`.readers`: duck-typed readers of rclpy and rosbags messages;
+* :mod:`.stall`: which node stopped a stalled loop (a waiting node's missing input, followed
+  through the topic table's publishers).
 
 Simulated time
 --------------
@@ -192,6 +194,7 @@ from .readers import (
     read_vector3,
     read_wrench,
 )
+from .stall import Stall, missing_topics, publishers_of, runs_in, stopped_node
 from .topics import (
     T_CLOCK,
     T_DIAGNOSTICS,
@@ -225,6 +228,11 @@ from .topics import (
 )
 
 __all__ = [
+    'Stall',
+    'missing_topics',
+    'publishers_of',
+    'runs_in',
+    'stopped_node',
     'ByteMap',
     'CODECS',
     'CdrLayout',

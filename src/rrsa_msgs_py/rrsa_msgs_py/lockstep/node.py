@@ -17,7 +17,9 @@ from the core dataclasses) is a thin rclpy adapter:
   topics that are not the contract's publishers are reported too;
 - it publishes /diagnostics at a low rate (OK, WARN, ERROR with the cause);
 - a watchdog stops the node (:attr:`ExitCode.WATCHDOG`, naming the input and the step) when a
-  lockstep input has not arrived within ``watchdog_timeout`` s of wall-clock time;
+  lockstep input has not arrived within ``watchdog_timeout`` s of wall-clock time, and names the
+  node that stopped: the missing input's publisher, or, if that one waits too (its diagnostics
+  say on what, :data:`STALL_REPORT_FRACTION`), the publisher of what it misses, and so on;
 - a node whose run is complete (every step made, its outputs acknowledged by their
   subscribers) leaves by itself, exit 0, :data:`DONE_LINGER_S` s after its last step.
 """
@@ -55,6 +57,12 @@ DIAG_PERIOD_S = 1.0
 UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
 #: A loop publish waits at most this many watchdog timeouts for a lagging subscriber.
 BACKPRESSURE_WATCHDOGS = 5.0
+#: A node whose inputs are missing this fraction of its watchdog timeout says at once, and in each
+#: diagnostics round after, what it waits on (value 'waiting for'): the watchdogs of the nodes that
+#: wait on it follow that to the node that stopped (:func:`rrsa_msgs_py.contract.stopped_node`).
+STALL_REPORT_FRACTION = 0.5
+#: The key of that report in the node's diagnostics values.
+WAITING_KEY = 'waiting for'
 #: A node whose run is complete leaves this many seconds (wall clock) after its last step: time for
 #: a late diagnostics round and for ``rrsa param`` to read its final state.
 DONE_LINGER_S = 1.0
@@ -119,6 +127,11 @@ class LockstepNode(SectionNode):
         self._pub_diag = self.create_publisher(spec.msg_class, C.TOPIC_DIAGNOSTICS, C.qos_profile(spec.qos_spec))
         self.create_timer(0.25, self._supervise, clock=rclpy.clock.Clock())
         self._last_diag = 0.0
+        #: Whether the node reports what it waits on (stalled :data:`STALL_REPORT_FRACTION` of its timeout).
+        self._stalled = False
+        #: Other nodes' reports (their diagnostics): node -> topics it waits on, the stalled ones only.
+        self.peers_waiting: dict[str, tuple[str, ...]] = {}
+        self._peer_watch: Any = None
 
     # ------------------------------------------------------------------------------------ I/O
     def loop_publisher(self, topic: str, subscribers: int, required: tuple[str, ...] = ()) -> Callable[..., None]:
@@ -162,6 +175,7 @@ class LockstepNode(SectionNode):
         self.inbox[topic] = box
         self._offsets[topic] = offset
         self.rejected[topic] = {}
+        self._watch_peers()
         dec = C.CODECS[topic].decode
         if PROFILE is not None:
             dec = PROFILE.timed(self.get_name(), 'decode', dec)
@@ -195,6 +209,28 @@ class LockstepNode(SectionNode):
             step()
 
         self.fast_subscription(topic, on_msg)
+
+    def _watch_peers(self) -> None:
+        """Subscribe the other nodes' diagnostics (once): a node with loop inputs has a watchdog,
+        whose message names the node that stopped by their 'waiting for' reports."""
+        if self._peer_watch is not None:
+            return
+        spec = C.topic(C.TOPIC_DIAGNOSTICS)
+        self._peer_watch = self.create_subscription(
+            spec.msg_class, C.TOPIC_DIAGNOSTICS, self._on_peer_diagnostics, C.qos_profile(spec.qos_spec)
+        )
+
+    def _on_peer_diagnostics(self, msg: Any) -> None:
+        me = self.get_name()
+        for st in msg.status:
+            # A node's state report (name == hardware_id == node), not a parameter-change status.
+            if st.name != st.hardware_id or st.name == me:
+                continue
+            waiting = next((kv.value for kv in st.values if kv.key == WAITING_KEY), '')
+            if waiting:
+                self.peers_waiting[st.name] = C.missing_topics(waiting)
+            else:
+                self.peers_waiting.pop(st.name, None)
 
     def fast_subscription(self, topic: str, on_msg: Callable[[bytes], None]) -> Any:
         """A raw subscription served by :func:`spin_lockstep`'s own wait set (the hot path)."""
@@ -285,6 +321,9 @@ class LockstepNode(SectionNode):
             'backpressure_waits': self.backpressure.waits,
             **self.diag_values(),
         }
+        waiting = ', '.join(self.waiting_for()) if self._stalled else ''
+        if waiting:
+            values[WAITING_KEY] = waiting
         for t, reasons in self.rejected.items():
             for reason, n in reasons.items():
                 values[f'refused {t} ({reason})'] = n
@@ -297,6 +336,12 @@ class LockstepNode(SectionNode):
         now = time.monotonic()
         if self.k != self._progress_k:
             self._progress_k, self._last_progress = self.k, now
+        stalled = self.started and not self.finished and now - self._last_progress > STALL_REPORT_FRACTION * self.watchdog_timeout
+        if stalled != self._stalled:
+            # At once, not at the next round: the watchdogs downstream fire a timeout after the stall.
+            self._stalled = stalled
+            self._last_diag = now
+            self.publish_diagnostics()
         if now - self._last_diag > DIAG_PERIOD_S:
             self._last_diag = now
             self._check_foreign()
@@ -311,14 +356,20 @@ class LockstepNode(SectionNode):
             and now - self._last_progress > self.watchdog_timeout
         ):
             missing = ', '.join(self.waiting_for()) or 'inputs'
-            self.stop_with(
-                ExitCode.WATCHDOG, f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
-            )
+            message = f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
+            culprit = self.stopped_node().describe()
+            self.stop_with(ExitCode.WATCHDOG, f'{message}; {culprit}' if culprit else message)
         if self.started and self.finished:
             if self._done_at is None:
                 self._done_at = now
             elif now - self._done_at >= DONE_LINGER_S:
                 self.leave_done()
+
+    def stopped_node(self) -> C.Stall:
+        """The node that stopped the loop, as far as this node sees: its missing inputs followed
+        through their publishers and the other nodes' 'waiting for' reports."""
+        waiting = {**self.peers_waiting, self.get_name(): C.missing_topics(', '.join(self.waiting_for()))}
+        return C.stopped_node(self.get_name(), waiting, self.mode)
 
     def leave_done(self) -> None:
         """The run is complete for this node: report it, wait until the subscribers hold every

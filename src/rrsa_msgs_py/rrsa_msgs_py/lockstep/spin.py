@@ -207,6 +207,8 @@ def _schedule_rank(entry: tuple[str, Any, Any]) -> tuple[int, int]:
 
 #: The slow path takes the TimeSources' /clock every this many polls (every 100 ms).
 CLOCK_POLLS = 10
+#: At most this many messages of one (non-loop) subscription a poll.
+SLOW_TAKES = 100
 
 
 class _SlowPath:
@@ -243,8 +245,9 @@ class _SlowPath:
         """Run what is ready now: timers, then (non-loop) subscriptions, then service requests.
 
         The non-loop subscriptions (the TimeSources' /clock: one sample a step, kept one deep,
-        ~30 us a node to take and apply) only every :data:`CLOCK_POLLS`-th poll: node clocks are
-        for log stamps only (every loop message carries its own step).
+        ~30 us a node to take and apply; the other nodes' /diagnostics) only every
+        :data:`CLOCK_POLLS`-th poll: node clocks are for log stamps only (every loop message
+        carries its own step), and the others' diagnostics matter on a stall only.
         """
         self._polls += 1
         subs, timers, services = self._current()
@@ -283,12 +286,17 @@ class _SlowPath:
                 continue
             tmr.callback()
         for sub in due_s:
-            try:
-                with sub.handle:
-                    got = sub.handle.take_message(sub.msg_type, sub.raw)
-            except InvalidHandle:
-                continue
-            if got is not None:
+            # /clock: its newest sample (kept one deep, a new one every step). The others (the other
+            # nodes' /diagnostics: several a second, in bursts when this node joins or one stalls):
+            # every message waiting.
+            for _ in range(1 if sub.topic_name == C.TOPIC_CLOCK else SLOW_TAKES):
+                try:
+                    with sub.handle:
+                        got = sub.handle.take_message(sub.msg_type, sub.raw)
+                except InvalidHandle:
+                    break
+                if got is None:
+                    break
                 sub.callback(got[0])
         for srv in due_v:
             try:
