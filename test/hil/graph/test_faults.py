@@ -557,6 +557,8 @@ def test_a_stalled_node_fires_the_watchdogs_of_the_others_which_name_the_missing
     node = message.split()[1]
     assert node in STALLED_INPUT, message
     assert message.startswith(f'node {node} stopped by its watchdog: WATCHDOG: no {STALLED_INPUT[node]} step '), message
+    # Whichever watchdog fires first, it names the node that stopped, not the one it waits on.
+    assert f'; the node that stopped: {C.NODE_COMPENSATOR} (' in message, message
     assert 1.9 <= waited <= 5.0, (waited, message)
     bag = read_run(graph.bag)
     fk.check_counts(bag.counts, cfg.n_steps)
