@@ -19,4 +19,4 @@ if command -v ros2 >/dev/null 2>&1 && [ -z "${RRSA_NO_ROS2CLI:-}" ]; then
   set -u
 fi
 # -P: the calling directory is not put on sys.path (a stray module there must not shadow ours).
-exec "$ROOT/.venv/bin/python" -P -m rrsa_hil.graph.runner "$@"
+exec "$ROOT/.venv/bin/python" -P -m rrsa_hil.graph.cli "$@"

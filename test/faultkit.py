@@ -40,7 +40,7 @@ from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.domain import domain_env
 from rrsa_hil.graph.fastdds import FASTDDS_XML as RUN_FASTDDS_XML
 from rrsa_hil.graph.fastdds import PROFILE_VARS
-from rrsa_hil.graph.runner import stop_processes
+from rrsa_hil.graph.processes import stop_processes
 from rrsa_hil.sim.engine import LOOP_SIGNALS_HIL
 from rrsa_msgs_py import contract as C
 from rrsa_qcm.road import RoadProfile

@@ -1,6 +1,6 @@
 """``rrsa analyze`` on real bags of the node graph: metrics, plots, CSV, report, completeness.
 
-One HIL run (0.5 s) through :class:`rrsa_hil.graph.runner.GraphRun` and one short vehicle run through
+One HIL run (0.5 s) through :class:`rrsa_hil.graph.run.GraphRun` and one short vehicle run through
 ``scripts/run_graph.sh`` itself (its printed metrics and the plots it leaves beside the bag).
 """
 
@@ -28,7 +28,8 @@ from rrsa_hil.bag.mcap_fast import read_fast
 from rrsa_hil.bag.reader import metrics_of, read_bag_messages, read_run
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.domain import held_domain
-from rrsa_hil.graph.runner import GraphRun, bag_metrics
+from rrsa_hil.graph.progress import bag_metrics
+from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.sim.engine import run as engine_run
 from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C

@@ -179,7 +179,7 @@ def test_fit_names_are_checked() -> None:
 @pytest.mark.slow
 def test_rrsa_identify_recovers_the_perturbed_bench_from_a_graph_bag(ros_env: dict[str, str], tmp_path: Path) -> None:
     # lazy: the graph runner only for this test (rclpy-free test module otherwise)
-    from rrsa_hil.graph.runner import GraphRun
+    from rrsa_hil.graph.run import GraphRun
 
     cfg = load(SCENARIO, {**EXPERIMENT, **NOISE, **perturbed()})
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:

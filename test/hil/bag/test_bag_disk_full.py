@@ -116,7 +116,7 @@ def test_rrsa_bag_repair_says_what_it_did_in_one_line(tmpfs: Path, capsys: pytes
 def test_the_run_script_refuses_a_run_whose_bag_will_not_fit_with_both_figures(tmpfs: Path) -> None:
     out = tmpfs / 'run'
     r = subprocess.run(
-        [sys.executable, '-m', 'rrsa_hil.graph.runner', 'iso_b_70', '--duration', '60', '--out', str(out), '--no-plots'],
+        [sys.executable, '-m', 'rrsa_hil.graph.cli', 'iso_b_70', '--duration', '60', '--out', str(out), '--no-plots'],
         capture_output=True,
         text=True,
         timeout=120,

@@ -23,7 +23,8 @@ from rrsa_hil.bag.io import bag_info
 from rrsa_hil.bag.reader import read_run
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.domain import held_domain
-from rrsa_hil.graph.runner import GraphRun, bag_metrics
+from rrsa_hil.graph.progress import bag_metrics
+from rrsa_hil.graph.run import GraphRun
 from rrsa_msgs_py import contract as C
 
 pytestmark = pytest.mark.ros

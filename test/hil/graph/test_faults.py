@@ -36,9 +36,10 @@ import faultkit as fk  # noqa: E402
 from rrsa_bench_sim.bench import BenchParams  # noqa: E402
 from rrsa_bench_sim.interlock import Interlock  # noqa: E402
 from rrsa_hil.bag.reader import read_run  # noqa: E402
+from rrsa_hil.bag.runfiles import STATS_FILE  # noqa: E402
 from rrsa_hil.config.scenario import load  # noqa: E402
 from rrsa_hil.graph.domain import held_domain  # noqa: E402
-from rrsa_hil.graph.runner import GraphRun  # noqa: E402
+from rrsa_hil.graph.run import GraphRun  # noqa: E402
 from rrsa_hil.nodes.recorder import CHECKPOINT_S  # noqa: E402
 from rrsa_hil.sim.engine import RunResult, run  # noqa: E402
 from rrsa_msgs_py import contract as C  # noqa: E402
@@ -92,9 +93,9 @@ def assert_no_orphan(marker: Path) -> None:
 
 
 def launch_script(out: Path, env: dict[str, str], *args: str) -> subprocess.Popen[str]:
-    """The run script (``python -m rrsa_hil.graph.runner``, what scripts/run_graph.sh execs)."""
+    """The run script (``python -m rrsa_hil.graph.cli``, what scripts/run_graph.sh execs)."""
     return subprocess.Popen(
-        [fk.PYTHON, '-m', 'rrsa_hil.graph.runner', *args, '--out', str(out), '--no-plots'],
+        [fk.PYTHON, '-m', 'rrsa_hil.graph.cli', *args, '--out', str(out), '--no-plots'],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -193,7 +194,7 @@ def test_a_recorder_killed_mid_run_fails_the_run_and_the_rebuilt_bag_keeps_all_b
             t_kill = time.monotonic()
             os.kill(pid_of(out, C.NODE_RECORDER), signal.SIGKILL)
             # Its last progress report (every 0.5 s): the steps it had taken of every topic by then.
-            taken = json.loads((out / 'logs' / 'recorder_stats.json').read_text())['steps']
+            taken = json.loads((out / STATS_FILE).read_text())['steps']
             code, _, err = finish(proc, 90)
         finally:
             reap(proc)

@@ -13,7 +13,7 @@ from test_graph import SIGNALS_HIL, _assert_signals_equal, _param, _wait_started
 
 from rrsa_hil.bag.reader import read_run
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.runner import GraphRun
+from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.sim.engine import ParamChange, run
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

@@ -15,7 +15,7 @@ from numpy.testing import assert_allclose
 from rrsa_hil.bag.reader import metrics_of, read_run, read_trip
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.fastdds import fastdds_profile
-from rrsa_hil.graph.runner import GraphRun
+from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.sim.engine import LOOP_SIGNALS_HIL, ParamChange, run
 from rrsa_hil.sim.metrics import METRIC_KEYS
 from rrsa_msgs_py import contract as C

@@ -45,7 +45,7 @@ def test_a_disk_that_fills_during_a_run_gives_one_line_a_repaired_bag_and_valid_
     out = tmpfs / 'run'
     env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}  # the run script picks a free domain
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    cmd = [sys.executable, '-m', 'rrsa_hil.graph.runner', 'iso_b_70', '--duration', str(DURATION), '--out', str(out)]
+    cmd = [sys.executable, '-m', 'rrsa_hil.graph.cli', 'iso_b_70', '--duration', str(DURATION), '--out', str(out)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         mcap = out / 'bag' / 'bag.mcap'

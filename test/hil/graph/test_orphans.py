@@ -32,11 +32,14 @@ import faultkit as fk  # noqa: E402
 from conftest import TEST_DOMAINS  # noqa: E402
 
 from rrsa_hil.bag.reader import read_run  # noqa: E402
+from rrsa_hil.bag.runfiles import STATS_FILE  # noqa: E402
 from rrsa_hil.config.scenario import load  # noqa: E402
-from rrsa_hil.graph import runner  # noqa: E402
+from rrsa_hil.graph import run as runner  # noqa: E402
 from rrsa_hil.graph.domain import pick_domain  # noqa: E402
-from rrsa_hil.graph.runner import LAUNCHER_PID_ENV, GraphRun, nodes_for  # noqa: E402
+from rrsa_hil.graph.plan import nodes_for  # noqa: E402
+from rrsa_hil.graph.run import GraphRun  # noqa: E402
 from rrsa_msgs_py import contract as C  # noqa: E402
+from rrsa_msgs_py.envvars import LAUNCHER_PID_ENV  # noqa: E402
 from rrsa_msgs_py.lockstep import PARENT_PID_ENV, ParentWatch  # noqa: E402
 
 #: Seconds after the launcher's end by which no process of its run may be left (the issue's bound).
@@ -53,7 +56,7 @@ def _reap(tmp_path: Path) -> Iterator[None]:
 def launch(out: Path, env: dict[str, str], *args: str) -> subprocess.Popen[str]:
     """The run script (what scripts/run_graph.sh execs), in a session of its own (as from a terminal)."""
     return subprocess.Popen(
-        [fk.PYTHON, '-P', '-m', 'rrsa_hil.graph.runner', 'iso_b_70', *args, '--out', str(out), '--no-plots'],
+        [fk.PYTHON, '-P', '-m', 'rrsa_hil.graph.cli', 'iso_b_70', *args, '--out', str(out), '--no-plots'],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -68,10 +71,7 @@ def wait_running(proc: subprocess.Popen[str], out: Path, timeout: float = 90.0) 
     def running() -> bool:
         if proc.poll() is not None:
             raise AssertionError(f'the run script ended early ({proc.returncode}): {proc.communicate()[1]}')
-        return (
-            fk.log_has(out / 'logs' / f'{C.NODE_ROAD_PROFILE}.log', 'starting')
-            and (out / 'logs' / 'recorder_stats.json').is_file()
-        )
+        return fk.log_has(out / 'logs' / f'{C.NODE_ROAD_PROFILE}.log', 'starting') and (out / STATS_FILE).is_file()
 
     fk.wait_for(running, timeout, f'the run in {out} to start')
     time.sleep(1.0)  # some hundred steps into the run
@@ -126,7 +126,7 @@ def test_a_sighup_stops_the_run_like_ctrl_c_and_a_second_run_on_its_domain_or_ou
         wait_running(proc, out)
         # Same --out (even with --force): refused while the first run holds it.
         same_out = subprocess.run(
-            [fk.PYTHON, '-P', '-m', 'rrsa_hil.graph.runner', '--duration', '1', '--out', str(out), '--force', '--no-plots'],
+            [fk.PYTHON, '-P', '-m', 'rrsa_hil.graph.cli', '--duration', '1', '--out', str(out), '--force', '--no-plots'],
             env=ros_env,
             capture_output=True,
             text=True,
@@ -135,7 +135,7 @@ def test_a_sighup_stops_the_run_like_ctrl_c_and_a_second_run_on_its_domain_or_ou
         )
         # Same domain (ROS_DOMAIN_ID set), another --out: refused, naming the nodes found.
         same_domain = subprocess.run(
-            [fk.PYTHON, '-P', '-m', 'rrsa_hil.graph.runner', '--duration', '1', '--out', str(tmp_path / 'other'), '--no-plots'],
+            [fk.PYTHON, '-P', '-m', 'rrsa_hil.graph.cli', '--duration', '1', '--out', str(tmp_path / 'other'), '--no-plots'],
             env=ros_env,
             capture_output=True,
             text=True,

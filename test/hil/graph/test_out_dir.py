@@ -1,13 +1,16 @@
-"""Runs never overwrite runs (issue 11): ``--out`` must be new or empty, and is locked for the whole run.
+"""Runs never overwrite runs: ``--out`` must be new or empty, and is locked for the whole run; ``--force``
+replaces only a folder a run marked (``run.json``) that holds nothing a run does not write.
 
-No ROS here: every refusal happens before a node or a DDS participant is started. A concurrent
+No ROS here but in one test (a real run's folder replaced): every refusal happens before a node or a
+DDS participant is started. A concurrent
 run on the same ``--out`` is played by this test process holding the folder's lock, exactly what a
-running run holds (:func:`rrsa_hil.graph.runner.claim_out`); ``test_orphans.py`` refuses a second
+running run holds (:func:`rrsa_hil.graph.outdir.claim_out`); ``test_orphans.py`` refuses a second
 launcher next to a real running one.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 from collections.abc import Iterator
@@ -15,17 +18,17 @@ from pathlib import Path
 
 import pytest
 
-from rrsa_hil.graph.runner import OUT_LOCK, OutDirError, claim_out, unique_out
+from rrsa_hil.graph.outdir import OUT_LOCK, RUN_MARKER, OutDirError, claim_out, foreign_entries, unique_out
 
 ROOT = Path(__file__).resolve().parents[3]
 PYTHON = str(ROOT / '.venv' / 'bin' / 'python')
 
 
-def launcher(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+def launcher(*args: str, timeout: float = 120.0, domain: str = '232', plots: bool = False) -> subprocess.CompletedProcess[str]:
     """The run script (what scripts/run_graph.sh execs), on a domain nobody uses: it must stop before ROS anyway."""
-    env = dict(os.environ, ROS_DOMAIN_ID='232', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     return subprocess.run(
-        [PYTHON, '-P', '-m', 'rrsa_hil.graph.runner', 'iso_b_70', '--duration', '0.2', '--no-plots', *args],
+        [PYTHON, '-P', '-m', 'rrsa_hil.graph.cli', 'iso_b_70', '--duration', '0.2', *([] if plots else ['--no-plots']), *args],
         env=env,
         capture_output=True,
         text=True,
@@ -44,22 +47,31 @@ def assert_one_line_usage(res: subprocess.CompletedProcess[str], *words: str) ->
     return lines[0]
 
 
+def tree(folder: Path) -> list[str]:
+    """Every path under ``folder``, relative, sorted."""
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob('*'))
+
+
 @pytest.fixture
 def previous_run(tmp_path: Path) -> Iterator[Path]:
-    """A folder that holds a previous run's output (a bag, its params, its logs)."""
+    """A folder that holds a previous run's output: its marker, a bag, its params, its logs, a plot."""
     out = tmp_path / 'run'
+    claim_out(out, command=['run_graph.sh', '--out', str(out)]).close()
     (out / 'bag').mkdir(parents=True)
     (out / 'bag' / 'bag_0.mcap').write_bytes(b'precious')
     (out / 'params.yaml').write_text('recorder: {}\n')
     (out / 'logs').mkdir()
+    for name in ('recorder.log', 'bench_plant.log', 'recorder_stats.json', 'fastdds.xml', 'step_times.npy'):
+        (out / 'logs' / name).write_text('x')
+    (out / 'tracking.png').write_bytes(b'png')
     yield out
 
 
 def test_a_non_empty_out_is_refused_with_one_line_and_left_untouched(previous_run: Path) -> None:
-    before = sorted(str(p.relative_to(previous_run)) for p in previous_run.rglob('*'))
+    before = tree(previous_run)
     res = launcher('--out', str(previous_run))
     assert_one_line_usage(res, str(previous_run), 'not empty', '--force')
-    assert sorted(str(p.relative_to(previous_run)) for p in previous_run.rglob('*')) == before
+    assert tree(previous_run) == before
     assert (previous_run / 'bag' / 'bag_0.mcap').read_bytes() == b'precious'
 
 
@@ -78,13 +90,22 @@ def test_a_concurrent_run_on_the_same_out_is_refused_even_with_force(tmp_path: P
     with pytest.raises(OutDirError, match='not empty'):
         claim_out(out)
     claim_out(out, force=True).close()
-    assert [p.name for p in out.iterdir()] == [OUT_LOCK]
+    assert sorted(p.name for p in out.iterdir()) == sorted([OUT_LOCK, RUN_MARKER])
+
+
+def test_a_claimed_folder_holds_the_run_marker_with_version_command_start_and_pid(tmp_path: Path) -> None:
+    out = tmp_path / 'run'
+    claim_out(out, command=['run_graph.sh', '--duration', '1']).close()
+    marker = json.loads((out / RUN_MARKER).read_text())
+    assert marker['rrsa_hil'] == '0.1.0' and marker['command'] == ['run_graph.sh', '--duration', '1']
+    assert marker['pid'] == os.getpid() and marker['started_utc'].endswith('+00:00')
 
 
 def test_force_replaces_a_previous_run_but_never_a_folder_that_is_not_a_run(previous_run: Path, tmp_path: Path) -> None:
+    assert foreign_entries(previous_run) == []
     fh = claim_out(previous_run, force=True)
     try:
-        assert [p.name for p in previous_run.iterdir()] == [OUT_LOCK]
+        assert sorted(p.name for p in previous_run.iterdir()) == sorted([OUT_LOCK, RUN_MARKER])
         assert (previous_run / OUT_LOCK).read_text().strip() == str(os.getpid())
     finally:
         fh.close()
@@ -128,3 +149,55 @@ def test_the_default_out_gets_a_suffix_when_it_exists(tmp_path: Path) -> None:
 
 def test_force_without_out_is_refused() -> None:
     assert_one_line_usage(launcher('--force'), '--force needs --out')
+
+
+def test_force_onto_a_run_folder_holding_one_file_a_run_did_not_write_exits_2_and_keeps_it(previous_run: Path) -> None:
+    (previous_run / 'logs' / 'old.log').write_text('mine')
+    before = tree(previous_run)
+    res = launcher('--out', str(previous_run), '--force')
+    assert_one_line_usage(res, str(previous_run), 'logs/old.log', 'nothing was deleted')
+    assert tree(previous_run) == before
+    assert (previous_run / 'logs' / 'old.log').read_text() == 'mine'
+    assert (previous_run / 'bag' / 'bag_0.mcap').read_bytes() == b'precious'
+
+
+def test_force_onto_a_folder_of_notes_logs_and_a_thesis_is_refused_and_left_untouched(tmp_path: Path) -> None:
+    out = tmp_path / 'work'
+    (out / 'logs').mkdir(parents=True)
+    (out / 'logs' / 'old.log').write_text('a')
+    (out / 'notes.txt').write_text('b')
+    (out / 'thesis').mkdir()
+    (out / 'thesis' / 'chapter1.tex').write_text('c')
+    before = tree(out)
+    assert_one_line_usage(launcher('--out', str(out), '--force'), str(out), 'not a run folder', RUN_MARKER)
+    assert tree(out) == before
+    # Even with a marker copied in, the foreign files keep it from being replaced.
+    (out / RUN_MARKER).write_text(json.dumps({'rrsa_hil': '0.1.0', 'pid': 1}))
+    with pytest.raises(OutDirError, match='which a run does not write'):
+        claim_out(out, force=True)
+    assert foreign_entries(out) == ['logs/old.log', 'notes.txt', 'thesis/']
+    assert tree(out) == sorted([*before, RUN_MARKER])
+
+
+def test_a_real_previous_run_folder_is_replaced_with_force(tmp_path: Path, ros_domain: int) -> None:
+    """The one ROS test here: two short runs of the launcher (plots on) into one --out."""
+    out = tmp_path / 'run'
+    first = launcher('--out', str(out), domain=str(ros_domain), plots=True)
+    assert first.returncode == 0, first.stderr
+    assert foreign_entries(out) == [], first.stderr  # everything it wrote is a name a run writes
+    assert any(out.glob('*.png')) and (out / 'bag').is_dir() and (out / 'logs' / 'recorder.log').is_file()
+    was = json.loads((out / RUN_MARKER).read_text())
+    assert_one_line_usage(launcher('--out', str(out), domain=str(ros_domain)), 'not empty', '--force')
+    again = launcher('--out', str(out), '--force', domain=str(ros_domain))
+    assert again.returncode == 0, again.stderr
+    now = json.loads((out / RUN_MARKER).read_text())
+    assert now['pid'] != was['pid'] and '--force' in now['command']
+    metrics = [json.loads(r.stdout.strip().splitlines()[-1]) for r in (first, again)]
+    assert set(metrics[0]) == set(metrics[1]) and len(metrics[0]) > 0
+
+
+def test_an_empty_folder_needs_no_force(tmp_path: Path) -> None:
+    out = tmp_path / 'empty'
+    out.mkdir()
+    claim_out(out).close()
+    assert sorted(p.name for p in out.iterdir()) == sorted([OUT_LOCK, RUN_MARKER])

@@ -12,8 +12,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 from rrsa_hil.bag.reader import read_run, read_timing
+from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.runner import GraphRun
+from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.sim.engine import run
 from rrsa_msgs_py import contract as C
 
@@ -31,7 +32,7 @@ def test_a_paced_run_takes_its_wall_time_reports_its_timing_and_equals_the_engin
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose, rate=rate) as graph:
         code, message = graph.wait(timeout=300)
     assert code == 0, message
-    stats = json.loads((graph.out / 'logs' / 'recorder_stats.json').read_text())
+    stats = json.loads((graph.out / STATS_FILE).read_text())
     # The schedule is a floor: step k no earlier than k / 4000 / rate s after step 0.
     floor = (cfg.n_steps - 1) * C.DT / rate
     assert stats['wall_s'] >= floor * 0.999, stats
@@ -63,7 +64,7 @@ def test_an_unpaced_run_reports_its_wall_time_per_step_and_no_deadlines(ros_env:
 @pytest.mark.parametrize('rate', ['0', '-1', 'nan', 'inf'])
 def test_the_run_script_refuses_a_rate_that_is_not_a_positive_factor(tmp_path: Path, rate: str) -> None:
     res = subprocess.run(
-        [sys.executable, '-m', 'rrsa_hil.graph.runner', '--rate', rate, '--duration', '0.1', '--out', str(tmp_path / 'x')],
+        [sys.executable, '-m', 'rrsa_hil.graph.cli', '--rate', rate, '--duration', '0.1', '--out', str(tmp_path / 'x')],
         capture_output=True,
         text=True,
         timeout=120,

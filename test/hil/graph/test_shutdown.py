@@ -11,7 +11,7 @@ import pytest
 
 from rrsa_hil.errors import HilError
 from rrsa_hil.graph.domain import held_domain, pick_domain
-from rrsa_hil.graph.runner import SIGKILL_TIMEOUT, SIGTERM_TIMEOUT, stop_processes
+from rrsa_hil.graph.processes import SIGKILL_TIMEOUT, SIGTERM_TIMEOUT, stop_processes
 
 # A process that reports each signal it gets on stdout and ignores those in IGNORE.
 CHILD = r"""

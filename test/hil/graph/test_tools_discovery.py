@@ -23,9 +23,11 @@ from pathlib import Path
 
 import pytest
 
+from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.domain import ROS2CLI_SPIN_S, what_a_tool_sees
-from rrsa_hil.graph.runner import GraphRun, nodes_for
+from rrsa_hil.graph.plan import nodes_for
+from rrsa_hil.graph.run import GraphRun
 from rrsa_msgs_py import contract as C
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.flaky(reruns=1)]
@@ -57,7 +59,7 @@ def test_a_fresh_tool_finds_every_node_and_loop_topic_of_a_full_speed_run_within
     nodes = set(nodes_for('hil'))
     topics = {t.name for t in C.topics_for_mode('hil', per_step=True)}
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose) as graph:
-        stats = graph.out / 'logs' / 'recorder_stats.json'
+        stats = graph.out / STATS_FILE
         t0 = time.monotonic()
         while not (stats.exists() and json.loads(stats.read_text() or '{}').get('steps', 0) > 1000):
             assert time.monotonic() - t0 < 90, 'the run did not get going'

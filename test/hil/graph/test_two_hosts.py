@@ -42,8 +42,9 @@ import pytest
 from test_graph import SIGNALS_HIL, _assert_metrics_equal, _assert_signals_equal  # this folder (pytest's rootdir-relative import)
 
 from rrsa_hil.bag.reader import metrics_of, read_run, read_trip
+from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.runner import GraphRun
+from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.sim.engine import ParamChange, run
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
@@ -270,11 +271,11 @@ def test_bench_and_vehicle_on_two_hosts_record_the_single_host_run(hosts: Hosts,
     assert spread < 10.0, started
 
     # Speed (reported, not asserted): the same run on one host.
-    two = json.loads((tmp_path / 'b' / 'logs' / 'recorder_stats.json').read_text())
+    two = json.loads((tmp_path / 'b' / STATS_FILE).read_text())
     with GraphRun(cfg, tmp_path / 'one', env=ros_env, quiet=True) as single:
         code, message = single.wait(timeout=300)
     assert code == 0, message
-    one = json.loads((tmp_path / 'one' / 'logs' / 'recorder_stats.json').read_text())
+    one = json.loads((tmp_path / 'one' / STATS_FILE).read_text())
     print(f'\n[two hosts] start gates opened within {spread:.2f} s of each other on the two hosts')
     print(
         f'[two hosts] {two["steps_per_second"]:.0f} steps/s over the veth ({carried / 1e6:.1f} MB; '
@@ -293,7 +294,7 @@ def test_the_vehicle_side_names_the_bench_that_vanished_and_exits_non_zero(
     procs = [bench, vehicle]
     try:
         _wait_log(tmp_path / 'a' / 'logs' / 'bench_plant.log', ': starting', procs)
-        stats = tmp_path / 'b' / 'logs' / 'recorder_stats.json'
+        stats = tmp_path / 'b' / STATS_FILE
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:

@@ -27,7 +27,9 @@ from rosbags.rosbag2 import Reader
 
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.domain import held_domain
-from rrsa_hil.graph.runner import ROOT, GraphRun, bag_metrics
+from rrsa_hil.graph.plan import ROOT
+from rrsa_hil.graph.progress import bag_metrics
+from rrsa_hil.graph.run import GraphRun
 from rrsa_msgs_py import contract as C
 
 # Multi-process timing on 2 shared cores, as in the fault suite: a failed test is run again up to twice.

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from rrsa_hil.bag.reader import read_run
+from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.nodes.live_view import CHANNELS, LOG_TOPIC
 from rrsa_hil.tools.live_client import LiveClient
 from rrsa_msgs_py import contract as C
@@ -72,7 +73,7 @@ def test_a_live_run_serves_the_bags_values_to_a_foxglove_client(
     assert client.got.raw.get(LOG_TOPIC), 'no diagnostics log message'
     assert np.isfinite([m['error'] for _, m in tracking]).all()
     if '--rate' in extra:  # paced: the view watched a run that took its simulated time on the wall clock
-        stats = json.loads((out / 'logs' / 'recorder_stats.json').read_text())
+        stats = json.loads((out / STATS_FILE).read_text())
         assert stats['wall_s'] >= 1.5 * 0.999 and stats['timing']['rate'] == 1.0
 
 

@@ -13,7 +13,7 @@ from rrsa_hil.analysis.report import comfort_lines
 from rrsa_hil.config import scenario
 from rrsa_hil.config.run import build_config
 from rrsa_hil.errors import HilParameterError
-from rrsa_hil.graph.runner import node_parameters
+from rrsa_hil.graph.plan import node_parameters
 from rrsa_hil.sim import spectral
 from rrsa_hil.sim.engine import RunResult, run
 from rrsa_hil.sim.metrics import METRIC_KEYS, METRIC_UNITS

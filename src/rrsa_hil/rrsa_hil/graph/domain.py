@@ -28,6 +28,7 @@ import fcntl
 import json
 import os
 import random
+import re
 import subprocess
 import sys
 import time
@@ -36,6 +37,8 @@ from contextlib import contextmanager
 from typing import IO, Any
 
 from rrsa_hil.errors import HilError
+from rrsa_hil.graph.fastdds import PROFILE_VARS
+from rrsa_hil.output import UsageError
 
 #: Domain IDs the run script picks from when the environment names none.
 RUN_DOMAINS = range(100, 200)
@@ -106,8 +109,55 @@ DISCOVERY_RANGES = ('localhost', 'subnet')
 MAX_DOMAIN_ID = 232
 
 
+#: Highest domain ID with a Fast DDS profile of its own port mapping (:data:`PROFILE_VARS`): UDP ports are 16 bit.
+MAX_PROFILED_DOMAIN_ID = 65535
+#: A domain ID as rcl and this launcher both read it the same: decimal, no sign, no leading zero
+#: (rcl parses ``ROS_DOMAIN_ID`` with ``strtoul(..., 0)``: ``010`` is 8 there, ``0x10`` 16, ``-1`` the
+#: largest unsigned long, and ``1x`` is 1; each of those would run on another domain than the one shown).
+_DOMAIN_ID = re.compile(r'0|[1-9][0-9]*')
+
+
+def parse_domain_id(text: str | None, what: str = 'ROS_DOMAIN_ID', env: Mapping[str, str] | None = None) -> int | None:
+    """The domain ID ``text`` names (``what``: where it came from, for the message), or None when it is
+    unset or empty (rcl's default: then the launcher picks a free one and prints it).
+
+    Refused (:class:`UsageError`, one line naming ``what``): anything but a decimal whole number without
+    sign or leading zero, and an ID above :data:`MAX_DOMAIN_ID` unless ``env`` (default: this process's
+    environment) names a Fast DDS profile (:data:`PROFILE_VARS`), which must then map the ports of such
+    an ID (the fault suite's does, up to :data:`MAX_PROFILED_DOMAIN_ID`)."""
+    if text is None or text == '':
+        return None
+    if not _DOMAIN_ID.fullmatch(text):
+        msg = (
+            f'{what}={text!r} is not a ROS domain ID: give a whole number 0..{MAX_DOMAIN_ID} in decimal, '
+            'without sign, spaces or leading zeros'
+        )
+        raise UsageError(msg)
+    value = int(text)
+    profiled = any((os.environ if env is None else env).get(v) for v in PROFILE_VARS)
+    if value > MAX_PROFILED_DOMAIN_ID or (value > MAX_DOMAIN_ID and not profiled):
+        msg = (
+            f'{what}={value} is out of range: Fast DDS maps ROS domains 0..{MAX_DOMAIN_ID} to UDP ports '
+            f'(7400 + 250 x ID); a higher one needs a Fast DDS profile with another port base ({PROFILE_VARS[0]})'
+        )
+        raise UsageError(msg)
+    return value
+
+
 class DiscoveryError(HilError):
     """A ``--peers`` or ``--discovery`` value that cannot be used (the message says why)."""
+
+
+def check_discovery(peers: Sequence[str] = (), discovery: str | None = None) -> None:
+    """Refuse (:class:`DiscoveryError`, one line) a ``discovery`` that is not one of :data:`DISCOVERY_RANGES`
+    or a ``peers`` entry that is empty or holds a separator (``ROS_STATIC_PEERS`` is ``;``-separated)."""
+    if discovery is not None and discovery not in DISCOVERY_RANGES:
+        msg = f'--discovery must be one of {", ".join(DISCOVERY_RANGES)}, got {discovery!r}'
+        raise DiscoveryError(msg)
+    bad = [p for p in peers if not p or any(c in p for c in '; \t,')]
+    if bad:
+        msg = f'--peers takes addresses or host names separated by commas, got {", ".join(repr(b) for b in bad)}'
+        raise DiscoveryError(msg)
 
 
 def set_discovery(env: MutableMapping[str, str], peers: Sequence[str] = (), discovery: str | None = None) -> str:
@@ -121,15 +171,9 @@ def set_discovery(env: MutableMapping[str, str], peers: Sequence[str] = (), disc
     * ``discovery='subnet'``: ``SUBNET`` (multicast on the LAN; ``peers`` are added as well).
 
     Our Fast DDS profile (:mod:`rrsa_hil.graph.fastdds`) does not undo this: rmw_fastrtps loads the
-    XML default participant profile first and applies range and peers on top of it.
+    XML default participant profile first and applies range and peers on top of it. The values are
+    taken as given: :func:`check_discovery` checks them (once, with the launcher's other options).
     """
-    if discovery is not None and discovery not in DISCOVERY_RANGES:
-        msg = f'--discovery must be one of {", ".join(DISCOVERY_RANGES)}, got {discovery!r}'
-        raise DiscoveryError(msg)
-    bad = [p for p in peers if not p or any(c in p for c in '; \t,')]
-    if bad:
-        msg = f'--peers takes addresses or host names separated by commas, got {", ".join(repr(b) for b in bad)}'
-        raise DiscoveryError(msg)
     if discovery == 'subnet':
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
     elif peers or discovery == 'localhost':

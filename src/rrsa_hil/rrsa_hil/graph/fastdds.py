@@ -37,6 +37,8 @@ FASTDDS_XML = """<?xml version="1.0" encoding="UTF-8" ?>
 """
 #: Environment variables naming a Fast DDS profile file (current and legacy name).
 PROFILE_VARS = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
+#: The profile's file name in the run's logs folder.
+PROFILE_FILE = 'fastdds.xml'
 #: RMW implementations that read :data:`PROFILE_VARS`.
 FASTDDS_RMWS = ('rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp')
 
@@ -46,7 +48,7 @@ def fastdds_profile(env: MutableMapping[str, str], folder: Path) -> Path | None:
     profile already or selects another RMW; the path written, or None."""
     if any(env.get(v) for v in PROFILE_VARS) or env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') not in FASTDDS_RMWS:
         return None
-    path = folder / 'fastdds.xml'
+    path = folder / PROFILE_FILE
     path.write_text(FASTDDS_XML)
     for v in PROFILE_VARS:
         env[v] = str(path)

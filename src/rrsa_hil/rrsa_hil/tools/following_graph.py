@@ -3,10 +3,10 @@
 ``python -m rrsa_hil.tools.following_graph --out DIR [--variants NAME ...] [--levels 0,1000,...] [--segment S]``
 
 For each variant of :data:`rrsa_hil.studies.following.VARIANTS` (designed at 0 Ns/m) one graph run
-(a process per node, :class:`~rrsa_hil.graph.runner.GraphRun`) of ``len(levels) * segment`` simulated
+(a process per node, :class:`~rrsa_hil.graph.run.GraphRun`) of ``len(levels) * segment`` simulated
 seconds, the bench starting at ``levels[0]``, while a third process raises ``bench_plant.damping``
 to each next level with ``rrsa param set /bench_plant damping V`` (what ``ros2 param set`` does).
-A level is set when the recorder's progress (``logs/recorder_stats.json``, every 0.5 s) reaches its
+A level is set when the recorder's progress (:data:`~rrsa_hil.bag.runfiles.STATS_FILE`, every 0.5 s) reaches its
 step, ahead by the simulated time the previous ``rrsa param set`` took (it starts rclpy and finds
 the node: about a second of wall time); ``--interval S`` sets them at fixed wall-clock intervals
 instead. The damping acts from the step bench_plant applied it (the bag's /bench/damping events).
@@ -39,7 +39,8 @@ from rrsa_hil.analysis.figures import figure, save
 from rrsa_hil.bag.reader import read_run, read_trip
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
-from rrsa_hil.graph.runner import GraphRun, recorder_progress
+from rrsa_hil.graph.progress import recorder_progress
+from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.sim import engine
 from rrsa_hil.sim.engine import LOOP_SIGNALS_HIL, ParamChange
 from rrsa_hil.studies import following as fol

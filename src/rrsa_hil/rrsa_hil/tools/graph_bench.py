@@ -11,8 +11,9 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.runner import GraphRun
+from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.tools.live_client import LiveClient, LiveClientError
 from rrsa_hil.tools.roundtrip import measure_inprocess_us, measure_roundtrip_us
 from rrsa_msgs_py.profiling import PROFILE_ENV, PROFILE_TAG
@@ -127,7 +128,7 @@ def graph_run(
         out = Path(tmp) / 'run'
         with GraphRun(cfg, out, env=env, quiet=True, compose=compose, executor=executor, rate=rate) as run:
             code, message = run.wait(timeout=max(600.0, duration * 400.0))
-        stats = json.loads((out / 'logs' / 'recorder_stats.json').read_text())
+        stats = json.loads((out / STATS_FILE).read_text())
         cpu = _log_cpu(out / 'logs')
         profiles = _log_profiles(out / 'logs')
     steps = max(int(stats.get('steps', 0)), 1)
@@ -221,7 +222,7 @@ def live_overhead(duration: float, base_steps_per_second: float) -> dict[str, An
             code, _ = run.wait(timeout=max(600.0, duration * 400.0))
             stop.set()
             watcher.join(timeout=5.0)
-        stats = json.loads((Path(tmp) / 'run' / 'logs' / 'recorder_stats.json').read_text())
+        stats = json.loads((Path(tmp) / 'run' / STATS_FILE).read_text())
     live = float(stats['steps_per_second'])
     return {
         'graph_live_steps_per_second': live,

@@ -1,0 +1,330 @@
+"""Run the node graph on a scenario: the lab's run script (``scripts/run_graph.sh``, ``python -m rrsa_hil.graph.cli``).
+
+Starts every node as its own process (:class:`~rrsa_hil.graph.run.GraphRun`), on ``--domain`` or the
+``ROS_DOMAIN_ID`` of the environment (read as rcl reads it, :func:`~rrsa_hil.graph.domain.parse_domain_id`:
+unset or empty picks a free domain and prints it; anything else that is not a domain ID is refused
+before anything starts, exit 2), localhost-only unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is already set;
+waits for the recorder to close the bag at the scenario's end; stops every process; prints the metrics
+JSON computed from the bag as the last line of stdout. If a node dies or the run stalls, it stops the
+rest, keeps the bag, names the node and exits 1 (4, :attr:`ExitCode.TRIPPED`, when the bench's interlock
+tripped: ``rrsa simulate``'s code for the same trip); Ctrl-C does the same (exit 130). Exit codes and
+the words for a node's end come from :mod:`rrsa_msgs_py.exit_codes`. Every option is checked once,
+before anything starts (:meth:`~rrsa_hil.graph.options.GraphOptions.validate`): one line, exit 2.
+
+Stopping a process is ros2/launch's ladder (:func:`rrsa_hil.graph.processes.stop_processes`). The
+domain lock is :mod:`rrsa_hil.graph.domain`, the Fast DDS profile :mod:`rrsa_hil.graph.fastdds`.
+
+Disk: a run whose bag will not fit on ``--out``'s file system is refused before it starts, with both
+figures (:func:`check_disk_space`, exit 2). A disk that fills during the run stops the recorder with
+one line naming the disk and the step reached (:attr:`ExitCode.DISK_FULL`, the run script's exit code
+too); the bag is repaired (:func:`rrsa_hil.bag.repair.repair_bag`) and keeps its ``rrsa_params.yaml``
+(copied atomically by the recorder at the start); the cleanup does not fail on the full disk (no plots then).
+
+No run outlives its launcher, and no run overwrites another:
+
+* SIGTERM and SIGHUP (a closed terminal, a dropped ssh session) stop the run as Ctrl-C does.
+  A SIGKILL of the launcher cannot be caught: each node then stops by itself (the kernel's
+  parent-death signal, and a watch of the launcher's pid, ``LAUNCHER_PID_ENV``; see
+  ``rrsa_msgs_py.lockstep.run_node``), and the recorder closes the bag. A node whose run is
+  complete leaves by itself too.
+* Before starting, the launcher asks its domain which nodes are alive
+  (:func:`~rrsa_hil.graph.domain.nodes_on_domain`). Nodes of the graph found there (orphans of
+  a killed run, a graph started by hand) would join this run: with a domain given it refuses
+  with one line naming them (exit 2); on a domain it picked itself it says so and picks another.
+* ``--out`` must be empty or new, and is locked for the whole run; every run marks its folder
+  (``run.json``), and ``--force`` replaces only a folder holding that marker and nothing a run does
+  not write (:mod:`rrsa_hil.graph.outdir`). The default ``runs/<scenario>-<time>`` gets a ``-2``,
+  ``-3``, ... suffix when it exists. An ``--out`` that cannot be created or written gives one line, exit 2.
+
+A graph across hosts: ``--nodes NAME[,NAME...]`` starts only those nodes here; another host runs the
+rest with its own launcher, on the same ROS domain (``--domain N`` or ``ROS_DOMAIN_ID``: required, as a
+domain picked here would not be the other host's). ``--peers ADDR[,ADDR...]`` adds those hosts to
+discovery (``ROS_STATIC_PEERS``; it stays ``LOCALHOST`` for everything else), ``--discovery subnet``
+opens it to the LAN (:func:`rrsa_hil.graph.domain.set_discovery`). The start gate of every node counts
+remote subscribers as local ones (DDS matching knows no hosts), so both sides start together. The side
+without the recorder ends when each of its nodes has made its ``n_steps`` and left (exit 0; one line
+says the bag is on the other host); it ends the run itself if none of its nodes starts within
+``--start-timeout``. When a node of this host stops on a watchdog or the recorder on a stall, the
+launcher asks the domain which of the other host's nodes are gone
+(:func:`rrsa_hil.graph.domain.absent_nodes`) and names them: ``[graph] remote node bench_plant (other
+host) vanished at step 849`` (exit 1; 4 when the bag shows that remote bench's trip). ``--compose`` is
+refused with ``--nodes``: the composed executable builds the whole loop.
+
+``--live [PORT]`` also starts the live view (:mod:`rrsa_hil.nodes.live_view`, a Foxglove WebSocket
+server on ``PORT``, default 8765), first, with its own parameter file (``logs/live_view_params.yaml``).
+It is outside the run: nothing waits for it, its exit is logged and is no failure of the run, and it is
+stopped with the loop nodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import shutil
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+from rrsa_hil.analysis.report import summary_plots
+from rrsa_hil.bag.io import BAG_SIZE_SAFETY, describe_disk, existing_parent, expected_bag_bytes
+from rrsa_hil.bag.reader import read_timing, read_trip
+from rrsa_hil.bag.repair import needs_repair, repair_bag
+from rrsa_hil.bag.runfiles import LOGS_DIR
+from rrsa_hil.config.run import RunConfig
+from rrsa_hil.errors import HilError
+from rrsa_hil.graph.domain import DISCOVERY_RANGES, MAX_DOMAIN_ID, DiscoveryError, DomainBusy
+from rrsa_hil.graph.options import STORAGES, GraphOptions
+from rrsa_hil.graph.outdir import OutDirError, unique_out
+from rrsa_hil.graph.plan import COMPOSE_MODES, COMPRESSIONS, ROOT
+from rrsa_hil.graph.progress import bag_metrics, timing_line
+from rrsa_hil.graph.run import GraphRun
+from rrsa_hil.output import UsageError, emit
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.envvars import EXECUTORS
+from rrsa_msgs_py.exit_codes import ExitCode
+
+#: Bytes a run takes besides its bag: node logs, parameter files, the recorder's reserve (1 MiB).
+RUN_OVERHEAD_BYTES = 3_000_000
+
+
+def check_disk_space(out: Path, cfg: RunConfig, storage: str = 'mcap', compressed: bool = True) -> None:
+    """Refuse a run whose bag will not fit on ``out``'s file system (:class:`UsageError`, both figures):
+    the measured bag rate (:func:`rrsa_hil.bag.io.expected_bag_bytes`, zstd for MCAP) times
+    :data:`BAG_SIZE_SAFETY`, plus :data:`RUN_OVERHEAD_BYTES`."""
+    rate = expected_bag_bytes(cfg.mode, 1.0, compressed=storage == 'mcap' and compressed)
+    need = rate * cfg.duration * BAG_SIZE_SAFETY + RUN_OVERHEAD_BYTES
+    try:
+        free = shutil.disk_usage(existing_parent(out)).free
+    except OSError:  # an unusable --out is reported when the run creates it
+        return
+    if need > free:
+        msg = (
+            f'not enough disk space for the run on {describe_disk(out)}: {free / 1e6:.1f} MB free, '
+            f'the run needs about {need / 1e6:.1f} MB ({cfg.duration:g} s at {rate / 1e6:.1f} MB per simulated second '
+            f'x {BAG_SIZE_SAFETY:g} margin + {RUN_OVERHEAD_BYTES / 1e6:.0f} MB); free some space, '
+            'pick another --out or a shorter --duration'
+        )
+        raise UsageError(msg)
+
+
+#: Names of the signals that interrupted the run (empty: Ctrl-C, Python's own SIGINT handler).
+_INTERRUPTED_BY: list[str] = []
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM and SIGHUP handler of the run script: stop the run as Ctrl-C does.
+
+    A closed terminal may send SIGHUP more than once: the repeats are ignored, so that they
+    cannot cut the stopping of the nodes short.
+    """
+    _INTERRUPTED_BY.append(signal.Signals(signum).name)
+    if signum == signal.SIGHUP:
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='run_graph.sh', description='Run the RRSA node graph on a scenario.')
+    ap.add_argument('scenario', nargs='?', default='iso_b_70')
+    ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE')
+    ap.add_argument(
+        '--params',
+        type=Path,
+        metavar='FILE',
+        help="parameter file (node: {ros__parameters: {...}}, e.g. rrsa identify's bench_params.yaml), before --set",
+    )
+    ap.add_argument('--duration', type=float)
+    ap.add_argument('--seed', type=int)
+    ap.add_argument('--mode', choices=('hil', 'vehicle'))
+    ap.add_argument(
+        '--out',
+        type=Path,
+        help='output folder: new or empty (default runs/<scenario>-<time>); locked for the whole run',
+    )
+    ap.add_argument('--force', action='store_true', help="replace a previous run's output in --out (its run.json, nothing else)")
+    ap.add_argument('--storage', choices=STORAGES, default='mcap')
+    ap.add_argument(
+        '--stall-timeout',
+        type=float,
+        default=10.0,
+        help='s without a loop message, once running, before the recorder ends the run',
+    )
+    ap.add_argument(
+        '--start-timeout', type=float, default=60.0, help='s to the first loop message before the recorder ends the run'
+    )
+    ap.add_argument('--no-plots', action='store_true')
+    ap.add_argument(
+        '--compose',
+        nargs='?',
+        const='loop',
+        choices=COMPOSE_MODES,
+        default=None,
+        help='the loop nodes in one process (loop, the default of --compose; the recorder in its own) '
+        'or the recorder too (all); without it: one process per node',
+    )
+    ap.add_argument(
+        '--compression',
+        choices=COMPRESSIONS,
+        default=None,
+        help="the bag's MCAP chunk compression (default zstd; none with --rate: it keeps the pace)",
+    )
+    ap.add_argument('--executor', choices=EXECUTORS, default=None, help='how the nodes spin (default waitset)')
+    ap.add_argument(
+        '--rate',
+        type=float,
+        default=None,
+        metavar='FACTOR',
+        help='pace the loop to the wall clock: 1.0 real time, 0.25 quarter speed (default: as fast as it goes)',
+    )
+    ap.add_argument(
+        '--live',
+        nargs='?',
+        type=int,
+        const=8765,
+        default=None,
+        metavar='PORT',
+        help='watch the run in Foxglove: a live view on ws://localhost:PORT (default 8765)',
+    )
+    ap.add_argument(
+        '--nodes',
+        metavar='NAME[,NAME...]',
+        help='run only these nodes of the graph on this host (the others on another host, same --domain): '
+        'bench_plant, road_profile, quarter_car, compensator, power_monitor, recorder (default: all)',
+    )
+    ap.add_argument(
+        '--peers',
+        metavar='ADDR[,ADDR...]',
+        help='hosts to discover besides this one (ROS_STATIC_PEERS; discovery stays off the rest of the network)',
+    )
+    ap.add_argument(
+        '--discovery',
+        choices=DISCOVERY_RANGES,
+        default=None,
+        help='localhost (default: this machine and the --peers) or subnet (multicast discovery on the LAN)',
+    )
+    ap.add_argument(
+        '--domain',
+        metavar='N',
+        help=f'ROS domain ID of the run (0..{MAX_DOMAIN_ID}; default: ROS_DOMAIN_ID, else a free one picked here); '
+        'a run across hosts needs the same one on every host',
+    )
+    return ap
+
+
+def _error(exc: Exception) -> None:
+    sys.stderr.write(f'run_graph: error: {exc}\n')
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The run script; returns its exit code (an :class:`ExitCode`)."""
+    args = _parser().parse_args(argv)
+    # SIGTERM and SIGHUP (a closed terminal) stop the run like Ctrl-C: every node stopped, the bag closed.
+    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGHUP, _interrupt)
+    try:
+        opts = GraphOptions.from_args(args, os.environ)
+        cfg = opts.load_config()
+        opts.validate(cfg.mode)
+    except (UsageError, HilError, ValueError) as exc:  # an option, a scenario or parameter file that does not load
+        _error(exc)
+        return ExitCode.USAGE
+    out = opts.out or ROOT / 'runs' / f'{cfg.name}-{time.strftime("%Y%m%d-%H%M%S")}'
+    try:
+        if opts.nodes is None or C.NODE_RECORDER in opts.nodes:
+            check_disk_space(out, cfg, opts.storage, opts.bag_compression == 'zstd')
+    except UsageError as exc:
+        _error(exc)
+        return ExitCode.USAGE
+    code, message = int(ExitCode.FAILED), ''
+    interrupted = False
+    t0 = time.monotonic()
+    try:
+        if opts.out is None:
+            out = unique_out(out)  # never a previous run's folder, even one started the same second
+        with GraphRun.from_options(cfg, dataclasses.replace(opts, out=out), os.environ) as run:
+            try:
+                code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
+            except KeyboardInterrupt:
+                by = _INTERRUPTED_BY[0] if _INTERRUPTED_BY else 'Ctrl-C'
+                interrupted, code, message = True, ExitCode.INTERRUPTED, f'interrupted ({by}): stopping every node'
+    except (OutDirError, DomainBusy, UsageError, DiscoveryError) as exc:
+        _error(exc)
+        return ExitCode.USAGE
+    except HilError as exc:  # no free domain, no install, a failed graph query: nothing was started
+        _error(exc)
+        return ExitCode.FAILED
+    wall = time.monotonic() - t0
+    sys.stderr.write(f'[run_graph] {message}; {cfg.n_steps} steps of {cfg.duration:g} s in {wall:.1f} s wall\n')
+    if run.recorder is None:
+        # The other host records: no bag here to check, analyse or plot.
+        sys.stderr.write(
+            f'[run_graph] ran part of the graph on this host ({", ".join(run.local)}); the other host runs '
+            f'{", ".join(run.remote)}: the bag is on the other host, in the --out of its run; logs here in {run.out / LOGS_DIR}\n'
+        )
+        if C.NODE_BENCH_PLANT in run.vanished:
+            # Without the bag this host cannot tell a trip from a loss; the recording side can.
+            sys.stderr.write(
+                '[run_graph] whether the remote bench_plant tripped or was lost: see the launcher on the other '
+                'host (exit 4 and a "tripped at step" line when its bag shows a trip)\n'
+            )
+        return code
+    return _finish(run, cfg, opts, code, interrupted)
+
+
+def _finish(run: GraphRun, cfg: RunConfig, opts: GraphOptions, code: int, interrupted: bool) -> int:
+    """After a run that recorded here: repair the bag if the recorder did not close it, name a remote
+    bench's trip, print the plots, the step timing, and the metrics JSON (last line of stdout)."""
+    if needs_repair(run.bag):
+        try:
+            rep = repair_bag(run.bag)
+        except (HilError, OSError) as exc:
+            sys.stderr.write(f'[run_graph] could not repair the bag {run.bag}: {exc}\n')
+            return code or ExitCode.FAILED
+        kept = f'original kept in {rep.partial}' if rep.partial is not None else 'original deleted: the disk was full'
+        sys.stderr.write(
+            f'[run_graph] recorder did not close the bag: rebuilt it from what was on disk '
+            f'({sum(rep.counts.values())} messages; {kept})\n'
+        )
+    if not run.bag.exists():
+        sys.stderr.write(f'[run_graph] no bag at {run.bag}\n')
+        return code or ExitCode.FAILED
+    if run.vanished and C.NODE_BENCH_PLANT in run.vanished and cfg.mode == 'hil':
+        # The other host's bench may have tripped (its ERROR status reached our recorder before it left).
+        try:
+            found = read_trip(run.bag)
+        except Exception:  # noqa: BLE001 - an unreadable bag is reported by the metrics below
+            found = None
+        if found is not None:
+            code = ExitCode.TRIPPED
+            sys.stderr.write(
+                f'[run_graph] remote node bench_plant (other host) tripped at step {found["step"]}: {found["cause"]}\n'
+            )
+    try:
+        metrics = bag_metrics(run.bag, cfg)
+    except Exception as exc:  # noqa: BLE001 - report and keep the exit code
+        sys.stderr.write(f'[run_graph] could not analyse the bag: {exc}\n')
+        return code or ExitCode.FAILED
+    if opts.plots:
+        try:
+            for png in summary_plots(run.bag, run.out):
+                sys.stderr.write(f'[run_graph] plot {png}\n')
+        except ImportError:  # no matplotlib: the metrics still count
+            pass
+        except OSError as exc:  # a full disk: the metrics still count
+            sys.stderr.write(f'[run_graph] no plots: {exc.strerror} on {describe_disk(run.out)}\n')
+    timing = read_timing(run.bag)
+    if timing is not None:
+        sys.stderr.write(f'[run_graph] {timing_line(timing)}\n')
+    sys.stderr.write(f'[run_graph] bag {run.bag}\n')
+    if interrupted:
+        return code
+    emit(metrics, '-')
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
