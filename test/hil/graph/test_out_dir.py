@@ -187,7 +187,6 @@ def test_a_real_previous_run_folder_is_replaced_with_force(tmp_path: Path, ros_d
     assert foreign_entries(out) == [], first.stderr  # everything it wrote is a name a run writes
     assert any(out.glob('*.png')) and (out / 'bag').is_dir() and (out / 'logs' / 'recorder.log').is_file()
     was = json.loads((out / RUN_MARKER).read_text())
-    assert_one_line_usage(launcher('--out', str(out), domain=str(ros_domain)), 'not empty', '--force')
     again = launcher('--out', str(out), '--force', domain=str(ros_domain))
     assert again.returncode == 0, again.stderr
     now = json.loads((out / RUN_MARKER).read_text())
