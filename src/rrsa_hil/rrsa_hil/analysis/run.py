@@ -234,9 +234,7 @@ def load(bag: str | Path, weighting: str | None = None) -> Analysis:
     except Exception as exc:  # noqa: BLE001 - rosbags/yaml errors become one clear line
         msg = f'cannot read bag {path}: {type(exc).__name__}: {exc}'
         raise HilError(msg) from None
-    if run.steps < 2 or 'acc_s' not in run.signals:
-        msg = f'bag {path} has no recorded loop steps ({run.steps}); nothing to analyse'
-        raise HilError(msg)
+    # A bag of 0 or 1 steps (a run stopped right after its start) is analysed too: steps 0, complete false.
     static_load, current_limit, notes = _run_parameters(params, run.mode)
     if not params:
         notes.insert(0, f'no run parameters found ({params_file(path)} missing): using the defaults')

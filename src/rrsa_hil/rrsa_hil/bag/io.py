@@ -54,6 +54,7 @@ import shutil
 import sqlite3
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from io import BytesIO
 from pathlib import Path
 from typing import Any, Final
 
@@ -309,26 +310,34 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, tuple[str, int]]:
 # ---------------------------------------------------------------------------------------------
 
 
-def _salvage_mcap(file: Path) -> tuple[dict[int, tuple[str, str, str]], list[tuple[int, int, bytes]]]:
+#: What a salvage holds: channels ``{id: (topic, type, offered QoS text)}`` and messages ``(channel id, log
+#: time ns, data)`` in file order.
+Salvage = tuple[dict[int, tuple[str, str, str]], list[tuple[int, int, bytes]]]
+
+
+def _salvage_mcap(file: Path, end: int | None = None) -> Salvage:
+    """The records of ``file``'s first ``end`` bytes (None: all) that are whole: a streaming read that
+    stops at the first record it cannot read (a cut tail)."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str, str]] = {}
     msgs: list[tuple[int, int, bytes]] = []
     with file.open('rb') as f:
-        try:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                elif isinstance(rec, Channel):
-                    qos = rec.metadata.get('offered_qos_profiles', '')
-                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''), qos)
-                elif isinstance(rec, Message) and rec.channel_id in channels:
-                    msgs.append((rec.channel_id, rec.log_time, bytes(rec.data)))
-        except Exception:  # truncated tail: keep what was complete
-            pass
+        data = BytesIO(f.read() if end is None else f.read(end))
+    try:
+        for rec in StreamReader(data, skip_magic=False).records:
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec.name
+            elif isinstance(rec, Channel):
+                qos = rec.metadata.get('offered_qos_profiles', '')
+                channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''), qos)
+            elif isinstance(rec, Message) and rec.channel_id in channels:
+                msgs.append((rec.channel_id, rec.log_time, bytes(rec.data)))
+    except Exception:  # noqa: BLE001 - truncated tail: keep what was complete
+        pass
     return channels, msgs
 
 
-def _salvage_sqlite(file: Path) -> tuple[dict[int, tuple[str, str, str]], list[tuple[int, int, bytes]]]:
+def _salvage_sqlite(file: Path) -> Salvage:
     con = sqlite3.connect(f'file:{file}?mode=ro', uri=True)
     try:
         channels = {
@@ -343,23 +352,29 @@ def _salvage_sqlite(file: Path) -> tuple[dict[int, tuple[str, str, str]], list[t
     return channels, msgs
 
 
-def recover_bag(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> Path:
-    """Rewrite what a dead writer left in bag ``path`` into a complete bag; returns its path.
-
-    ``out`` defaults to ``<path>-recovered``. A bag that already has metadata.yaml is returned
-    unchanged. Messages of a partly written MCAP chunk are lost (only flushed ones survive).
-    """
+def storage_of(path: str | os.PathLike[str]) -> tuple[str, Path]:
+    """(``'mcap'`` | ``'sqlite3'``, the storage file) of bag directory ``path``; FileNotFoundError without one."""
     src = Path(path)
-    if (src / 'metadata.yaml').exists():
-        return src
     files = sorted(src.glob('*.mcap')) + sorted(src.glob('*.db3'))
     if not files:
         raise FileNotFoundError(f'no .mcap or .db3 file in {src}')
-    file = files[0]
-    storage = 'mcap' if file.suffix == '.mcap' else 'sqlite3'
-    channels, msgs = _salvage_mcap(file) if storage == 'mcap' else _salvage_sqlite(file)
-    dst = Path(out) if out is not None else src.with_name(src.name + '-recovered')
-    with BagWriter(dst, storage, flush_interval=None, compression='zstd' if storage == 'mcap' else None) as bag:
+    return ('mcap' if files[0].suffix == '.mcap' else 'sqlite3'), files[0]
+
+
+def salvage(path: str | os.PathLike[str], end: int | None = None) -> tuple[str, Salvage]:
+    """(storage kind, what can be read) of bag directory ``path``'s storage file: MCAP up to byte ``end``
+    (None: as far as it reads), sqlite3 its committed rows."""
+    storage, file = storage_of(path)
+    return storage, (_salvage_mcap(file, end) if storage == 'mcap' else _salvage_sqlite(file))
+
+
+def write_salvage(dst: Path, storage: str, found: Salvage, custom_data: dict[str, str] | None = None) -> Path:
+    """A complete bag at ``dst`` (zstd chunks for MCAP) of ``found``'s messages; ``custom_data`` goes into
+    its metadata.yaml."""
+    channels, msgs = found
+    with BagWriter(
+        dst, storage, flush_interval=None, compression='zstd' if storage == 'mcap' else None, custom_data=custom_data
+    ) as bag:
         names: dict[int, str] = {}
         for cid, (topic, typ, qos_text) in channels.items():
             if topic not in bag.topics:
@@ -368,6 +383,20 @@ def recover_bag(path: str | os.PathLike[str], out: str | os.PathLike[str] | None
         for cid, t_ns, data in msgs:
             bag.write_raw(names[cid], t_ns, data)
     return dst
+
+
+def recover_bag(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> Path:
+    """Rewrite what a dead writer left in bag ``path`` into a complete bag; returns its path.
+
+    ``out`` defaults to ``<path>-recovered``. A bag that already has metadata.yaml is returned
+    unchanged (:func:`rrsa_hil.bag.repair.repair_bag` also rebuilds a cut or damaged file that has
+    one). Messages of a partly written MCAP chunk are lost (only flushed ones survive).
+    """
+    src = Path(path)
+    if (src / 'metadata.yaml').exists():
+        return src
+    storage, found = salvage(src)
+    return write_salvage(Path(out) if out is not None else src.with_name(src.name + '-recovered'), storage, found)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -451,4 +480,7 @@ __all__ = [
     'mount_point',
     'read_messages',
     'recover_bag',
+    'salvage',
+    'storage_of',
+    'write_salvage',
 ]

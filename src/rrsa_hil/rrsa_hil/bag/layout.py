@@ -111,6 +111,10 @@ def assemble(
     """
     mode = 'hil' if counts.get(C.TOPIC_MEASURED) else 'vehicle'
     present = [t for t in FIELDS if t in rows and len(rows[t][0])]
+    if not present:
+        # No loop step at all (a run stopped right after its start): the mode is the run's parameter.
+        recorded = params_of(path).get(C.NODE_RECORDER, {}).get('mode')
+        mode = recorded if recorded in ('hil', 'vehicle') else mode
     steps = min((len(rows[t][0]) for t in present), default=0)
     sig: dict[str, np.ndarray] = {}
     for topic in present:

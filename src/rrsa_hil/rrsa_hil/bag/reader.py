@@ -19,6 +19,7 @@ from rosbags.rosbag2 import Reader
 
 from rrsa_hil.bag.io import iter_messages
 from rrsa_hil.bag.layout import FIELDS, BagRun, Rows, assemble, params_file, params_of
+from rrsa_hil.bag.mcap_check import first_damage
 from rrsa_hil.bag.mcap_fast import NotFast, read_fast
 from rrsa_hil.errors import HilError
 from rrsa_hil.sim.engine import DIVERGENCE_DEFLECTION
@@ -27,6 +28,7 @@ from rrsa_msgs_py import contract as C
 
 __all__ = [
     'FIELDS',
+    'BagDamagedError',
     'BagRun',
     'metrics_of',
     'params_file',
@@ -38,18 +40,46 @@ __all__ = [
 ]
 
 
+class BagDamagedError(HilError):
+    """A bag's MCAP is cut or damaged (the message says where and how to repair it)."""
+
+
+def _raise_if_damaged(path: Path, *, chunks: bool) -> None:
+    """:class:`BagDamagedError` when an MCAP file of bag directory ``path`` is cut or damaged
+    (:func:`rrsa_hil.bag.mcap_check.first_damage`; ``chunks``: decompress and CRC every chunk too)."""
+    if path.is_dir():
+        bad = first_damage(path, chunks=chunks)
+        if bad is not None:
+            raise BagDamagedError(bad.line(path))
+
+
 def read_run(path: str | Path) -> BagRun:
-    """Decode a run's bag (the fast MCAP path of :mod:`rrsa_hil.bag.mcap_fast` when it applies)."""
+    """Decode a run's bag (the fast MCAP path of :mod:`rrsa_hil.bag.mcap_fast` when it applies).
+
+    The MCAP's structure is checked first (magic, records, summary, footer: cheap, no decompression),
+    the chunks' CRCs as they are decompressed; a cut or damaged file raises :class:`BagDamagedError`
+    with one line naming the byte and the repair (``rrsa bag repair``), whatever metadata.yaml says.
+    """
     path = Path(path)
     if not path.exists():
         msg = f'bag {path} not found'
         raise HilError(msg)
+    _raise_if_damaged(path, chunks=False)
     if path.is_dir():
         try:
             return read_fast(path)
         except (NotFast, OSError, ValueError, KeyError, IndexError, BufferError, struct.error):
             pass
-    return read_bag_messages(path)
+        except Exception:
+            _raise_if_damaged(path, chunks=True)  # a chunk that does not decompress (ZstdError): say where
+            raise
+    try:
+        return read_bag_messages(path)
+    except HilError:
+        raise
+    except Exception:
+        _raise_if_damaged(path, chunks=True)  # rosbags' "Chunk checksum mismatch" and the like
+        raise
 
 
 def read_bag_messages(path: Path) -> BagRun:

@@ -37,6 +37,7 @@ import os
 import sqlite3
 import struct
 import types
+import zlib
 from collections import defaultdict
 from collections.abc import Callable
 from importlib.metadata import version
@@ -116,12 +117,15 @@ def _close_chunk(self: McapWriter) -> None:
     """``McapWriter.close_chunk`` with the message indexes packed in one ``struct.pack`` per channel
     (rosbags writes two 8-byte integers per message through ``BytesIO``, ~1 us each: a ~3 ms stall
     of the recorder's loop per 256 KiB chunk, which a paced composed run felt as late steps).
-    The bytes are rosbags' own (checked by a test)."""
+    The bytes are rosbags' own (checked by a test) but for the chunk's CRC of its records, which
+    rosbags leaves 0 and this fills in (every MCAP reader, rosbags' too, checks it)."""
     chunk = self.chunk
     raw = chunk.bio.getvalue()
     compressed = self.compressor(raw)
     name = self.compression.encode()
-    head = struct.pack('<QQQI', chunk.message_start_time, chunk.message_end_time, len(raw), 0)
+    # rosbags stores 0 (no CRC); the CRC lets a reader and a repair tell a damaged chunk (a flipped bit
+    # inside zstd literals decompresses without error) from a whole one. ~0.1 ms per 256 KiB chunk.
+    head = struct.pack('<QQQI', chunk.message_start_time, chunk.message_end_time, len(raw), zlib.crc32(raw))
     body = head + struct.pack('<I', len(name)) + name + struct.pack('<Q', len(compressed)) + compressed
     chunk_start = self.bio.tell()
     self.bio.write(struct.pack('<BQ', 0x06, len(body)))

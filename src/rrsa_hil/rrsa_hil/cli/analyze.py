@@ -1,13 +1,22 @@
 """``rrsa analyze BAG [--out DIR] [--json PATH|-]``: metrics, plots, CSV and a report of a recorded run
-(:mod:`rrsa_hil.analysis.run` reads and analyses, :mod:`rrsa_hil.analysis.report` writes)."""
+(:mod:`rrsa_hil.analysis.run` reads and analyses, :mod:`rrsa_hil.analysis.report` writes).
+
+Exit 0 when the bag was analysed (an incomplete run too: its metrics say ``complete: false``; a bag of
+0 steps gives ``steps: 0``); 2 with one line on stderr when it cannot be: no bag, or a bag whose MCAP
+is cut or damaged (checked before reading: magic, records, summary, footer, every chunk's CRC as it is
+decompressed), which names the byte and says to run ``rrsa bag repair BAG``."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from rrsa_hil.analysis.report import write_outputs
 from rrsa_hil.analysis.run import load
+from rrsa_hil.bag.mcap_check import first_damage
+from rrsa_hil.bag.repair import KEY_COMPLETE, KEY_REPAIRED, repair_info
+from rrsa_hil.errors import HilError
 from rrsa_hil.output import emit
 
 
@@ -23,9 +32,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def check_bag(bag: Path) -> None:
+    """:class:`HilError` with one line (where, and the repair command) for a bag its writer did not close
+    or whose MCAP is cut or damaged; nothing for a whole bag (or a path that is no bag: :func:`load` says)."""
+    if not bag.is_dir():
+        return
+    bad = first_damage(bag)
+    if bad is not None:
+        raise HilError(bad.line(bag))
+    if not (bag / 'metadata.yaml').is_file() and any(bag.glob('*.db3')):
+        msg = f'{bag}: the bag was not closed by its writer (no metadata.yaml): run `rrsa bag repair {bag}`'
+        raise HilError(msg)
+
+
 def cmd_analyze(args: argparse.Namespace) -> int:
     """Notes (defaults used, incomplete run) on stderr, the files with ``--out``, the metrics JSON."""
+    check_bag(Path(args.bag))
     a = load(args.bag, args.comfort_weighting)
+    repaired = repair_info(a.bag)
+    if repaired.get(KEY_COMPLETE) == 'false':
+        # A repaired bag is a fragment, whatever its parameters say (or if they are missing).
+        a.metrics['complete'] = False
+        a.notes.append(f'bag repaired ({repaired.get(KEY_REPAIRED, "")}): run incomplete, {a.steps} steps')
     for note in a.notes:
         sys.stderr.write(f'rrsa analyze: {note}\n' if not note.startswith('run incomplete') else f'{note}\n')
     if args.out:

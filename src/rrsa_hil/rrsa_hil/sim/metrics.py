@@ -143,7 +143,7 @@ def compute_metrics(
     ``trip``: the interlock trip that stopped the run ({cause, step, time s}) or None.
     """
     out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
-    n = len(sig['acc_s'])
+    n = len(sig['acc_s']) if 'acc_s' in sig else 0  # a bag of a run stopped before its first step has none
     # A bag may lack the power topics (power_monitor killed or not started): those metrics stay None.
     power = 'p_mech' in sig and 'p_elec' in sig
     finite = all(np.all(np.isfinite(sig[k])) for k in ('acc_s', 'acc_u', 'tyre_force', 'p_mech') if k in sig)
