@@ -1,7 +1,11 @@
 """recorder node: every topic of the run into a rosbag2 bag (MCAP by default), written with rosbags.
 
-Messages are taken raw (CDR bytes, no deserialisation) and written with their simulated
-header stamp as the bag time, so ``ros2 bag play`` replays them on the run's time base.
+Messages are taken raw (CDR bytes, no deserialisation) and written unchanged. One clock in the
+bag: every message's log time is the run's sim time. A loop message's is its header stamp (the
+step it carries); any other message (``/parameter_events``, ``/diagnostics``: stamped by their
+node's wall or ROS clock) is logged at the sim time the loop has reached, the latest step stamp
+taken so far (0 before the first). So ``ros2 bag play`` replays on the run's time base and
+metadata.yaml's ``starting_time`` and ``duration`` are those of the steps recorded.
 Every 0.25 s of wall clock the storage is checkpointed (MCAP chunk closed and flushed,
 sqlite3 committed), so a SIGKILL of the recorder loses at most those 0.25 s; the run script
 then rebuilds a complete bag from what is on disk (:mod:`rrsa_hil.bag.repair`).
@@ -109,6 +113,8 @@ class RecorderNode(LockstepNode):
         self.times = StepTimes(self.n_steps, rate)
         self._parts = bytearray(self.n_steps)
         self.last_rx = time.monotonic()
+        #: The run's sim time reached, ns: the latest step stamp of a loop topic (the log time of every other message).
+        self._sim_ns = [0]
         for spec in C.topics_for_mode(self.mode):
             self.writer.add_topic(spec.name, spec.type_name)
             self.counts[spec.name] = 0
@@ -131,14 +137,20 @@ class RecorderNode(LockstepNode):
         whole = len(self.per_step)
         is_driver = name == C.TOPIC_ROAD
         times = self.times
+        now = self._sim_ns
 
         def on_msg(buf: bytes) -> None:
             if self.closed:
                 return
             sec, nsec = unpack(buf, 4)
             t_ns = sec * 1_000_000_000 + nsec
+            log_ns = now[0]
+            if seen is not None and not t_ns % step_ns and 0 <= t_ns < n * step_ns:
+                log_ns = t_ns  # a step of the run: its own stamp, and the sim time reached
+                if t_ns > now[0]:
+                    now[0] = t_ns
             try:
-                write(name, t_ns, buf)
+                write(name, log_ns, buf)
             except OSError as exc:
                 self.disk_failed(exc)
             counts[name] += 1
