@@ -30,7 +30,7 @@ from rrsa_hil.bag.mcap_check import check_mcap, mcap_files
 from rrsa_hil.bag.reader import BagDamagedError, read_run
 from rrsa_hil.cli.main import main as rrsa_main
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.runner import bag_metrics
+from rrsa_hil.graph.progress import bag_metrics
 from rrsa_hil.sim.engine import run as engine_run
 from rrsa_msgs_py import contract as C
 

@@ -1,7 +1,7 @@
 """One clock in a bag: every message's log time is the run's sim time, /parameter_events and
 /diagnostics too, so metadata.yaml's starting time and duration are those of the steps recorded.
 
-Two real graph runs through the run script (``python -m rrsa_hil.graph.runner``, what
+Two real graph runs through the run script (``python -m rrsa_hil.graph.cli``, what
 scripts/run_graph.sh execs): a complete 1 s run paced at 0.25 x real time with a valid
 ``rrsa param set`` during it (a /parameter_events message), and a 5 s run whose launcher's process
 group gets SIGTERM once the recorder's progress file shows 2000 steps.
@@ -26,6 +26,7 @@ import faultkit as fk  # noqa: E402
 
 from rrsa_hil.bag.io import iter_messages  # noqa: E402
 from rrsa_hil.bag.reader import read_run  # noqa: E402
+from rrsa_hil.bag.runfiles import STATS_FILE  # noqa: E402
 from rrsa_hil.graph.domain import held_domain  # noqa: E402
 from rrsa_msgs_py import contract as C  # noqa: E402
 
@@ -41,7 +42,7 @@ def env(tmp_path: Path) -> Iterator[dict[str, str]]:
 
 def _launch(out: Path, env: dict[str, str], *args: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [fk.PYTHON, '-m', 'rrsa_hil.graph.runner', 'iso_b_70', *args, '--out', str(out), '--no-plots'],
+        [fk.PYTHON, '-m', 'rrsa_hil.graph.cli', 'iso_b_70', *args, '--out', str(out), '--no-plots'],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -52,7 +53,7 @@ def _launch(out: Path, env: dict[str, str], *args: str) -> subprocess.Popen[str]
 
 def _steps(out: Path) -> int:
     try:
-        return int(json.loads((out / 'logs' / 'recorder_stats.json').read_text())['steps'])
+        return int(json.loads((out / STATS_FILE).read_text())['steps'])
     except (OSError, ValueError, KeyError):
         return 0
 
