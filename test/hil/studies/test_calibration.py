@@ -17,8 +17,8 @@ from numpy.testing import assert_allclose
 from rrsa_bench_sim.bench import BenchParams
 from rrsa_hil.config import scenario
 from rrsa_hil.sim.spectral import predict
-from rrsa_hil.studies.bench import elasticity
 from rrsa_hil.studies.calibration import SPEC_READING, calibration_point, oil_mode_hz
+from rrsa_hil.studies.robustness import elasticity
 
 pytestmark = pytest.mark.slow
 

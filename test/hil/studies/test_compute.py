@@ -14,10 +14,10 @@ import pytest
 COMPUTE = """
 import io, json, sys
 sys.modules['matplotlib'] = None
-from rrsa_hil.studies import bench, calibration, vehicle
+from rrsa_hil.studies import bode, calibration, vehicle
 from rrsa_hil.studies.common import Log
 
-b = bench.bode(duration=0.25, jobs=1, log=Log('bode', io.StringIO()))
+b = bode.bode(duration=0.25, jobs=1, log=Log('bode', io.StringIO()))
 c = vehicle.comparison(duration=0.25, jobs=1, log=Log('comparison', io.StringIO()))
 loaded = sorted(m for m in sys.modules if m.startswith('matplotlib.') or (m == 'matplotlib' and sys.modules[m] is not None))
 print(json.dumps({
@@ -28,7 +28,7 @@ print(json.dumps({
         for r in b.stability
     ],
     'deviation': {n: list(d.values()) for n, d in b.deviation.items()},
-    'bench_bandwidth_hz': [bench.response_figures(b.f, h).bandwidth_hz for h in b.bench.values()],
+    'bench_bandwidth_hz': [bode.response_figures(b.f, h).bandwidth_hz for h in b.bench.values()],
     'fcut_current': list(b.fcut_current.values()),
     'fcut_predicted': list(b.fcut_predicted.values()),
     'bode_summary': b.summary,

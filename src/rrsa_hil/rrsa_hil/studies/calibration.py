@@ -43,8 +43,9 @@ from rrsa_hil.output import fmt
 from rrsa_hil.sim.linear import build_loop
 from rrsa_hil.sim.spectral import predict
 from rrsa_hil.sim.stability import analyse
-from rrsa_hil.studies.bench import DESIGN, FACTORS, HIL_SCENARIO, SCALES, elasticity
+from rrsa_hil.studies.bench_common import DESIGN, HIL_SCENARIO
 from rrsa_hil.studies.common import Log, md_table, pmap, write_csv, write_md
+from rrsa_hil.studies.robustness import FACTORS, SCALES, elasticity
 
 MOTOR_INERTIA = (2e-4, 4e-4, 8e-4)
 PISTON_AREA = (4.6e-4, 9.2e-4, 1.84e-3)

@@ -40,7 +40,7 @@ from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.sim import engine
 from rrsa_hil.sim.engine import ParamChange
-from rrsa_hil.studies.bench import HIL_SCENARIO
+from rrsa_hil.studies.bench_common import HIL_SCENARIO
 from rrsa_hil.studies.common import DEFAULT_DURATION, Log, md_table, pmap, write_csv, write_md
 from rrsa_hil.studies.margins import margin_point
 

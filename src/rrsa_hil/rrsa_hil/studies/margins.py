@@ -36,7 +36,7 @@ from rrsa_hil.analysis.figures import figure, save
 from rrsa_hil.config import scenario
 from rrsa_hil.sim import stability
 from rrsa_hil.sim.linear import build_loop
-from rrsa_hil.studies.bench import HIL_SCENARIO
+from rrsa_hil.studies.bench_common import HIL_SCENARIO
 from rrsa_hil.studies.common import Log, md_table, pmap, write_csv, write_md
 
 #: Compensator kinds mapped (those of compensator.kind the linear loop models).
