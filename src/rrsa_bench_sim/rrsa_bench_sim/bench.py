@@ -76,9 +76,35 @@ class BenchParams(ParamSet):
     rrsa_mass: float = param(5.58, 'RRSA equivalent mass meq', 'kg', lo=0.0, hi=1000.0, read_only=True)
     rrsa_viscous: float = param(250.0, 'RRSA viscous coefficient ceq', 'Ns/m', lo=0.0, hi=1e6, read_only=True)
     tau_bench: float = param(0.125, 'bench lever ratio', 'm/rad', lo=1e-4, hi=10.0, read_only=True)
-    tau_qc: float = param(0.115, 'quarter-car linkage ratio (damping law)', 'm/rad', lo=1e-4, hi=10.0, read_only=True)
-    rrsa_kt: float = param(0.0493, 'RRSA torque constant kT', 'Nm/A', lo=0.0, lo_open=True, hi=10.0, read_only=True)
-    gearbox_ratio: float = param(87.35, 'RRSA gearbox ratio tau_gb', '', lo=1.0, hi=1000.0, read_only=True)
+    # Copies of facts whose home is another node's (a run takes them from there, rrsa_hil.config.run.SHARED);
+    # the ranges are the homes'.
+    tau_qc: float = param(
+        0.115,
+        'quarter-car linkage ratio (damping law); a run takes it from quarter_car.tau_qc',
+        'm/rad',
+        lo=1e-4,
+        lo_open=True,
+        hi=10.0,
+        read_only=True,
+    )
+    rrsa_kt: float = param(
+        0.0493,
+        'RRSA torque constant kT; a run takes it from power_monitor.kt',
+        'Nm/A',
+        lo=0.0,
+        lo_open=True,
+        hi=10.0,
+        read_only=True,
+    )
+    gearbox_ratio: float = param(
+        87.35,
+        'RRSA gearbox ratio tau_gb; a run takes it from power_monitor.tau_gb',
+        '',
+        lo=0.0,
+        lo_open=True,
+        hi=1e4,
+        read_only=True,
+    )
     load_cell_full_scale: float = param(5000.0, 'load-cell full scale', 'N', lo=1.0, hi=1e6, read_only=True)
     load_cell_noise: float = param(0.0, 'load-cell noise, uniform +-', 'N', lo=0.0, hi=1e4)
     position_noise: float = param(0.0, 'piston-position sensor noise, uniform +-', 'm', lo=0.0, hi=0.1)

@@ -76,10 +76,24 @@ class RrsaParams(ParamSet):
     error = BenchSimParameterError
     prefix = 'power_monitor'
 
-    kt: float = param(0.0493, 'RRSA machine torque constant kT', 'Nm/A', lo=0.0, lo_open=True, hi=10.0)
-    tau_gb: float = param(87.35, 'RRSA gearbox ratio (machine turns per output turn)', '', lo=0.0, lo_open=True, hi=1e4)
+    kt: float = param(
+        0.0493, "RRSA machine torque constant kT (also the bench plant's rrsa_kt)", 'Nm/A', lo=0.0, lo_open=True, hi=10.0
+    )
+    tau_gb: float = param(
+        87.35,
+        "RRSA gearbox ratio, machine turns per output turn (also the bench plant's gearbox_ratio)",
+        '',
+        lo=0.0,
+        lo_open=True,
+        hi=1e4,
+    )
     tau_qc: float = param(
-        0.115, 'linkage ratio: suspension deflection per RRSA rotation', 'm/rad', lo=1e-4, lo_open=True, hi=10.0
+        0.115,
+        'linkage ratio: suspension deflection per RRSA rotation; a run takes it from quarter_car.tau_qc',
+        'm/rad',
+        lo=1e-4,
+        lo_open=True,
+        hi=10.0,
     )
     model: str = param(
         'ideal',

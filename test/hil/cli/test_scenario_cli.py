@@ -12,6 +12,7 @@ from numpy.testing import assert_allclose
 
 from rrsa_hil.cli.main import main
 from rrsa_hil.config import scenario
+from rrsa_hil.config.run import NODE_PARAMS, RUNTIME_NODES, SHARED
 from rrsa_hil.config.scenario import ScenarioError
 from rrsa_hil.sim.metrics import METRIC_KEYS
 
@@ -149,6 +150,77 @@ def test_a_malformed_scenario_file_is_refused_naming_the_field(tmp_path: Path, t
     with pytest.raises(ScenarioError, match=match) as info:
         scenario.load(str(path))
     assert 'bad' in str(info.value)  # the message names the scenario (file or name)
+
+
+# --- facts with one home (rrsa_hil.config.run.SHARED) ------------------------------------------
+
+#: Every copy of a shared fact: (copy, its home, the value that disagrees with the default home).
+COPIES = [
+    ('bench_plant.tau_qc', 'quarter_car.tau_qc', 0.12),
+    ('power_monitor.tau_qc', 'quarter_car.tau_qc', 0.12),
+    ('bench_plant.rrsa_kt', 'power_monitor.kt', 0.05),
+    ('bench_plant.gearbox_ratio', 'power_monitor.tau_gb', 80.0),
+]
+
+
+@pytest.mark.parametrize(('copy', 'home', 'value'), COPIES)
+def test_a_copy_set_apart_from_its_home_is_refused_naming_both(copy: str, home: str, value: float) -> None:
+    with pytest.raises(ScenarioError) as info:
+        scenario.load('iso_b_70', {copy: value})
+    text = str(info.value)
+    assert '\n' not in text
+    assert f'{copy}={value!r} disagrees with {home}=' in text
+    assert f'set {home} (the one home of the' in text
+
+
+def test_a_copy_given_its_home_value_is_accepted_and_changes_nothing() -> None:
+    agreeing = {'bench_plant.tau_qc': 0.115, 'power_monitor.tau_qc': 0.115, 'bench_plant.rrsa_kt': 0.0493}
+    assert scenario.load('iso_b_70', agreeing).node_parameters() == scenario.load('iso_b_70').node_parameters()
+
+
+def test_the_linkage_ratio_set_at_its_home_reaches_the_bench_plant_and_the_power_monitor() -> None:
+    cfg = scenario.load('iso_b_70', {'quarter_car.tau_qc': 0.12})
+    by = cfg.node_parameters()
+    assert by['quarter_car']['tau_qc'] == by['bench_plant']['tau_qc'] == by['power_monitor']['tau_qc'] == 0.12
+    # The bench's MPPM damping law follows: c (tau_qc / tau_bench)^2 with c = 1000 Ns/m.
+    assert_allclose(cfg.bench.damping_gain, 1000.0 * (0.12 / 0.125) ** 2, rtol=1e-12)
+
+
+def test_the_rrsa_machine_constants_set_at_their_home_reach_every_node_that_uses_them() -> None:
+    # What the launcher starts each node with (the graph's vehicle-mode RRSA controller also gets power_monitor's).
+    hil = scenario.load('iso_b_70', {'power_monitor.kt': 0.05, 'power_monitor.tau_gb': 80.0}).node_parameters()
+    assert (hil['bench_plant']['rrsa_kt'], hil['bench_plant']['gearbox_ratio']) == (0.05, 80.0)
+    assert (hil['power_monitor']['kt'], hil['power_monitor']['tau_gb']) == (0.05, 80.0)
+    veh = scenario.load('vehicle_iso_b_70', {'power_monitor.kt': 0.05, 'quarter_car.tau_qc': 0.12}).node_parameters()
+    assert (veh['power_monitor']['kt'], veh['power_monitor']['tau_qc']) == (0.05, 0.12)
+
+
+def test_the_bench_current_uses_the_rrsa_torque_constant_of_the_machine() -> None:
+    """i_rrsa / v_piston = c tau_qc^2 / (kT tau_bench tau_gb): the power monitor's kT and tau_gb."""
+    cfg = scenario.load('iso_b_70', {'power_monitor.kt': 0.05, 'power_monitor.tau_gb': 80.0})
+    assert_allclose(cfg.bench.current_gain, 1000.0 * 0.115**2 / (0.05 * 0.125 * 80.0), rtol=1e-12)
+
+
+def test_every_shared_fact_has_the_same_default_and_range_in_its_home_and_its_copies() -> None:
+    """A copy that could hold a value its home cannot (or the other way) would refuse a valid run."""
+    for fact in SHARED:
+        node, _, name = fact.home.partition('.')
+        home_default, home_spec = NODE_PARAMS[node].specs()[name]
+        for copy in fact.copies:
+            cnode, _, cname = copy.partition('.')
+            default, spec = NODE_PARAMS[cnode].specs()[cname]
+            assert default == home_default, copy
+            assert (spec.lo, spec.lo_open, spec.hi) == (home_spec.lo, home_spec.lo_open, home_spec.hi), copy
+            assert spec.read_only or cnode not in RUNTIME_NODES, copy  # nothing changes it while running
+
+
+def test_cli_refuses_a_copy_apart_from_its_home_with_one_line_naming_both() -> None:
+    proc = _rrsa('simulate', '--scenario', 'iso_b_70', '--set', 'bench_plant.tau_qc=0.12', '--json', '-')
+    _assert_usage_error(
+        proc,
+        'bench_plant.tau_qc=0.12 disagrees with quarter_car.tau_qc=0.115: set quarter_car.tau_qc '
+        '(the one home of the linkage ratio)',
+    )
 
 
 # --- command line -----------------------------------------------------------------------

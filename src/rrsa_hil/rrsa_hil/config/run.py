@@ -5,6 +5,13 @@ Override names are the node parameters of the graph: ``road_profile.*``, ``quart
 machine and its loss model), plus the run-level ``vehicle`` (jeep|stelvio), ``mode``
 (hil|vehicle), ``duration`` (s), ``seed`` and ``comfort_weighting`` (thesis|iso2631: how the
 comfort metrics weight the sprung acceleration; it changes the analysis, never the run).
+
+A fact that several nodes' parameter sets carry has one home (:data:`SHARED`): the linkage ratio
+is ``quarter_car.tau_qc``, the RRSA machine's constants are ``power_monitor.kt`` and
+``power_monitor.tau_gb`` (the machine's parameter set, :class:`RrsaParams`, which the power monitor
+and the vehicle-mode RRSA controller both declare). The copies (``bench_plant.tau_qc``,
+``power_monitor.tau_qc``, ``bench_plant.rrsa_kt``, ``bench_plant.gearbox_ratio``) are taken from
+the home; a value given for a copy that disagrees with its home is refused, naming both.
 """
 
 from __future__ import annotations
@@ -39,6 +46,25 @@ NODE_PARAMS: dict[str, type[ParamSet]] = {
     C.NODE_RRSA_CONTROLLER: StrategyParams,
     C.NODE_POWER_MONITOR: RrsaParams,
 }
+
+
+@dataclass(frozen=True)
+class Shared:
+    """One fact carried by several nodes' parameter sets: ``home`` (``node.parameter``) is where it
+    is set, each of ``copies`` takes its value from there (``what``: the fact, for the error line)."""
+
+    home: str
+    copies: tuple[str, ...]
+    what: str
+
+
+#: The facts with one home and their copies (what a node's parameter set needs of another's).
+SHARED: tuple[Shared, ...] = (
+    Shared(f'{C.NODE_QUARTER_CAR}.tau_qc', (f'{C.NODE_BENCH_PLANT}.tau_qc', f'{C.NODE_POWER_MONITOR}.tau_qc'), 'linkage ratio'),
+    Shared(f'{C.NODE_POWER_MONITOR}.kt', (f'{C.NODE_BENCH_PLANT}.rrsa_kt',), 'RRSA torque constant'),
+    Shared(f'{C.NODE_POWER_MONITOR}.tau_gb', (f'{C.NODE_BENCH_PLANT}.gearbox_ratio',), 'RRSA gearbox ratio'),
+)
+
 RUN_KEYS = ('mode', 'duration', 'vehicle', 'seed', 'comfort_weighting')
 #: Nodes that apply parameter changes while running (the others' parameters are read-only).
 RUNTIME_NODES = (C.NODE_BENCH_PLANT, C.NODE_COMPENSATOR, C.NODE_RRSA_CONTROLLER)
@@ -87,6 +113,24 @@ def _fail(msg: str) -> HilParameterError:
     return HilParameterError(msg)
 
 
+def _field(sections: Mapping[str, ParamSet], key: str) -> Any:
+    node, _, name = key.partition('.')
+    return getattr(sections[node], name)
+
+
+def _check_shared(values: Mapping[str, Any], sections: Mapping[str, ParamSet]) -> None:
+    """Refuse a copy of a :data:`SHARED` fact given a value that disagrees with its home's."""
+    for fact in SHARED:
+        home = _field(sections, fact.home)
+        for copy in fact.copies:
+            if copy in values and _field(sections, copy) != home:
+                msg = (
+                    f'{copy}={values[copy]!r} disagrees with {fact.home}={home!r}: '
+                    f'set {fact.home} (the one home of the {fact.what})'
+                )
+                raise _fail(msg)
+
+
 def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
     """Build and validate a configuration from flat ``node.parameter`` (and run-level) values."""
     unknown = [k for k in values if k not in RUN_KEYS and k.split('.', 1)[0] not in NODE_PARAMS]
@@ -124,15 +168,17 @@ def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
     try:
         qc = dataclasses.replace(preset(str(vehicle)), **per_node[C.NODE_QUARTER_CAR])
         road = RoadParams(**{'seed': seed, **per_node[C.NODE_ROAD_PROFILE]})
-        bench_defaults = {'tau_qc': qc.tau_qc}
-        bench = BenchParams(**{**bench_defaults, **per_node[C.NODE_BENCH_PLANT]})
+        # The copies of the shared facts start from their homes (a given copy is checked below).
+        rrsa = RrsaParams(**{'tau_qc': qc.tau_qc, **per_node[C.NODE_POWER_MONITOR]})
+        bench_shared = {'tau_qc': qc.tau_qc, 'rrsa_kt': rrsa.kt, 'gearbox_ratio': rrsa.tau_gb}
+        bench = BenchParams(**{**bench_shared, **per_node[C.NODE_BENCH_PLANT]})
         controller = ControllerParams(**per_node[C.NODE_COMPENSATOR])
         strategy = StrategyParams(**{'spring_stiffness': qc.spring_stiffness, **per_node[C.NODE_RRSA_CONTROLLER]})
-        rrsa = RrsaParams(**{'tau_qc': qc.tau_qc, **per_node[C.NODE_POWER_MONITOR]})
     except ParameterError as exc:
         raise _fail(str(exc)) from None
     except TypeError as exc:  # dataclass rejected a keyword
         raise _fail(f'invalid parameter: {exc}') from None
+    _check_shared(values, {C.NODE_QUARTER_CAR: qc, C.NODE_BENCH_PLANT: bench, C.NODE_POWER_MONITOR: rrsa})
     return RunConfig(
         str(mode), float(duration), str(vehicle), int(seed), road, qc, bench, controller, strategy, rrsa, FS, name, str(weighting)
     )
