@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -193,14 +192,13 @@ def test_tracking_broadband_delay_and_gain() -> None:
     assert tr.peak > 0.0
 
 
-def test_tracking_is_fast() -> None:
-    t = _t(32.0)  # 128 000 samples
+def test_tracking_finds_the_delay_of_a_study_length_run() -> None:
+    """A 32 s run (128 000 samples, a study's length): 12 samples late is 3 ms. (How fast this is
+    belongs in scripts/bench.sh, not in a test: a loaded machine would fail a timed assertion.)"""
+    t = _t(32.0)
     ref = np.sin(2.0 * np.pi * 3.0 * t) + 0.3 * np.sin(2.0 * np.pi * 11.0 * t)
     out = np.roll(ref, 12)
-    tracking_errors(ref, out, FS)
-    t0 = time.perf_counter()
-    tracking_errors(ref, out, FS)
-    assert time.perf_counter() - t0 < 0.05
+    assert tracking_errors(ref, out, FS).delay_ms == pytest.approx(3.0, abs=0.05)
 
 
 def test_tracking_constant_reference_and_errors() -> None:
