@@ -99,7 +99,7 @@ class ControllerParams(ParamSet):
         1.0, 'theta_ref history replayed into a new scheduled design (0: start at rest)', 's', lo=0.0, hi=60.0
     )
     design_model: str = param(
-        '', 'bench calibration the designs use: empty = SPEC nominal bench, else a parameter file (bench_plant section)'
+        '', 'bench calibration the designs use: empty = the nominal bench, else a parameter file (bench_plant section)'
     )
     ats_window: float = param(1.0, 'adaptive: least-squares window', 's', lo=0.005, hi=10.0)
     ats_update: float = param(0.01, 'adaptive: time between coefficient updates', 's', lo=0.00025, hi=1.0)
