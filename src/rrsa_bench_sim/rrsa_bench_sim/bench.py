@@ -11,7 +11,7 @@ current (A), held over the step. Continuous equations::
     F_lc = meq v' + ceq v + F_rrsa                  (load cell between piston and lever)
     theta_out = x / tau_bench
 
-Reading of the study's garbled units (SPEC section 2, the one place this is decided):
+Reading of the study's garbled units (docs/modelling.md, the one place this is decided):
 ``Jm = 4e-4 kg m^2`` (the table's "40 kg m^2"), ``Ap = 9.2e-4 m^2`` (the table's "0.92 m^2"),
 oil ``beta = 1.4 GPa`` in ``V = 1e-4 m^3``, and the PID error in degrees (see
 rrsa_compensator.pid). With these the bench alone is stable with a -3 dB bandwidth near
@@ -52,7 +52,7 @@ OUTPUTS = ('theta_out', 'omega_out', 'load_cell', 'rrsa_force', 'rrsa_current')
 
 @dataclass(frozen=True)
 class BenchParams(ParamSet):
-    """Bench plant parameters (SPEC section 2). ``damping`` may change while running."""
+    """Bench plant parameters (docs/modelling.md). ``damping`` may change while running."""
 
     error = BenchSimParameterError
     prefix = 'bench_plant'
@@ -149,7 +149,7 @@ class BenchParams(ParamSet):
 
     @property
     def current_gain(self) -> float:
-        """i_rrsa / v_piston = c tau_qc^2 / (kT tau_bench tau_gb), A s/m (SPEC's MPPM law)."""
+        """i_rrsa / v_piston = c tau_qc^2 / (kT tau_bench tau_gb), A s/m (the study's MPPM law)."""
         return self.damping * self.tau_qc**2 / (self.rrsa_kt * self.tau_bench * self.gearbox_ratio)
 
 

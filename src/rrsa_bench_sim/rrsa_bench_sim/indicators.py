@@ -1,4 +1,4 @@
-"""Performance indicators over whole recorded time series (SPEC section 3, "Indicators").
+"""Performance indicators over whole recorded time series (docs/modelling.md).
 
 Every function takes 1-D arrays sampled at a constant rate ``fs`` (Hz; the loop rate,
 4000 Hz, unless given) and returns a float or a small frozen dataclass with named fields.

@@ -1,4 +1,4 @@
-"""The RRSA electric machine seen from the suspension (SPEC sections 2 and 3).
+"""The RRSA electric machine seen from the suspension (docs/modelling.md).
 
 The RRSA is a PMSM (torque constant kT, Nm/A) behind a planetary gearbox (ratio tau_gb,
 machine turns per output turn) driven through the suspension linkage (tau_qc, m of
@@ -7,14 +7,14 @@ force of the RRSA on the sprung mass (N; passive damping: ``F = -c v_rel``):
 
 - machine speed ``w = v_rel tau_gb / tau_qc`` (rad/s);
 - machine torque ``T = F tau_qc / tau_gb`` (Nm), current ``i = F tau_qc / (tau_gb kT)`` (A,
-  the SPEC formula; the torque-producing current, amplitude-invariant q-axis current);
+  the study's formula; the torque-producing current, amplitude-invariant q-axis current);
 - mechanical power ``P_mech = -F v_rel = -T w`` (W, positive = absorbed from the suspension,
   regenerable); electric power ``P_elec = -P_mech + P_loss`` (W, positive = drawn from the
   battery, so regeneration gives a negative P_elec).
 
 Two models (parameter ``model``):
 
-- ``ideal``: the force command is delivered exactly, no losses (the SPEC's vehicle-mode
+- ``ideal``: the force command is delivered exactly, no losses (the study's vehicle-mode
   reference table);
 - ``loss_map`` (the refined model): the machine torque is limited by the maximum-torque /
   field-weakening curve ``|T| <= min(t_max, p_max / |w|)``; rotor inertia, Coulomb friction
@@ -35,7 +35,7 @@ On the map, whose speed grid has a node at w = 0, the p_fixed step becomes a lin
 over the first speed cell.
 
 Realistic mechanical values (:meth:`RrsaParams.refined`): inertia 1.14e-5 kg m^2 and viscous
-5.12e-4 Nms/rad at the shaft are the SPEC's bench figures meq = 5.58 kg and ceq = 250 Ns/m
+5.12e-4 Nms/rad at the shaft are the study's bench figures meq = 5.58 kg and ceq = 250 Ns/m
 at the bench lever (tau_bench = 0.125 m/rad) referred to the shaft (x tau_bench^2 /
 tau_gb^2); seen at the suspension they are 6.6 kg and 295 Ns/m. The Coulomb friction torque
 0.01 Nm (7.6 N at the suspension) is an assumption.
@@ -71,7 +71,7 @@ REFINED_FRICTION_TORQUE = 0.01  # Nm at the machine shaft
 
 @dataclass(frozen=True)
 class RrsaParams(ParamSet):
-    """Parameters of the RRSA machine model (defaults: SPEC section 2 and the module notes)."""
+    """Parameters of the RRSA machine model (defaults: docs/modelling.md and the module notes)."""
 
     error = BenchSimParameterError
     prefix = 'power_monitor'
@@ -408,7 +408,7 @@ class RrsaMachine:
         self.viscous_damping = p.viscous * self.ratio**2
 
     def current_for_force(self, force: npt.ArrayLike) -> FloatArray:
-        """Current (A) for a force F (N): ``F tau_qc / (tau_gb kT)`` (SPEC section 3)."""
+        """Current (A) for a force F (N): ``F tau_qc / (tau_gb kT)`` (docs/modelling.md)."""
         p = self.params
         f = np.asarray(force, dtype=float)
         return _scalar_or_array(f * p.tau_qc / (p.tau_gb * p.kt))

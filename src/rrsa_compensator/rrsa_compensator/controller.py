@@ -13,7 +13,7 @@ integral and for the derivative filter::
 Anti-windup by clamping: while the output is saturated and the error drives it further
 into saturation, the integral keeps its previous value.
 
-Compensators (SPEC section 3), designed in continuous time from the nominal bench model at
+Compensators (docs/modelling.md), designed in continuous time from the nominal bench model at
 ``design_damping`` and discretised with Tustin at the loop rate:
 
 - ``inverse``: ``theta_cmd = T(s)^-1 (1/(tau s + 1))^4 theta_ref``, T the closed-loop
@@ -36,7 +36,7 @@ Compensators (SPEC section 3), designed in continuous time from the nominal benc
   resonance, beyond what three coefficients can invert); ATS removes what is left: the
   damping mismatch and the design's own closure lag (2.5 ms for the inverse at 250 Hz).
 
-``design_model``: the bench calibration the designs are made on: empty for SPEC's nominal bench,
+``design_model``: the bench calibration the designs are made on: empty for the study's nominal bench,
 else a parameter file (the ``bench_plant`` section of ``rrsa identify``'s bench_params.yaml, the
 format ``--params`` takes).
 
@@ -148,7 +148,7 @@ class ControllerParams(ParamSet):
 
 
 def design_bench(path: str) -> BenchParams:
-    """The bench model designs are made on: SPEC's nominal bench for ``''``, else the ``bench_plant``
+    """The bench model designs are made on: the study's nominal bench for ``''``, else the ``bench_plant``
     section of the parameter file ``path`` (``bench_plant: {ros__parameters: {...}}`` or
     ``bench_plant: {...}``; other sections are ignored)."""
     if not path:
@@ -340,7 +340,7 @@ class KollmorgenController:
 
     def __init__(self, params: ControllerParams, bench: BenchParams | None = None, dt: float = DT) -> None:
         """``bench``: the model the compensator is designed from (default: ``params.design_model``,
-        SPEC section 2's nominal bench unless it names a file, so perturbing the simulated bench tests
+        the nominal bench of docs/modelling.md unless it names a file, so perturbing the simulated bench tests
         the design's robustness)."""
         self.dt = dt
         self.bench = bench if bench is not None else design_bench(params.design_model)

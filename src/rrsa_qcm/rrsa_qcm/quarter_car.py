@@ -6,7 +6,7 @@ velocity held over the step (so the road is piecewise linear, exactly as the roa
 produces it) and the damper force F on the sprung mass (+F pushes the sprung mass up and
 the unsprung mass down), both held over the step (zero-order hold, as on the real-time unit).
 
-The equations (SPEC section 3)::
+The equations (docs/modelling.md)::
 
     ms zs'' = -ks (zs - zu) - cs (zs' - zu') + F
     mu zu'' =  ks (zs - zu) + cs (zs' - zu') - F + (Ft - Fz0)

@@ -7,7 +7,7 @@ straight line, so ``zdot[k]`` is the velocity held over ``[t[k], t[k+1])`` and
 ``z[k+1] == z[k] + zdot[k] / fs`` holds to rounding. Heights are measured from the road
 under the wheel at ``t = 0`` (the quarter car starts at its loaded equilibrium): ``z[0] = 0``.
 
-ISO 8608 (SPEC section 3): the displacement PSD over the spatial frequency n (cycle/m) is
+ISO 8608 (docs/modelling.md): the displacement PSD over the spatial frequency n (cycle/m) is
 ``Gd(n) = Gd(n0) * (n / n0)**-2`` with ``n0 = 0.1`` cycle/m. At a speed V (m/s) the time
 frequency is ``f = n * V`` and the one-sided PSDs become
 

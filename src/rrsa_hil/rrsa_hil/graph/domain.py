@@ -11,11 +11,11 @@ port mapping refuses IDs above 232 (UDP ports past 65535), so IDs above that nee
 with another port base (the fault suite has one).
 
 A lock only keeps out runs that take it. Nodes of a run whose launcher was killed before
-issue 11, or a graph started by hand with ``ros2 run``, hold no lock: :func:`nodes_on_domain`
+it could stop them, or a graph started by hand with ``ros2 run``, hold no lock: :func:`nodes_on_domain`
 asks the domain itself which nodes are alive (a short graph query in a process of its own, as
 ``ros2 node list`` does), and the run script refuses a domain where nodes of its graph run.
 
-A graph split across hosts (``run_graph.sh --nodes ...`` on each, issue 13) needs one domain ID on
+A graph split across hosts (``run_graph.sh --nodes ...`` on each) needs one domain ID on
 every host: a lock here is per machine, so such a run takes its ID from ``--domain`` or
 ``ROS_DOMAIN_ID`` and never picks one. Discovery stays on this machine unless asked otherwise
 (:func:`set_discovery`): ``--peers`` adds named hosts (``ROS_STATIC_PEERS``), ``--discovery subnet``
@@ -164,7 +164,7 @@ def set_discovery(env: MutableMapping[str, str], peers: Sequence[str] = (), disc
     """Set the discovery variables of a run's processes in ``env``; one line for the run's log.
 
     * no ``peers``, no ``discovery``: ``ROS_AUTOMATIC_DISCOVERY_RANGE`` as the environment has it, else
-      ``LOCALHOST`` (as before issue 13);
+      ``LOCALHOST`` (the default);
     * ``peers``: ``ROS_STATIC_PEERS=A;B`` and ``LOCALHOST``: rmw_fastrtps (Jazzy, participant.cpp) then
       drops multicast discovery, keeps this machine (127.0.0.1 as a peer, shared memory and UDP) and
       adds each peer to the initial peers, so the named hosts and nothing else are reached;

@@ -8,7 +8,7 @@ bag misses steps the loop did run. With 50 ms the repair comes in time.
 Participants announce themselves every 100 ms instead of 3 s (``leaseAnnouncement``; the lease stays
 20 s): a new process (``ros2 node list``, ``ros2 topic echo``: a fresh node spun 0.5 s) that misses
 the first exchange with a busy graph otherwise waits up to 3 s for the next announcement, and
-lists 0 to 5 of the six nodes (issue 10; test/hil/graph/test_tools_discovery.py).
+lists 0 to 5 of the six nodes (test/hil/graph/test_tools_discovery.py).
 """
 
 from __future__ import annotations

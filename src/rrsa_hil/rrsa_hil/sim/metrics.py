@@ -68,7 +68,7 @@ METRICS: tuple[MetricSpec, ...] = (
         'mean electric power (− = regenerated), W',
         'mean electric power drawn from the battery (negative: regenerated)',
     ),
-    MetricSpec('conversion_efficiency', '-', 'conversion efficiency, -', 'from the energies (SPEC section 3)'),
+    MetricSpec('conversion_efficiency', '-', 'conversion efficiency, -', 'from the energies (docs/modelling.md)'),
     MetricSpec('rrsa_current_rms', 'A', 'RRSA current RMS, A', 'RMS RRSA (MPPM) current'),
     MetricSpec('kollmorgen_current_rms', 'A', 'Kollmorgen current RMS, A', 'RMS Kollmorgen current', ('hil',)),
     MetricSpec(

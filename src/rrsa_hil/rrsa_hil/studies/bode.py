@@ -350,7 +350,7 @@ def _bode_markdown(r: BodeResult, path: Path) -> Path:
     p250, p500 = (r.fcut_predicted[fc] for fc in FCUTS)
     sections = [
         (
-            'Jeep quarter car, bench model of SPEC section 2, loop at 4 kHz. Responses and poles of the composed '
+            'Jeep quarter car, bench model of docs/modelling.md, loop at 4 kHz. Responses and poles of the composed '
             'discrete loop (`rrsa_hil.sim.linear`), compensators designed at 0 Ns/m (`compensator.design_damping`).'
         ),
         '## Bench alone (PID + plant), `bode_bench.png`\n\n'
@@ -390,7 +390,7 @@ def _bode_markdown(r: BodeResult, path: Path) -> Path:
                 ['250 vs 500', pct(rel(i250, i500), 1), pct(rel(p250, p500), 1)],
             ],
         )
-        + '\n\nSPEC section 5 reports about −28 % for the lab bench.',
+        + '\n\nThe study reports about −28 % for the lab bench.',
     ]
     return write_md(path, 'Bode plots and HIL pole maps', sections)
 

@@ -1,20 +1,20 @@
 """Bench calibration study: what the garbled bench figures (Jm, Ap, V) do to the HIL figures.
 
-SPEC section 2 leaves three bench values to a reading of the study's garbled units: the motor
+The study leaves three bench values to a reading of the study's garbled units: the motor
 inertia Jm, the piston area Ap and the compressed oil volume V. This study sweeps them around
-SPEC's checked reading (4e-4 kg m^2, 9.2e-4 m^2, 1e-4 m^3) and, for each calibration, computes
+the study's checked reading (4e-4 kg m^2, 9.2e-4 m^2, 1e-4 m^3) and, for each calibration, computes
 without any time simulation (linearised loop, road PSD; the compensator designed on that
 calibrated bench at 0 Ns/m, as the lab would):
 
-- the stability pattern SPEC requires: the bench alone stable; the uncompensated loop unstable
+- the study's stability pattern: the bench alone stable; the uncompensated loop unstable
   at 1000 and 2000 Ns/m with mu = 40 kg and stable with mu = 320 kg; inverse (f_cut 250 and
   500 Hz) stable at 1000 and 2000 Ns/m; model following stable from 0 to 3000 Ns/m;
-- the uncompensated growth rates (SPEC: about 0.24 and 1.6 1/s), the bench's -3 dB bandwidth
+- the uncompensated growth rates (study: about 0.24 and 1.6 1/s), the bench's -3 dB bandwidth
   and phase at 12.5 Hz (about 7 Hz and -115 deg), the oil mode (the study: "around 15 Hz");
-- the Kollmorgen current RMS, ISO-B 70 km/h, inverse f_cut 250 Hz, bench at 1000 Ns/m (SPEC:
-  about 19 A), and its change from f_cut 500 to 250 Hz (SPEC: about -28 %);
+- the Kollmorgen current RMS, ISO-B 70 km/h, inverse f_cut 250 Hz, bench at 1000 Ns/m (study:
+  about 19 A), and its change from f_cut 500 to 250 Hz (study: about -28 %);
 - the robustness figures: worst deviation of that current for +-10 % on each factor of the
-  robustness study (issue 4 asks tens of percent for the unsprung mass, below 1 % for piston
+  robustness study (the lab asks tens of percent for the unsprung mass, below 1 % for piston
   mass and bench dissipation).
 
 The current is ``G_p^-1 theta_out`` (plant inverse times the measured rotation). The unsprung mass
@@ -51,9 +51,9 @@ MOTOR_INERTIA = (2e-4, 4e-4, 8e-4)
 PISTON_AREA = (4.6e-4, 9.2e-4, 1.84e-3)
 OIL_VOLUME = (1e-4, 2.5e-4, 1e-3, 3e-3)
 SWEPT = ('bench_plant.motor_inertia', 'bench_plant.piston_area', 'bench_plant.oil_volume')
-#: SPEC section 2's checked reading.
+#: The study's checked reading (docs/modelling.md).
 SPEC_READING = {'bench_plant.motor_inertia': 4e-4, 'bench_plant.piston_area': 9.2e-4, 'bench_plant.oil_volume': 1e-4}
-#: SPEC section 5 figures (and issue 4's robustness wish) the calibration is measured against.
+#: The study's figures (docs/modelling.md) and the lab's robustness wish the calibration is measured against.
 SPEC_TARGETS = {
     'growth_1000_per_s': 0.24,
     'growth_2000_per_s': 1.6,
@@ -173,12 +173,12 @@ class CalibrationResult:
 
     @property
     def spec(self) -> Mapping[str, Any]:
-        """The row of SPEC's checked reading."""
+        """The row of the study's checked reading."""
         return next(r for r in self.rows if all(r[k] == v for k, v in SPEC_READING.items()))
 
     @property
     def kept(self) -> list[Mapping[str, Any]]:
-        """The calibrations keeping SPEC's stability pattern."""
+        """The calibrations keeping the study's stability pattern."""
         return [r for r in self.rows if r['stability_pattern']]
 
     @property
@@ -202,11 +202,11 @@ class CalibrationResult:
         return [
             f'calibration: {len(self.rows)} calibrations, {len(self.kept)} keep the stability pattern; largest '
             f'unsprung-mass effect on the Kollmorgen current among them {best["mu_dev_pct"]:.1f} % '
-            f'({_label(best)}), {best_all["mu_dev_pct"]:.1f} % over all; SPEC reading '
+            f'({_label(best)}), {best_all["mu_dev_pct"]:.1f} % over all; study reading '
             f'{spec["mu_dev_pct"]:.1f} %',
             f'calibration: pattern kept and unsprung-mass effect >= {SPEC_TARGETS["mu_dev_pct"]:g} %: '
             f'{len(strong)} calibrations'
-            + ('' if not strong else f', f_cut 500 -> 250 Hz {_range(strong, "fcut_250_vs_500_pct")} % (SPEC -28 %)'),
+            + ('' if not strong else f', f_cut 500 -> 250 Hz {_range(strong, "fcut_250_vs_500_pct")} % (study -28 %)'),
         ]
 
 
@@ -235,10 +235,10 @@ def render_calibration(res: CalibrationResult, out: Path) -> list[Path]:
     rows, spec, kept, strong, best, best_all = res.rows, res.spec, res.kept, res.strong, res.best, res.best_all
     files = [write_csv(out / 'calibration.csv', SWEPT, rows, KEYS), _plot(out / 'calibration.png', rows, spec)]
     findings = [
-        f"- {len(rows)} calibrations, {len(kept)} keep SPEC's stability pattern, "
+        f"- {len(rows)} calibrations, {len(kept)} keep the study's stability pattern, "
         f'{sum(1 for r in kept if r["within_drive_limit"])} of these with a current RMS below a third of the '
         'drive limit (where the linear figures stand).',
-        f"- SPEC's checked reading: unsprung mass {spec['mu_dev_pct']:.2f} %, piston mass {spec['mp_dev_pct']:.2f} %, "
+        f"- the study's checked reading: unsprung mass {spec['mu_dev_pct']:.2f} %, piston mass {spec['mp_dev_pct']:.2f} %, "
         f'cp {spec["cp_dev_pct"]:.2f} %, ceq {spec["ceq_dev_pct"]:.2f} %, cg {spec["cg_dev_pct"]:.2f} % '
         f'(worst of +-10 %); current {spec["kollmorgen_current_rms"]:.1f} A, f_cut 500 -> 250 Hz '
         f'{spec["fcut_250_vs_500_pct"]:+.1f} %, growth {spec["growth_1000_per_s"]:.2f} / '
@@ -254,9 +254,9 @@ def render_calibration(res: CalibrationResult, out: Path) -> list[Path]:
             '.'
             if not strong
             else f'; there f_cut 500 -> 250 Hz changes the current by {_range(strong, "fcut_250_vs_500_pct")} % '
-            f'(SPEC about -28 %), the current is {_range(strong, "kollmorgen_current_rms")} A (SPEC about 19 A), '
+            f'(study about -28 %), the current is {_range(strong, "kollmorgen_current_rms")} A (study about 19 A), '
             f'the growth rates {_range(strong, "growth_1000_per_s")} / {_range(strong, "growth_2000_per_s")} 1/s '
-            '(SPEC about 0.24 / 1.6).'
+            '(study about 0.24 / 1.6).'
         ),
     ]
     headers = [
@@ -294,11 +294,11 @@ def render_calibration(res: CalibrationResult, out: Path) -> list[Path]:
     ]
     sections = [
         (
-            "Bench calibrations (Jm, Ap, V) around SPEC's checked reading, each with the compensator designed "
+            "Bench calibrations (Jm, Ap, V) around the study's checked reading, each with the compensator designed "
             'on that bench at 0 Ns/m. Figures from the linearised loop and the ISO-B 70 km/h road PSD (no time '
             'simulation). Current: Kollmorgen RMS, inverse f_cut 250 Hz, bench at 1000 Ns/m. mu, mp, cp, ceq, cg: '
             'worst |relative change| of that current for -10 % / +10 % on the unsprung mass, piston mass, piston '
-            "viscous, RRSA viscous and motor viscous coefficient. Pattern: SPEC's stability pattern kept "
+            "viscous, RRSA viscous and motor viscous coefficient. Pattern: the study's stability pattern kept "
             '(uncompensated unstable at 1000 and 2000 Ns/m with mu 40 kg, stable with 320 kg; inverse 250/500 Hz '
             'stable at 1000 and 2000 Ns/m; model following stable 0..3000 Ns/m; the bench alone stable). '
             '* after the current: RMS above a third of the 90 A limit, the drive would saturate and the linear '
@@ -337,10 +337,10 @@ def _plot(path: Path, rows: Sequence[Mapping[str, Any]], spec: Mapping[str, Any]
             facecolors='none',
             edgecolors='red',
             linewidths=1.5,
-            label="SPEC's checked reading",
+            label="the study's checked reading",
         )
-        ax.axvline(SPEC_TARGETS[key], color='red', ls='--', lw=1.0, label=f'SPEC: {SPEC_TARGETS[key]:g}')
-        ax.axhline(SPEC_TARGETS['mu_dev_pct'], color='black', ls=':', lw=1.0, label='10 % (issue 4: "tens of %")')
+        ax.axvline(SPEC_TARGETS[key], color='red', ls='--', lw=1.0, label=f'study: {SPEC_TARGETS[key]:g}')
+        ax.axhline(SPEC_TARGETS['mu_dev_pct'], color='black', ls=':', lw=1.0, label='10 % (the lab: "tens of %")')
         ax.set_xscale(xscale)
         ax.set_xlabel(xlabel)
         ax.set_ylabel('unsprung mass ±10 %: worst change of the current, %')
@@ -350,6 +350,6 @@ def _plot(path: Path, rows: Sequence[Mapping[str, Any]], spec: Mapping[str, Any]
         fig.colorbar(sc, ax=axes[0].tolist(), label='oil mode, Hz')
     fig.suptitle(
         'Bench calibration (Jm, Ap, V): unsprung-mass sensitivity of the Kollmorgen current vs the '
-        'SPEC figures it trades against (HIL ISO-B 70 km/h, spectral)'
+        'study figures it trades against (HIL ISO-B 70 km/h, spectral)'
     )
     return save(fig, path)

@@ -1,4 +1,4 @@
-"""Damping-sweep study (issue 12, Must show "Damping sweep"): compensation that follows the bench's damping.
+"""Damping-sweep study (docs/studies.md): compensation that follows the bench's damping.
 
 The HIL scenario of the other bench studies (ISO-B 70 km/h, the jeep), every compensator designed
 at 0 Ns/m (``compensator.design_damping``), the bench's damping (``bench_plant.damping``) swept

@@ -1,4 +1,4 @@
-"""Margins study (issue 12, items 2 and 4): where each compensator keeps the HIL loop stable, and by how much.
+"""Margins study (docs/studies.md): where each compensator keeps the HIL loop stable, and by how much.
 
 For each compensator kind (none, inverse, model following, scheduled, adaptive) on the HIL scenario
 (ISO-B 70 km/h, the jeep), from the linearised discrete loop (:mod:`rrsa_hil.sim.stability`, loop

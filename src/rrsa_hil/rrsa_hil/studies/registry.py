@@ -1,4 +1,4 @@
-"""``rrsa study NAME --out DIR [--duration S] [--jobs N | --scheduler ADDR]``: the lab's studies (issue 4, SPEC section 4).
+"""``rrsa study NAME --out DIR [--duration S] [--jobs N | --scheduler ADDR]``: the lab's studies (docs/studies.md).
 
 Each study computes a result object (numbers, arrays, rows; no matplotlib), then renders it into
 DIR: a CSV (swept parameters by their ``node.parameter`` names, then the metric keys of

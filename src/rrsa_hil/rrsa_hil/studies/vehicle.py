@@ -39,17 +39,17 @@ from rrsa_hil.studies.common import (
 
 VEHICLE_SCENARIO = 'vehicle_iso_b_70'
 BUMP_SCENARIO = 'bump_30mm_50'
-#: SPEC section 3 sky-hook grid, Ns/m.
+#: docs/modelling.md sky-hook grid, Ns/m.
 SKYHOOK_C = (100.0, 200.0, 500.0, 1000.0, 1200.0, 1500.0, 2000.0, 2500.0, 3000.0)
 SKYHOOK_CS = (1000.0, 2000.0, 3000.0, 5000.0, 10000.0, 20000.0, 30000.0, 40000.0, 50000.0)
 TRADE_OFF = (1200.0, 10000.0)
-#: SPEC section 3 spring-negation sweep, Ns/m.
+#: docs/modelling.md spring-negation sweep, Ns/m.
 SPRING_NEGATION_C = (0.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 1200.0, 1500.0, 2000.0, 2500.0, 3000.0, 5000.0)
 MODELS = ('ideal', 'loss_map')
 MAP_METRICS = ('comfort_rms', 'road_holding', 'mean_power_mech', 'conversion_efficiency')
 TABLE_KEYS = ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_rms')
 
-#: SPEC section 5, vehicle mode, Stelvio, ISO-B 70 km/h, 30 s, ideal RRSA.
+#: docs/modelling.md, vehicle mode, Stelvio, ISO-B 70 km/h, 30 s, ideal RRSA.
 SPEC_TABLE: dict[str, dict[str, float | None]] = {
     'passive c=2500': {'comfort_rms': 0.54, 'road_holding': 0.090, 'mean_power_mech': 29.6, 'rrsa_current_rms': None},
     'sky-hook c=1200, c_s=10000': {
@@ -237,7 +237,7 @@ class SkyhookResult:
                 f'I_rrsa {m["rrsa_current_rms"]:.2f} A, efficiency {fmt(m["conversion_efficiency"], 3)}'
             )
             if model == 'ideal':
-                line += ' (vs SPEC: ' + ', '.join(f'{k} {pct(rel(m[k], SPEC_TRADE_OFF[k]), 1)}' for k in TABLE_KEYS) + ')'
+                line += ' (vs study: ' + ', '.join(f'{k} {pct(rel(m[k], SPEC_TRADE_OFF[k]), 1)}' for k in TABLE_KEYS) + ')'
             out.append(line)
             tr = self.trends[model]
             out.append(
@@ -256,7 +256,7 @@ def _grid_of(ms: Sequence[Mapping[str, Any]], keys: Sequence[str], shape: tuple[
 def skyhook(
     duration: float | None = None, jobs: int = 1, log: Log | None = None, models: Sequence[str] = MODELS
 ) -> SkyhookResult:
-    """Sky-hook grid (SPEC): c x c_s, Stelvio ISO-B 70 km/h vehicle mode, ideal and loss-map RRSA."""
+    """Sky-hook grid (the study): c x c_s, Stelvio ISO-B 70 km/h vehicle mode, ideal and loss-map RRSA."""
     log = log or Log('skyhook')
     duration = DEFAULT_DURATION if duration is None else duration
     cc, ss = _skyhook_mesh()
@@ -294,7 +294,7 @@ def render_skyhook(r: SkyhookResult, out: Path) -> list[Path]:
     sections = [
         (
             f'Stelvio quarter car, ISO-B road at 70 km/h, vehicle mode, {r.duration:g} s, road seed 1, '
-            f"sky-hook `F = -c_s zs' - c (zs' - zu')`. Grid of SPEC section 3 "
+            f"sky-hook `F = -c_s zs' - c (zs' - zu')`. Grid of docs/modelling.md "
             f'({len(SKYHOOK_C)} x {len(SKYHOOK_CS)}), one batched engine run per RRSA model. '
             'loss_map: `power_monitor.model = loss_map` with the refined inertia, viscous drag and '
             'friction of `RrsaParams.refined()`.'
@@ -312,9 +312,9 @@ def render_skyhook(r: SkyhookResult, out: Path) -> list[Path]:
         if model == 'ideal':
             m = r.trade_off[model]
             sections.append(
-                '## Trade-off point c = 1200, c_s = 10000 Ns/m vs SPEC section 5 (ideal RRSA)\n\n'
+                '## Trade-off point c = 1200, c_s = 10000 Ns/m vs docs/modelling.md (ideal RRSA)\n\n'
                 + md_table(
-                    ['metric', 'this run', 'SPEC', 'deviation'],
+                    ['metric', 'this run', 'study', 'deviation'],
                     [[k, fmt(m[k], 4), fmt(SPEC_TRADE_OFF[k], 4), pct(rel(m[k], SPEC_TRADE_OFF[k]), 1)] for k in TABLE_KEYS],
                 )
             )
@@ -381,7 +381,7 @@ class SpringNegationResult:
 def spring_negation(
     duration: float | None = None, jobs: int = 1, log: Log | None = None, models: Sequence[str] = MODELS
 ) -> SpringNegationResult:
-    """Spring-negation damping sweep (SPEC): c in 0..5000 Ns/m, Stelvio ISO-B 70 km/h, vehicle mode."""
+    """Spring-negation damping sweep (the study): c in 0..5000 Ns/m, Stelvio ISO-B 70 km/h, vehicle mode."""
     log = log or Log('spring_negation')
     duration = DEFAULT_DURATION if duration is None else duration
     tasks = [
@@ -412,7 +412,7 @@ def spring_negation(
 
 
 def _spec_spring_negation() -> list[tuple[float, Mapping[str, float | None]]]:
-    """(c, SPEC figures) of the spring-negation rows of :data:`SPEC_TABLE`."""
+    """(c, study figures) of the spring-negation rows of :data:`SPEC_TABLE`."""
     return [(float(n.rsplit('=', 1)[1]), ref) for n, ref in SPEC_TABLE.items() if n.startswith('spring')]
 
 
@@ -422,7 +422,7 @@ def render_spring_negation(r: SpringNegationResult, out: Path) -> list[Path]:
     sections = [
         (
             f'Stelvio quarter car, ISO-B 70 km/h, vehicle mode, {r.duration:g} s, road seed 1, spring negation '
-            "`F = ks (zs - zu) - c (zs' - zu')`, damping sweep of SPEC section 3."
+            "`F = ks (zs - zu) - c (zs' - zu')`, damping sweep of docs/modelling.md."
         )
     ]
     for model in r.models:
@@ -442,7 +442,7 @@ def render_spring_negation(r: SpringNegationResult, out: Path) -> list[Path]:
                     [f'{cv:g}', *[f'{fmt(m[k], 3)} / {fmt(ref[k], 3)} ({pct(rel(m[k], ref[k]), 1)})' for k in TABLE_KEYS]]
                 )
             sections.append(
-                '## Against SPEC section 5 (ideal RRSA; this run / SPEC (deviation))\n\n'
+                '## Against docs/modelling.md (ideal RRSA; this run / study (deviation))\n\n'
                 + md_table(['c, Ns/m', 'comfort, m/s^2', 'eta_rh', 'P_mech, W', 'I_rrsa, A'], spec_rows)
             )
     fig, axes = figure(2, 3, (14.0, 8.0))
@@ -453,7 +453,7 @@ def render_spring_negation(r: SpringNegationResult, out: Path) -> list[Path]:
                 ax.plot(c, -r.curves[model]['mean_power_elec'], 'v:', label='loss_map: regenerated power −P_elec')
         if key in TABLE_KEYS:
             pts = [(cv, ref[key]) for cv, ref in _spec_spring_negation() if ref[key] is not None]
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], 'kx', ms=9, mew=2, label='SPEC table (ideal)')
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], 'kx', ms=9, mew=2, label='study table (ideal)')
         ax.set_xlabel('relative damping c, Ns/m')
         ax.set_ylabel(METRIC_LABELS[key])
         ax.grid(True, alpha=0.3)
@@ -539,7 +539,7 @@ def comparison(duration: float | None = None, jobs: int = 1, log: Log | None = N
 
 
 def render_comparison(r: ComparisonResult, out: Path) -> list[Path]:
-    """``comparison.csv``, ``.png`` (bars against the SPEC table) and ``.md``."""
+    """``comparison.csv``, ``.png`` (bars against the study table) and ``.md``."""
     sections = [
         (
             'Stelvio quarter car, vehicle mode, ideal RRSA. ISO-B at 70 km/h: '
@@ -566,7 +566,7 @@ def render_comparison(r: ComparisonResult, out: Path) -> list[Path]:
             trows.append(cells)
         hdr = ['strategy', 'comfort, m/s^2', 'comfort class', 'eta_rh', 'P_mech, W', 'I_rrsa, A', 'unsprung acc, m/s^2']
         if scen == VEHICLE_SCENARIO:
-            hdr.append('vs SPEC (comfort, eta_rh, P, I)')
+            hdr.append('vs study (comfort, eta_rh, P, I)')
         sections.append(f'## {road}\n\n' + md_table(hdr, trows))
     fig, axes = figure(2, 4, (15.0, 7.5))
     names = [n for n, _ in STRATEGIES]
@@ -584,7 +584,7 @@ def render_comparison(r: ComparisonResult, out: Path) -> list[Path]:
                     'k_',
                     ms=30,
                     mew=2.5,
-                    label='SPEC table',
+                    label='study table',
                 )
                 ax.legend(fontsize=7, loc='lower right', framealpha=0.9)
             ax.set_xticks(x, ['passive', 'sky-hook', 'spring neg.'])

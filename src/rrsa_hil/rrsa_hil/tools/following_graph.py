@@ -1,4 +1,4 @@
-"""The damping staircase in the node graph, through the parameter service (issue 12, Must show "Damping sweep").
+"""The damping staircase in the node graph, through the parameter service (docs/studies.md).
 
 ``python -m rrsa_hil.tools.following_graph --out DIR [--variants NAME ...] [--levels 0,1000,...] [--segment S]``
 

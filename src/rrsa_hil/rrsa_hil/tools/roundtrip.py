@@ -54,7 +54,7 @@ poll_raw          145 - 195         220-8000   75-135
 * So one DDS hop costs ~90-110 us here at best: a lockstep step that needs four sequential
   hops (quarter_car -> compensator -> bench_plant -> quarter_car + the step release) costs
   ~0.4 ms, i.e. a real-time factor near 0.6 at 4 kHz before any computation.
-* Issue 10 (2026-12-15, quiet machine, n = 2000): ``events_raw`` (``rclpy.experimental.EventsExecutor``)
+* Measured 2026-12-15 (quiet machine, n = 2000): ``events_raw`` (``rclpy.experimental.EventsExecutor``)
   between two processes 305 us median (p90 401) against ``waitset_raw`` 149 (194) and ``executor_raw``
   193 (284). Inside one process (``--inprocess``, two nodes of one context; what composition costs):
   ``waitset_raw`` 28 us (p90 35, 31 us of CPU), ``events_raw`` 31 (32, 33), ``executor_raw`` 249
