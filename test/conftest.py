@@ -1,6 +1,6 @@
 """Shared fixtures: every ROS test on a domain of its own, localhost only; a small tmpfs for disk-full tests.
 
-The one domain helper of the tests is :func:`rrsa_hil.graph.domain.held_domain` (the run
+The tests' domains and their one helper are in graphkit (:func:`graphkit.held_test_domain`, the run
 script's lock files): a test holds its domain for as long as it runs, so no other test, pytest
 worker, checkout or run script on this machine joins its graph.
 """
@@ -12,19 +12,14 @@ import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
+import graphkit as gk
 import pytest
-
-from rrsa_hil.graph.domain import held_domain
-
-#: Domains of the function-scoped ROS tests (the run script picks from 100..199; Fast DDS's
-#: default ports end at 232).
-TEST_DOMAINS = range(200, 233)
 
 
 @pytest.fixture
 def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     """A ROS domain ID held for this test, set in the environment with localhost discovery."""
-    with held_domain(TEST_DOMAINS, wait=300.0) as dom:
+    with gk.held_test_domain() as dom:
         monkeypatch.setenv('ROS_DOMAIN_ID', str(dom))
         monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         yield dom
@@ -32,8 +27,15 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
 
 @pytest.fixture
 def ros_env(ros_domain: int) -> dict[str, str]:
-    """The environment of a ROS test's processes (:func:`ros_domain` set in it)."""
-    return dict(os.environ)
+    """The environment of a ROS test's processes (:func:`ros_domain` set in it, output unbuffered)."""
+    return dict(os.environ, PYTHONUNBUFFERED='1')
+
+
+@pytest.fixture(scope='module')
+def module_ros_env() -> Iterator[dict[str, str]]:
+    """:func:`ros_env` for a module's fixtures (a run shared by its tests): a domain held for the module."""
+    with gk.held_test_domain() as dom:
+        yield gk.domain_environ(dom)
 
 
 @pytest.fixture

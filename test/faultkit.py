@@ -30,6 +30,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import graphkit as gk
 import numpy as np
 from numpy.testing import assert_allclose
 from rosbags.rosbag2 import Reader
@@ -45,13 +46,10 @@ from rrsa_hil.sim.engine import LOOP_SIGNALS_HIL
 from rrsa_msgs_py import contract as C
 from rrsa_qcm.road import RoadProfile
 
-ROOT = Path(__file__).resolve().parents[1]
-PYTHON = str(ROOT / '.venv' / 'bin' / 'python')
-RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
-RUN_GRAPH = str(ROOT / 'scripts' / 'run_graph.sh')
+ROOT, PYTHON, RRSA, RUN_GRAPH = gk.ROOT, gk.PYTHON, gk.RRSA, gk.RUN_GRAPH
 
 #: Domains of the fault suite (one per ROS test group; groups never run at the same time).
-DOMAIN_KILL, DOMAIN_RECORDER, DOMAIN_INJECT, DOMAIN_PARAMS, DOMAIN_SIGNALS, DOMAIN_TRIP, DOMAIN_WATCHDOG = range(248, 255)
+DOMAIN_KILL, DOMAIN_RECORDER, DOMAIN_INJECT, DOMAIN_PARAMS, DOMAIN_SIGNALS, DOMAIN_TRIP, DOMAIN_WATCHDOG = gk.FAULT_DOMAINS
 #: Seconds a test waits for its domain while another run of the suite (another checkout, a CI
 #: job) holds it, instead of joining that run's graph.
 DOMAIN_WAIT = 900.0
@@ -125,22 +123,13 @@ def kill_all(marker: str) -> None:
             pass
 
 
-def wait_for(predicate: Any, timeout: float, what: str, period: float = 0.05) -> None:
-    t0 = time.monotonic()
-    while not predicate():
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f'timed out after {timeout:.0f} s waiting for {what}')
-        time.sleep(period)
+def wait_for(predicate: Any, timeout: float, what: str, period: float = 0.05, seen: Any = None) -> None:
+    """:func:`graphkit.wait_until` (``seen()``: what to show when it times out)."""
+    gk.wait_until(predicate, what, seen or (lambda: 'not yet'), timeout, period=period)
 
 
 def log_has(path: Path, text: str) -> bool:
     return path.is_file() and text in path.read_text(errors='replace')
-
-
-def wait_started(logs: Path, node: str, timeout: float = 60.0) -> None:
-    """Until ``node`` logged that it starts its first step."""
-    log = logs / f'{node}.log'
-    wait_for(lambda: log_has(log, 'starting'), timeout, f'{node} to start ({log})')
 
 
 # --------------------------------------------------------------------------- bag checks
@@ -337,7 +326,12 @@ class Monitor:
 
     def wait_step(self, k: int, timeout: float = 90.0) -> None:
         """Until the loop's /clock reached step ``k`` (the run is under way)."""
-        wait_for(lambda: self.step() >= k, timeout, f'the loop to reach step {k} (monitor in {self.dir})')
+        wait_for(
+            lambda: self.step() >= k,
+            timeout,
+            f'the loop to reach step {k} (monitor in {self.dir})',
+            seen=lambda: f'step {self.step()} on /clock',
+        )
 
     def stop(self) -> None:
         """Stopped as the run script stops a node (SIGINT, SIGTERM, SIGKILL)."""

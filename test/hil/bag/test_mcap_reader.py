@@ -8,10 +8,7 @@ The graph runs on a ROS_DOMAIN_ID of its own (90..97, a lock file per ID), local
 from __future__ import annotations
 
 import math
-import os
 import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -22,7 +19,6 @@ from rosbags.typesys import Stores, get_typestore
 from rrsa_hil.bag.io import bag_info
 from rrsa_hil.bag.reader import read_run
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.domain import held_domain
 from rrsa_hil.graph.runner import GraphRun, bag_metrics
 from rrsa_msgs_py import contract as C
 
@@ -30,33 +26,25 @@ pytestmark = pytest.mark.ros
 
 DURATION = 0.25
 N = round(DURATION * C.STEP_HZ) + 1
-DOMAINS = range(90, 98)
 PER_STEP = [t.name for t in C.topics_for_mode('hil', per_step=True)]
 
 
-@contextmanager
-def ros_domain() -> Iterator[dict[str, str]]:
-    """Environment of one ROS test: a free domain of 90..97 (the run script's lock files), localhost only."""
-    with held_domain(DOMAINS) as dom:
-        yield dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-
-
-def _record(out: Path, storage: str) -> Path:
+def _record(out: Path, storage: str, env: dict[str, str]) -> Path:
     cfg = load('iso_b_70', {'duration': DURATION})
-    with ros_domain() as env, GraphRun(cfg, out, storage=storage, env=env, quiet=True) as run:
+    with GraphRun(cfg, out, storage=storage, env=env, quiet=True) as run:
         code, message = run.wait(300)
     assert code == 0, message
     return out / 'bag'
 
 
 @pytest.fixture(scope='module')
-def mcap_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _record(tmp_path_factory.mktemp('mcap_run'), 'mcap')
+def mcap_bag(module_ros_env: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _record(tmp_path_factory.mktemp('mcap_run'), 'mcap', module_ros_env)
 
 
 @pytest.fixture(scope='module')
-def sqlite3_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _record(tmp_path_factory.mktemp('sqlite3_run'), 'sqlite3')
+def sqlite3_bag(module_ros_env: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _record(tmp_path_factory.mktemp('sqlite3_run'), 'sqlite3', module_ros_env)
 
 
 def test_every_message_of_a_run_s_mcap_is_found_by_the_independent_mcap_reader_with_its_type(mcap_bag: Path) -> None:

@@ -4,12 +4,12 @@ engine to 1e-9 across a mid-run damping change made through the parameter servic
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
+import graphkit as gk
 import numpy as np
 import pytest
-from test_graph import SIGNALS_HIL, _assert_signals_equal, _param, _wait_started  # this folder (pytest rootdir-relative import)
+from test_graph import SIGNALS_HIL, _assert_signals_equal, _param  # this folder (pytest rootdir-relative import)
 
 from rrsa_hil.bag.reader import read_run
 from rrsa_hil.config.scenario import load
@@ -26,8 +26,8 @@ def test_a_following_compensator_in_the_graph_equals_the_engine_across_a_damping
     # Designed at 0 Ns/m, the bench starts at 1000 and goes to 4000 mid-run.
     cfg = load('iso_b_70', {'duration': 3.0, 'compensator.kind': kind, 'compensator.design_damping': 0.0})
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
-        _wait_started(graph, 'bench_plant')
-        time.sleep(0.5)
+        gk.wait_started(graph.out / 'logs', 'bench_plant', alive=gk.graph_alive(graph))
+        gk.wait_step(graph.out, 1, alive=gk.graph_alive(graph))  # under way: the change lands after step 0
         ok = _param(ros_env, 'set', '/bench_plant', 'damping', '4000.0')
         code, message = graph.wait(timeout=300)
     assert code == 0, message

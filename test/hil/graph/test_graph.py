@@ -8,6 +8,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import graphkit as gk
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -25,23 +26,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[3]
 SCENARIOS = ROOT / 'src' / 'rrsa_hil' / 'rrsa_hil' / 'config' / 'scenarios'
-RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
 SIGNALS_HIL = LOOP_SIGNALS_HIL
-
-
-def _wait_started(run: GraphRun, node: str, timeout: float = 30.0, log_name: str | None = None) -> None:
-    """Until ``node`` logged its start (in its own log, or in ``log_name``'s: a composed process)."""
-    log = run.out / 'logs' / f'{log_name or node}.log'
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if log.exists() and any(f'[{node}]' in line and 'starting' in line for line in log.read_text().splitlines()):
-            return
-        time.sleep(0.05)
-    pytest.fail(f'{node} did not start: {log.read_text() if log.exists() else "no log"}')
-
-
-def _param(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([RRSA, 'param', *args], env=env, capture_output=True, text=True, timeout=30)
+_param = gk.param
 
 
 def _assert_signals_equal(engine: dict[str, np.ndarray], graph: dict[str, np.ndarray], names: tuple[str, ...]) -> None:
@@ -70,8 +56,8 @@ def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(
     # must land before the run ends, also on a loaded machine.
     cfg = load('iso_b_70', {'duration': 3.0})
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose) as graph:
-        _wait_started(graph, C.NODE_BENCH_PLANT, log_name=_log_of(compose, C.NODE_BENCH_PLANT))
-        time.sleep(0.5)
+        gk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT, _log_of(compose, C.NODE_BENCH_PLANT), alive=gk.graph_alive(graph))
+        gk.wait_step(graph.out, 1, alive=gk.graph_alive(graph))  # under way: the change lands after step 0
         ok = _param(ros_env, 'set', '/bench_plant', 'damping', '1500.0')
         bad = _param(ros_env, 'set', '/bench_plant', 'damping', '-5.0')
         nan = _param(ros_env, 'set', '/bench_plant', 'damping', 'nan')
@@ -159,7 +145,7 @@ def test_run_script_prints_the_bag_metrics_as_its_last_line(ros_env: dict[str, s
     scen = tmp_path / 'mine.yaml'
     scen.write_text((SCENARIOS / 'bump_30mm_50.yaml').read_text())
     proc = subprocess.run(
-        ['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'mine.yaml', '--duration', '0.3', '--out', 'run'],
+        ['bash', gk.RUN_GRAPH, 'mine.yaml', '--duration', '0.3', '--out', 'run'],
         env=ros_env,
         capture_output=True,
         text=True,
@@ -194,7 +180,7 @@ def test_run_script_refuses_an_unknown_parameter_with_exit_code_2(tmp_path: Path
     proc = subprocess.run(
         [
             'bash',
-            str(ROOT / 'scripts' / 'run_graph.sh'),
+            gk.RUN_GRAPH,
             'iso_b_70',
             '--set',
             'bench_plant.dampin=3',

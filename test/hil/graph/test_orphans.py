@@ -29,7 +29,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import faultkit as fk  # noqa: E402
-from conftest import TEST_DOMAINS  # noqa: E402
+import graphkit as gk  # noqa: E402
 
 from rrsa_hil.bag.reader import read_run  # noqa: E402
 from rrsa_hil.config.scenario import load  # noqa: E402
@@ -63,18 +63,10 @@ def launch(out: Path, env: dict[str, str], *args: str) -> subprocess.Popen[str]:
 
 
 def wait_running(proc: subprocess.Popen[str], out: Path, timeout: float = 90.0) -> None:
-    """Until the loop runs (road_profile started and the recorder has written a progress file)."""
-
-    def running() -> bool:
-        if proc.poll() is not None:
-            raise AssertionError(f'the run script ended early ({proc.returncode}): {proc.communicate()[1]}')
-        return (
-            fk.log_has(out / 'logs' / f'{C.NODE_ROAD_PROFILE}.log', 'starting')
-            and (out / 'logs' / 'recorder_stats.json').is_file()
-        )
-
-    fk.wait_for(running, timeout, f'the run in {out} to start')
-    time.sleep(1.0)  # some hundred steps into the run
+    """Until the loop runs: road_profile started and the recorder has some hundred steps."""
+    alive = gk.procs_alive([proc])
+    gk.wait_started(out / 'logs', C.NODE_ROAD_PROFILE, timeout=timeout, alive=alive)
+    gk.wait_step(out, 300, timeout, alive=alive)
 
 
 def assert_no_process_left(marker: Path, within: float = NO_ORPHAN_S) -> float:
@@ -145,7 +137,7 @@ def test_a_sighup_stops_the_run_like_ctrl_c_and_a_second_run_on_its_domain_or_ou
         # A domain the launcher picked itself: it says so and moves on to the next free one.
         busy = int(ros_env['ROS_DOMAIN_ID'])
         picks = iter([(busy, open(os.devnull))])  # noqa: SIM115 - closed by _take_domain
-        monkeypatch.setattr(runner, 'pick_domain', lambda: next(picks, None) or pick_domain(TEST_DOMAINS))
+        monkeypatch.setattr(runner, 'pick_domain', lambda: next(picks, None) or pick_domain(gk.TEST_DOMAINS))
         unset = {k: v for k, v in ros_env.items() if k != 'ROS_DOMAIN_ID'}
         picker = GraphRun(load('iso_b_70', {'duration': 1.0}), tmp_path / 'picked', env=unset)
         try:

@@ -18,9 +18,9 @@ in ``--compose all`` too. So every name must come within :data:`LISTEN_S` every 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
+import graphkit as gk
 import pytest
 
 from rrsa_hil.config.scenario import load
@@ -57,11 +57,8 @@ def test_a_fresh_tool_finds_every_node_and_loop_topic_of_a_full_speed_run_within
     nodes = set(nodes_for('hil'))
     topics = {t.name for t in C.topics_for_mode('hil', per_step=True)}
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose) as graph:
-        stats = graph.out / 'logs' / 'recorder_stats.json'
-        t0 = time.monotonic()
-        while not (stats.exists() and json.loads(stats.read_text() or '{}').get('steps', 0) > 1000):
-            assert time.monotonic() - t0 < 90, 'the run did not get going'
-            time.sleep(0.2)
+        stats = gk.stats_file(graph.out)
+        gk.wait_step(graph.out, 1001, alive=gk.graph_alive(graph))
         seen = [what_a_tool_sees(ros_env, spin=LISTEN_S) for _ in range(PROBES)]
         running = json.loads(stats.read_text())
         assert all(p.popen.poll() is None for p in graph.procs), 'the run ended during the probes'

@@ -38,6 +38,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import graphkit as gk
 import pytest
 from test_graph import SIGNALS_HIL, _assert_metrics_equal, _assert_signals_equal  # this folder (pytest's rootdir-relative import)
 
@@ -51,8 +52,7 @@ from rrsa_msgs_py.exit_codes import ExitCode
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[3]
-RUN_GRAPH = str(ROOT / 'scripts' / 'run_graph.sh')
-RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
+RUN_GRAPH, RRSA = gk.RUN_GRAPH, gk.RRSA
 #: The vehicle side of a HIL run: everything but the bench, the recorder included.
 VEHICLE_SIDE = ','.join(
     n for n in (C.NODE_ROAD_PROFILE, C.NODE_QUARTER_CAR, C.NODE_COMPENSATOR, C.NODE_POWER_MONITOR, C.NODE_RECORDER)
@@ -183,18 +183,6 @@ def _side(
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_log(path: Path, text: str, procs: list[subprocess.Popen[str]], timeout: float = 60.0) -> None:
-    """Until ``text`` is in the log ``path`` (fails early when a launcher ended meanwhile)."""
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if path.exists() and text in path.read_text(errors='replace'):
-            return
-        ended = [p.args for p in procs if p.poll() is not None]
-        assert not ended, f'a launcher ended before {text!r} appeared in {path}: {ended}'
-        time.sleep(0.05)
-    pytest.fail(f'{text!r} not in {path} within {timeout:g} s: {path.read_text() if path.exists() else "no log"}')
-
-
 def _finish(procs: list[subprocess.Popen[str]], timeout: float) -> list[tuple[int, str, str]]:
     """(exit code, stdout, stderr) of each launcher; any still running after ``timeout`` is killed."""
     out: list[tuple[int, str, str]] = []
@@ -221,8 +209,8 @@ def test_bench_and_vehicle_on_two_hosts_record_the_single_host_run(hosts: Hosts,
     vehicle = _side(hosts, hosts.vehicle, VEHICLE_SIDE, hosts.bench_addr, tmp_path / 'b', ros_env, duration)
     procs = [bench, vehicle]
     try:
-        _wait_log(tmp_path / 'a' / 'logs' / 'bench_plant.log', ': starting', procs)
-        time.sleep(0.3)
+        gk.wait_started(tmp_path / 'a' / 'logs', C.NODE_BENCH_PLANT, alive=gk.procs_alive(procs))
+        gk.wait_step(tmp_path / 'b', 1, alive=gk.procs_alive(procs))  # under way: the change lands after step 0
         # `ros2 param set` from a third process on the vehicle's host: it reaches the bench over the veth.
         third = {**ros_env, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_STATIC_PEERS': hosts.bench_addr}
         ok = subprocess.run(
@@ -270,11 +258,11 @@ def test_bench_and_vehicle_on_two_hosts_record_the_single_host_run(hosts: Hosts,
     assert spread < 10.0, started
 
     # Speed (reported, not asserted): the same run on one host.
-    two = json.loads((tmp_path / 'b' / 'logs' / 'recorder_stats.json').read_text())
+    two = json.loads(gk.stats_file(tmp_path / 'b').read_text())
     with GraphRun(cfg, tmp_path / 'one', env=ros_env, quiet=True) as single:
         code, message = single.wait(timeout=300)
     assert code == 0, message
-    one = json.loads((tmp_path / 'one' / 'logs' / 'recorder_stats.json').read_text())
+    one = json.loads(gk.stats_file(tmp_path / 'one').read_text())
     print(f'\n[two hosts] start gates opened within {spread:.2f} s of each other on the two hosts')
     print(
         f'[two hosts] {two["steps_per_second"]:.0f} steps/s over the veth ({carried / 1e6:.1f} MB; '
@@ -292,16 +280,8 @@ def test_the_vehicle_side_names_the_bench_that_vanished_and_exits_non_zero(
     vehicle = _side(hosts, hosts.vehicle, VEHICLE_SIDE, hosts.bench_addr, tmp_path / 'b', ros_env, duration)
     procs = [bench, vehicle]
     try:
-        _wait_log(tmp_path / 'a' / 'logs' / 'bench_plant.log', ': starting', procs)
-        stats = tmp_path / 'b' / 'logs' / 'recorder_stats.json'
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if json.loads(stats.read_text())['steps'] > 500:
-                    break
-            except (OSError, ValueError, KeyError):
-                pass
-            time.sleep(0.1)
+        gk.wait_started(tmp_path / 'a' / 'logs', C.NODE_BENCH_PLANT, alive=gk.procs_alive(procs))
+        gk.wait_step(tmp_path / 'b', 501, alive=gk.procs_alive(procs))
         victim = [
             int(pid)
             for pid in _ip('netns', 'pids', hosts.bench).stdout.split()

@@ -1,9 +1,7 @@
 """bag_player: a recorded HIL run replayed onto its topics, recorded again, gives the same bag.
 
-Every ROS test runs on a ROS_DOMAIN_ID of its own (a lock file per ID, as the run script does)
-with localhost discovery, and stops every process it started. The IDs are 90..97: Fast DDS
-refuses IDs above 232 (its port arithmetic overflows 65535), and the rest of the suite uses
-100..231.
+Every ROS test runs on a ROS_DOMAIN_ID of its own (conftest's ``ros_env``; the recorded run on the
+module's, ``module_ros_env``) with localhost discovery, and stops every process it started.
 """
 
 from __future__ import annotations
@@ -16,7 +14,6 @@ import subprocess
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,7 +23,6 @@ import yaml
 from rosbags.rosbag2 import Reader
 
 from rrsa_hil.config.scenario import load
-from rrsa_hil.graph.domain import held_domain
 from rrsa_hil.graph.runner import ROOT, GraphRun, bag_metrics
 from rrsa_msgs_py import contract as C
 
@@ -38,18 +34,10 @@ PLAYER = LIB / 'bag_player'
 RECORDER = LIB / 'recorder'
 DURATION = 0.25
 N = round(DURATION * C.STEP_HZ) + 1
-DOMAINS = range(90, 98)
 PER_STEP = [t.name for t in C.topics_for_mode('hil', per_step=True)]
 
 
 # ------------------------------------------------------------------------------------ helpers
-@contextmanager
-def ros_domain() -> Iterator[dict[str, str]]:
-    """Environment of one ROS test: a free domain of 90..97 (the run script's lock files), localhost only."""
-    with held_domain(DOMAINS) as dom:
-        yield dict(os.environ, ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
-
-
 class Procs:
     """Processes of one test, each in its own session; :meth:`stop` ends them all."""
 
@@ -217,11 +205,11 @@ def probe_factory(monkeypatch: pytest.MonkeyPatch) -> Iterator[Callable[[dict[st
 
 
 @pytest.fixture(scope='module')
-def original(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def original(module_ros_env: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 0.25 s iso_b_70 HIL run recorded by the graph (the bag, with rrsa_params.yaml inside)."""
     out = tmp_path_factory.mktemp('original')
     cfg = load('iso_b_70', {'duration': DURATION})
-    with ros_domain() as env, GraphRun(cfg, out, env=env, quiet=True) as run:
+    with GraphRun(cfg, out, env=module_ros_env, quiet=True) as run:
         code, message = run.wait(300)
     assert code == 0, message
     assert (out / 'bag' / 'rrsa_params.yaml').is_file()
@@ -230,30 +218,30 @@ def original(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 # -------------------------------------------------------------------------------------- tests
 def test_a_recording_of_the_replay_has_the_same_messages_and_metrics_as_the_original(
-    original: Path, tmp_path: Path, procs: Procs
+    ros_env: dict[str, str], original: Path, tmp_path: Path, procs: Procs
 ) -> None:
     new = tmp_path / 'replayed'
-    with ros_domain() as env:
-        procs.start(
-            'recorder',
-            [
-                str(RECORDER),
-                '--ros-args',
-                '-p',
-                'mode:=hil',
-                '-p',
-                f'duration:={DURATION}',
-                '-p',
-                f'bag:={new}',
-                '-p',
-                'stall_timeout:=20.0',
-            ],
-            env,
-        )
-        procs.start('bag_player', player_cmd(tmp_path, original, rate=0.0, wait_for_subscribers=1), env)
-        rc = procs.wait('recorder', 120)
-        assert rc == 0, procs.log('recorder')
-        assert procs.wait('bag_player', 60) == 0, procs.log('bag_player')
+    env = ros_env
+    procs.start(
+        'recorder',
+        [
+            str(RECORDER),
+            '--ros-args',
+            '-p',
+            'mode:=hil',
+            '-p',
+            f'duration:={DURATION}',
+            '-p',
+            f'bag:={new}',
+            '-p',
+            'stall_timeout:=20.0',
+        ],
+        env,
+    )
+    procs.start('bag_player', player_cmd(tmp_path, original, rate=0.0, wait_for_subscribers=1), env)
+    rc = procs.wait('recorder', 120)
+    assert rc == 0, procs.log('recorder')
+    assert procs.wait('bag_player', 60) == 0, procs.log('bag_player')
     shutil.copy(original / 'rrsa_params.yaml', new / 'rrsa_params.yaml')
 
     before, after = raw_messages(original), raw_messages(new)
@@ -287,18 +275,18 @@ def test_a_recording_of_the_replay_has_the_same_messages_and_metrics_as_the_orig
 
 @pytest.mark.parametrize('clock', [False, True], ids=['without_clock', 'with_clock'])
 def test_a_replay_restricted_to_two_topics_publishes_only_those(
-    original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe], clock: bool
+    ros_env: dict[str, str], original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe], clock: bool
 ) -> None:
     chosen = [C.TOPIC_MEASURED, C.TOPIC_LOAD_CELL]
     before = raw_messages(original)
-    with ros_domain() as env:
-        probe = probe_factory(env, list(before))
-        player = procs.start(
-            'bag_player', player_cmd(tmp_path, original, rate=0.0, topics=chosen, clock=clock, wait_for_subscribers=1), env
-        )
-        probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
-        assert player.returncode == 0, procs.log('bag_player')
-        probe.take_all({t: N for t in chosen} | ({C.TOPIC_CLOCK: N} if clock else {}))
+    env = ros_env
+    probe = probe_factory(env, list(before))
+    player = procs.start(
+        'bag_player', player_cmd(tmp_path, original, rate=0.0, topics=chosen, clock=clock, wait_for_subscribers=1), env
+    )
+    probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
+    assert player.returncode == 0, procs.log('bag_player')
+    probe.take_all({t: N for t in chosen} | ({C.TOPIC_CLOCK: N} if clock else {}))
     for topic in chosen:
         assert [r.buf for r in probe.got[topic]] == [b for _, b in before[topic]], topic
     expected = set(chosen) | ({C.TOPIC_CLOCK} if clock else set())
@@ -319,35 +307,33 @@ def test_a_replay_restricted_to_two_topics_publishes_only_those(
 
 
 def test_start_offset_skips_the_steps_before_it(
-    original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]
+    ros_env: dict[str, str], original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]
 ) -> None:
     offset = 0.1  # s of bag time: steps 0..399 skipped
     skip = round(offset * C.STEP_HZ)
-    with ros_domain() as env:
-        probe = probe_factory(env, list(raw_messages(original)))  # every replayed topic has a subscriber
-        player = procs.start(
-            'bag_player', player_cmd(tmp_path, original, rate=0.0, start_offset=offset, wait_for_subscribers=1), env
-        )
-        probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
-        assert player.returncode == 0, procs.log('bag_player')
-        probe.take_all({t: N - skip for t in PER_STEP})
+    env = ros_env
+    probe = probe_factory(env, list(raw_messages(original)))  # every replayed topic has a subscriber
+    player = procs.start('bag_player', player_cmd(tmp_path, original, rate=0.0, start_offset=offset, wait_for_subscribers=1), env)
+    probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
+    assert player.returncode == 0, procs.log('bag_player')
+    probe.take_all({t: N - skip for t in PER_STEP})
     for topic in PER_STEP:
         assert probe.steps(topic) == list(range(skip, N)), topic
     assert probe.got[C.TOPIC_DAMPING] == []  # its only event acts from step 0
 
 
 def test_rate_paces_the_replay_on_bag_time(
-    original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]
+    ros_env: dict[str, str], original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]
 ) -> None:
     rate = 0.25  # 0.25 s of bag time in 1 s of wall time
-    with ros_domain() as env:
-        probe = probe_factory(env, [C.TOPIC_MEASURED])
-        player = procs.start(
-            'bag_player', player_cmd(tmp_path, original, rate=rate, topics=[C.TOPIC_MEASURED], wait_for_subscribers=1), env
-        )
-        probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
-        assert player.returncode == 0, procs.log('bag_player')
-        probe.take_all({C.TOPIC_MEASURED: N})
+    env = ros_env
+    probe = probe_factory(env, [C.TOPIC_MEASURED])
+    player = procs.start(
+        'bag_player', player_cmd(tmp_path, original, rate=rate, topics=[C.TOPIC_MEASURED], wait_for_subscribers=1), env
+    )
+    probe.spin_until(lambda: player.poll() is not None, 60, 'end of the player')
+    assert player.returncode == 0, procs.log('bag_player')
+    probe.take_all({C.TOPIC_MEASURED: N})
     got = probe.got[C.TOPIC_MEASURED]
     assert probe.steps(C.TOPIC_MEASURED) == list(range(N))
     span = got[-1].t - got[0].t
@@ -361,41 +347,41 @@ def test_rate_paces_the_replay_on_bag_time(
 
 
 def test_loop_replays_the_bag_again_from_the_start_until_stopped(
-    original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]
+    ros_env: dict[str, str], original: Path, tmp_path: Path, procs: Procs, probe_factory: Callable[..., Probe]
 ) -> None:
-    with ros_domain() as env:
-        probe = probe_factory(env, [C.TOPIC_MEASURED])
-        player = procs.start(
-            'bag_player',
-            player_cmd(tmp_path, original, rate=0.0, loop=True, topics=[C.TOPIC_MEASURED], wait_for_subscribers=1),
-            env,
-        )
-        probe.spin_until(lambda: len(probe.got[C.TOPIC_MEASURED]) >= 2 * N + 10, 60, 'two passes')
-        assert player.poll() is None, procs.log('bag_player')  # still looping
-        procs.interrupt('bag_player')
-        assert procs.wait('bag_player', 15) == 130, procs.log('bag_player')
+    env = ros_env
+    probe = probe_factory(env, [C.TOPIC_MEASURED])
+    player = procs.start(
+        'bag_player',
+        player_cmd(tmp_path, original, rate=0.0, loop=True, topics=[C.TOPIC_MEASURED], wait_for_subscribers=1),
+        env,
+    )
+    probe.spin_until(lambda: len(probe.got[C.TOPIC_MEASURED]) >= 2 * N + 10, 60, 'two passes')
+    assert player.poll() is None, procs.log('bag_player')  # still looping
+    procs.interrupt('bag_player')
+    assert procs.wait('bag_player', 15) == 130, procs.log('bag_player')
     steps = probe.steps(C.TOPIC_MEASURED)
     assert steps[: 2 * N + 10] == [*range(N), *range(N), *range(10)]
     assert 'pass 2: ' in procs.log('bag_player')
 
 
-def test_bad_parameters_exit_with_code_2_and_say_why(original: Path, tmp_path: Path) -> None:
+def test_bad_parameters_exit_with_code_2_and_say_why(ros_env: dict[str, str], original: Path, tmp_path: Path) -> None:
     cases = [
         ({'topics': ['/no/such/topic']}, '/no/such/topic not in'),
         ({'rate': -1.0}, 'rate'),
         ({'bag': str(tmp_path / 'missing')}, 'no rosbag2 bag'),
     ]
-    with ros_domain() as env:
-        for params, text in cases:
-            bag = Path(params.pop('bag', original))
-            proc = subprocess.run(player_cmd(tmp_path, bag, **params), env=env, capture_output=True, text=True, timeout=60)
-            assert proc.returncode == 2, (params, proc.stdout, proc.stderr)
-            assert text in proc.stderr, (params, proc.stderr)
-        proc = subprocess.run(
-            [str(PLAYER), '--ros-args', '-p', f'bag:={original}', '-p', 'rate:=0'],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        assert proc.returncode == 2 and 'rate:=0.0' in proc.stderr, proc.stderr
+    env = ros_env
+    for params, text in cases:
+        bag = Path(params.pop('bag', original))
+        proc = subprocess.run(player_cmd(tmp_path, bag, **params), env=env, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2, (params, proc.stdout, proc.stderr)
+        assert text in proc.stderr, (params, proc.stderr)
+    proc = subprocess.run(
+        [str(PLAYER), '--ros-args', '-p', f'bag:={original}', '-p', 'rate:=0'],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2 and 'rate:=0.0' in proc.stderr, proc.stderr
