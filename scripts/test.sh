@@ -1,15 +1,35 @@
 #!/usr/bin/env bash
-# The test command: set up everything, then run the whole suite.
-#   scripts/test.sh [PYTEST ARGS...]     e.g. scripts/test.sh -m "not ros"  (the quick part)
+# The test command: set up everything, then run the whole suite (ruff, layers, mypy, pytest).
+#   scripts/test.sh [PYTEST ARGS...]          e.g. scripts/test.sh test/qcm -k road
+#   scripts/test.sh --quick [PYTEST ARGS...]  under 3 minutes: ruff, layers, the tests that start no
+#                                             ROS graph and are not slow, and one graph smoke run (mypy: --mypy)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+quick=0
+mypy=1
+if [ "${1:-}" = "--quick" ]; then
+  quick=1
+  mypy=0
+  shift
+  if [ "${1:-}" = "--mypy" ]; then
+    mypy=1
+    shift
+  fi
+fi
 bash scripts/setup.sh
 export PATH="$(pwd)/.venv/bin:$PATH"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export MPLBACKEND=Agg
-echo "[test] ruff check, ruff format --check, import layers, mypy" >&2
+echo "[test] ruff check, ruff format --check, import layers$([ "$mypy" = 1 ] && echo ', mypy')" >&2
 .venv/bin/ruff check src test scripts
 .venv/bin/ruff format --check src test scripts
 .venv/bin/python scripts/check_layers.py
-.venv/bin/mypy
-.venv/bin/python -m pytest -q "$@"
+if [ "$mypy" = 1 ]; then
+  .venv/bin/mypy
+fi
+if [ "$quick" = 1 ]; then
+  # The unit tests, and one short process-per-node graph run whose bag equals the engine (marker smoke).
+  .venv/bin/python -m pytest -q -m "(not ros and not slow) or smoke" "$@"
+else
+  .venv/bin/python -m pytest -q "$@"
+fi

@@ -48,6 +48,28 @@ def _log_of(compose: str | None, node: str) -> str:
     return node if compose is None else 'graph'
 
 
+@pytest.mark.smoke
+def test_a_one_second_graph_of_a_process_per_node_records_every_step_equal_to_the_engine(
+    ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """The smoke run of ``scripts/test.sh --quick``: every per-step topic once per step, the signals
+    and metrics of the bag those of the engine to 1e-9."""
+    cfg = load('iso_b_70', {'duration': 1.0})
+    with gk.start_run(cfg, tmp_path / 'run', ros_env) as graph:
+        code, message = graph.wait(timeout=300)
+    assert code == 0, message
+    bag = read_run(graph.bag)
+    n = cfg.n_steps
+    for spec in C.topics_for_mode('hil', per_step=True):
+        assert bag.counts[spec.name] == n, spec.name
+    assert bag.duplicates == 0
+    engine = run(cfg)
+    _assert_signals_equal(engine.signals, bag.signals, SIGNALS_HIL)
+    m_bag = metrics_of(bag, cfg.quarter_car.static_load, cfg.controller.current_limit, expected_steps=n)
+    _assert_metrics_equal(engine.metrics, m_bag)
+    assert m_bag['complete'] is True and m_bag['steps'] == n
+
+
 @MODES
 def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(
     ros_env: dict[str, str], tmp_path: Path, compose: str | None
