@@ -126,6 +126,7 @@ SETTINGS = AtsSettings(
 )
 
 
+@pytest.mark.slow
 def test_ats_adapts_to_a_slower_bench_than_its_model_and_tracks_it() -> None:
     # Coefficients start from a 250 Hz closure; the plant closes at 120 Hz (twice the lag).
     wc = 2.0 * math.pi * 250.0

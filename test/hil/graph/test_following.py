@@ -23,8 +23,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 def test_a_following_compensator_in_the_graph_equals_the_engine_across_a_damping_change(
     ros_env: dict[str, str], tmp_path: Path, kind: str
 ) -> None:
-    # Designed at 0 Ns/m, the bench starts at 1000 and goes to 4000 mid-run.
-    cfg = load('iso_b_70', {'duration': 3.0, 'compensator.kind': kind, 'compensator.design_damping': 0.0})
+    # Designed at 0 Ns/m, the bench starts at 1000 and goes to 4000 mid-run (one parameter call, ~1 s:
+    # 2 s of simulated time, ~8 s of wall time on 2 cores, leave thousands of steps after it).
+    cfg = load('iso_b_70', {'duration': 2.0, 'compensator.kind': kind, 'compensator.design_damping': 0.0})
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True) as graph:
         gk.wait_started(graph.out / 'logs', 'bench_plant', alive=gk.graph_alive(graph))
         gk.wait_step(graph.out, 1, alive=gk.graph_alive(graph))  # under way: the change lands after step 0
@@ -40,7 +41,7 @@ def test_a_following_compensator_in_the_graph_equals_the_engine_across_a_damping
     engine = run(cfg, changes)
     _assert_signals_equal(engine.signals, bag.signals, (*SIGNALS_HIL, 'theta_target'))
     # Not vacuous: the fixed inverse design on the same run commands another current after the change.
-    fixed = run(load('iso_b_70', {'duration': 3.0, 'compensator.kind': 'inverse', 'compensator.design_damping': 0.0}), changes)
+    fixed = run(load('iso_b_70', {'duration': 2.0, 'compensator.kind': 'inverse', 'compensator.design_damping': 0.0}), changes)
     after = slice(k_change, None)
     assert np.max(np.abs(fixed.signals['koll_current'][after] - bag.signals['koll_current'][after])) > 1e-3
     log = (graph.out / 'logs' / 'compensator.log').read_text()

@@ -6,6 +6,7 @@ import json
 import re
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import graphkit as gk
@@ -74,15 +75,15 @@ def test_a_one_second_graph_of_a_process_per_node_records_every_step_equal_to_th
 def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(
     ros_env: dict[str, str], tmp_path: Path, compose: str | None
 ) -> None:
-    # 3 s of simulated time (~12 s of wall time on 2 cores): the three parameter calls (~1 s each)
-    # must land before the run ends, also on a loaded machine.
-    cfg = load('iso_b_70', {'duration': 3.0})
+    # 2 s of simulated time (~8 s of wall time on 2 cores): the parameter calls (~1 s each; the three
+    # sets at once, the get after them) must land before the run ends, also on a loaded machine.
+    cfg = load('iso_b_70', {'duration': 2.0})
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose) as graph:
         gk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT, _log_of(compose, C.NODE_BENCH_PLANT), alive=gk.graph_alive(graph))
         gk.wait_step(graph.out, 1, alive=gk.graph_alive(graph))  # under way: the change lands after step 0
-        ok = _param(ros_env, 'set', '/bench_plant', 'damping', '1500.0')
-        bad = _param(ros_env, 'set', '/bench_plant', 'damping', '-5.0')
-        nan = _param(ros_env, 'set', '/bench_plant', 'damping', 'nan')
+        # The refused values may reach the node before or after 1500: either way the value stays 1500.
+        with ThreadPoolExecutor(3) as pool:
+            ok, bad, nan = pool.map(lambda v: _param(ros_env, 'set', '/bench_plant', 'damping', v), ['1500.0', '-5.0', 'nan'])
         got = _param(ros_env, 'get', '/bench_plant', 'damping')
         code, message = graph.wait(timeout=300)
     assert code == 0, message

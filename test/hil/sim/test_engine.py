@@ -109,6 +109,7 @@ def spectral_vehicle() -> dict[tuple[str, float, float], dict[str, Any]]:
 # --- vehicle mode: SPEC section 5 -------------------------------------------------------
 
 
+@pytest.mark.slow  # the 30 s vehicle batches of vehicle_metrics
 @pytest.mark.parametrize('cell', CELLS, ids=_cell_id)
 def test_vehicle_mode_reproduces_the_spec_table_on_average_over_4_roads(
     cell: tuple[tuple[str, float, float], str], vehicle_metrics: dict
@@ -126,6 +127,7 @@ def test_spectral_predictor_reproduces_the_spec_table(cell: tuple[tuple[str, flo
     assert_allclose(spectral_vehicle[row][key], expected, rtol=WIDE_CELLS.get(cell, TABLE_RTOL))
 
 
+@pytest.mark.slow  # the 30 s vehicle batches of vehicle_metrics
 def test_sky_hook_trade_off_is_more_comfortable_than_passive_and_spring_negation_softer_still(vehicle_metrics: dict) -> None:
     comfort = {row: _mean(ms, 'comfort_rms') for row, ms in vehicle_metrics.items()}
     holding = {row: _mean(ms, 'road_holding') for row, ms in vehicle_metrics.items()}
@@ -135,6 +137,7 @@ def test_sky_hook_trade_off_is_more_comfortable_than_passive_and_spring_negation
     assert holding[sn[0]] < holding[sn[1]] < holding[sn[2]]
 
 
+@pytest.mark.slow  # the 30 s vehicle batches of vehicle_metrics
 @pytest.mark.parametrize('row', [('passive', 2500.0, 10000.0), ('skyhook', 1200.0, 10000.0)], ids=['passive', 'skyhook'])
 @pytest.mark.parametrize('key', KEYS)
 def test_spectral_prediction_agrees_with_240_s_of_time_simulation_within_5_percent(
@@ -143,6 +146,7 @@ def test_spectral_prediction_agrees_with_240_s_of_time_simulation_within_5_perce
     assert_allclose(_mean(vehicle_metrics[row], key), spectral_vehicle[row][key], rtol=0.05)
 
 
+@pytest.mark.slow  # the 30 s vehicle batches of vehicle_metrics
 def test_ideal_rrsa_recovers_all_mechanical_power_and_draws_the_force_current(vehicle_metrics: dict) -> None:
     for m in vehicle_metrics[('skyhook', 1200.0, 10000.0)]:
         assert_allclose(m['mean_power_elec'], -m['mean_power_mech'], rtol=1e-9)

@@ -17,8 +17,8 @@ sys.modules['matplotlib'] = None
 from rrsa_hil.studies import bench, calibration, vehicle
 from rrsa_hil.studies.common import Log
 
-b = bench.bode(duration=0.25, jobs=1, log=Log('bode', io.StringIO()))
-c = vehicle.comparison(duration=0.25, jobs=1, log=Log('comparison', io.StringIO()))
+b = bench.bode(duration=0.25, jobs=2, log=Log('bode', io.StringIO()))
+c = vehicle.comparison(duration=0.25, jobs=2, log=Log('comparison', io.StringIO()))
 loaded = sorted(m for m in sys.modules if m.startswith('matplotlib.') or (m == 'matplotlib' and sys.modules[m] is not None))
 print(json.dumps({
     'matplotlib': loaded,
@@ -37,6 +37,9 @@ print(json.dumps({
     'comparison_summary': c.summary,
 }))
 """
+
+
+pytestmark = pytest.mark.slow  # the bode and comparison studies, short (outside scripts/test.sh --quick)
 
 
 @pytest.fixture(scope='module')

@@ -17,6 +17,8 @@ from rrsa_hil.studies import following as fol
 from rrsa_hil.studies.common import Log, read_csv
 from rrsa_hil.studies.registry import STUDIES, study
 
+pytestmark = pytest.mark.slow  # a staircase study (outside scripts/test.sh --quick)
+
 LEVELS = (0.0, 2500.0, 5000.0)
 DURATION = 2.0
 SEGMENT = 1.0

@@ -18,6 +18,9 @@ from rrsa_hil.studies import margins as mg
 from rrsa_hil.studies.common import Log, read_csv
 from rrsa_hil.studies.registry import STUDIES, study
 
+#: The reduced grid still takes the longest of the non-ROS tests (outside scripts/test.sh --quick).
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope='module')
 def result(tmp_path_factory: pytest.TempPathFactory) -> tuple[mg.MarginsResult, Path]:
@@ -27,7 +30,8 @@ def result(tmp_path_factory: pytest.TempPathFactory) -> tuple[mg.MarginsResult, 
     patch.setattr(mg, 'DELAYS', (0, 30, 90))
     patch.setattr(mg, 'CUTOFFS', (60.0, 1500.0))
     try:
-        res = mg.margins(jobs=1, log=Log('margins', io.StringIO()))
+        # Two workers on two cores (the points are independent; forked workers see the patched grid).
+        res = mg.margins(jobs=2, log=Log('margins', io.StringIO()))
         out = tmp_path_factory.mktemp('margins')
         files = mg.render_margins(res, out)
     finally:
