@@ -6,8 +6,10 @@ import json
 import re
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import graphkit as gk
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -25,23 +27,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[3]
 SCENARIOS = ROOT / 'src' / 'rrsa_hil' / 'rrsa_hil' / 'config' / 'scenarios'
-RRSA = str(ROOT / '.venv' / 'bin' / 'rrsa')
 SIGNALS_HIL = LOOP_SIGNALS_HIL
-
-
-def _wait_started(run: GraphRun, node: str, timeout: float = 30.0, log_name: str | None = None) -> None:
-    """Until ``node`` logged its start (in its own log, or in ``log_name``'s: a composed process)."""
-    log = run.out / 'logs' / f'{log_name or node}.log'
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if log.exists() and any(f'[{node}]' in line and 'starting' in line for line in log.read_text().splitlines()):
-            return
-        time.sleep(0.05)
-    pytest.fail(f'{node} did not start: {log.read_text() if log.exists() else "no log"}')
-
-
-def _param(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([RRSA, 'param', *args], env=env, capture_output=True, text=True, timeout=30)
+_param = gk.param
 
 
 def _assert_signals_equal(engine: dict[str, np.ndarray], graph: dict[str, np.ndarray], names: tuple[str, ...]) -> None:
@@ -62,19 +49,41 @@ def _log_of(compose: str | None, node: str) -> str:
     return node if compose is None else 'graph'
 
 
+@pytest.mark.smoke
+def test_a_one_second_graph_of_a_process_per_node_records_every_step_equal_to_the_engine(
+    ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """The smoke run of ``scripts/test.sh --quick``: every per-step topic once per step, the signals
+    and metrics of the bag those of the engine to 1e-9."""
+    cfg = load('iso_b_70', {'duration': 1.0})
+    with gk.start_run(cfg, tmp_path / 'run', ros_env) as graph:
+        code, message = graph.wait(timeout=300)
+    assert code == 0, message
+    bag = read_run(graph.bag)
+    n = cfg.n_steps
+    for spec in C.topics_for_mode('hil', per_step=True):
+        assert bag.counts[spec.name] == n, spec.name
+    assert bag.duplicates == 0
+    engine = run(cfg)
+    _assert_signals_equal(engine.signals, bag.signals, SIGNALS_HIL)
+    m_bag = metrics_of(bag, cfg.quarter_car.static_load, cfg.controller.current_limit, expected_steps=n)
+    _assert_metrics_equal(engine.metrics, m_bag)
+    assert m_bag['complete'] is True and m_bag['steps'] == n
+
+
 @MODES
 def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(
     ros_env: dict[str, str], tmp_path: Path, compose: str | None
 ) -> None:
-    # 3 s of simulated time (~12 s of wall time on 2 cores): the three parameter calls (~1 s each)
-    # must land before the run ends, also on a loaded machine.
-    cfg = load('iso_b_70', {'duration': 3.0})
+    # 2 s of simulated time (~8 s of wall time on 2 cores): the parameter calls (~1 s each; the three
+    # sets at once, the get after them) must land before the run ends, also on a loaded machine.
+    cfg = load('iso_b_70', {'duration': 2.0})
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose) as graph:
-        _wait_started(graph, C.NODE_BENCH_PLANT, log_name=_log_of(compose, C.NODE_BENCH_PLANT))
-        time.sleep(0.5)
-        ok = _param(ros_env, 'set', '/bench_plant', 'damping', '1500.0')
-        bad = _param(ros_env, 'set', '/bench_plant', 'damping', '-5.0')
-        nan = _param(ros_env, 'set', '/bench_plant', 'damping', 'nan')
+        gk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT, _log_of(compose, C.NODE_BENCH_PLANT), alive=gk.graph_alive(graph))
+        gk.wait_step(graph.out, 1, alive=gk.graph_alive(graph))  # under way: the change lands after step 0
+        # The refused values may reach the node before or after 1500: either way the value stays 1500.
+        with ThreadPoolExecutor(3) as pool:
+            ok, bad, nan = pool.map(lambda v: _param(ros_env, 'set', '/bench_plant', 'damping', v), ['1500.0', '-5.0', 'nan'])
         got = _param(ros_env, 'get', '/bench_plant', 'damping')
         code, message = graph.wait(timeout=300)
     assert code == 0, message
@@ -159,7 +168,7 @@ def test_run_script_prints_the_bag_metrics_as_its_last_line(ros_env: dict[str, s
     scen = tmp_path / 'mine.yaml'
     scen.write_text((SCENARIOS / 'bump_30mm_50.yaml').read_text())
     proc = subprocess.run(
-        ['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'mine.yaml', '--duration', '0.3', '--out', 'run'],
+        ['bash', gk.RUN_GRAPH, 'mine.yaml', '--duration', '0.3', '--out', 'run'],
         env=ros_env,
         capture_output=True,
         text=True,
@@ -194,7 +203,7 @@ def test_run_script_refuses_an_unknown_parameter_with_exit_code_2(tmp_path: Path
     proc = subprocess.run(
         [
             'bash',
-            str(ROOT / 'scripts' / 'run_graph.sh'),
+            gk.RUN_GRAPH,
             'iso_b_70',
             '--set',
             'bench_plant.dampin=3',

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.graph.outdir import OUT_LOCK, RUN_MARKER, OutDirError, claim_out, foreign_entries, unique_out
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -61,7 +62,7 @@ def previous_run(tmp_path: Path) -> Iterator[Path]:
     (out / 'bag' / 'bag_0.mcap').write_bytes(b'precious')
     (out / 'params.yaml').write_text('recorder: {}\n')
     (out / 'logs').mkdir()
-    for name in ('recorder.log', 'bench_plant.log', 'recorder_stats.json', 'fastdds.xml', 'step_times.npy'):
+    for name in ('recorder.log', 'bench_plant.log', STATS_FILE.name, 'fastdds.xml', 'step_times.npy'):
         (out / 'logs' / name).write_text('x')
     (out / 'tracking.png').write_bytes(b'png')
     yield out
