@@ -1,20 +1,80 @@
-"""Output shared by every command and report: ``--set`` parsing, JSON emission, the number formatter.
+"""Output shared by every command and report: ``--set`` parsing, one-line usage errors, checked
+output paths, JSON emission, the number formatter.
 
 Standard library only (plus the parameter coercion of rrsa_msgs_py), so that any layer may use it.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
+import os
+import tempfile
 from collections.abc import Sequence
-from typing import Any
+from pathlib import Path
+from typing import Any, NoReturn
 
 from rrsa_msgs_py.params import coerce
 
 
 class UsageError(Exception):
     """Bad command-line input (exit code 2)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr (``PROG: error: MESSAGE (PROG --help)``),
+    exit code 2, instead of argparse's usage block and error line. Its subparsers are of this class too."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f'{self.prog}: error: {" ".join(message.split())} (see {self.prog} --help)\n')
+
+
+def _why(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
+def check_output_file(dest: str | os.PathLike[str] | None, option: str = '--json') -> None:
+    """Refuse (:class:`UsageError`, naming ``option`` and the path) an output file that cannot be written:
+    a directory, a path through a missing folder or a file, a read-only place. ``None`` and ``'-'``
+    (stdout) pass. Checked by opening it (an existing file is not truncated, a new one is removed
+    again): permission bits alone say nothing for root or on /proc."""
+    if dest is None or str(dest) == '-':
+        return
+    path = Path(dest)
+    if path.is_dir():
+        msg = f'{option} {path} is a directory, not a file'
+        raise UsageError(msg)
+    existed = path.exists()
+    try:
+        with open(path, 'a'):
+            pass
+    except OSError as exc:
+        msg = f'{option} {path} cannot be written: {_why(exc)}'
+        raise UsageError(msg) from None
+    if not existed:
+        path.unlink(missing_ok=True)
+
+
+def check_output_dir(out: str | os.PathLike[str], option: str = '--out') -> Path:
+    """Create the output folder ``out`` (and its parents) and make sure a file can be written in it;
+    else :class:`UsageError` naming ``option`` and the path (a file, a path through a file, read-only)."""
+    path = Path(out)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        msg = f'{option} {path} is a file, not a folder'
+        raise UsageError(msg) from None
+    except OSError as exc:
+        msg = f'{option} {path} cannot be created: {_why(exc)}'
+        raise UsageError(msg) from None
+    try:
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        msg = f'{option} {path} is not writable: {_why(exc)}'
+        raise UsageError(msg) from None
+    return path
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, Any]:
@@ -43,13 +103,18 @@ def _clean(obj: Any) -> Any:
 
 
 def emit(obj: Any, dest: str | None) -> None:
-    """Write JSON to ``dest`` ('-' for stdout)."""
+    """Write JSON to ``dest`` ('-' for stdout); a file that cannot be written is a :class:`UsageError`
+    naming it (check it before the work with :func:`check_output_file`)."""
     text = json.dumps(_clean(obj), indent=None if dest == '-' else 2, sort_keys=False)
     if dest is None or dest == '-':
         print(text, flush=True)
-    else:
+        return
+    try:
         with open(dest, 'w') as fh:
             fh.write(text + '\n')
+    except OSError as exc:
+        msg = f'cannot write {dest}: {_why(exc)}'
+        raise UsageError(msg) from None
 
 
 # --- numbers in reports, tables and titles ------------------------------------------------------

@@ -44,10 +44,11 @@ from scipy.optimize import least_squares
 
 from rrsa_bench_sim.bench import SENSOR_FILTERS, BenchParams, discrete_model, sensor_filter
 from rrsa_hil.analysis.figures import figure, save
-from rrsa_hil.bag.reader import params_of, read_run
+from rrsa_hil.analysis.run import read_bag
+from rrsa_hil.bag.reader import BagRun, params_file, params_of
 from rrsa_hil.config.run import build_config
 from rrsa_hil.errors import HilError
-from rrsa_hil.output import emit, fmt
+from rrsa_hil.output import check_output_dir, emit, fmt
 from rrsa_msgs_py import contract as C
 
 #: Default fitted parameters: the motor + pump inertia Jm, the oil volume V and the piston viscous coefficient cp.
@@ -413,17 +414,29 @@ def bench_of_params(params: Mapping[str, Mapping[str, Any]], overrides: Mapping[
     return build_config(values).bench
 
 
+#: The bench's topics a HIL run records and the fit reads (a vehicle-mode run has none of them).
+BENCH_TOPICS = (C.TOPIC_KOLLMORGEN_CURRENT, C.TOPIC_MEASURED, C.TOPIC_LOAD_CELL)
+
+
 def data_of_bag(path: str | Path, bench: BenchParams) -> tuple[IdentData, list[str]]:
-    """The fit's inputs from a run's bag (and notes): /kollmorgen/current ``current``, /bench/measured
+    """The fit's inputs from a run's bag (and notes): /kollmorgen/current ``current``, /rrsa/measured
     ``theta_out``, /bench/load_cell ``load_cell``, the damping from /bench/damping (else ``bench.damping``)."""
-    run = read_run(path)
+    run, _ = read_bag(Path(path))
+    return data_of_run(run, path, bench)
+
+
+def data_of_run(run: BagRun, path: str | Path, bench: BenchParams) -> tuple[IdentData, list[str]]:
+    """:func:`data_of_bag` of the run already read from the bag ``path``."""
     notes = []
+    if run.mode == 'vehicle':
+        msg = f'bag {path} is a vehicle-mode run: no bench topics ({", ".join(BENCH_TOPICS)}) to identify the bench from'
+        raise IdentifyError(msg)
     missing = [k for k in ('koll_current', 'theta_out', 'load_cell') if k not in run.signals]
     if missing:
-        msg = f'bag {path}: no {", ".join(missing)} (a HIL run records /kollmorgen/current, /bench/measured, /bench/load_cell)'
+        msg = f'bag {path}: no {", ".join(missing)} (a HIL run records {", ".join(BENCH_TOPICS)})'
         raise IdentifyError(msg)
     if not run.damping_events:
-        notes.append(f'no /bench/damping in the bag: damping {bench.damping:g} Ns/m for the whole run')
+        notes.append(f'no {C.TOPIC_DAMPING} in the bag: damping {bench.damping:g} Ns/m for the whole run')
     sig = run.signals
     data = IdentData(sig['koll_current'], sig['theta_out'], sig['load_cell'], damping_schedule(bench.damping, run.damping_events))
     return data, notes
@@ -484,13 +497,22 @@ def identify_bag(
     if start not in ('nominal', 'run'):
         msg = f'start must be nominal or run, got {start!r}'
         raise IdentifyError(msg)
-    params = params_of(path)
+    is_csv = Path(path).suffix.lower() == '.csv'
+    run: BagRun | None = None
+    if is_csv:
+        try:
+            params = params_of(path)
+        except Exception as exc:  # noqa: BLE001 - a malformed params.yaml beside the CSV: one clear line
+            msg = f'parameter file {params_file(path)}: cannot be read: {" ".join(str(exc).split())}'
+            raise IdentifyError(msg) from None
+    else:
+        run, params = read_bag(Path(path))
     notes = [] if params else [f'no parameter file with the bag {path}: SPEC nominal bench for the parameters not fitted']
     bench = bench_of_params(params, overrides)
     names = [_field(n) for n in fit]
     recorded = {nm: float(getattr(bench, nm)) for nm in names} if params.get(C.NODE_BENCH_PLANT) else None
     starts = recorded if start == 'run' and recorded else None
-    data, more = data_of_csv(path, bench) if Path(path).suffix.lower() == '.csv' else data_of_bag(path, bench)
+    data, more = data_of_csv(path, bench) if run is None else data_of_run(run, path, bench)
     res = identify(data, bench, fit, starts, recorded)
     res.source = str(path)
     res.notes[:0] = notes + more
@@ -592,9 +614,9 @@ def report_markdown(res: IdentifyResult) -> str:
 
 
 def write_outputs(res: IdentifyResult, out: str | Path) -> list[Path]:
-    """Write :data:`FILES` into ``out`` (created); returns the paths."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    """Write :data:`FILES` into ``out`` (created; a folder that cannot be: a
+    :class:`~rrsa_hil.output.UsageError` naming it); returns the paths."""
+    out = check_output_dir(out, '--out')
     emit(res.as_json(), str(out / 'identify.json'))
     (out / 'identify.md').write_text(report_markdown(res))
     files = [out / 'identify.json', out / 'identify.md', write_param_file(res, out / 'bench_params.yaml')]

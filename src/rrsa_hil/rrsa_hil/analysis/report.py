@@ -16,7 +16,7 @@ from rrsa_bench_sim.iso2631 import CREST_FACTOR_LIMIT, MTVV_RATIO_LIMIT, VDV_RAT
 from rrsa_hil.analysis.plots import make_plots
 from rrsa_hil.analysis.run import CSV_NAME, REPORT_NAME, SIGNAL_UNITS, Analysis, load, signal_names, write_csv
 from rrsa_hil.errors import HilError
-from rrsa_hil.output import fmt
+from rrsa_hil.output import check_output_dir, fmt
 from rrsa_hil.sim.metrics import METRIC_KEYS, METRIC_UNITS, MIN_RATED_DURATION, trip_text
 from rrsa_msgs_py import contract as C
 
@@ -161,9 +161,9 @@ def report_markdown(a: Analysis, plots: Sequence[Path] = (), csv: Path | None = 
 
 
 def write_outputs(a: Analysis, out_dir: str | Path) -> list[Path]:
-    """Plots, CSV and report of ``a`` into ``out_dir``; the files written."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    """Plots, CSV and report of ``a`` into ``out_dir`` (created; a folder that cannot be: a
+    :class:`~rrsa_hil.output.UsageError` naming it); the files written."""
+    out = check_output_dir(out_dir, '--out')
     pngs = make_plots(a, out)
     csv = write_csv(a, out / CSV_NAME)
     report = out / REPORT_NAME

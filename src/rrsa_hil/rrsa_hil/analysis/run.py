@@ -34,7 +34,7 @@ import numpy as np
 
 from rrsa_bench_sim.bench import BenchParams
 from rrsa_bench_sim.indicators import WEIGHTINGS
-from rrsa_hil.bag.reader import metrics_of, params_file, params_of, read_run, read_trip
+from rrsa_hil.bag.reader import BagRun, metrics_of, params_file, params_of, read_run, read_trip
 from rrsa_hil.config.run import RunConfig, build_config
 from rrsa_hil.errors import HilError
 from rrsa_hil.sim.engine import COMMON_SIGNALS, HIL_SIGNALS, VEHICLE_SIGNALS
@@ -216,6 +216,25 @@ def _duration(params: Mapping[str, Mapping[str, Any]]) -> float | None:
     return None
 
 
+def read_bag(path: Path) -> tuple[BagRun, Mapping[str, Mapping[str, Any]]]:
+    """The decoded run and the run's parameters (node -> parameters) of the bag ``path``; a path that is
+    no bag (missing, a plain folder, a file of another kind, unreadable) is a :class:`HilError` in one line."""
+    if path.is_dir() and not (path / 'metadata.yaml').is_file():
+        msg = f'{path} is not a rosbag2 bag (no metadata.yaml); pass the bag directory, e.g. RUN_DIR/bag'
+        raise HilError(msg)
+    if path.is_file() and path.suffix not in ('.mcap', '.db3'):
+        msg = f'{path} is not a rosbag2 bag (a file, not a bag directory); pass the bag directory, e.g. RUN_DIR/bag'
+        raise HilError(msg)
+    try:
+        return read_run(path), params_of(path)
+    except HilError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - rosbags/yaml/decoding errors become one clear line
+        why = ' '.join(str(exc).split())
+        msg = f'cannot read bag {path}: {type(exc).__name__}: {why}'
+        raise HilError(msg) from None
+
+
 def load(bag: str | Path, weighting: str | None = None) -> Analysis:
     """Read and analyse a bag (metrics, completeness); raises :class:`HilError` on a bad bag.
 
@@ -223,17 +242,7 @@ def load(bag: str | Path, weighting: str | None = None) -> Analysis:
     ``comfort_weighting`` parameter), else 'thesis'.
     """
     path = Path(bag)
-    if path.is_dir() and not (path / 'metadata.yaml').is_file():
-        msg = f'{path} is not a rosbag2 bag (no metadata.yaml); pass the bag directory, e.g. RUN_DIR/bag'
-        raise HilError(msg)
-    try:
-        run = read_run(path)
-        params = params_of(path)
-    except HilError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - rosbags/yaml errors become one clear line
-        msg = f'cannot read bag {path}: {type(exc).__name__}: {exc}'
-        raise HilError(msg) from None
+    run, params = read_bag(path)
     if run.steps < 2 or 'acc_s' not in run.signals:
         msg = f'bag {path} has no recorded loop steps ({run.steps}); nothing to analyse'
         raise HilError(msg)

@@ -8,7 +8,7 @@ import sys
 
 from rrsa_hil.analysis.report import write_outputs
 from rrsa_hil.analysis.run import load
-from rrsa_hil.output import emit
+from rrsa_hil.output import check_output_dir, check_output_file, emit
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     """Notes (defaults used, incomplete run) on stderr, the files with ``--out``, the metrics JSON."""
+    check_output_file(args.json, '--json')  # before the work: an unwritable output is one line, nothing else
+    if args.out:
+        check_output_dir(args.out, '--out')
     a = load(args.bag, args.comfort_weighting)
     for note in a.notes:
         sys.stderr.write(f'rrsa analyze: {note}\n' if not note.startswith('run incomplete') else f'{note}\n')

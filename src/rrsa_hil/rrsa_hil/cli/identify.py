@@ -8,7 +8,7 @@ import argparse
 import sys
 
 from rrsa_hil.analysis.identify import DEFAULT_FIT, fittable, identify_bag, write_outputs
-from rrsa_hil.output import UsageError, emit, parse_sets
+from rrsa_hil.output import UsageError, check_output_dir, check_output_file, emit, parse_sets
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,6 +41,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    # The outputs first: a fit must not end unwritten.
+    check_output_file(args.json, '--json')
+    if args.out:
+        check_output_dir(args.out, '--out')
     fit = [n.strip() for n in args.fit.split(',') if n.strip()]
     overrides = parse_sets(args.set or [])
     bad = [k for k in overrides if not k.startswith('bench_plant.')]

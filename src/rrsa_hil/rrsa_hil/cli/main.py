@@ -4,8 +4,8 @@
 arguments and its handler. A command's module is imported only when that command runs (or its
 ``--help`` is asked), so ``rrsa --help`` imports neither numpy, scipy, matplotlib nor rclpy.
 
-Bad input (unknown scenario or parameter, wrong type, out of range) gives one line on
-stderr and exit code 2, never a traceback.
+Bad input (unknown scenario or parameter, wrong type, out of range, a bad option, a path that
+cannot be read or written) gives one line on stderr and exit code 2, never a traceback.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from rrsa_hil.errors import HilError
-from rrsa_hil.output import UsageError
+from rrsa_hil.output import OneLineParser, UsageError
 from rrsa_msgs_py.params import ParameterError
 
 
@@ -83,7 +83,7 @@ def _handler(cmd: Command) -> Callable[..., int]:
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The ``rrsa`` parser; only ``command``'s module is imported (for its arguments and handler)."""
-    ap = argparse.ArgumentParser(prog='rrsa', description='RRSA HIL bench: engine, analyses and tools.')
+    ap = OneLineParser(prog='rrsa', description='RRSA HIL bench: engine, analyses and tools.')
     sub = ap.add_subparsers(dest='command', required=True)
     for name, cmd in COMMANDS.items():
         p = sub.add_parser(name, help=cmd.help, add_help=not cmd.raw)
@@ -107,6 +107,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except (UsageError, ParameterError, HilError) as exc:
         sys.stderr.write(f'rrsa: error: {exc}\n')
+        return 2
+    except OSError as exc:
+        # A path the command was given that the checks above did not catch (a file vanished, a
+        # permission changed meanwhile): one line naming it, not a traceback.
+        if exc.filename is None:
+            raise
+        sys.stderr.write(f'rrsa: error: {exc.filename}: {exc.strerror or exc}\n')
         return 2
     except KeyboardInterrupt:
         sys.stderr.write('rrsa: interrupted\n')

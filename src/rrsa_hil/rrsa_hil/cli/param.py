@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import math
 import os
+import re
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -32,6 +34,8 @@ from rclpy.parameter import get_parameter_value, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
+
+from rrsa_hil.output import OneLineParser
 
 DEFAULT_TIMEOUT = 5.0
 DEFAULT_SERVICE_TIMEOUT = 5.0
@@ -209,12 +213,12 @@ _VERBS: dict[str, Callable[[_Session, AsyncParameterClient, argparse.Namespace],
 
 
 def build_parser(prog: str = 'rrsa param') -> argparse.ArgumentParser:
-    common = argparse.ArgumentParser(add_help=False)
+    common = OneLineParser(add_help=False)
     common.add_argument('--timeout', type=float, default=DEFAULT_TIMEOUT, metavar='S', help='s to wait for the node')
     common.add_argument(
         '--service-timeout', type=float, default=DEFAULT_SERVICE_TIMEOUT, metavar='S', help='s to wait for its services'
     )
-    p = argparse.ArgumentParser(prog=prog, description='Parameters of a running node, like ros2 param.')
+    p = OneLineParser(prog=prog, description='Parameters of a running node, like ros2 param.')
     sub = p.add_subparsers(dest='verb', required=True, metavar='{get,set,list,describe,dump}')
     verbs = {
         'get': 'print a parameter value',
@@ -233,6 +237,20 @@ def build_parser(prog: str = 'rrsa param') -> argparse.ArgumentParser:
     v['list'].add_argument('--param-prefixes', nargs='+', default=[], help='only names with these prefixes')
     v['describe'].add_argument('names', nargs='+', help='parameter names')
     return p
+
+
+#: A fully qualified ROS node name: '/'-separated tokens of letters, digits and '_', none starting with a digit.
+_NODE_NAME = re.compile(r'(/[A-Za-z_][A-Za-z0-9_]*)+')
+
+
+def usage_problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with the parsed options (one line), before any ROS participant starts; None if nothing."""
+    for opt, val in (('--timeout', args.timeout), ('--service-timeout', args.service_timeout)):
+        if not (math.isfinite(val) and val >= 0.0):
+            return f'{opt} must be a number of seconds >= 0, got {val:g}'
+    if not _NODE_NAME.fullmatch(args.node):
+        return f'node {args.node!r}: not a ROS node name (letters, digits and _ between /, no token starting with a digit)'
+    return None
 
 
 _shared: dict[tuple[str, str], _Session] = {}
@@ -280,6 +298,10 @@ def run_param(argv: Sequence[str], *, reuse_session: bool = False) -> int:
         )
         return 1
     args.node = args.node if args.node.startswith('/') else '/' + args.node
+    problem = usage_problem(args)
+    if problem is not None:
+        print(f'rrsa param {args.verb}: error: {problem}', file=sys.stderr)
+        return 2
     try:
         session, own = _session(reuse_session)
         try:

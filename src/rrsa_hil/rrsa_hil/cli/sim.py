@@ -14,7 +14,7 @@ import sys
 
 from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig, build_config
-from rrsa_hil.output import emit, parse_sets
+from rrsa_hil.output import check_output_file, emit, parse_sets
 from rrsa_hil.sim import spectral, stability
 from rrsa_hil.sim.engine import RunResult, realtime_factor, run
 from rrsa_msgs_py.exit_codes import ExitCode
@@ -32,6 +32,8 @@ def _common(p: argparse.ArgumentParser, scenario_required: bool = True) -> None:
 
 
 def _config(args: argparse.Namespace) -> RunConfig:
+    """The run of the options; the --json destination checked first (a run must not end unwritten)."""
+    check_output_file(args.json, '--json')
     # A parameter file (e.g. rrsa identify's bench_params.yaml) sits between the scenario and --set.
     params_file = getattr(args, 'params', None)
     overrides = scenario.load_params_file(params_file) if params_file else {}
@@ -95,6 +97,7 @@ def add_stability_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_stability(args: argparse.Namespace) -> int:
+    check_output_file(args.json, '--json')
     values = parse_sets(args.set or [])
     cfg = scenario.load(args.scenario, values) if args.scenario else build_config(values)
     emit(stability.analyse(cfg), args.json)

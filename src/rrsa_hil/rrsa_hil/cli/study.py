@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rrsa_hil.output import check_output_dir
 from rrsa_hil.studies.registry import STUDIES, run_study
 
 
@@ -33,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def cmd_study(args: argparse.Namespace) -> int:
     """Run the study (or all); progress on stderr, each study's summary on stdout."""
+    if Path(args.out).exists():  # a folder that is there but cannot be written: before the compute
+        check_output_dir(args.out, '--out')
     for r in run_study(args.name, Path(args.out), args.duration, args.jobs, args.scheduler):
         print(f'== study {r.name} ({r.wall_time:.1f} s) -> {r.out}')
         for line in r.summary:

@@ -12,11 +12,13 @@ Format::
       road_profile: {kind: iso, iso_class: B, speed_kmh: 70.0}
       bench_plant: {damping: 1000.0}
 
-A malformed file is refused with a :class:`ScenarioError` naming the file and the field.
+A malformed file (not there, a folder, unreadable, not UTF-8 text, not YAML, a bad field or
+value) is refused with a :class:`ScenarioError` naming the file and the field.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
@@ -26,6 +28,7 @@ import yaml
 
 from rrsa_hil.config.run import NODE_PARAMS, RUN_KEYS, RunConfig, build_config
 from rrsa_hil.errors import HilError, HilParameterError
+from rrsa_msgs_py.params import ParameterError
 
 TOP_KEYS = ('name', 'description', *RUN_KEYS, 'parameters')
 
@@ -48,6 +51,9 @@ def resolve(name_or_path: str) -> Path:
     """An installed scenario by name, or a path to a YAML file."""
     p = Path(name_or_path)
     if p.suffix in ('.yaml', '.yml') or p.exists():
+        if p.is_dir():
+            msg = f'scenario file {p} is a directory, not a file'
+            raise ScenarioError(msg)
         if not p.is_file():
             msg = f'scenario file {p} not found'
             raise ScenarioError(msg)
@@ -59,17 +65,36 @@ def resolve(name_or_path: str) -> Path:
     return cand
 
 
-def load_values(path: Path) -> tuple[str, dict[str, Any]]:
-    """(name, flat node.parameter values) of a scenario file."""
+def read_yaml(path: Path, what: str) -> Any:
+    """The YAML document of ``path``; :class:`ScenarioError` naming ``what`` and the path, in one line,
+    when it is a folder, cannot be read, is not UTF-8 text (a binary file) or not valid YAML."""
     try:
-        data = yaml.safe_load(path.read_text())
+        raw = path.read_bytes()
+    except IsADirectoryError:
+        msg = f'{what} {path} is a directory, not a file'
+        raise ScenarioError(msg) from None
+    except OSError as exc:
+        msg = f'{what} {path} cannot be read: {exc.strerror or exc}'
+        raise ScenarioError(msg) from None
+    try:
+        text = raw.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        msg = f'{what} {path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}): not a YAML file?'
+        raise ScenarioError(msg) from None
+    try:
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         # One line: PyYAML's own text spans several (context, caret, problem).
         mark = getattr(exc, 'problem_mark', None)
         where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark is not None else ''
         problem = ' '.join(str(getattr(exc, 'problem', None) or exc).split())
-        msg = f'scenario {path}: not valid YAML ({problem}{where})'
+        msg = f'{what} {path}: not valid YAML ({problem}{where})'
         raise ScenarioError(msg) from None
+
+
+def load_values(path: Path) -> tuple[str, dict[str, Any]]:
+    """(name, flat node.parameter values) of a scenario file."""
+    data = read_yaml(path, 'scenario')
     if not isinstance(data, dict):
         msg = f'scenario {path}: top level must be a mapping of fields ({", ".join(TOP_KEYS)})'
         raise ScenarioError(msg)
@@ -95,16 +120,26 @@ def load_values(path: Path) -> tuple[str, dict[str, Any]]:
 
 
 def load(name_or_path: str, overrides: Mapping[str, Any] | None = None, extra: Sequence[tuple[str, Any]] = ()) -> RunConfig:
-    """The run configuration of a scenario with ``overrides`` (``node.parameter`` -> value) applied."""
+    """The run configuration of a scenario with ``overrides`` (``node.parameter`` -> value) applied.
+
+    An invalid value is blamed on the scenario (``scenario FILE|NAME: ...``, as it was given) when the
+    scenario alone has it, else on the override (the message names the parameter)."""
     path = resolve(name_or_path)
-    name, values = load_values(path)
-    values.update(overrides or {})
-    values.update(dict(extra))
+    name, own = load_values(path)
+    values = {**own, **(overrides or {}), **dict(extra)}
     try:
         return build_config(values, name)
     except HilParameterError as exc:
-        msg = f'scenario {name}: {exc}'
-        raise ScenarioError(msg) from None
+        msg = str(exc)
+    if values != own:
+        try:
+            build_config(own, name)
+        except HilParameterError as own_exc:
+            if str(own_exc) == msg:
+                msg = f'scenario {name_or_path}: {msg}'
+    else:
+        msg = f'scenario {name_or_path}: {msg}'
+    raise ScenarioError(msg)
 
 
 def load_params_file(path: str | Path) -> dict[str, Any]:
@@ -112,19 +147,15 @@ def load_params_file(path: str | Path) -> dict[str, Any]:
 
     Format: the run's params.yaml structure, ``node: {ros__parameters: {parameter: value}}`` (what
     ``rrsa identify`` writes), or the shorter ``node: {parameter: value}``. A file that is no such
-    mapping, an unknown node or an unknown parameter is refused with a :class:`ScenarioError`
-    naming the file and the key; values are checked (type, range) when applied (:func:`load`).
+    mapping, an unknown node, an unknown parameter or a value of the wrong type or out of its range is
+    refused with a :class:`ScenarioError` naming the file and the key; checks across parameters are
+    made when the values are applied (:func:`load`).
     """
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         msg = f'parameter file {p} not found'
         raise ScenarioError(msg)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        problem = ' '.join(str(getattr(exc, 'problem', None) or exc).split())
-        msg = f'parameter file {p}: not valid YAML ({problem})'
-        raise ScenarioError(msg) from None
+    data = read_yaml(p, 'parameter file')
     if not isinstance(data, dict):
         msg = f'parameter file {p}: top level must map node names ({", ".join(NODE_PARAMS)}) to parameters'
         raise ScenarioError(msg)
@@ -148,5 +179,18 @@ def load_params_file(path: str | Path) -> dict[str, Any]:
             if field not in specs:
                 msg = f'parameter file {p}: unknown parameter {node}.{field} ({node} has: {", ".join(specs)})'
                 raise ScenarioError(msg)
+            _check_value(p, node, str(field), val)
             out[f'{node}.{field}'] = val
     return out
+
+
+def _check_value(path: Path, node: str, field: str, value: Any) -> None:
+    """Type and range of one value of a parameter file (the file named when wrong): a wrong value found
+    only when the scenario is applied would be blamed on the scenario or the command line."""
+    cls = NODE_PARAMS[node]
+    types = {f.name: f.type for f in dataclasses.fields(cls)}
+    try:
+        cls()._validate_field(field, types[field], cls.specs()[field][1], value)
+    except ParameterError as exc:
+        msg = f'parameter file {path}: {exc}'
+        raise ScenarioError(msg) from None
