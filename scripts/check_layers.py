@@ -33,7 +33,7 @@ HIL_LAYERS: tuple[tuple[str, ...], ...] = (
     ('bag',),
     ('sim',),
     ('config',),
-    ('errors', 'output', '__init__'),
+    ('errors', 'output', 'netcheck', '__init__'),
 )
 
 

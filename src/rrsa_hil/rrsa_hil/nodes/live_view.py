@@ -256,6 +256,20 @@ LIVE_QOS = QoSProfile(
 _LOG_LEVELS = {0: LogLevel.Info, 1: LogLevel.Warning, 2: LogLevel.Error, 3: LogLevel.Warning}
 
 
+def deserialize(buf: bytes, cls: Any) -> Any:
+    """rclpy's ``deserialize_message``, a stop signal that lands inside it kept a KeyboardInterrupt.
+
+    The message is built by Python code called from rclpy's C++ part; the KeyboardInterrupt the
+    stop handler raises there comes out of pybind11 as ``TypeError('Unable to convert function return
+    value ...')`` caused by it, which would end the node with a traceback instead of a clean stop."""
+    try:
+        return deserialize_message(buf, cls)
+    except TypeError as exc:
+        if isinstance(exc.__cause__, KeyboardInterrupt) or isinstance(exc.__context__, KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        raise
+
+
 class LiveViewNode(Node):
     """The node: raw best-effort subscriptions, :class:`LiveSignals`, a Foxglove WebSocket server."""
 
@@ -316,7 +330,7 @@ class LiveViewNode(Node):
             cls = C.topic(topic).msg_class
 
             def on_diag(buf: bytes) -> None:
-                msg = deserialize_message(buf, cls)
+                msg = deserialize(buf, cls)
                 stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                 for st in msg.status:
                     change = signals.status(st.name, int.from_bytes(st.level, 'little'), st.message, stamp)
