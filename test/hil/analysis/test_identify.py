@@ -159,9 +159,13 @@ def test_a_bad_parameter_file_is_refused_naming_the_key(tmp_path: Path, capsys: 
     bad.write_text(yaml.safe_dump({'bench': {'motor_inertia': 1e-3}}))
     with pytest.raises(ScenarioError, match="unknown node 'bench'"):
         load_params_file(bad)
-    # The short form node: {parameter: value} is accepted; a bad value is refused when applied, naming it.
+    # The short form node: {parameter: value} is accepted; a value out of range is refused naming the file and the key.
     bad.write_text(yaml.safe_dump({'bench_plant': {'motor_inertia': -1.0}}))
-    assert load_params_file(bad) == {'bench_plant.motor_inertia': -1.0}
+    with pytest.raises(ScenarioError, match=rf'^parameter file {bad}: invalid parameter bench_plant\.motor_inertia'):
+        load_params_file(bad)
+    bad.write_text(yaml.safe_dump({'bench_plant': {'motor_inertia': 2e-3}}))
+    assert load_params_file(bad) == {'bench_plant.motor_inertia': 2e-3}
+    bad.write_text(yaml.safe_dump({'bench_plant': {'motor_inertia': -1.0}}))
     code = main(['simulate', '--scenario', 'sine_1hz_10mm', '--duration', '0.05', '--params', str(bad)])
     assert code == 2
     assert 'motor_inertia' in capsys.readouterr().err

@@ -337,3 +337,19 @@ def busy_port() -> Iterator[int]:
 def test_the_run_script_refuses_a_bad_live_port(case: Case, inputs: dict[str, str], busy_port: int) -> None:
     values = {**inputs, 'busy_port': str(busy_port)}
     _check(case, _run(case, values), values)
+
+
+@pytest.mark.parametrize('command', ['analyze', 'identify'])
+def test_a_json_inside_the_new_out_folder_is_no_bad_input(command: str, inputs: dict[str, str], tmp_path: Path) -> None:
+    # --out is created before --json is checked: the JSON may go into it.
+    out = tmp_path / 'new' / 'out'
+    proc = subprocess.run(
+        [RRSA, command, inputs['hil_bag'], '--out', str(out), '--json', str(out / 'r.json')],
+        capture_output=True,
+        text=True,
+        timeout=CASE_TIMEOUT_S,
+        env=dict(os.environ, MPLBACKEND='Agg'),
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (out / 'r.json').stat().st_size > 0

@@ -25,9 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     """Notes (defaults used, incomplete run) on stderr, the files with ``--out``, the metrics JSON."""
-    check_output_file(args.json, '--json')  # before the work: an unwritable output is one line, nothing else
+    # Before the work, --out first (the JSON may go into it): an unwritable output is one line, nothing else.
     if args.out:
         check_output_dir(args.out, '--out')
+    check_output_file(args.json, '--json')
     a = load(args.bag, args.comfort_weighting)
     for note in a.notes:
         sys.stderr.write(f'rrsa analyze: {note}\n' if not note.startswith('run incomplete') else f'{note}\n')

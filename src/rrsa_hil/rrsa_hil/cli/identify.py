@@ -41,10 +41,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    # The outputs first: a fit must not end unwritten.
-    check_output_file(args.json, '--json')
+    # The outputs first: a fit must not end unwritten (--out first: the JSON may go into it).
     if args.out:
         check_output_dir(args.out, '--out')
+    check_output_file(args.json, '--json')
     fit = [n.strip() for n in args.fit.split(',') if n.strip()]
     overrides = parse_sets(args.set or [])
     bad = [k for k in overrides if not k.startswith('bench_plant.')]

@@ -122,24 +122,17 @@ def load_values(path: Path) -> tuple[str, dict[str, Any]]:
 def load(name_or_path: str, overrides: Mapping[str, Any] | None = None, extra: Sequence[tuple[str, Any]] = ()) -> RunConfig:
     """The run configuration of a scenario with ``overrides`` (``node.parameter`` -> value) applied.
 
-    An invalid value is blamed on the scenario (``scenario FILE|NAME: ...``, as it was given) when the
-    scenario alone has it, else on the override (the message names the parameter)."""
+    An invalid value is refused naming the scenario as it was given (``scenario FILE|NAME: ...``, a
+    file by its path, not by its ``name:`` field) and the parameter."""
     path = resolve(name_or_path)
-    name, own = load_values(path)
-    values = {**own, **(overrides or {}), **dict(extra)}
+    name, values = load_values(path)
+    values.update(overrides or {})
+    values.update(dict(extra))
     try:
         return build_config(values, name)
     except HilParameterError as exc:
-        msg = str(exc)
-    if values != own:
-        try:
-            build_config(own, name)
-        except HilParameterError as own_exc:
-            if str(own_exc) == msg:
-                msg = f'scenario {name_or_path}: {msg}'
-    else:
-        msg = f'scenario {name_or_path}: {msg}'
-    raise ScenarioError(msg)
+        msg = f'scenario {name_or_path}: {exc}'
+        raise ScenarioError(msg) from None
 
 
 def load_params_file(path: str | Path) -> dict[str, Any]:
