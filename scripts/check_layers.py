@@ -34,7 +34,7 @@ HIL_LAYERS: tuple[tuple[str, ...], ...] = (
     ('bag',),
     ('sim',),
     ('config',),
-    ('errors', 'output', '__init__'),
+    ('errors', 'output', 'netcheck', '__init__'),
 )
 
 #: Subpackages whose modules are stacked, top to bottom: a module imports only the modules below

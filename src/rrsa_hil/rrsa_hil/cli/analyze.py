@@ -17,7 +17,7 @@ from rrsa_hil.analysis.run import load
 from rrsa_hil.bag.mcap_check import first_damage
 from rrsa_hil.bag.repair import KEY_COMPLETE, KEY_REPAIRED, repair_info
 from rrsa_hil.errors import HilError
-from rrsa_hil.output import emit
+from rrsa_hil.output import check_output_dir, check_output_file, emit
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,6 +47,10 @@ def check_bag(bag: Path) -> None:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     """Notes (defaults used, incomplete run) on stderr, the files with ``--out``, the metrics JSON."""
+    # Before the work, --out first (the JSON may go into it): an unwritable output is one line, nothing else.
+    if args.out:
+        check_output_dir(args.out, '--out')
+    check_output_file(args.json, '--json')
     check_bag(Path(args.bag))
     a = load(args.bag, args.comfort_weighting)
     repaired = repair_info(a.bag)
