@@ -62,30 +62,35 @@ import argparse
 import dataclasses
 import os
 import shutil
-import signal
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
+from typing import Any
 
-from rrsa_hil.analysis.report import summary_plots
-from rrsa_hil.bag.io import BAG_SIZE_SAFETY, describe_disk, existing_parent, expected_bag_bytes
-from rrsa_hil.bag.reader import read_timing, read_trip
-from rrsa_hil.bag.repair import needs_repair, repair_bag
-from rrsa_hil.bag.runfiles import LOGS_DIR
-from rrsa_hil.config.run import RunConfig
-from rrsa_hil.errors import HilError
-from rrsa_hil.graph.domain import DISCOVERY_RANGES, MAX_DOMAIN_ID, DiscoveryError, DomainBusy
-from rrsa_hil.graph.options import STORAGES, GraphOptions
-from rrsa_hil.graph.outdir import OutDirError, unique_out
-from rrsa_hil.graph.plan import COMPOSE_MODES, COMPRESSIONS, ROOT
-from rrsa_hil.graph.progress import bag_metrics, timing_line
-from rrsa_hil.graph.run import GraphRun
-from rrsa_hil.output import UsageError, emit
-from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.envvars import EXECUTORS
-from rrsa_msgs_py.exit_codes import ExitCode
+from rrsa_hil.graph.processes import Interrupted, StopSignals
+
+#: The run script's stop signals, caught from its first line on: a Ctrl-C while the modules below
+#: load (a few seconds on a loaded PC) is a run interrupted before it started, not a traceback.
+_EARLY: StopSignals | None = StopSignals().install() if __name__ == '__main__' else None
+
+from rrsa_hil.analysis.report import summary_plots  # noqa: E402
+from rrsa_hil.bag.io import BAG_SIZE_SAFETY, describe_disk, existing_parent, expected_bag_bytes  # noqa: E402
+from rrsa_hil.bag.reader import read_timing, read_trip  # noqa: E402
+from rrsa_hil.bag.repair import needs_repair, repair_bag  # noqa: E402
+from rrsa_hil.bag.runfiles import LOGS_DIR  # noqa: E402
+from rrsa_hil.config.run import RunConfig  # noqa: E402
+from rrsa_hil.errors import HilError  # noqa: E402
+from rrsa_hil.graph.domain import DISCOVERY_RANGES, MAX_DOMAIN_ID, DiscoveryError, DomainBusy  # noqa: E402
+from rrsa_hil.graph.options import STORAGES, GraphOptions  # noqa: E402
+from rrsa_hil.graph.outdir import OutDirError, unique_out  # noqa: E402
+from rrsa_hil.graph.plan import COMPOSE_MODES, COMPRESSIONS, ROOT  # noqa: E402
+from rrsa_hil.graph.progress import bag_metrics, empty_bag, empty_metrics, timing_line  # noqa: E402
+from rrsa_hil.graph.run import GraphRun  # noqa: E402
+from rrsa_hil.output import UsageError, emit  # noqa: E402
+from rrsa_msgs_py import contract as C  # noqa: E402
+from rrsa_msgs_py.envvars import EXECUTORS  # noqa: E402
+from rrsa_msgs_py.exit_codes import ExitCode  # noqa: E402
 
 #: Bytes a run takes besides its bag: node logs, parameter files, the recorder's reserve (1 MiB).
 RUN_OVERHEAD_BYTES = 3_000_000
@@ -109,22 +114,6 @@ def check_disk_space(out: Path, cfg: RunConfig, storage: str = 'mcap', compresse
             'pick another --out or a shorter --duration'
         )
         raise UsageError(msg)
-
-
-#: Names of the signals that interrupted the run (empty: Ctrl-C, Python's own SIGINT handler).
-_INTERRUPTED_BY: list[str] = []
-
-
-def _interrupt(signum: int, frame: FrameType | None) -> None:
-    """SIGTERM and SIGHUP handler of the run script: stop the run as Ctrl-C does.
-
-    A closed terminal may send SIGHUP more than once: the repeats are ignored, so that they
-    cannot cut the stopping of the nodes short.
-    """
-    _INTERRUPTED_BY.append(signal.Signals(signum).name)
-    if signum == signal.SIGHUP:
-        signal.signal(signal.SIGHUP, signal.SIG_IGN)
-    raise KeyboardInterrupt
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -220,18 +209,66 @@ def _error(exc: Exception) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The run script; returns its exit code (an :class:`ExitCode`)."""
-    args = _parser().parse_args(argv)
-    # SIGTERM and SIGHUP (a closed terminal) stop the run like Ctrl-C: every node stopped, the bag closed.
-    signal.signal(signal.SIGTERM, _interrupt)
-    signal.signal(signal.SIGHUP, _interrupt)
+    """The run script; returns its exit code (an :class:`ExitCode`).
+
+    SIGINT, SIGTERM and SIGHUP (:class:`StopSignals`) stop the run at any moment: during start-up,
+    every process started so far is stopped (a run folder claimed gets a 0-step bag); mid-run, every
+    node is stopped at once and the recorder closes the bag at the step reached; at the run's end they
+    cut nothing short. The exit code is :attr:`ExitCode.INTERRUPTED` unless the bag holds every step
+    (the signal came after the run completed), and the metrics JSON is printed all the same, its
+    ``trip`` naming the signal. A second signal is counted, and changes nothing: the stop is already
+    on its way (well under a second).
+    """
+    signals = _EARLY or StopSignals().install()
+    cfg: RunConfig | None = None
+    args: argparse.Namespace | None = None
     try:
-        opts = GraphOptions.from_args(args, os.environ)
-        cfg = opts.load_config()
-        opts.validate(cfg.mode)
-    except (UsageError, HilError, ValueError) as exc:  # an option, a scenario or parameter file that does not load
-        _error(exc)
-        return ExitCode.USAGE
+        signals.arm()  # a signal that came while the modules loaded interrupts here
+        args = _parser().parse_args(argv)
+        try:
+            opts = GraphOptions.from_args(args, os.environ)
+            cfg = opts.load_config()
+            opts.validate(cfg.mode)
+        except (UsageError, HilError, ValueError) as exc:  # an option, a scenario or parameter file that does not load
+            _error(exc)
+            return ExitCode.USAGE
+        return _run(cfg, opts, signals)
+    except Interrupted as exc:  # before a run folder was claimed: nothing was started
+        signals.disarm()
+        if cfg is None and args is not None:
+            try:  # the scenario's steps, for the lines that count them
+                cfg = GraphOptions.from_args(args, os.environ).load_config()
+            except (UsageError, HilError, ValueError):
+                pass
+        return _not_started(exc.signame, cfg)
+    finally:
+        signals.disarm()
+        if signals is not _EARLY:
+            signals.restore()
+
+
+def _not_started(signame: str, cfg: RunConfig | None) -> int:
+    """A signal before the run started: one line, the 0-step metrics JSON, exit 130."""
+    of = f' of {cfg.n_steps} steps (t = 0.0000 s of {cfg.duration:g} s reached)' if cfg is not None else ' steps'
+    _say(f'interrupted ({signame}) before the run started: nothing was started; 0{of}')
+    emit(empty_metrics(cfg, _cause(signame)), '-')
+    return ExitCode.INTERRUPTED
+
+
+def _cause(signame: str) -> str:
+    """The metrics JSON's ``trip`` cause of a run stopped by ``signame``."""
+    return f'interrupted ({signame})'
+
+
+def _say(text: str) -> None:
+    try:
+        sys.stderr.write(f'[run_graph] {text}\n')
+        sys.stderr.flush()
+    except OSError:  # a closed terminal (SIGHUP)
+        pass
+
+
+def _run(cfg: RunConfig, opts: GraphOptions, signals: StopSignals) -> int:
     out = opts.out or ROOT / 'runs' / f'{cfg.name}-{time.strftime("%Y%m%d-%H%M%S")}'
     try:
         if opts.nodes is None or C.NODE_RECORDER in opts.nodes:
@@ -240,57 +277,73 @@ def main(argv: Sequence[str] | None = None) -> int:
         _error(exc)
         return ExitCode.USAGE
     code, message = int(ExitCode.FAILED), ''
-    interrupted = False
     t0 = time.monotonic()
+    run: GraphRun | None = None
     try:
         if opts.out is None:
             out = unique_out(out)  # never a previous run's folder, even one started the same second
-        with GraphRun.from_options(cfg, dataclasses.replace(opts, out=out), os.environ) as run:
-            try:
-                code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
-            except KeyboardInterrupt:
-                by = _INTERRUPTED_BY[0] if _INTERRUPTED_BY else 'Ctrl-C'
-                interrupted, code, message = True, ExitCode.INTERRUPTED, f'interrupted ({by}): stopping every node'
+        run = GraphRun.from_options(cfg, dataclasses.replace(opts, out=out), os.environ)
+        run.signals = signals
+        with run:
+            code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
+            signals.disarm()  # the run ended by itself: a signal now cuts nothing short
+    except Interrupted:
+        pass  # every process started is stopped (GraphRun.__exit__); the signal is named below
     except (OutDirError, DomainBusy, UsageError, DiscoveryError) as exc:
         _error(exc)
         return ExitCode.USAGE
     except HilError as exc:  # no free domain, no install, a failed graph query: nothing was started
         _error(exc)
         return ExitCode.FAILED
+    finally:
+        signals.disarm()
+    by = signals.first
+    if run is None or not run.claimed:
+        if by is None:  # cannot happen: only a signal leaves the block above without a run
+            return ExitCode.FAILED
+        return _not_started(by, cfg)
+    if by is not None and not message:  # the signal came before the run ended by itself
+        code, message = ExitCode.INTERRUPTED, f'interrupted ({by}): stopped every node'
     wall = time.monotonic() - t0
-    sys.stderr.write(f'[run_graph] {message}; {cfg.n_steps} steps of {cfg.duration:g} s in {wall:.1f} s wall\n')
-    if run.recorder is None:
+    if C.NODE_RECORDER not in run.local:
         # The other host records: no bag here to check, analyse or plot.
-        sys.stderr.write(
-            f'[run_graph] ran part of the graph on this host ({", ".join(run.local)}); the other host runs '
-            f'{", ".join(run.remote)}: the bag is on the other host, in the --out of its run; logs here in {run.out / LOGS_DIR}\n'
+        _say(f'{message}; {cfg.n_steps} steps of {cfg.duration:g} s in {wall:.1f} s wall')
+        _say(
+            f'ran part of the graph on this host ({", ".join(run.local)}); the other host runs '
+            f'{", ".join(run.remote)}: the bag is on the other host, in the --out of its run; logs here in {run.out / LOGS_DIR}'
         )
         if C.NODE_BENCH_PLANT in run.vanished:
             # Without the bag this host cannot tell a trip from a loss; the recording side can.
-            sys.stderr.write(
-                '[run_graph] whether the remote bench_plant tripped or was lost: see the launcher on the other '
-                'host (exit 4 and a "tripped at step" line when its bag shows a trip)\n'
+            _say(
+                'whether the remote bench_plant tripped or was lost: see the launcher on the other '
+                'host (exit 4 and a "tripped at step" line when its bag shows a trip)'
             )
         return code
-    return _finish(run, cfg, opts, code, interrupted)
+    return _finish(run, cfg, opts, code, message, wall, by)
 
 
-def _finish(run: GraphRun, cfg: RunConfig, opts: GraphOptions, code: int, interrupted: bool) -> int:
-    """After a run that recorded here: repair the bag if the recorder did not close it, name a remote
-    bench's trip, print the plots, the step timing, and the metrics JSON (last line of stdout)."""
+def _finish(run: GraphRun, cfg: RunConfig, opts: GraphOptions, code: int, message: str, wall: float, by: str | None) -> int:
+    """After a run that recorded here: repair the bag if the recorder did not close it (write a 0-step
+    one if the run was interrupted before the recorder made it), name a remote bench's trip, print the
+    run's line (the steps reached), the plots, the step timing and the metrics JSON (last line of stdout).
+    ``by``: the stop signal the launcher got (None: none)."""
     if needs_repair(run.bag):
         try:
             rep = repair_bag(run.bag)
         except (HilError, OSError) as exc:
-            sys.stderr.write(f'[run_graph] could not repair the bag {run.bag}: {exc}\n')
+            _say(f'could not repair the bag {run.bag}: {exc}')
             return code or ExitCode.FAILED
         kept = f'original kept in {rep.partial}' if rep.partial is not None else 'original deleted: the disk was full'
-        sys.stderr.write(
-            f'[run_graph] recorder did not close the bag: rebuilt it from what was on disk '
-            f'({sum(rep.counts.values())} messages; {kept})\n'
-        )
+        _say(f'recorder did not close the bag: rebuilt it from what was on disk ({sum(rep.counts.values())} messages; {kept})')
+    if not run.bag.exists() and code == ExitCode.INTERRUPTED:
+        try:  # stopped before the recorder made its bag: a bag of 0 steps says so to `rrsa analyze` too
+            if not run.params_file.is_file():
+                run.write_params()
+            empty_bag(run.bag, cfg, opts.storage, run.params_file)
+        except (HilError, OSError) as exc:
+            _say(f'could not write an empty bag {run.bag}: {exc}')
     if not run.bag.exists():
-        sys.stderr.write(f'[run_graph] no bag at {run.bag}\n')
+        _say(f'{message}; no bag at {run.bag}')
         return code or ExitCode.FAILED
     if run.vanished and C.NODE_BENCH_PLANT in run.vanished and cfg.mode == 'hil':
         # The other host's bench may have tripped (its ERROR status reached our recorder before it left).
@@ -300,28 +353,29 @@ def _finish(run: GraphRun, cfg: RunConfig, opts: GraphOptions, code: int, interr
             found = None
         if found is not None:
             code = ExitCode.TRIPPED
-            sys.stderr.write(
-                f'[run_graph] remote node bench_plant (other host) tripped at step {found["step"]}: {found["cause"]}\n'
-            )
+            _say(f'remote node bench_plant (other host) tripped at step {found["step"]}: {found["cause"]}')
     try:
-        metrics = bag_metrics(run.bag, cfg)
+        metrics: dict[str, Any] = bag_metrics(run.bag, cfg, None if by is None else _cause(by))
     except Exception as exc:  # noqa: BLE001 - report and keep the exit code
-        sys.stderr.write(f'[run_graph] could not analyse the bag: {exc}\n')
+        _say(f'{message}; could not analyse the bag: {exc}')
         return code or ExitCode.FAILED
-    if opts.plots:
+    if code == ExitCode.INTERRUPTED and metrics['complete']:
+        # Every step was in before the nodes stopped: the run stands, as its metrics say.
+        code, message = ExitCode.OK, f'run complete ({by} came after its last step)'
+    steps, reached = int(metrics['steps']), float(metrics['duration_reached'])
+    _say(f'{message}; {steps} of {cfg.n_steps} steps (t = {reached:.4f} s of {cfg.duration:g} s reached) in {wall:.1f} s wall')
+    if opts.plots and steps > 1:
         try:
             for png in summary_plots(run.bag, run.out):
-                sys.stderr.write(f'[run_graph] plot {png}\n')
+                _say(f'plot {png}')
         except ImportError:  # no matplotlib: the metrics still count
             pass
         except OSError as exc:  # a full disk: the metrics still count
-            sys.stderr.write(f'[run_graph] no plots: {exc.strerror} on {describe_disk(run.out)}\n')
+            _say(f'no plots: {exc.strerror} on {describe_disk(run.out)}')
     timing = read_timing(run.bag)
     if timing is not None:
-        sys.stderr.write(f'[run_graph] {timing_line(timing)}\n')
-    sys.stderr.write(f'[run_graph] bag {run.bag}\n')
-    if interrupted:
-        return code
+        _say(timing_line(timing))
+    _say(f'bag {run.bag}')
     emit(metrics, '-')
     return code
 

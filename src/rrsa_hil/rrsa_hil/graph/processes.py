@@ -2,7 +2,13 @@
 
 Stopping a process is ros2/launch's ladder (:func:`stop_processes`): SIGINT, SIGTERM after
 ``sigterm_timeout`` (5 s), SIGKILL after another ``sigkill_timeout`` (5 s), each to the process
-group (every process is started in a session of its own).
+group (every process is started in a session of its own). A process that has not yet set up its
+own stop handling (still importing: no SIGTERM handler yet) gets SIGTERM at once instead of SIGINT: it
+has nothing to save, and SIGINT would leave a KeyboardInterrupt traceback in its log.
+
+The launcher's own stop signals are :class:`StopSignals`: SIGINT, SIGTERM and SIGHUP interrupt the
+run once (:class:`Interrupted`); any later one is only counted, so that nothing cuts the stopping of
+the nodes short and no traceback reaches the terminal.
 """
 
 from __future__ import annotations
@@ -10,9 +16,13 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
 from typing import IO, Any
 
 #: ros2/launch's defaults (``ExecuteLocal``: launch configurations ``sigterm_timeout`` and
@@ -30,8 +40,106 @@ class Proc:
     log: IO[bytes]
 
 
+#: The signals that stop a run (Ctrl-C, ``kill``, a closed terminal).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class Interrupted(KeyboardInterrupt):
+    """The run was interrupted by a stop signal (``signame``: ``SIGINT``, ``SIGTERM``, ``SIGHUP``)."""
+
+    def __init__(self, signame: str) -> None:
+        super().__init__(signame)
+        self.signame = signame
+
+
+class StopSignals:
+    """The launcher's handler of :data:`STOP_SIGNALS`.
+
+    Every signal is recorded (:attr:`received`, :attr:`event`); only the first one raises, and only
+    while :attr:`armed` (the run's start-up and its wait): :class:`Interrupted` in the main thread.
+    Why once: a second Ctrl-C, or a closed terminal's repeated SIGHUP, raised in the middle of
+    stopping the nodes left a traceback and nodes half stopped; the stop takes well under a second,
+    so there is nothing for a second signal to hurry. Not armed (imports, the run's own end), a signal
+    is only recorded: :meth:`arm` raises it then, or the run's end reports it. Within :meth:`deferred`
+    (starting a process: a half-made Popen would leave a node nobody stops) the raise waits for its end.
+    A signal ignored when the launcher started (``nohup``; SIGINT of a job started in the background)
+    stays ignored.
+    """
+
+    def __init__(self) -> None:
+        self.received: list[str] = []
+        self.event = threading.Event()
+        self.armed = False
+        self._raised = False
+        self._deferred = 0
+        self._previous: dict[signal.Signals, Any] = {}
+
+    def install(self) -> StopSignals:
+        for sig in STOP_SIGNALS:
+            if sig == signal.SIGTERM or signal.getsignal(sig) is not signal.SIG_IGN:
+                self._previous[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def restore(self) -> None:
+        """The handlers from before :meth:`install` (a caller that runs :func:`main` in-process)."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        self._previous.clear()
+
+    @property
+    def first(self) -> str | None:
+        """The name of the first stop signal received (None: none)."""
+        return self.received[0] if self.received else None
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.received.append(signal.Signals(signum).name)
+        self.event.set()
+        self._maybe_raise()
+
+    def _maybe_raise(self) -> None:
+        if self.received and self.armed and not self._raised and not self._deferred:
+            self._raised = True
+            raise Interrupted(self.received[0])
+
+    def arm(self) -> None:
+        """From now on the first signal interrupts (at once, if one came already)."""
+        self.armed = True
+        self._maybe_raise()
+
+    def disarm(self) -> None:
+        """From now on signals are only recorded (the run is ending by itself)."""
+        self.armed = False
+
+    @contextmanager
+    def deferred(self) -> Iterator[None]:
+        """A block that a signal does not interrupt: the raise comes at its end."""
+        self._deferred += 1
+        try:
+            yield
+        finally:
+            self._deferred -= 1
+        self._maybe_raise()
+
+
+def _handles_sigterm(pid: int) -> bool:
+    """Whether process ``pid`` has a handler of SIGTERM (``/proc/PID/status`` SigCgt; True where unknown)."""
+    try:
+        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+            if line.startswith('SigCgt:'):
+                return bool(int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1)
+    except (OSError, ValueError, IndexError):
+        pass
+    return True
+
+
 def _signal_group(popen: subprocess.Popen[Any], sig: signal.Signals) -> None:
-    """``sig`` to the process group of ``popen`` (its own session: the node and its children)."""
+    """``sig`` to the process group of ``popen`` (its own session: the node and its children).
+
+    SIGINT to a process without its stop handling yet (no SIGTERM handler: still importing) is sent
+    as SIGTERM: its default action ends it silently, where SIGINT would leave a traceback (or, ignored
+    as in a background job, nothing until the next rung)."""
+    if sig == signal.SIGINT and not _handles_sigterm(popen.pid):
+        sig = signal.SIGTERM
     try:
         os.killpg(popen.pid, sig)
     except ProcessLookupError:

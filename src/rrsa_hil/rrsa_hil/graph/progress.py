@@ -4,18 +4,31 @@ logs (why a node ended), the step-timing sentence and the metrics of the bag."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
+from rrsa_hil.bag.io import BagWriter
 from rrsa_hil.bag.reader import metrics_of, read_run, read_trip
 from rrsa_hil.bag.runfiles import LOGS_DIR, STATS_FILE
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.graph.plan import COMPOSED, nodes_for
 from rrsa_hil.graph.processes import Proc
+from rrsa_hil.sim.metrics import compute_metrics, trip_json
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import describe
 
-__all__ = ['STATS_FILE', 'bag_metrics', 'describe_exit', 'last_error', 'log_lines', 'recorder_progress', 'timing_line']
+__all__ = [
+    'STATS_FILE',
+    'bag_metrics',
+    'describe_exit',
+    'empty_bag',
+    'empty_metrics',
+    'last_error',
+    'log_lines',
+    'recorder_progress',
+    'timing_line',
+]
 
 
 def recorder_progress(out: Path, key: str = 'steps') -> int | None:
@@ -76,8 +89,41 @@ def timing_line(timing: dict[str, Any]) -> str:
     return text
 
 
-def bag_metrics(bag: Path, cfg: RunConfig) -> dict[str, Any]:
-    """The run's metrics (the JSON the run script prints) computed from its bag."""
+def bag_metrics(bag: Path, cfg: RunConfig, interrupted: str | None = None) -> dict[str, Any]:
+    """The run's metrics (the JSON the run script prints) computed from its bag; ``interrupted``: the
+    cause of a run stopped by a signal (``interrupted (SIGINT)``), its ``trip`` when the bag is incomplete
+    and shows no trip of the bench."""
     limit = cfg.controller.current_limit if cfg.mode == 'hil' else None
     trip = read_trip(bag) if cfg.mode == 'hil' else None
-    return metrics_of(read_run(bag), cfg.quarter_car.static_load, limit, cfg.comfort_weighting, cfg.n_steps, trip)
+    out = metrics_of(read_run(bag), cfg.quarter_car.static_load, limit, cfg.comfort_weighting, cfg.n_steps, trip)
+    return _interrupted(out, interrupted)
+
+
+def _interrupted(out: dict[str, Any], cause: str | None) -> dict[str, Any]:
+    """``out`` with ``cause`` as its ``trip`` (at the last step reached) when it is incomplete without one."""
+    if cause is not None and out.get('trip') is None and not out.get('complete'):
+        out['complete'] = False
+        out['trip'] = trip_json(cause, max(int(out['steps']) - 1, 0), float(out['duration_reached']))
+    return out
+
+
+def empty_metrics(cfg: RunConfig | None, cause: str) -> dict[str, Any]:
+    """The metrics JSON of a run stopped (``cause``) before its first step: 0 steps, not complete."""
+    if cfg is None:  # the scenario was not even loaded
+        out = compute_metrics({}, 'hil', float(C.STEP_HZ), 0.0, None, False, expected_steps=1)
+    else:
+        limit = cfg.controller.current_limit if cfg.mode == 'hil' else None
+        out = compute_metrics(
+            {}, cfg.mode, float(C.STEP_HZ), cfg.quarter_car.static_load, limit, False, cfg.comfort_weighting, cfg.n_steps
+        )
+    return _interrupted(out, cause)
+
+
+def empty_bag(bag: Path, cfg: RunConfig, storage: str, params_file: Path) -> None:
+    """A bag of 0 steps (every topic of the run, no message) with the run's parameters, for a run
+    stopped before the recorder made its own: ``rrsa analyze`` then reads it as a run of 0 steps."""
+    with BagWriter(bag, storage) as writer:
+        for spec in C.topics_for_mode(cfg.mode):
+            writer.add_topic(spec.name, spec.type_name)
+    if params_file.is_file():
+        shutil.copyfile(params_file, bag / 'rrsa_params.yaml')

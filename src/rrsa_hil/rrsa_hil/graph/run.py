@@ -19,6 +19,7 @@ import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import replace
 from pathlib import Path
 from typing import IO
@@ -43,7 +44,7 @@ from rrsa_hil.graph.plan import (
     node_parameters,
     nodes_for,
 )
-from rrsa_hil.graph.processes import Proc, stop_processes
+from rrsa_hil.graph.processes import Interrupted, Proc, StopSignals, stop_processes
 from rrsa_hil.graph.progress import describe_exit, last_error, log_lines, recorder_progress
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.envvars import EXECUTOR_ENV, LAUNCHER_PID_ENV
@@ -154,6 +155,11 @@ class GraphRun:
         self._done: set[str] = set()
         #: The live view's process (not in ``procs``: nothing of the run waits for it or counts its exit).
         self.live: Proc | None = None
+        #: The launcher's stop signals (set by the run script): a signal makes :meth:`stop` stop every
+        #: process at once, and no process is left half started by one (:meth:`StopSignals.deferred`).
+        self.signals: StopSignals | None = None
+        #: Whether this run claimed ``out`` (it then holds the run's folder, its logs and its bag).
+        self.claimed = False
 
     @property
     def compose(self) -> str | None:
@@ -175,11 +181,21 @@ class GraphRun:
         existed = self.out.exists()
         try:
             return self._start()
-        except BaseException:
-            if not self.procs:
+        except BaseException as exc:
+            if not self.procs and not isinstance(exc, Interrupted):
+                # Refused: out as it was. Interrupted, the folder is the run's: it gets a 0-step bag.
                 self._unclaim(existed)
             self.__exit__()  # the nodes started so far, the domain lock
             raise
+
+    @property
+    def interrupted(self) -> bool:
+        """Whether the launcher got a stop signal (:attr:`signals`)."""
+        return self.signals is not None and self.signals.event.is_set()
+
+    def _spawning(self) -> AbstractContextManager[None]:
+        """A block that starts a process: a stop signal waits for its end (the process is then in ``procs``)."""
+        return self.signals.deferred() if self.signals is not None else nullcontext()
 
     def _unclaim(self, existed: bool) -> None:
         """A run refused before any node started (domain busy, no install) leaves ``out`` as it
@@ -199,6 +215,7 @@ class GraphRun:
     def _start(self) -> GraphRun:
         opts = self.options
         self._out_lock = claim_out(self.out, opts.force)
+        self.claimed = True
         discovery = set_discovery(self.env, opts.peers, opts.discovery)
         self.env.setdefault('PYTHONUNBUFFERED', '1')
         if opts.executor is not None:
@@ -213,23 +230,22 @@ class GraphRun:
         self._take_domain()
         if opts.peers or opts.discovery or self.remote:
             self.log(discovery)
-        params = node_parameters(
-            self.cfg, self.bag, opts.storage, opts.stall_timeout, opts.start_timeout, opts.rate, opts.bag_compression
-        )
-        write_atomic(self.params_file, yaml.safe_dump(params, sort_keys=False))
+        self.write_params()
         if opts.live is not None:
             # First: it subscribes (best-effort) while the loop nodes start, so it sees the run from step 0 on.
             live_params = logs / LIVE_VIEW_PARAMS
             write_atomic(live_params, yaml.safe_dump(live_view_parameters(self.cfg, opts.live), sort_keys=False))
-            log = open(logs / f'{LIVE_VIEW}.log', 'wb')  # noqa: SIM115 - closed in stop()
             cmd = command(LIVE_VIEW, live_params)
-            p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-            self.live = Proc(LIVE_VIEW, p, log)
+            with self._spawning():
+                log = open(logs / f'{LIVE_VIEW}.log', 'wb')  # noqa: SIM115 - closed in stop()
+                p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                self.live = Proc(LIVE_VIEW, p, log)
             self.log(f'live view on ws://localhost:{opts.live} (Foxglove: Open connection)')
         for name, cmd in self.commands():
-            log = open(logs / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
-            p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-            self.procs.append(Proc(name, p, log))
+            with self._spawning():
+                log = open(logs / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
+                p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                self.procs.append(Proc(name, p, log))
         how = ' '.join(self.commands()[-1][1][:3])
         what = ', '.join(p.name for p in self.procs)
         if self.remote:
@@ -239,6 +255,14 @@ class GraphRun:
             what += f' ({COMPOSED}: {loop} in one process)'
         self.log(f'started {what} ({how} ...)' + (f', paced at {opts.rate:g} x real time' if opts.rate else ''))
         return self
+
+    def write_params(self) -> None:
+        """The nodes' parameter file of the run (``params.yaml``: what the bag's ``rrsa_params.yaml`` copies)."""
+        opts = self.options
+        params = node_parameters(
+            self.cfg, self.bag, opts.storage, opts.stall_timeout, opts.start_timeout, opts.rate, opts.bag_compression
+        )
+        write_atomic(self.params_file, yaml.safe_dump(params, sort_keys=False))
 
     def commands(self) -> list[tuple[str, list[str]]]:
         """(process name, command line) of each process of the run, the recorder's process first
@@ -446,14 +470,24 @@ class GraphRun:
     def stop(self) -> None:
         """Stop every process: the loop nodes first, then the recorder once it has taken what was
         still on its way to it (it may lag the loop by a few hundred steps; stopping it at once
-        would lose them from the bag)."""
+        would lose them from the bag).
+
+        Interrupted (:attr:`interrupted`, also while this runs): every process at once, recorder
+        included. Why: the run must stop within a second of the signal, and a composed process that
+        holds the recorder (``--compose all``) went on stepping while the launcher waited for its
+        recorder to go quiet. A recorder takes what is still on its way itself on SIGINT (it spins
+        until its inputs are quiet, ``rrsa_msgs_py.lockstep.run_node``'s ``drain``); so does the
+        composed process, its loop nodes no longer stepping."""
         rec = [self.recorder] if self.recorder is not None else []
         nodes = [p for p in self.procs if p not in rec]
         live = [self.live] if self.live is not None else []
-        stop_processes([p.popen for p in nodes + live])
-        if rec and rec[0].popen.poll() is None:
-            self._drain()
-        stop_processes([p.popen for p in rec])
+        if self.interrupted:
+            stop_processes([p.popen for p in nodes + rec + live])
+        else:
+            stop_processes([p.popen for p in nodes + live])
+            if rec and rec[0].popen.poll() is None:
+                self._drain()
+            stop_processes([p.popen for p in rec])
         for p in self.procs + live:
             p.log.close()
 
@@ -461,7 +495,7 @@ class GraphRun:
         """Until the recorder's message count (its progress file, every 0.5 s) stops growing."""
         t0 = time.monotonic()
         last, since = recorder_progress(self.out, 'messages'), t0
-        while self.procs[0].popen.poll() is None and time.monotonic() - t0 < limit_s:
+        while self.procs[0].popen.poll() is None and time.monotonic() - t0 < limit_s and not self.interrupted:
             time.sleep(0.1)
             now, n = time.monotonic(), recorder_progress(self.out, 'messages')
             if n != last:

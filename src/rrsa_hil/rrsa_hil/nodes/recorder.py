@@ -332,4 +332,5 @@ class RecorderNode(LockstepNode):
 
 
 def main(args: list[str] | None = None) -> None:
-    run_node(RecorderNode, args, interrupted=ExitCode.INTERRUPTED)
+    # drain: on a stop signal the recorder first takes what the loop nodes still had on its way to it.
+    run_node(RecorderNode, args, interrupted=ExitCode.INTERRUPTED, drain=(C.NODE_RECORDER,))

@@ -51,6 +51,11 @@ TERMINATING = threading.Event()
 #: Ctrl-C) still cut the flush short.
 REPEAT_SIGNAL_S = 1.0
 _FIRST_STOP: list[float] = []
+#: Whether a stop signal may raise now (one raise per arming; :func:`run_nodes` arms it where it
+#: catches the KeyboardInterrupt). Unarmed, a signal is only recorded (:data:`TERMINATING`).
+_ARMED = [False]
+#: A stop signal came while unarmed and has not raised yet (:func:`_arm` raises it).
+_PENDING = [False]
 
 
 def _on_stop_signal(signum: int, frame: object) -> None:
@@ -58,6 +63,8 @@ def _on_stop_signal(signum: int, frame: object) -> None:
 
     Why the repeat rule: a second SIGTERM a few ms after the first once landed in ``run_nodes``'
     ``finally`` before it ignored the signals, and the recorder left without closing its bag.
+    Why the arming: a signal outside the ``try`` of :func:`run_nodes` (before it, or in one of its
+    ``except`` clauses) left a KeyboardInterrupt traceback in the node's log.
     """
     now = time.monotonic()
     if _FIRST_STOP and now - _FIRST_STOP[0] < REPEAT_SIGNAL_S:
@@ -65,7 +72,18 @@ def _on_stop_signal(signum: int, frame: object) -> None:
     if not _FIRST_STOP:
         _FIRST_STOP.append(now)
     TERMINATING.set()
-    raise KeyboardInterrupt
+    if _ARMED[0]:
+        _ARMED[0] = False
+        raise KeyboardInterrupt
+    _PENDING[0] = True
+
+
+def _arm() -> None:
+    """Let the next stop signal raise (at once, if one came while unarmed)."""
+    if _PENDING[0]:
+        _PENDING[0] = False
+        raise KeyboardInterrupt
+    _ARMED[0] = True
 
 
 def set_parent_death_signal(sig: signal.Signals = signal.SIGTERM) -> bool:
@@ -199,13 +217,15 @@ def run_node(
     *,
     spin: Callable[[N], int | None] = spin_lockstep,
     interrupted: ExitCode = ExitCode.OK,
+    drain: tuple[str, ...] = (),
 ) -> None:
-    """Jazzy main() of one node: :func:`run_nodes` with ``factory`` alone, spun by ``spin(node)``."""
+    """Jazzy main() of one node: :func:`run_nodes` with ``factory`` alone, spun by ``spin(node)``
+    (``drain``: the node's name to have it take what is still on its way on a stop signal: the recorder)."""
 
     def spin_one(nodes: list[Node]) -> int | None:
         return spin(nodes[0])  # type: ignore[arg-type]
 
-    run_nodes([factory], args, spin=spin_one, interrupted=interrupted)
+    run_nodes([factory], args, spin=spin_one, interrupted=interrupted, drain=drain)
 
 
 def run_nodes(
@@ -258,6 +278,7 @@ def run_nodes(
     composed = len(factories) > 1
     spun = False  # the CPU line only for a process that ran (not after a refused parameter)
     try:
+        _arm()
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         for factory in factories:
             nodes.append(factory())
@@ -267,24 +288,32 @@ def run_nodes(
         spun = True
         code = spin(nodes) or ExitCode.OK
     except NodeExit as exc:
+        _ARMED[0] = False
         code = int(exc.code) if isinstance(exc.code, int) else ExitCode.FAILED
         if composed and code != ExitCode.OK:
             sys.stderr.write(f'[graph] node {exc.node} {describe(code)}' + (f': {exc.message}' if exc.message else '') + '\n')
             sys.stderr.flush()
             _after_fault(nodes, exc.node, drain)
     except (KeyboardInterrupt, ExternalShutdownException):
+        _ARMED[0] = False
         code = interrupted
         try:
+            _arm()  # a second stop signal (not a repeat) cuts the flush short
             for n in nodes:
                 if isinstance(n, LockstepNode) and id(n) not in DESTROYED:
                     n.flush_outputs()
-            _drain([n for n in nodes if id(n) not in DESTROYED and n.get_name() in drain])
+            # Quickly: a stopped run must be gone within a second of the signal (the loop stepped no more).
+            _drain([n for n in nodes if id(n) not in DESTROYED and n.get_name() in drain], STOP_DRAIN_QUIET_S, once=True)
         except (KeyboardInterrupt, NodeExit):  # a second Ctrl-C: leave now
             pass
+        finally:
+            _ARMED[0] = False
     except ParameterError as exc:
+        _ARMED[0] = False
         sys.stderr.write(f'{exc}\n')
         code = ExitCode.USAGE
     finally:
+        _ARMED[0] = False
         # Nothing cuts the end short (a parent-death signal after the launcher's own, a watch
         # that fired meanwhile): the recorder closes its bag here. SIGKILL still ends it.
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -300,6 +329,15 @@ def run_nodes(
             _report_cpu(name)
             if PROFILE is not None:
                 PROFILE.write(max((getattr(n, 'n_steps', 0) for n in nodes), default=0))
+    if TERMINATING.is_set():
+        # Stopped by a signal: leave now. The interpreter's teardown (rmw's participant among it) took
+        # another 0.5 s on the loaded lab PC; the nodes are destroyed and the bag is closed already.
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(int(code))
     if code != ExitCode.OK:
         raise SystemExit(int(code))
 
@@ -323,26 +361,33 @@ def _after_fault(nodes: list[Node], culprit: str, drain: tuple[str, ...]) -> Non
     """A composed node stopped on a fault: the others flush what they sent, the draining nodes
     (the recorder) take it; a second fault meanwhile changes nothing (the first one is the cause)."""
     try:
+        _ARMED[0] = not _PENDING[0]  # a stop signal meanwhile cuts this short
         for n in nodes:
             if isinstance(n, LockstepNode) and id(n) not in DESTROYED and n.get_name() != culprit:
                 n.flush_outputs()
         _drain([n for n in nodes if id(n) not in DESTROYED and n.get_name() in drain])
     except (NodeExit, KeyboardInterrupt):
         pass
+    finally:
+        _ARMED[0] = False
 
 
 #: A draining node is spun until no loop message came for this long, s (at most :data:`DRAIN_LIMIT_S`).
 DRAIN_QUIET_S = 0.3
 DRAIN_LIMIT_S = 5.0
+#: The quiet of the drain after a stop signal, s: the loop nodes stop at once, what they still had
+#: on its way comes within this.
+STOP_DRAIN_QUIET_S = 0.1
 
 
-def _drain(nodes: list[Node]) -> None:
-    """Spin ``nodes`` (the recorder of a composed process) until their loop inputs are quiet."""
+def _drain(nodes: list[Node], quiet_s: float = DRAIN_QUIET_S, once: bool = False) -> None:
+    """Spin ``nodes`` (the recorder) until their loop inputs are quiet for ``quiet_s`` (``once``: one
+    such spin, else again while anything came, up to :data:`DRAIN_LIMIT_S`)."""
     if not nodes or not nodes[0].context.ok():
         return
     deadline = time.monotonic() + DRAIN_LIMIT_S
     while time.monotonic() < deadline:
         before = sum(getattr(n, 'received', 0) for n in nodes)
-        spin_nodes(nodes, kind='waitset', idle_s=DRAIN_QUIET_S)
-        if sum(getattr(n, 'received', 0) for n in nodes) == before:
+        spin_nodes(nodes, kind='waitset', idle_s=quiet_s)
+        if once or sum(getattr(n, 'received', 0) for n in nodes) == before:
             return
