@@ -231,7 +231,8 @@ def check(out: Path, m: Moment, res: Outcome) -> str:
     bag = out / 'bag'
     assert not (out / 'bag.partial').exists(), what  # closed by the recorder (or made empty), never rebuilt
     a = analyze(bag)
-    assert a.steps_recorded == steps and a.complete is bool(metrics['complete']), (a.steps_recorded, a.complete, what)
+    # a.steps: steps decoded without a gap (steps_recorded also counts /clock, which may lag by one)
+    assert a.steps == steps and a.complete is bool(metrics['complete']), (a.steps, a.complete, what)
     phase = 'start-up' if steps == 0 else ('end' if metrics['complete'] else 'mid-run')
     return f'{m}: {phase}, {steps} steps, exit {res.code}, stopped in {res.stop_s:.3f} s'
 

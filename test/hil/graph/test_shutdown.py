@@ -1,7 +1,8 @@
-"""The launcher's shutdown ladder (SIGINT -> SIGTERM -> SIGKILL, as ros2/launch) and the domain lock."""
+"""The launcher's shutdown ladder (SIGINT -> SIGTERM -> SIGKILL, as ros2/launch), its stop signals and the domain lock."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import pytest
 
 from rrsa_hil.errors import HilError
 from rrsa_hil.graph.domain import held_domain, pick_domain
-from rrsa_hil.graph.processes import SIGKILL_TIMEOUT, SIGTERM_TIMEOUT, stop_processes
+from rrsa_hil.graph.processes import SIGKILL_TIMEOUT, SIGTERM_TIMEOUT, Interrupted, StopSignals, stop_processes
 
 # A process that reports each signal it gets on stdout and ignores those in IGNORE.
 CHILD = r"""
@@ -77,3 +78,66 @@ def test_a_held_domain_is_not_picked_again() -> None:
             fh.close()
     with held_domain([a]) as again:  # released with the block
         assert again == a
+
+
+def test_a_process_not_yet_handling_stop_signals_gets_sigterm_and_leaves_no_traceback() -> None:
+    # Still importing (no SIGTERM handler yet): SIGINT would raise a KeyboardInterrupt traceback in its log.
+    p = subprocess.Popen(
+        [sys.executable, '-c', "import time; print('READY', flush=True); time.sleep(30)"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    assert p.stdout is not None and p.stdout.readline().strip() == 'READY'
+    stop_processes([p], sigterm_timeout=5.0, sigkill_timeout=5.0)
+    _, err = p.communicate(timeout=5)
+    assert p.returncode == -signal.SIGTERM
+    assert 'Traceback' not in err and 'KeyboardInterrupt' not in err, err
+
+
+def _raise_pending() -> None:
+    """Let a signal sent to this process run its handler (the main thread, between bytecodes)."""
+    for _ in range(200):
+        time.sleep(0.005)
+
+
+def test_the_first_stop_signal_interrupts_once_and_later_ones_are_only_counted() -> None:
+    signals = StopSignals().install()
+    try:
+        signals.arm()
+        with pytest.raises(Interrupted) as caught:
+            os.kill(os.getpid(), signal.SIGTERM)
+            _raise_pending()
+        assert caught.value.signame == 'SIGTERM'
+        os.kill(os.getpid(), signal.SIGTERM)  # a second one: counted, not raised
+        _raise_pending()
+        assert signals.received == ['SIGTERM', 'SIGTERM'] and signals.first == 'SIGTERM'
+    finally:
+        signals.restore()
+
+
+def test_a_stop_signal_while_a_process_starts_interrupts_at_the_end_of_the_start() -> None:
+    signals = StopSignals().install()
+    reached = []
+    try:
+        signals.arm()
+        with pytest.raises(Interrupted):
+            with signals.deferred():
+                os.kill(os.getpid(), signal.SIGTERM)
+                _raise_pending()
+                reached.append('end of the block')
+        assert reached == ['end of the block']
+    finally:
+        signals.restore()
+
+
+def test_a_stop_signal_before_the_run_arms_interrupts_when_it_does() -> None:
+    signals = StopSignals().install()
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)  # while the launcher's modules load
+        _raise_pending()
+        with pytest.raises(Interrupted):
+            signals.arm()
+    finally:
+        signals.restore()

@@ -7,8 +7,9 @@ before anything starts, exit 2), localhost-only unless ``ROS_AUTOMATIC_DISCOVERY
 waits for the recorder to close the bag at the scenario's end; stops every process; prints the metrics
 JSON computed from the bag as the last line of stdout. If a node dies or the run stalls, it stops the
 rest, keeps the bag, names the node and exits 1 (4, :attr:`ExitCode.TRIPPED`, when the bench's interlock
-tripped: ``rrsa simulate``'s code for the same trip); Ctrl-C does the same (exit 130). Exit codes and
-the words for a node's end come from :mod:`rrsa_msgs_py.exit_codes`. Every option is checked once,
+tripped: ``rrsa simulate``'s code for the same trip); Ctrl-C, SIGTERM and SIGHUP stop it at any
+moment (exit 130, see :func:`main`). Exit codes and the words for a node's end come from
+:mod:`rrsa_msgs_py.exit_codes`. Every option is checked once,
 before anything starts (:meth:`~rrsa_hil.graph.options.GraphOptions.validate`): one line, exit 2.
 
 Stopping a process is ros2/launch's ladder (:func:`rrsa_hil.graph.processes.stop_processes`). The
@@ -235,10 +236,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(cfg, opts, signals)
     except Interrupted as exc:  # before a run folder was claimed: nothing was started
         signals.disarm()
-        if cfg is None and args is not None:
+        if cfg is None:
             try:  # the scenario's steps, for the lines that count them
+                args = args or _parser().parse_args(argv)
                 cfg = GraphOptions.from_args(args, os.environ).load_config()
-            except (UsageError, HilError, ValueError):
+            except (UsageError, HilError, ValueError, SystemExit):
                 pass
         return _not_started(exc.signame, cfg)
     finally:
