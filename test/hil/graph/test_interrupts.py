@@ -228,6 +228,10 @@ def check(out: Path, m: Moment, res: Outcome) -> str:
         assert found is not None, what
         assert int(found[1]) == steps and int(found[2]) == N_STEPS, what
         assert float(found[3]) == pytest.approx(reached, abs=1e-4), what
+    if 'before the run started: nothing was started' in res.stderr:
+        # Stopped while the launcher loaded, before it claimed --out: no run folder, no bag.
+        assert steps == 0 and not (out / 'bag').exists(), what
+        return f'{m}: before the launcher started anything, exit {res.code}, stopped in {res.stop_s:.3f} s'
     bag = out / 'bag'
     assert not (out / 'bag.partial').exists(), what  # closed by the recorder (or made empty), never rebuilt
     a = analyze(bag)
