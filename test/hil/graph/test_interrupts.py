@@ -44,8 +44,8 @@ from rrsa_hil.analysis.run import load as analyze  # noqa: E402
 from rrsa_hil.bag.runfiles import STATS_FILE  # noqa: E402
 from rrsa_msgs_py.exit_codes import ExitCode  # noqa: E402
 
-#: Bound on the time from the signal to every process of the run gone, s. The target is 1 s; on the
-#: lab's loaded 2-core PC (6 other jobs) the worst measured was ... s (see the report).
+#: Bound on the time from the signal to every process of the run gone, s: the target itself. On the
+#: lab's loaded 2-core PC (6 other jobs running) the worst measured was 0.52 s (a process per node, SIGTERM mid-run).
 STOP_BOUND_S = 1.0
 #: Simulated seconds of each run: short, so that the test's ~30 runs stay within a few minutes.
 DURATION_S = 0.5
