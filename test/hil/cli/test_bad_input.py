@@ -332,7 +332,6 @@ def busy_port() -> Iterator[int]:
         yield int(s.getsockname()[1])
 
 
-@pytest.mark.skip(reason='the launcher does not call rrsa_hil.netcheck.check_live_port yet: enable once it does')
 @pytest.mark.parametrize('case', LIVE_CASES, ids=[c.id for c in LIVE_CASES])
 def test_the_run_script_refuses_a_bad_live_port(case: Case, inputs: dict[str, str], busy_port: int) -> None:
     values = {**inputs, 'busy_port': str(busy_port)}

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import socket
 import subprocess
 import time
 from pathlib import Path
 
+import graphkit as gk
 import numpy as np
 import pytest
 
@@ -21,6 +24,18 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[3]
 EVERY = round(C.STEP_HZ / 200.0)
+
+
+def _descendants(root: int) -> list[tuple[int, str]]:
+    """(pid, command line) of every process below ``root`` (the nodes run in process groups of their own)."""
+    rows = subprocess.run(['ps', '-ww', '-eo', 'pid=,ppid=,args='], capture_output=True, text=True, check=True).stdout
+    procs = [(int(p), int(pp), a) for p, pp, a in (line.split(None, 2) for line in rows.splitlines() if line.strip())]
+    found, frontier = [], {root}
+    while frontier:
+        kids = [(p, a) for p, pp, a in procs if pp in frontier]
+        found += kids
+        frontier = {p for p, _ in kids}
+    return found
 
 
 def _free_port() -> int:
@@ -77,16 +92,33 @@ def test_a_live_run_serves_the_bags_values_to_a_foxglove_client(
         assert stats['wall_s'] >= 1.5 * 0.999 and stats['timing']['rate'] == 1.0
 
 
-def test_a_live_view_that_cannot_serve_costs_the_run_nothing(ros_env: dict[str, str], tmp_path: Path) -> None:
-    """The port is taken: the live view exits, the run script says so and the run completes (exit 0)."""
+def test_a_live_view_that_dies_mid_run_costs_the_run_nothing(ros_env: dict[str, str], tmp_path: Path) -> None:
+    """The live view is killed while the loop runs: the run script says so and the run completes
+    (exit 0, every step). A port that is busy before the start is refused in one line instead
+    (test/hil/cli/test_bad_input.py)."""
     out = tmp_path / 'run'
-    with socket.socket() as busy:
-        busy.bind(('127.0.0.1', 0))
-        busy.listen()
-        port = int(busy.getsockname()[1])
-        cmd = ['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'iso_b_70', '--duration', '0.3', '--no-plots', '--out', str(out)]
-        proc = subprocess.run([*cmd, '--live', str(port)], env=ros_env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout.strip().splitlines()[-1])['complete'] is True
-    assert 'live view ended' in proc.stderr
-    assert 'cannot serve on' in (out / 'logs' / 'live_view.log').read_text()
+    cmd = ['bash', str(ROOT / 'scripts' / 'run_graph.sh'), 'iso_b_70', '--duration', '2', '--no-plots', '--out', str(out)]
+    proc = subprocess.Popen(
+        [*cmd, '--live', str(_free_port())],
+        env=ros_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        gk.wait_step(out, 400, alive=gk.procs_alive([proc]))
+        live = [pid for pid, args in _descendants(proc.pid) if args.split()[1:2] and args.split()[1].endswith('/live_view')]
+        assert live, f'no live view process under the run script {proc.pid}: {_descendants(proc.pid)}'
+        for pid in live:
+            os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 0, stderr
+    metrics = json.loads(stdout.strip().splitlines()[-1])
+    assert metrics['complete'] is True
+    assert metrics['steps'] == 2 * C.STEP_HZ + 1
+    assert 'live view ended' in stderr

@@ -21,6 +21,7 @@ from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.graph.domain import MAX_DOMAIN_ID, check_discovery, parse_domain_id
 from rrsa_hil.graph.plan import COMPOSE_MODES, COMPRESSIONS, bag_compression, check_nodes
+from rrsa_hil.netcheck import check_live_port
 from rrsa_hil.output import UsageError, parse_sets
 from rrsa_msgs_py.envvars import EXECUTORS
 
@@ -148,6 +149,8 @@ class GraphOptions:
             raise UsageError(msg)
         check_nodes(self.nodes, mode, self.compose)
         check_discovery(self.peers, self.discovery)
+        if self.live is not None:
+            check_live_port(self.live)  # before anything starts: a busy port is one line, not a dead live view
         if self.across_hosts:
             if self.domain is None:
                 msg = (
