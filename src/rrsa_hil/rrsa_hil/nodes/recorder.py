@@ -107,6 +107,8 @@ class RecorderNode(LockstepNode):
         self.counts: dict[str, int] = {}
         #: Distinct steps 0..n-1 recorded per per-step topic (what completion counts).
         self.distinct: dict[str, int] = {t: 0 for t in self.per_step}
+        #: Per-step messages for a step already recorded (a foreign publisher, a copy taken twice).
+        self.duplicates = 0
         self.exit_code: ExitCode | None = None
         #: Wall-clock completion of each step (every per-step topic of it taken): wall time per
         #: step, and with ``rate`` > 0 the steps that missed their deadline.
@@ -174,6 +176,8 @@ class RecorderNode(LockstepNode):
                         times.complete(k, self.last_rx)
                     if distinct[name] >= n and self.complete():
                         self.finish(ExitCode.OK)
+                elif not rem and 0 <= k < n:
+                    self.duplicates += 1
 
         return on_msg
 
@@ -318,6 +322,7 @@ class RecorderNode(LockstepNode):
                 'steps_per_second': rate,
                 'realtime_factor': rate / C.STEP_HZ,
                 'exit_code': int(code),
+                'duplicate_steps': self.duplicates,
                 'timing': timing.as_dict(),
             }
             tmp = Path(self.stats_file + '.tmp')

@@ -5,6 +5,7 @@ The modules, bottom to top (each imports only those below it):
 
 * :mod:`.parameters`: ROS descriptors of the core dataclass fields, :class:`SectionNode` (parameter
   sections validated by their dataclass, changes pending until the node's next step);
+* :mod:`.intra`: the in-process hand-off of loop messages between the nodes of one process;
 * :mod:`.node`: :class:`LockstepNode` (raw loop I/O, start gate, refused input, diagnostics, the
   watchdog that names the node that stopped) and :class:`NodeExit`;
 * :mod:`.spin`: :func:`spin_nodes` (the wait-set loop and its slow path, or the events executor);
@@ -16,6 +17,7 @@ The modules, bottom to top (each imports only those below it):
 
 from __future__ import annotations
 
+from .intra import HANDOFF, INTRA, SCHEDULE, IntraProcess, intra_process_enabled
 from .lifetime import (
     EXE_NAME,
     LOOP_NICE,
@@ -49,7 +51,6 @@ from .parameters import SectionNode, descriptor
 from .spin import (
     CLOCK_POLLS,
     DESTROYED,
-    SCHEDULE,
     SLOW_PERIOD_S,
     SLOW_TAKES,
     ExecutorError,
@@ -59,6 +60,10 @@ from .spin import (
 )
 
 __all__ = [
+    'HANDOFF',
+    'INTRA',
+    'IntraProcess',
+    'intra_process_enabled',
     'AHEAD_WINDOW',
     'BACKPRESSURE_WATCHDOGS',
     'CLOCK_POLLS',

@@ -43,6 +43,7 @@ from ..backpressure import Backpressure, PublishStalled
 from ..exit_codes import ExitCode
 from ..params import ParameterError
 from ..profiling import PROFILE
+from .intra import INTRA, intra_publisher
 from .parameters import SectionNode
 
 RCLError = _rclpy_impl.RCLError
@@ -143,7 +144,8 @@ class LockstepNode(SectionNode):
         self._pubs[topic] = pub
         self._gate[topic] = (subscribers, required)
         enc = C.CODECS[topic].encode_fields
-        publish = pub.publish
+        # Composed: to the loop subscriptions of this process directly, over DDS only for outside readers.
+        publish = intra_publisher(pub, topic, self.get_name(), pub.publish)
         if PROFILE is not None:
             enc = PROFILE.timed(self.get_name(), 'encode', enc)
             publish = PROFILE.timed(self.get_name(), 'publish', publish)
@@ -237,7 +239,13 @@ class LockstepNode(SectionNode):
         spec = C.topic(topic)
         sub = self.create_subscription(spec.msg_class, topic, on_msg, C.qos_profile(spec.qos_spec), raw=True)
         self._fast.append((sub, on_msg))
+        INTRA.add_subscription(topic, self.get_name(), on_msg)
         return sub
+
+    def destroy_node(self) -> None:
+        """Leave the process's hand-off too (no more messages to or from this node)."""
+        INTRA.remove_node(self.get_name())
+        super().destroy_node()
 
     def start_when_ready(self) -> None:
         """Call :meth:`on_start` once every gated publisher has its subscribers."""

@@ -21,6 +21,7 @@ from .. import contract as C
 from ..envvars import EXECUTOR_ENV, EXECUTORS, SWEEP_ENV
 from ..exit_codes import ExitCode
 from ..profiling import PROFILE
+from .intra import HANDOFF, INTRA, schedule_rank
 from .node import LockstepNode, NodeExit
 
 #: Longest the hot loop waits before it serves the rest of the node (services, timers), s.
@@ -123,12 +124,20 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
     with ExitStack() as stack:
         stack.enter_context(ctx.handle)
         entries = []
+        #: The callbacks of these nodes that the hand-off's messages go to (others: nodes gone).
+        local: dict[Any, Any] = {}
         for name, sub, cb in fast:
             stack.enter_context(sub.handle)
             take = sub.handle.take_message
+            raw_cb = cb
             if PROFILE is not None:
                 take = PROFILE.timed(name, 'take', take)
                 cb = PROFILE.timed(name, 'record' if name == C.NODE_RECORDER else 'callback', cb)
+            local[raw_cb] = cb
+            if INTRA.local_source(sub.topic_name):
+                # Its publisher is in this process: a DDS sample is a copy of one handed over (an
+                # outside reader makes the publisher publish): taken, so the history never fills, and dropped.
+                cb = _drop
             entries.append((sub.handle, take, sub.msg_type, cb))
         ws = _rclpy_impl.WaitSet(len(entries), 0, 0, 0, 0, 0, ctx.handle)
         last_slow = 0.0
@@ -138,7 +147,19 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
         paced = any(isinstance(n, LockstepNode) for n in nodes)
         sweep = os.environ.get(SWEEP_ENV, '1') != '0'
 
+        handoff = HANDOFF
+        popleft = handoff.popleft
         while ctx.ok():
+            if handoff:
+                # The hand-off: what this process's nodes published, in publish order; each delivery
+                # may queue more (the next node's step). Bounded by the slow period, like the sweep.
+                last_msg = monotonic()
+                while handoff and monotonic() - last_slow <= SLOW_PERIOD_S:
+                    target, data = popleft()
+                    deliver = local.get(target)
+                    if deliver is not None:
+                        deliver(data)
+                wait_ns = 0 if handoff else wait_ns
             ws.clear_entities()
             for h, _, _, _ in entries:
                 ws.add_subscription(h)
@@ -168,7 +189,7 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
                                 more = True
                                 cb(got[0])
             now = monotonic()
-            wait_ns = int(SLOW_PERIOD_S * 1e9)
+            wait_ns = 0 if handoff else int(SLOW_PERIOD_S * 1e9)
             if paced:
                 nxt = _wake(nodes, now)
                 if nxt is not None:
@@ -183,26 +204,14 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
                 last_slow = now
 
 
-#: Loop topics in the order a step produces them (README "The loop schedule").
-SCHEDULE = (
-    C.TOPIC_CLOCK,
-    C.TOPIC_ROAD,
-    C.TOPIC_REFERENCE,
-    C.TOPIC_MEASURED,
-    C.TOPIC_LOAD_CELL,
-    C.TOPIC_KOLLMORGEN_CURRENT,
-    C.TOPIC_DAMPER_FORCE,
-    C.TOPIC_QC_STATE,
-    C.TOPIC_RRSA_CURRENT,
-)
-
-
 def _schedule_rank(entry: tuple[str, Any, Any]) -> tuple[int, int]:
-    """Sort key of a fast entry (node name, subscription, callback): the recorder's after every
-    other node's, then by :data:`SCHEDULE` (topics not in it last)."""
+    """Sort key of a fast entry (node name, subscription, callback): :func:`.intra.schedule_rank`."""
     name, sub, _ = entry
-    topic = sub.topic_name
-    return (name == C.NODE_RECORDER, SCHEDULE.index(topic) if topic in SCHEDULE else len(SCHEDULE))
+    return schedule_rank(name, sub.topic_name)
+
+
+def _drop(data: bytes) -> None:
+    """What a DDS copy of a handed-over message gets."""
 
 
 #: The slow path takes the TimeSources' /clock every this many polls (every 100 ms).
