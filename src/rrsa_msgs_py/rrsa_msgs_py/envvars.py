@@ -30,3 +30,11 @@ NO_ROS2CLI_ENV = 'RRSA_NO_ROS2CLI'
 #: ``0`` turns off the in-process hand-off of loop messages between the nodes of one process
 #: (``rrsa_msgs_py.lockstep.intra``; default on).
 INTRA_PROCESS_ENV = 'RRSA_INTRA_PROCESS'
+
+#: ``1`` (the launcher's ``--rt``): a paced loop thread asks for SCHED_FIFO, one core and locked
+#: memory (``rrsa_msgs_py.lockstep.realtime``); refused measures are one stderr line each.
+RT_ENV = 'RRSA_RT'
+
+#: ``0``: a paced loop leaves the garbage collector automatic (a measuring aid; default: collections
+#: only in the loop's slack, ``rrsa_msgs_py.lockstep.realtime``).
+LOOP_GC_ENV = 'RRSA_LOOP_GC'

@@ -41,11 +41,14 @@ class StepProfile:
     def __init__(self) -> None:
         self.ns: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         self.calls: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+        #: The longest single call per (node, kind), ns (a real-time loop's budget is per call).
+        self.max_ns: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
 
     def timed(self, node: str, kind: str, fn: F) -> F:
         """``fn`` with the time of each call added to ``(node, kind)``."""
         acc = self.ns[node]
         calls = self.calls[node]
+        longest = self.max_ns[node]
         clock = time.perf_counter_ns
 
         def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -53,8 +56,11 @@ class StepProfile:
             try:
                 return fn(*args, **kwargs)
             finally:
-                acc[kind] += clock() - t0
+                dt = clock() - t0
+                acc[kind] += dt
                 calls[kind] += 1
+                if dt > longest[kind]:
+                    longest[kind] = dt
 
         return wrapper  # type: ignore[return-value]
 
@@ -65,6 +71,7 @@ class StepProfile:
             'steps': steps,
             'nodes': {n: dict(k) for n, k in self.ns.items()},
             'calls': {n: dict(k) for n, k in self.calls.items()},
+            'max_ns': {n: dict(k) for n, k in self.max_ns.items()},
             'main_thread_ns': int(time.thread_time_ns()),
             'process_ns': int((t.user + t.system) * 1e9),
         }

@@ -47,6 +47,7 @@ class RoadProfileNode(LockstepNode):
             raise ParameterError(f'road_profile: {exc}') from None
         self.pacer = Pacer(rate) if rate > 0.0 else None
         if self.pacer is not None:
+            self.realtime = True  # the process's collector out of the steps (--rt: SCHED_FIFO too)
             set_timer_slack()  # releases within ~1 us of their time, not the default 50 us
         self.road = RoadProfile(params, self.n_steps, float(C.STEP_HZ))
         self.k_road = 0

@@ -84,7 +84,7 @@ from rrsa_hil.graph.progress import bag_metrics, timing_line
 from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.output import UsageError, emit
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.envvars import EXECUTORS
+from rrsa_msgs_py.envvars import EXECUTORS, RT_ENV
 from rrsa_msgs_py.exit_codes import ExitCode
 
 #: Bytes a run takes besides its bag: node logs, parameter files, the recorder's reserve (1 MiB).
@@ -181,6 +181,12 @@ def _parser() -> argparse.ArgumentParser:
         help='pace the loop to the wall clock: 1.0 real time, 0.25 quarter speed (default: as fast as it goes)',
     )
     ap.add_argument(
+        '--rt',
+        action='store_true',
+        help='with --rate: the loop thread under SCHED_FIFO (priority 50), on one core, memory locked, '
+        'where the system allows (else one line says what was refused)',
+    )
+    ap.add_argument(
         '--live',
         nargs='?',
         type=int,
@@ -245,7 +251,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if opts.out is None:
             out = unique_out(out)  # never a previous run's folder, even one started the same second
-        with GraphRun.from_options(cfg, dataclasses.replace(opts, out=out), os.environ) as run:
+        env = {**os.environ, RT_ENV: '1'} if opts.rt else os.environ
+        with GraphRun.from_options(cfg, dataclasses.replace(opts, out=out), env) as run:
             try:
                 code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))
             except KeyboardInterrupt:

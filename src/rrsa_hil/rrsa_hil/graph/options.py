@@ -63,6 +63,8 @@ class GraphOptions:
     compose: str | None = None
     executor: str | None = None
     rate: float | None = None
+    #: ``--rt``: the paced loop thread asks for SCHED_FIFO, one core, locked memory (``RRSA_RT`` in the nodes).
+    rt: bool = False
     compression: str | None = None
     live: int | None = None
     nodes: tuple[str, ...] | None = None
@@ -94,6 +96,7 @@ class GraphOptions:
             compose=args.compose,
             executor=args.executor,
             rate=args.rate,
+            rt=bool(getattr(args, 'rt', False)),
             compression=args.compression,
             live=args.live,
             nodes=tuple(split_names(args.nodes)) if args.nodes is not None else None,
@@ -145,6 +148,9 @@ class GraphOptions:
                 raise UsageError(msg)
         if self.rate is not None and not (self.rate > 0.0 and math.isfinite(self.rate)):
             msg = f'--rate must be a positive factor of real time (1.0: real time), got {self.rate}'
+            raise UsageError(msg)
+        if self.rt and self.rate is None:
+            msg = '--rt needs --rate: only a paced loop has releases to keep'
             raise UsageError(msg)
         check_nodes(self.nodes, mode, self.compose)
         check_discovery(self.peers, self.discovery)

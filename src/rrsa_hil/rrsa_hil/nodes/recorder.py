@@ -75,6 +75,7 @@ class RecorderNode(LockstepNode):
             rate = check_rate(self.declare_parameter('rate', 0.0).value)
         except PacingError as exc:
             raise ParameterError(f'recorder: {exc}') from None
+        self.realtime = rate > 0.0  # paced: the collector out of the steps
         self.t_first: float | None = None
         self.closed = True  # until the bag is open: destroy_node after a failed start has nothing to close
         if storage not in ('mcap', 'sqlite3'):

@@ -86,6 +86,10 @@ class NodeExit(SystemExit):
 class LockstepNode(SectionNode):
     """Base of the graph nodes. Subclasses set up I/O, then call :meth:`start_when_ready`."""
 
+    #: Set by a node of a paced run (the step driver, the recorder): its process's loop keeps the
+    #: garbage collector out of the steps (:mod:`.realtime`) and, with ``--rt``, asks for SCHED_FIFO.
+    realtime: bool = False
+
     def __init__(self, name: str) -> None:
         super().__init__(name, parameter_overrides=[Parameter('use_sim_time', value=True)])
         ro = ParameterDescriptor(read_only=True)
@@ -352,8 +356,10 @@ class LockstepNode(SectionNode):
             self.publish_diagnostics()
         if now - self._last_diag > DIAG_PERIOD_S:
             self._last_diag = now
-            self._check_foreign()
             self.publish_diagnostics()
+        elif self._offsets:
+            # One graph query a round, not in the diagnostics round: each costs ~100 us of a paced step.
+            self._check_foreign(len(self._offsets) > 1)
         # Armed once the node has made two steps on its inputs, i.e. once the whole loop has gone
         # round (its first step may need only inputs published at start: a peer that starts late,
         # e.g. the compensator under CPU load, must not fire it).
@@ -391,8 +397,13 @@ class LockstepNode(SectionNode):
         self.flush_outputs(DONE_FLUSH_S)
         raise NodeExit(ExitCode.OK, self.get_name(), 'run complete')
 
-    def _check_foreign(self) -> None:
-        for topic in self._offsets:
+    def _check_foreign(self, one: bool = False) -> None:
+        """Note publishers of the inputs that are not the contract's (``one``: the next input only)."""
+        topics = list(self._offsets)
+        if one:
+            self._foreign_turn = (getattr(self, '_foreign_turn', -1) + 1) % len(topics)
+            topics = [topics[self._foreign_turn]]
+        for topic in topics:
             expected = set(C.topic(topic).publishers)
             # A publisher whose participant's node names are not discovered yet reads as
             # _NODE_NAME_UNKNOWN_: not foreign, just early (it was reported once as a false WARN).

@@ -7,6 +7,8 @@ left; :data:`~rrsa_msgs_py.envvars.EXECUTOR_ENV` chooses the loop (:func:`execut
 from __future__ import annotations
 
 import os
+import sys
+import threading
 import time
 from contextlib import ExitStack
 from typing import Any
@@ -23,9 +25,20 @@ from ..exit_codes import ExitCode
 from ..profiling import PROFILE
 from .intra import HANDOFF, INTRA, schedule_rank
 from .node import LockstepNode, NodeExit
+from .realtime import GcControl, apply_rt, rt_requested
 
 #: Longest the hot loop waits before it serves the rest of the node (services, timers), s.
 SLOW_PERIOD_S = 0.01
+#: A paced loop polls its slow path only with this much time before its next release, s ...
+SLOW_SLACK_S = 150e-6
+#: ... unless it has not polled it for this long (timers, services and /diagnostics still go on), s.
+SLOW_DEFER_MAX_S = 0.1
+#: GIL switch interval of a paced loop process with other Python threads (the parent watch), s
+#: (CPython's default 5 ms: a thread that wants the GIL may hold the loop up that long).
+RT_SWITCH_INTERVAL_S = 0.0005
+#: The garbage collector of this process (:mod:`.realtime`).
+GC = GcControl()
+_RT_APPLIED: list[bool] = []
 # EXECUTOR_ENV (envvars) chooses how the lockstep nodes are spun: ``waitset`` (default): the loop
 # subscriptions on a wait set of their own, the rest through a ``SingleThreadedExecutor`` every
 # SLOW_PERIOD_S; ``events``: everything through ``rclpy.experimental.EventsExecutor``. Both give the
@@ -121,6 +134,12 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
         executor.spin()
         return
     slow = _SlowPath(nodes, {id(sub) for _, sub, _ in fast})
+    realtime = any(getattr(n, 'realtime', False) for n in nodes)
+    if realtime:
+        _realtime_start()
+    poll = slow.poll
+    if PROFILE is not None:
+        poll = PROFILE.timed('(spin)', 'slow_path', poll)
     with ExitStack() as stack:
         stack.enter_context(ctx.handle)
         entries = []
@@ -190,6 +209,7 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
                                 cb(got[0])
             now = monotonic()
             wait_ns = 0 if handoff else int(SLOW_PERIOD_S * 1e9)
+            nxt = None
             if paced:
                 nxt = _wake(nodes, now)
                 if nxt is not None:
@@ -198,16 +218,34 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
                 last_msg = now
             elif idle_s is not None and now - last_msg > idle_s:
                 return
-            # By time only: a paced loop's waits end without a message at every release.
-            if now - last_slow > SLOW_PERIOD_S:
-                slow.poll()
-                last_slow = now
+            # By time only: a paced loop's waits end without a message at every release. Real-time:
+            # only with time to spare before the next release (one poll is one kind of work, sliced).
+            if now - last_slow > SLOW_PERIOD_S and (
+                not realtime or nxt is None or nxt - now > SLOW_SLACK_S or now - last_slow > SLOW_DEFER_MAX_S
+            ):
+                poll()
+                last_slow = now = monotonic()
+            if realtime and not handoff:
+                GC.slack((nxt - now) if nxt is not None else (0.0 if ready else SLOW_PERIOD_S))
 
 
 def _schedule_rank(entry: tuple[str, Any, Any]) -> tuple[int, int]:
     """Sort key of a fast entry (node name, subscription, callback): :func:`.intra.schedule_rank`."""
     name, sub, _ = entry
     return schedule_rank(name, sub.topic_name)
+
+
+def _realtime_start() -> None:
+    """Once per process, when a paced loop starts: the collector out of the steps, a short GIL switch
+    interval, and with ``--rt`` SCHED_FIFO, one core and locked memory."""
+    GC.start()
+    if _RT_APPLIED:
+        return
+    _RT_APPLIED.append(True)
+    if threading.active_count() > 1:
+        sys.setswitchinterval(RT_SWITCH_INTERVAL_S)
+    if rt_requested():
+        apply_rt()
 
 
 def _drop(data: bytes) -> None:
@@ -251,7 +289,8 @@ class _SlowPath:
         return self._entities
 
     def poll(self) -> None:
-        """Run what is ready now: timers, then (non-loop) subscriptions, then service requests.
+        """Run what is ready now, one kind a poll: a timer (one), else the (non-loop) subscriptions,
+        else the service requests.
 
         The non-loop subscriptions (the TimeSources' /clock: one sample a step, kept one deep,
         ~30 us a node to take and apply; the other nodes' /diagnostics) only every
@@ -287,17 +326,20 @@ class _SlowPath:
             due_t = [e for e in timers if e.handle.pointer in ready_t and e.handle.is_timer_ready()]
             due_s = [e for e in subs if e.handle.pointer in ready_s]
             due_v = [e for e in services if e.handle.pointer in ready_v]
-        for tmr in due_t:
+        # One kind of work a poll, and one timer at most (each node's supervision, the recorder's
+        # checkpoint): a paced loop's step must not wait behind all of them at once.
+        if due_t:
+            tmr = due_t[self._polls % len(due_t)]
             try:
                 with tmr.handle:
                     tmr.handle.call_timer()
             except InvalidHandle:
-                continue
+                return
             tmr.callback()
+            return
         for sub in due_s:
-            # /clock: its newest sample (kept one deep, a new one every step). The others (the other
-            # nodes' /diagnostics: several a second, in bursts when this node joins or one stalls):
-            # every message waiting.
+            # /clock: its newest sample (kept one deep). The others (the other nodes' /diagnostics:
+            # several a second, in bursts when this node joins or one stalls): every message waiting.
             for _ in range(1 if sub.topic_name == C.TOPIC_CLOCK else SLOW_TAKES):
                 try:
                     with sub.handle:
@@ -307,6 +349,8 @@ class _SlowPath:
                 if got is None:
                     break
                 sub.callback(got[0])
+        if due_s:
+            return
         for srv in due_v:
             try:
                 with srv.handle:
