@@ -94,6 +94,14 @@ class RoadParams(ParamSet):
     sine_amplitude: float = param(0.01, 'amplitude of the sine road', 'm', lo=0.0, hi=0.3)
     sine_frequency: float = param(1.0, 'frequency of the sine road', 'Hz', lo=0.0, lo_open=True, hi=500.0)
     file: str = param('', 'CSV road file with header time_s,z_m (kind file)')
+    clock_rate: float = param(
+        100.0,
+        'rate of /clock in sim time (every round(4000 / clock_rate) steps, from step 0)',
+        'Hz',
+        lo=0.0,
+        lo_open=True,
+        hi=4000.0,
+    )
 
     def _check(self) -> None:
         if self.kind == 'file' and not self.file.strip():

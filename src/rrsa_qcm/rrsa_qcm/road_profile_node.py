@@ -1,7 +1,10 @@
 """road_profile node: the road under the tyre, one sample per step, and the simulated clock.
 
-It is the step driver: it publishes /clock for step k once the quarter car has finished step
-k-1 (its /quarter_car/state of step k-1), so simulated time never runs ahead of the loop. The
+It is the step driver: it advances to step k once the quarter car has finished step k-1 (its
+/quarter_car/state of step k-1), so simulated time never runs ahead of the loop, and publishes
+/clock at ``road.clock_rate`` Hz of sim time (every ``round(4000 / clock_rate)`` steps from step 0,
+default 100 Hz, as simulators do): the nodes' clocks serve log stamps only (every loop message
+carries its own step), and a /clock per step cost every process a message per step. The
 road samples themselves are known in advance and go out up to ``lead_steps`` ahead of the
 quarter car (keep-all QoS: nothing is dropped), which keeps the road off the loop's critical
 path without changing any value.
@@ -50,6 +53,8 @@ class RoadProfileNode(LockstepNode):
             self.realtime = True  # the process's collector out of the steps (--rt: SCHED_FIFO too)
             set_timer_slack()  # releases within ~1 us of their time, not the default 50 us
         self.road = RoadProfile(params, self.n_steps, float(C.STEP_HZ))
+        #: /clock every this many steps (road.clock_rate).
+        self.clock_every = max(1, round(C.STEP_HZ / params.clock_rate))
         self.k_road = 0
         # The recorder must hold /clock from step 0; other nodes' TimeSources may come and go.
         self.pub_clock = self.loop_publisher(C.TOPIC_CLOCK, 1, required=(C.NODE_RECORDER,))
@@ -84,7 +89,8 @@ class RoadProfileNode(LockstepNode):
             return
         while self.k < self.n_steps and (self.k - 1) in self.done:
             del self.done[self.k - 1]
-            self.pub_clock(self.k)
+            if not self.k % self.clock_every:
+                self.pub_clock(self.k)
             self.k += 1
         self._road_ahead()
 

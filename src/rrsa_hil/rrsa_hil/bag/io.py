@@ -161,6 +161,10 @@ class BagWriter:
 
     # -- setup ----------------------------------------------------------------------------------
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A ``custom_data`` entry of metadata.yaml, known only while recording (written at close)."""
+        self._writer.set_custom_data(key, value)
+
     def add_topic(self, name: str, type_name: str, qos: Any = None) -> Any:
         """Register a topic; ``qos``: None (contract default), a QosSpec, a rosbags Qos or a list."""
         if name in self._connections:

@@ -54,6 +54,8 @@ _STAMP = struct.Struct('<iI')
 CHECKPOINT_S = 0.25
 #: MCAP chunk size: a chunk is closed when it reaches this size or at a checkpoint.
 CHUNK_BYTES = 256 * 1024
+#: metadata.yaml ``custom_data`` key: the rate /clock was published at, Hz (road_profile ``road.clock_rate``).
+CLOCK_RATE_KEY = 'rrsa_clock_rate'
 #: Bytes of the reserve file, deleted on a full disk to make room for the last log line, stats and repair.
 RESERVE_BYTES = 1024 * 1024
 
@@ -110,6 +112,8 @@ class RecorderNode(LockstepNode):
         self.distinct: dict[str, int] = {t: 0 for t in self.per_step}
         #: Per-step messages for a step already recorded (a foreign publisher, a copy taken twice).
         self.duplicates = 0
+        self._clock_ns: int | None = None
+        self._clock_rate: float | None = None
         self.exit_code: ExitCode | None = None
         #: Wall-clock completion of each step (every per-step topic of it taken): wall time per
         #: step, and with ``rate`` > 0 the steps that missed their deadline.
@@ -142,13 +146,19 @@ class RecorderNode(LockstepNode):
         times = self.times
         now = self._sim_ns
 
+        is_clock = name == C.TOPIC_CLOCK
+
         def on_msg(buf: bytes) -> None:
             if self.closed:
                 return
             sec, nsec = unpack(buf, 4)
             t_ns = sec * 1_000_000_000 + nsec
             log_ns = now[0]
-            if seen is not None and not t_ns % step_ns and 0 <= t_ns < n * step_ns:
+            if is_clock:
+                # /clock (at the road profile's clock_rate, not per step): at its own time.
+                log_ns = t_ns
+                self._note_clock(t_ns)
+            elif seen is not None and not t_ns % step_ns and 0 <= t_ns < n * step_ns:
                 log_ns = t_ns  # a step of the run: its own stamp, and the sim time reached
                 if t_ns > now[0]:
                     now[0] = t_ns
@@ -181,6 +191,16 @@ class RecorderNode(LockstepNode):
                     self.duplicates += 1
 
         return on_msg
+
+    def _note_clock(self, t_ns: int) -> None:
+        """The second /clock message tells the rate the step driver publishes it at: into the bag's
+        metadata (``custom_data`` ``rrsa_clock_rate``, Hz)."""
+        prev = self._clock_ns
+        self._clock_ns = t_ns
+        if prev is None or self._clock_rate is not None or t_ns <= prev:
+            return
+        self._clock_rate = 1e9 / (t_ns - prev)
+        self.writer.set_custom_data(CLOCK_RATE_KEY, f'{self._clock_rate:g}')
 
     @property
     def received(self) -> int:

@@ -83,8 +83,10 @@ TOPICS: tuple[TopicSpec, ...] = (
         (NODE_ROAD_PROFILE,),
         ('every node (use_sim_time)', NODE_RECORDER),
         's',
-        'Simulated time of step k = k/4000 s; the step driver publishes it once per step.',
+        'Simulated time k/4000 s of step k; the step driver publishes it at road_profile.clock_rate '
+        '(default 100 Hz: every 40 steps from step 0), not per step.',
         qos='clock',
+        per_step=False,
     ),
     TopicSpec(
         TOPIC_ROAD,
