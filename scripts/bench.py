@@ -10,8 +10,14 @@ paced_late_fraction, paced_step_p99_us: a 30 s run at --rate 1.0 in the fastest 
 graph_live_overhead: 1 - steps/s of the same run with --live and one Foxglove client subscribed to
 every channel over steps/s without (0.05: 5 % slower; target within 0.10).
 rclpy_roundtrip_us: median rclpy round trip between two processes (the floor per hop pair).
-``--no-graph`` skips the graph figures; ``--profile`` adds the profile table of each mode (CPU per
-step by node and kind, JSON key ``profile``, and as Markdown on stderr).
+composed_to_engine_ratio: graph_composed_realtime_factor / hil_realtime_factor of the same bench run
+(target >= 0.1).
+paced_*: ``--rate 1.0 --compose all`` over ``--paced-duration`` s (default 60) of HIL iso_b_70, recorder
+with zstd, a subscriber in another process on /rrsa/measured (paced_tool_messages), the bare sleep loop's
+floor (paced_floor_late_fraction), a lateness histogram (text; PNG under ``--out``, default runs/bench).
+``--no-graph`` skips the graph figures; ``--quick`` runs only the composed full-speed run and the paced
+run of the graph; ``--profile`` adds the profile table of each mode (CPU per step by node and kind, JSON
+key ``profile``, and as Markdown on stderr).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -27,6 +34,11 @@ from rrsa_hil.sim.engine import realtime_factor, run, run_vehicle
 
 SKYHOOK_C = (100, 200, 500, 1000, 1200, 1500, 2000, 2500, 3000)
 SKYHOOK_CS = (1000, 2000, 3000, 5000, 10000, 20000, 30000, 40000, 50000)
+
+
+def _arg(name: str, default: str) -> str:
+    """The value after ``name`` on the command line, else ``default``."""
+    return sys.argv[sys.argv.index(name) + 1] if name in sys.argv[:-1] else default
 
 
 def main() -> int:
@@ -38,9 +50,23 @@ def main() -> int:
     run_vehicle(load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook'}), c=cc.ravel(), c_s=ss.ravel())
     out['skyhook_grid_seconds'] = time.perf_counter() - t0
     if '--no-graph' not in sys.argv:
-        from rrsa_hil.tools.graph_bench import graph_figures, profile_figures
+        from rrsa_hil.tools.graph_bench import graph_figures, graph_run, paced_figures, profile_figures
 
-        out.update(graph_figures())
+        paced_s = float(_arg('--paced-duration', '60'))
+        out_dir = Path(_arg('--out', 'runs/bench'))
+        if '--quick' in sys.argv:
+            r = graph_run(10.0, compose='all')
+            out['graph_composed_steps_per_second'] = round(r['steps_per_second'], 1)
+            out['graph_composed_realtime_factor'] = round(r['realtime_factor'], 3)
+            out['graph_composed_run_ok'] = r['ok']
+        else:
+            out.update(graph_figures(paced_duration=0.0))
+        rtf = float(out['graph_composed_realtime_factor'])  # type: ignore[arg-type]
+        out['composed_to_engine_ratio'] = round(rtf / float(out['hil_realtime_factor']), 4)  # type: ignore[arg-type]
+        paced = paced_figures(paced_s, out_dir)
+        hist = paced.pop('paced_lateness_histogram')
+        out.update(paced)
+        sys.stderr.write(f'\npaced lateness per step (completion after its release):\n{hist}\n')
         if '--profile' in sys.argv:
             # The README's profile table: CPU per step by node and kind, per mode (RRSA_PROFILE=1 runs).
             prof = profile_figures()

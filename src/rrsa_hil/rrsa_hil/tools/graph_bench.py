@@ -6,16 +6,23 @@ import json
 import os
 import re
 import socket
+import subprocess
+import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.tools.live_client import LiveClient, LiveClientError
 from rrsa_hil.tools.roundtrip import measure_inprocess_us, measure_roundtrip_us
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.pacing import STEP_TIMES_FILE
 from rrsa_msgs_py.profiling import PROFILE_ENV, PROFILE_TAG
 
 
@@ -168,19 +175,15 @@ def graph_figures(duration: float = 10.0, paced_duration: float = 30.0) -> dict[
         out[f'{key}_run_ok'] = r['ok']
         out[f'{key}_cpu_us_per_step'] = r['cpu_us_per_step']
     out['graph_run_ok'] = runs['graph']['ok']
-    fastest = max(('graph_composed', 'graph_composed_events'), key=lambda k: runs[k]['steps_per_second'])
-    executor = 'events' if fastest.endswith('events') else 'waitset'
-    paced = graph_run(paced_duration, compose='all', executor=executor, rate=1.0)
-    timing = paced['timing']
-    out['paced_mode'] = f'--compose all --executor {executor} --rate 1.0'
-    out['paced_run_ok'] = paced['ok']
-    out['paced_late_fraction'] = timing.get('late_fraction')
-    out['paced_late_over_period_fraction'] = timing.get('late_over_period_fraction')
-    out['paced_step_p50_us'] = timing.get('wall_per_step_p50_us')
-    out['paced_step_p99_us'] = timing.get('wall_per_step_p99_us')
-    out['paced_step_max_us'] = timing.get('wall_per_step_max_us')
-    out['paced_lateness_max_us'] = timing.get('lateness_max_us')
-    out['paced_cpu_us_per_step'] = paced['cpu_us_per_step']
+    if paced_duration > 0:
+        # The old paced figures (the paced run of record is paced_figures'): 0 skips them.
+        fastest = max(('graph_composed', 'graph_composed_events'), key=lambda k: runs[k]['steps_per_second'])
+        executor = 'events' if fastest.endswith('events') else 'waitset'
+        paced = graph_run(paced_duration, compose='all', executor=executor, rate=1.0)
+        timing = paced['timing']
+        out['paced_mode'] = f'--compose all --executor {executor} --rate 1.0'
+        out['paced_step_p50_us'] = timing.get('wall_per_step_p50_us')
+        out['paced_step_p99_us'] = timing.get('wall_per_step_p99_us')
     out.update(live_overhead(duration, runs['graph']['steps_per_second']))
     rt = measure_roundtrip_us()
     out['rclpy_roundtrip_us'] = rt['median_us']
@@ -188,6 +191,117 @@ def graph_figures(duration: float = 10.0, paced_duration: float = 30.0) -> dict[
     inproc = measure_inprocess_us()
     out['rclpy_inprocess_roundtrip_us'] = inproc['median_us']
     out['rclpy_inprocess_roundtrip_detail'] = inproc
+    return out
+
+
+#: The outside subscriber of the paced run: counts /rrsa/measured messages until killed (SIGTERM),
+#: then prints the count.
+_SUBSCRIBER = r"""
+import signal, sys, rclpy
+from rrsa_msgs_py import contract as C
+rclpy.init()
+node = rclpy.create_node('bench_outside_reader')
+spec = C.topic(C.TOPIC_MEASURED)
+got = [0]
+def on_msg(b):
+    got[0] += 1
+node.create_subscription(spec.msg_class, spec.name, on_msg, C.qos_profile(spec.qos_spec), raw=True)
+stop = [False]
+signal.signal(signal.SIGTERM, lambda *a: stop.__setitem__(0, True))
+while not stop[0]:
+    rclpy.spin_once(node, timeout_sec=0.05)
+print(got[0], flush=True)
+"""
+
+
+def floor_lateness(duration: float, period_s: float = 250e-6) -> np.ndarray:
+    """A bare Python loop that sleeps to each release (``period_s``) and does nothing else: the
+    lateness (s) of each wake-up past its release, the machine's floor for a paced loop."""
+    n = int(duration / period_s)
+    late = np.empty(n)
+    t0 = time.monotonic() + 0.01
+    for k in range(n):
+        release = t0 + k * period_s
+        left = release - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+        late[k] = time.monotonic() - release
+    return late
+
+
+def lateness_histogram(late_us: np.ndarray, edges: tuple[float, ...] = (0, 50, 100, 250, 500, 1000, 5000, 1e12)) -> str:
+    """Text histogram of per-step lateness (us), one line a bin."""
+    counts, _ = np.histogram(late_us, bins=np.asarray(edges))
+    total = max(int(late_us.size), 1)
+    lines = []
+    for lo, hi, c in zip(edges[:-1], edges[1:], counts, strict=True):
+        label = f'{lo:>6.0f}..{hi:<6.0f} us' if hi < 1e11 else f'{lo:>6.0f}..       us'
+        lines.append(f'{label} {c:>8d} {100 * c / total:6.2f} % ' + '#' * int(50 * c / total))
+    return '\n'.join(lines)
+
+
+def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[str, Any]:
+    """``--rate 1.0 --compose all`` over ``duration`` s of HIL iso_b_70, recorder on with zstd, one
+    subscriber in another process on /rrsa/measured for the whole run; and the floor loop after it.
+
+    paced_late_fraction: steps completed after the next step's release; paced_lateness_p99_us: the
+    99th percentile of the completion's lateness past its release (us, 0 when early);
+    paced_tool_messages: what the outside subscriber received; paced_floor_late_fraction: the bare
+    loop's wake-ups later than one period past their release. A text histogram (and a PNG in
+    ``out_dir``) of the per-step lateness."""
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = load('iso_b_70', {'duration': duration})
+        run_dir = Path(tmp) / 'run'
+        with GraphRun(cfg, run_dir, env=env, quiet=True, compose='all', rate=1.0, compression='zstd') as run:
+            reader = subprocess.Popen([sys.executable, '-c', _SUBSCRIBER], env=run.env, stdout=subprocess.PIPE, text=True)
+            code, message = run.wait(timeout=max(600.0, duration * 40.0))
+            reader.terminate()
+            got, _ = reader.communicate(timeout=30)
+        stats = json.loads((run_dir / STATS_FILE).read_text())
+        done = np.load(run_dir / STEP_TIMES_FILE)
+    timing = stats.get('timing', {})
+    k = np.arange(done.size)
+    # Completion past the step's own release (k * DT), us; the step is late past the next release.
+    lateness_us = (done - k * C.DT) * 1e6
+    lateness_us = lateness_us[np.isfinite(lateness_us)]
+    out['paced_run_ok'] = code == 0
+    out['paced_message'] = message
+    out['paced_duration_s'] = duration
+    out['paced_late_fraction'] = timing.get('late_fraction')
+    out['paced_late_over_period_fraction'] = timing.get('late_over_period_fraction')
+    out['paced_lateness_p99_us'] = round(float(np.percentile(np.maximum(lateness_us - C.DT * 1e6, 0.0), 99)), 1)
+    out['paced_lateness_max_us'] = timing.get('lateness_max_us')
+    out['paced_tool_messages'] = int(got.split()[-1]) if got.split() else -1
+    out['paced_steps'] = cfg.n_steps
+    out['paced_lateness_histogram'] = lateness_histogram(lateness_us)
+    floor = floor_lateness(min(duration, 10.0)) * 1e6
+    out['paced_floor_late_fraction'] = float(np.mean(floor > C.DT * 1e6))
+    out['paced_floor_lateness_p99_us'] = round(float(np.percentile(floor, 99)), 1)
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        import matplotlib
+
+        matplotlib.use('Agg')
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(7, 4))
+        bins = [float(b) for b in np.logspace(0, 7, 71)]
+        ax.hist(np.clip(lateness_us, 1, None), bins=bins, label='graph step completion')
+        ax.hist(np.clip(floor, 1, None), bins=bins, alpha=0.6, label='bare sleep loop (floor)')
+        ax.axvline(C.DT * 1e6, color='k', lw=0.8, ls='--', label='next release')
+        ax.set_xscale('log')
+        ax.set_yscale('log')
+        ax.set_xlabel("completion after the step's release [us]")
+        ax.set_ylabel('steps')
+        ax.legend()
+        fig.tight_layout()
+        png = out_dir / 'paced_lateness.png'
+        fig.savefig(png, dpi=100)
+        plt.close(fig)
+        out['paced_lateness_png'] = str(png)
     return out
 
 
