@@ -261,7 +261,7 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
             reader.terminate()
             got, _ = reader.communicate(timeout=30)
         stats = json.loads((run_dir / STATS_FILE).read_text())
-        done = np.load(run_dir / STEP_TIMES_FILE)
+        done = np.load((run_dir / STATS_FILE).with_name(STEP_TIMES_FILE))
     timing = stats.get('timing', {})
     k = np.arange(done.size)
     # Completion past the step's own release (k * DT), us; the step is late past the next release.
