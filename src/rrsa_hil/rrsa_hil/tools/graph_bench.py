@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -197,7 +198,8 @@ def graph_figures(duration: float = 10.0, paced_duration: float = 30.0) -> dict[
 #: The outside subscriber of the paced run: counts /rrsa/measured messages until killed (SIGTERM),
 #: then prints the count.
 _SUBSCRIBER = r"""
-import signal, sys, rclpy
+import signal, rclpy
+from rclpy.executors import ExternalShutdownException
 from rrsa_msgs_py import contract as C
 rclpy.init()
 node = rclpy.create_node('bench_outside_reader')
@@ -206,10 +208,10 @@ got = [0]
 def on_msg(b):
     got[0] += 1
 node.create_subscription(spec.msg_class, spec.name, on_msg, C.qos_profile(spec.qos_spec), raw=True)
-stop = [False]
-signal.signal(signal.SIGTERM, lambda *a: stop.__setitem__(0, True))
-while not stop[0]:
-    rclpy.spin_once(node, timeout_sec=0.05)
+try:
+    rclpy.spin(node)  # the executor's loop: spin_once per message is too slow for 4 kHz (it backs the loop up)
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
 print(got[0], flush=True)
 """
 
@@ -258,7 +260,7 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
         with GraphRun(cfg, run_dir, env=env, quiet=True, compose='all', rate=1.0, compression='zstd') as run:
             reader = subprocess.Popen([sys.executable, '-c', _SUBSCRIBER], env=run.env, stdout=subprocess.PIPE, text=True)
             code, message = run.wait(timeout=max(600.0, duration * 40.0))
-            reader.terminate()
+            reader.send_signal(signal.SIGINT)
             got, _ = reader.communicate(timeout=30)
         stats = json.loads((run_dir / STATS_FILE).read_text())
         done = np.load((run_dir / STATS_FILE).with_name(STEP_TIMES_FILE))
@@ -282,10 +284,10 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
     out['paced_floor_lateness_p99_us'] = round(float(np.percentile(floor, 99)), 1)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        import matplotlib
+        import matplotlib  # lazy: only the bench's PNG needs it
 
         matplotlib.use('Agg')
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # lazy: as above
 
         fig, ax = plt.subplots(figsize=(7, 4))
         bins = [float(b) for b in np.logspace(0, 7, 71)]
