@@ -90,7 +90,7 @@ from rrsa_hil.graph.progress import bag_metrics, empty_bag, empty_metrics, timin
 from rrsa_hil.graph.run import GraphRun  # noqa: E402
 from rrsa_hil.output import UsageError, emit  # noqa: E402
 from rrsa_msgs_py import contract as C  # noqa: E402
-from rrsa_msgs_py.envvars import EXECUTORS  # noqa: E402
+from rrsa_msgs_py.envvars import EXECUTORS, RT_ENV  # noqa: E402
 from rrsa_msgs_py.exit_codes import ExitCode  # noqa: E402
 
 #: Bytes a run takes besides its bag: node logs, parameter files, the recorder's reserve (1 MiB).
@@ -169,6 +169,12 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         metavar='FACTOR',
         help='pace the loop to the wall clock: 1.0 real time, 0.25 quarter speed (default: as fast as it goes)',
+    )
+    ap.add_argument(
+        '--rt',
+        action='store_true',
+        help='with --rate: the loop thread under SCHED_FIFO (priority 50), on one core, memory locked, '
+        'where the system allows (else one line says what was refused)',
     )
     ap.add_argument(
         '--live',
@@ -284,7 +290,8 @@ def _run(cfg: RunConfig, opts: GraphOptions, signals: StopSignals) -> int:
     try:
         if opts.out is None:
             out = unique_out(out)  # never a previous run's folder, even one started the same second
-        run = GraphRun.from_options(cfg, dataclasses.replace(opts, out=out), os.environ)
+        env = {**os.environ, RT_ENV: '1'} if opts.rt else os.environ
+        run = GraphRun.from_options(cfg, dataclasses.replace(opts, out=out), env)
         run.signals = signals
         with run:
             code, message = run.wait(timeout=max(120.0, cfg.duration * 200.0))

@@ -43,6 +43,7 @@ from ..backpressure import Backpressure, PublishStalled
 from ..exit_codes import ExitCode
 from ..params import ParameterError
 from ..profiling import PROFILE
+from .intra import INTRA, intra_publisher
 from .parameters import SectionNode
 
 RCLError = _rclpy_impl.RCLError
@@ -84,6 +85,10 @@ class NodeExit(SystemExit):
 
 class LockstepNode(SectionNode):
     """Base of the graph nodes. Subclasses set up I/O, then call :meth:`start_when_ready`."""
+
+    #: Set by a node of a paced run (the step driver, the recorder): its process's loop keeps the
+    #: garbage collector out of the steps (:mod:`.realtime`) and, with ``--rt``, asks for SCHED_FIFO.
+    realtime: bool = False
 
     def __init__(self, name: str) -> None:
         super().__init__(name, parameter_overrides=[Parameter('use_sim_time', value=True)])
@@ -143,7 +148,8 @@ class LockstepNode(SectionNode):
         self._pubs[topic] = pub
         self._gate[topic] = (subscribers, required)
         enc = C.CODECS[topic].encode_fields
-        publish = pub.publish
+        # Composed: to the loop subscriptions of this process directly, over DDS only for outside readers.
+        publish = intra_publisher(pub, topic, self.get_name(), pub.publish)
         if PROFILE is not None:
             enc = PROFILE.timed(self.get_name(), 'encode', enc)
             publish = PROFILE.timed(self.get_name(), 'publish', publish)
@@ -237,7 +243,13 @@ class LockstepNode(SectionNode):
         spec = C.topic(topic)
         sub = self.create_subscription(spec.msg_class, topic, on_msg, C.qos_profile(spec.qos_spec), raw=True)
         self._fast.append((sub, on_msg))
+        INTRA.add_subscription(topic, self.get_name(), on_msg)
         return sub
+
+    def destroy_node(self) -> None:
+        """Leave the process's hand-off too (no more messages to or from this node)."""
+        INTRA.remove_node(self.get_name())
+        super().destroy_node()
 
     def start_when_ready(self) -> None:
         """Call :meth:`on_start` once every gated publisher has its subscribers."""
@@ -344,8 +356,10 @@ class LockstepNode(SectionNode):
             self.publish_diagnostics()
         if now - self._last_diag > DIAG_PERIOD_S:
             self._last_diag = now
-            self._check_foreign()
             self.publish_diagnostics()
+        elif self._offsets:
+            # One graph query a round, not in the diagnostics round: each costs ~100 us of a paced step.
+            self._check_foreign(len(self._offsets) > 1)
         # Armed once the node has made two steps on its inputs, i.e. once the whole loop has gone
         # round (its first step may need only inputs published at start: a peer that starts late,
         # e.g. the compensator under CPU load, must not fire it).
@@ -383,8 +397,13 @@ class LockstepNode(SectionNode):
         self.flush_outputs(DONE_FLUSH_S)
         raise NodeExit(ExitCode.OK, self.get_name(), 'run complete')
 
-    def _check_foreign(self) -> None:
-        for topic in self._offsets:
+    def _check_foreign(self, one: bool = False) -> None:
+        """Note publishers of the inputs that are not the contract's (``one``: the next input only)."""
+        topics = list(self._offsets)
+        if one:
+            self._foreign_turn = (getattr(self, '_foreign_turn', -1) + 1) % len(topics)
+            topics = [topics[self._foreign_turn]]
+        for topic in topics:
             expected = set(C.topic(topic).publishers)
             # A publisher whose participant's node names are not discovered yet reads as
             # _NODE_NAME_UNKNOWN_: not foreign, just early (it was reported once as a false WARN).

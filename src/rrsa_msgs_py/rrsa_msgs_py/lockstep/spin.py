@@ -7,6 +7,8 @@ left; :data:`~rrsa_msgs_py.envvars.EXECUTOR_ENV` chooses the loop (:func:`execut
 from __future__ import annotations
 
 import os
+import sys
+import threading
 import time
 from contextlib import ExitStack
 from typing import Any
@@ -21,10 +23,22 @@ from .. import contract as C
 from ..envvars import EXECUTOR_ENV, EXECUTORS, SWEEP_ENV
 from ..exit_codes import ExitCode
 from ..profiling import PROFILE
+from .intra import HANDOFF, INTRA, schedule_rank
 from .node import LockstepNode, NodeExit
+from .realtime import GcControl, apply_rt, rt_requested
 
 #: Longest the hot loop waits before it serves the rest of the node (services, timers), s.
 SLOW_PERIOD_S = 0.01
+#: A paced loop polls its slow path only with this much time before its next release, s ...
+SLOW_SLACK_S = 150e-6
+#: ... unless it has not polled it for this long (timers, services and /diagnostics still go on), s.
+SLOW_DEFER_MAX_S = 0.1
+#: GIL switch interval of a paced loop process with other Python threads (the parent watch), s
+#: (CPython's default 5 ms: a thread that wants the GIL may hold the loop up that long).
+RT_SWITCH_INTERVAL_S = 0.0005
+#: The garbage collector of this process (:mod:`.realtime`).
+GC = GcControl()
+_RT_APPLIED: list[bool] = []
 # EXECUTOR_ENV (envvars) chooses how the lockstep nodes are spun: ``waitset`` (default): the loop
 # subscriptions on a wait set of their own, the rest through a ``SingleThreadedExecutor`` every
 # SLOW_PERIOD_S; ``events``: everything through ``rclpy.experimental.EventsExecutor``. Both give the
@@ -120,15 +134,29 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
         executor.spin()
         return
     slow = _SlowPath(nodes, {id(sub) for _, sub, _ in fast})
+    realtime = any(getattr(n, 'realtime', False) for n in nodes)
+    if realtime:
+        _realtime_start()
+    poll = slow.poll
+    if PROFILE is not None:
+        poll = PROFILE.timed('(spin)', 'slow_path', poll)
     with ExitStack() as stack:
         stack.enter_context(ctx.handle)
         entries = []
+        #: The callbacks of these nodes that the hand-off's messages go to (others: nodes gone).
+        local: dict[Any, Any] = {}
         for name, sub, cb in fast:
             stack.enter_context(sub.handle)
             take = sub.handle.take_message
+            raw_cb = cb
             if PROFILE is not None:
                 take = PROFILE.timed(name, 'take', take)
                 cb = PROFILE.timed(name, 'record' if name == C.NODE_RECORDER else 'callback', cb)
+            local[raw_cb] = cb
+            if INTRA.local_source(sub.topic_name):
+                # Its publisher is in this process: a DDS sample is a copy of one handed over (an
+                # outside reader makes the publisher publish): taken, so the history never fills, and dropped.
+                cb = _drop
             entries.append((sub.handle, take, sub.msg_type, cb))
         ws = _rclpy_impl.WaitSet(len(entries), 0, 0, 0, 0, 0, ctx.handle)
         last_slow = 0.0
@@ -138,7 +166,19 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
         paced = any(isinstance(n, LockstepNode) for n in nodes)
         sweep = os.environ.get(SWEEP_ENV, '1') != '0'
 
+        handoff = HANDOFF
+        popleft = handoff.popleft
         while ctx.ok():
+            if handoff:
+                # The hand-off: what this process's nodes published, in publish order; each delivery
+                # may queue more (the next node's step). Bounded by the slow period, like the sweep.
+                last_msg = monotonic()
+                while handoff and monotonic() - last_slow <= SLOW_PERIOD_S:
+                    target, data = popleft()
+                    deliver = local.get(target)
+                    if deliver is not None:
+                        deliver(data)
+                wait_ns = 0 if handoff else wait_ns
             ws.clear_entities()
             for h, _, _, _ in entries:
                 ws.add_subscription(h)
@@ -168,7 +208,8 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
                                 more = True
                                 cb(got[0])
             now = monotonic()
-            wait_ns = int(SLOW_PERIOD_S * 1e9)
+            wait_ns = 0 if handoff else int(SLOW_PERIOD_S * 1e9)
+            nxt = None
             if paced:
                 nxt = _wake(nodes, now)
                 if nxt is not None:
@@ -177,32 +218,38 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
                 last_msg = now
             elif idle_s is not None and now - last_msg > idle_s:
                 return
-            # By time only: a paced loop's waits end without a message at every release.
-            if now - last_slow > SLOW_PERIOD_S:
-                slow.poll()
-                last_slow = now
-
-
-#: Loop topics in the order a step produces them (README "The loop schedule").
-SCHEDULE = (
-    C.TOPIC_CLOCK,
-    C.TOPIC_ROAD,
-    C.TOPIC_REFERENCE,
-    C.TOPIC_MEASURED,
-    C.TOPIC_LOAD_CELL,
-    C.TOPIC_KOLLMORGEN_CURRENT,
-    C.TOPIC_DAMPER_FORCE,
-    C.TOPIC_QC_STATE,
-    C.TOPIC_RRSA_CURRENT,
-)
+            # By time only: a paced loop's waits end without a message at every release. Real-time:
+            # only with time to spare before the next release (one poll is one kind of work, sliced).
+            if now - last_slow > SLOW_PERIOD_S and (
+                not realtime or nxt is None or nxt - now > SLOW_SLACK_S or now - last_slow > SLOW_DEFER_MAX_S
+            ):
+                poll()
+                last_slow = now = monotonic()
+            if realtime and not handoff:
+                GC.slack((nxt - now) if nxt is not None else (0.0 if ready else SLOW_PERIOD_S))
 
 
 def _schedule_rank(entry: tuple[str, Any, Any]) -> tuple[int, int]:
-    """Sort key of a fast entry (node name, subscription, callback): the recorder's after every
-    other node's, then by :data:`SCHEDULE` (topics not in it last)."""
+    """Sort key of a fast entry (node name, subscription, callback): :func:`.intra.schedule_rank`."""
     name, sub, _ = entry
-    topic = sub.topic_name
-    return (name == C.NODE_RECORDER, SCHEDULE.index(topic) if topic in SCHEDULE else len(SCHEDULE))
+    return schedule_rank(name, sub.topic_name)
+
+
+def _realtime_start() -> None:
+    """Once per process, when a paced loop starts: the collector out of the steps, a short GIL switch
+    interval, and with ``--rt`` SCHED_FIFO, one core and locked memory."""
+    GC.start()
+    if _RT_APPLIED:
+        return
+    _RT_APPLIED.append(True)
+    if threading.active_count() > 1:
+        sys.setswitchinterval(RT_SWITCH_INTERVAL_S)
+    if rt_requested():
+        apply_rt()
+
+
+def _drop(data: bytes) -> None:
+    """What a DDS copy of a handed-over message gets."""
 
 
 #: The slow path takes the TimeSources' /clock every this many polls (every 100 ms).
@@ -242,7 +289,8 @@ class _SlowPath:
         return self._entities
 
     def poll(self) -> None:
-        """Run what is ready now: timers, then (non-loop) subscriptions, then service requests.
+        """Run what is ready now, one kind a poll: a timer (one), else the (non-loop) subscriptions,
+        else the service requests.
 
         The non-loop subscriptions (the TimeSources' /clock: one sample a step, kept one deep,
         ~30 us a node to take and apply; the other nodes' /diagnostics) only every
@@ -278,17 +326,20 @@ class _SlowPath:
             due_t = [e for e in timers if e.handle.pointer in ready_t and e.handle.is_timer_ready()]
             due_s = [e for e in subs if e.handle.pointer in ready_s]
             due_v = [e for e in services if e.handle.pointer in ready_v]
-        for tmr in due_t:
+        # One kind of work a poll, and one timer at most (each node's supervision, the recorder's
+        # checkpoint): a paced loop's step must not wait behind all of them at once.
+        if due_t:
+            tmr = due_t[self._polls % len(due_t)]
             try:
                 with tmr.handle:
                     tmr.handle.call_timer()
             except InvalidHandle:
-                continue
+                return
             tmr.callback()
+            return
         for sub in due_s:
-            # /clock: its newest sample (kept one deep, a new one every step). The others (the other
-            # nodes' /diagnostics: several a second, in bursts when this node joins or one stalls):
-            # every message waiting.
+            # /clock: its newest sample (kept one deep). The others (the other nodes' /diagnostics:
+            # several a second, in bursts when this node joins or one stalls): every message waiting.
             for _ in range(1 if sub.topic_name == C.TOPIC_CLOCK else SLOW_TAKES):
                 try:
                     with sub.handle:
@@ -298,6 +349,8 @@ class _SlowPath:
                 if got is None:
                     break
                 sub.callback(got[0])
+        if due_s:
+            return
         for srv in due_v:
             try:
                 with srv.handle:
