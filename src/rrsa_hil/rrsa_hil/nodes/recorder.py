@@ -1,10 +1,10 @@
 """recorder node: every topic of the run into a rosbag2 bag (MCAP by default), written with rosbags.
 
 Messages are taken raw (CDR bytes, no deserialisation) and written unchanged. One clock in the
-bag: every message's log time is the run's sim time. A loop message's is its header stamp (the
-step it carries); any other message (``/parameter_events``, ``/diagnostics``: stamped by their
-node's wall or ROS clock) is logged at the sim time the loop has reached, the latest step stamp
-taken so far (0 before the first). So ``ros2 bag play`` replays on the run's time base and
+bag: every message's log time is the run's sim time. A message stamped on a step of the run (the
+loop topics, the latched damping, the nodes' diagnostics) is logged at its stamp; /clock at its own
+time; any other (``/parameter_events``: stamped by its node's wall clock) at the sim time the loop
+has reached, the latest loop step taken so far (0 before the first). So ``ros2 bag play`` replays on the run's time base and
 metadata.yaml's ``starting_time`` and ``duration`` are those of the steps recorded.
 Every 0.25 s of wall clock the storage is checkpointed (MCAP chunk closed and flushed,
 sqlite3 committed), so a SIGKILL of the recorder loses at most those 0.25 s; the run script
@@ -158,9 +158,11 @@ class RecorderNode(LockstepNode):
                 # /clock (at the road profile's clock_rate, not per step): at its own time.
                 log_ns = t_ns
                 self._note_clock(t_ns)
-            elif seen is not None and not t_ns % step_ns and 0 <= t_ns < n * step_ns:
-                log_ns = t_ns  # a step of the run: its own stamp, and the sim time reached
-                if t_ns > now[0]:
+            elif not t_ns % step_ns and 0 <= t_ns < n * step_ns:
+                # A stamp on a step of the run (a loop topic, the latched damping, diagnostics): its own,
+                # so the bag's times do not depend on when it arrived. Only loop topics move the time reached.
+                log_ns = t_ns
+                if seen is not None and t_ns > now[0]:
                     now[0] = t_ns
             try:
                 write(name, log_ns, buf)
