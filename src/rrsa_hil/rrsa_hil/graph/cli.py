@@ -86,7 +86,7 @@ from rrsa_hil.graph.domain import DISCOVERY_RANGES, MAX_DOMAIN_ID, DiscoveryErro
 from rrsa_hil.graph.options import STORAGES, GraphOptions  # noqa: E402
 from rrsa_hil.graph.outdir import OutDirError, unique_out  # noqa: E402
 from rrsa_hil.graph.plan import COMPOSE_MODES, COMPRESSIONS, ROOT  # noqa: E402
-from rrsa_hil.graph.progress import bag_metrics, empty_bag, empty_metrics, timing_line  # noqa: E402
+from rrsa_hil.graph.progress import bag_metrics, empty_bag, empty_metrics, recorder_progress, timing_line  # noqa: E402
 from rrsa_hil.graph.run import GraphRun  # noqa: E402
 from rrsa_hil.output import UsageError, emit  # noqa: E402
 from rrsa_msgs_py import contract as C  # noqa: E402
@@ -363,17 +363,22 @@ def _finish(run: GraphRun, cfg: RunConfig, opts: GraphOptions, code: int, messag
         if found is not None:
             code = ExitCode.TRIPPED
             _say(f'remote node bench_plant (other host) tripped at step {found["step"]}: {found["cause"]}')
+    readable = True
     try:
         metrics: dict[str, Any] = bag_metrics(run.bag, cfg, None if by is None else _cause(by))
     except Exception as exc:  # noqa: BLE001 - report and keep the exit code
         _say(f'{message}; could not analyse the bag: {exc}')
-        return code or ExitCode.FAILED
+        if by is None:
+            return code or ExitCode.FAILED
+        # Interrupted: the metrics JSON still ends stdout, with the steps the recorder reported reaching.
+        reached_steps = min(max(recorder_progress(run.out) or 0, 0), cfg.n_steps)
+        metrics, readable = empty_metrics(cfg, _cause(by), reached_steps), False
     if code == ExitCode.INTERRUPTED and metrics['complete']:
         # Every step was in before the nodes stopped: the run stands, as its metrics say.
         code, message = ExitCode.OK, f'run complete ({by} came after its last step)'
     steps, reached = int(metrics['steps']), float(metrics['duration_reached'])
     _say(f'{message}; {steps} of {cfg.n_steps} steps (t = {reached:.4f} s of {cfg.duration:g} s reached) in {wall:.1f} s wall')
-    if opts.plots and steps > 1:
+    if opts.plots and steps > 1 and readable:
         try:
             for png in summary_plots(run.bag, run.out):
                 _say(f'plot {png}')
@@ -381,7 +386,7 @@ def _finish(run: GraphRun, cfg: RunConfig, opts: GraphOptions, code: int, messag
             pass
         except OSError as exc:  # a full disk: the metrics still count
             _say(f'no plots: {exc.strerror} on {describe_disk(run.out)}')
-    timing = read_timing(run.bag)
+    timing = read_timing(run.bag) if readable else None
     if timing is not None:
         _say(timing_line(timing))
     _say(f'bag {run.bag}')

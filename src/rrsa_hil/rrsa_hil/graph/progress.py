@@ -107,8 +107,11 @@ def _interrupted(out: dict[str, Any], cause: str | None) -> dict[str, Any]:
     return out
 
 
-def empty_metrics(cfg: RunConfig | None, cause: str) -> dict[str, Any]:
-    """The metrics JSON of a run stopped (``cause``) before its first step: 0 steps, not complete."""
+def empty_metrics(cfg: RunConfig | None, cause: str, steps: int = 0) -> dict[str, Any]:
+    """The metrics JSON of a run stopped (``cause``) before its first step: 0 steps, not complete.
+
+    ``steps`` > 0: of a run stopped whose bag could not be analysed: no signal metrics, ``steps``
+    (and ``duration_reached``) the steps the recorder reported reaching."""
     if cfg is None:  # the scenario was not even loaded
         out = compute_metrics({}, 'hil', float(C.STEP_HZ), 0.0, None, False, expected_steps=1)
     else:
@@ -116,6 +119,9 @@ def empty_metrics(cfg: RunConfig | None, cause: str) -> dict[str, Any]:
         out = compute_metrics(
             {}, cfg.mode, float(C.STEP_HZ), cfg.quarter_car.static_load, limit, False, cfg.comfort_weighting, cfg.n_steps
         )
+    if steps > 0:
+        out['steps'] = steps
+        out['duration_reached'] = (steps - 1) / C.STEP_HZ
     return _interrupted(out, cause)
 
 

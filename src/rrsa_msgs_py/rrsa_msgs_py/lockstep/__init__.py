@@ -3,6 +3,7 @@ the spin loops and the process's lifetime.
 
 The modules, bottom to top (each imports only those below it):
 
+* :mod:`.safepoint`: a stop signal takes effect between two messages of the wait-set loop;
 * :mod:`.parameters`: ROS descriptors of the core dataclass fields, :class:`SectionNode` (parameter
   sections validated by their dataclass, changes pending until the node's next step);
 * :mod:`.intra`: the in-process hand-off of loop messages between the nodes of one process;

@@ -28,6 +28,7 @@ from ..envvars import LAUNCHER_PID_ENV, LOOP_NICE_ENV
 from ..exit_codes import ExitCode, describe
 from ..params import ParameterError
 from ..profiling import PROFILE
+from . import safepoint
 from .node import LockstepNode, NodeExit
 from .spin import DESTROYED, spin_lockstep, spin_nodes
 
@@ -65,6 +66,8 @@ def _on_stop_signal(signum: int, frame: object) -> None:
     ``finally`` before it ignored the signals, and the recorder left without closing its bag.
     Why the arming: a signal outside the ``try`` of :func:`run_nodes` (before it, or in one of its
     ``except`` clauses) left a KeyboardInterrupt traceback in the node's log.
+    Why the deferral (:mod:`.safepoint`): raised inside the handling of a message, it lost that
+    message (a hole in the bag) or cut the recorder's MCAP mid-record.
     """
     now = time.monotonic()
     if _FIRST_STOP and now - _FIRST_STOP[0] < REPEAT_SIGNAL_S:
@@ -74,6 +77,10 @@ def _on_stop_signal(signum: int, frame: object) -> None:
     TERMINATING.set()
     if _ARMED[0]:
         _ARMED[0] = False
+        if safepoint.DEFER[0]:
+            # Inside the wait-set loop: raised there before its next message, not inside this one.
+            safepoint.PENDING[0] = True
+            return
         raise KeyboardInterrupt
     _PENDING[0] = True
 

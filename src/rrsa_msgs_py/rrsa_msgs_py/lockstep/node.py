@@ -43,6 +43,7 @@ from ..backpressure import Backpressure, PublishStalled
 from ..exit_codes import ExitCode
 from ..params import ParameterError
 from ..profiling import PROFILE
+from . import safepoint
 from .intra import INTRA, intra_publisher
 from .parameters import SectionNode
 
@@ -70,6 +71,8 @@ DONE_LINGER_S = 1.0
 #: ... after waiting at most this long for its subscribers (the recorder may lag by hundreds of
 #: steps under load) to acknowledge its last samples, s.
 DONE_FLUSH_S = 10.0
+#: :meth:`LockstepNode.flush_outputs` waits in slices of this, s (a stop signal is acted on between two).
+FLUSH_SLICE_S = 0.05
 
 
 class NodeExit(SystemExit):
@@ -120,7 +123,10 @@ class LockstepNode(SectionNode):
         wd = ParameterDescriptor(description='stop when a lockstep input is missing this long [s]', read_only=True)
         self.watchdog_timeout = float(self.declare_parameter('watchdog_timeout', 2.0, wd).value)
         #: How the loop publishers wait for a lagging subscriber (its count is in the diagnostics).
-        self.backpressure = Backpressure(BACKPRESSURE_WATCHDOGS * self.watchdog_timeout, context=self.context)
+        # serve: a stop signal noted meanwhile (:mod:`.safepoint`) ends the wait, as it would end the loop.
+        self.backpressure = Backpressure(
+            BACKPRESSURE_WATCHDOGS * self.watchdog_timeout, context=self.context, serve=safepoint.check
+        )
         self._last_progress = 0.0
         self._progress_k = -1
         self._k_at_start = 1 << 62
@@ -427,13 +433,17 @@ class LockstepNode(SectionNode):
         process loses none of them (a lagging recorder may be hundreds of steps behind)."""
         deadline = time.monotonic() + timeout
         for pub in [*self._pubs.values(), self._pub_diag]:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return
-            try:
-                pub.wait_for_all_acked(Duration(seconds=left))
-            except RCLError:  # the context is gone already
-                return
+            while True:
+                # In slices: a stop signal noted meanwhile (:mod:`.safepoint`) cuts the wait short.
+                safepoint.check()
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                try:
+                    if pub.wait_for_all_acked(Duration(seconds=min(left, FLUSH_SLICE_S))):
+                        break
+                except RCLError:  # the context is gone already
+                    return
 
     def on_start(self) -> None:
         """Publish what step 0 needs from this node (outputs that depend on state only)."""

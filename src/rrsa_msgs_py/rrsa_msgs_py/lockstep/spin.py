@@ -23,6 +23,7 @@ from .. import contract as C
 from ..envvars import EXECUTOR_ENV, EXECUTORS, SWEEP_ENV
 from ..exit_codes import ExitCode
 from ..profiling import PROFILE
+from . import safepoint
 from .intra import HANDOFF, INTRA, schedule_rank
 from .node import LockstepNode, NodeExit
 from .realtime import GcControl, apply_rt, rt_requested
@@ -140,6 +141,26 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
     poll = slow.poll
     if PROFILE is not None:
         poll = PROFILE.timed('(spin)', 'slow_path', poll)
+    # A stop signal is noted while the loop runs and raised here between two messages (:mod:`.safepoint`).
+    stop = safepoint.PENDING
+    safepoint.DEFER[0] = True
+    try:
+        _waitset_loop(ctx, fast, poll, realtime, idle_s, nodes, stop)
+    finally:
+        safepoint.DEFER[0] = False
+    safepoint.check()  # noted in the loop's last round
+
+
+def _waitset_loop(
+    ctx: Any,
+    fast: list[tuple[str, Any, Any]],
+    poll: Any,
+    realtime: bool,
+    idle_s: float | None,
+    nodes: list[Node],
+    stop: list[bool],
+) -> None:
+    """The loop of :func:`_spin_waitset`; ``stop``: :data:`.safepoint.PENDING`, checked before each message."""
     with ExitStack() as stack:
         stack.enter_context(ctx.handle)
         entries = []
@@ -169,11 +190,13 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
         handoff = HANDOFF
         popleft = handoff.popleft
         while ctx.ok():
+            if stop[0]:
+                safepoint.check()
             if handoff:
                 # The hand-off: what this process's nodes published, in publish order; each delivery
                 # may queue more (the next node's step). Bounded by the slow period, like the sweep.
                 last_msg = monotonic()
-                while handoff and monotonic() - last_slow <= SLOW_PERIOD_S:
+                while handoff and not stop[0] and monotonic() - last_slow <= SLOW_PERIOD_S:
                     target, data = popleft()
                     deliver = local.get(target)
                     if deliver is not None:
@@ -187,7 +210,7 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
             if ready:
                 for h, take, typ, cb in entries:
                     if h.pointer in ready:
-                        while True:
+                        while not stop[0]:
                             got = take(typ, True)
                             if got is None:
                                 break
@@ -198,10 +221,10 @@ def _spin_waitset(nodes: list[Node], idle_s: float | None = None) -> None:
                     # Bounded by the slow period: composed, the loop never runs dry, and timers,
                     # services (ros2 param set) and wake-ups must still be served.
                     more = True
-                    while more and monotonic() - last_slow <= SLOW_PERIOD_S:
+                    while more and not stop[0] and monotonic() - last_slow <= SLOW_PERIOD_S:
                         more = False
                         for _, take, typ, cb in entries:
-                            while True:
+                            while not stop[0]:
                                 got = take(typ, True)
                                 if got is None:
                                     break
