@@ -258,3 +258,30 @@ def test_run_node_refuses_a_bad_parameter_with_one_line_and_exit_code_2(ros_env:
     res = _run_node('usage', ros_env)
     assert res.returncode == ExitCode.USAGE
     assert res.stderr == 'invalid parameter n.x: must be > 0\n'
+
+
+# ------------------------------------------------------------------------------ stop signals
+SAFEPOINT_SCRIPT = textwrap.dedent(
+    """
+    import os, signal
+    from rrsa_msgs_py.lockstep import lifetime, safepoint
+    signal.signal(signal.SIGTERM, lifetime._on_stop_signal)
+    lifetime._arm()
+    safepoint.DEFER[0] = True  # as inside the wait-set loop
+    os.kill(os.getpid(), signal.SIGTERM)
+    handled = sum(range(1000))  # bytecodes after the signal: its handler has run by now
+    print('noted', safepoint.PENDING[0], handled)
+    try:
+        safepoint.check()
+        print('not raised')
+    except KeyboardInterrupt:
+        print('raised at the safe point', safepoint.PENDING[0])
+    """
+)
+
+
+def test_a_stop_signal_inside_the_wait_set_loop_is_noted_and_raised_only_at_its_next_safe_point() -> None:
+    # Raised inside the handling of a message, it lost the message taken (a hole in the bag).
+    out = subprocess.run([sys.executable, '-c', SAFEPOINT_SCRIPT], capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == ['noted True 499500', 'raised at the safe point False'], out.stdout

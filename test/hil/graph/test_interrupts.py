@@ -121,6 +121,18 @@ def _alive(pid: int) -> bool:
     return stat[stat.rfind(')') + 2] != 'Z'
 
 
+def _catches(pid: int, sig: signal.Signals) -> bool:
+    """Whether ``pid`` has a handler for ``sig`` (``SigCgt`` of ``/proc/PID/status``). Start-up counts
+    from there: before it (the interpreter's own start, ~0.1 s on a loaded PC) no code of the launcher
+    runs, and the signal's default action ends it with no word (exit -15), as it ends any program."""
+    try:
+        status = Path(f'/proc/{pid}/status').read_text()
+    except OSError:
+        return True  # gone: the signal finds nothing to stop
+    caught = next((ln.split()[1] for ln in status.splitlines() if ln.startswith('SigCgt:')), '0')
+    return bool(int(caught, 16) >> (int(sig) - 1) & 1)
+
+
 def _logs_have(out: Path, text: str) -> bool:
     return any(text in p.read_text(errors='replace') for p in (out / 'logs').glob('*.log'))
 
@@ -157,7 +169,7 @@ def interrupt(out: Path, mode: str, m: Moment, env: dict[str, str]) -> Outcome:
     )
     try:
         ready = {
-            'startup': lambda: True,
+            'startup': lambda: _catches(proc.pid, m.sig),
             'mid': lambda: _steps_running(out),
             'end': lambda: _logs_have(out, 'bag closed'),
         }[m.phase]
