@@ -63,13 +63,14 @@ import argparse
 import dataclasses
 import os
 import shutil
+import signal
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rrsa_hil.graph.processes import Interrupted, StopSignals
+from rrsa_hil.graph.processes import STOP_SIGNALS, Interrupted, StopSignals
 
 #: The run script's stop signals, caught from its first line on: a Ctrl-C while the modules below
 #: load (a few seconds on a loaded PC) is a run interrupted before it started, not a traceback.
@@ -394,5 +395,16 @@ def _finish(run: GraphRun, cfg: RunConfig, opts: GraphOptions, code: int, messag
     return code
 
 
+def _ignore_stop_signals() -> None:
+    """The run is over (every process stopped, the JSON printed): a stop signal now has nothing to stop.
+
+    Why: the interpreter's teardown resets Python's signal handlers to the default action, and a second
+    SIGTERM of a double stop that landed there ended the launcher with -15 instead of its exit code."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    _code = main()
+    _ignore_stop_signals()
+    sys.exit(_code)
