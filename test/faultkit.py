@@ -18,6 +18,7 @@ Domains are held with the tests' one domain helper, :func:`rrsa_hil.graph.domain
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -117,10 +118,8 @@ def processes_with(marker: str) -> list[str]:
 def kill_all(marker: str) -> None:
     """SIGKILL every process whose command line contains ``marker`` (a test's own tmp path)."""
     for row in processes_with(marker):
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.kill(int(row.split()[0]), signal.SIGKILL)
-        except ProcessLookupError:
-            pass
 
 
 def wait_for(predicate: Any, timeout: float, what: str, period: float = 0.05, seen: Any = None) -> None:
@@ -288,10 +287,8 @@ class Monitor:
             return []
         rows = []
         for line in p.read_text().splitlines():
-            try:
+            with contextlib.suppress(json.JSONDecodeError):  # a line being written
                 rows.append(json.loads(line))
-            except json.JSONDecodeError:  # a line being written
-                pass
         return rows
 
     def diagnostics(self) -> list[dict[str, Any]]:

@@ -16,7 +16,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -94,10 +94,8 @@ def procs_alive(procs: Sequence[subprocess.Popen[Any]]) -> Alive:
         for p in ended:
             err = ''
             if p.stderr is not None:  # a pipe: what it said last (the process is gone, this cannot block)
-                try:
+                with suppress(subprocess.TimeoutExpired, ValueError, OSError):
                     err = _tail(str(p.communicate(timeout=10)[1] or ''), 800)
-                except (subprocess.TimeoutExpired, ValueError, OSError):
-                    pass
             said.append(f'{p.args!r} (exit {p.returncode})' + (f': {err}' if err else ''))
         return f'ended meanwhile: {"; ".join(said)}'
 

@@ -124,7 +124,7 @@ def test_byte_map_locates_stamp_floats_and_constants(topic: str) -> None:
     for i in consts:
         bad = bytearray(buf)
         bad[i] ^= 0xFF
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError):  # noqa: PT011 - any refusal (layout or stamp error) of a corrupted sample
             lay.decode(bytes(bad))
     covered = set(consts) | set(range(bm.stamp, bm.stamp + 8)) | {o + j for o in bm.floats for j in range(8)}
     for i in set(range(bm.size)) - covered:

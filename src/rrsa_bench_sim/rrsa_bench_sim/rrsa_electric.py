@@ -488,10 +488,7 @@ class RrsaMachine:
         p_mech = -f * v
         torque = f / self.ratio
         speed = v * self.ratio
-        if self.loss_map is None:
-            p_loss = np.zeros(f.shape)
-        else:
-            p_loss = np.asarray(self.loss_map.loss(torque, speed), dtype=float)
+        p_loss = np.zeros(f.shape) if self.loss_map is None else np.asarray(self.loss_map.loss(torque, speed), dtype=float)
         p_elec = -p_mech + p_loss
         current = np.asarray(self.current_for_force(f), dtype=float)
         return RrsaPower(

@@ -98,9 +98,8 @@ class ParamSet:
         elif kind == 'bool':
             if not isinstance(value, bool):
                 raise self.fail(name, f'expected true or false, got {value!r}')
-        elif kind == 'str':
-            if not isinstance(value, str):
-                raise self.fail(name, f'expected a string, got {type(value).__name__} {value!r}')
+        elif kind == 'str' and not isinstance(value, str):
+            raise self.fail(name, f'expected a string, got {type(value).__name__} {value!r}')
         if spec.choices is not None and value not in spec.choices:
             raise self.fail(name, f'must be one of {", ".join(spec.choices)}, got {value!r}')
         if kind in ('float', 'int'):

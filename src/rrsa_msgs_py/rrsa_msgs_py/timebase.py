@@ -22,7 +22,7 @@ DT = 1.0 / STEP_HZ
 #: Nanoseconds per second.
 NS_PER_S = 1_000_000_000
 
-assert STEP_HZ * STEP_NS == NS_PER_S
+assert STEP_HZ * STEP_NS == NS_PER_S  # noqa: S101 - a constant of this module, checked at import
 
 
 class StampError(ValueError):

@@ -146,8 +146,8 @@ def test_rrsa_identify_reads_a_csv_export(
     doc = json.loads(capsys.readouterr().out)
     assert [p['value'] for p in doc['params']] == pytest.approx([p.value for p in ident.params], rel=1e-6)
     assert 'no parameter file' in ' '.join(doc['notes'])
+    csv.write_text('t_s,theta_out,load_cell\n0,0,0\n')
     with pytest.raises(IdentifyError, match='no column koll_current or current'):
-        csv.write_text('t_s,theta_out,load_cell\n0,0,0\n')
         identify_bag(csv)
 
 

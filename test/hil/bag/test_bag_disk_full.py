@@ -50,7 +50,7 @@ def _write_until_full(bag: Path, params: Path) -> int:
     w = BagWriter(bag, 'mcap', [(TOPIC, TYPE)], chunk_size=64 * 1024, flush_interval=None, compression='zstd')
     copy_atomic(params, bag / 'rrsa_params.yaml')
     flushed = 0
-    with pytest.raises(OSError) as err:  # noqa: PT012 - the failing write is somewhere in the loop
+    with pytest.raises(OSError) as err:  # noqa: PT011, PT012 - the failing write is somewhere in the loop; its errno is checked below
         for k in range(100_000):
             w.write(TOPIC, k * 250_000, _message(rng))
             if w._pending == 0:  # that write ended with a successful flush

@@ -173,10 +173,9 @@ def test_rosbags_is_the_release_the_adapter_was_written_for() -> None:
 
 def test_exception_inside_with_still_closes(tmp_path: Path) -> None:
     path = tmp_path / 'run'
-    with pytest.raises(RuntimeError, match='node died'):
-        with BagWriter(path, 'mcap', TOPICS) as bag:
-            _write_rclpy(bag, 100)
-            raise RuntimeError('node died')
+    with pytest.raises(RuntimeError, match='node died'), BagWriter(path, 'mcap', TOPICS) as bag:  # noqa: PT012 - the error must leave the writer's block
+        _write_rclpy(bag, 100)
+        raise RuntimeError('node died')
     assert (path / 'metadata.yaml').exists()
     _check_rosbags(path, 100)
 

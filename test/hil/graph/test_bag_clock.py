@@ -22,13 +22,13 @@ import pytest
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-import faultkit as fk  # noqa: E402
+import faultkit as fk
 
-from rrsa_hil.bag.io import iter_messages  # noqa: E402
-from rrsa_hil.bag.reader import read_run  # noqa: E402
-from rrsa_hil.bag.runfiles import STATS_FILE  # noqa: E402
-from rrsa_hil.graph.domain import held_domain  # noqa: E402
-from rrsa_msgs_py import contract as C  # noqa: E402
+from rrsa_hil.bag.io import iter_messages
+from rrsa_hil.bag.reader import read_run
+from rrsa_hil.bag.runfiles import STATS_FILE
+from rrsa_hil.graph.domain import held_domain
+from rrsa_msgs_py import contract as C
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

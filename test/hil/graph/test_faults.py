@@ -31,18 +31,18 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-import faultkit as fk  # noqa: E402
+import faultkit as fk
 
-from rrsa_bench_sim.bench import BenchParams  # noqa: E402
-from rrsa_bench_sim.interlock import Interlock  # noqa: E402
-from rrsa_hil.bag.reader import read_run  # noqa: E402
-from rrsa_hil.bag.runfiles import STATS_FILE  # noqa: E402
-from rrsa_hil.config.scenario import load  # noqa: E402
-from rrsa_hil.graph.domain import held_domain  # noqa: E402
-from rrsa_hil.graph.run import GraphRun  # noqa: E402
-from rrsa_hil.nodes.recorder import CHECKPOINT_S  # noqa: E402
-from rrsa_hil.sim.engine import RunResult, run  # noqa: E402
-from rrsa_msgs_py import contract as C  # noqa: E402
+from rrsa_bench_sim.bench import BenchParams
+from rrsa_bench_sim.interlock import Interlock
+from rrsa_hil.bag.reader import read_run
+from rrsa_hil.bag.runfiles import STATS_FILE
+from rrsa_hil.config.scenario import load
+from rrsa_hil.graph.domain import held_domain
+from rrsa_hil.graph.run import GraphRun
+from rrsa_hil.nodes.recorder import CHECKPOINT_S
+from rrsa_hil.sim.engine import RunResult, run
+from rrsa_msgs_py import contract as C
 
 # Timing-sensitive multi-process tests on 2 shared cores (see the closing note): a failed
 # test is run again up to twice before it counts as failed.

@@ -38,11 +38,13 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-import faultkit as fk  # noqa: E402
+import contextlib
 
-from rrsa_hil.analysis.run import load as analyze  # noqa: E402
-from rrsa_hil.bag.runfiles import STATS_FILE  # noqa: E402
-from rrsa_msgs_py.exit_codes import ExitCode  # noqa: E402
+import faultkit as fk
+
+from rrsa_hil.analysis.run import load as analyze
+from rrsa_hil.bag.runfiles import STATS_FILE
+from rrsa_msgs_py.exit_codes import ExitCode
 
 #: Bound on the time from the signal to every process of the run gone, s: the target itself. On the
 #: lab's loaded 2-core PC (6 other jobs running) the worst measured was 0.52 s (a process per node, SIGTERM mid-run).
@@ -106,10 +108,8 @@ def children(pid: int) -> set[int]:
     except OSError:
         return found
     for tid in tasks:
-        try:
+        with contextlib.suppress(OSError):
             found.update(int(c) for c in Path(f'/proc/{pid}/task/{tid}/children').read_text().split())
-        except OSError:
-            pass
     return {c for c in found if _alive(c)}
 
 
@@ -153,7 +153,7 @@ def interrupt(out: Path, mode: str, m: Moment, env: dict[str, str]) -> Outcome:
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
-        preexec_fn=_reset_stop_signals,  # noqa: PLW1509 - only signal calls before exec
+        preexec_fn=_reset_stop_signals,
     )
     try:
         ready = {
@@ -178,10 +178,8 @@ def interrupt(out: Path, mode: str, m: Moment, env: dict[str, str]) -> Outcome:
             now = time.monotonic()
             if second_due is not None and now >= second_due:
                 second_due = None
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(proc.pid, m.sig)
-                except ProcessLookupError:
-                    pass
             live = children(proc.pid)
             seen |= live
             if stop_s is None and not live and not any(_alive(p) for p in seen):

@@ -28,18 +28,18 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-import faultkit as fk  # noqa: E402
-import graphkit as gk  # noqa: E402
+import faultkit as fk
+import graphkit as gk
 
-from rrsa_hil.bag.reader import read_run  # noqa: E402
-from rrsa_hil.config.scenario import load  # noqa: E402
-from rrsa_hil.graph import run as runner  # noqa: E402
-from rrsa_hil.graph.domain import pick_domain  # noqa: E402
-from rrsa_hil.graph.plan import nodes_for  # noqa: E402
-from rrsa_hil.graph.run import GraphRun  # noqa: E402
-from rrsa_msgs_py import contract as C  # noqa: E402
-from rrsa_msgs_py.envvars import LAUNCHER_PID_ENV  # noqa: E402
-from rrsa_msgs_py.lockstep import PARENT_PID_ENV, ParentWatch  # noqa: E402
+from rrsa_hil.bag.reader import read_run
+from rrsa_hil.config.scenario import load
+from rrsa_hil.graph import run as runner
+from rrsa_hil.graph.domain import pick_domain
+from rrsa_hil.graph.plan import nodes_for
+from rrsa_hil.graph.run import GraphRun
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.envvars import LAUNCHER_PID_ENV
+from rrsa_msgs_py.lockstep import PARENT_PID_ENV, ParentWatch
 
 #: Seconds after the launcher's end by which no process of its run may be left (the issue's bound).
 NO_ORPHAN_S = 15.0

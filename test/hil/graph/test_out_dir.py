@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -54,7 +53,7 @@ def tree(folder: Path) -> list[str]:
 
 
 @pytest.fixture
-def previous_run(tmp_path: Path) -> Iterator[Path]:
+def previous_run(tmp_path: Path) -> Path:
     """A folder that holds a previous run's output: its marker, a bag, its params, its logs, a plot."""
     out = tmp_path / 'run'
     claim_out(out, command=['run_graph.sh', '--out', str(out)]).close()
@@ -65,7 +64,7 @@ def previous_run(tmp_path: Path) -> Iterator[Path]:
     for name in ('recorder.log', 'bench_plant.log', STATS_FILE.name, 'fastdds.xml', 'step_times.npy'):
         (out / 'logs' / name).write_text('x')
     (out / 'tracking.png').write_bytes(b'png')
-    yield out
+    return out
 
 
 def test_a_non_empty_out_is_refused_with_one_line_and_left_untouched(previous_run: Path) -> None:

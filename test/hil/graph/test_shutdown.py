@@ -106,7 +106,7 @@ def test_the_first_stop_signal_interrupts_once_and_later_ones_are_only_counted()
     signals = StopSignals().install()
     try:
         signals.arm()
-        with pytest.raises(Interrupted) as caught:
+        with pytest.raises(Interrupted) as caught:  # noqa: PT012 - the signal must arrive inside the block
             os.kill(os.getpid(), signal.SIGTERM)
             _raise_pending()
         assert caught.value.signame == 'SIGTERM'
@@ -122,11 +122,10 @@ def test_a_stop_signal_while_a_process_starts_interrupts_at_the_end_of_the_start
     reached = []
     try:
         signals.arm()
-        with pytest.raises(Interrupted):
-            with signals.deferred():
-                os.kill(os.getpid(), signal.SIGTERM)
-                _raise_pending()
-                reached.append('end of the block')
+        with pytest.raises(Interrupted), signals.deferred():  # noqa: PT012 - the signal must arrive inside the block
+            os.kill(os.getpid(), signal.SIGTERM)
+            _raise_pending()
+            reached.append('end of the block')
         assert reached == ['end of the block']
     finally:
         signals.restore()

@@ -26,6 +26,7 @@ test honest, checked in Fast DDS 2.14.5 (the Jazzy wheels') and rmw_fastrtps (ja
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -87,10 +88,8 @@ def _namespaces() -> list[str]:
 def _kill_inside(ns: str) -> None:
     """SIGKILL whatever still runs in ``ns`` (only processes this test started can be there)."""
     for pid in _ip('netns', 'pids', ns).stdout.split():
-        try:
+        with contextlib.suppress(ProcessLookupError, ValueError):
             os.kill(int(pid), signal.SIGKILL)
-        except (ProcessLookupError, ValueError):
-            pass
 
 
 @pytest.fixture

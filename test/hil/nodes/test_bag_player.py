@@ -6,6 +6,7 @@ module's, ``module_ros_env``) with localhost discovery, and stops every process 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
@@ -72,19 +73,15 @@ class Procs:
     def stop(self) -> None:
         for p, _ in self.procs.values():
             if p.poll() is None:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
         deadline = time.monotonic() + 5.0
         for p, log in self.procs.values():
             try:
                 p.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
                 p.wait()
             log.close()
 

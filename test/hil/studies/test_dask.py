@@ -105,7 +105,7 @@ class _KillOnFirstResult:
         pass
 
 
-@pytest.fixture()
+@pytest.fixture
 def killing_client() -> Iterator[tuple[Any, Any]]:
     with _cluster() as cluster, distributed.Client(cluster, set_as_default=False) as client:
         yield cluster, client
@@ -135,10 +135,13 @@ def test_a_killed_workers_points_are_rerun_and_the_csv_has_every_point(
 
 
 def test_points_lost_beyond_the_allowed_failures_fail_the_study_naming_them() -> None:
-    with dask.config.set({'distributed.scheduler.allowed-failures': 0}):
-        with _cluster() as cluster, distributed.Client(cluster, set_as_default=False) as client:
-            with pytest.raises(ClusterError) as err:
-                _compute_with_a_kill(cluster, client)
+    with (
+        dask.config.set({'distributed.scheduler.allowed-failures': 0}),
+        _cluster() as cluster,
+        distributed.Client(cluster, set_as_default=False) as client,
+        pytest.raises(ClusterError) as err,
+    ):
+        _compute_with_a_kill(cluster, client)
     msg = str(err.value)
     assert re.search(rf'\b\d+ of {N_POINTS} points lost on the dask cluster at {cluster.scheduler_address}: ', msg), msg
     assert re.search(r'(nominal|x 0\.9|x 1\.1) \(its worker died 1 time\(s\)\)', msg), msg

@@ -249,10 +249,7 @@ def output_fit(name: str, unit: str, measured: np.ndarray, sim: np.ndarray) -> O
     nrmse = math.sqrt(err2 / ref2) if ref2 > 0.0 else math.inf
     sigma = noise_rms(measured)
     noise2 = n * sigma**2
-    if ref2 > noise2:
-        fit_dn = 100.0 * (1.0 - math.sqrt(max(err2 - noise2, 0.0) / (ref2 - noise2)))
-    else:
-        fit_dn = math.nan
+    fit_dn = 100.0 * (1.0 - math.sqrt(max(err2 - noise2, 0.0) / (ref2 - noise2))) if ref2 > noise2 else math.nan
     return OutputFit(name, unit, 100.0 * nrmse, 100.0 * (1.0 - nrmse), sigma, fit_dn, math.sqrt(err2 / max(n, 1)))
 
 
@@ -324,7 +321,7 @@ def identify(
         nfev += int(sol.nfev)
         y = sim_outputs(q)
         scale = {key: float(np.sqrt(np.mean((y[key] - meas[key]) ** 2))) or scale[key] for key in OUTPUTS}
-    assert sol is not None
+    assert sol is not None  # noqa: S101 - narrows the type: the loop above ran at least once
     sol_final = least_squares(residuals, q, bounds=(lo, hi), method='trf', x_scale=1.0, diff_step=1e-6, max_nfev=1)
     nfev += int(sol_final.nfev)
     jac = np.asarray(sol_final.jac)

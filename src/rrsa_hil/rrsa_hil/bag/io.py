@@ -202,11 +202,12 @@ class BagWriter:
             self._writer.write(self._connections[topic], t_ns, data)
         self.counts[topic] += 1
         self._pending += len(cdr) + 31  # MCAP message record overhead
-        if self._pending >= self.chunk_size:
+        if self._pending >= self.chunk_size or (
+            self.flush_interval is not None
+            and self.counts[topic] % 64 == 0
+            and time.monotonic() - self._last_flush >= self.flush_interval
+        ):
             self.flush()
-        elif self.flush_interval is not None and self.counts[topic] % 64 == 0:
-            if time.monotonic() - self._last_flush >= self.flush_interval:
-                self.flush()
 
     def write(self, topic: str, t_ns: int, msg: Any) -> None:
         """Serialize a rosbags message object with the typestore and write it."""
@@ -336,7 +337,7 @@ def _salvage_mcap(file: Path, end: int | None = None) -> Salvage:
                 channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ''), qos)
             elif isinstance(rec, Message) and rec.channel_id in channels:
                 msgs.append((rec.channel_id, rec.log_time, bytes(rec.data)))
-    except Exception:  # noqa: BLE001 - truncated tail: keep what was complete
+    except Exception:  # noqa: BLE001, S110 - truncated tail: keep what was complete
         pass
     return channels, msgs
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import contextlib
 import math
 import os
 import re
@@ -275,10 +276,8 @@ def close_shared_sessions() -> None:
     """Close the sessions kept by ``run_param(..., reuse_session=True)``."""
     while _shared:
         _, s = _shared.popitem()
-        try:
+        with contextlib.suppress(Exception):  # best effort at exit
             s.close()
-        except Exception:  # noqa: BLE001 - best effort at exit
-            pass
 
 
 def run_param(argv: Sequence[str], *, reuse_session: bool = False) -> int:

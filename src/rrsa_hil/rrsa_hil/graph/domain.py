@@ -57,7 +57,7 @@ class DomainBusy(HilError):
 
 def lock_path(domain: int) -> str:
     """The lock file of ``domain`` (shared by every run and test of every checkout)."""
-    return f'/tmp/rrsa-domain-{domain}.lock'
+    return f'/tmp/rrsa-domain-{domain}.lock'  # noqa: S108 - machine-wide on purpose: every checkout must see it
 
 
 def _try_lock(domain: int) -> IO[str] | None:

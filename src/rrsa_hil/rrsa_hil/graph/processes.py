@@ -19,7 +19,7 @@ import subprocess
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -140,10 +140,8 @@ def _signal_group(popen: subprocess.Popen[Any], sig: signal.Signals) -> None:
     as in a background job, nothing until the next rung)."""
     if sig == signal.SIGINT and not _handles_sigterm(popen.pid):
         sig = signal.SIGTERM
-    try:
+    with suppress(ProcessLookupError):
         os.killpg(popen.pid, sig)
-    except ProcessLookupError:
-        pass
 
 
 def stop_processes(
@@ -168,7 +166,5 @@ def stop_processes(
             _signal_group(p, sig)
         deadline = None if timeout is None else time.monotonic() + timeout
         for p in alive:
-            try:
+            with suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=None if deadline is None else max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass

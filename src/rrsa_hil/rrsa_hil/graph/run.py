@@ -11,6 +11,7 @@ come checked (:class:`~rrsa_hil.graph.options.GraphOptions`): nothing is checked
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
@@ -207,10 +208,8 @@ class GraphRun:
         for name in (PARAMS_FILE, RUN_MARKER, OUT_LOCK):
             (self.out / name).unlink(missing_ok=True)
         if not existed:
-            try:
+            with contextlib.suppress(OSError):  # something else was put there meanwhile: keep it
                 self.out.rmdir()
-            except OSError:  # something else was put there meanwhile: keep it
-                pass
 
     def _start(self) -> GraphRun:
         opts = self.options

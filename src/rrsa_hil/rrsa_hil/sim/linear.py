@@ -170,12 +170,12 @@ def build_loop(cfg: RunConfig, part: str = 'hil', design_bench: BenchParams | No
         i_ff = zero()
         if 'ref' in sl:
             r = ctrl.design.reference
-            assert r is not None
+            assert r is not None  # noqa: S101 - narrows the type: a design with a ref block has one
             target = _state_rows(total, sl['ref'], r.c)[0] + r.d[0, 0] * theta_ref
             a_rows[sl['ref']] = _state_rows(total, sl['ref'], r.a) + np.outer(r.b[:, 0], theta_ref)
         if 'ff' in sl:
             f = ctrl.design.feedforward
-            assert f is not None
+            assert f is not None  # noqa: S101 - narrows the type: a design with an ff block has one
             i_ff = _state_rows(total, sl['ff'], f.c)[0] + f.d[0, 0] * theta_ref
             a_rows[sl['ff']] = _state_rows(total, sl['ff'], f.a) + np.outer(f.b[:, 0], theta_ref)
         e = ctrl.params.error_gain * (target - measured)

@@ -206,10 +206,7 @@ def loop_margins(a: Any, b: Any, c: Any, d: float, dt: float, closed_loop_stable
     gm = min(up) if up else None
     gm_hz = next((p.hz for p in pcs if gm is not None and 1.0 / p.gain == gm), None)
     worst = min(gcs, key=lambda g: abs(g.pm_deg)) if gcs else None
-    if not closed_loop_stable:
-        dm = 0.0
-    else:
-        dm = min((g.delay_s for g in gcs), default=math.inf)
+    dm = 0.0 if not closed_loop_stable else min((g.delay_s for g in gcs), default=math.inf)
     return MarginResult(
         gm,
         max(down) if down else None,

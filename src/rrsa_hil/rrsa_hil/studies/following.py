@@ -172,7 +172,7 @@ def start_point(p: StartPoint) -> dict[str, Any]:
     cfg = scenario.load(HIL_SCENARIO, {**ov, 'duration': p.duration})
     res = engine.run(cfg)
     m = res.metrics
-    assert isinstance(m, dict)  # a single run
+    assert isinstance(m, dict)  # noqa: S101 - a single run: narrows the type
     trip = _trip(res)
     return {
         'sweep': 'start',

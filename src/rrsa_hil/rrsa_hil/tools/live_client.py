@@ -11,6 +11,7 @@ subscribes to some of them and collects their JSON messages with the log time of
 
 from __future__ import annotations
 
+import contextlib
 import json
 import struct
 import time
@@ -110,7 +111,5 @@ class LiveClient:
             pass
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(OSError, websocket.WebSocketException):
             self.ws.close()
-        except (OSError, websocket.WebSocketException):
-            pass

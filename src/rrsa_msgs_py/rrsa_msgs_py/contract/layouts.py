@@ -180,7 +180,7 @@ class CdrLayout:
             msg = f'{type_name}: field names must be distinct identifiers, got {fields}'
             raise LayoutError(msg)
         self._struct = struct.Struct(''.join(fmt))
-        assert self._struct.size == 4 + off
+        assert self._struct.size == 4 + off  # noqa: S101 - the layout arithmetic above, not input
         self._pack = self._struct.pack
         # Pad to a multiple of 4 only: rosbags tolerates at most 3 trailing bytes (rclpy's
         # serialize_message leaves longer uninitialised tails after empty sequences).

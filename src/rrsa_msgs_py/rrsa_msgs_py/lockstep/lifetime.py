@@ -9,6 +9,7 @@ never leaves a node behind to join the next run on its domain.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import signal
@@ -333,10 +334,8 @@ def run_nodes(
         # Stopped by a signal: leave now. The interpreter's teardown (rmw's participant among it) took
         # another 0.5 s on the loaded lab PC; the nodes are destroyed and the bag is closed already.
         for stream in (sys.stdout, sys.stderr):
-            try:
+            with contextlib.suppress(OSError, ValueError):
                 stream.flush()
-            except (OSError, ValueError):
-                pass
         os._exit(int(code))
     if code != ExitCode.OK:
         raise SystemExit(int(code))
