@@ -27,7 +27,7 @@ from rrsa_compensator.controller import (
 DT = 1.0 / 4000.0
 DEG = 180.0 / math.pi
 
-# SPEC section 2 with the documented reading of the garbled units (Jm 4e-4, Ap 9.2e-4).
+# docs/modelling.md with the documented reading of the garbled units (Jm 4e-4, Ap 9.2e-4).
 KT, CG, DG, JM = 0.92, 0.01, 3.3617e-7, 4e-4
 AP, BETA, VOL = 9.2e-4, 1.4e9, 1e-4
 MP, CP, MEQ, CEQ = 12.76, 1000.0, 5.58, 250.0
@@ -35,7 +35,7 @@ TAU_BENCH, TAU_QC, KT_RRSA, TAU_GB = 0.125, 0.115, 0.0493, 87.35
 
 
 def _hand_model(c: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A, B, C) written from the equations of SPEC section 3, outputs in OUTPUTS order."""
+    """(A, B, C) written from the equations of docs/modelling.md, outputs in OUTPUTS order."""
     m = MP + MEQ
     cr = c * (TAU_QC / TAU_BENCH) ** 2
     k_oil = BETA / VOL

@@ -1,4 +1,4 @@
-"""Encoder and load-cell bandwidth: Butterworth sensor filters of bench_plant (issue 12 item 4)."""
+"""Encoder and load-cell bandwidth: Butterworth sensor filters of bench_plant."""
 
 from __future__ import annotations
 

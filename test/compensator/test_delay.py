@@ -1,4 +1,4 @@
-"""Transport delay between compensator and bench (compensator.delay_steps, issue 12 item 2)."""
+"""Transport delay between compensator and bench (compensator.delay_steps)."""
 
 from __future__ import annotations
 

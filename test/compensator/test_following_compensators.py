@@ -1,4 +1,4 @@
-"""Compensators that follow the bench (issue 12 item 1): scheduled, adaptive (ATS), design_model."""
+"""Compensators that follow the bench: scheduled, adaptive (ATS), design_model."""
 
 from __future__ import annotations
 

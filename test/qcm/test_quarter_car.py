@@ -58,7 +58,7 @@ def test_natural_frequencies_solve_the_characteristic_equation(vehicle: str) -> 
 
 
 def test_stelvio_frequencies_match_the_closed_form_roots() -> None:
-    # ms mu w^4 - (kt ms + ks (ms + mu)) w^2 + ks kt = 0 with the Stelvio values of SPEC section 2.
+    # ms mu w^4 - (kt ms + ks (ms + mu)) w^2 + ks kt = 0 with the Stelvio values of docs/modelling.md.
     ms, mu, ks, kt = 521.75, 55.0, 43900.0, 255e3
     b = kt * ms + ks * (ms + mu)
     disc = math.sqrt(b * b - 4.0 * ms * mu * ks * kt)

@@ -381,7 +381,7 @@ def test_the_four_quadrant_map_uses_the_damper_force_resisting_the_motion(vehicl
     v, f_damp = a.damper()
     s = a.run.signals
     assert np.array_equal(v, s['vs'] - s['vu'])
-    # SPEC power convention: P_mech = F_damp v_rel (passive RRSA: all regenerative).
+    # study power convention: P_mech = F_damp v_rel (passive RRSA: all regenerative).
     np.testing.assert_allclose(f_damp * v, s['p_mech'], rtol=1e-12, atol=1e-9 * float(np.max(np.abs(s['p_mech']))))
 
 

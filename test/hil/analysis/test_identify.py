@@ -27,9 +27,9 @@ from rrsa_hil.cli.main import main
 from rrsa_hil.config.scenario import ScenarioError, load, load_params_file
 from rrsa_hil.sim.engine import ParamChange, RunResult, run
 
-#: The issue's perturbed bench: Jm x1.3, V x2.5, cp x0.7 (bench_plant parameter -> factor on SPEC's value).
+#: The perturbed bench of docs/identification.md: Jm x1.3, V x2.5, cp x0.7 (bench_plant parameter -> factor on the nominal value).
 FACTORS = {'bench_plant.motor_inertia': 1.3, 'bench_plant.oil_volume': 2.5, 'bench_plant.piston_viscous': 0.7}
-#: SPEC's sensor noise (robustness test): +-250 N on the load cell, +-1.5 mm on the piston position.
+#: the study's sensor noise (robustness test): +-250 N on the load cell, +-1.5 mm on the piston position.
 NOISE = {'bench_plant.load_cell_noise': 250.0, 'bench_plant.position_noise': 1.5e-3}
 #: The identification experiment: ISO-C road at 35 km/h, 4 s, the RRSA damping off (at 1000 Ns/m its 846 Ns/m at the
 #: piston hide cp: the interval on cp is then +-15 %, see the README).
@@ -51,7 +51,7 @@ def _data(res: RunResult) -> IdentData:
 def _identified(values: dict[str, float]) -> tuple[RunResult, IdentifyResult]:
     res = run(load(SCENARIO, {**EXPERIMENT, **NOISE, **values}))
     assert res.trip is None and not res.diverged
-    fixed = load(SCENARIO, EXPERIMENT).bench  # the bench as the lab believes it: SPEC's nominal values
+    fixed = load(SCENARIO, EXPERIMENT).bench  # the bench as the lab believes it: the study's nominal values
     return res, identify(_data(res), fixed, DEFAULT_FIT)
 
 

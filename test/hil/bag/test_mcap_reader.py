@@ -98,7 +98,7 @@ def test_every_message_of_a_run_s_mcap_is_found_by_the_independent_mcap_reader_w
     # Every channel, with or without messages, names its topic's type.
     channel_types = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
     assert channel_types == {t: C.topic(t).type_name for t in expected}
-    # Compressed by default (issue 11): every chunk zstd, read above unchanged (CRCs validated).
+    # Compressed by default: every chunk zstd, read above unchanged (CRCs validated).
     assert summary.chunk_indexes and {c.compression for c in summary.chunk_indexes} == {'zstd'}
     assert sum(c.compressed_size for c in summary.chunk_indexes) < sum(c.uncompressed_size for c in summary.chunk_indexes) / 2
 

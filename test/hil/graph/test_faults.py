@@ -1,5 +1,5 @@
 """Fault injection on the real node graph: every fault ends with a clear message, no orphan
-process, and a readable bag that holds what was recorded up to the fault (issue 5).
+process, and a readable bag that holds what was recorded up to the fault.
 
 Each group of ROS tests has a ROS domain of its own in 248..254, localhost only, held by a lock
 file while a test runs (two runs of the suite wait for each other instead of joining one graph).

@@ -1,4 +1,4 @@
-"""Compensation that follows the bench's damping, in the node graph (issue 12 item 1): a scheduled
+"""Compensation that follows the bench's damping, in the node graph: a scheduled
 compensator takes the damping from /bench/damping, an adaptive one from nothing; both equal the
 engine to 1e-9 across a mid-run damping change made through the parameter service."""
 

@@ -1,4 +1,4 @@
-"""The damping staircase in the node graph (issue 12, Must show "Damping sweep", changed mid-run through
+"""The damping staircase in the node graph (changed mid-run through
 the parameter service): ``python -m rrsa_hil.tools.following_graph``, run short (2 variants, 3 levels)."""
 
 from __future__ import annotations

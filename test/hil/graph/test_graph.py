@@ -39,7 +39,7 @@ def _assert_signals_equal(engine: dict[str, np.ndarray], graph: dict[str, np.nda
         assert_allclose(g, a, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(a))), err_msg=name)
 
 
-#: The ways to run the graph (issue 10): a process per node (the default), the loop nodes composed
+#: The ways to run the graph: a process per node (the default), the loop nodes composed
 #: in one process with the recorder in its own, and everything in one process.
 MODES = pytest.mark.parametrize('compose', [None, 'loop', 'all'], ids=['processes', 'composed', 'composed_with_recorder'])
 

@@ -1,4 +1,4 @@
-"""No run outlives its launcher (issue 11): whatever ends the launcher, every node of its run ends.
+"""No run outlives its launcher: whatever ends the launcher, every node of its run ends.
 
 * A SIGKILL of the launcher (an OOM kill) cannot be caught: the nodes see their parent gone (the
   kernel's parent-death signal, and their watch of the launcher's pid) and stop as on SIGTERM;
@@ -41,7 +41,7 @@ from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.envvars import LAUNCHER_PID_ENV
 from rrsa_msgs_py.lockstep import PARENT_PID_ENV, ParentWatch
 
-#: Seconds after the launcher's end by which no process of its run may be left (the issue's bound).
+#: Seconds after the launcher's end by which no process of its run may be left (the launcher's promise).
 NO_ORPHAN_S = 15.0
 
 

@@ -1,4 +1,4 @@
-"""Wall-clock pacing (issue 10): ``--rate`` holds the loop to the wall clock and changes no value."""
+"""Wall-clock pacing: ``--rate`` holds the loop to the wall clock and changes no value."""
 
 from __future__ import annotations
 

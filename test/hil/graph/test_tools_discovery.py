@@ -1,4 +1,4 @@
-"""ROS tools during a full-speed run (issue 10): what ``ros2 node list`` / ``ros2 topic echo`` see.
+"""ROS tools during a full-speed run: what ``ros2 node list`` / ``ros2 topic echo`` see.
 
 ros2cli without a daemon starts a fresh node, spins it 0.5 s and reads the graph. Done here as it
 does (:func:`rrsa_hil.graph.domain.what_a_tool_sees`, a process of its own each time), ten times in

@@ -1,4 +1,4 @@
-"""The graph across two hosts (issue 13): two network namespaces joined by a veth pair, one launcher in each.
+"""The graph across two hosts: two network namespaces joined by a veth pair, one launcher in each.
 
 The bench side (``run_graph.sh --nodes bench_plant``) runs in one namespace, the vehicle side and
 the recorder in the other, each with ``--peers`` naming the other's address and the same

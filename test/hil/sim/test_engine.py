@@ -1,4 +1,4 @@
-"""The in-process engine against SPEC section 5 and the spectral predictor (rrsa_hil.sim.engine, rrsa_hil.sim.spectral)."""
+"""The in-process engine against docs/modelling.md and the spectral predictor (rrsa_hil.sim.engine, rrsa_hil.sim.spectral)."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ HIL_ONLY = (
     'tracking_error_peak',
 )
 
-# SPEC section 5: Stelvio, ISO-B 70 km/h, 30 s, ideal RRSA.
+# docs/modelling.md: Stelvio, ISO-B 70 km/h, 30 s, ideal RRSA.
 # (strategy, c, c_s) -> (comfort m/s^2, eta_rh, mean power W, RRSA current A or None)
 TABLE: dict[tuple[str, float, float], tuple[float, float, float, float | None]] = {
     ('passive', 2500.0, 10000.0): (0.54, 0.090, 29.6, None),
@@ -42,7 +42,7 @@ TABLE: dict[tuple[str, float, float], tuple[float, float, float, float | None]] 
     ('spring_negation', 500.0, 10000.0): (0.215, 0.157, 27.6, 11.8),
 }
 TABLE_RTOL = 0.10
-# Spring negation at c = 500: the white-velocity road of SPEC section 3 (no low-frequency
+# Spring negation at c = 500: the white-velocity road of docs/modelling.md (no low-frequency
 # cut-off) gives a higher current than the study's 11.8 A (spectral 14.2 A, +20 %): the
 # negated spring leaves a very soft ~0.15 Hz body mode that the road's large low-frequency
 # displacement content excites, and the actuator current is dominated by it. The other cells
@@ -106,7 +106,7 @@ def spectral_vehicle() -> dict[tuple[str, float, float], dict[str, Any]]:
     return {row: spectral.predict(_vehicle_cfg(*row)) for row in TABLE}
 
 
-# --- vehicle mode: SPEC section 5 -------------------------------------------------------
+# --- vehicle mode: docs/modelling.md -------------------------------------------------------
 
 
 @pytest.mark.slow  # the 30 s vehicle batches of vehicle_metrics
@@ -307,7 +307,7 @@ def test_hil_metrics_json_has_exactly_the_documented_keys_all_filled(tmp_path: P
 
 
 def test_metric_keys_are_the_ones_documented_in_issue_2() -> None:
-    # Issue 2's keys, with issue 14's ISO 2631-1 measures after comfort_class and issue 11's run status at the end.
+    # The metric keys: the study's, the ISO 2631-1 measures after comfort_class, the run status at the end.
     assert METRIC_KEYS == (
         'comfort_rms',
         'comfort_class',

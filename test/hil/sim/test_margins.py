@@ -1,4 +1,4 @@
-"""Gain, phase and delay margins of the loop broken at the Kollmorgen current (issue 12, item 2)."""
+"""Gain, phase and delay margins of the loop broken at the Kollmorgen current."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""How a run went, in every metrics JSON (issue 11): complete, steps, duration_reached, trip, diverged.
+"""How a run went, in every metrics JSON: complete, steps, duration_reached, trip, diverged.
 
 The engine's runs and ``rrsa simulate`` (exit code and JSON); the studies' CSV column. The graph's
 side (the run script, ``rrsa analyze``) is in test/hil/graph/test_graph.py, test_faults.py and
@@ -71,7 +71,7 @@ def test_fewer_than_two_steps_is_too_short_not_diverged() -> None:
 
 
 def test_a_tripped_rrsa_simulate_exits_tripped_with_complete_false_and_the_trip_in_its_json() -> None:
-    # The issue's own command: the uncompensated sine at 1000 Ns/m trips at 10.93 s of 30 s.
+    # The documented example: the uncompensated sine at 1000 Ns/m trips at 10.93 s of 30 s.
     proc = _rrsa(
         'simulate',
         '--scenario',

@@ -1,4 +1,4 @@
-"""The stability results of issue 2's "Must show" list (rrsa_hil.sim.stability, rrsa stability)."""
+"""The stability results the lab asked for (rrsa_hil.sim.stability, rrsa stability)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def test_stability_reports_1_13_and_4_43_hz_with_a_320_kg_wheel() -> None:
 
 @pytest.mark.parametrize(('damping', 'growth'), [(1000.0, (0.1, 1.0)), (2000.0, (1.0, 3.0))])
 def test_uncompensated_hil_is_unstable_near_13_hz_with_a_40_kg_wheel(damping: float, growth: tuple[float, float]) -> None:
-    # SPEC: the unstable mode oscillates near 13 Hz and grows at ~0.24 1/s (1000 Ns/m) and
+    # study: the unstable mode oscillates near 13 Hz and grows at ~0.24 1/s (1000 Ns/m) and
     # ~1.6 1/s (2000 Ns/m).
     r = _stability({'compensator.kind': 'none', 'bench_plant.damping': damping, 'quarter_car.unsprung_mass': 40.0})
     hil = r['hil']

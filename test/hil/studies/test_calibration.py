@@ -1,4 +1,4 @@
-"""How the Kollmorgen current scales with the unsprung mass (issue 4, robustness), from the
+"""How the Kollmorgen current scales with the unsprung mass (robustness), from the
 spectral predictor, and the bench calibration sweep's building block.
 
 The current is the plant inverse applied to the measured rotation; the unsprung mass enters only
@@ -22,7 +22,7 @@ from rrsa_hil.studies.robustness import elasticity
 
 pytestmark = pytest.mark.slow
 
-#: A soft oil column (V 30x SPEC's): oil mode near 23 Hz, the current dominated by f_cut's band.
+#: A soft oil column (V 30x the study's): oil mode near 23 Hz, the current dominated by f_cut's band.
 SOFT = {'bench_plant.oil_volume': 3e-3}
 
 

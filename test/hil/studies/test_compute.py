@@ -77,7 +77,7 @@ def test_bode_result_holds_the_hil_stability_verdicts(computed: dict[str, Any]) 
 def test_bode_result_holds_the_responses_and_the_f_cut_current(computed: dict[str, Any]) -> None:
     # Every compensated bench stays within 0.1 of its desired response up to 50 Hz (measured 0.040-0.092).
     assert all(0.0 < v < 0.1 for dev in computed['deviation'].values() for v in dev)
-    # SPEC section 2: bench bandwidth about 7 Hz (at 0, 500, 1000 Ns/m).
+    # docs/modelling.md: bench bandwidth about 7 Hz (at 0, 500, 1000 Ns/m).
     assert all(5.0 < bw < 10.0 for bw in computed['bench_bandwidth_hz'])
     i250, i500 = computed['fcut_current']
     p250, p500 = computed['fcut_predicted']

@@ -1,4 +1,4 @@
-"""Studies on a dask.distributed cluster (issue 13 item 3, ``rrsa study NAME --scheduler tcp://HOST:PORT``).
+"""Studies on a dask.distributed cluster (``rrsa study NAME --scheduler tcp://HOST:PORT``).
 
 A ``LocalCluster`` of 2 worker processes (1 thread each) stands in for the lab's ``dask scheduler``
 and ``dask worker`` hosts. The robustness study (11 engine runs) runs through its address and in

@@ -1,4 +1,4 @@
-"""``rrsa study following`` (issue 12, Must show "Damping sweep"): fixed, scheduled and adaptive compensation
+"""``rrsa study following``: fixed, scheduled and adaptive compensation
 over the bench's damping, set at the start and changed mid-run (engine).
 
 A reduced sweep (3 dampings, 2 s runs, a 3-level staircase of 1 s); the full sweep is the study's own

@@ -1,4 +1,4 @@
-"""``rrsa study margins`` (issue 12): stable region, delay and sensor margins per compensator kind.
+"""``rrsa study margins``: stable region, delay and sensor margins per compensator kind.
 
 The compute function runs on a reduced grid (module constants patched); the full grid is the
 study's own (``rrsa study margins``, about a minute and a half on two cores).
@@ -102,7 +102,7 @@ def test_compensated_loops_are_stable_with_margins_that_shrink_with_the_bench_da
         }
         assert all(v is not None and v > 0.0 for v in dm.values()), kind
         assert dm[0.0] > dm[1000.0] > dm[2000.0], kind
-    # The jeep's 40 kg wheel: without compensation the loop is unstable at 1000 and 2000 Ns/m (SPEC).
+    # The jeep's 40 kg wheel: without compensation the loop is unstable at 1000 and 2000 Ns/m (docs/modelling.md).
     assert not res.limit('none', 1000.0)['stable'] and res.limit('none', 1000.0)['delay_limit_steps'] is None
 
 

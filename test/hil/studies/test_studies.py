@@ -1,5 +1,5 @@
-"""The lab's studies (issue 4 item 3, ``rrsa study``): sky-hook trends and trade-off point against
-SPEC section 5, robustness ranking, and the files every study writes.
+"""The lab's studies (``rrsa study``): sky-hook trends and trade-off point against
+docs/modelling.md, robustness ranking, and the files every study writes.
 
 Two runs feed the tests: the full 30 s sky-hook grid with the ideal RRSA (the trend and
 trade-off assertions need the study's own length), and ``rrsa study all --duration 5`` (every
@@ -71,7 +71,7 @@ Grid = tuple[SkyhookResult, Path]
 
 @pytest.fixture(scope='module')
 def grid(tmp_path_factory: pytest.TempPathFactory) -> Grid:
-    """The SPEC sky-hook grid, 30 s, ideal RRSA (one batched engine run), and the folder it is rendered into."""
+    """The study sky-hook grid, 30 s, ideal RRSA (one batched engine run), and the folder it is rendered into."""
     out = tmp_path_factory.mktemp('skyhook')
     result = skyhook(duration=30.0, jobs=1, log=Log('skyhook', io.StringIO()), models=('ideal',))
     render_skyhook(result, out)
@@ -246,7 +246,7 @@ def _calibration_rows(out: Path) -> list[dict[str, Any]]:
 def test_calibration_sweep_finds_no_bench_giving_the_unsprung_mass_much_more_than_1_over_mu(
     all_studies: tuple[Path, Any],
 ) -> None:
-    """Issue 4's \"tens of percent\": the 36 calibrations top out near the 1/mu bound (+11 %)."""
+    """The lab's \"tens of percent\": the 36 calibrations top out near the 1/mu bound (+11 %)."""
     rows = _calibration_rows(all_studies[0])
     assert len(rows) == 36
     assert max(r['mu_dev_pct'] for r in rows) < 12.5
@@ -258,7 +258,7 @@ def test_calibration_sweep_finds_no_bench_giving_the_unsprung_mass_much_more_tha
 
 def test_calibrations_reaching_10_percent_pay_with_a_large_f_cut_effect_and_fast_growth(all_studies: tuple[Path, Any]) -> None:
     """Where the unsprung mass moves the current by 10 % or more, f_cut 500 -> 250 Hz cuts it by more
-    than half (SPEC: about 28 %) and the pattern-keeping ones grow at more than 2x SPEC's 1.6 1/s."""
+    than half (study: about 28 %) and the pattern-keeping ones grow at more than 2x the study's 1.6 1/s."""
     rows = _calibration_rows(all_studies[0])
     strong = [r for r in rows if r['mu_dev_pct'] >= 10.0]
     assert strong
