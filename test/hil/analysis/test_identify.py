@@ -71,6 +71,7 @@ def test_the_model_driven_by_the_recorded_current_is_the_bench_of_the_run() -> N
     assert schedule_of(res.signals['damping']) == ((0, 1000.0), (1000, 2500.0))
 
 
+@pytest.mark.slow  # a least-squares fit of a run: seconds each, out of the quick loop
 def test_a_perturbed_bench_is_recovered_within_5_percent_with_spec_noise(perturbed_fit: tuple[RunResult, IdentifyResult]) -> None:
     res, ident = perturbed_fit
     assert ident.success
@@ -96,6 +97,7 @@ def test_a_perturbed_bench_is_recovered_within_5_percent_with_spec_noise(perturb
         assert fit > 95.0, (name, fit)
 
 
+@pytest.mark.slow  # a least-squares fit of a run: seconds each, out of the quick loop
 def test_the_nominal_bench_is_identified_as_nominal() -> None:
     _, ident = _identified({})
     nominal = BenchParams()
@@ -104,6 +106,7 @@ def test_the_nominal_bench_is_identified_as_nominal() -> None:
     assert {o.name: o.fit for o in ident.outputs}['theta_out'] > 95.0
 
 
+@pytest.mark.slow  # a least-squares fit of a run: seconds each, out of the quick loop
 def test_outputs_and_the_parameter_file_feed_rrsa_simulate(
     perturbed_fit: tuple[RunResult, IdentifyResult], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -131,6 +134,7 @@ def test_outputs_and_the_parameter_file_feed_rrsa_simulate(
     assert json.loads(capsys.readouterr().out)['complete'] is True
 
 
+@pytest.mark.slow  # a least-squares fit of a run: seconds each, out of the quick loop
 def test_rrsa_identify_reads_a_csv_export(
     perturbed_fit: tuple[RunResult, IdentifyResult], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -179,6 +179,8 @@ def test_force_onto_a_folder_of_notes_logs_and_a_thesis_is_refused_and_left_unto
     assert tree(out) == sorted([*before, RUN_MARKER])
 
 
+@pytest.mark.ros
+@pytest.mark.slow  # two real graph runs
 def test_a_real_previous_run_folder_is_replaced_with_force(tmp_path: Path, ros_domain: int) -> None:
     """The one ROS test here: two short runs of the launcher (plots on) into one --out."""
     out = tmp_path / 'run'
