@@ -10,11 +10,12 @@ import textwrap
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import pytest
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from rrsa_msgs_py import contract as C
@@ -93,15 +94,23 @@ class SectionNode(LockstepNode):
         self.other = self.declare_section('other', Other, Other(level=3))
 
 
-@pytest.fixture
-def node(ros_env: dict[str, str]) -> Iterator[SectionNode]:
+N = TypeVar('N', bound=Node)
+
+
+def _alive(cls: type[N]) -> Iterator[N]:
+    """A node of ``cls`` in a context of its own, destroyed with the context after the test."""
     rclpy.init()
-    n = SectionNode()
+    n = cls()
     try:
         yield n
     finally:
         n.destroy_node()
         rclpy.try_shutdown()
+
+
+@pytest.fixture
+def node(ros_env: dict[str, str]) -> Iterator[SectionNode]:
+    yield from _alive(SectionNode)
 
 
 @pytest.mark.ros
@@ -150,13 +159,7 @@ def state_report(node: str, waiting: str = '') -> Any:
 
 @pytest.fixture
 def reader(ros_env: dict[str, str]) -> Iterator[LoadCellReader]:
-    rclpy.init()
-    n = LoadCellReader()
-    try:
-        yield n
-    finally:
-        n.destroy_node()
-        rclpy.try_shutdown()
+    yield from _alive(LoadCellReader)
 
 
 @pytest.mark.ros

@@ -56,18 +56,24 @@ def check_output_file(dest: str | os.PathLike[str] | None, option: str = '--json
         path.unlink(missing_ok=True)
 
 
-def check_output_dir(out: str | os.PathLike[str], option: str = '--out') -> Path:
-    """Create the output folder ``out`` (and its parents) and make sure a file can be written in it;
-    else :class:`UsageError` naming ``option`` and the path (a file, a path through a file, read-only)."""
-    path = Path(out)
+def make_dir(path: Path, option: str, error: type[Exception] = UsageError) -> None:
+    """Create the folder ``path`` (and its parents); else ``error`` in one line naming ``option`` and
+    the path (a file, a path through a file, a place that cannot be written)."""
     try:
         path.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
         msg = f'{option} {path} is a file, not a folder'
-        raise UsageError(msg) from None
+        raise error(msg) from None
     except OSError as exc:
         msg = f'{option} {path} cannot be created: {_why(exc)}'
-        raise UsageError(msg) from None
+        raise error(msg) from None
+
+
+def check_output_dir(out: str | os.PathLike[str], option: str = '--out') -> Path:
+    """Create the output folder ``out`` (and its parents) and make sure a file can be written in it;
+    else :class:`UsageError` naming ``option`` and the path (a file, a path through a file, read-only)."""
+    path = Path(out)
+    make_dir(path, option)
     try:
         with tempfile.TemporaryFile(dir=path):
             pass

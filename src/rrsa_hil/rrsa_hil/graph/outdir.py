@@ -29,6 +29,7 @@ from rrsa_hil.bag.runfiles import BAG_DIR, LOGS_DIR, PARAMS_FILE, RESERVE_FILE, 
 from rrsa_hil.errors import HilError
 from rrsa_hil.graph.fastdds import PROFILE_FILE
 from rrsa_hil.graph.plan import COMPOSED, GRAPH_NODES, LIVE_VIEW, LIVE_VIEW_PARAMS
+from rrsa_hil.output import make_dir
 from rrsa_msgs_py.pacing import STEP_TIMES_FILE
 
 #: Lock file of a run inside its output folder (holds the pid of the run that has it).
@@ -152,14 +153,7 @@ def claim_out(out: Path, force: bool = False, command: Sequence[str] | None = No
     created or written (read-only, a file, a path through a file). With ``force`` a previous run's
     output is deleted once the lock is held. A refused folder is left as it was.
     """
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
-        msg = f'--out {out} is a file, not a folder'
-        raise OutDirError(msg) from None
-    except OSError as exc:
-        msg = f'--out {out} cannot be created: {exc.strerror or exc}'
-        raise OutDirError(msg) from None
+    make_dir(out, '--out', OutDirError)
     new_lock = not (out / OUT_LOCK).exists()
     try:
         fh = open(out / OUT_LOCK, 'a+')  # noqa: SIM115 - returned open: it holds the lock
