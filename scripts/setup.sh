@@ -27,3 +27,8 @@ if [ ! -f install/setup.bash ] || [ "$want" != "$have" ]; then
   rm -f log-colcon.txt
 fi
 echo "$want" > .venv/.rrsa-setup-stamp
+case ":$PATH:" in
+  *":$ROOT/.venv/bin:"*) ;;
+  *) echo "[setup] the rrsa command is $ROOT/.venv/bin/rrsa: put it on your PATH with  export PATH=\"$ROOT/.venv/bin:\$PATH\"" >&2 ;;
+esac
+

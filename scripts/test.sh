@@ -17,6 +17,16 @@ if [ "${1:-}" = "--quick" ]; then
   fi
 fi
 bash scripts/setup.sh
+if [ "$quick" = 0 ] && ! command -v chromium >/dev/null 2>&1; then
+  # The manual's pages are rendered in a headless browser (test/test_docs_site.py): Debian's chromium.
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "[test] installing chromium (headless browser for the docs-site test)" >&2
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } >/dev/null 2>&1 \
+      || echo "[test] could not install chromium: the docs-site render test will fail" >&2
+  else
+    echo "[test] chromium not found: install it (apt-get install chromium) for the docs-site render test" >&2
+  fi
+fi
 export PATH="$(pwd)/.venv/bin:$PATH"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export MPLBACKEND=Agg

@@ -173,7 +173,7 @@ def comfort_class(rms: float) -> str:
 
 
 def iso2631_gain(f_hz: npt.ArrayLike) -> FloatArray:
-    """|H(j 2 pi f)| of the continuous ISO 2631 weighting at frequencies ``f_hz`` (Hz).
+    """``|H(j 2 pi f)|`` of the continuous ISO 2631 weighting at frequencies ``f_hz`` (Hz).
 
     Dimensionless, same shape as ``f_hz``; for the spectral (PSD-based) predictor.
     """
@@ -395,8 +395,8 @@ def tracking_errors(
 
 @dataclass(frozen=True)
 class CurrentStats:
-    """Current indicators: rms (A), peak max|i| (A), saturation_fraction (0..1) of the samples
-    with |i| at the limit (within a relative 1e-9)."""
+    """Current indicators: rms (A), peak ``max|i|`` (A), saturation_fraction (0..1) of the samples
+    with ``|i|`` at the limit (within a relative 1e-9)."""
 
     rms: float
     peak: float

@@ -6,7 +6,7 @@ trips when
 - the Kollmorgen current stays saturated (the request exceeds the limit) for longer than
   ``saturation_trip_time``;
 - the load cell exceeds its full scale;
-- the tracking error |theta_ref - theta_out| exceeds ``tracking_limit``;
+- the tracking error abs(theta_ref - theta_out) exceeds ``tracking_limit``;
 - an input (current, reference) is not finite.
 
 Thresholds are ``bench_plant`` parameters (:class:`rrsa_bench_sim.bench.BenchParams`).

@@ -170,7 +170,7 @@ class LossMap:
     ``torque`` (n_t,) and ``speed`` (n_w,) are strictly increasing signed axes, ``loss``
     (n_t, n_w) the loss at each node (finite, >= 0). Between nodes the loss is bilinear
     (:class:`scipy.interpolate.RegularGridInterpolator`); outside the grid the point is
-    clipped to the nearest edge. ``t_max`` (Nm, default the largest |T| of the grid) and
+    clipped to the nearest edge. ``t_max`` (Nm, default the largest abs(T) of the grid) and
     ``p_max`` (W, default unlimited) give the maximum-torque curve :meth:`max_torque`.
     """
 
@@ -350,7 +350,7 @@ class LossMap:
         return lo + ft * (hi - lo)
 
     def max_torque(self, speed: npt.ArrayLike) -> FloatArray:
-        """Maximum machine torque (Nm, >= 0) at speed (rad/s): min(t_max, p_max / |w|)."""
+        """Maximum machine torque (Nm, >= 0) at speed (rad/s): ``min(t_max, p_max / |w|)``."""
         w = np.abs(np.asarray(speed, dtype=float))
         with np.errstate(divide='ignore'):
             limit = np.where(w > 0.0, self.p_max / np.where(w > 0.0, w, 1.0), math.inf)
@@ -424,7 +424,7 @@ class RrsaMachine:
         return _scalar_or_array(f / self.ratio)
 
     def max_force(self, v_rel: npt.ArrayLike) -> FloatArray:
-        """Largest |force| (N) the machine torque can give at a relative speed (m/s).
+        """Largest abs(force) (N) the machine torque can give at a relative speed (m/s).
 
         ``min(t_max, p_max / |w|) tau_gb / tau_qc`` for the loss_map model, inf for ideal.
         """
