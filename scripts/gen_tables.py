@@ -11,6 +11,8 @@ Each table sits in docs/interface.md between ``<!-- BEGIN GENERATED: NAME -->`` 
 from __future__ import annotations
 
 import argparse
+import ast
+import contextlib
 import re
 import sys
 from collections.abc import Callable
@@ -66,13 +68,121 @@ def _member_comments() -> dict[str, str]:
 def exit_code_table() -> str:
     """Every exit code of the nodes, the run script, the recorder and the bag player."""
     comments = _member_comments()
-    rows = ['| code | name | meaning | the launcher says of a node that ends with it |', '| --- | --- | --- | --- |']
+    rows = [
+        '| code | name | meaning | the launcher says of a node that ends with it | the run script then exits with |',
+        '| --- | --- | --- | --- | --- |',
+    ]
     for member in exit_codes.ExitCode:
-        verb = '' if member == exit_codes.ExitCode.OK else exit_codes.describe(int(member))
-        rows.append(f'| {int(member)} | `{member.name}` | {comments.get(member.name, "")} | {verb} |')
+        ok = member == exit_codes.ExitCode.OK
+        verb = '' if ok else exit_codes.describe(int(member))
+        then = '0' if ok else str(exit_codes.run_script_code(int(member)))
+        if member == exit_codes.ExitCode.INTERRUPTED:
+            then = '1 (130 when the run script itself was interrupted)'
+        rows.append(f'| {int(member)} | `{member.name}` | {comments.get(member.name, "")} | {verb} | {then} |')
     for signal, name in ((9, 'SIGKILL'), (15, 'SIGTERM')):
         meaning = f'killed by {name}: the code a process killed by that signal reports'
-        rows.append(f'| -{signal} | ({name}) | {meaning} | {exit_codes.describe(-signal)} |')
+        rows.append(
+            f'| -{signal} | ({name}) | {meaning} | {exit_codes.describe(-signal)} | {exit_codes.run_script_code(-signal)} |'
+        )
+    return '\n'.join(rows)
+
+
+#: Node modules (path under src/) -> the node's name, for :func:`node_parameter_table`; the base class first.
+NODE_MODULES: tuple[tuple[str, str], ...] = (
+    ('rrsa_msgs_py/rrsa_msgs_py/lockstep/node.py', 'every loop node'),
+    ('rrsa_qcm/rrsa_qcm/road_profile_node.py', 'road_profile'),
+    ('rrsa_qcm/rrsa_qcm/quarter_car_node.py', 'quarter_car'),
+    ('rrsa_hil/rrsa_hil/nodes/recorder.py', 'recorder'),
+    ('rrsa_hil/rrsa_hil/nodes/bag_player.py', 'bag_player'),
+    ('rrsa_hil/rrsa_hil/nodes/live_view.py', 'live_view'),
+)
+
+
+def _literal(node: ast.AST | None, names: dict[str, object] | None = None) -> str:
+    """A default as the code gives it: a literal, a module constant's value, or the expression."""
+    if node is None:
+        return ''
+    if isinstance(node, ast.Name) and names and node.id in names:
+        return repr(names[node.id])
+    try:
+        value = ast.literal_eval(node)
+    except ValueError:
+        return ast.unparse(node)
+    return repr(value)
+
+
+def _text(node: ast.expr) -> str:
+    """A description string; an f-string is evaluated with the contract (``C``) in scope."""
+    if isinstance(node, ast.Constant):
+        return str(node.value)
+    try:
+        return str(eval(compile(ast.Expression(node), '<description>', 'eval'), {'C': C}))  # noqa: S307 - our own source
+    except Exception:  # noqa: BLE001 - an expression we cannot evaluate is shown as written
+        return ast.unparse(node)
+
+
+def _description(call: ast.Call, assigned: dict[str, str]) -> str:
+    """The description a declare_parameter call gives: a literal ParameterDescriptor(description=...),
+    a helper's first string argument, or a descriptor variable whose .description was assigned."""
+    for arg in call.args[2:3] + [k.value for k in call.keywords if k.arg == 'descriptor']:
+        if isinstance(arg, ast.Call):
+            for kw in arg.keywords:
+                if kw.arg == 'description' and isinstance(kw.value, ast.Constant):
+                    return str(kw.value.value)
+            if arg.args and isinstance(arg.args[0], ast.Constant) and isinstance(arg.args[0].value, str):
+                return arg.args[0].value
+            if arg.args and isinstance(arg.args[0], ast.JoinedStr | ast.BinOp):
+                return ast.unparse(arg.args[0])
+        if isinstance(arg, ast.Name):
+            return assigned.get(arg.id, '')
+    return ''
+
+
+def node_parameters(path: Path) -> list[tuple[str, str, str]]:
+    """(name, default, description) of every ``declare_parameter('name', default, ...)`` in a module."""
+    tree = ast.parse(path.read_text())
+    assigned: dict[str, str] = {}
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Assign) and len(n.targets) == 1:
+            t = n.targets[0]
+            if isinstance(t, ast.Attribute) and t.attr == 'description' and isinstance(t.value, ast.Name):
+                assigned[t.value.id] = _text(n.value)
+            elif isinstance(t, ast.Name) and isinstance(n.value, ast.Call):
+                for kw in n.value.keywords:
+                    if kw.arg == 'description' and isinstance(kw.value, ast.Constant):
+                        assigned[t.id] = str(kw.value.value)
+    names: dict[str, object] = {}
+    for n in tree.body if isinstance(tree, ast.Module) else []:
+        if isinstance(n, ast.Assign) and len(n.targets) == 1 and isinstance(n.targets[0], ast.Name):
+            with contextlib.suppress(ValueError):
+                names[n.targets[0].id] = ast.literal_eval(n.value)
+    out = []
+    for n in ast.walk(tree):
+        if not (isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute) and n.func.attr == 'declare_parameter'):
+            continue
+        if not (n.args and isinstance(n.args[0], ast.Constant) and isinstance(n.args[0].value, str)):
+            continue
+        default = _literal(n.args[1], names) if len(n.args) > 1 else ''
+        out.append((n.args[0].value, default, _description(n, assigned)))
+    return sorted(out, key=lambda r: (n_lineno(tree, r[0]),))
+
+
+def n_lineno(tree: ast.AST, name: str) -> int:
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Call) and n.args and isinstance(n.args[0], ast.Constant) and n.args[0].value == name:
+            return n.lineno
+    return 0
+
+
+def node_parameter_table() -> str:
+    """The parameters the nodes declare besides the model sections: set by the run script from its
+    options (``--duration``, ``--mode``, ``--rate``, ...), by a scenario's top level, or by hand with
+    ``ros2 run ... --ros-args -p``; never with ``--set`` (which takes the model parameters above)."""
+    rows = ['| node | parameter | default | description |', '| --- | --- | --- | --- |']
+    for rel, node in NODE_MODULES:
+        for name, default, desc in node_parameters(ROOT / 'src' / rel):
+            text = ' '.join(desc.split()).replace('|', '\\|') or '(no description)'
+            rows.append(f'| {node} | `{name}` | {default.replace("|", "/")} | {text} |')
     return '\n'.join(rows)
 
 
@@ -80,6 +190,7 @@ def exit_code_table() -> str:
 BLOCKS: dict[str, Callable[[], str]] = {
     'topics': C.topic_table_markdown,
     'parameters': parameter_table,
+    'node-parameters': node_parameter_table,
     'exit-codes': exit_code_table,
 }
 

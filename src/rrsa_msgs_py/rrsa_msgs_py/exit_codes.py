@@ -20,7 +20,7 @@ class ExitCode(enum.IntEnum):
     USAGE = 2
     #: The recorder saw no progress (a stalled loop, or a run that never started).
     STALLED = 3
-    #: An interlock of the bench tripped (travel, current, load-cell force).
+    #: An interlock of the bench tripped: current saturation, load-cell force, tracking error or a non-finite value.
     TRIPPED = 4
     #: A node's watchdog stopped it: an input did not arrive in time.
     WATCHDOG = 5
@@ -40,6 +40,19 @@ _VERBS: dict[int, str] = {
     -9: 'was killed (SIGKILL)',
     -15: 'was terminated',
 }
+
+
+#: The node codes the run script passes on as its own; every other failure of a node is FAILED (1).
+RUN_SCRIPT_PASSES: tuple[int, ...] = (ExitCode.TRIPPED, ExitCode.DISK_FULL)
+
+
+def run_script_code(node_code: int) -> int:
+    """The run script's exit code when a node (or the recorder) ending with ``node_code`` ends the
+    run: 0 for a complete run, a trip (4) and a full disk (6) as they are, anything else 1. An
+    interrupted run script exits 130 whatever its nodes did (that is decided before any node ends)."""
+    if node_code == ExitCode.OK or node_code in RUN_SCRIPT_PASSES:
+        return int(node_code)
+    return int(ExitCode.FAILED)
 
 
 def describe(code: int) -> str:

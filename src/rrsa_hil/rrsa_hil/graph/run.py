@@ -49,7 +49,7 @@ from rrsa_hil.graph.processes import Interrupted, Proc, StopSignals, stop_proces
 from rrsa_hil.graph.progress import describe_exit, last_error, log_lines, recorder_progress
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.envvars import EXECUTOR_ENV, LAUNCHER_PID_ENV
-from rrsa_msgs_py.exit_codes import ExitCode, describe
+from rrsa_msgs_py.exit_codes import ExitCode, describe, run_script_code
 
 #: Domains the launcher tries, when it picks one, before it gives up on finding one without nodes.
 DOMAIN_TRIES = 5
@@ -373,11 +373,12 @@ class GraphRun:
                 if rc == ExitCode.OK:
                     return ExitCode.OK, 'run complete'
                 if rc == ExitCode.DISK_FULL:
-                    return ExitCode.DISK_FULL, f'recorder: {self._last_error(rec) or "disk full"}'
+                    return run_script_code(rc), f'recorder: {self._last_error(rec) or "disk full"}'
                 if rc == ExitCode.STALLED:
-                    return ExitCode.FAILED, f'recorder: {self._last_error(rec) or "the run stalled"}; see {self.out / LOGS_DIR}'
+                    why = self._last_error(rec) or 'the run stalled'
+                    return run_script_code(rc), f'recorder: {why}; see {self.out / LOGS_DIR}'
                 # A composed process (--compose all) holds the bench: its trip keeps its code.
-                return ExitCode.TRIPPED if rc == ExitCode.TRIPPED else ExitCode.FAILED, self.describe_exit(rec, rc)
+                return run_script_code(rc), self.describe_exit(rec, rc)
             loop = [p for p in self.procs if p is not rec]
             for p in loop:
                 prc = p.popen.poll()
@@ -385,8 +386,8 @@ class GraphRun:
                 # taking its last samples (a node that stops short makes the recorder stall).
                 if prc is not None and not (prc == ExitCode.OK and self._left_done(p)):
                     # A trip keeps its code (rrsa simulate's for the same trip); any other end is FAILED.
-                    code = ExitCode.TRIPPED if prc == ExitCode.TRIPPED else ExitCode.FAILED
-                    return code, self.describe_exit(p, prc)
+                    # A node that left with 0 before its run was complete failed all the same.
+                    return run_script_code(prc) or ExitCode.FAILED, self.describe_exit(p, prc)
             if rec is None:
                 # The other host records: this host's part ends when each of its nodes has left with its run complete.
                 if all(p.popen.poll() is not None for p in loop):
