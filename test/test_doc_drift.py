@@ -106,9 +106,9 @@ def test_the_model_tables_give_the_codes_defaults() -> None:
         if number is None:
             continue
         default = NODE_PARAMS[node].specs()[name][0]
-        if isinstance(default, (int, float)) and not isinstance(default, bool):
-            if float(number.group(0)) != pytest.approx(float(default), rel=1e-12):
-                bad.append(f'modelling.md:{n}: {node}.{name} = {number.group(0)}, the code says {default!r}')
+        numeric = isinstance(default, (int, float)) and not isinstance(default, bool)
+        if numeric and float(number.group(0)) != pytest.approx(float(default), rel=1e-12):
+            bad.append(f'modelling.md:{n}: {node}.{name} = {number.group(0)}, the code says {default!r}')
     assert not bad, '; '.join(bad)
 
 
