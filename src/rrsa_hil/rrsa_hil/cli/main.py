@@ -64,6 +64,12 @@ COMMANDS: dict[str, Command] = {
     'bag': Command(
         'rrsa_hil.cli.bag', 'add_arguments', 'cmd_bag', 'bag tools: repair BAG rebuilds an unclosed bag (a crash, a full disk)'
     ),
+    'compare': Command(
+        'rrsa_hil.cli.compare',
+        'add_arguments',
+        'cmd_compare',
+        'the metrics of two runs side by side (run folders, bags or metrics JSON files)',
+    ),
     'study': Command('rrsa_hil.cli.study', 'add_arguments', 'cmd_study', "run one of the lab's studies (CSV + PNG + Markdown)"),
     'scenarios': Command('rrsa_hil.cli.sim', 'add_scenarios_arguments', 'cmd_scenarios', 'list the installed scenarios'),
     'param': Command(
