@@ -64,6 +64,12 @@ COMMANDS: dict[str, Command] = {
     'bag': Command(
         'rrsa_hil.cli.bag', 'add_arguments', 'cmd_bag', 'bag tools: repair BAG rebuilds an unclosed bag (a crash, a full disk)'
     ),
+    'replay': Command(
+        'rrsa_hil.cli.replay',
+        'add_arguments',
+        'cmd_replay',
+        'replay a recorded run with the bag player and record it again (same messages, same metrics)',
+    ),
     'compare': Command(
         'rrsa_hil.cli.compare',
         'add_arguments',
