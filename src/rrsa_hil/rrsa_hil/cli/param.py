@@ -9,8 +9,10 @@ successful``, ``Setting parameter failed: <reason>`` (stderr), ``  name (type: d
 (``ros2 param set`` exits 0 there, scripts need the status), a parameter not set, a node not in
 the graph within ``--timeout`` s or services that do not answer within ``--service-timeout`` s;
 2 for a usage error; 130 on Ctrl-C. The tool's node is hidden (``_rrsa_param_<pid>``) on a
-context of its own without signal handlers, so a calling process is not disturbed; domain and
-discovery range come from the environment.
+context of its own without signal handlers, so a calling process is not disturbed. The ROS
+domain: ``--run DIR`` reads it from a run folder (its ``run.json``); else ``ROS_DOMAIN_ID`` if set;
+else the one graph the run script runs on this machine (found through the domain locks; several
+running: refused, naming them). The discovery range comes from the environment.
 """
 
 from __future__ import annotations
@@ -18,11 +20,14 @@ from __future__ import annotations
 import argparse
 import atexit
 import contextlib
+import fcntl
+import json
 import math
 import os
 import re
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -219,6 +224,12 @@ def build_parser(prog: str = 'rrsa param') -> argparse.ArgumentParser:
     common.add_argument(
         '--service-timeout', type=float, default=DEFAULT_SERVICE_TIMEOUT, metavar='S', help='s to wait for its services'
     )
+    common.add_argument(
+        '--run',
+        metavar='DIR',
+        help='the run folder of the graph (its --out): its ROS domain is read from there. Default: ROS_DOMAIN_ID '
+        'if set, else the one graph running on this machine',
+    )
     p = OneLineParser(prog=prog, description='Parameters of a running node, like ros2 param.')
     sub = p.add_subparsers(dest='verb', required=True, metavar='{get,set,list,describe,dump}')
     verbs = {
@@ -252,6 +263,94 @@ def usage_problem(args: argparse.Namespace) -> str | None:
     if not _NODE_NAME.fullmatch(args.node):
         return f'node {args.node!r}: not a ROS node name (letters, digits and _ between /, no token starting with a digit)'
     return None
+
+
+class RunNotFound(Exception):
+    """No running graph to talk to, or more than one (the message says which and what to do)."""
+
+
+def _alive(pid: object) -> bool:
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def run_domain(run: str) -> int:
+    """The ROS domain of the running graph whose run folder is ``run`` (its ``run.json``)."""
+    # lazy: the launcher's run-folder module, only when a run folder is named or looked for.
+    from rrsa_hil.graph.outdir import RUN_MARKER, read_marker
+
+    marker = read_marker(Path(run))
+    if marker is None:
+        msg = f'--run {run}: not a run folder (no {RUN_MARKER} of a run in it)'
+        raise RunNotFound(msg)
+    dom = marker.get('ros_domain')
+    if not isinstance(dom, int):
+        msg = f'--run {run}: its {RUN_MARKER} names no ROS domain (the run has not picked one yet, or it is older)'
+        raise RunNotFound(msg)
+    if not _alive(marker.get('pid')):
+        msg = f'--run {run}: that run is not running (its launcher, pid {marker.get("pid")}, has ended)'
+        raise RunNotFound(msg)
+    return dom
+
+
+def running_graphs() -> list[tuple[str, int]]:
+    """(run folder, ROS domain) of every graph the run script runs on this machine now: the domain
+    locks that are held, and the run folders their holders wrote into them."""
+    # lazy: as above.
+    from rrsa_hil.graph.outdir import read_marker
+
+    found = []
+    for lock in sorted(Path('/tmp').glob('rrsa-domain-*.lock')):  # noqa: S108 - the machine-wide locks of graph.domain
+        try:
+            with open(lock) as fh:
+                try:
+                    fcntl.flock(fh, fcntl.LOCK_SH | fcntl.LOCK_NB)
+                except OSError:
+                    text = fh.read()
+                else:
+                    continue  # nobody holds it: no run on that domain
+        except OSError:
+            continue
+        try:
+            holder = json.loads(text)
+        except ValueError:
+            continue  # a test's lock, or a lock of a launcher that wrote nothing into it
+        out = holder.get('out') if isinstance(holder, dict) else None
+        if not isinstance(out, str):
+            continue
+        marker = read_marker(Path(out))
+        if marker is not None and isinstance(marker.get('ros_domain'), int) and _alive(marker.get('pid')):
+            found.append((out, int(marker['ros_domain'])))
+    return found
+
+
+def choose_domain(run: str | None) -> str | None:
+    """Set ``ROS_DOMAIN_ID`` for this call: from ``--run``, else as given, else the one running graph.
+    Returns the note for stderr (which run was found), or None."""
+    if run is not None:
+        dom = run_domain(run)
+        os.environ['ROS_DOMAIN_ID'] = str(dom)
+        return None
+    if os.environ.get('ROS_DOMAIN_ID'):
+        return None
+    graphs = running_graphs()
+    if not graphs:
+        msg = 'no running graph found on this machine: start one (scripts/run_graph.sh), or give --run DIR or ROS_DOMAIN_ID'
+        raise RunNotFound(msg)
+    if len(graphs) > 1:
+        which = ', '.join(f'{out} (ROS_DOMAIN_ID={dom})' for out, dom in graphs)
+        msg = f'{len(graphs)} graphs are running: {which}; say which with --run DIR'
+        raise RunNotFound(msg)
+    out, dom = graphs[0]
+    os.environ['ROS_DOMAIN_ID'] = str(dom)
+    return f'rrsa param: the graph of {out} (ROS_DOMAIN_ID={dom})'
 
 
 _shared: dict[tuple[str, str], _Session] = {}
@@ -301,6 +400,13 @@ def run_param(argv: Sequence[str], *, reuse_session: bool = False) -> int:
     if problem is not None:
         print(f'rrsa param {args.verb}: error: {problem}', file=sys.stderr)
         return 2
+    try:
+        note = choose_domain(args.run)
+    except RunNotFound as e:
+        print(f'rrsa param {args.verb}: error: {e}', file=sys.stderr)
+        return 2
+    if note is not None:
+        print(note, file=sys.stderr)
     try:
         session, own = _session(reuse_session)
         try:

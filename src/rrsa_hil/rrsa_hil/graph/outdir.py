@@ -102,6 +102,18 @@ def read_marker(out: Path) -> dict[str, Any] | None:
     return marker if isinstance(marker, dict) and 'rrsa_hil' in marker and 'pid' in marker else None
 
 
+def record_domain(out: Path, domain: int) -> None:
+    """Add the run's ROS domain to its marker (``ros_domain``), atomically: ``rrsa param --run OUT``
+    reads it there. Nothing when ``out`` has no marker of this process's run."""
+    marker = read_marker(out)
+    if marker is None or marker.get('pid') != os.getpid():
+        return
+    marker['ros_domain'] = int(domain)
+    tmp = out / _tmp(RUN_MARKER)
+    tmp.write_text(json.dumps(marker, indent=1) + '\n')
+    os.replace(tmp, out / RUN_MARKER)
+
+
 def run_marker(command: Sequence[str] | None = None) -> dict[str, Any]:
     """The marker of a run started now by this process (``command``: its command line, default this
     interpreter's own, ``sys.orig_argv``)."""

@@ -12,6 +12,7 @@ come checked (:class:`~rrsa_hil.graph.options.GraphOptions`): nothing is checked
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import shutil
@@ -34,7 +35,7 @@ from rrsa_hil.errors import HilError
 from rrsa_hil.graph.domain import DomainBusy, absent_nodes, nodes_on_domain, parse_domain_id, pick_domain, set_discovery
 from rrsa_hil.graph.fastdds import fastdds_profile
 from rrsa_hil.graph.options import GraphOptions
-from rrsa_hil.graph.outdir import OUT_LOCK, RUN_MARKER, claim_out
+from rrsa_hil.graph.outdir import OUT_LOCK, RUN_MARKER, claim_out, record_domain
 from rrsa_hil.graph.plan import (
     COMPOSED,
     GRAPH_NODES,
@@ -293,6 +294,7 @@ class GraphRun:
             dom = self.options.domain
             self.env['ROS_DOMAIN_ID'] = str(dom)
             self.log(f'ROS_DOMAIN_ID={dom} (given)')
+            record_domain(self.out, dom)
             found = self._others()
             if found:
                 msg = f'nodes of another run are alive on ROS domain {dom}: {", ".join(found)} ' + (
@@ -310,7 +312,13 @@ class GraphRun:
                 found = self._others()
                 if not found:
                     self._lock = fh
+                    # Who holds the domain, for `rrsa param` to find a running graph by itself.
+                    fh.seek(0)
+                    fh.truncate()
+                    fh.write(json.dumps({'pid': os.getpid(), 'out': str(self.out.resolve())}) + '\n')
+                    fh.flush()
                     self.log(f'ROS_DOMAIN_ID={picked} (picked)')
+                    record_domain(self.out, picked)
                     return
                 busy.append(fh)
                 self.log(f'ROS domain {picked} has nodes of another run alive ({", ".join(found)}): picking another')
