@@ -186,12 +186,24 @@ def node_parameter_table() -> str:
     return '\n'.join(rows)
 
 
+def metrics_table() -> str:
+    """Every key of the metrics JSON, in its order: unit, the modes it applies to, what it is."""
+    from rrsa_hil.sim.metrics import METRICS  # lazy: numpy, only when the tables are written
+
+    rows = ['| key | unit | modes | meaning |', '| --- | --- | --- | --- |']
+    for m in METRICS:
+        meaning = ' '.join(m.meaning.split()).replace('|', '\\|')
+        rows.append(f'| `{m.key}` | {m.unit} | {", ".join(m.modes)} | {meaning} |')
+    return '\n'.join(rows)
+
+
 #: Block name -> generator, in the order they appear in docs/interface.md.
 BLOCKS: dict[str, Callable[[], str]] = {
     'topics': C.topic_table_markdown,
     'parameters': parameter_table,
     'node-parameters': node_parameter_table,
     'exit-codes': exit_code_table,
+    'metrics': metrics_table,
 }
 
 
