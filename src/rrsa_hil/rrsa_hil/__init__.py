@@ -3,3 +3,19 @@
 Subpackages, each importing only those below it (scripts/check_layers.py enforces it):
 cli > tools > (graph | studies | nodes) > analysis > bag > sim > config > (errors, output).
 """
+
+from __future__ import annotations
+
+import importlib.metadata
+
+#: The distribution whose version is the project's (setup.py and package.xml hold the same number).
+DISTRIBUTION = 'rrsa_hil'
+
+
+def version() -> str:
+    """The installed rrsa_hil version (its package metadata, from setup.py): what ``rrsa --version``
+    prints and every run marks its folder with; ``'unknown'`` in a source tree never installed."""
+    try:
+        return importlib.metadata.version(DISTRIBUTION)
+    except importlib.metadata.PackageNotFoundError:
+        return 'unknown'

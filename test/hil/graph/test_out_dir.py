@@ -17,8 +17,13 @@ from pathlib import Path
 
 import pytest
 
+from rrsa_hil.bag.io import BagWriter
+from rrsa_hil.bag.mcap_check import mcap_files
 from rrsa_hil.bag.runfiles import STATS_FILE
+from rrsa_hil.cli.main import main as rrsa_main
 from rrsa_hil.graph.outdir import OUT_LOCK, RUN_MARKER, OutDirError, claim_out, foreign_entries, unique_out
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.timebase import ns_of_step
 
 ROOT = Path(__file__).resolve().parents[3]
 PYTHON = str(ROOT / '.venv' / 'bin' / 'python')
@@ -52,13 +57,28 @@ def tree(folder: Path) -> list[str]:
     return sorted(str(p.relative_to(folder)) for p in folder.rglob('*'))
 
 
+def contents(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` (relative path -> its bytes)."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob('*')) if p.is_file()}
+
+
+def write_bag(bag: Path, steps: int = 20) -> None:
+    """A real bag as a run's recorder leaves it: the project's writer (MCAP, zstd chunks), a loop topic,
+    the run's parameters inside."""
+    with BagWriter(bag, 'mcap', C.bag_topics('hil'), compression='zstd') as w:
+        for k in range(steps):
+            for t in C.topics_for_mode('hil', per_step=True):
+                if t.name in C.CODECS:
+                    w.write_raw(t.name, ns_of_step(k), C.CODECS[t.name].encode(k))
+    (bag / 'rrsa_params.yaml').write_text('recorder: {ros__parameters: {duration: 0.005}}\n')
+
+
 @pytest.fixture
 def previous_run(tmp_path: Path) -> Path:
-    """A folder that holds a previous run's output: its marker, a bag, its params, its logs, a plot."""
+    """A folder that holds a previous run's output: its marker, a real bag, its params, its logs, a plot."""
     out = tmp_path / 'run'
     claim_out(out, command=['run_graph.sh', '--out', str(out)]).close()
-    (out / 'bag').mkdir(parents=True)
-    (out / 'bag' / 'bag_0.mcap').write_bytes(b'precious')
+    write_bag(out / 'bag')
     (out / 'params.yaml').write_text('recorder: {}\n')
     (out / 'logs').mkdir()
     for name in ('recorder.log', 'bench_plant.log', STATS_FILE.name, 'fastdds.xml', 'step_times.npy'):
@@ -68,11 +88,10 @@ def previous_run(tmp_path: Path) -> Path:
 
 
 def test_a_non_empty_out_is_refused_with_one_line_and_left_untouched(previous_run: Path) -> None:
-    before = tree(previous_run)
+    before = contents(previous_run)
     res = launcher('--out', str(previous_run))
     assert_one_line_usage(res, str(previous_run), 'not empty', '--force')
-    assert tree(previous_run) == before
-    assert (previous_run / 'bag' / 'bag_0.mcap').read_bytes() == b'precious'
+    assert contents(previous_run) == before
 
 
 def test_a_concurrent_run_on_the_same_out_is_refused_even_with_force(tmp_path: Path) -> None:
@@ -153,12 +172,10 @@ def test_force_without_out_is_refused() -> None:
 
 def test_force_onto_a_run_folder_holding_one_file_a_run_did_not_write_exits_2_and_keeps_it(previous_run: Path) -> None:
     (previous_run / 'logs' / 'old.log').write_text('mine')
-    before = tree(previous_run)
+    before = contents(previous_run)
     res = launcher('--out', str(previous_run), '--force')
     assert_one_line_usage(res, str(previous_run), 'logs/old.log', 'nothing was deleted')
-    assert tree(previous_run) == before
-    assert (previous_run / 'logs' / 'old.log').read_text() == 'mine'
-    assert (previous_run / 'bag' / 'bag_0.mcap').read_bytes() == b'precious'
+    assert contents(previous_run) == before
 
 
 def test_force_onto_a_folder_of_notes_logs_and_a_thesis_is_refused_and_left_untouched(tmp_path: Path) -> None:
@@ -177,6 +194,84 @@ def test_force_onto_a_folder_of_notes_logs_and_a_thesis_is_refused_and_left_unto
         claim_out(out, force=True)
     assert foreign_entries(out) == ['logs/old.log', 'notes.txt', 'thesis/']
     assert tree(out) == sorted([*before, RUN_MARKER])
+
+
+def _cut_and_repair(bag: Path) -> str:
+    """Cut the bag's MCAP to half (a crash) and repair it with ``rrsa bag repair``: its one line."""
+    (mcap,) = mcap_files(bag)
+    with mcap.open('r+b') as fh:
+        fh.truncate(mcap.stat().st_size // 2)
+    assert rrsa_main(['bag', 'repair', str(bag)]) == 0
+    return bag.name
+
+
+def test_a_run_folder_whose_bag_was_repaired_twice_is_a_run_folder(previous_run: Path) -> None:
+    """The originals two repairs kept (bag.partial, bag.partial.2) are a run's files: --force may replace them."""
+    _cut_and_repair(previous_run / 'bag')
+    _cut_and_repair(previous_run / 'bag')
+    assert (previous_run / 'bag.partial').is_dir() and (previous_run / 'bag.partial.2').is_dir()
+    assert foreign_entries(previous_run) == []
+    claim_out(previous_run, force=True).close()
+    assert sorted(p.name for p in previous_run.iterdir()) == sorted([OUT_LOCK, RUN_MARKER])
+
+
+#: Files a user may leave in a previous run's folder, at every depth a run writes to, and folders where a
+#: run writes none: each must stop --force. (path, what the refusal names: a folder a run never writes is
+#: named as a whole, not looked into.)
+FOREIGN = [
+    ('bag/mydata.bin', 'bag/mydata.bin'),
+    ('bag/notes/2026.txt', 'bag/notes/'),
+    ('bag/bag.mcap.orig', 'bag/bag.mcap.orig'),
+    ('bag.partial/thesis.tex', 'bag.partial/thesis.tex'),
+    ('bag.partial.2/mydata.mcap', 'bag.partial.2/mydata.mcap'),
+    ('logs/sub/deep/x.log', 'logs/sub/'),
+    ('logs/recorder.log.bak', 'logs/recorder.log.bak'),
+    ('bag.partial.1/x', 'bag.partial.1/'),
+    ('results/table.csv', 'results/'),
+]
+
+
+@pytest.mark.parametrize(('where', 'named'), FOREIGN, ids=[w for w, _ in FOREIGN])
+def test_force_refuses_a_foreign_file_at_any_depth_naming_it_and_deletes_nothing(
+    previous_run: Path, where: str, named: str
+) -> None:
+    (previous_run / 'bag.partial').mkdir()
+    (previous_run / 'bag.partial.2').mkdir()
+    target = previous_run / where
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text('mine')
+    before = contents(previous_run)
+    assert foreign_entries(previous_run) == [named]
+    with pytest.raises(OutDirError, match='nothing was deleted') as err:
+        claim_out(previous_run, force=True)
+    assert f'holds {named}, which a run does not write' in str(err.value)
+    assert contents(previous_run) == before
+    assert (previous_run / 'bag.partial').is_dir() and (previous_run / 'bag.partial.2').is_dir()
+
+
+def test_force_from_the_run_script_names_the_first_foreign_file_and_how_many_more(previous_run: Path) -> None:
+    """The case as a user meets it: a valid previous run with a user's file inside its bag, and two more elsewhere."""
+    (previous_run / 'bag' / 'mydata.bin').write_bytes(b'\x00precious')
+    (previous_run / 'logs' / 'sub').mkdir()
+    (previous_run / 'logs' / 'sub' / 'x.txt').write_text('x')
+    (previous_run / 'results.txt').write_text('y')
+    before = contents(previous_run)
+    res = launcher('--out', str(previous_run), '--force')
+    line = assert_one_line_usage(
+        res, str(previous_run), 'bag/mydata.bin and 2 more', 'which a run does not write', 'nothing was deleted'
+    )
+    assert 'logs/sub' not in line and 'results.txt' not in line  # the first one named, the others counted
+    assert contents(previous_run) == before
+    # A symlink where a run writes a file is foreign too (never followed, never deleted through).
+    for extra in ('bag/mydata.bin', 'logs/sub/x.txt', 'results.txt'):
+        (previous_run / extra).unlink()
+    (previous_run / 'logs' / 'sub').rmdir()
+    outside = previous_run.parent / 'outside.txt'
+    outside.write_text('z')
+    (previous_run / 'bag' / 'bag.db3').symlink_to(outside)
+    with pytest.raises(OutDirError, match='bag/bag.db3, which a run does not write'):
+        claim_out(previous_run, force=True)
+    assert outside.read_text() == 'z'
 
 
 @pytest.mark.ros

@@ -53,7 +53,7 @@ import os
 import shutil
 import sqlite3
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from io import BytesIO
 from pathlib import Path
 from typing import Any, Final
@@ -67,6 +67,7 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
+from rrsa_hil.bag.metadata import STORAGE_SUFFIXES, storage_files
 from rrsa_hil.bag.rosbags_adapter import (
     abandon_storage,
     deserialize,
@@ -358,19 +359,44 @@ def _salvage_sqlite(file: Path) -> Salvage:
 
 
 def storage_of(path: str | os.PathLike[str]) -> tuple[str, Path]:
-    """(``'mcap'`` | ``'sqlite3'``, the storage file) of bag directory ``path``; FileNotFoundError without one."""
-    src = Path(path)
-    files = sorted(src.glob('*.mcap')) + sorted(src.glob('*.db3'))
+    """(``'mcap'`` | ``'sqlite3'``, the first storage file) of bag directory ``path`` (in reading order,
+    :func:`rrsa_hil.bag.metadata.storage_files`); FileNotFoundError without one."""
+    files = storage_files(Path(path))
     if not files:
-        raise FileNotFoundError(f'no .mcap or .db3 file in {src}')
-    return ('mcap' if files[0].suffix == '.mcap' else 'sqlite3'), files[0]
+        raise FileNotFoundError(f'no .mcap or .db3 file in {path}')
+    return STORAGE_SUFFIXES[files[0].suffix], files[0]
 
 
-def salvage(path: str | os.PathLike[str], end: int | None = None) -> tuple[str, Salvage]:
-    """(storage kind, what can be read) of bag directory ``path``'s storage file: MCAP up to byte ``end``
-    (None: as far as it reads), sqlite3 its committed rows."""
-    storage, file = storage_of(path)
-    return storage, (_salvage_mcap(file, end) if storage == 'mcap' else _salvage_sqlite(file))
+def _merge(parts: Sequence[Salvage]) -> Salvage:
+    """One salvage of the salvages of several storage files of a bag (its split files, in reading order):
+    a topic's channels (same topic, type and QoS) become one, messages stay in file order."""
+    ids: dict[tuple[str, str, str], int] = {}
+    channels: dict[int, tuple[str, str, str]] = {}
+    msgs: list[tuple[int, int, bytes]] = []
+    for part_channels, part_msgs in parts:
+        remap = {}
+        for cid, chan in part_channels.items():
+            new = ids.setdefault(chan, len(ids) + 1)
+            channels[new] = chan
+            remap[cid] = new
+        msgs += [(remap[cid], t, d) for cid, t, d in part_msgs if cid in remap]
+    return channels, msgs
+
+
+def salvage(
+    path: str | os.PathLike[str], ends: Mapping[str, int] | None = None, files: Sequence[Path] | None = None
+) -> tuple[str, Salvage]:
+    """(storage kind, what can be read) of bag directory ``path``: every storage file of it in reading
+    order (:func:`rrsa_hil.bag.metadata.storage_files`: the listed ones in their order, then the others),
+    merged (``files``: these, in this order, instead); an MCAP file named in ``ends`` up to that byte
+    (else as far as it reads), sqlite3 files their committed rows."""
+    files = list(files) if files is not None else storage_files(Path(path))
+    if not files:
+        raise FileNotFoundError(f'no .mcap or .db3 file in {path}')
+    storage = STORAGE_SUFFIXES[files[0].suffix]
+    ends = ends or {}
+    parts = [_salvage_mcap(f, ends.get(f.name)) if storage == 'mcap' else _salvage_sqlite(f) for f in files]
+    return storage, parts[0] if len(parts) == 1 else _merge(parts)
 
 
 def write_salvage(dst: Path, storage: str, found: Salvage, custom_data: dict[str, str] | None = None) -> Path:

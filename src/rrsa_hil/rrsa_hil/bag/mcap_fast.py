@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from rrsa_hil.bag.layout import FIELDS, BagRun, Rows, assemble
+from rrsa_hil.bag.metadata import MetadataError, read_metadata
 from rrsa_hil.bag.rosbags_adapter import decompress_chunk
 from rrsa_msgs_py import contract as C
 
@@ -156,14 +156,14 @@ def _scan_mcap(
 
 def read_fast(path: Path) -> BagRun:
     """The BagRun of an MCAP bag written by the recorder; :class:`NotFast` if the fast path does not apply."""
-    meta_file = path / 'metadata.yaml'
-    if not meta_file.is_file():
-        raise NotFast('no metadata')
-    meta = (yaml.safe_load(meta_file.read_text()) or {}).get('rosbag2_bagfile_information', {})
-    if meta.get('storage_identifier') != 'mcap' or str(meta.get('compression_mode') or '').lower() not in ('', 'none'):
+    try:
+        meta = read_metadata(path)
+    except MetadataError:
+        raise NotFast('metadata') from None
+    if meta.storage != 'mcap' or meta.compression_mode:
         raise NotFast('storage or compression')
-    files = [path / Path(p).name for p in meta.get('relative_file_paths', [])]
-    if not files or not all(f.is_file() for f in files):
+    files = [path / name for name in meta.files]  # in the order metadata.yaml lists them
+    if not all(f.is_file() for f in files):
         raise NotFast('files')
     parts: dict[str, list[np.ndarray]] = {}
     counts: dict[str, int] = {}

@@ -21,6 +21,7 @@ from rrsa_hil.bag.io import iter_messages
 from rrsa_hil.bag.layout import FIELDS, BagRun, Rows, assemble, params_file, params_of
 from rrsa_hil.bag.mcap_check import first_damage
 from rrsa_hil.bag.mcap_fast import NotFast, read_fast
+from rrsa_hil.bag.metadata import bag_path_problem, check_bag_files
 from rrsa_hil.errors import HilError
 from rrsa_hil.sim.engine import DIVERGENCE_DEFLECTION
 from rrsa_hil.sim.metrics import compute_metrics, trip_json
@@ -59,13 +60,22 @@ def read_run(path: str | Path) -> BagRun:
     The MCAP's structure is checked first (magic, records, summary, footer: cheap, no decompression),
     the chunks' CRCs as they are decompressed; a cut or damaged file raises :class:`BagDamagedError`
     with one line naming the byte and the repair (``rrsa bag repair``), whatever metadata.yaml says.
+    Then metadata.yaml (:func:`rrsa_hil.bag.metadata.check_bag_files`): a missing or garbage one, or
+    one that does not list exactly the storage files of the folder, raises
+    :class:`rrsa_hil.bag.metadata.MetadataError` (one line: the file, the field, the repair). A path
+    that is a symlink loop (or a symlink to nothing) is named as one.
     """
     path = Path(path)
+    problem = bag_path_problem(path)
+    if problem is not None:
+        msg = f'bag {problem}'
+        raise HilError(msg)
     if not path.exists():
         msg = f'bag {path} not found'
         raise HilError(msg)
     _raise_if_damaged(path, chunks=False)
     if path.is_dir():
+        check_bag_files(path)  # metadata.yaml a bag's, listing exactly the storage files there
         try:
             return read_fast(path)
         except (NotFast, OSError, ValueError, KeyError, IndexError, BufferError, struct.error):

@@ -6,8 +6,13 @@ clock it closes its MCAP chunk and flushes the file (sqlite3: commits), so a cra
 most the messages received in the last 0.25 s. Such a bag has no summary, footer or
 ``metadata.yaml``, which rosbags (and ``ros2 bag play``) need. :func:`repair_bag` reads the
 records that made it to disk (MCAP: a streaming read that stops at the truncated tail;
-sqlite3: the committed rows), writes a complete bag in place, and keeps the original file
-beside it as ``<bag>.partial/``: nothing is lost.
+sqlite3: the committed rows), writes a complete bag in place, and keeps the original folder
+beside it under a name of its own (:func:`keep_original`: ``<bag>.partial/``, then
+``<bag>.partial.2/``, ... : a second repair never overwrites the original the first one kept):
+nothing is lost. Every storage file of the folder is read (rosbag2's split files ``bag_0.mcap``,
+``bag_1.mcap``, ...: those metadata.yaml lists in its order, then any other), whatever metadata.yaml
+says: a missing, garbage or wrong one is rebuilt from the storage files
+(:mod:`rrsa_hil.bag.metadata`).
 
 What counts is the MCAP itself, not metadata.yaml: :func:`rrsa_hil.bag.mcap_check.check_mcap` checks
 its magic, records, each chunk (decompressed, its CRC), the summary and the footer; a file cut or
@@ -25,17 +30,25 @@ disk never leaves a truncated one. ``rrsa bag repair BAG`` runs this from the co
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
-from rrsa_hil.bag.io import Salvage, bag_info, is_disk_full, salvage, storage_of, write_salvage
+from rrsa_hil.bag.io import Salvage, bag_info, is_disk_full, salvage, write_salvage
 from rrsa_hil.bag.layout import FIELDS
 from rrsa_hil.bag.mcap_check import McapCheck, check_mcap
+from rrsa_hil.bag.metadata import (
+    STORAGE_SUFFIXES,
+    MetadataError,
+    metadata_problem,
+    present_storage,
+    read_metadata,
+    storage_files,
+)
+from rrsa_hil.bag.runfiles import METADATA, kept_original
 from rrsa_hil.errors import HilError
 from rrsa_msgs_py import contract as C
 
@@ -64,22 +77,27 @@ class Repair:
         )
 
 
+def damages(bag: Path, *, chunks: bool = True) -> list[McapCheck]:
+    """The checks of ``bag``'s MCAP files that are cut or damaged, in reading order (``chunks``: decompress
+    and CRC every chunk, else record headers only); [] when every one is whole or the bag is sqlite3."""
+    checks = (check_mcap(f, chunks=chunks) for f in storage_files(bag) if f.suffix == '.mcap')
+    return [c for c in checks if not c.ok]
+
+
 def damage(bag: Path, *, chunks: bool = True) -> McapCheck | None:
-    """The check of ``bag``'s MCAP file when it is cut or damaged (``chunks``: decompress and CRC every
-    chunk, else record headers only), None when it is whole or the bag is sqlite3."""
-    storage, file = storage_of(bag)
-    if storage != 'mcap':
-        return None
-    c = check_mcap(file, chunks=chunks)
-    return None if c.ok else c
+    """The check of ``bag``'s first cut or damaged MCAP file (:func:`damages`), None when all are whole."""
+    found = damages(bag, chunks=chunks)
+    return found[0] if found else None
 
 
 def needs_repair(bag: Path, *, chunks: bool = False) -> bool:
-    """True when the bag directory has a storage file but no metadata.yaml, or its MCAP is cut or damaged
-    (``chunks=False``: record headers, summary and footer checked; True: every chunk's CRC too)."""
-    if not bag.is_dir() or not any(p.suffix in ('.mcap', '.db3') for p in bag.iterdir()):
+    """True when the bag directory has a storage file and its metadata.yaml is missing, not a bag's, or
+    does not list exactly the storage files there (:func:`rrsa_hil.bag.metadata.metadata_problem`), or an
+    MCAP is cut or damaged (``chunks=False``: record headers, summary and footer checked; True: every
+    chunk's CRC too)."""
+    if not present_storage(bag):
         return False
-    return not (bag / 'metadata.yaml').exists() or damage(bag, chunks=chunks) is not None
+    return metadata_problem(bag) is not None or damage(bag, chunks=chunks) is not None
 
 
 def steps_kept(found: Salvage) -> int:
@@ -105,13 +123,13 @@ def steps_kept(found: Salvage) -> int:
 
 
 def repair_info(bag: Path) -> dict[str, str]:
-    """The repair keys of ``bag``'s metadata.yaml ``custom_data`` ({} for a bag never repaired)."""
+    """The repair keys of ``bag``'s metadata.yaml ``custom_data`` ({} for a bag never repaired, or whose
+    metadata is not a bag's)."""
     try:
-        meta = yaml.safe_load((Path(bag) / 'metadata.yaml').read_text()) or {}
-    except (OSError, yaml.YAMLError):
+        custom = read_metadata(Path(bag)).custom_data
+    except MetadataError:
         return {}
-    custom = (meta.get('rosbag2_bagfile_information') or {}).get('custom_data') or {}
-    return {k: str(v) for k, v in custom.items() if k in (KEY_COMPLETE, KEY_STEPS, KEY_REPAIRED)}
+    return {k: v for k, v in custom.items() if k in (KEY_COMPLETE, KEY_REPAIRED, KEY_STEPS)}
 
 
 def copy_atomic(src: Path, dst: Path) -> None:
@@ -128,49 +146,82 @@ def copy_atomic(src: Path, dst: Path) -> None:
 
 def _extras(bag: Path) -> list[Path]:
     """Files of a bag directory other than its storage and metadata (``rrsa_params.yaml``)."""
-    return [p for p in bag.iterdir() if p.is_file() and p.suffix not in ('.mcap', '.db3') and p.name != 'metadata.yaml']
+    return [p for p in bag.iterdir() if p.is_file() and p.suffix not in STORAGE_SUFFIXES and p.name != METADATA]
+
+
+def keep_original(bag: Path) -> Path:
+    """Move ``bag`` aside to the first free name of :func:`rrsa_hil.bag.runfiles.kept_original`
+    (``bag.partial``, ``bag.partial.2``, ...) and return it: an original kept by an earlier repair is
+    never overwritten (the rename refuses a name that holds anything)."""
+    for n in range(1, 10_000):
+        kept = kept_original(bag, n)
+        if kept.exists() or kept.is_symlink():
+            continue
+        try:
+            bag.rename(kept)  # onto a name that appeared meanwhile: only an empty folder is replaced
+        except OSError as exc:
+            if exc.errno in (errno.EEXIST, errno.ENOTEMPTY, errno.ENOTDIR):
+                continue
+            raise
+        return kept
+    msg = f'bag {bag}: no free name to keep the original under ({kept_original(bag, 1).name}, .2, ... all taken)'
+    raise HilError(msg)
+
+
+def _reason(bag: Path, checks: list[McapCheck]) -> str:
+    """What is wrong with ``bag``, in words (the repair's ``rrsa_repaired``)."""
+    why = []
+    if checks:
+        c = checks[0]
+        several = len(storage_files(bag)) > 1
+        of = f' {c.file.name}' if several else ''
+        more = f' (and {len(checks) - 1} more file)' if len(checks) > 1 else ''
+        why.append(f'MCAP{of} {c.what}{more}; kept up to its last whole chunk (ends at byte {c.good_end})')
+    problem = metadata_problem(bag)
+    if problem is not None:
+        why.append(problem.why)
+    return '; '.join(why)
 
 
 def repair_bag(bag: Path) -> Repair:
-    """Rewrite a crashed bag as a complete one in place (same storage kind), keeping the original
-    (unless the disk is full, see the module docstring); raises :class:`HilError` when it cannot."""
+    """Rewrite a crashed bag as a complete one in place (same storage kind), keeping the original under a
+    name of its own (:func:`keep_original`; unless the disk is full, see the module docstring); raises
+    :class:`HilError` when it cannot. Every storage file of the folder is read, in reading order
+    (:func:`rrsa_hil.bag.metadata.storage_files`), whatever metadata.yaml says or whether it is readable."""
     bag = Path(bag)
     if not bag.is_dir():
         msg = f'bag {bag}: not a directory'
         raise HilError(msg)
-    files = [p for p in bag.iterdir() if p.suffix in ('.mcap', '.db3')]
+    files = storage_files(bag)
     if not files:
         msg = f'bag {bag}: no .mcap or .db3 file to recover'
         raise HilError(msg)
-    storage = 'mcap' if files[0].suffix == '.mcap' else 'sqlite3'
-    check = damage(bag)
-    if check is not None:
-        reason = f'MCAP {check.what}; kept up to its last whole chunk (ends at byte {check.good_end})'
-    else:
-        reason = 'not closed by its writer (no metadata.yaml)' if not (bag / 'metadata.yaml').exists() else ''
-    end = check.good_end if check is not None else None
-    partial = bag.with_name(bag.name + '.partial')
-    if partial.exists():
-        shutil.rmtree(partial)
-    bag.rename(partial)
+    storage = STORAGE_SUFFIXES[files[0].suffix]
+    checks = damages(bag)
+    reason = _reason(bag, checks)
+    # The names and order of the files, before the folder moves (its metadata goes with it).
+    order = [f.name for f in files]
+    ends = {c.file.name: c.good_end for c in checks}
+    partial = keep_original(bag)
     kept: Path | None = partial
     try:
-        steps = _rebuild(partial, bag, end, reason)
+        steps = _rebuild(partial, bag, ends, reason, order)
         for extra in _extras(partial):
             copy_atomic(extra, bag / extra.name)
     except OSError as exc:
         if not is_disk_full(exc):
             raise
         shutil.rmtree(bag, ignore_errors=True)
-        steps = _repair_elsewhere(partial, bag, end, reason)
+        steps = _repair_elsewhere(partial, bag, ends, reason, order)
         kept = None
     counts = {topic: n for topic, (_, n) in bag_info(bag).items()}
     return Repair(counts, kept, storage, steps, reason)
 
 
-def _rebuild(src: Path, dst: Path, end: int | None, reason: str) -> int:
-    """A complete bag at ``dst`` of what ``src`` holds (MCAP: up to byte ``end``); the steps it keeps."""
-    storage, found = salvage(src, end)
+def _rebuild(src: Path, dst: Path, ends: dict[str, int], reason: str, order: list[str]) -> int:
+    """A complete bag at ``dst`` of what ``src``'s storage files ``order`` hold (an MCAP file named in
+    ``ends`` up to that byte); the steps it keeps."""
+    storage, found = salvage(src, ends, [src / n for n in order])
     steps = steps_kept(found)
     custom = {KEY_COMPLETE: 'false', KEY_STEPS: str(steps), KEY_REPAIRED: reason or 'repaired'}
     write_salvage(dst, storage, found, custom)
@@ -182,11 +233,11 @@ def _size(directory: Path) -> int:
     return sum(p.stat().st_size for p in directory.iterdir() if p.is_file())
 
 
-def _repair_elsewhere(partial: Path, bag: Path, end: int | None, reason: str) -> int:
+def _repair_elsewhere(partial: Path, bag: Path, ends: dict[str, int], reason: str, order: list[str]) -> int:
     """Repair through a temporary directory off the full disk, then replace the original by it; the steps kept."""
     with tempfile.TemporaryDirectory(prefix='rrsa-repair-') as tmp:
         fixed = Path(tmp) / bag.name
-        steps = _rebuild(partial, fixed, end, reason)
+        steps = _rebuild(partial, fixed, ends, reason, order)
         for extra in _extras(partial):
             shutil.copyfile(extra, fixed / extra.name)
         need = _size(fixed)

@@ -2,9 +2,11 @@
 (:mod:`rrsa_hil.analysis.run` reads and analyses, :mod:`rrsa_hil.analysis.report` writes).
 
 Exit 0 when the bag was analysed (an incomplete run too: its metrics say ``complete: false``; a bag of
-0 steps gives ``steps: 0``); 2 with one line on stderr when it cannot be: no bag, or a bag whose MCAP
-is cut or damaged (checked before reading: magic, records, summary, footer, every chunk's CRC as it is
-decompressed), which names the byte and says to run ``rrsa bag repair BAG``."""
+0 steps gives ``steps: 0``); 2 with one line on stderr when it cannot be: no bag (a symlink loop named as
+one), a bag whose MCAP is cut or damaged (checked before reading: magic, records, summary, footer, every
+chunk's CRC as it is decompressed), which names the byte, or whose metadata.yaml is missing, not a bag's
+(not YAML, not a mapping, a field of the wrong type) or does not list exactly its storage files, which
+names the file and the field: each says to run ``rrsa bag repair BAG``."""
 
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from pathlib import Path
 from rrsa_hil.analysis.report import write_outputs
 from rrsa_hil.analysis.run import load
 from rrsa_hil.bag.mcap_check import first_damage
+from rrsa_hil.bag.metadata import bag_path_problem, check_bag_files
 from rrsa_hil.bag.repair import KEY_COMPLETE, KEY_REPAIRED, repair_info
 from rrsa_hil.errors import HilError
 from rrsa_hil.output import check_output_dir, check_output_file, emit
@@ -22,8 +25,10 @@ from rrsa_hil.output import check_output_dir, check_output_file, emit
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('bag', help='bag directory (from scripts/run_graph.sh: RUN_DIR/bag)')
-    p.add_argument('--out', metavar='DIR', help='write plots (PNG), signals.csv and report.md here')
-    p.add_argument('--json', default='-', metavar='PATH', help="write the metrics JSON here ('-': stdout)")
+    p.add_argument(
+        '--out', metavar='DIR', help='write plots (PNG), signals.csv and report.md here (default: none, the metrics JSON only)'
+    )
+    p.add_argument('--json', default='-', metavar='PATH', help="write the metrics JSON here (default '-': stdout)")
     p.add_argument(
         '--comfort-weighting',
         default=None,
@@ -33,16 +38,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def check_bag(bag: Path) -> None:
-    """:class:`HilError` with one line (where, and the repair command) for a bag its writer did not close
-    or whose MCAP is cut or damaged; nothing for a whole bag (or a path that is no bag: :func:`load` says)."""
+    """:class:`HilError` with one line (what, where, and the repair command) for a bag path that is a
+    symlink loop or a symlink to nothing, a bag its writer did not close, whose MCAP is cut or damaged,
+    whose metadata.yaml is not a bag's, or whose storage files are not those metadata.yaml lists; nothing
+    for a whole bag (or a path that is no bag: :func:`load` says)."""
+    problem = bag_path_problem(bag)
+    if problem is not None:
+        msg = f'bag {problem}'
+        raise HilError(msg)
     if not bag.is_dir():
         return
     bad = first_damage(bag)
     if bad is not None:
         raise HilError(bad.line(bag))
-    if not (bag / 'metadata.yaml').is_file() and any(bag.glob('*.db3')):
-        msg = f'{bag}: the bag was not closed by its writer (no metadata.yaml): run `rrsa bag repair {bag}`'
-        raise HilError(msg)
+    check_bag_files(bag)
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:

@@ -28,7 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         '--set',
         action='append',
         metavar='NAME=VALUE',
-        help="a bench_plant parameter not fitted, known better than the run's params file (repeatable)",
+        help="a bench_plant parameter not fitted, in its own unit, known better than the run's params file "
+        "(repeatable; default: none, the run's values)",
     )
     p.add_argument(
         '--start',
@@ -36,8 +37,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default='nominal',
         help="start the fitted parameters at SPEC's nominal values (default) or at the run's own",
     )
-    p.add_argument('--out', metavar='DIR', help='write identify.md/.json, bench_params.yaml, overlay.png, residuals.png here')
-    p.add_argument('--json', default='-', metavar='PATH', help="write the result JSON here ('-': stdout)")
+    p.add_argument(
+        '--out',
+        metavar='DIR',
+        help='write identify.md/.json, bench_params.yaml, overlay.png, residuals.png here (default: none, the JSON only)',
+    )
+    p.add_argument('--json', default='-', metavar='PATH', help="write the result JSON here (default '-': stdout)")
 
 
 def cmd_identify(args: argparse.Namespace) -> int:

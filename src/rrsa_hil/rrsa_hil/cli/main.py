@@ -16,6 +16,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from rrsa_hil import version
 from rrsa_hil.errors import HilError
 from rrsa_hil.output import OneLineParser, UsageError
 from rrsa_msgs_py.params import ParameterError
@@ -84,6 +85,7 @@ def _handler(cmd: Command) -> Callable[..., int]:
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The ``rrsa`` parser; only ``command``'s module is imported (for its arguments and handler)."""
     ap = OneLineParser(prog='rrsa', description='RRSA HIL bench: engine, analyses and tools.')
+    ap.add_argument('--version', action='version', version=f'rrsa {version()}', help="print rrsa's version and exit")
     sub = ap.add_subparsers(dest='command', required=True)
     for name, cmd in COMMANDS.items():
         p = sub.add_parser(name, help=cmd.help, add_help=not cmd.raw)

@@ -215,9 +215,15 @@ _VERBS: dict[str, Callable[[_Session, AsyncParameterClient, argparse.Namespace],
 
 def build_parser(prog: str = 'rrsa param') -> argparse.ArgumentParser:
     common = OneLineParser(add_help=False)
-    common.add_argument('--timeout', type=float, default=DEFAULT_TIMEOUT, metavar='S', help='s to wait for the node')
     common.add_argument(
-        '--service-timeout', type=float, default=DEFAULT_SERVICE_TIMEOUT, metavar='S', help='s to wait for its services'
+        '--timeout', type=float, default=DEFAULT_TIMEOUT, metavar='S', help='s to wait for the node (default %(default)g s)'
+    )
+    common.add_argument(
+        '--service-timeout',
+        type=float,
+        default=DEFAULT_SERVICE_TIMEOUT,
+        metavar='S',
+        help='s to wait for its services (default %(default)g s)',
     )
     p = OneLineParser(prog=prog, description='Parameters of a running node, like ros2 param.')
     sub = p.add_subparsers(dest='verb', required=True, metavar='{get,set,list,describe,dump}')
@@ -232,10 +238,10 @@ def build_parser(prog: str = 'rrsa param') -> argparse.ArgumentParser:
     for sp in v.values():
         sp.add_argument('node', help='node name, e.g. /bench_plant')
     v['get'].add_argument('name', help='parameter name')
-    v['get'].add_argument('--hide-type', action='store_true', help='print only the value')
+    v['get'].add_argument('--hide-type', action='store_true', help='print only the value (default: the value and its type)')
     v['set'].add_argument('params_and_values', nargs='+', metavar='NAME VALUE', help='name/value pair(s)')
-    v['list'].add_argument('--param-type', action='store_true', help='print types too')
-    v['list'].add_argument('--param-prefixes', nargs='+', default=[], help='only names with these prefixes')
+    v['list'].add_argument('--param-type', action='store_true', help='print types too (default: names only)')
+    v['list'].add_argument('--param-prefixes', nargs='+', default=[], help='only names with these prefixes (default: every name)')
     v['describe'].add_argument('names', nargs='+', help='parameter names')
     return p
 

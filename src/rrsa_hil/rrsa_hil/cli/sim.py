@@ -1,6 +1,7 @@
 """``rrsa simulate | stability | spectral | scenarios``: the in-process engine and its analyses.
 
-``simulate`` runs a scenario and prints the metrics JSON; ``stability`` the poles of the bench
+``simulate SCENARIO`` runs a scenario and prints the metrics JSON (the scenario as the run script takes
+it, first; ``--scenario`` is the same); ``stability`` the poles of the bench
 and of the HIL loop and their gain, phase and delay margins (loop broken at the Kollmorgen current
 where it enters the bench, key ``margins``, see :mod:`rrsa_hil.sim.stability`); ``spectral`` the
 metrics predicted from the road PSD (no time simulation);
@@ -14,21 +15,50 @@ import sys
 
 from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig, build_config
-from rrsa_hil.output import check_output_file, emit, parse_sets
+from rrsa_hil.output import UsageError, check_output_file, emit, parse_sets
 from rrsa_hil.sim import spectral, stability
 from rrsa_hil.sim.engine import RunResult, realtime_factor, run
 from rrsa_msgs_py.exit_codes import ExitCode
 
 
 def _common(p: argparse.ArgumentParser, scenario_required: bool = True) -> None:
-    p.add_argument('--scenario', required=scenario_required, default=None, help='installed scenario name or YAML path')
+    """The scenario (positional, as ``run_graph.sh`` takes it, or ``--scenario``), ``--set``, ``--json``."""
+    need = 'required, here or as --scenario' if scenario_required else 'default: none, the parameters alone'
+    p.add_argument(
+        'scenario_arg',
+        nargs='?',
+        default=None,
+        metavar='SCENARIO',
+        help=f'installed scenario name (rrsa scenarios lists them) or scenario YAML path ({need})',
+    )
+    p.add_argument(
+        '--scenario',
+        default=None,
+        metavar='SCENARIO',
+        help='the scenario as an option, the same as SCENARIO (default: none)',
+    )
     p.add_argument(
         '--set',
         action='append',
         metavar='NAME=VALUE',
-        help='override node.parameter (repeatable), e.g. bench_plant.damping=1500',
+        help='override node.parameter in its own unit (repeatable), e.g. bench_plant.damping=1500 (Ns/m) '
+        "(default: none, the scenario's values)",
     )
-    p.add_argument('--json', default='-', metavar='PATH', help="write the JSON here ('-': stdout)")
+    p.add_argument('--json', default='-', metavar='PATH', help="write the JSON here (default '-': stdout)")
+    p.set_defaults(scenario_required=scenario_required)
+
+
+def scenario_of(args: argparse.Namespace) -> str | None:
+    """The scenario of the command line: ``SCENARIO`` or ``--scenario`` (one of them, or both the same);
+    :class:`UsageError` when they differ, or when none is given and the command needs one."""
+    given = {s for s in (args.scenario_arg, args.scenario) if s is not None}
+    if len(given) > 1:
+        msg = f'two scenarios given: {args.scenario_arg} and --scenario {args.scenario}; give one'
+        raise UsageError(msg)
+    if not given and args.scenario_required:
+        msg = 'a scenario is needed: SCENARIO or --scenario SCENARIO (rrsa scenarios lists the installed ones)'
+        raise UsageError(msg)
+    return given.pop() if given else None
 
 
 def _config(args: argparse.Namespace) -> RunConfig:
@@ -42,7 +72,9 @@ def _config(args: argparse.Namespace) -> RunConfig:
         val = getattr(args, key, None)
         if val is not None:
             overrides[key] = val
-    return scenario.load(args.scenario, overrides)
+    name = scenario_of(args)
+    assert name is not None  # noqa: S101 - narrows the type: a command with a run requires its scenario
+    return scenario.load(name, overrides)
 
 
 def _progress(k: int, n: int) -> None:
@@ -52,14 +84,29 @@ def _progress(k: int, n: int) -> None:
 
 def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     _common(p)
-    p.add_argument('--mode', choices=('hil', 'vehicle'))
-    p.add_argument('--duration', type=float)
-    p.add_argument('--seed', type=int)
-    p.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    p.add_argument(
+        '--mode',
+        choices=('hil', 'vehicle'),
+        help="hil (the bench in the loop) or vehicle (the quarter car alone) (default: the scenario's mode)",
+    )
+    p.add_argument(
+        '--duration',
+        type=float,
+        metavar='S',
+        help="simulated time to run, s (default: the scenario's duration, 30 s for the installed ones)",
+    )
+    p.add_argument(
+        '--seed',
+        type=int,
+        metavar='N',
+        help="seed of the random road, an integer (default: the scenario's seed, 1 for the installed ones)",
+    )
+    p.add_argument('--quiet', action='store_true', help='no progress on stderr (default: progress on a terminal)')
     p.add_argument(
         '--params',
         metavar='FILE',
-        help='parameter file (node: {ros__parameters: {...}}, e.g. rrsa identify --out DIR: DIR/bench_params.yaml), before --set',
+        help='parameter file (node: {ros__parameters: {...}}, e.g. rrsa identify --out DIR: DIR/bench_params.yaml), '
+        'applied before --set (default: none)',
     )
 
 
@@ -99,14 +146,19 @@ def add_stability_arguments(p: argparse.ArgumentParser) -> None:
 def cmd_stability(args: argparse.Namespace) -> int:
     check_output_file(args.json, '--json')
     values = parse_sets(args.set or [])
-    cfg = scenario.load(args.scenario, values) if args.scenario else build_config(values)
+    name = scenario_of(args)
+    cfg = scenario.load(name, values) if name else build_config(values)
     emit(stability.analyse(cfg), args.json)
     return 0
 
 
 def add_spectral_arguments(p: argparse.ArgumentParser) -> None:
     _common(p)
-    p.add_argument('--mode', choices=('hil', 'vehicle'))
+    p.add_argument(
+        '--mode',
+        choices=('hil', 'vehicle'),
+        help="hil (the bench in the loop) or vehicle (the quarter car alone) (default: the scenario's mode)",
+    )
     p.set_defaults(duration=None, seed=None)
 
 

@@ -11,9 +11,11 @@ from rrsa_hil.studies.registry import STUDIES, run_study
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument('name', choices=[*STUDIES, 'all'], help='study to run')
-    p.add_argument('--out', default='study', help='output folder (created; default ./study)')
-    p.add_argument('--duration', type=float, default=None, help="length of the random-road runs, s (default 30, the study's)")
+    p.add_argument('name', choices=[*STUDIES, 'all'], help='study to run (all: every one)')
+    p.add_argument('--out', default='study', metavar='DIR', help='output folder (created; default ./study)')
+    p.add_argument(
+        '--duration', type=float, default=None, metavar='S', help="length of the random-road runs, s (default 30, the study's)"
+    )
     where = p.add_mutually_exclusive_group()
     where.add_argument(
         '--jobs',
@@ -22,13 +24,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar='N',
-        help='local worker processes (default: number of cores)',
+        help='local worker processes, a count (default: the number of cores)',
     )
     where.add_argument(
         '--scheduler',
         default=None,
         metavar='tcp://HOST:PORT',
-        help='run the points on this running dask.distributed scheduler (`dask scheduler`; workers: `dask worker ADDR`)',
+        help='run the points on this running dask.distributed scheduler (`dask scheduler`; workers: `dask worker ADDR`) '
+        '(default: none, local workers)',
     )
 
 

@@ -120,34 +120,82 @@ def check_disk_space(out: Path, cfg: RunConfig, storage: str = 'mcap', compresse
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='run_graph.sh', description='Run the RRSA node graph on a scenario.')
-    ap.add_argument('scenario', nargs='?', default='iso_b_70')
-    ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE')
+    ap.add_argument(
+        'scenario',
+        nargs='?',
+        default='iso_b_70',
+        metavar='SCENARIO',
+        help='installed scenario name (rrsa scenarios lists them) or scenario YAML path (default iso_b_70)',
+    )
+    ap.add_argument(
+        '--set',
+        action='append',
+        default=[],
+        metavar='NODE.PARAM=VALUE',
+        help='override a node parameter in its own unit (repeatable), e.g. bench_plant.damping=1500 (Ns/m) '
+        "(default: none, the scenario's values)",
+    )
     ap.add_argument(
         '--params',
         type=Path,
         metavar='FILE',
-        help="parameter file (node: {ros__parameters: {...}}, e.g. rrsa identify's bench_params.yaml), before --set",
+        help="parameter file (node: {ros__parameters: {...}}, e.g. rrsa identify's bench_params.yaml), "
+        'applied before --set (default: none)',
     )
-    ap.add_argument('--duration', type=float)
-    ap.add_argument('--seed', type=int)
-    ap.add_argument('--mode', choices=('hil', 'vehicle'))
+    ap.add_argument(
+        '--duration',
+        type=float,
+        metavar='S',
+        help="simulated time to run, s (default: the scenario's duration, 30 s for the installed ones)",
+    )
+    ap.add_argument(
+        '--seed',
+        type=int,
+        metavar='N',
+        help="seed of the random road, an integer (default: the scenario's seed, 1 for the installed ones)",
+    )
+    ap.add_argument(
+        '--mode',
+        choices=('hil', 'vehicle'),
+        help="hil (the bench in the loop) or vehicle (the quarter car alone) (default: the scenario's mode)",
+    )
     ap.add_argument(
         '--out',
         type=Path,
-        help='output folder: new or empty (default runs/<scenario>-<time>); locked for the whole run',
+        metavar='DIR',
+        help='output folder: new or empty (default runs/<scenario>-<time>, -2, -3, ... when taken); locked for the whole run',
     )
-    ap.add_argument('--force', action='store_true', help="replace a previous run's output in --out (its run.json, nothing else)")
-    ap.add_argument('--storage', choices=STORAGES, default='mcap')
+    ap.add_argument(
+        '--force',
+        action='store_true',
+        help="replace a previous run's output in --out: a folder with its run.json and nothing, at any depth, "
+        'that a run does not write (default: off, --out must be new or empty)',
+    )
+    ap.add_argument(
+        '--storage',
+        choices=STORAGES,
+        default='mcap',
+        help="the bag's rosbag2 storage (default %(default)s)",
+    )
     ap.add_argument(
         '--stall-timeout',
         type=float,
         default=10.0,
-        help='s without a loop message, once running, before the recorder ends the run',
+        metavar='S',
+        help='s without a loop message, once running, before the recorder ends the run (default %(default)g s)',
     )
     ap.add_argument(
-        '--start-timeout', type=float, default=60.0, help='s to the first loop message before the recorder ends the run'
+        '--start-timeout',
+        type=float,
+        default=60.0,
+        metavar='S',
+        help='s to the first loop message before the recorder ends the run (default %(default)g s)',
     )
-    ap.add_argument('--no-plots', action='store_true')
+    ap.add_argument(
+        '--no-plots',
+        action='store_true',
+        help="no summary plots (PNG) in --out at the run's end (default: plots on)",
+    )
     ap.add_argument(
         '--compose',
         nargs='?',
@@ -155,7 +203,7 @@ def _parser() -> argparse.ArgumentParser:
         choices=COMPOSE_MODES,
         default=None,
         help='the loop nodes in one process (loop, the default of --compose; the recorder in its own) '
-        'or the recorder too (all); without it: one process per node',
+        'or the recorder too (all) (default without it: one process per node)',
     )
     ap.add_argument(
         '--compression',
@@ -163,19 +211,25 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="the bag's MCAP chunk compression (default zstd; none with --rate: it keeps the pace)",
     )
-    ap.add_argument('--executor', choices=EXECUTORS, default=None, help='how the nodes spin (default waitset)')
+    ap.add_argument(
+        '--executor',
+        choices=EXECUTORS,
+        default=None,
+        help="how the nodes spin: the wait-set loop or rclpy's events executor (default waitset)",
+    )
     ap.add_argument(
         '--rate',
         type=float,
         default=None,
         metavar='FACTOR',
-        help='pace the loop to the wall clock: 1.0 real time, 0.25 quarter speed (default: as fast as it goes)',
+        help='pace the loop to the wall clock, a factor of real time: 1.0 real time, 0.25 quarter speed '
+        '(default: not paced, as fast as it goes)',
     )
     ap.add_argument(
         '--rt',
         action='store_true',
         help='with --rate: the loop thread under SCHED_FIFO (priority 50), on one core, memory locked, '
-        'where the system allows (else one line says what was refused)',
+        'where the system allows (else one line says what was refused) (default: off)',
     )
     ap.add_argument(
         '--live',
@@ -184,7 +238,8 @@ def _parser() -> argparse.ArgumentParser:
         const=8765,
         default=None,
         metavar='PORT',
-        help='watch the run in Foxglove: a live view on ws://localhost:PORT (default 8765)',
+        help='watch the run in Foxglove: a live view on ws://localhost:PORT, a TCP port 1..65535 '
+        '(default: no live view; PORT 8765 when --live comes without one)',
     )
     ap.add_argument(
         '--nodes',
@@ -195,7 +250,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument(
         '--peers',
         metavar='ADDR[,ADDR...]',
-        help='hosts to discover besides this one (ROS_STATIC_PEERS; discovery stays off the rest of the network)',
+        help='hosts to discover besides this one (ROS_STATIC_PEERS; discovery stays off the rest of the network) (default: none)',
     )
     ap.add_argument(
         '--discovery',

@@ -5,27 +5,32 @@
   first runs. It then writes the run's marker, :data:`RUN_MARKER` (``run.json``: the rrsa_hil
   version, the command line, the start time in UTC, the pid).
 * The folder must be new or empty. ``--force`` replaces a folder only when it is a previous run's
-  output: it holds the marker and nothing a run does not write (:func:`foreign_entries`, the names
-  of :data:`TOP_FILES`, :data:`TOP_DIRS` and :data:`LOG_FILES`). Anything else is refused in one
-  line naming a foreign file, and nothing is deleted.
+  output: it holds the marker and nothing a run does not write, at any depth (:func:`scan_run`: the
+  names of :data:`TOP_FILES`, :data:`TOP_DIRS` (the bag and each original a repair kept) and
+  :data:`LOG_FILES`, and in each bag folder the files the bag writer writes,
+  :func:`rrsa_hil.bag.runfiles.is_bag_file`; no other folder anywhere, no symlink). Anything else is
+  refused in one line naming the first foreign path and how many more, and nothing is deleted. The
+  replace then deletes exactly the files it checked and removes their folders only once empty: a
+  file that appeared meanwhile is kept (and named).
 * :func:`unique_out`: the default folder ``runs/<scenario>-<time>``, with ``-2``, ``-3``, ... when taken.
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
-import importlib.metadata
 import json
 import os
-import shutil
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Any
 
+from rrsa_hil import version
 from rrsa_hil.analysis.plots import PLOTS
-from rrsa_hil.bag.runfiles import BAG_DIR, LOGS_DIR, PARAMS_FILE, RESERVE_FILE, STATS_FILE
+from rrsa_hil.bag.runfiles import BAG_DIR, LOGS_DIR, PARAMS_FILE, RESERVE_FILE, STATS_FILE, is_bag_file, is_kept_original
 from rrsa_hil.errors import HilError
 from rrsa_hil.graph.fastdds import PROFILE_FILE
 from rrsa_hil.graph.plan import COMPOSED, GRAPH_NODES, LIVE_VIEW, LIVE_VIEW_PARAMS
@@ -43,8 +48,9 @@ def _tmp(name: str) -> str:
     return f'.{name}.tmp'
 
 
-#: Folders of a run's output: the bag, the original of a repaired bag (``bag.partial``), the logs.
-TOP_DIRS = frozenset({BAG_DIR, f'{BAG_DIR}.partial', LOGS_DIR})
+#: Folders of a run's output: the bag, the logs (and each original a repair kept: ``bag.partial``,
+#: ``bag.partial.2``, ..., :func:`rrsa_hil.bag.runfiles.is_kept_original`).
+TOP_DIRS = frozenset({BAG_DIR, LOGS_DIR})
 #: Files at the top of a run's output: marker, lock, parameters (and their temporary files), the summary plots.
 TOP_FILES = frozenset(
     {RUN_MARKER, OUT_LOCK, PARAMS_FILE, _tmp(RUN_MARKER), _tmp(PARAMS_FILE), *(f'{name}.png' for name in PLOTS)}
@@ -74,23 +80,63 @@ def _names(entries: Sequence[Path], most: int = 4) -> str:
     return ', '.join(names[:most]) + (f' and {len(names) - most} more' if len(names) > most else '')
 
 
-def foreign_entries(out: Path) -> list[str]:
-    """Paths in ``out`` (relative, sorted) that a run does not write there: a file or folder whose name
-    is none of a run's, a folder where a run writes a file or the reverse, anything in ``logs/`` but a
-    run's files. The bag folders' contents are rosbag2's (not looked into)."""
-    foreign: list[str] = []
+@dataclass
+class RunTree:
+    """What :func:`scan_run` found in a folder: the files and folders a run writes there (``files``,
+    ``dirs``: paths, folders deepest first) and everything else (``foreign``: relative paths, sorted,
+    a folder with a trailing ``/``)."""
+
+    files: list[Path] = field(default_factory=list)
+    dirs: list[Path] = field(default_factory=list)
+    foreign: list[str] = field(default_factory=list)
+
+
+def _is_dir(p: Path) -> bool:
+    return p.is_dir() and not p.is_symlink()
+
+
+def _is_file(p: Path) -> bool:
+    return p.is_file() and not p.is_symlink()
+
+
+def scan_run(out: Path, skip: frozenset[str] = frozenset()) -> RunTree:
+    """The whole tree of ``out`` against what a run writes there (every folder, at every depth).
+
+    A run writes, at the top, the files of :data:`TOP_FILES` and the folders of :data:`TOP_DIRS` and
+    the kept originals of a repaired bag; in ``logs/`` the files of :data:`LOG_FILES`; in each bag
+    folder the files of :func:`rrsa_hil.bag.runfiles.is_bag_file`; no other folder, nowhere a symlink.
+    A file where a run writes a folder (or the reverse) is foreign; a foreign folder is named as one
+    (not looked into). ``skip``: top-level names left out (the lock, held by the caller)."""
+    tree = RunTree()
     for e in sorted(out.iterdir()):
-        is_dir = e.is_dir() and not e.is_symlink()
-        if e.name in TOP_DIRS and is_dir:
-            if e.name == LOGS_DIR:
-                foreign += [
-                    f'{LOGS_DIR}/{f.name}'
-                    for f in sorted(e.iterdir())
-                    if f.name not in LOG_FILES or f.is_symlink() or not f.is_file()
-                ]
-        elif not (e.name in TOP_FILES and not is_dir and not e.is_symlink()):
-            foreign.append(e.name + ('/' if is_dir else ''))
-    return foreign
+        if e.name in skip:
+            continue
+        if e.name == LOGS_DIR and _is_dir(e):
+            _scan_dir(e, f'{LOGS_DIR}/', lambda name: name in LOG_FILES, tree)
+        elif (e.name == BAG_DIR or is_kept_original(e.name)) and _is_dir(e):
+            _scan_dir(e, f'{e.name}/', is_bag_file, tree)
+        elif e.name in TOP_FILES and _is_file(e):
+            tree.files.append(e)
+        else:
+            tree.foreign.append(e.name + ('/' if _is_dir(e) else ''))
+    tree.foreign.sort()
+    return tree
+
+
+def _scan_dir(folder: Path, prefix: str, ours: Callable[[str], bool], tree: RunTree) -> None:
+    """The files of one of a run's folders (no sub-folder of its own): ``ours`` tells a run's file by name."""
+    for f in sorted(folder.iterdir()):
+        if _is_file(f) and ours(f.name):
+            tree.files.append(f)
+        else:
+            tree.foreign.append(prefix + f.name + ('/' if _is_dir(f) else ''))
+    tree.dirs.append(folder)
+
+
+def foreign_entries(out: Path) -> list[str]:
+    """Paths under ``out`` (relative, sorted; a folder with a trailing ``/``) that a run does not write
+    there, at any depth (:func:`scan_run`)."""
+    return scan_run(out, frozenset({OUT_LOCK})).foreign
 
 
 def read_marker(out: Path) -> dict[str, Any] | None:
@@ -105,12 +151,8 @@ def read_marker(out: Path) -> dict[str, Any] | None:
 def run_marker(command: Sequence[str] | None = None) -> dict[str, Any]:
     """The marker of a run started now by this process (``command``: its command line, default this
     interpreter's own, ``sys.orig_argv``)."""
-    try:
-        version = importlib.metadata.version('rrsa_hil')
-    except importlib.metadata.PackageNotFoundError:  # a source tree that was never installed
-        version = 'unknown'
     return {
-        'rrsa_hil': version,
+        'rrsa_hil': version(),
         'command': list(sys.orig_argv if command is None else command),
         'started_utc': datetime.now(UTC).isoformat(timespec='seconds'),
         'pid': os.getpid(),
@@ -143,6 +185,30 @@ def _check_replaceable(out: Path, entries: Sequence[Path], force: bool) -> None:
         raise OutDirError(msg)
 
 
+def _replace(out: Path) -> None:
+    """Delete a previous run's output in ``out`` (checked by :func:`_check_replaceable`, lock held): exactly
+    the files of a run found now, then their folders once empty. Anything that appeared since the check
+    is kept and refused (:class:`OutDirError`, naming it): never a file that was not checked."""
+    tree = scan_run(out, frozenset({OUT_LOCK}))
+    if tree.foreign:  # appeared between the check and now
+        msg = f'--out {out}: {tree.foreign[0]} appeared while it was checked; it was kept, and so was the previous run'
+        raise OutDirError(msg)
+    for f in tree.files:
+        f.unlink(missing_ok=True)
+    for d in tree.dirs:
+        try:
+            d.rmdir()
+        except OSError as exc:
+            if exc.errno != errno.ENOTEMPTY:
+                raise
+            left = sorted(p.name for p in d.iterdir())
+            msg = (
+                f'--out {out}: {d.relative_to(out)}/{left[0] if left else ""} appeared while the previous run was '
+                'deleted; it was kept'
+            )
+            raise OutDirError(msg) from None
+
+
 def claim_out(out: Path, force: bool = False, command: Sequence[str] | None = None) -> IO[str]:
     """Create ``out`` if needed, lock it for one run and write its marker (``command``: see
     :func:`run_marker`); the open lock file (close it to release).
@@ -172,11 +238,8 @@ def claim_out(out: Path, force: bool = False, command: Sequence[str] | None = No
             raise OutDirError(msg) from None
         entries = [e for e in out.iterdir() if e.name != OUT_LOCK]
         _check_replaceable(out, entries, force)
-        for e in entries:
-            if e.is_dir() and not e.is_symlink():
-                shutil.rmtree(e)
-            else:
-                e.unlink()
+        if entries:
+            _replace(out)
         fh.seek(0)
         fh.truncate()
         fh.write(f'{os.getpid()}\n')
