@@ -284,10 +284,22 @@ def test_a_real_previous_run_folder_is_replaced_with_force(tmp_path: Path, ros_d
     assert foreign_entries(out) == [], first.stderr  # everything it wrote is a name a run writes
     assert any(out.glob('*.png')) and (out / 'bag').is_dir() and (out / 'logs' / 'recorder.log').is_file()
     was = json.loads((out / RUN_MARKER).read_text())
+    # A user's file inside the real run's bag stops --force, which deletes nothing.
+    (out / 'bag' / 'mydata.bin').write_bytes(b'mine')
+    before = contents(out)
+    assert_one_line_usage(launcher('--out', str(out), '--force', domain=str(ros_domain)), 'bag/mydata.bin', 'nothing was deleted')
+    assert contents(out) == before
+    (out / 'bag' / 'mydata.bin').unlink()
+    # Its bag cut and repaired twice (two originals kept): still a run's folder.
+    _cut_and_repair(out / 'bag')
+    _cut_and_repair(out / 'bag')
+    assert (out / 'bag.partial').is_dir() and (out / 'bag.partial.2').is_dir()
+    assert foreign_entries(out) == []
     again = launcher('--out', str(out), '--force', domain=str(ros_domain))
     assert again.returncode == 0, again.stderr
     now = json.loads((out / RUN_MARKER).read_text())
     assert now['pid'] != was['pid'] and '--force' in now['command']
+    assert not (out / 'bag.partial').exists() and not (out / 'bag.partial.2').exists()
     metrics = [json.loads(r.stdout.strip().splitlines()[-1]) for r in (first, again)]
     assert set(metrics[0]) == set(metrics[1]) and len(metrics[0]) > 0
 
