@@ -13,7 +13,6 @@ import argparse
 import json
 import re
 import subprocess
-import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -117,10 +116,14 @@ def test_the_run_script_help_lists_rt_and_the_run_options_with_their_defaults() 
         assert words in text, words
 
 
+def _tag(xml: Path, tag: str) -> str:
+    """The text of the one ``<tag>`` of a package.xml (our own files: a pattern, no XML parser needed)."""
+    (v,) = re.findall(rf'<{tag}>\s*([^<]*?)\s*</{tag}>', xml.read_text())
+    return v
+
+
 def _version(xml: Path) -> str:
-    v = ET.parse(xml).getroot().findtext('version')
-    assert v is not None
-    return v.strip()
+    return _tag(xml, 'version')
 
 
 def test_rrsa_version_prints_the_version_of_package_xml_and_setup_py() -> None:
@@ -135,7 +138,7 @@ def test_rrsa_version_prints_the_version_of_package_xml_and_setup_py() -> None:
         assert re.search(rf"version='{re.escape(want)}'", (pkg / 'setup.py').read_text()), pkg.name
     assert f'## [{want}]' in (ROOT / 'CHANGELOG.md').read_text()
     assert 'Apache License' in (ROOT / 'LICENSE').read_text() and 'Version 2.0' in (ROOT / 'LICENSE').read_text()
-    assert ET.parse(ROOT / 'src' / 'rrsa_hil' / 'package.xml').getroot().findtext('license') == 'Apache-2.0'
+    assert all(_tag(pkg / 'package.xml', 'license') == 'Apache-2.0' for pkg in PACKAGES)
 
 
 def _simulate(*argv: str) -> subprocess.CompletedProcess[str]:

@@ -93,13 +93,13 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
         '--duration',
         type=float,
         metavar='S',
-        help="simulated time to run, s (default: the scenario's duration, 30 s for the installed ones)",
+        help="simulated time to run, s (default: the scenario's duration, e.g. 30 s for iso_b_70)",
     )
     p.add_argument(
         '--seed',
         type=int,
         metavar='N',
-        help="seed of the random road, an integer (default: the scenario's seed, 1 for the installed ones)",
+        help="seed of the random road, an integer (default: the scenario's seed, e.g. 1 for iso_b_70)",
     )
     p.add_argument('--quiet', action='store_true', help='no progress on stderr (default: progress on a terminal)')
     p.add_argument(

@@ -146,13 +146,13 @@ def _parser() -> argparse.ArgumentParser:
         '--duration',
         type=float,
         metavar='S',
-        help="simulated time to run, s (default: the scenario's duration, 30 s for the installed ones)",
+        help="simulated time to run, s (default: the scenario's duration, e.g. 30 s for iso_b_70)",
     )
     ap.add_argument(
         '--seed',
         type=int,
         metavar='N',
-        help="seed of the random road, an integer (default: the scenario's seed, 1 for the installed ones)",
+        help="seed of the random road, an integer (default: the scenario's seed, e.g. 1 for iso_b_70)",
     )
     ap.add_argument(
         '--mode',
