@@ -83,6 +83,28 @@ def check_output_dir(out: str | os.PathLike[str], option: str = '--out') -> Path
     return path
 
 
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of a run that ``rrsa simulate`` and the run script both take, with one help text:
+    ``--mode``, ``--duration`` (s), ``--seed`` (each defaults to the scenario's)."""
+    p.add_argument(
+        '--mode',
+        choices=('hil', 'vehicle'),
+        help="hil (the bench in the loop) or vehicle (the quarter car alone) (default: the scenario's mode)",
+    )
+    p.add_argument(
+        '--duration',
+        type=float,
+        metavar='S',
+        help="simulated time to run, s (default: the scenario's duration, e.g. 30 s for iso_b_70)",
+    )
+    p.add_argument(
+        '--seed',
+        type=int,
+        metavar='N',
+        help="seed of the random road, an integer (default: the scenario's seed, e.g. 1 for iso_b_70)",
+    )
+
+
 def parse_sets(items: Sequence[str]) -> dict[str, Any]:
     """``NAME=VALUE`` pairs -> {name: value} (values parsed as bool, int, float or string)."""
     out: dict[str, Any] = {}

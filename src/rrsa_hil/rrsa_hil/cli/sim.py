@@ -15,7 +15,7 @@ import sys
 
 from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig, build_config
-from rrsa_hil.output import UsageError, check_output_file, emit, parse_sets
+from rrsa_hil.output import UsageError, add_run_arguments, check_output_file, emit, parse_sets
 from rrsa_hil.sim import spectral, stability
 from rrsa_hil.sim.engine import RunResult, realtime_factor, run
 from rrsa_msgs_py.exit_codes import ExitCode
@@ -84,23 +84,7 @@ def _progress(k: int, n: int) -> None:
 
 def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     _common(p)
-    p.add_argument(
-        '--mode',
-        choices=('hil', 'vehicle'),
-        help="hil (the bench in the loop) or vehicle (the quarter car alone) (default: the scenario's mode)",
-    )
-    p.add_argument(
-        '--duration',
-        type=float,
-        metavar='S',
-        help="simulated time to run, s (default: the scenario's duration, e.g. 30 s for iso_b_70)",
-    )
-    p.add_argument(
-        '--seed',
-        type=int,
-        metavar='N',
-        help="seed of the random road, an integer (default: the scenario's seed, e.g. 1 for iso_b_70)",
-    )
+    add_run_arguments(p)
     p.add_argument('--quiet', action='store_true', help='no progress on stderr (default: progress on a terminal)')
     p.add_argument(
         '--params',

@@ -89,7 +89,7 @@ from rrsa_hil.graph.outdir import OutDirError, unique_out  # noqa: E402
 from rrsa_hil.graph.plan import COMPOSE_MODES, COMPRESSIONS, ROOT  # noqa: E402
 from rrsa_hil.graph.progress import bag_metrics, empty_bag, empty_metrics, recorder_progress, timing_line  # noqa: E402
 from rrsa_hil.graph.run import GraphRun  # noqa: E402
-from rrsa_hil.output import UsageError, emit  # noqa: E402
+from rrsa_hil.output import UsageError, add_run_arguments, emit  # noqa: E402
 from rrsa_msgs_py import contract as C  # noqa: E402
 from rrsa_msgs_py.envvars import EXECUTORS, RT_ENV  # noqa: E402
 from rrsa_msgs_py.exit_codes import ExitCode  # noqa: E402
@@ -142,23 +142,7 @@ def _parser() -> argparse.ArgumentParser:
         help="parameter file (node: {ros__parameters: {...}}, e.g. rrsa identify's bench_params.yaml), "
         'applied before --set (default: none)',
     )
-    ap.add_argument(
-        '--duration',
-        type=float,
-        metavar='S',
-        help="simulated time to run, s (default: the scenario's duration, e.g. 30 s for iso_b_70)",
-    )
-    ap.add_argument(
-        '--seed',
-        type=int,
-        metavar='N',
-        help="seed of the random road, an integer (default: the scenario's seed, e.g. 1 for iso_b_70)",
-    )
-    ap.add_argument(
-        '--mode',
-        choices=('hil', 'vehicle'),
-        help="hil (the bench in the loop) or vehicle (the quarter car alone) (default: the scenario's mode)",
-    )
+    add_run_arguments(ap)
     ap.add_argument(
         '--out',
         type=Path,
