@@ -30,8 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-import scipy.fft
-import scipy.signal
 
 from rrsa_msgs_py.timebase import STEP_HZ
 
@@ -101,6 +99,10 @@ def iso2631_coefficients(fs: float = FS) -> tuple[FloatArray, FloatArray]:
 
     No pre-warping: at 4 kHz the frequency warping below 100 Hz is under 0.1 %.
     """
+    # Not at module level: the run configuration imports this module for its weighting names only;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal
+
     b, a = scipy.signal.bilinear(ISO2631_NUM, ISO2631_DEN, fs=_fs(fs))
     return np.asarray(b, dtype=float), np.asarray(a, dtype=float)
 
@@ -112,6 +114,10 @@ def iso2631_filter(acc: npt.ArrayLike, fs: float = FS) -> FloatArray:
     start at the loaded equilibrium) by the bilinear discretisation of
     ``H(s) = (80.03 s^2 + 989 s + 0.02108) / (s^3 + 78.92 s^2 + 2412 s + 5614)``.
     """
+    # Not at module level: the run configuration imports this module for its weighting names only;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal
+
     a_in = _series(acc, 'acceleration')
     b, a = iso2631_coefficients(fs)
     return np.asarray(scipy.signal.lfilter(b, a, a_in), dtype=float)
@@ -145,6 +151,10 @@ def comfort_rms(acc: npt.ArrayLike, fs: float = FS, weighting: str = 'thesis') -
 def comfort_response(f_hz: npt.ArrayLike, fs: float = FS, weighting: str = 'thesis') -> npt.NDArray[np.complex128]:
     """Complex frequency response of the *discrete* comfort weighting at ``f_hz`` (Hz), for the
     spectral predictor (the same filter the time-domain metric applies)."""
+    # Not at module level: the run configuration imports this module for its weighting names only;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal
+
     f = np.asarray(f_hz, dtype=float)
     if check_weighting(weighting) == 'iso2631':
         _, h = scipy.signal.sosfreqz(iso2631.wk_sos(_fs(fs)), worN=f, fs=fs)
@@ -314,6 +324,9 @@ def _normalised_xcorr(out: FloatArray, ref: FloatArray, max_lag: int) -> FloatAr
     by the energies of the overlapping parts, so shorter overlaps are not penalised. Lags
     whose overlap is empty, or of zero energy, give -inf.
     """
+    # lazy: scipy.fft is part of scipy's import cost; only this cross-correlation needs it
+    import scipy.fft
+
     n = out.size
     nfft = scipy.fft.next_fast_len(n + max_lag + 2, real=True)
     spec = scipy.fft.rfft(out, nfft) * np.conj(scipy.fft.rfft(ref, nfft))

@@ -33,7 +33,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-import scipy.signal
 
 from rrsa_msgs_py.timebase import STEP_HZ
 
@@ -117,6 +116,10 @@ def wk_gain(f_hz: npt.ArrayLike, p: WkParams = WK) -> FloatArray:
 
 def wk_sos(fs: float = FS, p: WkParams = WK) -> FloatArray:
     """Second-order sections of Wk discretised at ``fs`` Hz by the bilinear transform, shape (4, 6)."""
+    # Not at module level: the run configuration imports this module for its weighting names only;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal
+
     if not math.isfinite(fs) or fs <= 4.0 * p.f2:
         msg = f'fs must be finite and above {4.0 * p.f2:g} Hz for the Wk weighting, got {fs}'
         raise BenchSimError(msg)
@@ -127,6 +130,10 @@ def wk_sos(fs: float = FS, p: WkParams = WK) -> FloatArray:
 
 def wk_filter(acc: npt.ArrayLike, fs: float = FS, p: WkParams = WK) -> FloatArray:
     """``acc`` (m/s^2) weighted by Wk from rest (zero initial state), same shape."""
+    # Not at module level: the run configuration imports this module for its weighting names only;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal
+
     x = np.asarray(acc, dtype=float)
     return np.asarray(scipy.signal.sosfilt(wk_sos(fs, p), x), dtype=float)
 

@@ -52,7 +52,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.interpolate import RegularGridInterpolator
 
 from rrsa_msgs_py.params import ParamSet, param
 
@@ -220,7 +219,7 @@ class LossMap:
         self.t_max = t_lim
         self.p_max = float(p_max)
         self.source = source
-        self._interp = RegularGridInterpolator((t, w), p, method='linear')
+        self._interp: Any = None  # RegularGridInterpolator, built on the first array lookup (:meth:`loss`)
         self._t_list: list[float] = t.tolist()
         self._w_list: list[float] = w.tolist()
         self._v_list: list[list[float]] = p.tolist()
@@ -333,6 +332,12 @@ class LossMap:
         pts = np.empty(t.shape + (2,))
         pts[..., 0] = np.clip(t, self.torque[0], self.torque[-1])
         pts[..., 1] = np.clip(w, self.speed[0], self.speed[-1])
+        if self._interp is None:
+            # Not at module level: the power monitor's per-sample path (_loss_scalar) never needs it;
+            # lazy: scipy.interpolate takes ~1 s to import (scipy.optimize, scipy.special)
+            from scipy.interpolate import RegularGridInterpolator
+
+            self._interp = RegularGridInterpolator((self.torque, self.speed), self.values, method='linear')
         out = np.asarray(self._interp(pts.reshape(-1, 2)), dtype=float).reshape(t.shape)
         return _scalar_or_array(out)
 

@@ -31,7 +31,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.signal as sig
 
 from rrsa_msgs_py.lti import DiscreteLti
 
@@ -51,6 +50,10 @@ class AtsCoefficients:
 def fit_inverse(z: np.ndarray, pl: np.ndarray, k: float, band_hz: float, n: int = 200) -> AtsCoefficients:
     """a0 + a1 s + a2 s^2 closest (least squares on the real and imaginary parts) to ``1/T(j w)`` for
     ``T`` = (zeros, poles, gain) over ``n`` frequencies up to ``band_hz``."""
+    # Not at module level: the CLI and a starting node import this module without designing a filter;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal as sig
+
     w = 2.0 * math.pi * np.linspace(band_hz / n, band_hz, n)
     _, h = sig.freqs_zpk(z, pl, k, w)
     inv = 1.0 / np.asarray(h)
@@ -63,6 +66,10 @@ def fit_inverse(z: np.ndarray, pl: np.ndarray, k: float, band_hz: float, n: int 
 
 def derivative_filter(filter_hz: float, dt: float) -> DiscreteLti:
     """F: the second-order Butterworth low-pass the ATS differences act on (state near unit scale)."""
+    # Not at module level: the CLI and a starting node import this module without designing a filter;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal as sig
+
     b, a = sig.butter(2, filter_hz, fs=1.0 / dt)
     ai, bi, ci, di = sig.tf2ss(b, a)
     return DiscreteLti(ai, bi, ci, di, dt)

@@ -57,7 +57,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.signal as sig
 import yaml
 
 from rrsa_bench_sim.bench import OUTPUTS, BenchParams, linear_model
@@ -209,6 +208,10 @@ def pid_tf(p: ControllerParams) -> tuple[np.ndarray, np.ndarray]:
 
 def plant_zpk(bench: BenchParams) -> tuple[np.ndarray, np.ndarray, float]:
     """Zeros, poles, gain of the plant current -> theta_out (rad/A)."""
+    # Not at module level: the CLI and a starting node import this module without designing a filter;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal as sig
+
     a, b, c, d = linear_model(bench)
     row = OUTPUTS.index('theta_out')
     c1 = c[row : row + 1]
@@ -244,6 +247,10 @@ def _tustin(z: np.ndarray, pl: np.ndarray, k: float, dt: float) -> DiscreteLti:
     near -0.03 rad/s, z = 1 - 8e-6) next to poles at 250 Hz in one polynomial; the states grow
     to ~1e7 per rad and the DC gain is off by 6e-4. Biquads keep each state near unit scale.
     """
+    # Not at module level: the CLI and a starting node import this module without designing a filter;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal as sig
+
     zd, pd, kd = sig.bilinear_zpk(z, pl, k, 1.0 / dt)
     return sos_lti(sig.zpk2sos(zd, pd, kd), dt)
 
@@ -274,6 +281,10 @@ def design(p: ControllerParams, bench: BenchParams, dt: float, damping: float | 
     ``design_damping``, for the linear analyses (the controller steps :class:`AtsCompensator`
     and the base blocks instead).
     """
+    # Not at module level: the CLI and a starting node import this module without designing a filter;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal as sig
+
     at = p.design_damping if damping is None else damping
     if p.kind == 'scheduled':
         d = design(p.replace(kind=p.base_design, design_damping=at), bench, dt)
@@ -314,6 +325,10 @@ def ats_initial(p: ControllerParams, bench: BenchParams, damping: float) -> AtsC
     its own model (inverse: the closure filter (1/(tau s + 1))^4; model following: the Bessel),
     fitted over ``(0, ats_band]`` Hz. ``damping`` is unused: on the model the design is made for,
     the loop is the designed one at any damping."""
+    # Not at module level: the CLI and a starting node import this module without designing a filter;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal as sig
+
     del bench, damping
     if p.base_design == 'inverse':
         wc = 2.0 * math.pi * p.f_cut
@@ -476,5 +491,9 @@ class KollmorgenController:
 
 def frequency_response(z: np.ndarray, pl: np.ndarray, k: float, f_hz: Any) -> np.ndarray:
     """Continuous zpk response at f_hz (complex)."""
+    # Not at module level: the CLI and a starting node import this module without designing a filter;
+    # lazy: scipy.signal takes 1-2 s to import
+    import scipy.signal as sig
+
     _, h = sig.freqs_zpk(z, pl, k, 2.0 * math.pi * np.asarray(f_hz))
     return np.asarray(h)

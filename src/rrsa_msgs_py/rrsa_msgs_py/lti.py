@@ -18,7 +18,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 _Step = Callable[[Sequence[Any], Sequence[Any]], tuple[list[Any], list[Any]]]
 
@@ -132,5 +131,9 @@ def zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     big = np.zeros((n + m, n + m))
     big[:n, :n] = a
     big[:n, n:] = b
+    # Not at module level: every node imports this module, only a model discretised from continuous
+    # matrices needs expm; lazy: scipy.linalg costs ~0.5 s of a process's start
+    from scipy.linalg import expm
+
     e = expm(big * dt)
     return e[:n, :n], e[:n, n:]

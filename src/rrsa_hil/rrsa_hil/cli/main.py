@@ -65,7 +65,7 @@ COMMANDS: dict[str, Command] = {
         'rrsa_hil.cli.bag', 'add_arguments', 'cmd_bag', 'bag tools: repair BAG rebuilds an unclosed bag (a crash, a full disk)'
     ),
     'study': Command('rrsa_hil.cli.study', 'add_arguments', 'cmd_study', "run one of the lab's studies (CSV + PNG + Markdown)"),
-    'scenarios': Command('rrsa_hil.cli.sim', 'add_scenarios_arguments', 'cmd_scenarios', 'list the installed scenarios'),
+    'scenarios': Command('rrsa_hil.cli.scenarios', 'add_arguments', 'cmd_scenarios', 'list the installed scenarios'),
     'param': Command(
         'rrsa_hil.cli.param',
         '',

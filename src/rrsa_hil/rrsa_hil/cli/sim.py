@@ -1,10 +1,10 @@
-"""``rrsa simulate | stability | spectral | scenarios``: the in-process engine and its analyses.
+"""``rrsa simulate | stability | spectral``: the in-process engine and its analyses.
 
 ``simulate`` runs a scenario and prints the metrics JSON; ``stability`` the poles of the bench
 and of the HIL loop and their gain, phase and delay margins (loop broken at the Kollmorgen current
 where it enters the bench, key ``margins``, see :mod:`rrsa_hil.sim.stability`); ``spectral`` the
-metrics predicted from the road PSD (no time simulation);
-``scenarios`` lists the installed scenarios.
+metrics predicted from the road PSD (no time simulation). (``rrsa scenarios``:
+:mod:`rrsa_hil.cli.scenarios`, which imports no numerics.)
 """
 
 from __future__ import annotations
@@ -112,14 +112,4 @@ def add_spectral_arguments(p: argparse.ArgumentParser) -> None:
 
 def cmd_spectral(args: argparse.Namespace) -> int:
     emit(spectral.predict(_config(args)), args.json)
-    return 0
-
-
-def add_scenarios_arguments(p: argparse.ArgumentParser) -> None:
-    """No options."""
-
-
-def cmd_scenarios(args: argparse.Namespace) -> int:
-    for name in scenario.available():
-        print(name)
     return 0

@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from rrsa_hil.config.installed import available, scenario_dir  # re-exported: scenario.available()
 from rrsa_hil.config.run import NODE_PARAMS, RUN_KEYS, RunConfig, build_config
 from rrsa_hil.errors import HilError, HilParameterError
 from rrsa_msgs_py.params import ParameterError
@@ -35,16 +35,6 @@ TOP_KEYS = ('name', 'description', *RUN_KEYS, 'parameters')
 
 class ScenarioError(HilError):
     """A scenario file or name is invalid."""
-
-
-def scenario_dir() -> Path:
-    """Folder of the installed scenarios."""
-    return Path(str(resources.files('rrsa_hil.config') / 'scenarios'))
-
-
-def available() -> list[str]:
-    """Names of the installed scenarios."""
-    return sorted(p.stem for p in scenario_dir().glob('*.yaml'))
 
 
 def resolve(name_or_path: str) -> Path:
