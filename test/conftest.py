@@ -3,6 +3,20 @@
 The tests' domains and their one helper are in graphkit (:func:`graphkit.held_test_domain`, the run
 script's lock files): a test holds its domain for as long as it runs, so no other test, pytest
 worker, checkout or run script on this machine joins its graph.
+
+Running side by side (pytest-xdist; scripts/test.sh passes ``-n``, see docs/getting-started.md):
+
+* A test module is one xdist group by default (:func:`pytest_collection_modifyitems`): its tests run
+  on one worker, one after another, so a module-scoped fixture (one graph run or study shared by
+  many tests that only read it) runs once. Nothing to do in a new test file: share a heavy run
+  with a ``scope='module'`` fixture and its tests stay together.
+* A module whose tests are heavy and share nothing can spread them over the workers: mark the
+  tests (or the module's ``pytestmark``) ``pytest.mark.xdist_group('NAME')``; tests with an
+  explicit group keep it (one name per independent group).
+* Parallel-safe by construction: each test's ROS domain is locked machine-wide (a test waits for
+  a free one), tmp_path is per test and per worker, the tmpfs below is mounted in the test's own
+  tmp_path, network namespaces carry the test process's pid and a random tag.
+* Without ``-n`` (``pytest`` run by hand, ``-p no:xdist``) nothing changes: the groups are unused.
 """
 
 from __future__ import annotations
@@ -14,6 +28,41 @@ from pathlib import Path
 
 import graphkit as gk
 import pytest
+from _pytest.nodeid import NodeId
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Every test without an ``xdist_group`` mark joins its module's group (one worker per module,
+    so module-scoped fixtures run once under ``--dist loadgroup``). Before xdist's own hook, which
+    turns the marks into the groups it schedules by."""
+    for item in items:
+        if item.get_closest_marker('xdist_group') is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split('::', 1)[0]))
+    if config.getvalue('loadgroup'):
+        # A worker under --dist loadgroup: the scheduler groups by a nodeid's "@GROUP" suffix. xdist
+        # 3.8 adds it by setting item._nodeid, which pytest 9 no longer reads (a node's id is
+        # item._id): done here, on the id pytest reports, as xdist means to.
+        for item in items:
+            if '@' not in item.nodeid and hasattr(item, '_id'):
+                item._id = NodeId.parse(f'{item.nodeid}@{_group(item)}')
+    if hasattr(config, 'workerinput'):
+        # A worker (every worker sorts alike, as xdist requires): the groups with slow tests first,
+        # then those with ROS tests, so that the longest groups start first and none is left to run
+        # alone at the end; collection order otherwise (stable sort: a module stays contiguous).
+        weight: dict[str, int] = {}
+        for item in items:
+            group = _group(item)
+            w = 2 if item.get_closest_marker('slow') else 1 if item.get_closest_marker('ros') else 0
+            weight[group] = max(weight.get(group, 0), w)
+        first = {g: i for i, g in enumerate(dict.fromkeys(_group(item) for item in items))}
+        items.sort(key=lambda item: (-weight[_group(item)], first[_group(item)]))
+
+
+def _group(item: pytest.Item) -> str:
+    mark = item.get_closest_marker('xdist_group')
+    assert mark is not None
+    return str(mark.args[0] if mark.args else mark.kwargs.get('name', 'default'))
 
 
 @pytest.fixture

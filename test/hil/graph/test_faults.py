@@ -47,6 +47,8 @@ from rrsa_msgs_py import contract as C
 # Timing-sensitive multi-process tests on 2 shared cores (see the closing note): a failed
 # test is run again up to twice before it counts as failed.
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.flaky(reruns=2)]
+# The tests of one fault domain (fk.DOMAIN_*: held by one test at a time anyway) form a pytest-xdist group:
+# the groups run side by side on the workers, the injected run once for its tests (test/conftest.py).
 
 LOOP_NODES = (C.NODE_ROAD_PROFILE, C.NODE_QUARTER_CAR, C.NODE_COMPENSATOR, C.NODE_BENCH_PLANT, C.NODE_POWER_MONITOR)
 
@@ -132,6 +134,7 @@ def pid_of(out: Path, node: str) -> int:
 
 
 # ---------------------------------------------------------------------------------- 1. node killed
+@pytest.mark.xdist_group('faults-kill')
 @pytest.mark.parametrize('victim', LOOP_NODES)
 def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_step_reached(
     victim: str, tmp_path: Path, ros: Callable[[int], dict[str, str]]
@@ -157,6 +160,7 @@ def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_st
     fk.assert_signals_match(engine(1.0).signals, bag.signals, bag.steps)
 
 
+@pytest.mark.xdist_group('faults-kill')
 def test_the_composed_process_killed_mid_run_ends_the_run_naming_its_nodes_and_the_bag_keeps_every_step_reached(
     tmp_path: Path, ros: Callable[[int], dict[str, str]]
 ) -> None:
@@ -182,6 +186,7 @@ def test_the_composed_process_killed_mid_run_ends_the_run_naming_its_nodes_and_t
 
 
 # ---------------------------------------------------------------------------------- 2. recorder killed
+@pytest.mark.xdist_group('faults-recorder')
 def test_a_recorder_killed_mid_run_fails_the_run_and_the_rebuilt_bag_keeps_all_but_the_last_checkpoint(
     tmp_path: Path, ros: Callable[[int], dict[str, str]]
 ) -> None:
@@ -298,6 +303,7 @@ def injected(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     }
 
 
+@pytest.mark.xdist_group('faults-inject')
 def test_the_run_with_injected_messages_completes_with_the_engine_data(injected: dict[str, Any]) -> None:
     assert injected['code'] == 0, injected['message']
     inj = injected['injected']
@@ -316,6 +322,7 @@ def test_the_run_with_injected_messages_completes_with_the_engine_data(injected:
     assert bag.steps == n
 
 
+@pytest.mark.xdist_group('faults-inject')
 @pytest.mark.parametrize('topic', list(fk.HIL_INPUTS))
 def test_a_nan_on_a_loop_input_is_refused_by_each_receiver_and_reported(injected: dict[str, Any], topic: str) -> None:
     for node in fk.HIL_INPUTS[topic]:
@@ -326,6 +333,7 @@ def test_a_nan_on_a_loop_input_is_refused_by_each_receiver_and_reported(injected
         assert last['level'] == 1 and 'input messages refused' in last['message'], last
 
 
+@pytest.mark.xdist_group('faults-inject')
 @pytest.mark.parametrize('topic', list(fk.HIL_INPUTS))
 def test_a_stale_step_on_a_loop_input_is_refused_by_each_receiver_and_reported(injected: dict[str, Any], topic: str) -> None:
     for node in fk.HIL_INPUTS[topic]:
@@ -337,6 +345,7 @@ def test_a_stale_step_on_a_loop_input_is_refused_by_each_receiver_and_reported(i
         assert got.get('stale step', 0) >= 1 or node == C.NODE_POWER_MONITOR, (node, got)
 
 
+@pytest.mark.xdist_group('faults-inject')
 def test_a_duplicate_road_sample_is_refused_by_the_quarter_car(injected: dict[str, Any]) -> None:
     got = fk.refused(injected['diag'], C.NODE_QUARTER_CAR, C.TOPIC_ROAD)
     # The sample of a step 62 ahead of the clock the monitor saw: normally still held by the
@@ -344,6 +353,7 @@ def test_a_duplicate_road_sample_is_refused_by_the_quarter_car(injected: dict[st
     assert got.get('duplicate step', 0) + got.get('stale step', 0) == 2, got  # + the stale injection
 
 
+@pytest.mark.xdist_group('faults-inject')
 @pytest.mark.parametrize(('topic', 'kind'), [(t, k) for t, k, _ in LAYOUT_FAULTS])
 def test_a_foreign_publisher_with_another_layout_is_refused_counted_and_reported(
     injected: dict[str, Any], topic: str, kind: str
@@ -353,6 +363,7 @@ def test_a_foreign_publisher_with_another_layout_is_refused_counted_and_reported
         assert fk.refused(injected['bag_diag'], node, topic).get('layout or stamp') == 1, (node, kind)
 
 
+@pytest.mark.xdist_group('faults-inject')
 @pytest.mark.parametrize('topic', list(fk.HIL_INPUTS))
 def test_a_foreign_publisher_on_a_loop_input_is_reported_by_each_receiver(injected: dict[str, Any], topic: str) -> None:
     for node in fk.HIL_INPUTS[topic]:
@@ -381,6 +392,7 @@ BAD_PARAMETERS = (
 )
 
 
+@pytest.mark.xdist_group('faults-params')
 def test_invalid_parameters_set_during_a_run_are_refused_and_the_old_values_stay(
     tmp_path: Path, ros: Callable[[int], dict[str, str]]
 ) -> None:
@@ -450,6 +462,7 @@ def test_corrupt_scenario_files_are_refused_with_one_line_and_exit_code_2_by_bot
 
 
 # ---------------------------------------------------------------------------------- 7. Ctrl-C / SIGTERM
+@pytest.mark.xdist_group('faults-signals')
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_ctrl_c_or_sigterm_to_the_run_script_stops_every_node_and_closes_the_bag(
     sig: signal.Signals, tmp_path: Path, ros: Callable[[int], dict[str, str]]
@@ -486,6 +499,7 @@ TRIP_WORDS = {
 }
 
 
+@pytest.mark.xdist_group('faults-trip')
 def test_the_uncompensated_iso_b_run_at_2000_ns_per_m_trips_like_the_engine_and_the_compensated_one_does_not(
     tmp_path: Path, ros: Callable[[int], dict[str, str]]
 ) -> None:
@@ -538,6 +552,7 @@ STALLED_INPUT = {
 }
 
 
+@pytest.mark.xdist_group('faults-watchdog')
 def test_a_stalled_node_fires_the_watchdogs_of_the_others_which_name_the_missing_input(
     tmp_path: Path, ros: Callable[[int], dict[str, str]]
 ) -> None:

@@ -263,7 +263,8 @@ def env(tmp_path: Path) -> Iterator[dict[str, str]]:
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.parametrize('mode', list(MODES))
+# Each layout's ten runs on a pytest-xdist worker of its own: they share nothing (test/conftest.py).
+@pytest.mark.parametrize('mode', [pytest.param(m, marks=pytest.mark.xdist_group(f'interrupts-{m}')) for m in MODES])
 def test_a_run_interrupted_at_any_moment_stops_at_once_and_keeps_a_readable_bag(
     mode: str, tmp_path: Path, env: dict[str, str]
 ) -> None:

@@ -65,6 +65,11 @@ SWEPT = {
     'calibration': ['bench_plant.motor_inertia', 'bench_plant.piston_area', 'bench_plant.oil_volume'],
 }
 
+#: The tests of each module fixture (the sky-hook grid; ``rrsa study all``) on a pytest-xdist worker of their
+#: own, so that the two runs go side by side and each once (test/conftest.py).
+ON_GRID = pytest.mark.xdist_group('studies-grid')
+ON_ALL = pytest.mark.xdist_group('studies-all')
+
 #: The sky-hook result and the folder it was rendered into.
 Grid = tuple[SkyhookResult, Path]
 
@@ -101,6 +106,7 @@ def _g(grid: Grid, key: str) -> np.ndarray:
 # --- sky-hook: trends (rows: c ascending, columns: c_s ascending) ------------------------------
 
 
+@ON_GRID
 def test_comfort_improves_with_sky_hook_damping_at_every_relative_damping(grid: Grid) -> None:
     com = _g(grid, 'comfort_rms')
     assert com.shape == (len(SKYHOOK_C), len(SKYHOOK_CS))
@@ -109,6 +115,7 @@ def test_comfort_improves_with_sky_hook_damping_at_every_relative_damping(grid: 
     assert np.all(com[:, -1] < 0.9 * com[:, 0]), com[:, [0, -1]]  # measured: 0.32-0.83
 
 
+@ON_GRID
 def test_comfort_worsens_with_relative_damping_from_1000_ns_per_m_and_between_the_grid_ends(grid: Grid) -> None:
     com = _g(grid, 'comfort_rms')
     tr = grid[0].trends['ideal']
@@ -120,6 +127,7 @@ def test_comfort_worsens_with_relative_damping_from_1000_ns_per_m_and_between_th
     assert tr['comfort_up_with_c'] >= 0.7, tr
 
 
+@ON_GRID
 def test_road_holding_improves_with_relative_damping(grid: Grid) -> None:
     rh = _g(grid, 'road_holding')
     tr = grid[0].trends['ideal']
@@ -127,6 +135,7 @@ def test_road_holding_improves_with_relative_damping(grid: Grid) -> None:
     assert np.all(rh[-1] < 0.85 * rh[0]), rh[[0, -1]]
 
 
+@ON_GRID
 def test_mean_power_rises_with_relative_damping_at_fixed_sky_hook_damping(grid: Grid) -> None:
     pw = _g(grid, 'mean_power_mech')
     tr = grid[0].trends['ideal']
@@ -134,6 +143,7 @@ def test_mean_power_rises_with_relative_damping_at_fixed_sky_hook_damping(grid: 
     assert np.all(pw[-1] > 1.1 * pw[0]), pw[[0, -1]]
 
 
+@ON_GRID
 def test_trade_off_point_matches_the_spec_table_within_10_percent(grid: Grid) -> None:
     m = grid[0].trade_off['ideal']
     dev = {k: m[k] / SPEC_TRADE_OFF[k] - 1.0 for k in ('comfort_rms', 'road_holding', 'mean_power_mech', 'rrsa_current_rms')}
@@ -142,6 +152,7 @@ def test_trade_off_point_matches_the_spec_table_within_10_percent(grid: Grid) ->
     assert '| **1200 (trade-off)** | **10000** |' in md
 
 
+@ON_GRID
 def test_sky_hook_csv_has_the_swept_parameters_then_the_metric_keys(grid: Grid) -> None:
     header, rows = read_csv(grid[1] / 'skyhook.csv')
     assert header == [*SWEPT['skyhook'], *METRIC_KEYS]
@@ -153,6 +164,7 @@ def test_sky_hook_csv_has_the_swept_parameters_then_the_metric_keys(grid: Grid) 
 # --- every study, through the command line ------------------------------------------------------
 
 
+@ON_ALL
 def test_every_study_writes_its_csv_png_and_markdown_files(all_studies: tuple[Path, Any]) -> None:
     out, _ = all_studies
     for study, names in STUDY_FILES.items():
@@ -166,6 +178,7 @@ def test_every_study_writes_its_csv_png_and_markdown_files(all_studies: tuple[Pa
                 assert '|---|' in p.read_text(), p
 
 
+@ON_ALL
 def test_study_csv_columns_are_swept_parameters_then_metric_keys(all_studies: tuple[Path, Any]) -> None:
     out, _ = all_studies
     for study, swept in SWEPT.items():
@@ -187,6 +200,7 @@ def test_study_csv_columns_are_swept_parameters_then_metric_keys(all_studies: tu
     assert {r['power_monitor.model'] for r in skyrows} == {'ideal', 'loss_map'}
 
 
+@ON_ALL
 def test_progress_goes_to_stderr_and_a_summary_to_stdout(all_studies: tuple[Path, Any]) -> None:
     _, proc = all_studies
     for study in STUDY_FILES:
@@ -197,6 +211,7 @@ def test_progress_goes_to_stderr_and_a_summary_to_stdout(all_studies: tuple[Path
     assert '36/36 done' in proc.stderr  # one line per bench calibration
 
 
+@ON_ALL
 def test_robustness_unsprung_mass_dominates_the_kollmorgen_current(all_studies: tuple[Path, Any]) -> None:
     """|relative change| of the Kollmorgen current RMS for +-10 %, worst of the two signs.
 
@@ -221,6 +236,7 @@ def test_robustness_unsprung_mass_dominates_the_kollmorgen_current(all_studies: 
     assert worst['bench_plant.motor_viscous'] < 1.0, worst  # cg: the bench's largest dissipation
 
 
+@ON_ALL
 def test_robustness_expected_deviation_agrees_with_the_5_s_runs_in_sign(all_studies: tuple[Path, Any]) -> None:
     """Spectral expectation (no road seed) vs the time-domain runs: the same sign for the unsprung
     mass; the unsprung mass the largest expected effect, of 3-5 % (elasticity about -0.35)."""
@@ -243,6 +259,7 @@ def _calibration_rows(out: Path) -> list[dict[str, Any]]:
     return [{k: cell(v) for k, v in r.items()} for r in rows]
 
 
+@ON_ALL
 def test_calibration_sweep_finds_no_bench_giving_the_unsprung_mass_much_more_than_1_over_mu(
     all_studies: tuple[Path, Any],
 ) -> None:
@@ -256,6 +273,7 @@ def test_calibration_sweep_finds_no_bench_giving_the_unsprung_mass_much_more_tha
     assert all(r['bench_bandwidth_hz'] is None for r in rows if not r['bench_stable'])
 
 
+@ON_ALL
 def test_calibrations_reaching_10_percent_pay_with_a_large_f_cut_effect_and_fast_growth(all_studies: tuple[Path, Any]) -> None:
     """Where the unsprung mass moves the current by 10 % or more, f_cut 500 -> 250 Hz cuts it by more
     than half (study: about 28 %) and the pattern-keeping ones grow at more than 2x the study's 1.6 1/s."""
@@ -268,6 +286,7 @@ def test_calibrations_reaching_10_percent_pay_with_a_large_f_cut_effect_and_fast
     assert spec['stability_pattern'] and spec['mu_dev_pct'] < 5.0
 
 
+@ON_ALL
 def test_uncompensated_hil_loop_is_unstable_at_40_kg_and_stable_at_320_kg(all_studies: tuple[Path, Any]) -> None:
     out, _ = all_studies
     _, rows = read_csv(out / 'bode' / 'stability.csv')
@@ -289,6 +308,7 @@ def test_uncompensated_hil_loop_is_unstable_at_40_kg_and_stable_at_320_kg(all_st
     assert all(12.0 < float(r['dominant_frequency_hz']) < 15.0 for r in unstable)
 
 
+@ON_ALL
 def test_sensor_noise_raises_tracking_error_and_current_but_not_comfort(all_studies: tuple[Path, Any]) -> None:
     out, _ = all_studies
     _, (clean, noisy) = read_csv(out / 'noise' / 'noise.csv')
@@ -298,6 +318,7 @@ def test_sensor_noise_raises_tracking_error_and_current_but_not_comfort(all_stud
     assert math.isclose(float(noisy['comfort_rms']), float(clean['comfort_rms']), rel_tol=0.02)
 
 
+@ON_ALL
 def test_tustin_bench_matches_exact_and_forward_euler_departs(all_studies: tuple[Path, Any]) -> None:
     out, _ = all_studies
     _, rows = read_csv(out / 'discrete' / 'discrete.csv')
