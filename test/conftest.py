@@ -39,7 +39,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if item.get_closest_marker('xdist_group') is None:
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split('::', 1)[0]))
-    if config.getvalue('loadgroup'):
+    if getattr(config.option, 'loadgroup', False):
         # A worker under --dist loadgroup: the scheduler groups by a nodeid's "@GROUP" suffix. xdist
         # 3.8 adds it by setting item._nodeid, which pytest 9 no longer reads (a node's id is
         # item._id): done here, on the id pytest reports, as xdist means to.

@@ -33,7 +33,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import brentq
 
 from rrsa_bench_sim.bench import BenchParams
 from rrsa_hil.config.run import RunConfig
@@ -177,6 +176,10 @@ def loop_margins(a: Any, b: Any, c: Any, d: float, dt: float, closed_loop_stable
 
     def lg(fr: float) -> complex:
         return complex(_loop_gain(a, b, c, d, dt, np.array([fr]))[0])
+
+    # Not at module level: rrsa simulate imports this module with the CLI's engine commands;
+    # lazy: scipy.optimize (with scipy.linalg) takes ~1 s to import, only the crossings need brentq
+    from scipy.optimize import brentq
 
     h = _loop_gain(a, b, c, d, dt, f)
     mag = np.log(np.abs(h))
