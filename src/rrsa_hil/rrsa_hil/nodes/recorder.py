@@ -11,8 +11,9 @@ sqlite3 committed), so a SIGKILL of the recorder loses at most those 0.25 s; the
 then rebuilds a complete bag from what is on disk (:mod:`rrsa_hil.bag.repair`).
 The recorder knows the run length: once every per-step topic has all its steps it closes
 the bag and exits 0. If no per-step message arrives for ``stall_timeout`` s (diagnostics and
-parameter events do not count: stalled nodes still send them), or the first one not within
-``start_timeout`` s, it closes the bag, names the topics that stopped and exits
+parameter events do not count: stalled nodes still send them) once every per-step topic has sent
+one, or the loop has not started within ``start_timeout`` s of the recorder's start (a topic without
+its first message: a node still loading), it closes the bag, names the topics that stopped and exits
 :attr:`ExitCode.STALLED` (3). Ctrl-C / SIGTERM close the bag cleanly (exit 130), and so does a
 crash of the node (:meth:`RecorderNode.destroy_node`).
 
@@ -44,7 +45,7 @@ from rrsa_hil.bag.io import BagWriter, describe_disk, is_disk_full
 from rrsa_hil.bag.repair import copy_atomic
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode, describe
-from rrsa_msgs_py.lockstep import LockstepNode, NodeExit, run_node
+from rrsa_msgs_py.lockstep import INTRA, LockstepNode, NodeExit, run_node
 from rrsa_msgs_py.pacing import STEP_TIMES_FILE, PacingError, StepTimes, check_rate
 from rrsa_msgs_py.params import ParameterError
 
@@ -119,13 +120,19 @@ class RecorderNode(LockstepNode):
         #: step, and with ``rate`` > 0 the steps that missed their deadline.
         self.times = StepTimes(self.n_steps, rate)
         self._parts = bytearray(self.n_steps)
-        self.last_rx = time.monotonic()
+        self.last_rx = self.t_created = time.monotonic()
         #: The run's sim time reached, ns: the latest step stamp of a loop topic (the log time of every other message).
         self._sim_ns = [0]
+        #: The subscriptions of the topics that do not count for completion (/clock, damping,
+        #: diagnostics, parameter events), with their callbacks: taken once more before the bag closes.
+        self._others: list[tuple[Any, Any]] = []
         for spec in C.topics_for_mode(self.mode):
             self.writer.add_topic(spec.name, spec.type_name)
             self.counts[spec.name] = 0
-            self.fast_subscription(spec.name, self._callback(spec.name))
+            cb = self._callback(spec.name)
+            sub = self.fast_subscription(spec.name, cb)
+            if spec.name not in self.per_step:
+                self._others.append((sub, cb))
         self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
         self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
         self.get_logger().info(
@@ -188,11 +195,29 @@ class RecorderNode(LockstepNode):
                     if parts[k] == whole:
                         times.complete(k, self.last_rx)
                     if distinct[name] >= n and self.complete():
+                        self.take_the_rest()
                         self.finish(ExitCode.OK)
                 elif not rem and 0 <= k < n:
                     self.duplicates += 1
 
         return on_msg
+
+    def take_the_rest(self) -> None:
+        """Write what the other topics' subscriptions hold already, before the bag closes complete.
+
+        The last loop message completes the run, but a message sent before it on another topic (a
+        node's /diagnostics of step 997, say) travels on a writer of its own and may be waiting in
+        its subscription still: the loop takes the subscriptions one after another. A replay
+        (bag_player) makes sure all it sent before the bag's last step is here by then.
+        """
+        for sub, cb in self._others:
+            if INTRA.local_source(sub.topic_name):
+                continue  # handed over in this process, in publish order: already taken
+            while not self.closed:
+                got = sub.handle.take_message(sub.msg_type, True)
+                if got is None:
+                    break
+                cb(got[0])
 
     def _note_clock(self, t_ns: int) -> None:
         """The second /clock message tells the rate the step driver publishes it at: into the bag's
@@ -227,11 +252,25 @@ class RecorderNode(LockstepNode):
                 tmp.replace(self.stats_file)
             except OSError:
                 tmp.unlink(missing_ok=True)
-        idle = time.monotonic() - self.last_rx
+        now = time.monotonic()
+        idle = now - self.last_rx
         if self.t_first is None:
             if idle > self.start_timeout:
                 self.get_logger().error(
                     f'the run did not start: no loop message for {idle:.1f} s (the nodes log which subscribers they wait for)'
+                )
+                self.finish(ExitCode.STALLED)
+        elif not all(self.counts[t] for t in self.per_step):
+            # Start-up: some node has not sent its first message yet (still loading: the compensator
+            # takes seconds on a loaded machine, a fresh clone compiles every module first) while the
+            # road profile already ran ahead. The loop has not stalled, it has not started: only
+            # start_timeout applies, counted from the recorder's start, as the nodes' watchdogs arm
+            # only once the loop went round.
+            if now - self.t_created > self.start_timeout:
+                silent = [t for t in self.per_step if not self.counts[t]]
+                self.get_logger().error(
+                    f'the run did not start: no message on {", ".join(silent)} {now - self.t_created:.1f} s after '
+                    'the recorder started (the nodes log which subscribers they wait for)'
                 )
                 self.finish(ExitCode.STALLED)
         elif idle > self.stall_timeout:
