@@ -17,7 +17,9 @@ from rrsa_msgs_py import contract as C
 
 def _write(folder: Path, fast: bool, compression: str | None) -> Path:
     bag = folder / 'bag'
-    w = BagWriter(bag, 'mcap', chunk_size=64 * 1024, compression=compression)
+    # No timed flush (flush_interval=None): one after 1 s of wall clock would close a chunk wherever the
+    # writing had got to, a different place in each bag on a loaded machine; the explicit ones below stand in.
+    w = BagWriter(bag, 'mcap', chunk_size=64 * 1024, compression=compression, flush_interval=None)
     for t in (C.TOPIC_MEASURED, C.TOPIC_LOAD_CELL):
         w.add_topic(t, C.topic(t).type_name)
     if not fast:
