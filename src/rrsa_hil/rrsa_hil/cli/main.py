@@ -66,6 +66,12 @@ COMMANDS: dict[str, Command] = {
     ),
     'study': Command('rrsa_hil.cli.study', 'add_arguments', 'cmd_study', "run one of the lab's studies (CSV + PNG + Markdown)"),
     'scenarios': Command('rrsa_hil.cli.sim', 'add_scenarios_arguments', 'cmd_scenarios', 'list the installed scenarios'),
+    'bench-emulator': Command(
+        'rrsa_hil.cli.emulator',
+        'add_arguments',
+        'cmd_bench_emulator',
+        'the bench plant behind the bench link (UDP) on its own wall clock, for bench_io and new I/O units',
+    ),
     'param': Command(
         'rrsa_hil.cli.param',
         '',
