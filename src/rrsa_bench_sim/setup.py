@@ -20,6 +20,7 @@ setup(
     entry_points={
         'console_scripts': [
             'bench_plant = rrsa_bench_sim.bench_plant_node:main',
+            'bench_io = rrsa_bench_sim.bench_io_node:main',
             'power_monitor = rrsa_bench_sim.power_monitor_node:main',
         ],
     },

@@ -35,6 +35,7 @@ from rrsa_msgs_py.timebase import NS_PER_S, STEP_NS, StampError, ns_of_step, ste
 
 from .names import (
     FRAME_BENCH,
+    FRAME_BENCH_IO,
     FRAME_KOLLMORGEN,
     FRAME_LOAD_CELL,
     FRAME_POWER,
@@ -55,6 +56,7 @@ from .topics import (
     T_WRENCH,
     TOPIC_CLOCK,
     TOPIC_DAMPER_FORCE,
+    TOPIC_BENCH_LINK,
     TOPIC_DAMPING,
     TOPIC_KOLLMORGEN_CURRENT,
     TOPIC_LOAD_CELL,
@@ -389,6 +391,7 @@ CODECS: dict[str, CdrLayout] = {
     TOPIC_POWER_ELEC: vector3_layout(FRAME_POWER, x='power', y='energy'),
     TOPIC_POWER_LOSS: vector3_layout(FRAME_POWER, x='power', y='energy'),
     TOPIC_DAMPING: vector3_layout(FRAME_BENCH, x='damping', y='step', z='previous'),
+    TOPIC_BENCH_LINK: vector3_layout(FRAME_BENCH_IO, x='round_trip', y='misses', z='status'),
 }
 
 

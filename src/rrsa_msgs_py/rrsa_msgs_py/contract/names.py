@@ -8,6 +8,8 @@ NODE_QUARTER_CAR = 'quarter_car'
 NODE_COMPENSATOR = 'compensator'
 NODE_RRSA_CONTROLLER = 'rrsa_controller'
 NODE_BENCH_PLANT = 'bench_plant'
+#: The real bench's I/O node (a managed node), in bench_plant's place when the bench is in the loop.
+NODE_BENCH_IO = 'bench_io'
 NODE_POWER_MONITOR = 'power_monitor'
 NODE_RECORDER = 'recorder'
 
@@ -17,6 +19,7 @@ NODE_PACKAGES: dict[str, str] = {
     NODE_COMPENSATOR: 'rrsa_compensator',
     NODE_RRSA_CONTROLLER: 'rrsa_compensator',
     NODE_BENCH_PLANT: 'rrsa_bench_sim',
+    NODE_BENCH_IO: 'rrsa_bench_sim',
     NODE_POWER_MONITOR: 'rrsa_bench_sim',
     NODE_RECORDER: 'rrsa_hil',
 }
@@ -41,3 +44,4 @@ FRAME_QUARTER_CAR = 'quarter_car'
 FRAME_KOLLMORGEN = 'kollmorgen'
 FRAME_POWER = 'power_monitor'
 FRAME_BENCH = 'bench_plant'
+FRAME_BENCH_IO = 'bench_io'

@@ -8,6 +8,7 @@ from typing import Any
 from .builders import msg_class
 from .names import (
     MODES,
+    NODE_BENCH_IO,
     NODE_BENCH_PLANT,
     NODE_COMPENSATOR,
     NODE_POWER_MONITOR,
@@ -31,6 +32,7 @@ TOPIC_POWER_MECH = '/power/mech'
 TOPIC_POWER_ELEC = '/power/elec'
 TOPIC_POWER_LOSS = '/power/loss'
 TOPIC_DAMPING = '/bench/damping'
+TOPIC_BENCH_LINK = '/bench/link'
 TOPIC_DIAGNOSTICS = '/diagnostics'
 TOPIC_PARAMETER_EVENTS = '/parameter_events'
 
@@ -117,7 +119,7 @@ TOPICS: tuple[TopicSpec, ...] = (
         TOPIC_KOLLMORGEN_CURRENT,
         T_VECTOR3,
         (NODE_COMPENSATOR,),
-        (NODE_BENCH_PLANT,) + _ALL,
+        (NODE_BENCH_PLANT, NODE_BENCH_IO) + _ALL,
         'x: commanded current A (after saturation); y: unsaturated demand A; z: compensated target rad',
         'Kollmorgen current command (PID + compensator).',
         modes=('hil',),
@@ -125,7 +127,7 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(
         TOPIC_MEASURED,
         T_JOINT_STATE,
-        (NODE_BENCH_PLANT,),
+        (NODE_BENCH_PLANT, NODE_BENCH_IO),
         (NODE_COMPENSATOR, f'{NODE_POWER_MONITOR} (hil)') + _ALL,
         "joint 'rrsa': position theta_out rad; velocity rad/s; effort N m",
         'Measured bench rotation (piston position / tau_bench, with sensor noise), speed, torque.',
@@ -134,7 +136,7 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(
         TOPIC_LOAD_CELL,
         T_WRENCH,
-        (NODE_BENCH_PLANT,),
+        (NODE_BENCH_PLANT, NODE_BENCH_IO),
         (NODE_QUARTER_CAR,) + _ALL,
         "force.x: load-cell force N (frame 'load_cell'); other components 0",
         'Load-cell force (with noise); the quarter car applies F_lc * tau_bench / tau_qc.',
@@ -152,7 +154,7 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(
         TOPIC_RRSA_CURRENT,
         T_VECTOR3,
-        (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER),
+        (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER, NODE_BENCH_IO),
         _ALL,
         'x: RRSA machine current A; y, z: 0',
         'RRSA current imposed by the MPPM damping law (bench_plant in hil, rrsa_controller in vehicle).',
@@ -184,12 +186,23 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(
         TOPIC_DAMPING,
         T_VECTOR3,
-        (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER),
+        (NODE_BENCH_PLANT, NODE_RRSA_CONTROLLER, NODE_BENCH_IO),
         (NODE_RECORDER, NODE_COMPENSATOR),
         'stamp: step the value acts from; x: damping Ns/m; y: that step; z: previous damping Ns/m',
         'Active damping: one message at step 0 and one per accepted change.',
         qos='latched',
         per_step=False,
+    ),
+    TopicSpec(
+        TOPIC_BENCH_LINK,
+        T_VECTOR3,
+        (NODE_BENCH_IO,),
+        _ALL,
+        'x: round trip s (command out -> the measurement that applied it; -1 unknown); '
+        'y: missed deadlines so far; z: bench status bits',
+        'The bench link at step k, one per step in a run with the real bench (or its emulator) in the loop.',
+        per_step=False,
+        modes=('hil',),
     ),
     TopicSpec(
         TOPIC_DIAGNOSTICS,

@@ -1,0 +1,400 @@
+"""bench_io against the bench emulator: real processes on localhost UDP, the lifecycle through its
+standard services (as ``ros2 lifecycle`` calls them), the loop closed by a stand-in compensator in
+the test (a PID-like law on the measured rotation), checked against the bench plant stepped in-process.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import re
+import signal
+import socket
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import graphkit as gk
+import pytest
+from numpy.testing import assert_allclose
+
+from rrsa_bench_sim import benchlink as bl
+from rrsa_bench_sim.bench import BenchParams, BenchPlant
+from rrsa_bench_sim.emulator import read_log
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.timebase import DT
+
+pytestmark = pytest.mark.ros
+
+BENCH_IO = str(gk.ROOT / 'install' / 'rrsa_bench_sim' / 'lib' / 'rrsa_bench_sim' / 'bench_io')
+
+
+def law(k: int, theta: float) -> float:
+    """The stand-in compensator: a proportional law (error in degrees) on a 5 Hz sine reference, A."""
+    ref = 0.02 * math.sin(2 * math.pi * 5.0 * k * DT)
+    return max(-90.0, min(90.0, 3.0 * (ref - theta) * 180.0 / math.pi))
+
+
+@contextmanager
+def emulator(tmp: Path, rate: float, lockstep: bool = True) -> Iterator[tuple[subprocess.Popen[bytes], int, Path]]:
+    """``rrsa bench-emulator`` on a free port; (process, port, log path)."""
+    log = tmp / 'emulator.csv'
+    err = tmp / 'emulator.err'
+    cmd = [gk.PYTHON, '-m', 'rrsa_hil.cli.main', 'bench-emulator', '--port', '0', '--rate', str(rate), '--log', str(log)]
+    if lockstep:
+        cmd.append('--lockstep-check')
+    with err.open('wb') as ef:
+        p = subprocess.Popen(cmd, stderr=ef, start_new_session=True)
+    try:
+        gk.wait_log(err, 'listening on', timeout=60.0, alive=gk.procs_alive([p]))
+        port = int(re.search(r'listening on 127\.0\.0\.1:(\d+)', err.read_text()).group(1))  # type: ignore[union-attr]
+        yield p, port, log
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@contextmanager
+def bench_io(tmp: Path, env: dict[str, str], port: int, duration: float, **params: Any) -> Iterator[subprocess.Popen[bytes]]:
+    args = {'bench': f'udp://127.0.0.1:{port}', 'duration': duration, 'measured_subscribers': 1, 'load_cell_subscribers': 0}
+    args.update(params)
+    ros_args = [a for k, v in args.items() for a in ('-p', f'{k}:={json.dumps(v) if isinstance(v, bool) else v}')]
+    with (tmp / 'bench_io.err').open('wb') as ef:
+        p = subprocess.Popen([BENCH_IO, '--ros-args', *ros_args], stderr=ef, stdout=ef, env=env, start_new_session=True)
+    try:
+        yield p
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def summary(tmp: Path) -> dict[str, Any]:
+    """bench_io's closing line (JSON)."""
+    text = (tmp / 'bench_io.err').read_text()
+    lines = [ln for ln in text.splitlines() if ln.startswith('bench_io: {')]
+    assert lines, f'no summary in the bench_io log:\n{text[-3000:]}'
+    return json.loads(lines[-1][len('bench_io: ') :])
+
+
+@dataclass
+class Loop:
+    """The test's ROS side: the stand-in compensator and the lifecycle clients of /bench_io."""
+
+    node: Any
+    executor: Any
+    measured: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    link: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    diag: list[Any] = field(default_factory=list)
+    answer: bool = True
+
+    def spin_until(self, cond: Callable[[], bool], timeout: float, what: str) -> None:
+        end = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > end:
+                pytest.fail(f'timed out after {timeout:g} s waiting for {what}')
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, client: Any, request: Any, timeout: float = 20.0) -> Any:
+        assert client.wait_for_service(timeout_sec=timeout), f'no service {client.srv_name}'
+        fut = client.call_async(request)
+        self.spin_until(fut.done, timeout, f'the answer of {client.srv_name}')
+        return fut.result()
+
+    def state(self) -> str:
+        from lifecycle_msgs.srv import GetState
+
+        return str(self.call(self.get_state, GetState.Request()).current_state.label)
+
+    def transition(self, label: str) -> bool:
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        req = ChangeState.Request()
+        req.transition = Transition(id=getattr(Transition, f'TRANSITION_{label.upper()}'))
+        return bool(self.call(self.change_state, req).success)
+
+
+@contextmanager
+def loop_node() -> Iterator[Loop]:
+    import rclpy
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from rclpy.executors import SingleThreadedExecutor
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('compensator', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    lp = Loop(node, ex)
+    meas, cur, lnk = (C.topic(t) for t in (C.TOPIC_MEASURED, C.TOPIC_KOLLMORGEN_CURRENT, C.TOPIC_BENCH_LINK))
+    pub = node.create_publisher(cur.msg_class, cur.name, C.qos_profile(cur.qos_spec))
+    dec_m, enc_c, dec_l = C.CODECS[meas.name].decode, C.CODECS[cur.name].encode, C.CODECS[lnk.name].decode
+
+    def on_measured(buf: bytes) -> None:
+        k, theta, omega, torque = dec_m(buf)
+        lp.measured[k] = (theta, omega, torque)
+        if lp.answer:
+            i = law(k, theta)
+            pub.publish(enc_c(k, current=i, current_request=i))
+
+    def on_link(buf: bytes) -> None:
+        k, *vals = dec_l(buf)
+        lp.link[k] = tuple(vals[:3])  # type: ignore[assignment]
+
+    node.create_subscription(meas.msg_class, meas.name, on_measured, C.qos_profile(meas.qos_spec), raw=True)
+    node.create_subscription(lnk.msg_class, lnk.name, on_link, C.qos_profile(lnk.qos_spec), raw=True)
+    dg = C.topic(C.TOPIC_DIAGNOSTICS)
+    node.create_subscription(dg.msg_class, dg.name, lp.diag.append, C.qos_profile(dg.qos_spec))
+    lp.change_state = node.create_client(ChangeState, f'/{C.NODE_BENCH_IO}/change_state')  # type: ignore[attr-defined]
+    lp.get_state = node.create_client(GetState, f'/{C.NODE_BENCH_IO}/get_state')  # type: ignore[attr-defined]
+    try:
+        yield lp
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def engine_values(n: int, params: BenchParams | None = None) -> list[tuple[float, float, float]]:
+    """(theta_out, omega_out, torque) of steps 0..n-1: the bench plant stepped in-process with :func:`law`."""
+    plant = BenchPlant(params or BenchParams(), DT)
+    out = []
+    for k in range(n):
+        s = plant.output()
+        out.append((s.theta_out, s.omega_out, s.rrsa_torque))
+        plant.advance(law(k, s.theta_out))
+    return out
+
+
+def test_configure_activate_run_equals_the_plant_in_lockstep_and_the_drive_is_enabled_only_when_active(
+    tmp_path: Path, ros_env: dict[str, str]
+) -> None:
+    duration = 0.1  # 401 steps, 2 s at the emulator's rate 0.05
+    # The bench in its lockstep check waits for each command: a deadline of 50 periods (250 ms) after
+    # the command is missed only by a stalled emulator or bench_io (the machine's load), not the graph.
+    with (
+        emulator(tmp_path, 0.05) as (emu, port, log),
+        bench_io(tmp_path, ros_env, port, duration, deadline_periods=50.0) as bio,
+        loop_node() as lp,
+    ):
+        assert lp.state() == 'unconfigured'
+        assert lp.transition('configure')
+        assert lp.state() == 'inactive'
+        # Linked, not enabled: the emulator ticks with the drive disabled.
+        lp.spin_until(lambda: log.exists() and log.stat().st_size > 2000, 30.0, 'the emulator log')
+        assert lp.transition('activate')
+        assert lp.state() == 'active'
+        n = int(round(duration / DT)) + 1
+        lp.spin_until(lambda: len(lp.measured) >= n, 60.0, f'{n} measured steps')
+        lp.spin_until(lambda: bio.poll() is not None, 30.0, 'bench_io to leave after its run')
+        assert bio.returncode == 0
+    s = summary(tmp_path)
+    assert s['misses'] == 0 and s['stale_commands'] == 0 and s['refused'] == {}, s
+    got = [lp.measured[k] for k in range(n)]
+    want = engine_values(n)
+    assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    assert max(abs(v[0]) for v in got) > 0.005  # the loop moved the bench
+    assert all(lp.link[k][1] == 0.0 for k in range(n))  # no miss at any step
+    assert all(int(lp.link[k][2]) & bl.Status.ENABLED for k in range(1, n))
+    # The emulator's log: disabled (current zero) until activate, enabled after; each enabled tick
+    # applied the command of the tick before (lockstep check).
+    cols = read_log(log)
+    status = [int(v) for v in cols['status']]
+    first_on = next(i for i, st in enumerate(status) if st & bl.Status.ENABLED)
+    assert first_on > 20
+    assert all(cols['current'][i] == 0.0 for i in range(first_on))
+    rtt = [lp.link[k][0] for k in range(1, n)]
+    assert all(0.0 < r < 0.05 for r in rtt), 'a round trip is missing or longer than 10 periods'
+
+
+def test_configure_fails_naming_the_bench_when_nobody_answers(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]  # bound, silent: nobody answers the handshake
+        with bench_io(tmp_path, ros_env, port, 1.0, handshake_timeout=0.5), loop_node() as lp:
+            assert lp.state() == 'unconfigured'
+            assert not lp.transition('configure')
+            assert lp.state() == 'unconfigured'
+            assert not lp.transition('activate')  # never enabled outside configure/activate
+    text = (tmp_path / 'bench_io.err').read_text()
+    assert f'no answer from the bench at 127.0.0.1:{port} to the handshake within 0.5 s' in text
+
+
+class Proxy:
+    """A bad network between bench_io and the emulator: forwards both ways and, bench -> bench_io,
+    injects garbage, short and corrupted datagrams, duplicates some measurements and swaps others."""
+
+    def __init__(self, bench_port: int) -> None:
+        self.bench = ('127.0.0.1', bench_port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(('127.0.0.1', 0))
+        self.sock.settimeout(0.05)
+        self.up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.up.bind(('127.0.0.1', 0))
+        self.up.connect(self.bench)
+        self.up.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.client: tuple[str, int] | None = None
+        self.sent = {'magic': 0, 'short': 0, 'crc': 0, 'duplicate': 0, 'reordered': 0}
+        self.rng = random.Random(11)
+        self.stop = threading.Event()
+        self.threads = [threading.Thread(target=f, daemon=True) for f in (self._down, self._upward)]
+        self.measurements = 0
+        for t in self.threads:
+            t.start()
+
+    def _upward(self) -> None:
+        while not self.stop.is_set():
+            with suppress(TimeoutError, OSError):
+                data, addr = self.sock.recvfrom(2048)
+                self.client = addr
+                self.up.send(data)
+
+    def _down(self) -> None:
+        held: bytes | None = None
+        while not self.stop.is_set():
+            try:
+                data = self.up.recv(2048)
+            except (TimeoutError, OSError):
+                continue
+            if self.client is None:
+                continue
+            send = self.sock.sendto
+            if bl.decode(data).header.kind != bl.Kind.MEASUREMENT:
+                send(data, self.client)
+                continue
+            self.measurements += 1
+            if held is not None:  # swapped: the later one first, the earlier one is then reordered
+                send(data, self.client)
+                send(held, self.client)
+                self.sent['reordered'] += 1
+                held = None
+                continue
+            r = self.rng.random()
+            if self.measurements < 200 or r > 0.10:
+                send(data, self.client)
+            elif r < 0.02:
+                send(bytes(self.rng.getrandbits(8) for _ in range(100)), self.client)
+                self.sent['magic'] += 1
+                send(data, self.client)
+            elif r < 0.04:
+                send(data[:37], self.client)
+                self.sent['short'] += 1
+                send(data, self.client)
+            elif r < 0.06:
+                bad = bytearray(data)
+                bad[50] ^= 0x5A
+                send(bytes(bad), self.client)
+                self.sent['crc'] += 1
+                send(data, self.client)
+            elif r < 0.08:
+                send(data, self.client)
+                send(data, self.client)
+                self.sent['duplicate'] += 1
+            else:
+                held = data
+
+    def close(self) -> None:
+        self.stop.set()
+        for t in self.threads:
+            t.join(2.0)
+        self.sock.close()
+        self.up.close()
+
+
+def test_garbage_short_corrupted_duplicated_and_reordered_datagrams_are_counted_and_discarded(
+    tmp_path: Path, ros_env: dict[str, str]
+) -> None:
+    duration = 0.5  # 2001 steps, 8 s at rate 0.25
+    with emulator(tmp_path, 0.25, lockstep=False) as (emu, port, log):
+        proxy = Proxy(port)
+        try:
+            with bench_io(tmp_path, ros_env, proxy.port, duration, miss_limit=8) as bio, loop_node() as lp:
+                assert lp.transition('configure') and lp.transition('activate')
+                n = int(round(duration / DT)) + 1
+                lp.spin_until(lambda: bio.poll() is not None, 90.0, 'bench_io to complete its run')
+                assert bio.returncode == 0
+        finally:
+            proxy.close()
+    s = summary(tmp_path)
+    sent = proxy.sent
+    assert min(sent.values()) >= 3, sent  # each kind was injected
+    assert s['step'] == n - 1
+    refused = s['refused']
+    assert refused.get('magic', 0) == sent['magic']
+    assert refused.get('short', 0) == sent['short']
+    assert refused.get('crc', 0) == sent['crc']
+    assert refused.get('duplicate', 0) == sent['duplicate']
+    # A swapped pair: the earlier datagram comes second and is refused; it was held as a miss meanwhile.
+    assert refused.get('reordered', 0) + refused.get('late', 0) == sent['reordered']
+    assert s['misses'] >= sent['reordered']
+    assert sorted(lp.measured) == list(range(n))
+
+
+def test_the_emulator_killed_trips_bench_io_after_4_misses_naming_the_bench(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    with emulator(tmp_path, 0.25, lockstep=False) as (emu, port, log), bench_io(tmp_path, ros_env, port, 10.0) as bio:
+        with loop_node() as lp:
+            assert lp.transition('configure') and lp.transition('activate')
+            lp.spin_until(lambda: len(lp.measured) > 400, 60.0, '400 measured steps')
+            emu.send_signal(signal.SIGKILL)
+            emu.wait()
+            cause = f'no measurement from the bench at 127.0.0.1:{port} for 4.0 ms (4 periods)'
+            lp.spin_until(
+                lambda: any(st.message == f'TRIP: {cause}' for d in lp.diag for st in d.status), 30.0, 'the TRIP diagnostics'
+            )
+            lp.spin_until(lambda: lp.state() == 'inactive', 10.0, 'bench_io inactive after the trip')
+            last = max(lp.measured)
+            # The four held steps are the last published; each counted a miss.
+            misses = [lp.link[k][1] for k in range(last - 4, last + 1)]
+            assert [b - a for a, b in zip(misses, misses[1:])] == [1.0, 1.0, 1.0, 1.0]
+            assert lp.measured[last] == lp.measured[last - 4]
+        assert bio.poll() is None  # exit_on_trip false: it waits, inactive, to be cleaned up
+    assert 'TRIP: ' + cause in (tmp_path / 'bench_io.err').read_text()
+
+
+@pytest.mark.slow
+def test_deactivate_mid_run_zeroes_the_current_at_the_next_period_and_activate_resumes(
+    tmp_path: Path, ros_env: dict[str, str]
+) -> None:
+    duration = 1.5  # 6001 steps, 24 s at rate 0.25
+    with emulator(tmp_path, 0.25, lockstep=False) as (emu, port, log), bench_io(tmp_path, ros_env, port, duration) as bio:
+        with loop_node() as lp:
+            assert lp.transition('configure') and lp.transition('activate')
+            lp.spin_until(lambda: len(lp.measured) > 1000, 60.0, '1000 measured steps')
+            assert lp.transition('deactivate')
+            k_off = max(lp.measured)
+            assert lp.state() == 'inactive'
+            lp.spin_until(lambda: max(lp.measured) > k_off + 1000, 60.0, '1000 more steps')
+            assert lp.transition('activate')
+            k_on = max(lp.measured)
+            lp.spin_until(lambda: bio.poll() is not None, 60.0, 'bench_io to complete its run')
+    cols = read_log(log)
+    tick0 = int(re.search(r'starting at bench tick (\d+)', (tmp_path / 'bench_io.err').read_text()).group(1))  # type: ignore[union-attr]
+    n0 = cols['tick'].index(float(tick0))
+    enabled = [bool(int(v) & bl.Status.ENABLED) for v in cols['status']]
+    cur = cols['current']
+    # The first disabled tick after the run started: no later than the tick after the step at which
+    # the deactivate answer came back; current zero from there until activate, the law's after.
+    off = next(i for i in range(n0 + 10, len(enabled)) if not enabled[i])
+    on = next(i for i in range(off, len(enabled)) if enabled[i])
+    assert int(cols['tick'][off]) <= tick0 + k_off + 2
+    assert cur[off - 1] != 0.0
+    assert all(c == 0.0 for c in cur[off:on])
+    assert int(cols['tick'][on]) <= tick0 + k_on + 2
+    assert sum(1 for c in cur[on : on + 500] if c != 0.0) > 490
