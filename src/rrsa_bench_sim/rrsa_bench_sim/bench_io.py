@@ -112,6 +112,8 @@ class BenchLink:
         #: Graph step -> wall clock its command went out (the last few).
         self.sent_ns: dict[int, int] = {}
         self.latest_tick: int | None = None
+        #: Whether the node commands the drive enabled (a fault the bench reports then trips the link).
+        self.enabled = False
 
     # ------------------------------------------------------------------------------ set-up
     def open(self) -> None:
@@ -267,6 +269,7 @@ class BenchLink:
         """Send the command of graph step ``j`` (zero current when not ``enable``)."""
         assert self.n0 is not None
         now = time.monotonic_ns()
+        self.enabled = enable
         self.sent_ns[j] = now
         self.sent_ns.pop(j - 64, None)
         self._send(bl.encode_command(self._next_seq(), now, self.n0 + j, current if enable else 0.0, damping, enable))
@@ -274,6 +277,7 @@ class BenchLink:
     def disable(self, damping: float) -> None:
         """Zero current, drive disabled, now (a command of the latest tick seen)."""
         step = self.latest_tick if self.latest_tick is not None else 0
+        self.enabled = False
         self._send(bl.encode_command(self._next_seq(), time.monotonic_ns(), step, 0.0, damping, False))
 
     def next_step(self) -> list[StepOut]:
@@ -308,6 +312,13 @@ class BenchLink:
                 return out
         j = self.j
         tick = self.n0 + j
+        if m.status & bl.Status.FAULT_NO_COMMAND and self.enabled:
+            self.last = m
+            self.j = j + 1
+            out.append(
+                StepOut(j, m, False, math.nan, self.counters.misses, m.status, f'the drive at the bench {self.name} faulted (no command in time)')
+            )
+            return out
         if m.answers != tick - 1:
             self.counters.stale += 1
         self.counters.consecutive = 0

@@ -31,7 +31,9 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 
@@ -44,6 +46,7 @@ from . import benchlink as bl
 from .bench import BenchParams
 from .bench_io import BenchIoError, BenchIoParams, BenchLink, Counters, StepOut
 
+RCLError = _rclpy_impl.RCLError
 #: Step 0 waits this long after its subscribers are there (endpoint matching completes after discovery).
 START_SETTLE_S = 0.3
 DIAG_PERIOD_S = 1.0
@@ -116,6 +119,17 @@ class BenchIoNode(LifecycleNode):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------------ lifecycle
+    def _LifecycleNodeMixin__on_change_state(self, req: Any, resp: Any) -> Any:  # noqa: N802 (rclpy's name)
+        # rclpy lets the state machine's error on a transition invalid in the current state (activate
+        # while unconfigured) escape the service callback, which ends the node; rclcpp answers
+        # success = false, and so does this.
+        try:
+            return super()._LifecycleNodeMixin__on_change_state(req, resp)  # type: ignore[misc]
+        except RCLError as exc:
+            self.get_logger().warning(f'transition {req.transition.id} {req.transition.label!r} refused: {exc}')
+            resp.success = False
+            return resp
+
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         link = BenchLink(self.params)
         try:
@@ -286,10 +300,23 @@ class BenchIoNode(LifecycleNode):
             self.publish_diagnostics()
             if self.params.exit_when_done and self.exit_code is None:
                 self.get_logger().info(f'run complete ({self.n_steps} steps): leaving')
+                self.flush_outputs()
                 self.exit_code = ExitCode.OK
         if now - self._last_diag > DIAG_PERIOD_S:
             self._last_diag = now
             self.publish_diagnostics()
+
+    def flush_outputs(self, timeout: float = 5.0) -> None:
+        """Wait (``timeout`` s at most in all) until the subscribers (the recorder) hold every sample."""
+        end = time.monotonic() + timeout
+        for pub in [*self.pubs.values(), self.pub_diag]:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                pub.wait_for_all_acked(Duration(seconds=left))
+            except RCLError:
+                return
 
     # ------------------------------------------------------------------------ report
     def summary(self) -> dict[str, Any]:

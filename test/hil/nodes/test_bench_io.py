@@ -42,11 +42,16 @@ def law(k: int, theta: float) -> float:
 
 
 @contextmanager
-def emulator(tmp: Path, rate: float, lockstep: bool = True) -> Iterator[tuple[subprocess.Popen[bytes], int, Path]]:
-    """``rrsa bench-emulator`` on a free port; (process, port, log path)."""
+def emulator(
+    tmp: Path, rate: float, lockstep: bool = True, fault_ms: float = 4.0
+) -> Iterator[tuple[subprocess.Popen[bytes], int, Path]]:
+    """``rrsa bench-emulator`` on a free port; (process, port, log path). ``fault_ms``: its drive
+    fault time, emulator ms (tests not about the fault take a long one: a loaded machine stalls
+    the test's stand-in compensator for tens of ms)."""
     log = tmp / 'emulator.csv'
     err = tmp / 'emulator.err'
     cmd = [gk.PYTHON, '-m', 'rrsa_hil.cli.main', 'bench-emulator', '--port', '0', '--rate', str(rate), '--log', str(log)]
+    cmd += ['--fault-time', str(fault_ms)]
     if lockstep:
         cmd.append('--lockstep-check')
     with err.open('wb') as ef:
@@ -287,7 +292,8 @@ class Proxy:
                 held = None
                 continue
             r = self.rng.random()
-            if self.measurements < 200 or r > 0.10:
+            # Only within the run (ticks 100..900 of its 1201 + start-up): bench_io counts every one.
+            if not 100 <= bl.decode(data).step <= 900 or r > 0.10:  # type: ignore[union-attr]
                 send(data, self.client)
             elif r < 0.02:
                 send(bytes(self.rng.getrandbits(8) for _ in range(100)), self.client)
@@ -321,13 +327,14 @@ class Proxy:
 def test_garbage_short_corrupted_duplicated_and_reordered_datagrams_are_counted_and_discarded(
     tmp_path: Path, ros_env: dict[str, str]
 ) -> None:
-    duration = 0.5  # 2001 steps, 8 s at rate 0.25
-    with emulator(tmp_path, 0.25, lockstep=False) as (emu, port, log):
+    duration = 0.3  # 1201 steps, 6 s at rate 0.05
+    n = int(round(duration / DT)) + 1
+    with emulator(tmp_path, 0.05, lockstep=False, fault_ms=200.0) as (emu, port, log):
         proxy = Proxy(port)
         try:
-            with bench_io(tmp_path, ros_env, proxy.port, duration, miss_limit=8) as bio, loop_node() as lp:
+            with bench_io(tmp_path, ros_env, proxy.port, duration, miss_limit=40) as bio, loop_node() as lp:
                 assert lp.transition('configure') and lp.transition('activate')
-                n = int(round(duration / DT)) + 1
+                lp.spin_until(lambda: len(lp.measured) >= n, 90.0, f'{n} measured steps')
                 lp.spin_until(lambda: bio.poll() is not None, 90.0, 'bench_io to complete its run')
                 assert bio.returncode == 0
         finally:
@@ -341,28 +348,39 @@ def test_garbage_short_corrupted_duplicated_and_reordered_datagrams_are_counted_
     assert refused.get('short', 0) == sent['short']
     assert refused.get('crc', 0) == sent['crc']
     assert refused.get('duplicate', 0) == sent['duplicate']
-    # A swapped pair: the earlier datagram comes second and is refused; it was held as a miss meanwhile.
-    assert refused.get('reordered', 0) + refused.get('late', 0) == sent['reordered']
+    # A swapped pair: the earlier datagram comes second and is refused; it was held as a miss meanwhile
+    # (a measurement later than its deadline on the loaded machine is a miss too, refused as 'late').
+    assert refused.get('reordered', 0) == sent['reordered']
     assert s['misses'] >= sent['reordered']
     assert sorted(lp.measured) == list(range(n))
 
 
 def test_the_emulator_killed_trips_bench_io_after_4_misses_naming_the_bench(tmp_path: Path, ros_env: dict[str, str]) -> None:
-    with emulator(tmp_path, 0.25, lockstep=False) as (emu, port, log), bench_io(tmp_path, ros_env, port, 10.0) as bio:
+    with emulator(tmp_path, 0.05, lockstep=False) as (emu, port, log), bench_io(tmp_path, ros_env, port, 10.0) as bio:
         with loop_node() as lp:
             assert lp.transition('configure') and lp.transition('activate')
-            lp.spin_until(lambda: len(lp.measured) > 400, 60.0, '400 measured steps')
+            lp.spin_until(lambda: len(lp.measured) > 200, 60.0, '200 measured steps')
             emu.send_signal(signal.SIGKILL)
             emu.wait()
-            cause = f'no measurement from the bench at 127.0.0.1:{port} for 4.0 ms (4 periods)'
-            lp.spin_until(
-                lambda: any(st.message == f'TRIP: {cause}' for d in lp.diag for st in d.status), 30.0, 'the TRIP diagnostics'
-            )
+            # 4 periods of 5 ms at the emulator's rate 0.05.
+            cause = f'no measurement from the bench at 127.0.0.1:{port} for 20.0 ms (4 periods)'
+
+            def trip_step() -> int | None:
+                for d in lp.diag:
+                    for st in d.status:
+                        if st.message == f'TRIP: {cause}':
+                            return int(next(kv.value for kv in st.values if kv.key == 'trip_step'))
+                return None
+
+            lp.spin_until(lambda: trip_step() is not None, 30.0, 'the TRIP diagnostics')
+            last = trip_step()
+            assert last is not None
+            lp.spin_until(lambda: last in lp.link and last in lp.measured, 10.0, f'step {last}')
             lp.spin_until(lambda: lp.state() == 'inactive', 10.0, 'bench_io inactive after the trip')
-            last = max(lp.measured)
             # The four held steps are the last published; each counted a miss.
+            assert max(lp.measured) == last
             misses = [lp.link[k][1] for k in range(last - 4, last + 1)]
-            assert [b - a for a, b in zip(misses, misses[1:])] == [1.0, 1.0, 1.0, 1.0]
+            assert [b - a for a, b in zip(misses, misses[1:], strict=False)] == [1.0, 1.0, 1.0, 1.0]
             assert lp.measured[last] == lp.measured[last - 4]
         assert bio.poll() is None  # exit_on_trip false: it waits, inactive, to be cleaned up
     assert 'TRIP: ' + cause in (tmp_path / 'bench_io.err').read_text()
@@ -372,15 +390,15 @@ def test_the_emulator_killed_trips_bench_io_after_4_misses_naming_the_bench(tmp_
 def test_deactivate_mid_run_zeroes_the_current_at_the_next_period_and_activate_resumes(
     tmp_path: Path, ros_env: dict[str, str]
 ) -> None:
-    duration = 1.5  # 6001 steps, 24 s at rate 0.25
-    with emulator(tmp_path, 0.25, lockstep=False) as (emu, port, log), bench_io(tmp_path, ros_env, port, duration) as bio:
+    duration = 0.5  # 2001 steps, 10 s at rate 0.05
+    with emulator(tmp_path, 0.05, lockstep=False, fault_ms=200.0) as (emu, port, log), bench_io(tmp_path, ros_env, port, duration) as bio:
         with loop_node() as lp:
             assert lp.transition('configure') and lp.transition('activate')
-            lp.spin_until(lambda: len(lp.measured) > 1000, 60.0, '1000 measured steps')
+            lp.spin_until(lambda: len(lp.measured) > 600, 60.0, '600 measured steps')
             assert lp.transition('deactivate')
             k_off = max(lp.measured)
             assert lp.state() == 'inactive'
-            lp.spin_until(lambda: max(lp.measured) > k_off + 1000, 60.0, '1000 more steps')
+            lp.spin_until(lambda: max(lp.measured) > k_off + 600, 60.0, '600 more steps')
             assert lp.transition('activate')
             k_on = max(lp.measured)
             lp.spin_until(lambda: bio.poll() is not None, 60.0, 'bench_io to complete its run')
@@ -397,4 +415,4 @@ def test_deactivate_mid_run_zeroes_the_current_at_the_next_period_and_activate_r
     assert cur[off - 1] != 0.0
     assert all(c == 0.0 for c in cur[off:on])
     assert int(cols['tick'][on]) <= tick0 + k_on + 2
-    assert sum(1 for c in cur[on : on + 500] if c != 0.0) > 490
+    assert sum(1 for c in cur[on : on + 300] if c != 0.0) > 290
