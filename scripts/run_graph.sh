@@ -7,6 +7,8 @@
 # --live: also serve the run on a Foxglove WebSocket (ws://localhost:PORT, default 8765; README "Watch a run live").
 # Across hosts (README "A graph across hosts"): --nodes NAME[,NAME...] runs only those nodes here, --peers ADDR[,ADDR...]
 # discovers those hosts too (ROS_STATIC_PEERS), --discovery subnet the whole LAN, --domain N the ROS domain (the same on each host).
+# --bench udp://HOST:PORT: the real bench in the loop (bench_io, a managed node, in bench_plant's place); --bench emulator starts
+# rrsa bench-emulator here at --rate (1.0 = 4 kHz), --lockstep-check its deterministic mode (docs/bench-in-the-loop.md).
 # Relative paths (a scenario file, --out) are taken from the directory it is called from.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

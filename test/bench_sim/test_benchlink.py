@@ -12,7 +12,9 @@ from rrsa_bench_sim import benchlink as bl
 
 
 def _measurement(seq: int = 7, step: int = 12) -> bytes:
-    return bl.encode_measurement(seq, 123456789, step, step - 1, int(bl.Status.ENABLED), 55, (0.1, -0.2, 1500.0, 0.0125, 2.5e6, 0.0, 3.25))
+    return bl.encode_measurement(
+        seq, 123456789, step, step - 1, int(bl.Status.ENABLED), 55, (0.1, -0.2, 1500.0, 0.0125, 2.5e6, 0.0, 3.25)
+    )
 
 
 def test_frames_have_the_documented_sizes_and_offsets() -> None:

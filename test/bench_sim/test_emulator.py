@@ -116,18 +116,15 @@ def test_no_command_for_4_ms_of_emulator_time_faults_the_drive_with_current_zero
     with running(EmulatorConfig(port=0, rate=0.25), log) as emu:
         c = Client(emu.address)
         c.hello()
-        last = None
+        seen: dict[int, int] = {}
         for _ in range(40):
             m = c.measurement()
+            seen[m.step] = m.status
             c.command(m.step, 5.0)
-            last = m.step
-        assert last is not None
-        # Silence: the drive must fault within 4 ms of emulator time (16 ticks) of the last command.
-        while True:
+        # Silence (or, on a loaded machine, a late answer above already): the drive faults.
+        while not m.status & bl.Status.FAULT_NO_COMMAND:
             m = c.measurement()
-            if m.status & bl.Status.FAULT_NO_COMMAND:
-                break
-        fault_tick = m.step
+            seen[m.step] = m.status
         assert not m.status & bl.Status.ENABLED
         assert any('DRIVE FAULT' in line and 'no command for' in line for line in emu.lines)  # type: ignore[attr-defined]
         # A command now does not re-enable it: only a new handshake does.
@@ -139,13 +136,17 @@ def test_no_command_for_4_ms_of_emulator_time_faults_the_drive_with_current_zero
         c.close()
     cols = read_log(log)
     ticks = cols['tick']
-    i_fault = ticks.index(float(fault_tick))
+    i_fault = next(i for i, st in enumerate(cols['status']) if int(st) & bl.Status.FAULT_NO_COMMAND)
+    # The frames said so from that tick on.
+    fault_tick = int(ticks[i_fault])
+    assert seen[fault_tick] & bl.Status.FAULT_NO_COMMAND
+    assert not seen[fault_tick - 1] & bl.Status.FAULT_NO_COMMAND
     # Faulted at the first tick at which the last command was more than 4 ms of emulator time (16 ms
     # of wall-clock time at rate 0.25) old, not later: the tick before it was within the 4 ms.
     age, late = cols['cmd_age_us'], cols['late_us']
     assert age[i_fault - 1] <= 16000.0 < age[i_fault] <= 16000.0 + 1000.0 + late[i_fault] + late[i_fault - 1]
     assert all(i == 0.0 for i in cols['current'][i_fault : i_fault + 5])
-    assert cols['current'][ticks.index(float(last))] == 5.0
+    assert cols['current'][i_fault - 1] == 5.0
     assert int(cols['status'][i_fault]) & bl.Status.FAULT_NO_COMMAND
 
 

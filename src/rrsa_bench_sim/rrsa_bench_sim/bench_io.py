@@ -13,9 +13,11 @@ discarded and counted by reason.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import select
 import socket
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,10 +28,13 @@ from rrsa_msgs_py.timebase import DT, STEP_HZ
 from . import benchlink as bl
 from .errors import BenchSimError, BenchSimParameterError
 
-
 #: A wait for a measurement looks at its deadline again at least this often, s (it moves when the
 #: graph's command goes out).
 RECHECK_S = 0.0005
+
+
+#: The message of a step asked for before the run started (a programming error of the caller).
+NOT_STARTED = 'the run has not started on the bench link'
 
 
 class BenchIoError(BenchSimError):
@@ -52,8 +57,12 @@ class BenchIoParams(ParamSet):
         1.0, 'a measurement is missed this many bench periods after it was due', '', lo=0.1, hi=1000.0, read_only=True
     )
     damping: float = param(1000.0, 'RRSA damping requested from the MPPM, at the suspension', 'Ns/m', lo=0.0, hi=20000.0)
-    measured_subscribers: int = param(3, 'step 0 waits for this many /rrsa/measured subscribers', '', lo=0, hi=100, read_only=True)
-    load_cell_subscribers: int = param(2, 'step 0 waits for this many /bench/load_cell subscribers', '', lo=0, hi=100, read_only=True)
+    measured_subscribers: int = param(
+        3, 'step 0 waits for this many /rrsa/measured subscribers', '', lo=0, hi=100, read_only=True
+    )
+    load_cell_subscribers: int = param(
+        2, 'step 0 waits for this many /bench/load_cell subscribers', '', lo=0, hi=100, read_only=True
+    )
     exit_when_done: bool = param(True, 'leave (exit 0) once the run is complete, the drive disabled', read_only=True)
     exit_on_trip: bool = param(False, 'leave (exit 4) after a trip, once deactivated', read_only=True)
 
@@ -114,8 +123,16 @@ class BenchLink:
         self.latest_tick: int | None = None
         #: Whether the node commands the drive enabled (a fault the bench reports then trips the link).
         self.enabled = False
+        self._send_lock = threading.Lock()
+        self._hold_sent = 0
 
     # ------------------------------------------------------------------------------ set-up
+    def _socket(self) -> socket.socket:
+        if self.sock is None:
+            msg = f'the link to the bench at {self.name} is closed'
+            raise BenchIoError(msg)
+        return self.sock
+
     def open(self) -> None:
         try:
             addr = socket.getaddrinfo(self.host, self.port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
@@ -125,7 +142,7 @@ class BenchLink:
         self.peer = (str(addr[0]), int(addr[1]))
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        s.bind(('0.0.0.0', 0))
+        s.bind(('0.0.0.0', 0))  # noqa: S104 - the I/O unit is on another host's network; the kernel picks the route
         s.setblocking(False)
         self.sock = s
 
@@ -137,10 +154,8 @@ class BenchLink:
     def _send(self, data: bytes) -> None:
         if self.sock is None:
             return
-        try:
+        with contextlib.suppress(OSError):  # ICMP unreachable of an earlier datagram: the deadline tells
             self.sock.sendto(data, self.peer)
-        except OSError:
-            pass  # ICMP unreachable of an earlier datagram: the deadline tells
 
     def _next_seq(self) -> int:
         self.seq = (self.seq + 1) & 0xFFFFFFFF
@@ -150,7 +165,7 @@ class BenchLink:
         """Version handshake; :class:`BenchIoError` naming the bench and why when it fails."""
         if self.sock is None:
             self.open()
-        assert self.sock is not None
+        sock = self._socket()
         timeout = self.params.handshake_timeout
         end = time.monotonic() + timeout
         next_hello = 0.0
@@ -162,11 +177,11 @@ class BenchLink:
             if now >= next_hello:
                 self._send(bl.encode_hello(self._next_seq(), time.monotonic_ns(), STEP_HZ))
                 next_hello = now + 0.1
-            r, _, _ = select.select([self.sock], [], [], min(end, next_hello) - now)
+            r, _, _ = select.select([sock], [], [], min(end, next_hello) - now)
             if not r:
                 continue
             try:
-                data, addr = self.sock.recvfrom(2048)
+                data, addr = sock.recvfrom(2048)
             except OSError:
                 continue  # ICMP port unreachable: nobody there yet
             if addr != self.peer:
@@ -196,10 +211,10 @@ class BenchLink:
 
     def _take(self) -> tuple[bl.Measurement, int] | None:
         """One valid, new measurement waiting on the socket (and its arrival time), or None."""
-        assert self.sock is not None
+        sock = self._socket()
         while True:
             try:
-                data, addr = self.sock.recvfrom(2048)
+                data, addr = sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
                 return None
             except OSError:
@@ -230,7 +245,7 @@ class BenchLink:
     def _wait(self, deadline_ns: int | Callable[[], int]) -> tuple[bl.Measurement, int] | None:
         """The next valid measurement, waiting until ``deadline_ns`` at most (a function: evaluated
         again after each datagram and every :data:`RECHECK_S`, the deadline may move)."""
-        assert self.sock is not None
+        sock = self._socket()
         while True:
             got = self._take()
             if got is not None:
@@ -239,7 +254,7 @@ class BenchLink:
             left = deadline - time.monotonic_ns()
             if left <= 0:
                 return None
-            select.select([self.sock], [], [], min(left * 1e-9, RECHECK_S))
+            select.select([sock], [], [], min(left * 1e-9, RECHECK_S))
 
     def idle(self, enable: bool, damping: float, timeout: float = 0.05) -> bl.Measurement | None:
         """Before the run: wait for one measurement and answer it with a zero-current command
@@ -251,8 +266,35 @@ class BenchLink:
         # Only the newest: a backlog (the node was busy starting) must not be answered one by one.
         while (more := self._take()) is not None:
             m = more[0]
-        self._send(bl.encode_command(self._next_seq(), time.monotonic_ns(), m.step, 0.0, damping, enable))
+        self._command_tick(m.step, 0.0, damping, enable)
         return m
+
+    def _command_tick(self, tick: int, current: float, damping: float, enable: bool, hold: bool = False) -> None:
+        # One lock for the sequence number and the send: the node's executor thread sends the graph's
+        # commands, the link's thread the idle ones.
+        with self._send_lock:
+            self.enabled = enable
+            self._send(bl.encode_command(self._next_seq(), time.monotonic_ns(), tick, current, damping, enable, hold))
+
+    def hold_start(self, enable: bool, damping: float, timeout: float = 0.05) -> None:
+        """The run has started, the graph has not answered step 0 yet: keep the drive at rest (zero
+        current) and move step 0 to the newest tick (at rest, the readings are those published).
+        Called under the node's lock against :meth:`command`."""
+        if self.n0 is None:
+            raise BenchIoError(NOT_STARTED)
+        got = self._wait(time.monotonic_ns() + int(timeout * 1e9))
+        now = time.monotonic_ns()
+        if got is not None:
+            while (more := self._take()) is not None:
+                got = more
+            m, at = got
+            self.n0, self.last = m.step, m
+            self.expected_ns = at + self.period_ns
+        elif now - self._hold_sent < self.period_ns:
+            return
+        # Also without a new tick (an emulator in its lockstep check waits): the drive's watchdog is fed.
+        self._hold_sent = now
+        self._command_tick(self.n0, 0.0, damping, enable, hold=True)
 
     def start(self, timeout: float = 0.05) -> StepOut | None:
         """Start the run at the next measurement: it is step 0."""
@@ -267,23 +309,22 @@ class BenchLink:
 
     def command(self, j: int, current: float, damping: float, enable: bool) -> None:
         """Send the command of graph step ``j`` (zero current when not ``enable``)."""
-        assert self.n0 is not None
-        now = time.monotonic_ns()
-        self.enabled = enable
-        self.sent_ns[j] = now
+        if self.n0 is None:
+            raise BenchIoError(NOT_STARTED)
+        self.sent_ns[j] = time.monotonic_ns()
         self.sent_ns.pop(j - 64, None)
-        self._send(bl.encode_command(self._next_seq(), now, self.n0 + j, current if enable else 0.0, damping, enable))
+        self._command_tick(self.n0 + j, current if enable else 0.0, damping, enable)
 
     def disable(self, damping: float) -> None:
         """Zero current, drive disabled, now (a command of the latest tick seen)."""
         step = self.latest_tick if self.latest_tick is not None else 0
-        self.enabled = False
-        self._send(bl.encode_command(self._next_seq(), time.monotonic_ns(), step, 0.0, damping, False))
+        self._command_tick(step, 0.0, damping, False)
 
     def next_step(self) -> list[StepOut]:
         """Wait for the measurement of step ``j`` until its deadline; the steps to publish (several
         when earlier ones were lost: they are held), the last one a trip when the misses reach the limit."""
-        assert self.n0 is not None and self.last is not None
+        if self.n0 is None or self.last is None:
+            raise BenchIoError(NOT_STARTED)
         period = self.period_ns
         slack = int(period * self.params.deadline_periods)
         j = self.j
@@ -316,7 +357,15 @@ class BenchLink:
             self.last = m
             self.j = j + 1
             out.append(
-                StepOut(j, m, False, math.nan, self.counters.misses, m.status, f'the drive at the bench {self.name} faulted (no command in time)')
+                StepOut(
+                    j,
+                    m,
+                    False,
+                    math.nan,
+                    self.counters.misses,
+                    m.status,
+                    f'the drive at the bench {self.name} faulted (no command in time)',
+                )
             )
             return out
         if m.answers != tick - 1:
@@ -330,7 +379,8 @@ class BenchLink:
         return out
 
     def _held(self, j: int) -> StepOut:
-        assert self.last is not None
+        if self.last is None:
+            raise BenchIoError(NOT_STARTED)
         c = self.counters
         c.misses += 1
         c.consecutive += 1

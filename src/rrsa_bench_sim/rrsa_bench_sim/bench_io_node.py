@@ -57,9 +57,9 @@ DONE_LINGER_S = 1.0
 class BenchIoNode(LifecycleNode):
     def __init__(self) -> None:
         super().__init__(C.NODE_BENCH_IO)
-        for name, (_, spec) in BenchIoParams.specs().items():
+        for name, (_, pspec) in BenchIoParams.specs().items():
             typ = type(getattr(BenchIoParams(), name)).__name__
-            self.declare_parameter(name, getattr(BenchIoParams(), name), descriptor(name, typ, spec))
+            self.declare_parameter(name, getattr(BenchIoParams(), name), descriptor(name, typ, pspec))
         ro = ParameterDescriptor(read_only=True, description=f'run length [s]; round(duration * {C.STEP_HZ}) + 1 steps')
         self.duration = float(self.declare_parameter('duration', 30.0, ro).value)
         self.n_steps = int(round(self.duration * C.STEP_HZ)) + 1
@@ -100,10 +100,17 @@ class BenchIoNode(LifecycleNode):
         self.pub_diag = self.create_publisher(spec.msg_class, C.TOPIC_DIAGNOSTICS, C.qos_profile(spec.qos_spec))
         spec = C.topic(C.TOPIC_KOLLMORGEN_CURRENT)
         self._dec = C.CODECS[C.TOPIC_KOLLMORGEN_CURRENT].decode
+        self._dec_ref = C.CODECS[C.TOPIC_REFERENCE].decode
         self.create_subscription(
             spec.msg_class, C.TOPIC_KOLLMORGEN_CURRENT, self._on_current, C.qos_profile(spec.qos_spec), raw=True
         )
-        self.create_timer(0.01, self._supervise)
+        # Wall clock: with use_sim_time the node's clock would wait for /clock, which starts with the run.
+        # As bench_plant (its interlock's input): the quarter car's start gate counts this subscriber.
+        # The real bench's own interlocks guard it; bench_io only records the last reference step.
+        ref = C.topic(C.TOPIC_REFERENCE)
+        self.ref_step = -1
+        self.create_subscription(ref.msg_class, ref.name, self._on_reference, C.qos_profile(ref.qos_spec), raw=True)
+        self.create_timer(0.01, self._supervise, clock=rclpy.clock.Clock())
         self._last_diag = 0.0
 
     # ------------------------------------------------------------------------ parameters
@@ -119,7 +126,7 @@ class BenchIoNode(LifecycleNode):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------------ lifecycle
-    def _LifecycleNodeMixin__on_change_state(self, req: Any, resp: Any) -> Any:  # noqa: N802 (rclpy's name)
+    def _LifecycleNodeMixin__on_change_state(self, req: Any, resp: Any) -> Any:
         # rclpy lets the state machine's error on a transition invalid in the current state (activate
         # while unconfigured) escape the service callback, which ends the node; rclcpp answers
         # success = false, and so does this.
@@ -180,8 +187,7 @@ class BenchIoNode(LifecycleNode):
         self.active = False
         link = self.link
         if link is not None:
-            with self._lock:
-                link.disable(self.damping)
+            link.disable(self.damping)
 
     def _close(self) -> None:
         self._disable()
@@ -214,29 +220,41 @@ class BenchIoNode(LifecycleNode):
         with self._lock:
             link.command(k, current, self.damping, self.active and self.trip is None)
 
+    def _on_reference(self, buf: bytes) -> None:
+        try:
+            self.ref_step = int(self._dec_ref(buf)[0])
+        except ValueError:
+            self._refuse_cmd('reference layout or stamp')
+
     def _refuse_cmd(self, reason: str) -> None:
         self.refused_cmds[reason] = self.refused_cmds.get(reason, 0) + 1
 
     def _io_loop(self) -> None:
         link = self.link
-        assert link is not None
+        if link is None:
+            return
         while not self._stop.is_set():
             if not self.started:
                 if self.active and self.gate_open:
-                    with self._lock:
-                        out = link.start()
+                    out = link.start()
                     if out is not None:
                         self._publish_damping(0)
                         self._publish(out)
                         self.started = True
                         self.get_logger().info(f'run of {self.n_steps} steps: starting at bench tick {link.n0}')
                     continue
-                with self._lock:
-                    link.idle(self.active, self.damping)
+                link.idle(self.active, self.damping)
                 continue
             if self.finished or self.trip is not None:
+                link.idle(False, self.damping)
+                continue
+            if self.cmd_step < 0:
+                # The graph has not answered step 0 yet (its nodes pass their start gates one by one).
                 with self._lock:
-                    link.idle(False, self.damping)
+                    if self.cmd_step < 0:
+                        link.hold_start(self.active, self.damping, timeout=0.0)
+                if self.cmd_step < 0:
+                    time.sleep(0.0002)
                 continue
             for out in link.next_step():
                 self._publish(out)
@@ -247,24 +265,26 @@ class BenchIoNode(LifecycleNode):
                     self.finished = True
                     self._done_at = time.monotonic()
                     # The command of the last step is not applied: the run ends there, as the engine's.
-                    with self._lock:
-                        link.disable(self.damping)
+                    link.disable(self.damping)
                     break
 
     def _publish(self, o: StepOut) -> None:
         m, k = o.m, o.step
         # Before publishing: the graph's answer (on the executor thread) may come back at once.
         self.last_step = k
-        torque = self.gearbox * self.rrsa_kt * m.rrsa_current
-        self.pubs[C.TOPIC_MEASURED].publish(self.enc[C.TOPIC_MEASURED](k, theta_out=m.theta_out, omega_out=m.omega_out, torque=torque))
-        self.pubs[C.TOPIC_LOAD_CELL].publish(self.enc[C.TOPIC_LOAD_CELL](k, load_cell=m.load_cell))
-        self.pubs[C.TOPIC_RRSA_CURRENT].publish(self.enc[C.TOPIC_RRSA_CURRENT](k, current=m.rrsa_current))
+        # The link's record first: the recorder closes the bag once the per-step topics are complete.
         rtt = o.round_trip if math.isfinite(o.round_trip) else -1.0
         if rtt >= 0:
             self.rtts.append(rtt)
         self.pubs[C.TOPIC_BENCH_LINK].publish(
             self.enc[C.TOPIC_BENCH_LINK](k, round_trip=rtt, misses=float(o.misses), status=float(o.status))
         )
+        torque = self.gearbox * self.rrsa_kt * m.rrsa_current
+        self.pubs[C.TOPIC_MEASURED].publish(
+            self.enc[C.TOPIC_MEASURED](k, theta_out=m.theta_out, omega_out=m.omega_out, torque=torque)
+        )
+        self.pubs[C.TOPIC_LOAD_CELL].publish(self.enc[C.TOPIC_LOAD_CELL](k, load_cell=m.load_cell))
+        self.pubs[C.TOPIC_RRSA_CURRENT].publish(self.enc[C.TOPIC_RRSA_CURRENT](k, current=m.rrsa_current))
 
     def _publish_damping(self, k: int) -> None:
         d = self.damping
@@ -356,7 +376,7 @@ class BenchIoNode(LifecycleNode):
         for reason, n in s['refused_commands'].items():
             values[f'refused {C.TOPIC_KOLLMORGEN_CURRENT} ({reason})'] = str(n)
         if self.trip is not None:
-            values.update(trip_cause=self.trip, trip_step=str(self.last_step))
+            values.update(trip_cause=self.trip, trip_step=str(self.last_step), trip_time_s=repr(self.last_step * C.DT))
         st = C.diagnostic_status(self.get_name(), msg, lvl, self.get_name(), values)
         self.pub_diag.publish(C.diagnostic_array(max(0, min(self.last_step, self.n_steps - 1)), [st]))
 

@@ -21,7 +21,8 @@ Kinds and their payloads (offsets from the frame start):
 * COMMAND (graph -> bench, 48 bytes): 20 uint32 step (the bench tick whose state the command was
   computed from; the bench applies it over the step to the next tick), 24 float64 current A
   (Kollmorgen reference), 32 float64 damping Ns/m (MPPM request, at the suspension), 40 uint32 flags
-  (bit 0: enable), 44 CRC.
+  (bit 0: enable; bit 1: hold, the graph has not answered its step 0 yet: zero current, and an
+  emulator in its lockstep check does not tick past it), 44 CRC.
 * MEASUREMENT (bench -> graph, 100 bytes): 20 uint32 step (the bench tick it was sampled at), 24
   uint32 answers (the command step applied over the last period; :data:`NO_STEP` for none), 28 uint32
   status bits (:class:`Status`), 32 uint64 echo (the stamp of that command, for the round trip),
@@ -92,6 +93,8 @@ class Status(enum.IntFlag):
 
 #: Command flag bit: enable the drive.
 FLAG_ENABLE = 1
+#: Command flag bit: hold (the run's step 0 is waiting for the graph's first answer; current zero).
+FLAG_HOLD = 2
 
 
 @dataclass(frozen=True)
@@ -135,6 +138,7 @@ class Command:
     current: float
     damping: float
     enable: bool
+    hold: bool = False
 
     body: ClassVar[struct.Struct] = struct.Struct('<IddI')
     kind: ClassVar[Kind] = Kind.COMMAND
@@ -186,8 +190,9 @@ def encode_hello_ack(seq: int, stamp_ns: int, step_hz: int, period_ns: int, stat
     return _frame(Kind.HELLO_ACK, seq, stamp_ns, HelloAck.body.pack(step_hz, period_ns, status, next_tick))
 
 
-def encode_command(seq: int, stamp_ns: int, step: int, current: float, damping: float, enable: bool) -> bytes:
-    return _frame(Kind.COMMAND, seq, stamp_ns, Command.body.pack(step, current, damping, FLAG_ENABLE if enable else 0))
+def encode_command(seq: int, stamp_ns: int, step: int, current: float, damping: float, enable: bool, hold: bool = False) -> bytes:
+    flags = (FLAG_ENABLE if enable else 0) | (FLAG_HOLD if hold else 0)
+    return _frame(Kind.COMMAND, seq, stamp_ns, Command.body.pack(step, current, damping, flags))
 
 
 def encode_measurement(
@@ -229,7 +234,7 @@ def decode(data: bytes) -> Frame:
         step, current, damping, flags = fields
         if not (math.isfinite(current) and math.isfinite(damping)):
             raise FrameError('non-finite', f'command of step {step}: current {current}, damping {damping}')
-        return Command(header, step, current, damping, bool(flags & FLAG_ENABLE))
+        return Command(header, step, current, damping, bool(flags & FLAG_ENABLE), bool(flags & FLAG_HOLD))
     if cls is Measurement:
         if not all(math.isfinite(v) for v in fields[4:]):
             raise FrameError('non-finite', f'measurement of step {fields[0]} has a non-finite value')

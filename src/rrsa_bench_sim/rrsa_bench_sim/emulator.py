@@ -20,6 +20,7 @@ tests to compare with the graph's bag.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import select
 import socket
@@ -210,10 +211,8 @@ class BenchEmulator:
     def _send(self, data: bytes) -> None:
         if self.peer is None:
             return
-        try:
+        with contextlib.suppress(OSError):  # the peer's port closed (ICMP): the watchdog faults the drive
             self.sock.sendto(data, self.peer)
-        except OSError:
-            pass  # the peer's port closed (ICMP): the watchdog faults the drive; nothing to do here
 
     def _next_seq(self) -> int:
         self.seq = (self.seq + 1) & 0xFFFFFFFF
@@ -311,13 +310,17 @@ class BenchEmulator:
             due = self.t0 + self.n * cfg.period_ns
             if not self._wait_until(due, stop):
                 break
-            if cfg.lockstep_check and self.n > 0 and self.enabled:
+            if cfg.lockstep_check and self.n > 0:
                 want = self.n - 1
-                ok = self._wait_until(
-                    self.cmd_at + cfg.fault_ns, stop, lambda: self.cmd is not None and self.cmd.step >= want or not self.enabled
-                )
-                if not ok:
-                    break
+
+                def ready(want: int = want) -> bool:
+                    c = self.cmd
+                    return not self.enabled or (c is not None and c.step >= want and not c.hold)
+
+                # Up to the fault time after the last command (a hold refreshes it: the graph is starting).
+                while not ready() and time.monotonic_ns() < self.cmd_at + cfg.fault_ns:
+                    if not self._wait_until(self.cmd_at + cfg.fault_ns, stop, ready):
+                        return self.result()
             self.tick(time.monotonic_ns(), due)
         return self.result()
 
@@ -335,7 +338,7 @@ class BenchEmulator:
         cmd = self.cmd
         current = cmd.current if (self.enabled and cmd is not None) else 0.0
         if n > 0:
-            if self.enabled and (cmd is None or cmd.step != n - 1):
+            if self.enabled and (cmd is None or cmd.step != n - 1) and not (cmd is not None and cmd.hold):
                 self.stale += 1
             self.plant.advance(current)
         if cmd is not None and cmd.damping != self.plant.params.damping and math.isfinite(cmd.damping):

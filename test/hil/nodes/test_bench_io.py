@@ -391,17 +391,20 @@ def test_deactivate_mid_run_zeroes_the_current_at_the_next_period_and_activate_r
     tmp_path: Path, ros_env: dict[str, str]
 ) -> None:
     duration = 0.5  # 2001 steps, 10 s at rate 0.05
-    with emulator(tmp_path, 0.05, lockstep=False, fault_ms=200.0) as (emu, port, log), bench_io(tmp_path, ros_env, port, duration) as bio:
-        with loop_node() as lp:
-            assert lp.transition('configure') and lp.transition('activate')
-            lp.spin_until(lambda: len(lp.measured) > 600, 60.0, '600 measured steps')
-            assert lp.transition('deactivate')
-            k_off = max(lp.measured)
-            assert lp.state() == 'inactive'
-            lp.spin_until(lambda: max(lp.measured) > k_off + 600, 60.0, '600 more steps')
-            assert lp.transition('activate')
-            k_on = max(lp.measured)
-            lp.spin_until(lambda: bio.poll() is not None, 60.0, 'bench_io to complete its run')
+    with (
+        emulator(tmp_path, 0.05, lockstep=False, fault_ms=200.0) as (emu, port, log),
+        bench_io(tmp_path, ros_env, port, duration) as bio,
+        loop_node() as lp,
+    ):
+        assert lp.transition('configure') and lp.transition('activate')
+        lp.spin_until(lambda: len(lp.measured) > 600, 60.0, '600 measured steps')
+        assert lp.transition('deactivate')
+        k_off = max(lp.measured)
+        assert lp.state() == 'inactive'
+        lp.spin_until(lambda: max(lp.measured) > k_off + 600, 60.0, '600 more steps')
+        assert lp.transition('activate')
+        k_on = max(lp.measured)
+        lp.spin_until(lambda: bio.poll() is not None, 60.0, 'bench_io to complete its run')
     cols = read_log(log)
     tick0 = int(re.search(r'starting at bench tick (\d+)', (tmp_path / 'bench_io.err').read_text()).group(1))  # type: ignore[union-attr]
     n0 = cols['tick'].index(float(tick0))

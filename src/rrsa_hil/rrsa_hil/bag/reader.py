@@ -120,14 +120,14 @@ _TRIP_TEXT = re.compile(r'at step (\d+) \(t = ([0-9.eE+-]+) s\)')
 
 
 def read_trip(path: str | Path) -> dict[str, Any] | None:
-    """The interlock trip recorded in a bag (bench_plant's ERROR /diagnostics status): {cause, step,
+    """The interlock trip recorded in a bag (bench_plant's or bench_io's ERROR /diagnostics status): {cause, step,
     time s}, or None. The cause is ``None`` when the status predates the trip values (text only)."""
     found: dict[str, Any] | None = None
     try:
         for _, _, msg in iter_messages(path, [C.TOPIC_DIAGNOSTICS]):
             for st in msg.status:
                 level = int.from_bytes(bytes(st.level), 'little') if isinstance(st.level, bytes | bytearray) else int(st.level)
-                if st.name != C.NODE_BENCH_PLANT or level != 2 or 'TRIP:' not in st.message:
+                if st.name not in (C.NODE_BENCH_PLANT, C.NODE_BENCH_IO) or level != 2 or 'TRIP:' not in st.message:
                     continue
                 values = {v.key: v.value for v in st.values}
                 if all(k in values for k in TRIP_VALUES):

@@ -8,11 +8,13 @@ exactly as to the real bench (docs/bench-in-the-loop.md). The bench parameters a
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 from pathlib import Path
 from types import FrameType
 
+from rrsa_bench_sim.bench import BenchParams
 from rrsa_bench_sim.emulator import BenchEmulator, EmulatorConfig, EmulatorError, EmulatorLog, write_summary
 from rrsa_hil.config import scenario
 from rrsa_hil.config.run import build_config
@@ -35,11 +37,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--ticks', type=int, default=None, help='stop after this many ticks (default: until SIGINT/SIGTERM)')
     p.add_argument('--scenario', default=None, help='take the bench parameters of this scenario')
     p.add_argument('--set', action='append', metavar='NAME=VALUE', help='override bench_plant.parameter (repeatable)')
+    p.add_argument('--bench-json', metavar='JSON', help="the bench parameters as a JSON object (the run script's)")
 
 
 def cmd_bench_emulator(args: argparse.Namespace) -> int:
     values = parse_sets(args.set or [])
     cfg = scenario.load(args.scenario, values) if args.scenario else build_config(values)
+    bench = cfg.bench
+    if args.bench_json:
+        try:
+            bench = BenchParams(**json.loads(args.bench_json))
+        except (ValueError, TypeError) as exc:
+            msg = f'--bench-json: {exc}'
+            raise UsageError(msg) from None
     try:
         econf = EmulatorConfig(args.host, args.port, args.rate, args.fault_time * 1e-3, args.lockstep_check)
     except EmulatorError as exc:
@@ -59,7 +69,7 @@ def cmd_bench_emulator(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     try:
-        emulator = BenchEmulator(econf, cfg.bench)
+        emulator = BenchEmulator(econf, bench)
     except EmulatorError as exc:
         raise UsageError(str(exc)) from None
     log = EmulatorLog(log_path) if log_path is not None else None

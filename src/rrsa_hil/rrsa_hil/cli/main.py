@@ -72,6 +72,13 @@ COMMANDS: dict[str, Command] = {
         'cmd_bench_emulator',
         'the bench plant behind the bench link (UDP) on its own wall clock, for bench_io and new I/O units',
     ),
+    'lifecycle': Command(
+        'rrsa_hil.cli.lifecycle',
+        '',
+        'run_lifecycle',
+        'get/set the state of a managed node, e.g. bench_io (like ros2 lifecycle)',
+        raw=True,
+    ),
     'param': Command(
         'rrsa_hil.cli.param',
         '',

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import shutil
 import signal
@@ -202,6 +203,18 @@ def _parser() -> argparse.ArgumentParser:
         choices=DISCOVERY_RANGES,
         default=None,
         help='localhost (default: this machine and the --peers) or subnet (multicast discovery on the LAN)',
+    )
+    ap.add_argument(
+        '--bench',
+        metavar='udp://HOST:PORT|emulator',
+        default=None,
+        help="the real bench in the loop: bench_io (a managed node) in bench_plant's place, talking to the lab's "
+        'I/O unit at udp://HOST:PORT, or to rrsa bench-emulator started here at --rate (default 1.0 = 4 kHz)',
+    )
+    ap.add_argument(
+        '--lockstep-check',
+        action='store_true',
+        help='with --bench emulator: its tick n waits for the command of tick n-1 (the run equals rrsa simulate)',
     )
     ap.add_argument(
         '--domain',
@@ -387,12 +400,33 @@ def _finish(run: GraphRun, cfg: RunConfig, opts: GraphOptions, code: int, messag
             pass
         except OSError as exc:  # a full disk: the metrics still count
             _say(f'no plots: {exc.strerror} on {describe_disk(run.out)}')
+    if opts.bench is not None:
+        link = bench_link_summary(run.out / LOGS_DIR / f'{C.NODE_BENCH_IO}.log')
+        if link is not None:
+            metrics['bench_link'] = link
+            n = max(int(link.get('step', 0)) + 1, 1)
+            _say(
+                f'bench link ({link.get("bench")}): {link.get("misses")} missed deadlines in {n} steps '
+                f'({100.0 * int(link.get("misses", 0)) / n:.2f} %), {link.get("stale_commands")} stale commands, '
+                f'round trip p50 {link.get("round_trip_p50_us")} us, p99 {link.get("round_trip_p99_us")} us; '
+                f'refused datagrams {link.get("refused")}'
+            )
     timing = read_timing(run.bag) if readable else None
     if timing is not None:
         _say(timing_line(timing))
     _say(f'bag {run.bag}')
     emit(metrics, '-')
     return code
+
+
+def bench_link_summary(log: Path) -> dict[str, Any] | None:
+    """bench_io's closing summary (its last ``bench_io: {...}`` line), or None."""
+    try:
+        lines = [ln for ln in log.read_text(errors='replace').splitlines() if ln.startswith('bench_io: {')]
+        found: dict[str, Any] | None = json.loads(lines[-1][len('bench_io: ') :]) if lines else None
+    except (OSError, ValueError):
+        return None
+    return found
 
 
 def _ignore_stop_signals() -> None:

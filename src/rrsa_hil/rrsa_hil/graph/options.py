@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rrsa_bench_sim.benchlink import BenchLinkError, parse_address
 from rrsa_hil.config import scenario
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.graph.domain import MAX_DOMAIN_ID, check_discovery, parse_domain_id
@@ -78,6 +79,11 @@ class GraphOptions:
     duration: float | None = None
     seed: int | None = None
     mode: str | None = None
+    #: ``--bench``: None (the simulated bench_plant), ``'emulator'`` (bench_io against ``rrsa bench-emulator``
+    #: started here at ``rate``, 1.0 by default) or ``'udp://HOST:PORT'`` (bench_io against that I/O unit).
+    bench: str | None = None
+    #: ``--lockstep-check``: the emulator's tick n waits for the command of tick n - 1 (the run equals the engine).
+    lockstep_check: bool = False
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, environ: Mapping[str, str]) -> GraphOptions:
@@ -110,6 +116,8 @@ class GraphOptions:
             duration=args.duration,
             seed=args.seed,
             mode=args.mode,
+            bench=getattr(args, 'bench', None),
+            lockstep_check=bool(getattr(args, 'lockstep_check', False)),
         )
 
     def load_config(self) -> RunConfig:
@@ -132,6 +140,38 @@ class GraphOptions:
         """The bag's chunk compression (the default resolved: zstd, none when paced)."""
         return bag_compression(self.compression, self.rate)
 
+    @property
+    def pace(self) -> float | None:
+        """The pace of the step driver: ``rate``, but none with a bench in the loop (the bench's clock
+        paces the loop; ``rate`` is the emulator's clock rate then)."""
+        return None if self.bench is not None else self.rate
+
+    def _validate_bench(self, mode: str) -> None:
+        if mode != 'hil':
+            msg = '--bench needs a hil run (a vehicle run has no bench)'
+            raise UsageError(msg)
+        if self.bench != 'emulator':
+            try:
+                parse_address(self.bench or '')
+            except BenchLinkError as exc:
+                msg = f'--bench: {exc} (or --bench emulator)'
+                raise UsageError(msg) from None
+            if not (self.bench or '').startswith('udp://'):
+                msg = f'--bench must be emulator or udp://HOST:PORT, got {self.bench!r}'
+                raise UsageError(msg)
+            if self.lockstep_check:
+                msg = '--lockstep-check is a mode of the emulator: it needs --bench emulator'
+                raise UsageError(msg)
+        if self.compose is not None:
+            msg = '--bench runs a process per node (bench_io is a managed node of its own): drop --compose'
+            raise UsageError(msg)
+        if self.rt:
+            msg = '--rt paces the step driver; with --bench the bench is the clock: drop --rt'
+            raise UsageError(msg)
+        if self.across_hosts:
+            msg = '--bench with --nodes/--peers (bench_io or the emulator on another host) is not supported yet'
+            raise UsageError(msg)
+
     def validate(self, mode: str) -> None:
         """Refuse (:class:`UsageError`, one line naming the option) what a ``mode`` run cannot do; the
         one check of every option (``--peers`` is resolved here too)."""
@@ -150,10 +190,12 @@ class GraphOptions:
         if self.rate is not None and not (self.rate > 0.0 and math.isfinite(self.rate)):
             msg = f'--rate must be a positive factor of real time (1.0: real time), got {self.rate}'
             raise UsageError(msg)
-        if self.rt and self.rate is None:
+        if self.rt and self.rate is None and self.bench is None:
             msg = '--rt needs --rate: only a paced loop has releases to keep'
             raise UsageError(msg)
-        check_nodes(self.nodes, mode, self.compose)
+        if self.bench is not None:
+            self._validate_bench(mode)
+        check_nodes(self.nodes, mode, self.compose, self.bench is not None)
         check_discovery(self.peers, self.discovery)
         if self.live is not None:
             check_live_port(self.live)  # before anything starts: a busy port is one line, not a dead live view

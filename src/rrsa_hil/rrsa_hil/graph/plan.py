@@ -29,6 +29,7 @@ GRAPH_NODES = (
     C.NODE_RECORDER,
     C.NODE_POWER_MONITOR,
     C.NODE_BENCH_PLANT,
+    C.NODE_BENCH_IO,
     C.NODE_COMPENSATOR,
     C.NODE_RRSA_CONTROLLER,
     C.NODE_QUARTER_CAR,
@@ -47,9 +48,11 @@ COMPRESSIONS = ('zstd', 'none')
 COMPOSE_MODES = ('loop', 'all')
 
 
-def nodes_for(mode: str) -> list[str]:
-    """Nodes of a run, recorder first (it must be subscribed before step 0)."""
-    loop = [C.NODE_BENCH_PLANT, C.NODE_COMPENSATOR] if mode == 'hil' else [C.NODE_RRSA_CONTROLLER]
+def nodes_for(mode: str, bench: bool = False) -> list[str]:
+    """Nodes of a run, recorder first (it must be subscribed before step 0); ``bench``: the real bench
+    (bench_io) in bench_plant's place."""
+    plant = C.NODE_BENCH_IO if bench else C.NODE_BENCH_PLANT
+    loop = [plant, C.NODE_COMPENSATOR] if mode == 'hil' else [C.NODE_RRSA_CONTROLLER]
     return [C.NODE_RECORDER, C.NODE_POWER_MONITOR, *loop, C.NODE_QUARTER_CAR, C.NODE_ROAD_PROFILE]
 
 
@@ -71,10 +74,12 @@ def node_parameters(
     start_timeout: float = 60.0,
     rate: float | None = None,
     compression: str | None = None,
+    bench: str | None = None,
 ) -> dict[str, dict[str, Any]]:
     """node -> ros__parameters for a run (``rate``: the pace, for the step driver and the recorder; None: full
-    speed; ``compression``: the bag's chunk compression, :func:`bag_compression`). The values are taken as
-    given: :class:`rrsa_hil.graph.options.GraphOptions` checked them."""
+    speed; ``compression``: the bag's chunk compression, :func:`bag_compression`; ``bench``: the bench's
+    ``udp://HOST:PORT``, bench_io in bench_plant's place). The values are taken as given:
+    :class:`rrsa_hil.graph.options.GraphOptions` checked them."""
     run = {'mode': cfg.mode, 'duration': float(cfg.duration), 'use_sim_time': True}
     pace = {'rate': float(rate or 0.0)}
     by = cfg.node_parameters()
@@ -86,6 +91,18 @@ def node_parameters(
         C.NODE_COMPENSATOR: {**run, **by['compensator']},
         C.NODE_RRSA_CONTROLLER: {**run, **by['rrsa_controller'], **by['power_monitor']},
         C.NODE_POWER_MONITOR: {**run, **by['power_monitor']},
+        C.NODE_BENCH_IO: {
+            'duration': float(cfg.duration),
+            'bench': bench or '',
+            'damping': float(cfg.bench.damping),
+            'rrsa_kt': float(cfg.bench.rrsa_kt),
+            'gearbox_ratio': float(cfg.bench.gearbox_ratio),
+            # As bench_plant's start gate: the compensator, the power monitor and the recorder on
+            # /rrsa/measured; the quarter car and the recorder on /bench/load_cell.
+            'measured_subscribers': 3,
+            'load_cell_subscribers': 2,
+            'exit_on_trip': True,
+        },
         C.NODE_RECORDER: {
             **run,
             'bag': str(bag),
@@ -102,7 +119,7 @@ def node_parameters(
             **pace,
         },
     }
-    return {n: {'ros__parameters': p} for n, p in out.items() if n in nodes_for(cfg.mode)}
+    return {n: {'ros__parameters': p} for n, p in out.items() if n in nodes_for(cfg.mode, bench is not None)}
 
 
 def live_view_parameters(cfg: RunConfig, port: int) -> dict[str, dict[str, Any]]:
@@ -111,13 +128,13 @@ def live_view_parameters(cfg: RunConfig, port: int) -> dict[str, dict[str, Any]]
     return {LIVE_VIEW: {'ros__parameters': {'mode': cfg.mode, 'port': int(port), 'current_limit': limit, 'use_sim_time': True}}}
 
 
-def check_nodes(nodes: Sequence[str] | None, mode: str, compose: str | None = None) -> None:
+def check_nodes(nodes: Sequence[str] | None, mode: str, compose: str | None = None, bench: bool = False) -> None:
     """Refuse (:class:`UsageError`, naming the name and the valid ones) a ``--nodes`` list with a name
     that is not a node of a ``mode`` run, an empty one, or one with ``--compose`` (a split graph runs a
     process per node: the composed executable builds the whole loop)."""
     if nodes is None:
         return
-    every = nodes_for(mode)
+    every = nodes_for(mode, bench)
     unknown = [n for n in nodes if n not in every]
     if unknown or not nodes:
         what = f'unknown node {", ".join(repr(n) for n in unknown)}' if unknown else 'no node named'

@@ -12,6 +12,7 @@ come checked (:class:`~rrsa_hil.graph.options.GraphOptions`): nothing is checked
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import shutil
@@ -51,6 +52,8 @@ from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.envvars import EXECUTOR_ENV, LAUNCHER_PID_ENV
 from rrsa_msgs_py.exit_codes import ExitCode, describe
 
+#: The bench emulator's per-tick log in the run's logs folder (``--bench emulator``).
+EMULATOR_LOG = 'bench_emulator.csv'
 #: Domains the launcher tries, when it picks one, before it gives up on finding one without nodes.
 DOMAIN_TRIES = 5
 
@@ -136,7 +139,7 @@ class GraphRun:
         self.cfg = cfg
         self.bag = self.out / BAG_DIR
         self.params_file = self.out / PARAMS_FILE
-        every = nodes_for(cfg.mode)
+        every = nodes_for(cfg.mode, options.bench is not None)
         #: The nodes this host runs (recorder first, as :func:`nodes_for`), and those another host runs.
         self.local = [n for n in every if options.nodes is None or n in options.nodes]
         self.remote = [n for n in every if n not in self.local]
@@ -161,6 +164,9 @@ class GraphRun:
         self.signals: StopSignals | None = None
         #: Whether this run claimed ``out`` (it then holds the run's folder, its logs and its bag).
         self.claimed = False
+        #: The bench emulator's process (``--bench emulator``), and the bench's address bench_io talks to.
+        self.emulator: Proc | None = None
+        self.bench_url: str | None = options.bench if options.bench not in (None, 'emulator') else None
 
     @property
     def compose(self) -> str | None:
@@ -229,6 +235,8 @@ class GraphRun:
         self._take_domain()
         if opts.peers or opts.discovery or self.remote:
             self.log(discovery)
+        if opts.bench == 'emulator':
+            self._start_emulator(logs)
         self.write_params()
         if opts.live is not None:
             # First: it subscribes (best-effort) while the loop nodes start, so it sees the run from step 0 on.
@@ -245,6 +253,8 @@ class GraphRun:
                 log = open(logs / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
                 p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
                 self.procs.append(Proc(name, p, log))
+        if opts.bench is not None:
+            self._bring_up_bench_io()
         how = ' '.join(self.commands()[-1][1][:3])
         what = ', '.join(p.name for p in self.procs)
         if self.remote:
@@ -255,12 +265,65 @@ class GraphRun:
         self.log(f'started {what} ({how} ...)' + (f', paced at {opts.rate:g} x real time' if opts.rate else ''))
         return self
 
+    def _start_emulator(self, logs: Path) -> None:
+        """``rrsa bench-emulator`` on a free localhost port at the run's ``rate`` (1.0 by default), with
+        the run's bench parameters; its per-tick log is ``logs/bench_emulator.csv``."""
+        opts = self.options
+        rate = opts.rate if opts.rate is not None else 1.0
+        cmd = [
+            sys.executable, '-m', 'rrsa_hil.cli.main', 'bench-emulator', '--port', '0', '--rate', repr(rate),
+            '--log', str(logs / EMULATOR_LOG), '--bench-json', json.dumps(self.cfg.bench.as_dict()),
+        ]  # fmt: skip
+        if opts.lockstep_check:
+            cmd.append('--lockstep-check')
+        with self._spawning():
+            log = open(logs / 'bench_emulator.log', 'wb')  # noqa: SIM115 - closed in stop()
+            p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            self.emulator = Proc('bench_emulator', p, log)
+        t0 = time.monotonic()
+        while True:
+            text = (logs / 'bench_emulator.log').read_text(errors='replace')
+            m = re.search(r'listening on ([\d.]+):(\d+)', text)
+            if m:
+                self.bench_url = f'udp://{m.group(1)}:{m.group(2)}'
+                break
+            if p.poll() is not None or time.monotonic() - t0 > 30.0:
+                msg = f'the bench emulator did not start: {text.strip()[-500:] or describe(p.returncode or 0)}'
+                raise HilError(msg)
+            time.sleep(0.05)
+        mode = ', lockstep check' if opts.lockstep_check else ''
+        self.log(f'bench emulator on {self.bench_url} at rate {rate:g}{mode} (log {logs / EMULATOR_LOG})')
+
+    def _bring_up_bench_io(self) -> None:
+        """Drive bench_io through configure (socket, handshake) and activate (drive enabled), by its
+        standard lifecycle services (``rrsa lifecycle``, ``ros2 lifecycle``'s calls)."""
+        for transition in ('configure', 'activate'):
+            cmd = [sys.executable, '-m', 'rrsa_hil.cli.main', 'lifecycle', 'set', f'/{C.NODE_BENCH_IO}', transition]
+            r = subprocess.run([*cmd, '--timeout', '30'], env=self.env, capture_output=True, text=True, check=False)
+            if r.returncode != 0:
+                p = next(p for p in self.procs if p.name == C.NODE_BENCH_IO)
+                why = self._last_error(p) or r.stderr.strip() or f'exit {r.returncode}'
+                msg = f'bench_io: {transition} failed: {why}'
+                raise HilError(msg)
+            self.log(f'bench_io: {transition} done ({C.NODE_BENCH_IO} talks to {self.bench_url})')
+
     def write_params(self) -> None:
         """The nodes' parameter file of the run (``params.yaml``: what the bag's ``rrsa_params.yaml`` copies)."""
         opts = self.options
         params = node_parameters(
-            self.cfg, self.bag, opts.storage, opts.stall_timeout, opts.start_timeout, opts.rate, opts.bag_compression
+            self.cfg,
+            self.bag,
+            opts.storage,
+            opts.stall_timeout,
+            opts.start_timeout,
+            opts.pace,
+            opts.bag_compression,
+            self.bench_url,
         )
+        if opts.lockstep_check and C.NODE_BENCH_IO in params:
+            # The emulator in its lockstep check waits for each command: the run checks equality, not
+            # timing; a deadline of 50 periods after the command is missed only by a stalled process.
+            params[C.NODE_BENCH_IO]['ros__parameters']['deadline_periods'] = 50.0
         write_atomic(self.params_file, yaml.safe_dump(params, sort_keys=False))
 
     def commands(self) -> list[tuple[str, list[str]]]:
@@ -487,8 +550,12 @@ class GraphRun:
             if rec and rec[0].popen.poll() is None:
                 self._drain()
             stop_processes([p.popen for p in rec])
-        for p in self.procs + live:
-            p.log.close()
+        # The bench last: bench_io has disabled the drive; the emulator's summary line closes its log.
+        if self.emulator is not None:
+            stop_processes([self.emulator.popen])
+        for p in self.procs + live + ([self.emulator] if self.emulator is not None else []):
+            if not p.log.closed:
+                p.log.close()
 
     def _drain(self, quiet_s: float = 1.2, limit_s: float = 5.0) -> None:
         """Until the recorder's message count (its progress file, every 0.5 s) stops growing."""

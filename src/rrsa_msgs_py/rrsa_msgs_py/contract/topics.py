@@ -110,7 +110,14 @@ TOPICS: tuple[TopicSpec, ...] = (
         TOPIC_REFERENCE,
         T_JOINT_STATE,
         (NODE_QUARTER_CAR,),
-        (NODE_COMPENSATOR, f'{NODE_BENCH_PLANT} (interlock)', NODE_RRSA_CONTROLLER, f'{NODE_POWER_MONITOR} (vehicle)') + _ALL,
+        (
+            NODE_COMPENSATOR,
+            f'{NODE_BENCH_PLANT} (interlock)',
+            NODE_BENCH_IO,
+            NODE_RRSA_CONTROLLER,
+            f'{NODE_POWER_MONITOR} (vehicle)',
+        )
+        + _ALL,
         "joint 'rrsa': theta_ref rad, omega_ref rad/s, effort 0; joint 'sprung': zs m, zs' m/s, 0",
         'Reference RRSA rotation theta_ref = (zs - zu) / tau_qc at the start of step k, and the '
         "sprung-mass position and speed (sky-hook needs zs'); published before the step.",
