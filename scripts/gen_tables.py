@@ -16,6 +16,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from rrsa_bench_sim.bench_io import BenchIoParams
 from rrsa_hil.config.run import NODE_PARAMS, RUNTIME_NODES
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py import exit_codes
@@ -29,7 +30,8 @@ def parameter_table() -> str:
         '| node | parameter | default | units | range / choices | runtime | description |',
         '| --- | --- | --- | --- | --- | --- | --- |',
     ]
-    for node, cls in NODE_PARAMS.items():
+    # bench_io (the real bench's I/O node) is no node of the engine's run configuration: its own class.
+    for node, cls in [*NODE_PARAMS.items(), (C.NODE_BENCH_IO, BenchIoParams)]:
         for name, (default, spec) in cls.specs().items():
             if spec.choices:
                 rng = ' \\| '.join(spec.choices)
@@ -39,7 +41,7 @@ def parameter_table() -> str:
                 rng = f'{"(" if spec.lo_open else "["}{lo}, {hi}]'
             else:
                 rng = ''
-            rt = 'read-only' if spec.read_only or node not in RUNTIME_NODES else 'yes'
+            rt = 'read-only' if spec.read_only or node not in (*RUNTIME_NODES, C.NODE_BENCH_IO) else 'yes'
             rows.append(f'| {node} | `{name}` | {default!r} | {spec.units} | {rng} | {rt} | {spec.description} |')
     return '\n'.join(rows)
 

@@ -123,6 +123,8 @@ class BenchIoNode(LifecycleNode):
         except (ParameterError, TypeError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.params = new
+        # The next command carries it; the bench applies it from its next tick (as bench_plant, one step on).
+        self.damping = new.damping
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------------ lifecycle
@@ -163,7 +165,7 @@ class BenchIoNode(LifecycleNode):
             self.get_logger().error(f'not activated: the link tripped ({self.trip}); cleanup and configure again')
             return TransitionCallbackReturn.FAILURE
         self.active = True
-        self.get_logger().info('active: drive enabled')
+        self.get_logger().info(f'active: drive enabled (after step {self.cmd_step})')
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -216,9 +218,12 @@ class BenchIoNode(LifecycleNode):
         if k <= self.cmd_step or k > self.last_step:
             self._refuse_cmd('not the next step')
             return
-        self.cmd_step = k
         with self._lock:
+            self.cmd_step = k
             link.command(k, current, self.damping, self.active and self.trip is None)
+        if k == 0:
+            # Step 0 moved to the newest tick while the graph started (hold frames): this is where it is.
+            self.get_logger().info(f'the graph answered step 0: step k is bench tick {link.n0} + k')
 
     def _on_reference(self, buf: bytes) -> None:
         try:

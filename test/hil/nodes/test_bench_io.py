@@ -390,7 +390,7 @@ def test_the_emulator_killed_trips_bench_io_after_4_misses_naming_the_bench(tmp_
 def test_deactivate_mid_run_zeroes_the_current_at_the_next_period_and_activate_resumes(
     tmp_path: Path, ros_env: dict[str, str]
 ) -> None:
-    duration = 0.5  # 2001 steps, 10 s at rate 0.05
+    duration = 2.0  # 8001 steps, 40 s at rate 0.05: room for both transitions on a loaded machine
     with (
         emulator(tmp_path, 0.05, lockstep=False, fault_ms=200.0) as (emu, port, log),
         bench_io(tmp_path, ros_env, port, duration) as bio,
@@ -399,23 +399,34 @@ def test_deactivate_mid_run_zeroes_the_current_at_the_next_period_and_activate_r
         assert lp.transition('configure') and lp.transition('activate')
         lp.spin_until(lambda: len(lp.measured) > 600, 60.0, '600 measured steps')
         assert lp.transition('deactivate')
-        k_off = max(lp.measured)
+        k_seen = max(lp.measured)
         assert lp.state() == 'inactive'
-        lp.spin_until(lambda: max(lp.measured) > k_off + 600, 60.0, '600 more steps')
+        lp.spin_until(lambda: max(lp.measured) > k_seen + 600, 60.0, '600 more steps')
         assert lp.transition('activate')
-        k_on = max(lp.measured)
-        lp.spin_until(lambda: bio.poll() is not None, 60.0, 'bench_io to complete its run')
+        lp.spin_until(lambda: bio.poll() is not None, 120.0, 'bench_io to complete its run')
     cols = read_log(log)
-    tick0 = int(re.search(r'starting at bench tick (\d+)', (tmp_path / 'bench_io.err').read_text()).group(1))  # type: ignore[union-attr]
+    text = (tmp_path / 'bench_io.err').read_text()
+    tick0 = int(re.search(r'step k is bench tick (\d+) \+ k', text).group(1))  # type: ignore[union-attr]
+    # The last step whose command went out before each transition (bench_io's log; the test's own
+    # view of the steps lags on a loaded machine).
+    k_off = int(re.search(r'drive disabled \(after step (\d+)\)', text).group(1))  # type: ignore[union-attr]
+    k_on = int(re.findall(r'drive enabled \(after step (\d+)\)', text)[-1])
     n0 = cols['tick'].index(float(tick0))
     enabled = [bool(int(v) & bl.Status.ENABLED) for v in cols['status']]
     cur = cols['current']
-    # The first disabled tick after the run started: no later than the tick after the step at which
-    # the deactivate answer came back; current zero from there until activate, the law's after.
-    off = next(i for i in range(n0 + 10, len(enabled)) if not enabled[i])
-    on = next(i for i in range(off, len(enabled)) if enabled[i])
-    assert int(cols['tick'][off]) <= tick0 + k_off + 2
+    # The first disabled tick after the run started: the next period after the last command sent
+    # enabled (its tick + 1; + 1 more when that tick's measurement was in already); current zero from
+    # there until activate, the law's after.
+    off = next((i for i in range(n0 + 10, len(enabled)) if not enabled[i]), None)
+    assert off is not None, 'the drive was never disabled'
+    on = next((i for i in range(off, len(enabled)) if enabled[i]), None)
+    assert on is not None, 'the drive was never enabled again'
+    # The zero-current frame deactivate sent at once reached the bench within the period before the
+    # tick that applied it (its age at that tick: at most a period of 5 ms, and the tick's lateness).
+    assert cols['cmd_age_us'][off] <= 5000.0 + cols['late_us'][off]
+    assert cols['cmd_step'][off - 1] <= tick0 + k_off + 1  # the last enabled command: the graph's before the transition
     assert cur[off - 1] != 0.0
     assert all(c == 0.0 for c in cur[off:on])
-    assert int(cols['tick'][on]) <= tick0 + k_on + 2
+    # Enabled again by the graph's first command after activate.
+    assert cols['cmd_step'][on] - tick0 >= k_on + 1
     assert sum(1 for c in cur[on : on + 300] if c != 0.0) > 290
