@@ -33,6 +33,9 @@ from .errors import BenchSimError, BenchSimParameterError
 RECHECK_S = 0.0005
 
 
+#: bench_plant's interlock parameters (their home) that bench_io takes too: it checks the same
+#: interlocks (:class:`~rrsa_bench_sim.interlock.Interlock`) on the real readings.
+INTERLOCK_PARAMS = ('interlocks', 'saturation_trip_time', 'tracking_limit', 'load_cell_full_scale', 'warn_fraction')
 #: The message of a step asked for before the run started (a programming error of the caller).
 NOT_STARTED = 'the run has not started on the bench link'
 

@@ -22,6 +22,7 @@ deactivates the node.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -44,9 +45,11 @@ from rrsa_msgs_py.params import ParameterError
 
 from . import benchlink as bl
 from .bench import BenchParams
-from .bench_io import BenchIoError, BenchIoParams, BenchLink, Counters, StepOut
+from .bench_io import INTERLOCK_PARAMS, BenchIoError, BenchIoParams, BenchLink, Counters, StepOut
+from .interlock import Interlock
 
 RCLError = _rclpy_impl.RCLError
+
 #: Step 0 waits this long after its subscribers are there (endpoint matching completes after discovery).
 START_SETTLE_S = 0.3
 DIAG_PERIOD_S = 1.0
@@ -69,6 +72,15 @@ class BenchIoNode(LifecycleNode):
             self.declare_parameter('gearbox_ratio', BenchParams().gearbox_ratio, ParameterDescriptor(read_only=True)).value
         )
         self.params = BenchIoParams(**{n: self.get_parameter(n).value for n in BenchIoParams.specs()})
+        # bench_plant's interlocks, with its thresholds (the run passes bench_plant's values): they guard
+        # the real bench too, on the measured rotation and load cell, before a command goes out.
+        base = BenchParams()
+        lock = {n: getattr(base, n) for n in INTERLOCK_PARAMS}
+        for n in INTERLOCK_PARAMS:
+            lock[n] = self.declare_parameter(n, lock[n], ParameterDescriptor(read_only=True)).value
+        self.interlock = Interlock(base.replace(**lock), C.DT)
+        self.refs: dict[int, float] = {}
+        self.meas: dict[int, tuple[float, float]] = {}
         self.add_on_set_parameters_callback(self._on_set)
         self.link: BenchLink | None = None
         self.counters: Counters | None = None
@@ -98,6 +110,12 @@ class BenchIoNode(LifecycleNode):
         self.enc = {t: C.CODECS[t].encode for t in pubs if t != C.TOPIC_DAMPING}
         spec = C.topic(C.TOPIC_DIAGNOSTICS)
         self.pub_diag = self.create_publisher(spec.msg_class, C.TOPIC_DIAGNOSTICS, C.qos_profile(spec.qos_spec))
+        # bench_plant's interlock input (the quarter car's start gate counts this subscriber too); before
+        # /kollmorgen/current, so that the executor takes reference k first when both are waiting.
+        ref = C.topic(C.TOPIC_REFERENCE)
+        self.ref_step = -1
+        self._last_ref = 0.0
+        self.create_subscription(ref.msg_class, ref.name, self._on_reference, C.qos_profile(ref.qos_spec), raw=True)
         spec = C.topic(C.TOPIC_KOLLMORGEN_CURRENT)
         self._dec = C.CODECS[C.TOPIC_KOLLMORGEN_CURRENT].decode
         self._dec_ref = C.CODECS[C.TOPIC_REFERENCE].decode
@@ -105,11 +123,6 @@ class BenchIoNode(LifecycleNode):
             spec.msg_class, C.TOPIC_KOLLMORGEN_CURRENT, self._on_current, C.qos_profile(spec.qos_spec), raw=True
         )
         # Wall clock: with use_sim_time the node's clock would wait for /clock, which starts with the run.
-        # As bench_plant (its interlock's input): the quarter car's start gate counts this subscriber.
-        # The real bench's own interlocks guard it; bench_io only records the last reference step.
-        ref = C.topic(C.TOPIC_REFERENCE)
-        self.ref_step = -1
-        self.create_subscription(ref.msg_class, ref.name, self._on_reference, C.qos_profile(ref.qos_spec), raw=True)
         self.create_timer(0.01, self._supervise, clock=rclpy.clock.Clock())
         self._last_diag = 0.0
 
@@ -208,7 +221,7 @@ class BenchIoNode(LifecycleNode):
         if link is None or not self.started or self.finished:
             return
         try:
-            k, current, _request, _target, *_ = self._dec(buf)
+            k, current, request, _target, *_ = self._dec(buf)
         except ValueError:
             self._refuse_cmd('layout or stamp')
             return
@@ -218,6 +231,12 @@ class BenchIoNode(LifecycleNode):
         if k <= self.cmd_step or k > self.last_step:
             self._refuse_cmd('not the next step')
             return
+        # Reference k comes from another publisher: it may be taken after current k (then the newest).
+        theta_ref = self.refs.pop(k, self._last_ref)
+        theta_out, load_cell = self.meas.pop(k, (0.0, 0.0))
+        trip = self.interlock.check(k, current, request, theta_ref, theta_out, load_cell)
+        if trip is not None and self.trip is None:
+            self._trip(trip.message)
         with self._lock:
             self.cmd_step = k
             link.command(k, current, self.damping, self.active and self.trip is None)
@@ -227,14 +246,24 @@ class BenchIoNode(LifecycleNode):
 
     def _on_reference(self, buf: bytes) -> None:
         try:
-            self.ref_step = int(self._dec_ref(buf)[0])
+            k, theta_ref, *_ = self._dec_ref(buf)
         except ValueError:
             self._refuse_cmd('reference layout or stamp')
+            return
+        self.ref_step = int(k)
+        self._last_ref = float(theta_ref)
+        self.refs[int(k)] = float(theta_ref)
+        self.refs.pop(int(k) - 64, None)
 
     def _refuse_cmd(self, reason: str) -> None:
         self.refused_cmds[reason] = self.refused_cmds.get(reason, 0) + 1
 
     def _io_loop(self) -> None:
+        # The context may go away under the thread (Ctrl-C: rclpy shuts it down first); _close() follows.
+        with contextlib.suppress(RCLError):
+            self._io_steps()
+
+    def _io_steps(self) -> None:
         link = self.link
         if link is None:
             return
@@ -284,6 +313,8 @@ class BenchIoNode(LifecycleNode):
         self.pubs[C.TOPIC_BENCH_LINK].publish(
             self.enc[C.TOPIC_BENCH_LINK](k, round_trip=rtt, misses=float(o.misses), status=float(o.status))
         )
+        self.meas[k] = (m.theta_out, m.load_cell)
+        self.meas.pop(k - 64, None)
         torque = self.gearbox * self.rrsa_kt * m.rrsa_current
         self.pubs[C.TOPIC_MEASURED].publish(
             self.enc[C.TOPIC_MEASURED](k, theta_out=m.theta_out, omega_out=m.omega_out, torque=torque)

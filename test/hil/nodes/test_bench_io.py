@@ -107,6 +107,8 @@ class Loop:
     link: dict[int, tuple[float, float, float]] = field(default_factory=dict)
     diag: list[Any] = field(default_factory=list)
     answer: bool = True
+    #: theta_ref (rad) the stand-in quarter car publishes on /rrsa/reference each step (None: none).
+    reference: float | None = None
 
     def spin_until(self, cond: Callable[[], bool], timeout: float, what: str) -> None:
         end = time.monotonic() + timeout
@@ -150,10 +152,15 @@ def loop_node() -> Iterator[Loop]:
     meas, cur, lnk = (C.topic(t) for t in (C.TOPIC_MEASURED, C.TOPIC_KOLLMORGEN_CURRENT, C.TOPIC_BENCH_LINK))
     pub = node.create_publisher(cur.msg_class, cur.name, C.qos_profile(cur.qos_spec))
     dec_m, enc_c, dec_l = C.CODECS[meas.name].decode, C.CODECS[cur.name].encode, C.CODECS[lnk.name].decode
+    ref = C.topic(C.TOPIC_REFERENCE)
+    pub_ref = node.create_publisher(ref.msg_class, ref.name, C.qos_profile(ref.qos_spec))
+    enc_r = C.CODECS[ref.name].encode
 
     def on_measured(buf: bytes) -> None:
         k, theta, omega, torque = dec_m(buf)
         lp.measured[k] = (theta, omega, torque)
+        if lp.reference is not None:
+            pub_ref.publish(enc_r(k, theta_ref=lp.reference))
         if lp.answer:
             i = law(k, theta)
             pub.publish(enc_c(k, current=i, current_request=i))
@@ -384,6 +391,32 @@ def test_the_emulator_killed_trips_bench_io_after_4_misses_naming_the_bench(tmp_
             assert lp.measured[last] == lp.measured[last - 4]
         assert bio.poll() is None  # exit_on_trip false: it waits, inactive, to be cleaned up
     assert 'TRIP: ' + cause in (tmp_path / 'bench_io.err').read_text()
+
+
+def test_bench_plants_tracking_interlock_trips_bench_io_on_the_real_readings(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    with (
+        emulator(tmp_path, 0.05, lockstep=False, fault_ms=200.0) as (emu, port, log),
+        bench_io(tmp_path, ros_env, port, 5.0) as bio,
+        loop_node() as lp,
+    ):
+        lp.reference = 1.0  # rad: 1 rad from the bench at rest, beyond the 0.35 rad tracking limit
+        assert lp.transition('configure') and lp.transition('activate')
+        lp.spin_until(
+            lambda: any('TRIP: bench interlock trip' in st.message for d in lp.diag for st in d.status),
+            60.0,
+            'the tracking trip',
+        )
+        lp.spin_until(lambda: lp.state() == 'inactive', 10.0, 'bench_io inactive after the trip')
+        assert bio.poll() is None
+    text = (tmp_path / 'bench_io.err').read_text()
+    assert re.search(r'TRIP: bench interlock trip: tracking error .* at step \d+', text), text[-2000:]
+    # The drive got zero current from the trip on: no enabled tick after the first disabled one.
+    cols = read_log(log)
+    on = [bool(int(st) & bl.Status.ENABLED) for st in cols['status']]
+    first = on.index(True)
+    off = on.index(False, first)
+    assert not any(on[off:])
+    assert all(c == 0.0 for c in cols['current'][off:])
 
 
 @pytest.mark.slow

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from rrsa_bench_sim.bench_io import INTERLOCK_PARAMS
 from rrsa_hil.bag.runfiles import PARAMS_FILE, RESERVE_FILE, STATS_FILE
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
@@ -102,6 +103,8 @@ def node_parameters(
             'measured_subscribers': 3,
             'load_cell_subscribers': 2,
             'exit_on_trip': True,
+            # bench_plant's interlock thresholds (their home): bench_io checks them on the real readings.
+            **{n: by['bench_plant'][n] for n in INTERLOCK_PARAMS},
         },
         C.NODE_RECORDER: {
             **run,
