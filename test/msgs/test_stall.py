@@ -54,7 +54,8 @@ def test_a_vehicle_run_follows_the_damper_force_to_the_rrsa_controller() -> None
     assert C.stopped_node(C.NODE_POWER_MONITOR, waiting, 'vehicle').stopped == C.NODE_RRSA_CONTROLLER
     # /rrsa/current has a publisher per mode: each mode's own.
     assert C.publishers_of(C.TOPIC_RRSA_CURRENT, 'vehicle') == (C.NODE_RRSA_CONTROLLER,)
-    assert C.publishers_of(C.TOPIC_RRSA_CURRENT, 'hil') == (C.NODE_BENCH_PLANT,)
+    # In hil: the simulated bench or the real one's I/O node (one of them runs, --bench chooses).
+    assert C.publishers_of(C.TOPIC_RRSA_CURRENT, 'hil') == (C.NODE_BENCH_PLANT, C.NODE_BENCH_IO)
 
 
 def test_a_chain_where_every_node_waits_on_the_next_names_no_stopped_node() -> None:

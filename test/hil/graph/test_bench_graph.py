@@ -52,7 +52,7 @@ def test_a_run_against_the_emulator_in_its_lockstep_check_equals_the_engine_to_1
     # (bench_plant runs have none), so its last message may come after the close.
     assert set(range(n - 1)) <= set(links) <= set(range(n))
     assert all(v.y == 0.0 for v in links.values())
-    assert all(int(links[k].z) & bl.Status.ENABLED for k in range(1, n))
+    assert all(int(links[k].z) & bl.Status.ENABLED for k in range(1, n - 1))
     log = read_log(out / 'logs' / 'bench_emulator.csv')
     enabled = [i for i, st in enumerate(log['status']) if int(st) & bl.Status.ENABLED]
     assert enabled, 'the drive was never enabled'

@@ -302,8 +302,8 @@ class GraphRun:
             r = subprocess.run([*cmd, '--timeout', '30'], env=self.env, capture_output=True, text=True, check=False)
             if r.returncode != 0:
                 p = next(p for p in self.procs if p.name == C.NODE_BENCH_IO)
-                why = self._last_error(p) or r.stderr.strip() or f'exit {r.returncode}'
-                msg = f'bench_io: {transition} failed: {why}'
+                why = self._last_error(p)
+                msg = f'bench_io: {why}' if why else f'bench_io: {transition} failed: {r.stderr.strip() or r.returncode}'
                 raise HilError(msg)
             self.log(f'bench_io: {transition} done ({C.NODE_BENCH_IO} talks to {self.bench_url})')
 
