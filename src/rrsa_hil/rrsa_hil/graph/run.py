@@ -275,7 +275,9 @@ class GraphRun:
             '--log', str(logs / EMULATOR_LOG), '--bench-json', json.dumps(self.cfg.bench.as_dict()),
         ]  # fmt: skip
         if opts.lockstep_check:
-            cmd.append('--lockstep-check')
+            # A check of the values, not of timing: the drive's watchdog at 1 s of emulator time, so that a
+            # graph process stalled by a loaded machine does not fault the drive mid-check.
+            cmd += ['--lockstep-check', '--fault-time', '1000']
         with self._spawning():
             log = open(logs / 'bench_emulator.log', 'wb')  # noqa: SIM115 - closed in stop()
             p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
