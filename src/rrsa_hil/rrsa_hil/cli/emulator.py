@@ -24,20 +24,33 @@ from rrsa_hil.output import UsageError, parse_sets
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1)')
     p.add_argument('--port', type=int, default=5005, help='UDP port (default 5005; 0: any free port, printed)')
-    p.add_argument('--rate', type=float, default=1.0, help='clock rate: 1.0 = 4 kHz of wall-clock time, 0.25 = 1 kHz')
     p.add_argument(
-        '--fault-time', type=float, default=4.0, metavar='MS', help='no command this long (emulator ms) faults the drive'
+        '--rate',
+        type=float,
+        default=1.0,
+        help='clock rate, a factor of real time: 1.0 = 4 kHz of wall-clock time, 0.25 = 1 kHz (default 1.0)',
+    )
+    p.add_argument(
+        '--fault-time',
+        type=float,
+        default=4.0,
+        metavar='MS',
+        help='no command this long (emulator ms) faults the drive (default 4 ms)',
     )
     p.add_argument(
         '--lockstep-check',
         action='store_true',
         help='tick n waits (up to the fault time) for the command of tick n-1: the run equals the lockstep engine',
     )
-    p.add_argument('--log', metavar='CSV', help='per-tick log (received command, lateness, state)')
-    p.add_argument('--ticks', type=int, default=None, help='stop after this many ticks (default: until SIGINT/SIGTERM)')
-    p.add_argument('--scenario', default=None, help='take the bench parameters of this scenario')
-    p.add_argument('--set', action='append', metavar='NAME=VALUE', help='override bench_plant.parameter (repeatable)')
-    p.add_argument('--bench-json', metavar='JSON', help="the bench parameters as a JSON object (the run script's)")
+    p.add_argument('--log', metavar='CSV', help='per-tick log (received command, lateness, state) (default: none)')
+    p.add_argument('--ticks', type=int, default=None, help='stop after this count of ticks (default: until SIGINT/SIGTERM)')
+    p.add_argument(
+        '--scenario', default=None, help='take the bench parameters of this scenario (default: the bench_plant defaults)'
+    )
+    p.add_argument(
+        '--set', action='append', metavar='NAME=VALUE', help='override bench_plant.parameter (repeatable; default: none)'
+    )
+    p.add_argument('--bench-json', metavar='JSON', help="the bench parameters as a JSON object (the run script's; default: none)")
 
 
 def cmd_bench_emulator(args: argparse.Namespace) -> int:
