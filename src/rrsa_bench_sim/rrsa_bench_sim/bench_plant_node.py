@@ -14,12 +14,68 @@ the run stops. Step k is the run's last (no outputs of k+1), as in the in-proces
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
-from rrsa_msgs_py.lockstep import LockstepNode, run_node
+from rrsa_msgs_py.lockstep import Frame, LockstepNode, run_node
 
 from .bench import BenchParams, BenchPlant
-from .interlock import Interlock
+from .interlock import Interlock, Trip
+
+
+class BenchStep:
+    """The bench's step (the node's in its own process and the composed loop's), on the slots of
+    :class:`Frame`. :meth:`outputs` (start of step k): applies an accepted parameter change (``take``:
+    the node's hand-over, None if none) and writes /rrsa/measured, /bench/load_cell, /rrsa/current of
+    step k from the state; :meth:`advance` (end of step k): checks the interlocks with
+    /kollmorgen/current(k) and /rrsa/reference(k) and advances the plant (on a trip: current zero,
+    piston at rest, the trip returned)."""
+
+    def __init__(self, plant: BenchPlant, interlock: Interlock, take: Callable[[], BenchParams | None], frame: Frame) -> None:
+        self.plant = plant
+        self.interlock = interlock
+        self.take = take
+        self.values = frame.values
+        ix = frame.index
+        self.i_meas = (ix(C.TOPIC_MEASURED, 'theta_out'), ix(C.TOPIC_MEASURED, 'omega_out'), ix(C.TOPIC_MEASURED, 'torque'))
+        self.i_lc = ix(C.TOPIC_LOAD_CELL, 'load_cell')
+        self.i_cur = ix(C.TOPIC_RRSA_CURRENT, 'current')
+        self.i_koll = (ix(C.TOPIC_KOLLMORGEN_CURRENT, 'current'), ix(C.TOPIC_KOLLMORGEN_CURRENT, 'current_request'))
+        self.i_ref = ix(C.TOPIC_REFERENCE, 'theta_ref')
+
+    def outputs(self) -> tuple[float, float] | None:
+        """Step k's outputs; ``(old, new)`` damping if a change acts from this step."""
+        change = None
+        new = self.take()
+        if new is not None:
+            change = (self.plant.params.damping, new.damping)
+            self.plant.set_params(new)
+            self.interlock.params = new
+        b = self.plant.output()
+        v, i = self.values, self.i_meas
+        v[i[0]], v[i[1]], v[i[2]] = b.theta_out, b.omega_out, b.rrsa_torque
+        v[self.i_lc] = b.load_cell
+        v[self.i_cur] = b.rrsa_current
+        return change
+
+    def advance(self, k: int) -> Trip | None:
+        v = self.values
+        i, request = v[self.i_koll[0]], v[self.i_koll[1]]
+        b = self.plant.output()
+        trip = self.interlock.check(k, i, request, v[self.i_ref], b.theta_out, b.load_cell)
+        if trip is not None:
+            # Current forced to zero, piston at rest. Step k is the run's last, as in the engine.
+            self.plant.bring_to_rest()
+            self.plant.advance(0.0)
+            return trip
+        self.plant.advance(i)
+        return None
+
+
+def damping_message(k: int, new: float, old: float) -> bytes:
+    """/bench/damping of a damping ``new`` acting from step ``k`` (``old`` before)."""
+    return C.CODECS[C.TOPIC_DAMPING].encode(k, damping=new, step=float(k), previous=old)
 
 
 class BenchPlantNode(LockstepNode):
@@ -37,41 +93,39 @@ class BenchPlantNode(LockstepNode):
         self.loop_subscription(C.TOPIC_REFERENCE)
         self.current = self.inbox[C.TOPIC_KOLLMORGEN_CURRENT]
         self.ref = self.inbox[C.TOPIC_REFERENCE]
+        self.step = BenchStep(self.plant, self.interlock, lambda: self.take_pending('bench', BenchParams), self.frame)
         self.start_when_ready()
 
+    def announce(self, k: int, old: float, new: float, log: bool = True) -> None:
+        """A damping ``new`` acts from step ``k``: /bench/damping and (a change) one log line."""
+        self.pub_damping.publish(damping_message(k, new, old))
+        if log:
+            self.get_logger().info(f'damping {old:g} -> {new:g} Ns/m from step {k}')
+
     def _outputs(self, k: int) -> None:
-        new = self.take_pending('bench', BenchParams)
-        if new is not None:
-            old = self.plant.params.damping
-            self.plant.set_params(new)
-            self.interlock.params = new
-            self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(k, damping=new.damping, step=float(k), previous=old))
-            self.get_logger().info(f'damping {old:g} -> {new.damping:g} Ns/m from step {k}')
-        b = self.plant.output()
-        self.pub_measured(k, theta_out=b.theta_out, omega_out=b.omega_out, torque=b.rrsa_torque)
-        self.pub_load_cell(k, load_cell=b.load_cell)
-        self.pub_current(k, current=b.rrsa_current)
+        change = self.step.outputs()
+        if change is not None:
+            self.announce(k, *change)
+        self.pub_measured(k)
+        self.pub_load_cell(k)
+        self.pub_current(k)
 
     def on_start(self) -> None:
         d = self.plant.params.damping
-        self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(0, damping=d, step=0.0, previous=d))
+        self.announce(0, d, d, log=False)
         self._outputs(0)
 
     def try_step(self) -> None:
         if not self.started:
             return
+        put = self.frame.put
         while self.k in self.current and self.k in self.ref:
-            i, request, _ = self.current.pop(self.k)
-            theta_ref = self.ref.pop(self.k)[0]
-            b = self.plant.output()
-            trip = self.interlock.check(self.k, i, request, theta_ref, b.theta_out, b.load_cell)
+            put(C.TOPIC_KOLLMORGEN_CURRENT, self.current.pop(self.k))
+            put(C.TOPIC_REFERENCE, self.ref.pop(self.k))
+            trip = self.step.advance(self.k)
             if trip is not None:
-                # Current forced to zero, piston at rest. Step k is the run's last, as in the engine:
-                # no outputs of step k+1, so no node computes (and the bag holds) a step after the trip.
-                self.plant.bring_to_rest()
-                self.plant.advance(0.0)
+                # No outputs of step k+1, so no node computes (and the bag holds) a step after the trip.
                 self.stop_with(ExitCode.TRIPPED, f'TRIP: {trip.message}')
-            self.plant.advance(i)
             self.k += 1
             if self.k >= self.n_steps:
                 return

@@ -9,9 +9,46 @@ since step 0 by the trapezoidal rule J). It is outside the loop: nothing waits f
 from __future__ import annotations
 
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.lockstep import LockstepNode, run_node
+from rrsa_msgs_py.lockstep import Frame, LockstepNode, run_node
 
 from .rrsa_electric import RrsaMachine, RrsaParams
+
+POWER_TOPICS = (C.TOPIC_POWER_MECH, C.TOPIC_POWER_ELEC, C.TOPIC_POWER_LOSS)
+
+
+class PowerStep:
+    """The power monitor's step (the node's in its own process and the composed loop's), on the slots of
+    :class:`Frame`: the RRSA's force and speed of step k (hil: /rrsa/measured; vehicle:
+    /quarter_car/damper_force and /rrsa/reference) to /power/mech, /power/elec, /power/loss of step k
+    (power, energy since step 0 by the trapezoidal rule)."""
+
+    def __init__(self, machine: RrsaMachine, tau_qc: float, mode: str, frame: Frame) -> None:
+        self.machine = machine
+        self.tau_qc = tau_qc
+        self.hil = mode == 'hil'
+        self.energy = [0.0, 0.0, 0.0]
+        self.last = [0.0, 0.0, 0.0]
+        self.dt = C.DT
+        self.values = frame.values
+        ix = frame.index
+        self.i_omega, self.i_torque = ix(C.TOPIC_MEASURED, 'omega_out'), ix(C.TOPIC_MEASURED, 'torque')
+        self.i_force, self.i_omref = ix(C.TOPIC_DAMPER_FORCE, 'force'), ix(C.TOPIC_REFERENCE, 'omega_ref')
+        self.i_out = tuple((ix(t, 'power'), ix(t, 'energy')) for t in POWER_TOPICS)
+
+    def step(self, k: int) -> None:
+        v = self.values
+        if self.hil:
+            force, speed = -v[self.i_torque] / self.tau_qc, v[self.i_omega] * self.tau_qc
+        else:
+            force, speed = v[self.i_force], v[self.i_omref] * self.tau_qc
+        pw = self.machine.power(force, speed)
+        energy, last = self.energy, self.last
+        for j, p in enumerate((float(pw.p_mech), float(pw.p_elec), float(pw.p_loss))):
+            if k > 0:
+                energy[j] += 0.5 * (last[j] + p) * self.dt
+            last[j] = p
+            ip, ie = self.i_out[j]
+            v[ip], v[ie] = p, energy[j]
 
 
 class PowerMonitorNode(LockstepNode):
@@ -20,46 +57,27 @@ class PowerMonitorNode(LockstepNode):
         self.rrsa = self.declare_section('rrsa', RrsaParams)
         self.machine = RrsaMachine(self.rrsa)
         self.tau_qc = self.rrsa.tau_qc
-        self.pubs = [self.loop_publisher(t, 1) for t in (C.TOPIC_POWER_MECH, C.TOPIC_POWER_ELEC, C.TOPIC_POWER_LOSS)]
-        if self.mode == 'hil':
-            self.loop_subscription(C.TOPIC_MEASURED)
-            self.meas = self.inbox[C.TOPIC_MEASURED]
-        else:
-            self.loop_subscription(C.TOPIC_DAMPER_FORCE)
-            self.loop_subscription(C.TOPIC_REFERENCE)
-            self.force = self.inbox[C.TOPIC_DAMPER_FORCE]
-            self.ref = self.inbox[C.TOPIC_REFERENCE]
-        self.energy = [0.0, 0.0, 0.0]
-        self.last = [0.0, 0.0, 0.0]
-        self.dt = C.DT
+        self.pubs = [self.loop_publisher(t, 1) for t in POWER_TOPICS]
+        self.inputs = (C.TOPIC_MEASURED,) if self.mode == 'hil' else (C.TOPIC_DAMPER_FORCE, C.TOPIC_REFERENCE)
+        for t in self.inputs:
+            self.loop_subscription(t)
+        self.step = PowerStep(self.machine, self.tau_qc, self.mode, self.frame)
         self.start_when_ready()
-
-    def _inputs(self, k: int) -> tuple[float, float] | None:
-        if self.mode == 'hil':
-            if k not in self.meas:
-                return None
-            _, omega, torque = self.meas.pop(k)
-            return -torque / self.tau_qc, omega * self.tau_qc
-        if k not in self.force or k not in self.ref:
-            return None
-        force = self.force.pop(k)[2]
-        return force, self.ref.pop(k)[2] * self.tau_qc
 
     def try_step(self) -> None:
         if not self.started:
             return
+        boxes = [(t, self.inbox[t]) for t in self.inputs]
+        put = self.frame.put
         while self.k < self.n_steps:
             k = self.k
-            got = self._inputs(k)
-            if got is None:
+            if not all(k in box for _, box in boxes):
                 return
-            pw = self.machine.power(got[0], got[1])
-            powers = (float(pw.p_mech), float(pw.p_elec), float(pw.p_loss))
-            for j, p in enumerate(powers):
-                if k > 0:
-                    self.energy[j] += 0.5 * (self.last[j] + p) * self.dt
-                self.last[j] = p
-                self.pubs[j](k, power=p, energy=self.energy[j])
+            for t, box in boxes:
+                put(t, box.pop(k))
+            self.step.step(k)
+            for pub in self.pubs:
+                pub(k)
             self.k = k + 1
 
 

@@ -27,10 +27,6 @@ PROFILE_ENV = 'RRSA_PROFILE'
 #: Set (non-empty): start nodes with ``python -m``/console scripts even where ``ros2`` is on PATH.
 NO_ROS2CLI_ENV = 'RRSA_NO_ROS2CLI'
 
-#: ``0`` turns off the in-process hand-off of loop messages between the nodes of one process
-#: (``rrsa_msgs_py.lockstep.intra``; default on).
-INTRA_PROCESS_ENV = 'RRSA_INTRA_PROCESS'
-
 #: ``1`` (the launcher's ``--rt``): a paced loop thread asks for SCHED_FIFO, one core and locked
 #: memory (``rrsa_msgs_py.lockstep.realtime``); refused measures are one stderr line each.
 RT_ENV = 'RRSA_RT'

@@ -22,11 +22,26 @@ import time
 from rcl_interfaces.msg import ParameterDescriptor
 
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.lockstep import LockstepNode, run_node, set_timer_slack
+from rrsa_msgs_py.lockstep import Frame, LockstepNode, run_node, set_timer_slack
 from rrsa_msgs_py.pacing import Pacer, PacingError, check_rate
 from rrsa_msgs_py.params import ParameterError
 
 from .road import RoadParams, RoadProfile
+
+
+class RoadStep:
+    """The road's step (the node's in its own process and the composed loop's): sample k into
+    /road/profile's slots."""
+
+    def __init__(self, road: RoadProfile, frame: Frame) -> None:
+        self.road = road
+        self.values = frame.values
+        self.i_z = frame.index(C.TOPIC_ROAD, 'zr')
+        self.i_w = frame.index(C.TOPIC_ROAD, 'vr')
+
+    def sample(self, k: int) -> None:
+        v = self.values
+        v[self.i_z], v[self.i_w] = self.road.sample(k)
 
 
 class RoadProfileNode(LockstepNode):
@@ -53,6 +68,7 @@ class RoadProfileNode(LockstepNode):
             self.realtime = True  # the process's collector out of the steps (--rt: SCHED_FIFO too)
             set_timer_slack()  # releases within ~1 us of their time, not the default 50 us
         self.road = RoadProfile(params, self.n_steps, float(C.STEP_HZ))
+        self.step = RoadStep(self.road, self.frame)
         #: /clock every this many steps (road.clock_rate).
         self.clock_every = max(1, round(C.STEP_HZ / params.clock_rate))
         self.k_road = 0
@@ -72,9 +88,10 @@ class RoadProfileNode(LockstepNode):
                 limit = released
                 # Woken by the spin loop at the next release, message or not.
                 self.wake_at = pacer.release(released)
+        sample = self.step.sample
         while self.k_road < limit:
-            z, w = self.road.sample(self.k_road)
-            self.pub_road(self.k_road, zr=z, vr=w)
+            sample(self.k_road)
+            self.pub_road(self.k_road)
             self.k_road += 1
 
     def on_start(self) -> None:

@@ -1,4 +1,4 @@
-"""The in-process hand-off of a composed graph: the same bag as over DDS, and outside readers still served."""
+"""The composed graph's loop: the same bag as a process per node, and outside readers still served."""
 
 from __future__ import annotations
 
@@ -16,7 +16,6 @@ from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.run import GraphRun
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.envvars import INTRA_PROCESS_ENV
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -50,14 +49,11 @@ def _per_step_raw(bag: Path) -> dict[str, list[bytes]]:
     return {t: [m for _, m in rows] for t, rows in read_messages(bag, names, raw=True).items()}
 
 
-def test_a_composed_run_with_the_hand_off_records_the_same_bytes_as_a_process_per_node(
-    ros_env: dict[str, str], tmp_path: Path
-) -> None:
+def test_a_composed_run_records_the_same_bytes_as_a_process_per_node(ros_env: dict[str, str], tmp_path: Path) -> None:
     cfg = load('iso_b_70', {'duration': 1.0})
     bags = {}
     for compose in (None, 'all'):
-        env = {**ros_env, INTRA_PROCESS_ENV: '1'}
-        with GraphRun(cfg, tmp_path / f'run_{compose}', env=env, quiet=True, compose=compose) as graph:
+        with GraphRun(cfg, tmp_path / f'run_{compose}', env=ros_env, quiet=True, compose=compose) as graph:
             code, message = graph.wait(timeout=300)
         assert code == 0, message
         bags[compose] = _per_step_raw(graph.bag)

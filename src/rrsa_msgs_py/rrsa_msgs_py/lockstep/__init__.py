@@ -6,7 +6,8 @@ The modules, bottom to top (each imports only those below it):
 * :mod:`.safepoint`: a stop signal takes effect between two messages of the wait-set loop;
 * :mod:`.parameters`: ROS descriptors of the core dataclass fields, :class:`SectionNode` (parameter
   sections validated by their dataclass, changes pending until the node's next step);
-* :mod:`.intra`: the in-process hand-off of loop messages between the nodes of one process;
+* :mod:`.interfaces`: the loop's in-memory interfaces (:class:`Frame`: a float slot per field of every
+  loop topic), which each node's step reads and writes, in its own process or in the composed loop;
 * :mod:`.node`: :class:`LockstepNode` (raw loop I/O, start gate, refused input, diagnostics, the
   watchdog that names the node that stopped) and :class:`NodeExit`;
 * :mod:`.spin`: :func:`spin_nodes` (the wait-set loop and its slow path, or the events executor);
@@ -18,7 +19,7 @@ The modules, bottom to top (each imports only those below it):
 
 from __future__ import annotations
 
-from .intra import HANDOFF, INTRA, SCHEDULE, IntraProcess, intra_process_enabled
+from .interfaces import PROCESS, SCHEDULE, Frame, ProcessInterfaces, schedule_rank
 from .lifetime import (
     EXE_NAME,
     LOOP_NICE,
@@ -61,10 +62,10 @@ from .spin import (
 )
 
 __all__ = [
-    'HANDOFF',
-    'INTRA',
-    'IntraProcess',
-    'intra_process_enabled',
+    'PROCESS',
+    'Frame',
+    'ProcessInterfaces',
+    'schedule_rank',
     'AHEAD_WINDOW',
     'BACKPRESSURE_WATCHDOGS',
     'CLOCK_POLLS',

@@ -44,7 +44,7 @@ from ..exit_codes import ExitCode
 from ..params import ParameterError
 from ..profiling import PROFILE
 from . import safepoint
-from .intra import INTRA, intra_publisher
+from .interfaces import PROCESS
 from .parameters import SectionNode
 
 RCLError = _rclpy_impl.RCLError
@@ -106,6 +106,10 @@ class LockstepNode(SectionNode):
         self.duration: float = float(self.declare_parameter('duration', 30.0, ro).value)
         self.n_steps = int(round(self.duration * C.STEP_HZ)) + 1
         self._pubs: dict[str, Any] = {}
+        #: The slots the node's step reads and writes (:mod:`.interfaces`); the process's one frame.
+        self.frame = PROCESS.frame
+        #: Composed: the loop (:mod:`.loop`) calls the node's step; the node itself subscribes no loop input.
+        self.in_loop = PROCESS.in_loop
         #: topic -> (subscribers from other nodes needed, node names that must be among them)
         self._gate: dict[str, tuple[int, tuple[str, ...]]] = {}
         self.inbox: dict[str, dict[int, tuple[Any, ...]]] = {}
@@ -145,23 +149,28 @@ class LockstepNode(SectionNode):
         self._peer_watch: Any = None
 
     # ------------------------------------------------------------------------------------ I/O
-    def loop_publisher(self, topic: str, subscribers: int, required: tuple[str, ...] = ()) -> Callable[..., None]:
-        """A raw publisher of ``topic``; ``publish(k, **fields)`` with the field names of the topic's
-        layout (``C.CODECS[topic].fields``; fields not named are 0.0). Step 0 waits for ``subscribers``
-        subscriptions from other nodes, the nodes named in ``required`` among them."""
+    def loop_publisher(self, topic: str, subscribers: int, required: tuple[str, ...] = ()) -> Callable[[int], None]:
+        """A raw publisher of ``topic``; ``send(k)`` publishes step ``k`` from the topic's slots in
+        :attr:`frame` (what the node's step wrote there). Step 0 waits for ``subscribers``
+        subscriptions from other nodes, the nodes named in ``required`` among them.
+
+        In the composed loop (:data:`.interfaces.PROCESS` ``in_loop``) the loop calls the steps and its
+        publisher thread sends what outside readers subscribe (:mod:`.loop`): ``send`` is never called."""
         spec = C.topic(topic)
         pub = self.create_publisher(spec.msg_class, topic, C.qos_profile(spec.qos_spec))
         self._pubs[topic] = pub
         self._gate[topic] = (subscribers, required)
-        enc = C.CODECS[topic].encode_fields
-        # Composed: to the loop subscriptions of this process directly, over DDS only for outside readers.
-        publish = intra_publisher(pub, topic, self.get_name(), pub.publish)
+        PROCESS.publishers[topic] = pub
+        enc = C.CODECS[topic].encode_values
+        publish = pub.publish
         if PROFILE is not None:
             enc = PROFILE.timed(self.get_name(), 'encode', enc)
             publish = PROFILE.timed(self.get_name(), 'publish', publish)
+        a, b = self.frame.spans[topic]
+        values = self.frame.values
 
-        def send(k: int, /, **fields: float) -> None:
-            data = enc(k, fields)
+        def send(k: int, /) -> None:
+            data = enc(k, *values[a:b])
             try:
                 publish(data)
             except RCLError:
@@ -185,6 +194,8 @@ class LockstepNode(SectionNode):
         """
         box: dict[int, tuple[Any, ...]] = {}
         self.inbox[topic] = box
+        if self.in_loop:
+            return  # the loop passes the values through the slots
         self._offsets[topic] = offset
         self.rejected[topic] = {}
         self._watch_peers()
@@ -249,16 +260,13 @@ class LockstepNode(SectionNode):
         spec = C.topic(topic)
         sub = self.create_subscription(spec.msg_class, topic, on_msg, C.qos_profile(spec.qos_spec), raw=True)
         self._fast.append((sub, on_msg))
-        INTRA.add_subscription(topic, self.get_name(), on_msg)
         return sub
 
-    def destroy_node(self) -> None:
-        """Leave the process's hand-off too (no more messages to or from this node)."""
-        INTRA.remove_node(self.get_name())
-        super().destroy_node()
-
     def start_when_ready(self) -> None:
-        """Call :meth:`on_start` once every gated publisher has its subscribers."""
+        """Call :meth:`on_start` once every gated publisher has its subscribers (in the composed loop:
+        the loop starts every node at once, :meth:`begin`)."""
+        if self.in_loop:
+            return
         self._start_timer = self.create_timer(0.02, self._check_start, clock=rclpy.clock.Clock())
 
     def _check_start(self) -> None:
@@ -298,11 +306,16 @@ class LockstepNode(SectionNode):
         if now - self._ready_since < START_SETTLE_S:
             return
         self.destroy_timer(self._start_timer)
-        self.started = True
-        self.get_logger().info(f'{self.mode} run of {self.n_steps} steps: starting')
+        self.begin()
         self.on_start()
         self._k_at_start = self.k
         self.try_step()
+
+    def begin(self) -> None:
+        """The node's run starts (its gate is met, or the composed loop starts)."""
+        self.started = True
+        self._k_at_start = self.k
+        self.get_logger().info(f'{self.mode} run of {self.n_steps} steps: starting')
 
     # ------------------------------------------------------------------------ supervision
     @property

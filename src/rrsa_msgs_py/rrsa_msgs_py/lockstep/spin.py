@@ -24,7 +24,7 @@ from ..envvars import EXECUTOR_ENV, EXECUTORS, SWEEP_ENV
 from ..exit_codes import ExitCode
 from ..profiling import PROFILE
 from . import safepoint
-from .intra import HANDOFF, INTRA, schedule_rank
+from .interfaces import schedule_rank
 from .node import LockstepNode, NodeExit
 from .realtime import GcControl, apply_rt, rt_requested
 
@@ -164,20 +164,12 @@ def _waitset_loop(
     with ExitStack() as stack:
         stack.enter_context(ctx.handle)
         entries = []
-        #: The callbacks of these nodes that the hand-off's messages go to (others: nodes gone).
-        local: dict[Any, Any] = {}
         for name, sub, cb in fast:
             stack.enter_context(sub.handle)
             take = sub.handle.take_message
-            raw_cb = cb
             if PROFILE is not None:
                 take = PROFILE.timed(name, 'take', take)
                 cb = PROFILE.timed(name, 'record' if name == C.NODE_RECORDER else 'callback', cb)
-            local[raw_cb] = cb
-            if INTRA.local_source(sub.topic_name):
-                # Its publisher is in this process: a DDS sample is a copy of one handed over (an
-                # outside reader makes the publisher publish): taken, so the history never fills, and dropped.
-                cb = _drop
             entries.append((sub.handle, take, sub.msg_type, cb))
         ws = _rclpy_impl.WaitSet(len(entries), 0, 0, 0, 0, 0, ctx.handle)
         last_slow = 0.0
@@ -187,21 +179,9 @@ def _waitset_loop(
         paced = any(isinstance(n, LockstepNode) for n in nodes)
         sweep = os.environ.get(SWEEP_ENV, '1') != '0'
 
-        handoff = HANDOFF
-        popleft = handoff.popleft
         while ctx.ok():
             if stop[0]:
                 safepoint.check()
-            if handoff:
-                # The hand-off: what this process's nodes published, in publish order; each delivery
-                # may queue more (the next node's step). Bounded by the slow period, like the sweep.
-                last_msg = monotonic()
-                while handoff and not stop[0] and monotonic() - last_slow <= SLOW_PERIOD_S:
-                    target, data = popleft()
-                    deliver = local.get(target)
-                    if deliver is not None:
-                        deliver(data)
-                wait_ns = 0 if handoff else wait_ns
             ws.clear_entities()
             for h, _, _, _ in entries:
                 ws.add_subscription(h)
@@ -231,7 +211,7 @@ def _waitset_loop(
                                 more = True
                                 cb(got[0])
             now = monotonic()
-            wait_ns = 0 if handoff else int(SLOW_PERIOD_S * 1e9)
+            wait_ns = int(SLOW_PERIOD_S * 1e9)
             nxt = None
             if paced:
                 nxt = _wake(nodes, now)
@@ -248,12 +228,12 @@ def _waitset_loop(
             ):
                 poll()
                 last_slow = now = monotonic()
-            if realtime and not handoff:
+            if realtime:
                 GC.slack((nxt - now) if nxt is not None else (0.0 if ready else SLOW_PERIOD_S))
 
 
 def _schedule_rank(entry: tuple[str, Any, Any]) -> tuple[int, int]:
-    """Sort key of a fast entry (node name, subscription, callback): :func:`.intra.schedule_rank`."""
+    """Sort key of a fast entry (node name, subscription, callback): :func:`.interfaces.schedule_rank`."""
     name, sub, _ = entry
     return schedule_rank(name, sub.topic_name)
 
@@ -269,10 +249,6 @@ def _realtime_start() -> None:
         sys.setswitchinterval(RT_SWITCH_INTERVAL_S)
     if rt_requested():
         apply_rt()
-
-
-def _drop(data: bytes) -> None:
-    """What a DDS copy of a handed-over message gets."""
 
 
 #: The slow path takes the TimeSources' /clock every this many polls (every 100 ms).
