@@ -41,7 +41,7 @@ HIL_LAYERS: tuple[tuple[str, ...], ...] = (
 #: it, and never its own package (the package's ``__init__`` re-exports them all, so that import
 #: would be a cycle, hidden by the rule that edges to a package's ``__init__`` make none).
 STACKED: dict[str, tuple[str, ...]] = {
-    'rrsa_msgs_py.lockstep': ('lifetime', 'spin', 'node', 'parameters', 'intra', 'realtime', 'safepoint'),
+    'rrsa_msgs_py.lockstep': ('lifetime', 'spin', 'node', 'parameters', 'intra', 'realtime', 'safepoint', 'ring'),
 }
 
 
