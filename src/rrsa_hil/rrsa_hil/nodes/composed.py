@@ -2,41 +2,48 @@
 
 ``graph [--mode hil|vehicle] [--recorder] --ros-args --params-file FILE`` builds the nodes of a run
 (:data:`LOOP_NODES`: road_profile, quarter_car, compensator + bench_plant or rrsa_controller,
-power_monitor; the recorder too with ``--recorder``) in one rclpy context and spins them on one
-loop (:func:`rrsa_msgs_py.lockstep.spin_nodes`). Each is the very node class its own executable
-runs, under its own name, with its own parameters from the same parameter file: ``ros2 node
-list``, ``ros2 param set /bench_plant damping ...`` and ``ros2 topic echo`` see the same graph
-as with one process per node, and the bag is the same.
+power_monitor; the recorder too with ``--recorder``) in one rclpy context. Each is the very node
+class its own executable runs, under its own name, with its own parameters from the same parameter
+file: ``ros2 node list``, ``ros2 param set /bench_plant damping ...`` and ``ros2 topic echo`` see the
+same graph as with one process per node, and the bag is the same.
 
-Why: every message between two processes costs two context switches and a trip through the
-DDS shared-memory transport; on the lab's 2-core PC the six processes of the graph saturate
-both cores with that alone. In one process Fast DDS hands a sample to a local reader directly
-(intra-process delivery), and the loop needs no scheduler to go round. The recorder is best
-left in its own process (the default: it then has the second core to itself).
+The nodes do not message each other: a controller-manager loop (:mod:`rrsa_msgs_py.lockstep.loop`)
+calls each node's step (the ``*Step`` component the node runs in its own process) in the engine's
+schedule order (:func:`schedule`) on one thread, the values through the process's in-memory
+interfaces. The step ring takes every step to the recorder's thread (``--recorder``); outside readers
+get the topics from the publisher thread; the main thread serves parameters, services and
+diagnostics. Without ``--recorder`` (``--compose loop``) the recorder is another process: every
+loop topic then goes to it as messages, and the loop waits for them rather than lose one.
 
-A node whose run is complete leaves (its name leaves the graph) while the others go on; the
-process exits 0 when all have left. A fault of one node (a trip, a watchdog) ends the process
-with that node's exit code, after one stderr line naming it (``[graph] node bench_plant
-tripped: TRIP: ...``) that the run script reads; the recorder, when composed, first takes what
-the others had sent, then closes the bag.
+The process exits 0 when the run is complete (the recorder closed its bag, or, without it, every
+step was sent and acknowledged). A fault of one node (a trip) ends the process with that node's exit
+code, after one stderr line naming it (``[graph] node bench_plant tripped: TRIP: ...``) that the
+run script reads; the recorder first writes every step the loop made, then closes the bag.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import threading
+import time
 from collections.abc import Callable
+from functools import partial
+from typing import Any
 
 from rclpy.node import Node
 
-from rrsa_bench_sim.bench_plant_node import BenchPlantNode
+from rrsa_bench_sim.bench_plant_node import BenchPlantNode, damping_message
 from rrsa_bench_sim.power_monitor_node import PowerMonitorNode
 from rrsa_compensator.compensator_node import CompensatorNode
 from rrsa_compensator.rrsa_controller_node import RrsaControllerNode
 from rrsa_hil.nodes.recorder import RecorderNode
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.contract.batch import BatchEncoder
 from rrsa_msgs_py.exit_codes import ExitCode
-from rrsa_msgs_py.lockstep import run_nodes
+from rrsa_msgs_py.lockstep import PROCESS, LockstepNode, NodeExit, run_nodes, set_timer_slack
+from rrsa_msgs_py.lockstep.loop import ControlLoop, LoopFault, spin_loop
+from rrsa_msgs_py.lockstep.ring import RingSpec, StepRing, ring_topics
 from rrsa_qcm.quarter_car_node import QuarterCarNode
 from rrsa_qcm.road_profile_node import RoadProfileNode
 
@@ -67,6 +74,246 @@ def factories(mode: str, recorder: bool) -> list[Callable[[], Node]]:
     return ([RecorderNode] if recorder else []) + list(LOOP_NODES[mode].values())
 
 
+def schedule(mode: str, nodes: dict[str, Any], loop: ControlLoop) -> list[tuple[str, Callable[[int], None]]]:
+    """The steps of one loop step in the engine's order (docs/architecture.md "The loop schedule"), each
+    ``(node name, step(k))`` over the nodes' components; the bench's damping changes go to the
+    compensator directly, to /bench/damping through the publisher thread."""
+    road = nodes[C.NODE_ROAD_PROFILE].step
+    qc = nodes[C.NODE_QUARTER_CAR].step
+    power = nodes[C.NODE_POWER_MONITOR].step
+    events = loop.publisher.events if loop.publisher is not None else None
+
+    def announce(pub: Any, node: str, k: int, old: float, new: float, log: bool = True) -> None:
+        if events is not None:
+            events.append((pub, damping_message(k, new, old)))
+        if log:
+            loop.log(node, 'info', f'damping {old:g} -> {new:g} Ns/m from step {k}')
+
+    def road_step(k: int) -> None:
+        road.sample(k)
+
+    def reference(k: int) -> None:
+        qc.reference()
+
+    def qc_step(k: int) -> None:
+        qc.step()
+
+    steps: list[tuple[str, Callable[[int], None]]] = [(C.NODE_ROAD_PROFILE, road_step), (C.NODE_QUARTER_CAR, reference)]
+    if mode == 'hil':
+        bench_node = nodes[C.NODE_BENCH_PLANT]
+        bench = bench_node.step
+        comp = nodes[C.NODE_COMPENSATOR].step
+        comp.log = lambda level, text: loop.log(C.NODE_COMPENSATOR, level, text)
+
+        def outputs(k: int) -> None:
+            change = bench.outputs()
+            if change is not None:
+                announce(bench_node.pub_damping, C.NODE_BENCH_PLANT, k, *change)
+                comp.note_damping(k, change[1])
+
+        def advance(k: int) -> None:
+            trip = bench.advance(k)
+            if trip is not None:
+                raise LoopFault(C.NODE_BENCH_PLANT, ExitCode.TRIPPED, f'TRIP: {trip.message}')
+
+        steps += [(C.NODE_BENCH_PLANT, outputs), (C.NODE_COMPENSATOR, comp.step), (C.NODE_BENCH_PLANT, advance)]
+    else:
+        ctrl_node = nodes[C.NODE_RRSA_CONTROLLER]
+        ctrl = ctrl_node.step
+
+        def control(k: int) -> None:
+            change = ctrl.step(k)
+            if change is not None:
+                announce(ctrl_node.pub_damping, C.NODE_RRSA_CONTROLLER, k, *change, log=False)
+
+        steps.append((C.NODE_RRSA_CONTROLLER, control))
+    steps += [(C.NODE_QUARTER_CAR, qc_step), (C.NODE_POWER_MONITOR, power.step)]
+    return steps
+
+
+def begin(mode: str, nodes: dict[str, Any], paced: bool) -> None:
+    """Before step 0, on the loop thread: the damping of step 0 announced (as the nodes do when they
+    start), a paced loop's timer slack."""
+    if paced:
+        set_timer_slack()
+    if mode == 'hil':
+        bench = nodes[C.NODE_BENCH_PLANT]
+        d = bench.plant.params.damping
+        bench.pub_damping.publish(damping_message(0, d, d))
+        nodes[C.NODE_COMPENSATOR].step.note_damping(0, d)
+    else:
+        ctrl = nodes[C.NODE_RRSA_CONTROLLER]
+        c = ctrl.strategy.c
+        ctrl.pub_damping.publish(damping_message(0, c, c))
+
+
+#: Seconds the loop waits, before step 0, for the outside recorder to subscribe every loop topic.
+GATE_TIMEOUT_S = 60.0
+#: Settle time after the subscriptions are there (endpoint matching completes after discovery), s.
+GATE_SETTLE_S = 0.3
+
+
+class RingFeed:
+    """The recorder's consumer of the step ring (a thread): every step taken in batches, encoded at once
+    per topic (:class:`BatchEncoder`) and written through the recorder's own per-topic path, under the
+    recorder's lock (its timers and non-loop subscriptions write from the main thread)."""
+
+    def __init__(self, recorder: RecorderNode, ring: StepRing, topics: tuple[str, ...], lock: threading.RLock) -> None:
+        self.recorder = recorder
+        self.ring = ring
+        self.lock = lock
+        self.rows = [(ring.topic_id(t), recorder._callback(t), BatchEncoder(C.CODECS[t])) for t in topics]
+        self.exit: NodeExit | None = None
+        self._thread = threading.Thread(target=self._run, name='recorder-ring', daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def join(self) -> None:
+        if self._thread.is_alive():
+            self._thread.join()
+
+    def _run(self) -> None:
+        ring = self.ring
+        rec = self.recorder
+        times = rec.times
+        try:
+            while True:
+                batch = ring.take(1024)
+                if batch is None:
+                    if ring.writer_closed and ring.drained:
+                        return
+                    time.sleep(0.002)
+                    continue
+                ks = batch.ks
+                with self.lock:
+                    if times.t0 is None and ring.start_time is not None:
+                        times.t0 = ring.start_time
+                    times.done[ks] = batch.wall
+                    for tid, cb, enc in self.rows:
+                        present = batch.present[:, tid].astype(bool)
+                        if not present.any():
+                            continue
+                        msgs = enc.encode(ks[present], batch.values[tid][present])
+                        for row in msgs:
+                            cb(row.tobytes())
+                ring.release(batch.n)
+        except NodeExit as exc:  # the recorder finished (the run is complete, or it failed)
+            self.exit = exc
+        finally:
+            ring.close_reader()
+
+
+def _locked(lock: threading.RLock, fn: Callable[..., Any]) -> Callable[..., Any]:
+    def call(*args: Any) -> Any:
+        with lock:
+            return fn(*args)
+
+    return call
+
+
+def spin_composed(nodes: list[Node], mode: str) -> int | None:
+    """Spin the composed process: the loop thread, the publisher thread, the recorder's ring consumer
+    (with ``--recorder``), the main thread serving the nodes (:func:`~rrsa_msgs_py.lockstep.loop.spin_loop`)."""
+    by_name: dict[str, Any] = {n.get_name(): n for n in nodes}
+    road = by_name[C.NODE_ROAD_PROFILE]
+    loop_nodes = [n for n in nodes if isinstance(n, LockstepNode) and n.get_name() != C.NODE_RECORDER]
+    rate = road.pacer.rate if road.pacer is not None else 0.0
+    recorder: RecorderNode | None = by_name.get(C.NODE_RECORDER)
+    topics = ring_topics(mode)
+    ring = None
+    feed = None
+    lock = threading.RLock()
+    if recorder is not None:
+        ring = StepRing.create(
+            RingSpec.for_mode(mode), on_full='overflow' if rate > 0 else 'wait', should_stop=lambda: loop.stopping()
+        )
+    loop = ControlLoop(
+        road.n_steps,
+        [],
+        loop_nodes,
+        PROCESS.frame,
+        ring,
+        topics if ring is not None else (),
+        rate,
+        begin=lambda: begin(mode, by_name, rate > 0),
+    )
+    publisher = loop.add_outboxes(dict(PROCESS.publishers), (*topics, C.TOPIC_CLOCK), road.clock_every)
+    loop.set_schedule(schedule(mode, by_name, loop))
+    side: list[tuple[Any, Callable[[bytes], None]]] = []
+    if recorder is not None and ring is not None:
+        # The recorder takes the loop topics from the ring: its DDS subscriptions of them go.
+        keep = []
+        for sub, cb in recorder._fast:
+            if sub.topic_name in topics:
+                recorder.destroy_subscription(sub)
+            else:
+                keep.append((sub, _locked(lock, cb)))
+        recorder._fast[:] = keep
+        for sub, cb in keep:
+            sub.callback = cb
+        side = keep
+        for tmr in recorder.timers:
+            tmr.callback = _locked(lock, tmr.callback)
+        recorder.loop_timed = True
+        recorder.loop_stats = loop.as_dict
+        feed = RingFeed(recorder, ring, topics, lock)
+        close = recorder.close
+
+        def close_after_feed() -> None:
+            # The bag closes after the ring's last step is written (unless the feed itself finishes it).
+            if threading.current_thread() is not feed._thread:
+                loop.stop()
+                feed.join()
+            with lock:
+                close()
+
+        recorder.close = close_after_feed  # type: ignore[method-assign]
+        feed.start()
+    else:
+        _gate(loop_nodes[0], [PROCESS.publishers[t] for t in topics if t in PROCESS.publishers])
+        for box in loop.outboxes:
+            box.lossless = True
+    for n in loop_nodes:
+        n.begin()
+
+    def done() -> bool:
+        if feed is not None:
+            if feed.exit is not None:
+                publisher.stop()
+                raise feed.exit
+            return False
+        if loop.finished.is_set() and loop.fault is None and loop.error is None:
+            publisher.stop()
+            for n in loop_nodes:
+                n.flush_outputs()
+            return True
+        return False
+
+    try:
+        spin_loop(nodes, loop, side, done)
+    finally:
+        loop.stop()
+        publisher.stop()
+    return None
+
+
+def _gate(node: Node, pubs: list[Any]) -> None:
+    """``--compose loop``: wait until the outside recorder subscribes every loop topic (step 0 must reach it)."""
+    t0 = time.monotonic()
+    ready_since: float | None = None
+    while time.monotonic() - t0 < GATE_TIMEOUT_S:
+        now = time.monotonic()
+        if all(p.get_subscription_count() > 0 for p in pubs):
+            ready_since = ready_since or now
+            if now - ready_since >= GATE_SETTLE_S:
+                return
+        else:
+            ready_since = None
+        time.sleep(0.02)
+    node.get_logger().warning(f'the recorder did not subscribe every loop topic within {GATE_TIMEOUT_S:g} s: starting')
+
+
 def main(args: list[str] | None = None) -> None:
     argv = list(sys.argv if args is None else args)
     # Our own options come before --ros-args (rclpy takes everything from --ros-args on).
@@ -75,9 +322,11 @@ def main(args: list[str] | None = None) -> None:
     ap.add_argument('--mode', choices=C.MODES, default='hil', help='loop nodes of this mode (default hil)')
     ap.add_argument('--recorder', action='store_true', help='the recorder in this process too')
     opts = ap.parse_args(argv[1:cut])
+    PROCESS.in_loop = True
     run_nodes(
         factories(opts.mode, opts.recorder),
         argv,
+        spin=partial(spin_composed, mode=opts.mode),
         interrupted=ExitCode.INTERRUPTED if opts.recorder else ExitCode.OK,
         drain=(C.NODE_RECORDER,),
     )

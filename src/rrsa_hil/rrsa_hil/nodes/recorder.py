@@ -34,6 +34,7 @@ import contextlib
 import json
 import struct
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -118,6 +119,10 @@ class RecorderNode(LockstepNode):
         #: Wall-clock completion of each step (every per-step topic of it taken): wall time per
         #: step, and with ``rate`` > 0 the steps that missed their deadline.
         self.times = StepTimes(self.n_steps, rate)
+        #: Composed with the loop: the loop gives each step's completion time (the ring's), not arrival.
+        self.loop_timed = False
+        #: Composed with the loop: its counters for the stats file (late steps, outside readers' drops).
+        self.loop_stats: Callable[[], dict[str, Any]] | None = None
         self._parts = bytearray(self.n_steps)
         self.last_rx = time.monotonic()
         #: The run's sim time reached, ns: the latest step stamp of a loop topic (the log time of every other message).
@@ -181,11 +186,11 @@ class RecorderNode(LockstepNode):
                     seen[k] = 1
                     distinct[name] += 1
                     parts[k] += 1
-                    if k == 0 and is_driver:
+                    if k == 0 and is_driver and not self.loop_timed:
                         # The step driver's first sample: step 0's release (other nodes publish their
                         # step-0 outputs as they start, before it).
                         times.release_seen(self.last_rx)
-                    if parts[k] == whole:
+                    if parts[k] == whole and not self.loop_timed:
                         times.complete(k, self.last_rx)
                     if distinct[name] >= n and self.complete():
                         self.finish(ExitCode.OK)
@@ -348,6 +353,8 @@ class RecorderNode(LockstepNode):
                 'duplicate_steps': self.duplicates,
                 'timing': timing.as_dict(),
             }
+            if self.loop_stats is not None:
+                stats['loop'] = self.loop_stats()
             tmp = Path(self.stats_file + '.tmp')
             try:
                 tmp.write_text(json.dumps(stats))

@@ -392,7 +392,7 @@ class LockstepNode(SectionNode):
             message = f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
             culprit = self.stopped_node().describe()
             self.stop_with(ExitCode.WATCHDOG, f'{message}; {culprit}' if culprit else message)
-        if self.started and self.finished:
+        if self.started and self.finished and not self.in_loop:  # composed: the loop's end ends the run
             if self._done_at is None:
                 self._done_at = now
             elif now - self._done_at >= DONE_LINGER_S:

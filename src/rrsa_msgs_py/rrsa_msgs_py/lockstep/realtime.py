@@ -19,6 +19,7 @@ import ctypes
 import gc
 import os
 import sys
+import threading
 from dataclasses import dataclass
 
 from ..envvars import LOOP_GC_ENV, RT_ENV
@@ -78,9 +79,32 @@ def _say(what: str) -> None:
         pass
 
 
-def apply_rt(priority: int = RT_PRIORITY) -> list[str]:
+def _others_to(cores: set[int]) -> list[str]:
+    """Every other thread of this process onto ``cores`` (Linux: affinity is per thread)."""
+    me = threading.get_native_id()
+    try:
+        tids = [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError as exc:
+        _say(f"--rt: the other threads cannot be listed ({exc}); they may share the loop's core")
+        return ['others_affinity']
+    failed = 0
+    for tid in tids:
+        if tid == me:
+            continue
+        try:
+            os.sched_setaffinity(tid, cores)
+        except OSError:
+            failed += 1  # a thread that ended meanwhile
+    if failed == len(tids) - 1 and failed:
+        _say(f"--rt: the other threads could not be moved off the loop's core ({failed} refused)")
+        return ['others_affinity']
+    return []
+
+
+def apply_rt(priority: int = RT_PRIORITY, others_elsewhere: bool = False) -> list[str]:
     """SCHED_FIFO at ``priority`` and one core for the calling thread (the loop's), ``mlockall`` for
-    the process; returns what was refused (each also one stderr line)."""
+    the process; with ``others_elsewhere`` the process's other threads (and those they start) on the
+    other cores; returns what was refused (each also one stderr line)."""
     refused: list[str] = []
     if not sys.platform.startswith('linux'):
         _say('--rt: not Linux, running without SCHED_FIFO, CPU affinity or locked memory')
@@ -97,6 +121,9 @@ def apply_rt(priority: int = RT_PRIORITY) -> list[str]:
     except (OSError, AttributeError, IndexError) as exc:
         refused.append('affinity')
         _say(f'--rt: CPU affinity refused ({exc}); the loop may move between cores')
+    else:
+        if others_elsewhere and len(cores) > 1:
+            refused += _others_to(set(cores[:-1]))
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         if int(libc.mlockall(_MCL_CURRENT | _MCL_FUTURE)) != 0:
