@@ -64,6 +64,30 @@ LOOP_SWITCH_INTERVAL_S = 0.0002
 SPIN_BEFORE_S = 0.0
 
 
+def frame_writer(ring: Any, ids: list[tuple[int, int, int]]) -> Callable[[int, list[float]], bool]:
+    """``write(k, values)``: every ring topic of step ``k`` from the frame's flat ``values`` at once
+    (``ids``: ``(topic id, start, stop)`` in the frame), what ``ring.put`` does per topic without its
+    per-call overhead (one call per step instead of one per topic: ~1 us a topic less). False when the
+    ring dropped the step (overflow; counted per topic by ``ring.put``'s own path)."""
+    # The ring's writer internals (lockstep/ring.py), read once: one writer thread, the loop's.
+    mv, pres, nt, cap = ring._mv, ring._pres, ring._n_topics, ring.capacity
+    rows = [(ring._packers[tid], ring._data_off[tid], ring._stride[tid], tid, a, b) for tid, a, b in ids]
+    put = ring.put
+
+    def write(k: int, values: list[float]) -> bool:
+        if k >= ring._free_until and not ring._room(k):
+            for tid, a, b in ids:
+                put(tid, k, *values[a:b])  # counts the drop per topic
+            return False
+        i = k % cap
+        for pack, off, stride, tid, a, b in rows:
+            pack(mv, off + i * stride, *values[a:b])
+            pres[i * nt + tid] = 1
+        return True
+
+    return write
+
+
 class LoopFault(Exception):
     """A node's step stopped the run (a trip): ``node``, exit ``code``, ``message``."""
 
@@ -331,9 +355,8 @@ class ControlLoop:
         schedule = [fn for _, fn in self.schedule]
         nodes = self.nodes
         ring = self.ring
-        put = ring.put if ring is not None else None
+        write = frame_writer(ring, self.ring_ids) if ring is not None else None
         commit = ring.commit if ring is not None else None
-        ids = self.ring_ids
         values = self.frame.values
         outboxes = self.outboxes
         clock_box = self.clock_box
@@ -371,9 +394,8 @@ class ControlLoop:
                     fn(k)
                 except LoopFault as exc:
                     fault = exc
-            if put is not None:
-                for tid, a, b in ids:
-                    put(tid, k, *values[a:b])
+            if write is not None:
+                write(k, values)
             for box in outboxes:
                 if box.matched:
                     box.offer(k)
