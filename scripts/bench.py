@@ -63,10 +63,12 @@ def main() -> int:
             out.update(graph_figures(paced_duration=0.0))
         rtf = float(out['graph_composed_realtime_factor'])  # type: ignore[arg-type]
         out['composed_to_engine_ratio'] = round(rtf / float(out['hil_realtime_factor']), 4)  # type: ignore[arg-type]
-        paced = paced_figures(paced_s, out_dir)
-        hist = paced.pop('paced_lateness_histogram')
-        out.update(paced)
-        sys.stderr.write(f'\npaced lateness per step (completion after its release):\n{hist}\n')
+        # The run of record with --rt, then the same without it (paced_nort_*).
+        for prefix, rt in (('paced', True), ('paced_nort', False)):
+            paced = paced_figures(paced_s, out_dir, rt=rt, prefix=prefix)
+            hist = paced.pop(f'{prefix}_lateness_histogram')
+            out.update(paced)
+            sys.stderr.write(f'\n{prefix} lateness per step (completion after its release):\n{hist}\n')
         if '--profile' in sys.argv:
             # The README's profile table: CPU per step by node and kind, per mode (RRSA_PROFILE=1 runs).
             prof = profile_figures()

@@ -75,10 +75,12 @@ def test_a_one_second_graph_of_a_process_per_node_records_every_step_equal_to_th
 def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(
     ros_env: dict[str, str], tmp_path: Path, compose: str | None
 ) -> None:
-    # 2 s of simulated time (~8 s of wall time on 2 cores): the parameter calls (~1 s each; the three
-    # sets at once, the get after them) must land before the run ends, also on a loaded machine.
+    # 2 s of simulated time: the parameter calls (~1 s each; the three sets at once, the get after them)
+    # must land before the run ends, also on a loaded machine. A process per node takes ~8 s of wall
+    # time; the composed loop runs several times faster than real time, so it is paced at a quarter (8 s).
     cfg = load('iso_b_70', {'duration': 2.0})
-    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose) as graph:
+    rate = None if compose is None else 0.25
+    with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose, rate=rate) as graph:
         gk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT, _log_of(compose, C.NODE_BENCH_PLANT), alive=gk.graph_alive(graph))
         gk.wait_step(graph.out, 1, alive=gk.graph_alive(graph))  # under way: the change lands after step 0
         # The refused values may reach the node before or after 1500: either way the value stays 1500.

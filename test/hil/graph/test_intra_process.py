@@ -64,10 +64,12 @@ def test_a_composed_run_records_the_same_bytes_as_a_process_per_node(ros_env: di
         assert composed[topic] == split[topic], topic
 
 
-def test_an_outside_subscriber_gets_every_step_from_its_match_on_without_duplicates_in_the_bag(
+def test_an_outside_subscriber_gets_the_steps_from_its_match_on_in_order_and_each_one_lost_is_counted(
     ros_env: dict[str, str], tmp_path: Path
 ) -> None:
-    # Paced at half real time: 3 s of run take 6 s of wall time, the subscriber matches mid-run.
+    # Paced at half real time: 3 s of run take 6 s of wall time, the subscriber matches mid-run. Its
+    # spin_once reader may be too slow for 2 kHz: what the loop's publisher thread drops for it is
+    # counted per topic in the stats (never waited for), and the bag still has every step.
     cfg = load('iso_b_70', {'duration': 3.0})
     n = cfg.n_steps
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose='all', rate=0.5) as graph:
@@ -86,12 +88,16 @@ def test_an_outside_subscriber_gets_every_step_from_its_match_on_without_duplica
     assert code == 0, message
     steps = json.loads(out.splitlines()[-1])
     assert steps, 'the outside subscriber received nothing'
-    first = steps[0]
-    assert first < n - 1
-    assert steps == list(range(first, n)), f'gap or repeat after step {first}'
+    assert steps == sorted(set(steps)), 'a step repeated or out of order'
+    stats = json.loads((graph.out / STATS_FILE).read_text())
+    tool = stats['loop']['topics'][C.TOPIC_MEASURED]
+    matched = tool['matched_at_step']
+    assert matched is not None and matched <= steps[0] < n - 1
+    # Every step from the match on was published (the reader got it) or dropped (counted), none twice.
+    assert tool['published'] + tool['dropped'] == n - matched
+    assert len(steps) == tool['published'], (len(steps), tool)
     bag = read_run(graph.bag)
     assert bag.duplicates == 0
     for spec in C.topics_for_mode('hil', per_step=True):
         assert bag.counts[spec.name] == n, spec.name
-    stats = json.loads((graph.out / STATS_FILE).read_text())
     assert stats['duplicate_steps'] == 0

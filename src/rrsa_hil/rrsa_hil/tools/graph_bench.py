@@ -23,6 +23,7 @@ from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.tools.live_client import LiveClient, LiveClientError
 from rrsa_hil.tools.roundtrip import measure_inprocess_us, measure_roundtrip_us
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.envvars import RT_ENV
 from rrsa_msgs_py.pacing import STEP_TIMES_FILE
 from rrsa_msgs_py.profiling import PROFILE_ENV, PROFILE_TAG
 
@@ -201,6 +202,7 @@ _SUBSCRIBER = r"""
 import signal, rclpy
 from rclpy.executors import ExternalShutdownException
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.envvars import RT_ENV
 rclpy.init()
 node = rclpy.create_node('bench_outside_reader')
 spec = C.topic(C.TOPIC_MEASURED)
@@ -242,17 +244,21 @@ def lateness_histogram(late_us: np.ndarray, edges: tuple[float, ...] = (0, 50, 1
     return '\n'.join(lines)
 
 
-def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[str, Any]:
+def paced_figures(duration: float = 60.0, out_dir: Path | None = None, rt: bool = True, prefix: str = 'paced') -> dict[str, Any]:
     """``--rate 1.0 --compose all`` over ``duration`` s of HIL iso_b_70, recorder on with zstd, one
     subscriber in another process on /rrsa/measured for the whole run; and the floor loop after it.
 
     paced_late_fraction: steps completed after the next step's release; paced_lateness_p99_us: the
     99th percentile of the completion's lateness past its release (us, 0 when early);
-    paced_tool_messages: what the outside subscriber received; paced_floor_late_fraction: the bare
-    loop's wake-ups later than one period past their release. A text histogram (and a PNG in
-    ``out_dir``) of the per-step lateness."""
+    paced_tool_messages: what the outside subscriber received; paced_tool_dropped: the steps of
+    /rrsa/measured the loop's publisher thread dropped for it (the two add up to the steps after it
+    matched, paced_tool_steps); paced_floor_late_fraction: the bare loop's wake-ups later than one
+    period past their release. A text histogram (and a PNG in ``out_dir``) of the per-step lateness.
+    ``rt``: with ``--rt`` (SCHED_FIFO, one core, locked memory); the keys start with ``prefix``."""
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if rt:
+        env[RT_ENV] = '1'
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load('iso_b_70', {'duration': duration})
@@ -269,6 +275,10 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
     # Completion past the step's own release (k * DT), us; the step is late past the next release.
     lateness_us = (done - k * C.DT) * 1e6
     lateness_us = lateness_us[np.isfinite(lateness_us)]
+    loop = stats.get('loop', {})
+    tool = loop.get('topics', {}).get(C.TOPIC_MEASURED, {})
+    matched = tool.get('matched_at_step')
+    out['paced_rt'] = rt
     out['paced_run_ok'] = code == 0
     out['paced_message'] = message
     out['paced_duration_s'] = duration
@@ -277,6 +287,9 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
     out['paced_lateness_p99_us'] = round(float(np.percentile(np.maximum(lateness_us - C.DT * 1e6, 0.0), 99)), 1)
     out['paced_lateness_max_us'] = timing.get('lateness_max_us')
     out['paced_tool_messages'] = int(got.split()[-1]) if got.split() else -1
+    out['paced_tool_dropped'] = tool.get('dropped', -1)
+    out['paced_tool_steps'] = cfg.n_steps - matched if matched is not None else 0
+    out['paced_loop'] = {k: v for k, v in loop.items() if k != 'topics'}
     out['paced_steps'] = cfg.n_steps
     out['paced_lateness_histogram'] = lateness_histogram(lateness_us)
     floor = floor_lateness(min(duration, 10.0)) * 1e6
@@ -300,11 +313,11 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
         ax.set_ylabel('steps')
         ax.legend()
         fig.tight_layout()
-        png = out_dir / 'paced_lateness.png'
+        png = out_dir / f'{prefix}_lateness.png'
         fig.savefig(png, dpi=100)
         plt.close(fig)
         out['paced_lateness_png'] = str(png)
-    return out
+    return {prefix + key[len('paced') :]: v for key, v in out.items()}
 
 
 def _watch(port: int, stop: threading.Event, got: dict[str, int]) -> None:

@@ -59,9 +59,9 @@ MATCH_PERIOD_S = 0.05
 PUBLISH_IDLE_S = 0.001
 #: GIL switch interval of a paced loop process, s (CPython's 5 ms default: the loop, woken at its
 #: release, could wait that long for a thread that holds the GIL).
-LOOP_SWITCH_INTERVAL_S = 0.0002
-#: The loop sleeps to a release until this long before it, then yields in short sleeps, s.
-SPIN_BEFORE_S = 0.0
+LOOP_SWITCH_INTERVAL_S = 0.0001
+#: The main thread serves at most this many kinds of ready work (a timer, subscriptions, services) a period.
+SERVE_POLLS = 8
 
 
 def frame_writer(ring: Any, ids: list[tuple[int, int, int]]) -> Callable[[int, list[float]], bool]:
@@ -115,7 +115,7 @@ class RealtimeTopic:
         self.tail = 0
         #: Set by the publisher thread: a reader is matched (the loop offers its steps).
         self.matched = False
-        #: The loop's step when the topic was first matched (None: never).
+        #: The first step the loop offered (None: never matched).
         self.matched_at: int | None = None
         self.published = 0
         self.dropped = 0
@@ -128,6 +128,8 @@ class RealtimeTopic:
 
     def offer(self, k: int) -> None:
         """The loop thread: step ``k``'s values from the frame into the outbox, or dropped if it is full."""
+        if self.matched_at is None:
+            self.matched_at = k
         h = self.head
         if h - self.tail >= self.depth:
             if not self.lossless:
@@ -169,8 +171,6 @@ class TopicPublisher:
             except (RCLError, RuntimeError):
                 n = 0
             if n > 0 and not t.matched:
-                if t.matched_at is None:
-                    t.matched_at = self.loop.k
                 t.matched = True
             elif n == 0 and t.matched:
                 t.matched = False
@@ -501,7 +501,10 @@ def spin_loop(
                         getattr(node.get_logger(), level)(text)
                 now = time.monotonic()
                 if now - last_slow > SLOW_PERIOD_S:
-                    slow.poll()
+                    # Off the loop: everything that is ready (timers, services: ``ros2 param set``), not one a period.
+                    for _ in range(SERVE_POLLS):
+                        if stop[0] or not slow.poll():
+                            break
                     last_slow = time.monotonic()
                 if loop.finished.is_set():
                     if loop.error is not None:

@@ -287,9 +287,9 @@ class _SlowPath:
             self._key, self._entities = key, (subs, timers, services)
         return self._entities
 
-    def poll(self) -> None:
+    def poll(self) -> bool:
         """Run what is ready now, one kind a poll: a timer (one), else the (non-loop) subscriptions,
-        else the service requests.
+        else the service requests; whether there was any.
 
         The non-loop subscriptions (the TimeSources' /clock: one sample a step, kept one deep,
         ~30 us a node to take and apply; the other nodes' /diagnostics) only every
@@ -333,9 +333,9 @@ class _SlowPath:
                 with tmr.handle:
                     tmr.handle.call_timer()
             except InvalidHandle:
-                return
+                return True
             tmr.callback()
-            return
+            return True
         for sub in due_s:
             # /clock: its newest sample (kept one deep). The others (the other nodes' /diagnostics:
             # several a second, in bursts when this node joins or one stalls): every message waiting.
@@ -349,7 +349,7 @@ class _SlowPath:
                     break
                 sub.callback(got[0])
         if due_s:
-            return
+            return True
         for srv in due_v:
             try:
                 with srv.handle:
@@ -358,6 +358,7 @@ class _SlowPath:
                 continue
             if header is not None:
                 srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
+        return bool(due_v)
 
 
 def _spin_events(nodes: list[Node]) -> None:
