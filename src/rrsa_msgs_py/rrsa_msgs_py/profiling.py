@@ -43,6 +43,8 @@ class StepProfile:
         self.calls: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         #: The longest single call per (node, kind), ns (a real-time loop's budget is per call).
         self.max_ns: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+        #: CPU of the composed loop's thread, ns (set by it when it ends; 0: the loop runs on the main thread).
+        self.loop_thread_ns = 0
 
     def timed(self, node: str, kind: str, fn: F) -> F:
         """``fn`` with the time of each call added to ``(node, kind)``."""
@@ -73,6 +75,7 @@ class StepProfile:
             'calls': {n: dict(k) for n, k in self.calls.items()},
             'max_ns': {n: dict(k) for n, k in self.max_ns.items()},
             'main_thread_ns': int(time.thread_time_ns()),
+            'loop_thread_ns': self.loop_thread_ns,
             'process_ns': int((t.user + t.system) * 1e9),
         }
 

@@ -131,6 +131,49 @@ def schedule(mode: str, nodes: dict[str, Any], loop: ControlLoop) -> list[tuple[
     return steps
 
 
+class ChangeSteps:
+    """The step at which each node's step last took an accepted parameter change (its hand-over from
+    the main thread): where the bag logs that change's /parameter_events message."""
+
+    def __init__(self, loop: ControlLoop, nodes: dict[str, Any]) -> None:
+        self.loop = loop
+        self.nodes = nodes
+        self.last: dict[str, int] = {}
+        #: /parameter_events messages of a change the loop has not taken yet: (node, bytes).
+        self.deferred: list[tuple[str, bytes]] = []
+
+    def watch(self, name: str, step: Any) -> None:
+        """Note the step at which ``step.take()`` (the node's hand-over) returns a change."""
+        take = step.take
+
+        def taken() -> Any:
+            new = take()
+            if new is not None:
+                self.last[name] = self.loop.k  # the step being computed
+            return new
+
+        step.take = taken
+
+    def step_of(self, buf: bytes) -> int | None:
+        """The step a /parameter_events message is logged at: its node's change taken at that step;
+        None while the change waits for its step (or the message is not of a loop node's change)."""
+        name = _event_node(buf)
+        node = self.nodes.get(name)
+        if not isinstance(node, LockstepNode) or node.get_name() == C.NODE_RECORDER:
+            return self.loop.k
+        if node._pending:
+            return None
+        return self.last.get(name, self.loop.k)
+
+
+def _event_node(buf: bytes) -> str:
+    """The node name of a /parameter_events message (without the leading slash)."""
+    from rcl_interfaces.msg import ParameterEvent  # lazy: only a parameter change needs it
+    from rclpy.serialization import deserialize_message  # lazy: as above
+
+    return str(deserialize_message(buf, ParameterEvent).node).lstrip('/')
+
+
 def begin(mode: str, nodes: dict[str, Any], paced: bool) -> None:
     """Before step 0, on the loop thread: the damping of step 0 announced (as the nodes do when they
     start), a paced loop's timer slack."""
@@ -204,6 +247,30 @@ class RingFeed:
             ring.close_reader()
 
 
+def _on_event(recorder: RecorderNode, changes: ChangeSteps, buf: bytes) -> None:
+    """A /parameter_events message into the bag at the step its change took effect (deferred until then)."""
+    changes.deferred.append((_event_node(buf), buf))
+    _write_deferred(recorder, changes)
+
+
+def _write_deferred(recorder: RecorderNode, changes: ChangeSteps) -> None:
+    keep = []
+    for name, buf in changes.deferred:
+        k = changes.step_of(buf)
+        if k is None and changes.loop.finished.is_set():
+            k = changes.loop.k  # the run ended before the change's step: logged at the last one
+        if k is None:
+            keep.append((name, buf))
+            continue
+        if not recorder.closed:
+            try:
+                recorder.writer.write_raw(C.TOPIC_PARAMETER_EVENTS, max(0, min(k, recorder.n_steps - 1)) * C.STEP_NS, buf)
+            except OSError as exc:
+                recorder.disk_failed(exc)
+            recorder.counts[C.TOPIC_PARAMETER_EVENTS] += 1
+    changes.deferred[:] = keep
+
+
 def _locked(lock: threading.RLock, fn: Callable[..., Any]) -> Callable[..., Any]:
     def call(*args: Any) -> Any:
         with lock:
@@ -240,6 +307,10 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
     )
     publisher = loop.add_outboxes(dict(PROCESS.publishers), (*topics, C.TOPIC_CLOCK), road.clock_every)
     loop.set_schedule(schedule(mode, by_name, loop))
+    changes = ChangeSteps(loop, by_name)
+    for name in (C.NODE_BENCH_PLANT, C.NODE_COMPENSATOR, C.NODE_RRSA_CONTROLLER):
+        if name in by_name:
+            changes.watch(name, by_name[name].step)
     side: list[tuple[Any, Callable[[bytes], None]]] = []
     if recorder is not None and ring is not None:
         # The recorder takes the loop topics from the ring: its DDS subscriptions of them go.
@@ -247,6 +318,8 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
         for sub, cb in recorder._fast:
             if sub.topic_name in topics:
                 recorder.destroy_subscription(sub)
+            elif sub.topic_name == C.TOPIC_PARAMETER_EVENTS:
+                keep.append((sub, _locked(lock, partial(_on_event, recorder, changes))))
             else:
                 keep.append((sub, _locked(lock, cb)))
         recorder._fast[:] = keep
@@ -278,6 +351,9 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
         n.begin()
 
     def done() -> bool:
+        if changes.deferred and recorder is not None:
+            with lock:
+                _write_deferred(recorder, changes)
         if feed is not None:
             if feed.exit is not None:
                 publisher.stop()

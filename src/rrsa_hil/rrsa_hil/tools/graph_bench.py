@@ -68,7 +68,9 @@ def profile_rows(profiles: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for proc, prof in profiles.items():
         steps = max(int(prof['steps']), 1)
-        main = prof['main_thread_ns']
+        # Composed: the loop thread steps the nodes ('physics': each node's step, its whole cost there).
+        loop_ns = int(prof.get('loop_thread_ns', 0))
+        main = loop_ns or prof['main_thread_ns']
         accounted = 0
         for node, ns in prof['nodes'].items():
             row = {'process': proc, 'node': node}
@@ -78,10 +80,10 @@ def profile_rows(profiles: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
             row['decode'] = ns.get('decode', 0) / steps / 1e3
             row['encode'] = ns.get('encode', 0) / steps / 1e3
             row['publish'] = ns.get('publish', 0) / steps / 1e3
-            row['physics'] = max(callback - inside, 0) / steps / 1e3 if callback else 0.0
+            row['physics'] = (max(callback - inside, 0) + ns.get('physics', 0)) / steps / 1e3
             row['record'] = ns.get('record', 0) / steps / 1e3
             # Outside the loop callback (publishes at start and from timers, e.g. the road's step driver).
-            accounted += ns.get('take', 0) + max(callback, inside) + ns.get('record', 0)
+            accounted += ns.get('take', 0) + max(callback, inside) + ns.get('record', 0) + ns.get('physics', 0)
             rows.append(row)
         rest = {
             'process': proc,
@@ -89,6 +91,11 @@ def profile_rows(profiles: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
             'loop': max(main - accounted, 0) / steps / 1e3,
             'dds': max(prof['process_ns'] - main, 0) / steps / 1e3,
         }
+        if loop_ns:
+            # The loop thread's rest (ring, outboxes, pacing); the other threads (main: parameters, timers;
+            # recorder; publisher; DDS) under 'DDS threads'.
+            rest['node'] = f'({proc}: loop thread rest; other threads)'
+
         rows.append(rest)
     for row in rows:
         row['total'] = sum(float(row.get(k, 0.0)) for k in KINDS)

@@ -426,6 +426,8 @@ class ControlLoop:
         stats.lateness_max_us = worst * 1e6
         stats.wall_s = monotonic() - t0
         stats.cpu_s = time.thread_time() - cpu0
+        if PROFILE is not None:
+            PROFILE.loop_thread_ns = time.thread_time_ns()
         if ring is not None:
             stats.ring_waits = int(ring.waits)
 
