@@ -52,6 +52,7 @@ import errno
 import os
 import shutil
 import sqlite3
+import struct
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from io import BytesIO
@@ -71,6 +72,7 @@ from rrsa_hil.bag.rosbags_adapter import (
     abandon_storage,
     deserialize,
     deserialize_lenient,
+    fast_block_writer,
     fast_writer,
     flush_storage,
     offered_qos,
@@ -144,6 +146,8 @@ class BagWriter:
         self._connections: dict[str, Any] = {}
         #: topic -> the MCAP fast path of rosbags_adapter.fast_writer (None: the writer's own write).
         self._fast: dict[str, Callable[[int, bytes | memoryview], None] | None] = {}
+        #: The MCAP many-records path of rosbags_adapter.fast_block_writer (None: message by message).
+        self._block: Callable[[bytes | memoryview, Sequence[tuple[int, list[int], list[int]]]], None] | None = None
         self.counts: dict[str, int] = {}
         self._pending = 0  # bytes written since the last flush
         self._last_flush = time.monotonic()
@@ -180,6 +184,8 @@ class BagWriter:
         conn = self._writer.add_connection(name, type_name, typestore=self.typestore, offered_qos_profiles=profiles)
         self._connections[name] = conn
         self._fast[name] = fast_writer(self._writer, conn)
+        if self._block is None:
+            self._block = fast_block_writer(self._writer)
         self.counts[name] = 0
         return conn
 
@@ -208,6 +214,45 @@ class BagWriter:
             and time.monotonic() - self._last_flush >= self.flush_interval
         ):
             self.flush()
+
+    def write_records(self, records: bytes | memoryview, index: Sequence[tuple[str, list[int], list[int]]]) -> None:
+        """Write many messages at once: ``records`` are whole MCAP Message records (``<BQHIQQ`` header:
+        opcode 0x05, record length, channel id, sequence 0, log time, publish time = log time; then the
+        CDR bytes), ``index`` is ``[(topic, log times ns, offsets of its records in records)]``.
+
+        The bag is what :meth:`write_raw` of each message in ``records``' order writes (the recorder's
+        batched path: one ``write`` of the pending chunk instead of one per message). The channel ids in
+        the records must be :meth:`channel_id` of their topics. sqlite3 storage: written message by message.
+        The caller keeps ``records`` under :attr:`chunk_size` for the chunks to stay that size.
+        """
+        for topic, _t, _o in index:
+            if topic not in self._fast:
+                raise KeyError(f'topic {topic} was not added to the bag')
+        if self._block is not None:
+            self._block(records, [(self._connections[topic].id, t, o) for topic, t, o in index])
+            for topic, times, _o in index:
+                self.counts[topic] += len(times)
+        else:
+            view = memoryview(records)
+            rows = sorted((o, topic, t) for topic, times, offsets in index for t, o in zip(times, offsets, strict=True))
+            for o, topic, t in rows:
+                size = struct.unpack_from('<Q', view, o + 1)[0] - 22
+                self.write_raw(topic, t, bytes(view[o + 31 : o + 31 + size]))
+            return
+        self._pending += len(records)
+        if self._pending >= self.chunk_size or (
+            self.flush_interval is not None and time.monotonic() - self._last_flush >= self.flush_interval
+        ):
+            self.flush()
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes written since the last flush (the pending chunk's size, about)."""
+        return self._pending
+
+    def channel_id(self, topic: str) -> int:
+        """The MCAP channel id of ``topic`` (what :meth:`write_records`' records carry)."""
+        return int(self._connections[topic].id)
 
     def write(self, topic: str, t_ns: int, msg: Any) -> None:
         """Serialize a rosbags message object with the typestore and write it."""

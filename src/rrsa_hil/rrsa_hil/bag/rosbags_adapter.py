@@ -39,7 +39,7 @@ import struct
 import types
 import zlib
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from importlib.metadata import version
 from io import BytesIO
 from pathlib import Path
@@ -109,6 +109,45 @@ def fast_writer(writer: Writer, connection: Any) -> Callable[[int, bytes | memor
             writer.min_timestamp = timestamp
         if timestamp > writer.max_timestamp:
             writer.max_timestamp = timestamp
+
+    return write
+
+
+def fast_block_writer(writer: Writer) -> Callable[[bytes | memoryview, Sequence[tuple[int, list[int], list[int]]]], None] | None:
+    """``write(records, index)`` that appends many MCAP Message records at once to ``writer``'s
+    pending chunk: ``records`` are whole records (opcode, length, channel id, sequence 0, log time,
+    publish time, data: what :func:`fast_writer` packs one by one), ``index`` is ``[(channel id, log
+    times, offsets of its records in records)]``. The chunk's message indexes, the channel and writer
+    counts and the time ranges are kept as :func:`fast_writer` keeps them, so the file is what writing
+    the records one by one in ``records``' order makes. None where :func:`fast_writer` is None."""
+    storage = writer.storage
+    if not isinstance(storage, McapWriter) or writer.compression_mode == CompressionMode.MESSAGE:
+        return None
+    if 'close_chunk' not in vars(storage):
+        storage.close_chunk = types.MethodType(_close_chunk, storage)  # type: ignore[method-assign]
+    stats = storage.channel_stats
+    counts = writer.counts
+
+    def write(records: bytes | memoryview, index: Sequence[tuple[int, list[int], list[int]]]) -> None:
+        chunk = storage.chunk
+        bio = chunk.bio
+        base = bio.tell()
+        for cid, times, offsets in index:
+            if not times:
+                continue
+            lo, hi = min(times), max(times)
+            storage.message_start_time = min(storage.message_start_time, lo)
+            storage.message_end_time = max(storage.message_end_time, hi)
+            chunk.message_start_time = min(chunk.message_start_time, lo)
+            chunk.message_end_time = max(chunk.message_end_time, hi)
+            writer.min_timestamp = min(writer.min_timestamp, lo)
+            writer.max_timestamp = max(writer.max_timestamp, hi)
+            chunk.msgs[cid].extend(zip(times, [base + o for o in offsets], strict=True))
+            stats[cid] += len(times)
+            counts[cid] += len(times)
+        bio.write(records)
+        if bio.tell() > 2**20:
+            storage.close_chunk()
 
     return write
 

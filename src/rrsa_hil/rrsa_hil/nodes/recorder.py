@@ -37,14 +37,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from rclpy.serialization import serialize_message
 
 from rrsa_hil.bag.io import BagWriter, describe_disk, is_disk_full
 from rrsa_hil.bag.repair import copy_atomic
+from rrsa_hil.bag.ring_writer import RingConsumer
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode, describe
 from rrsa_msgs_py.lockstep import LockstepNode, NodeExit, run_node
+from rrsa_msgs_py.lockstep.ring import RingError, StepRing
 from rrsa_msgs_py.pacing import STEP_TIMES_FILE, PacingError, StepTimes, check_rate
 from rrsa_msgs_py.params import ParameterError
 
@@ -56,13 +59,20 @@ CHECKPOINT_S = 0.25
 CHUNK_BYTES = 256 * 1024
 #: metadata.yaml ``custom_data`` key: the rate /clock was published at, Hz (road_profile ``road.clock_rate``).
 CLOCK_RATE_KEY = 'rrsa_clock_rate'
+#: How often the recorder's node checks its ring consumer (done, failed, overflowed), s of wall clock.
+RING_POLL_S = 0.02
 #: Bytes of the reserve file, deleted on a full disk to make room for the last log line, stats and repair.
 RESERVE_BYTES = 1024 * 1024
 
 
 class RecorderNode(LockstepNode):
-    def __init__(self) -> None:
+    def __init__(self, ring: StepRing | None = None) -> None:
         super().__init__(C.NODE_RECORDER)
+        #: The loop's step ring (None: the per-step topics are subscribed, one message at a time) and
+        #: the thread that writes its steps into the bag.
+        self.ring: StepRing | None = None
+        self._own_ring = False
+        self.consumer: RingConsumer | None = None
         self.bag_path = Path(self.declare_parameter('bag', 'bag').value)
         storage = self.declare_parameter('storage', 'mcap').value
         self.stall_timeout = float(self.declare_parameter('stall_timeout', 10.0).value)
@@ -73,6 +83,8 @@ class RecorderNode(LockstepNode):
         compression = str(self.declare_parameter('compression', 'zstd').value)
         reserve = str(self.declare_parameter('reserve_file', '').value)
         run_params = str(self.declare_parameter('run_params', '').value)
+        # The loop's step ring in shared memory (its name; '' = none): the per-step topics come from it.
+        ring_name = str(self.declare_parameter('ring', '').value)
         try:
             rate = check_rate(self.declare_parameter('rate', 0.0).value)
         except PacingError as exc:
@@ -107,6 +119,19 @@ class RecorderNode(LockstepNode):
             msg = f'cannot start the bag {self.bag_path} on {describe_disk(self.bag_path)}: {exc.strerror or exc}'
             raise ParameterError(msg) from None
         self.per_step = [t.name for t in C.topics_for_mode(self.mode, per_step=True)]
+        if ring is None and ring_name:
+            try:
+                ring = StepRing.attach(ring_name)
+            except RingError as exc:
+                self.close()
+                raise ParameterError(f'recorder: parameter ring: {exc}') from None
+            self._own_ring = True
+        if ring is not None:
+            if set(ring.topics) != set(self.per_step):
+                self.close()
+                msg = f'recorder: the ring holds {", ".join(ring.topics)}; mode {self.mode} records {", ".join(self.per_step)}'
+                raise ParameterError(msg)
+            self.ring = ring
         self.counts: dict[str, int] = {}
         #: Distinct steps 0..n-1 recorded per per-step topic (what completion counts).
         self.distinct: dict[str, int] = {t: 0 for t in self.per_step}
@@ -125,9 +150,20 @@ class RecorderNode(LockstepNode):
         for spec in C.topics_for_mode(self.mode):
             self.writer.add_topic(spec.name, spec.type_name)
             self.counts[spec.name] = 0
-            self.fast_subscription(spec.name, self._callback(spec.name))
+            if self.ring is None:
+                self.fast_subscription(spec.name, self._callback(spec.name))
+            elif not spec.per_step:
+                self.fast_subscription(spec.name, self._ring_post(spec.name))
         self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
-        self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
+        if self.ring is None:
+            self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
+        else:
+            # The consumer thread owns the bag while it runs (batches, the queue, checkpoints); this
+            # timer only ends the node when it is done or failed.
+            self._ring_done = False
+            self.consumer = RingConsumer(self.ring, self.writer, on_steps=self._ring_steps, checkpoint_s=CHECKPOINT_S)
+            self.consumer.start()
+            self.create_timer(RING_POLL_S, self._ring_poll, clock=rclpy.clock.Clock())
         self.get_logger().info(
             f'recording {len(self.counts)} topics into {self.bag_path} ({storage}{", zstd" if compressed else ""})'
         )
@@ -194,6 +230,98 @@ class RecorderNode(LockstepNode):
 
         return on_msg
 
+    # -- the ring's path (the loop's steps from a StepRing; see rrsa_hil.bag.ring_writer) ------------
+
+    def _ring_post(self, name: str) -> Any:
+        """A non-per-step topic's callback in ring mode: its log time by the rules of :meth:`_callback`
+        (the time reached is the loop's last committed step), queued for the consumer thread."""
+        counts = self.counts
+        unpack = _STAMP.unpack_from
+        n = self.n_steps
+        step_ns = C.STEP_NS
+        ring = self.ring
+        assert ring is not None  # noqa: S101 - ring mode only
+        is_clock = name == C.TOPIC_CLOCK
+
+        def on_msg(buf: bytes) -> None:
+            if self.closed or self.consumer is None:
+                return
+            sec, nsec = unpack(buf, 4)
+            t_ns = sec * 1_000_000_000 + nsec
+            if is_clock:
+                log_ns = t_ns
+                self._note_clock(t_ns)
+            elif not t_ns % step_ns and 0 <= t_ns < n * step_ns:
+                log_ns = t_ns
+            else:
+                log_ns = max(0, ring.committed - 1) * step_ns
+            self.consumer.post(name, log_ns, buf)
+            counts[name] += 1
+
+        return on_msg
+
+    def _ring_steps(self, k0: int, present: Any, wall: Any) -> None:
+        """A batch of steps is in the bag (consumer thread): counts, completion, step timing."""
+        ring = self.ring
+        assert ring is not None  # noqa: S101 - ring mode only
+        n = present.shape[0]
+        # Steps past the run (a loop that overran its length) are in the bag but count for nothing.
+        m = max(0, min(n, self.n_steps - k0))
+        pres = present[:m].astype(bool)
+        for j, topic in enumerate(ring.topics):
+            c = int(pres[:, j].sum())
+            self.counts[topic] += int(present[:, j].sum())
+            self.distinct[topic] += c
+        if m:
+            self.last_rx = time.monotonic()
+            if self.t_first is None:
+                self.t_first = self.last_rx
+                start = ring.start_time
+                self.times.release_seen(start if start is not None else float(wall[0]))
+            whole = np.flatnonzero(pres.all(axis=1))
+            t = np.asarray(wall[:m], dtype=np.float64)[whole]
+            # Steps the loop gave no wall time (NaN) are timed when the recorder took them.
+            self.times.done[k0 + whole] = np.where(np.isfinite(t), t, self.last_rx)
+        if self.complete():
+            self._ring_done = True
+
+    def _ring_poll(self) -> None:
+        """Ring mode: end the node when every step is in, on a failed write, or on the loop's overflow."""
+        consumer, ring = self.consumer, self.ring
+        if self.closed or consumer is None or ring is None:
+            return
+        if consumer.error is not None:
+            self.disk_failed(consumer.error)
+        elif self._ring_done:
+            self.finish(ExitCode.OK)
+        elif ring.overflowed and ring.drained:
+            self.get_logger().error(
+                f'the loop outran the recorder: its ring overflowed at step {ring.overflow_step} '
+                f'({ring.dropped_steps} steps not recorded); the bag ends before that step'
+            )
+            self.finish(ExitCode.FAILED)
+
+    def _stop_consumer(self) -> None:
+        """The consumer thread takes what the loop committed, writes its queue and ends (the bag is then ours)."""
+        consumer = self.consumer
+        if consumer is None:
+            return
+        if consumer.running:
+            consumer.stop(drain=not self.closed)
+        exc = consumer.error
+        if exc is not None and not self.closed:
+            # What disk_failed does, without its finish: this runs inside close() and finish().
+            self.closed = True
+            self.writer.abandon()
+            self._drop_reserve()
+            what = 'disk full' if is_disk_full(exc) else 'cannot write the bag'
+            self.get_logger().error(
+                f'{what}: {exc.strerror or exc} writing {self.bag_path} on {describe_disk(self.bag_path)}; '
+                f'the bag is kept up to its last checkpoint'
+            )
+            if self.exit_code is None:
+                self.exit_code = ExitCode.DISK_FULL if is_disk_full(exc) else ExitCode.FAILED
+
     def _note_clock(self, t_ns: int) -> None:
         """The second /clock message tells the rate the step driver publishes it at: into the bag's
         metadata (``custom_data`` ``rrsa_clock_rate``, Hz)."""
@@ -246,7 +374,7 @@ class RecorderNode(LockstepNode):
         rosbags alone writes MCAP in 1 MiB chunks and sqlite3 in one transaction; without this a
         SIGKILL would lose up to a chunk (about 500 steps) or the whole sqlite3 run.
         """
-        if not self.closed:
+        if not self.closed and self.consumer is None:
             try:
                 self.writer.flush()
             except OSError as exc:
@@ -256,6 +384,8 @@ class RecorderNode(LockstepNode):
         """A write of the bag failed (disk full): abandon the bag at its last checkpoint, free the reserve,
         one line naming the disk and the step reached, exit DISK_FULL (other OSErrors: FAILED)."""
         self.closed = True
+        if self.consumer is not None:
+            self.consumer.stop(drain=False)
         self.writer.abandon()
         self._drop_reserve()
         # The loop's step: the road profile runs ahead of it, the power monitor may lag it.
@@ -275,7 +405,14 @@ class RecorderNode(LockstepNode):
             with contextlib.suppress(OSError):
                 self.reserve.unlink(missing_ok=True)
 
+    def _release_ring(self) -> None:
+        if self.ring is not None:
+            self.ring.close_reader()  # a loop waiting on a full ring stops waiting
+            if self._own_ring:
+                self.ring.close()
+
     def close(self) -> None:
+        self._stop_consumer()
         if not self.closed:
             self.closed = True
             try:
@@ -288,6 +425,7 @@ class RecorderNode(LockstepNode):
                 if self.exit_code is None and is_disk_full(exc):
                     self.exit_code = ExitCode.DISK_FULL
         self._drop_reserve()
+        self._release_ring()
 
     def flush_outputs(self, timeout: float = 1.0) -> None:
         """Nothing to wait for: the recorder's output is its bag, which :meth:`destroy_node` closes."""
@@ -318,10 +456,11 @@ class RecorderNode(LockstepNode):
             self.disk_failed(exc)
 
     def finish(self, code: ExitCode) -> None:
+        self._stop_consumer()
         self._record_timing(code)
         self.close()
-        if self.exit_code == ExitCode.DISK_FULL and code == ExitCode.OK:
-            code = ExitCode.DISK_FULL  # every step arrived, but the bag's summary did not fit
+        if self.exit_code in (ExitCode.DISK_FULL, ExitCode.FAILED) and code == ExitCode.OK:
+            code = self.exit_code  # every step arrived, but the bag's summary did not fit
         self.exit_code = code
         summary = ', '.join(f'{t}={c}' for t, c in self.counts.items())
         wall = time.monotonic() - (self.t_first or time.monotonic())
@@ -348,6 +487,8 @@ class RecorderNode(LockstepNode):
                 'duplicate_steps': self.duplicates,
                 'timing': timing.as_dict(),
             }
+            if self.ring is not None and self.consumer is not None:
+                stats['ring'] = {**self.ring.stats(), **self.consumer.stats()}
             tmp = Path(self.stats_file + '.tmp')
             try:
                 tmp.write_text(json.dumps(stats))

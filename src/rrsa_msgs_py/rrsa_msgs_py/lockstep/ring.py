@@ -354,6 +354,27 @@ class StepRing:
         self._pres[i * self._n_topics + tid] = 1
         return True
 
+    def putter(self, tid: int) -> Callable[..., bool]:
+        """``put(k, *values)`` of topic ``tid``: :meth:`put` with the topic's packer, offset and stride
+        bound once (the loop's hot path: about half the cost of :meth:`put`)."""
+        pack = self._packers[tid]
+        mv = self._mv
+        base = self._data_off[tid]
+        stride = self._stride[tid]
+        pres = self._pres
+        nt = self._n_topics
+        cap = self.capacity
+
+        def put(k: int, *values: float) -> bool:
+            if k >= self._free_until or k < self._next:
+                return self.put(tid, k, *values)  # the checked path: a full ring, a step out of order
+            i = k % cap
+            pack(mv, base + i * stride, *values)
+            pres[i * nt + tid] = 1
+            return True
+
+        return put
+
     def put_row(self, tid: int, k: int, values: Sequence[float] | np.ndarray) -> bool:
         """:meth:`put` with the values as one sequence."""
         return self.put(tid, k, *values)

@@ -1,0 +1,314 @@
+"""The recorder's ring consumer: the loop's steps from a step ring into the MCAP bag, off the loop thread.
+
+The loop writes each step's values into a :class:`~rrsa_msgs_py.lockstep.ring.StepRing`; a
+:class:`RingConsumer` thread (in the loop's process, or in the recorder's own process on a shared
+ring) takes the committed steps in batches and writes them:
+
+* **Encoding**: :class:`StepRecords` turns a batch into the bag's MCAP Message records with numpy:
+  each topic's CDR (:class:`~rrsa_msgs_py.contract.batch.BatchEncoder`, byte for byte the codec's
+  ``encode_values``, what a node publishes) after its record header (channel, log time = the step's
+  stamp), step by step in the ring's topic order, into one preallocated buffer; absent values (a node
+  that ended early) are left out. :meth:`BagWriter.write_records` appends them to the chunk at once.
+* **The other topics** (/clock, /bench/damping, /diagnostics, /parameter_events) still arrive as ROS
+  messages on the recorder's executor thread; :meth:`RingConsumer.post` queues them with their log
+  time and the consumer writes each before the first step at or after that time, so the bag is in log
+  time order (a message that arrives after its step was written goes in next; MCAP readers order by
+  log time).
+* **Checkpoints** every ``checkpoint_s`` (0.25 s): the chunk is closed (zstd: its one-shot compress
+  releases the GIL, so the loop thread runs meanwhile) and the file flushed; a batch is cut so that
+  no chunk grows past the writer's ``chunk_size``. A SIGKILL loses at most what came since.
+* **Ending**: :meth:`RingConsumer.stop` takes what is still committed (``drain``), writes the queue and
+  returns; the bag itself is closed by its owner. A write that fails (a full disk) stops the thread
+  with :attr:`RingConsumer.error` set; the owner abandons the bag.
+
+Pure of ROS: numpy, the bag writer and the contract; the ring is duck-typed (``take``/``release``).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from rrsa_hil.bag.io import BagWriter
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.contract.batch import batch_encoder
+
+if TYPE_CHECKING:
+    from rrsa_msgs_py.lockstep.ring import StepBatch
+
+#: An MCAP Message record's header: opcode, record length, channel id, sequence, log time, publish time.
+_HEADER = np.dtype(
+    {
+        'names': ['op', 'length', 'channel', 'sequence', 'log_time', 'publish_time'],
+        'formats': ['<u1', '<u8', '<u2', '<u4', '<u8', '<u8'],
+        'offsets': [0, 1, 9, 11, 15, 23],
+        'itemsize': 31,
+    }
+)
+HEADER_BYTES = 31
+
+#: Most steps in one batch taken from the ring (0.26 s of the loop: a few chunks of the bag).
+MAX_BATCH = 1024
+#: How long the consumer sleeps when the ring has nothing new, s.
+POLL_S = 0.001
+#: A step is written once it was committed this long ago (its wall time in the ring), s: the ROS
+#: messages of its time have arrived by then (0: at once).
+HOLD_S = 0.05
+#: A queued ROS message waits at most this long for the steps before its log time, s (the loop stopped).
+QUEUE_WAIT_S = 0.5
+
+
+class _Ring(Protocol):
+    """What the consumer needs of a step ring (:class:`~rrsa_msgs_py.lockstep.ring.StepRing`)."""
+
+    topics: tuple[str, ...]
+
+    def take(self, max_steps: int | None = None) -> StepBatch | None: ...
+    def release(self, n: int) -> None: ...
+    @property
+    def committed(self) -> int: ...
+    @property
+    def drained(self) -> bool: ...
+
+
+class StepRecords:
+    """MCAP Message records of batches of ring steps (one preallocated buffer, step-major)."""
+
+    def __init__(self, topics: Sequence[str], channel_ids: Sequence[int], max_steps: int = MAX_BATCH) -> None:
+        self.topics = tuple(topics)
+        self.encoders = [batch_encoder(C.CODECS[t]) for t in self.topics]
+        self.rec = np.array([HEADER_BYTES + e.size for e in self.encoders], dtype=np.int64)
+        self.col = np.concatenate([[0], np.cumsum(self.rec)[:-1]]).astype(np.int64)
+        #: Bytes of one step's records when every topic is present.
+        self.step_bytes = int(self.rec.sum())
+        self.max_steps = int(max_steps)
+        self._buf = np.zeros((self.max_steps, self.step_bytes), dtype=np.uint8)
+        self._hdr = []
+        for j, (enc, cid) in enumerate(zip(self.encoders, channel_ids, strict=True)):
+            c0 = int(self.col[j])
+            h = self._buf[:, c0 : c0 + HEADER_BYTES].view(_HEADER)[:, 0]
+            # The constant part of every record, once: opcode, length, channel, sequence 0.
+            h['op'] = 0x05
+            h['length'] = HEADER_BYTES - 9 + enc.size
+            h['channel'] = cid
+            h['sequence'] = 0
+            self._hdr.append(h)
+
+    def encode(
+        self, k0: int, present: np.ndarray, values: Sequence[np.ndarray]
+    ) -> tuple[np.ndarray, list[tuple[str, list[int], list[int]]]]:
+        """``(records, index)`` of steps ``k0 .. k0 + n - 1`` (``present`` (n, topics), ``values[j]`` (n,
+        nfields)): the records as one uint8 array, and per topic its log times and record offsets
+        (what :meth:`BagWriter.write_records` takes)."""
+        n = present.shape[0]
+        if n > self.max_steps:
+            msg = f'a batch of {n} steps, at most {self.max_steps}'
+            raise ValueError(msg)
+        ks = np.arange(k0, k0 + n, dtype=np.int64)
+        t = ks * C.STEP_NS
+        buf = self._buf[:n]
+        pres = present.astype(bool)
+        whole = bool(pres.all())
+        for j, enc in enumerate(self.encoders):
+            c0 = int(self.col[j])
+            h = self._hdr[j][:n]
+            h['log_time'] = t
+            h['publish_time'] = t
+            enc.encode(ks, values[j], out=buf[:, c0 + HEADER_BYTES : c0 + int(self.rec[j])])
+        if whole:
+            records = buf.reshape(-1)
+            starts = np.arange(n, dtype=np.int64)[:, None] * self.step_bytes + self.col[None, :]
+        else:
+            records = buf[np.repeat(pres, self.rec, axis=1)]
+            sizes = (pres * self.rec[None, :]).ravel()
+            starts = (np.cumsum(sizes) - sizes).reshape(n, len(self.topics))
+        index = []
+        tl = t.tolist()
+        for j, topic in enumerate(self.topics):
+            if whole:
+                index.append((topic, tl, starts[:, j].tolist()))
+            else:
+                m = pres[:, j]
+                index.append((topic, t[m].tolist(), starts[m, j].tolist()))
+        return records, index
+
+
+#: What the owner is told of each batch written: (first step, presence (n, topics), wall times (n,)).
+OnSteps = Callable[[int, np.ndarray, np.ndarray], None]
+
+
+class RingConsumer:
+    """The thread that moves a ring's steps into a bag (see the module docstring).
+
+    ``writer`` must have every ring topic added (and the queued topics). ``on_steps(k0, present,
+    wall)`` runs on the consumer thread after each batch is written (the recorder's counts).
+    """
+
+    def __init__(
+        self,
+        ring: _Ring,
+        writer: BagWriter,
+        *,
+        on_steps: OnSteps | None = None,
+        max_batch: int = MAX_BATCH,
+        checkpoint_s: float | None = 0.25,
+        poll_s: float = POLL_S,
+        hold_s: float = HOLD_S,
+    ) -> None:
+        self.ring = ring
+        self.hold_s = hold_s
+        self.writer = writer
+        self.on_steps = on_steps
+        self.checkpoint_s = checkpoint_s
+        self.poll_s = poll_s
+        self.records = StepRecords(ring.topics, [writer.channel_id(t) for t in ring.topics], max_batch)
+        # Steps per piece written at once: a chunk stays about the writer's chunk size.
+        self._piece = max(1, min(max_batch, writer.chunk_size // self.records.step_bytes))
+        self._queue: deque[tuple[str, int, bytes, float]] = deque()
+        self._held: list[tuple[str, int, bytes, float]] = []
+        self._stop = threading.Event()
+        self._drain = True
+        self._thread: threading.Thread | None = None
+        #: The OSError that stopped the consumer (a full disk), None while it writes.
+        self.error: OSError | None = None
+        #: Steps written so far (the next step to take).
+        self.steps_written = 0
+        #: Messages written from the queue so far.
+        self.queued_written = 0
+        #: Consumer time per batch phase, s: encoding, writing (checkpoints included).
+        self.encode_s = 0.0
+        self.write_s = 0.0
+        self._last_flush = time.monotonic()
+
+    # -- the owner's side (any thread) ----------------------------------------------------------
+
+    def post(self, topic: str, log_ns: int, data: bytes) -> None:
+        """Queue a ROS message (not a ring topic) for the bag at ``log_ns`` (thread-safe)."""
+        self._queue.append((topic, log_ns, data, time.monotonic()))
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name='rrsa-ring-recorder', daemon=True)
+        self._thread.start()
+
+    def stop(self, drain: bool = True, timeout: float | None = 30.0) -> None:
+        """Stop the thread: with ``drain``, after it took every step committed so far and the queue."""
+        self._drain = drain
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # -- the consumer thread ----------------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            while True:
+                stopping = self._stop.is_set()
+                if stopping and not self._drain:
+                    break
+                if self.step_once():
+                    continue
+                self._write_queue(None if not stopping and not self.ring.drained else -1)
+                if stopping:
+                    break  # nothing committed is left (step_once found none after the stop)
+                self._checkpoint(False)
+                time.sleep(self.poll_s)
+            self._write_queue(-1)
+            self.writer.flush()
+        except OSError as exc:
+            self.error = exc
+
+    def step_once(self) -> bool:
+        """Write one batch if the ring has one (with the queued messages before its steps); False if none."""
+        b = self.ring.take(self.records.max_steps)
+        if b is None:
+            return False
+        if self.hold_s > 0 and not self._stop.is_set() and b.n and np.isfinite(b.wall[-1]):
+            # Steps committed less than hold_s ago wait: the ROS messages of their time (published
+            # at the step, through DDS) are then queued before them, and the file stays in log-time order.
+            ready = int(np.searchsorted(b.wall, time.monotonic() - self.hold_s, side='right'))
+            if ready < b.n:
+                if ready == 0:
+                    return False
+                b = self.ring.take(ready)
+                assert b is not None  # noqa: S101 - the steps are still committed and not released
+        s = 0
+        while s < b.n:
+            # Fill the writer's chunk to its size, not past it: a piece of the steps that still fit.
+            room = (self.writer.chunk_size - self.writer.pending_bytes) // self.records.step_bytes
+            if room < 1 and self.writer.pending_bytes:
+                self.writer.flush()
+                room = self._piece
+            e = min(b.n, s + max(1, room))
+            k0 = b.k0 + s
+            self._write_queue(k0 * C.STEP_NS + 1)  # messages before step k0 (log time <= its stamp)
+            if self._held:
+                # A queued message of a later step of this piece: the piece ends before that step.
+                first = min(m[1] for m in self._held)
+                e = min(e, max(s + 1, -(-first // C.STEP_NS) - b.k0))
+            t0 = time.perf_counter()
+            records, index = self.records.encode(k0, b.present[s:e], [v[s:e] for v in b.values])
+            t1 = time.perf_counter()
+            self.writer.write_records(records, index)
+            self.write_s += time.perf_counter() - t1
+            self.encode_s += t1 - t0
+            self._checkpoint(False)
+            s = e
+        self.steps_written = b.k0 + b.n
+        if self.on_steps is not None:
+            self.on_steps(b.k0, b.present, b.wall)
+        n = b.n
+        del b  # the views into the ring, before its slots go back
+        self.ring.release(n)
+        return True
+
+    def _write_queue(self, before_ns: int | None) -> None:
+        """Write the queued messages with a log time < ``before_ns`` (-1: all; None: those of steps
+        written, or waiting longer than :data:`QUEUE_WAIT_S`), in log-time order."""
+        q = self._queue
+        while q:
+            self._held.append(q.popleft())
+        if not self._held:
+            return
+        now = time.monotonic()
+        if before_ns is None:
+            before_ns = self.steps_written * C.STEP_NS
+        keep = []
+        out = []
+        for m in self._held:
+            if before_ns < 0 or m[1] < before_ns or (now - m[3] > QUEUE_WAIT_S):
+                out.append(m)
+            else:
+                keep.append(m)
+        self._held = keep
+        out.sort(key=lambda m: m[1])
+        for topic, log_ns, data, _t in out:
+            self.writer.write_raw(topic, log_ns, data)
+            self.queued_written += 1
+
+    def _checkpoint(self, force: bool) -> None:
+        if self.checkpoint_s is None:
+            return
+        now = time.monotonic()
+        if force or now - self._last_flush >= self.checkpoint_s:
+            t0 = time.perf_counter()
+            self.writer.flush()
+            self.write_s += time.perf_counter() - t0
+            self._last_flush = now
+
+    def stats(self) -> dict[str, Any]:
+        """What the consumer did: steps and queued messages written, its encode and write time, s."""
+        return {
+            'steps_written': self.steps_written,
+            'queued_written': self.queued_written,
+            'encode_s': round(self.encode_s, 4),
+            'write_s': round(self.write_s, 4),
+        }
