@@ -1,0 +1,177 @@
+"""The recorder node on the loop's step ring: the same bag as its message-by-message path, completion,
+stats, and an overflowed ring ending the recording incomplete with that reason.
+
+Each test builds a real RecorderNode (rclpy, its own ROS domain) in this process. The per-message
+path is fed through the node's own subscription callbacks, the ring path by a loop thread writing a
+:class:`StepRing` while the node spins (its consumer thread writes the bag, its timer ends it).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+
+from rrsa_hil.bag.io import read_messages
+from rrsa_hil.nodes.recorder import RecorderNode
+from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.exit_codes import ExitCode
+from rrsa_msgs_py.lockstep import NodeExit
+from rrsa_msgs_py.lockstep.ring import RingSpec, StepRing
+
+pytestmark = [pytest.mark.ros]
+
+DURATION = 0.5
+N = round(DURATION * C.STEP_HZ) + 1
+CLOCK_EVERY = 40
+
+
+@pytest.fixture
+def ros(ros_domain: int) -> Iterator[None]:
+    yield
+    rclpy.try_shutdown()
+
+
+def _init(out: Path) -> None:
+    rclpy.init(
+        args=[
+            '--ros-args',
+            '-p', f'bag:={out / "bag"}',
+            '-p', f'duration:={DURATION}',
+            '-p', f'stats_file:={out / "stats.json"}',
+            '-p', 'mode:=hil',
+        ]
+    )  # fmt: skip
+
+
+def _values() -> dict[str, list[list[float]]]:
+    rng = np.random.default_rng(26)
+    return {t: rng.standard_normal((N, C.CODECS[t].n_values)).tolist() for t in RingSpec.for_mode('hil').topics}
+
+
+def _spin_until_exit(node: RecorderNode, timeout: float = 60.0) -> int:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        try:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        except NodeExit as exc:
+            return int(exc.code)
+    pytest.fail(f'the recorder did not end within {timeout} s')
+
+
+def _per_message_run(out: Path, vals: dict[str, list[list[float]]]) -> int:
+    _init(out)
+    node = RecorderNode()
+    cbs = {spec.name: node._callback(spec.name) for spec in C.topics_for_mode('hil')}
+    code = -1
+    try:
+        for k in range(N):
+            if k % CLOCK_EVERY == 0:
+                cbs[C.TOPIC_CLOCK](C.CODECS[C.TOPIC_CLOCK].encode_values(k))
+            for t, rows in vals.items():
+                cbs[t](C.CODECS[t].encode_values(k, *rows[k]))
+    except NodeExit as exc:  # the last step's message completes the run
+        code = int(exc.code)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _ring_run(out: Path, vals: dict[str, list[list[float]]]) -> tuple[int, StepRing]:
+    _init(out)
+    ring = StepRing.create(RingSpec.for_mode('hil', capacity=512), on_full='wait')
+    node = RecorderNode(ring=ring)
+    clock = node._ring_post(C.TOPIC_CLOCK)
+    puts = [(ring.putter(ring.topic_id(t)), rows) for t, rows in vals.items()]
+
+    def loop() -> None:
+        ring.mark_start(time.monotonic())
+        for k in range(N):
+            if k % CLOCK_EVERY == 0:
+                clock(C.CODECS[C.TOPIC_CLOCK].encode_values(k))
+            for put, rows in puts:
+                put(k, *rows[k])
+            ring.commit(k, time.monotonic())
+        ring.close_writer()
+
+    th = threading.Thread(target=loop)
+    th.start()
+    try:
+        code = _spin_until_exit(node)
+    finally:
+        th.join(30)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code, ring
+
+
+def test_the_recorder_on_the_ring_writes_the_bag_of_its_per_message_path_and_ends_complete(
+    ros: None, tmp_path: Path
+) -> None:
+    vals = _values()
+    assert _per_message_run(tmp_path / 'split', vals) == ExitCode.OK
+    code, ring = _ring_run(tmp_path / 'ring', vals)
+    assert code == ExitCode.OK
+    a = read_messages(tmp_path / 'split' / 'bag', raw=True)
+    b = read_messages(tmp_path / 'ring' / 'bag', raw=True)
+    for spec in C.topics_for_mode('hil', per_step=True):
+        assert len(b[spec.name]) == N, spec.name
+        assert b[spec.name] == a[spec.name], spec.name
+    assert b[C.TOPIC_CLOCK] == a[C.TOPIC_CLOCK] and len(b[C.TOPIC_CLOCK]) == len(range(0, N, CLOCK_EVERY))
+    # The recorder's closing diagnostics (the last; spun, it also took its own periodic status): its
+    # timing and "run complete", at the last step.
+    t_last, last = b[C.TOPIC_DIAGNOSTICS][-1]
+    assert t_last == (N - 1) * C.STEP_NS and b'run complete' in last
+    stats: dict[str, Any] = json.loads((tmp_path / 'ring' / 'stats.json').read_text())
+    assert stats['steps'] == N and stats['exit_code'] == 0 and stats['duplicate_steps'] == 0
+    assert stats['timing']['steps'] == N  # every step timed from the ring's commit times
+    assert stats['ring']['steps_written'] == N and stats['ring']['overflowed'] is False
+    assert ring.reader_closed  # the recorder told the loop it takes no more
+    ring.close()
+
+
+def test_an_overflowed_ring_ends_the_recording_failed_with_every_step_before_the_overflow_in_the_bag(
+    ros: None, tmp_path: Path
+) -> None:
+    ring = StepRing.create(RingSpec.for_mode('hil', capacity=64), on_full='overflow')
+    vals = _values()
+    for k in range(100):  # a paced loop that outran a recorder not reading yet
+        for t, rows in vals.items():
+            ring.put(ring.topic_id(t), k, *rows[k])
+        ring.commit(k, time.monotonic())
+    ring.close_writer()
+    assert ring.overflow_step == 64 and ring.dropped_steps == 36
+    _init(tmp_path)
+    node = RecorderNode(ring=ring)
+    try:
+        code = _spin_until_exit(node)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    assert code == ExitCode.FAILED
+    b = read_messages(tmp_path / 'bag', raw=True)
+    for t, rows in vals.items():
+        assert b[t] == [(k * C.STEP_NS, C.CODECS[t].encode_values(k, *rows[k])) for k in range(64)], t
+    stats = json.loads((tmp_path / 'stats.json').read_text())
+    assert stats['exit_code'] == int(ExitCode.FAILED) and stats['steps'] == 64
+    assert stats['ring']['overflow_step'] == 64 and stats['ring']['dropped_steps'] == 36
+    ring.close()
+
+
+def test_a_ring_of_another_mode_is_refused_in_one_line(ros: None, tmp_path: Path) -> None:
+    from rrsa_msgs_py.params import ParameterError  # noqa: PLC0415 - lazy: the one test that needs it
+
+    ring = StepRing.create(RingSpec.for_mode('vehicle', capacity=8))
+    _init(tmp_path)
+    with pytest.raises(ParameterError, match='the ring holds .*mode hil records'):
+        RecorderNode(ring=ring)
+    rclpy.try_shutdown()
+    ring.close()
