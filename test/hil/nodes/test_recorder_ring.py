@@ -88,7 +88,9 @@ def _per_message_run(out: Path, vals: dict[str, list[list[float]]]) -> int:
 def _ring_run(out: Path, vals: dict[str, list[list[float]]]) -> tuple[int, StepRing]:
     _init(out)
     ring = StepRing.create(RingSpec.for_mode('hil', capacity=512), on_full='wait')
-    node = RecorderNode(ring=ring)
+    node = RecorderNode()  # built as its process builds it, then put on the ring (the composed loop's way)
+    node.use_ring(ring)
+    assert {sub.topic_name for sub, _cb in node._fast} == {t.name for t in C.topics_for_mode('hil', per_step=False)}
     clock = node._ring_post(C.TOPIC_CLOCK)
     puts = [(ring.putter(ring.topic_id(t)), rows) for t, rows in vals.items()]
 

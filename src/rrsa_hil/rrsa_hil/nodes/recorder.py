@@ -34,6 +34,7 @@ import contextlib
 import json
 import struct
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -126,12 +127,6 @@ class RecorderNode(LockstepNode):
                 self.close()
                 raise ParameterError(f'recorder: parameter ring: {exc}') from None
             self._own_ring = True
-        if ring is not None:
-            if set(ring.topics) != set(self.per_step):
-                self.close()
-                msg = f'recorder: the ring holds {", ".join(ring.topics)}; mode {self.mode} records {", ".join(self.per_step)}'
-                raise ParameterError(msg)
-            self.ring = ring
         self.counts: dict[str, int] = {}
         #: Distinct steps 0..n-1 recorded per per-step topic (what completion counts).
         self.distinct: dict[str, int] = {t: 0 for t in self.per_step}
@@ -143,6 +138,10 @@ class RecorderNode(LockstepNode):
         #: Wall-clock completion of each step (every per-step topic of it taken): wall time per
         #: step, and with ``rate`` > 0 the steps that missed their deadline.
         self.times = StepTimes(self.n_steps, rate)
+        #: Composed with the loop: the loop gives each step's completion time (the ring's), not arrival.
+        self.loop_timed = False
+        #: Composed with the loop: its counters for the stats file (late steps, outside readers' drops).
+        self.loop_stats: Callable[[], dict[str, Any]] | None = None
         self._parts = bytearray(self.n_steps)
         self.last_rx = time.monotonic()
         #: The run's sim time reached, ns: the latest step stamp of a loop topic (the log time of every other message).
@@ -150,20 +149,16 @@ class RecorderNode(LockstepNode):
         for spec in C.topics_for_mode(self.mode):
             self.writer.add_topic(spec.name, spec.type_name)
             self.counts[spec.name] = 0
-            if self.ring is None:
+            if ring is None or not spec.per_step:
                 self.fast_subscription(spec.name, self._callback(spec.name))
-            elif not spec.per_step:
-                self.fast_subscription(spec.name, self._ring_post(spec.name))
         self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
-        if self.ring is None:
-            self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
-        else:
-            # The consumer thread owns the bag while it runs (batches, the queue, checkpoints); this
-            # timer only ends the node when it is done or failed.
-            self._ring_done = False
-            self.consumer = RingConsumer(self.ring, self.writer, on_steps=self._ring_steps, checkpoint_s=CHECKPOINT_S)
-            self.consumer.start()
-            self.create_timer(RING_POLL_S, self._ring_poll, clock=rclpy.clock.Clock())
+        self._checkpoint_timer = self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
+        if ring is not None:
+            try:
+                self.use_ring(ring)
+            except ParameterError:
+                self.close()
+                raise
         self.get_logger().info(
             f'recording {len(self.counts)} topics into {self.bag_path} ({storage}{", zstd" if compressed else ""})'
         )
@@ -185,7 +180,7 @@ class RecorderNode(LockstepNode):
         is_clock = name == C.TOPIC_CLOCK
 
         def on_msg(buf: bytes) -> None:
-            if self.closed:
+            if self.closed or self.consumer is not None:  # on a ring, the consumer thread owns the bag
                 return
             sec, nsec = unpack(buf, 4)
             t_ns = sec * 1_000_000_000 + nsec
@@ -231,6 +226,36 @@ class RecorderNode(LockstepNode):
         return on_msg
 
     # -- the ring's path (the loop's steps from a StepRing; see rrsa_hil.bag.ring_writer) ------------
+
+    def use_ring(self, ring: StepRing) -> None:
+        """Take the per-step topics from the loop's step ring from now on (call it before the loop's first
+        step): their subscriptions go, the other topics' callbacks queue their messages for the ring
+        consumer's thread, which owns the bag from here on (batches, queue, checkpoints; no lock needed:
+        the executor thread only queues), and a timer ends the node (:class:`NodeExit` from it) when every
+        step is in, a write failed, or the ring overflowed. :class:`ParameterError` for a ring of other topics.
+        """
+        if self.ring is not None:
+            msg = 'recorder: already on a ring'
+            raise ParameterError(msg)
+        if set(ring.topics) != set(self.per_step):
+            msg = f'recorder: the ring holds {", ".join(ring.topics)}; mode {self.mode} records {", ".join(self.per_step)}'
+            raise ParameterError(msg)
+        self.ring = ring
+        kept = []
+        for sub, _cb in self._fast:
+            topic = sub.topic_name
+            if topic in self.per_step:
+                self.destroy_subscription(sub)
+            else:
+                cb = self._ring_post(topic)
+                sub.callback = cb
+                kept.append((sub, cb))
+        self._fast[:] = kept
+        self.destroy_timer(self._checkpoint_timer)  # the consumer checkpoints
+        self._ring_done = False
+        self.consumer = RingConsumer(ring, self.writer, on_steps=self._ring_steps, checkpoint_s=CHECKPOINT_S)
+        self.consumer.start()
+        self.create_timer(RING_POLL_S, self._ring_poll, clock=rclpy.clock.Clock())
 
     def _ring_post(self, name: str) -> Any:
         """A non-per-step topic's callback in ring mode: its log time by the rules of :meth:`_callback`
@@ -487,6 +512,8 @@ class RecorderNode(LockstepNode):
                 'duplicate_steps': self.duplicates,
                 'timing': timing.as_dict(),
             }
+            if self.loop_stats is not None:
+                stats['loop'] = self.loop_stats()
             if self.ring is not None and self.consumer is not None:
                 stats['ring'] = {**self.ring.stats(), **self.consumer.stats()}
             tmp = Path(self.stats_file + '.tmp')
