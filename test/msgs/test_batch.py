@@ -81,6 +81,8 @@ def test_steps_outside_the_stamp_range_and_bad_shapes_are_refused() -> None:
 
 def test_the_edge_of_the_stamp_range_matches_the_codec_which_refuses_beyond_it() -> None:
     codec = C.CODECS[C.TOPIC_RRSA_CURRENT]
-    assert BatchEncoder(codec).encode(np.array([MAX_STEP]), np.ones((1, 3)))[0].tobytes() == codec.encode_values(MAX_STEP, 1, 1, 1)
+    assert BatchEncoder(codec).encode(np.array([MAX_STEP]), np.ones((1, 3)))[0].tobytes() == codec.encode_values(
+        MAX_STEP, 1, 1, 1
+    )
     with pytest.raises(Exception):  # noqa: B017, PT011 - struct.error: int32 sec out of range
         codec.encode_values(MAX_STEP + 1, 1, 1, 1)

@@ -25,6 +25,7 @@ from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
 from rrsa_msgs_py.lockstep import NodeExit
 from rrsa_msgs_py.lockstep.ring import RingSpec, StepRing
+from rrsa_msgs_py.params import ParameterError
 
 pytestmark = [pytest.mark.ros]
 
@@ -115,9 +116,7 @@ def _ring_run(out: Path, vals: dict[str, list[list[float]]]) -> tuple[int, StepR
     return code, ring
 
 
-def test_the_recorder_on_the_ring_writes_the_bag_of_its_per_message_path_and_ends_complete(
-    ros: None, tmp_path: Path
-) -> None:
+def test_the_recorder_on_the_ring_writes_the_bag_of_its_per_message_path_and_ends_complete(ros: None, tmp_path: Path) -> None:
     vals = _values()
     assert _per_message_run(tmp_path / 'split', vals) == ExitCode.OK
     code, ring = _ring_run(tmp_path / 'ring', vals)
@@ -169,8 +168,6 @@ def test_an_overflowed_ring_ends_the_recording_failed_with_every_step_before_the
 
 
 def test_a_ring_of_another_mode_is_refused_in_one_line(ros: None, tmp_path: Path) -> None:
-    from rrsa_msgs_py.params import ParameterError  # noqa: PLC0415 - lazy: the one test that needs it
-
     ring = StepRing.create(RingSpec.for_mode('vehicle', capacity=8))
     _init(tmp_path)
     with pytest.raises(ParameterError, match='the ring holds .*mode hil records'):

@@ -257,7 +257,7 @@ class RingConsumer:
             t0 = time.perf_counter()
             records, index = self.records.encode(k0, b.present[s:e], [v[s:e] for v in b.values])
             t1 = time.perf_counter()
-            self.writer.write_records(records, index)
+            self.writer.write_records(records.data, index)
             self.write_s += time.perf_counter() - t1
             self.encode_s += t1 - t0
             self._checkpoint(False)

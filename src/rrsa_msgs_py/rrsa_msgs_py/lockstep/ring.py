@@ -307,13 +307,17 @@ class StepRing:
         # Python < 3.13 registers an attached segment with this process's resource tracker, which
         # would unlink it when this process exits: the creator owns it.
         resource_tracker.unregister(shm._name, 'shared_memory')  # type: ignore[attr-defined]
-        hdr = shm.buf[:HEADER_BYTES].cast('q')
+        if shm.buf is None:  # a closed segment (typeshed's Optional); never after a successful open
+            msg = f'shared memory {name!r} is not mapped'
+            raise RingError(msg)
+        mem = shm.buf
+        hdr = mem[:HEADER_BYTES].cast('q')
         try:
             if hdr[_H_MAGIC] != MAGIC or hdr[_H_VERSION] != VERSION:
                 msg = f'shared memory {name!r} is not a step ring of version {VERSION}'
                 raise RingError(msg)
             n = int(hdr[_H_SPEC_LEN])
-            spec = RingSpec.from_json(bytes(shm.buf[HEADER_BYTES : HEADER_BYTES + n]).decode())
+            spec = RingSpec.from_json(bytes(mem[HEADER_BYTES : HEADER_BYTES + n]).decode())
         finally:
             hdr.release()
         if shm.size < cls.nbytes(spec):
