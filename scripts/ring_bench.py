@@ -5,6 +5,8 @@ engine's iso_b_70 run, zstd chunks of 256 KiB, /clock every 40 steps), best of `
 
 * ``ring_put_us``: the loop thread's side: 10 ``put`` (bound putters) and one ``commit`` per step,
   no reader running (a ring as large as the run);
+* ``ring_frame_put_us``: the same from a flat frame of the step's values (``frame_writer`` on a ring
+  laid out like it: one ``pack_into`` a step) and one ``commit``;
 * ``ring_put_with_consumer_us``: the same with the consumer thread writing the bag meanwhile in this
   process (the GIL shared: what the loop thread pays for an in-process recorder);
 * ``ring_consumer_us``: the consumer's side: take, encode (numpy), write the records, compress and
@@ -83,6 +85,27 @@ def ring_put(rows: dict[str, list[list[float]]], n: int) -> float:
     us = _fill(ring, rows, n)
     ring.close()
     return us
+
+
+def ring_frame_put(rows: dict[str, list[list[float]]], n: int) -> float:
+    """The loop's side with its frame: one ``frame_writer`` call (one pack of the whole row) and a commit."""
+    topics = tuple(rows)
+    spans, at = {}, 0
+    for t in topics:
+        spans[t] = (at, at + C.CODECS[t].n_values)
+        at = spans[t][1]
+    ring = StepRing.create(RingSpec.for_frame(topics, spans, at, capacity=n + 1))
+    write = ring.frame_writer([(ring.topic_id(t), *spans[t]) for t in topics])
+    frames = [[v for t in topics for v in rows[t][k]] for k in range(n)]
+    commit = ring.commit
+    mono = time.monotonic
+    t0 = time.perf_counter()
+    for k in range(n):
+        write(k, frames[k])
+        commit(k, mono())
+    dt = time.perf_counter() - t0
+    ring.close()
+    return dt / n * 1e6
 
 
 def ring_consumer(rows: dict[str, list[list[float]]], n: int, tmp: Path) -> dict[str, float]:
@@ -178,6 +201,7 @@ def main() -> int:
         tmp = Path(d)
         for _ in range(rep):
             keep('ring_put_us', ring_put(rows, n))
+            keep('ring_frame_put_us', ring_frame_put(rows, n))
             for k, v in ring_consumer(rows, n, tmp).items():
                 keep(k, v)
             keep('ring_put_with_consumer_us', ring_put_with_consumer(rows, n, tmp))

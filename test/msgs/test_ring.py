@@ -252,3 +252,58 @@ def test_a_shared_ring_carries_every_step_from_a_writer_process_and_the_creator_
     assert not Path('/dev/shm', name).exists()
     with pytest.raises(RingError, match='no shared-memory ring'):
         StepRing.attach(name)
+
+
+def _frame(topics: tuple[str, ...]) -> tuple[dict[str, tuple[int, int]], int]:
+    """A flat frame like the loop's: /clock first, then every topic's fields (spans), its width."""
+    spans, at = {}, 0
+    for t in (C.TOPIC_CLOCK, *topics):
+        n = C.CODECS[t].n_values
+        spans[t] = (at, at + n)
+        at += n
+    return spans, at
+
+
+@pytest.mark.parametrize('layout', ['frame', 'packed'])
+def test_a_frame_writer_puts_every_topic_of_a_step_at_once_as_put_would(layout: str) -> None:
+    topics = ring_topics('hil')
+    spans, width = _frame(topics)
+    spec = RingSpec.for_frame(topics, spans, width, capacity=16) if layout == 'frame' else RingSpec.for_mode('hil', 16)
+    ring = StepRing.create(spec, on_full='wait')
+    ids = [(ring.topic_id(t), *spans[t]) for t in topics]
+    write = ring.frame_writer(ids)
+    rng = np.random.default_rng(11)
+    frames = rng.standard_normal((40, width)).tolist()
+    got: dict[str, list[list[float]]] = {t: [] for t in topics}
+    for k in range(40):
+        assert write(k, frames[k])
+        ring.commit(k)
+        b = ring.take()
+        assert b is not None and b.present.all()
+        for t in topics:
+            got[t].extend(b.values[ring.topic_id(t)].tolist())
+        n = b.n
+        del b
+        ring.release(n)
+    for t in topics:
+        a, z = spans[t]
+        assert got[t] == [f[a:z] for f in frames], t
+    ring.close()
+
+
+def test_a_frame_writer_on_a_full_paced_ring_drops_the_step_and_counts_it_per_topic() -> None:
+    topics = ring_topics('vehicle')
+    spans, width = _frame(topics)
+    ring = StepRing.create(RingSpec.for_frame(topics, spans, width, capacity=4), on_full='overflow')
+    write = ring.frame_writer([(ring.topic_id(t), *spans[t]) for t in topics])
+    ok = [write(k, [float(k)] * width) & ring.commit(k) for k in range(6)]
+    assert ok == [True] * 4 + [False] * 2
+    assert ring.overflow_step == 4 and ring.dropped == dict.fromkeys(topics, 2) and ring.dropped_steps == 2
+    ring.close()
+
+
+def test_a_frame_layout_with_overlapping_topics_is_refused() -> None:
+    with pytest.raises(RingError, match='must not overlap'):
+        RingSpec(('/a', '/b'), (3, 3), 8, (0, 2), 6)
+    with pytest.raises(RingError, match='span of 2 values'):
+        RingSpec.for_frame((C.TOPIC_MEASURED,), {C.TOPIC_MEASURED: (0, 2)}, 4)

@@ -230,3 +230,44 @@ def test_a_cut_ring_bag_is_repaired_to_its_last_whole_chunk_and_analyses_as_inco
     for spec in C.topics_for_mode('hil', per_step=True):
         rows = kept[spec.name]
         assert rows == whole[spec.name][: len(rows)], spec.name  # a prefix of the run, nothing altered
+
+
+def test_topics_absent_at_some_steps_are_left_out_and_the_rest_is_the_per_message_bag(tmp_path: Path) -> None:
+    # A trip: the bench's topics end at step 1500 while the others go on; the power monitor misses
+    # every 7th step besides (absent values are never written, stale slot contents never leak).
+    n = 2001
+    topics = RingSpec.for_mode('hil').topics
+    rng = np.random.default_rng(9)
+    vals = {t: rng.standard_normal((n, C.CODECS[t].n_values)).tolist() for t in topics}
+    bench = {C.TOPIC_MEASURED, C.TOPIC_LOAD_CELL, C.TOPIC_KOLLMORGEN_CURRENT, C.TOPIC_RRSA_CURRENT}
+
+    def present(t: str, k: int) -> bool:
+        return not (t in bench and k >= 1500) and not (t == C.TOPIC_POWER_ELEC and k % 7 == 3)
+
+    w = _writer(tmp_path / 'split')
+    for k in range(n):
+        for t in topics:
+            if present(t, k):
+                w.write_raw(t, k * C.STEP_NS, C.CODECS[t].encode_values(k, *vals[t][k]))
+    w.close()
+    ring = StepRing.create(RingSpec.for_mode('hil', 128), on_full='wait')  # wraps many times: stale slots
+    w = _writer(tmp_path / 'ring')
+    cons = RingConsumer(ring, w)
+    cons.start()
+    for k in range(n):
+        for t in topics:
+            if present(t, k):
+                ring.put(ring.topic_id(t), k, *vals[t][k])
+        ring.commit(k, time.monotonic())
+    ring.close_writer()
+    t0 = time.monotonic()
+    while not ring.drained and time.monotonic() - t0 < 60:
+        time.sleep(0.01)
+    cons.stop()
+    w.close()
+    ring.close()
+    assert cons.error is None
+    a, b = read_messages(tmp_path / 'split', raw=True), read_messages(tmp_path / 'ring', raw=True)
+    for t in topics:
+        assert len(b[t]) == sum(present(t, k) for k in range(n)), t
+        assert b[t] == a[t], t

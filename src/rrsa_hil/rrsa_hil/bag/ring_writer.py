@@ -8,12 +8,13 @@ ring) takes the committed steps in batches and writes them:
   each topic's CDR (:class:`~rrsa_msgs_py.contract.batch.BatchEncoder`, byte for byte the codec's
   ``encode_values``, what a node publishes) after its record header (channel, log time = the step's
   stamp), step by step in the ring's topic order, into one preallocated buffer; absent values (a node
-  that ended early) are left out. :meth:`BagWriter.write_records` appends them to the chunk at once.
+  that ended early) are left out. The batch is encoded once; :meth:`BagWriter.write_records` appends
+  it in parts, cut where a chunk is full or where a queued message comes in.
 * **The other topics** (/clock, /bench/damping, /diagnostics, /parameter_events) still arrive as ROS
   messages on the recorder's executor thread; :meth:`RingConsumer.post` queues them with their log
   time and the consumer writes each before the first step at or after that time, so the bag is in log
-  time order (a message that arrives after its step was written goes in next; MCAP readers order by
-  log time).
+  time order: a step waits :data:`HOLD_S` after its commit for the messages of its time (one that comes
+  later still goes in, next; MCAP readers order by log time).
 * **Checkpoints** every ``checkpoint_s`` (0.25 s): the chunk is closed (zstd: its one-shot compress
   releases the GIL, so the loop thread runs meanwhile) and the file flushed; a batch is cut so that
   no chunk grows past the writer's ``chunk_size``. A SIGKILL loses at most what came since.
@@ -99,12 +100,10 @@ class StepRecords:
             h['sequence'] = 0
             self._hdr.append(h)
 
-    def encode(
-        self, k0: int, present: np.ndarray, values: Sequence[np.ndarray]
-    ) -> tuple[np.ndarray, list[tuple[str, list[int], list[int]]]]:
-        """``(records, index)`` of steps ``k0 .. k0 + n - 1`` (``present`` (n, topics), ``values[j]`` (n,
-        nfields)): the records as one uint8 array, and per topic its log times and record offsets
-        (what :meth:`BagWriter.write_records` takes)."""
+    def encode(self, k0: int, present: np.ndarray, values: Sequence[np.ndarray]) -> RecordBlock:
+        """The records of steps ``k0 .. k0 + n - 1`` (``present`` (n, topics), ``values[j]`` (n, nfields)),
+        step by step in topic order, absent values left out (a view of the preallocated buffer: valid
+        until the next call)."""
         n = present.shape[0]
         if n > self.max_steps:
             msg = f'a batch of {n} steps, at most {self.max_steps}'
@@ -113,29 +112,66 @@ class StepRecords:
         t = ks * C.STEP_NS
         buf = self._buf[:n]
         pres = present.astype(bool)
-        whole = bool(pres.all())
+        nt = len(self.topics)
         for j, enc in enumerate(self.encoders):
             c0 = int(self.col[j])
             h = self._hdr[j][:n]
             h['log_time'] = t
             h['publish_time'] = t
             enc.encode(ks, values[j], out=buf[:, c0 + HEADER_BYTES : c0 + int(self.rec[j])])
-        if whole:
+        if pres.all():
             records = buf.reshape(-1)
             starts = np.arange(n, dtype=np.int64)[:, None] * self.step_bytes + self.col[None, :]
+            step_start = np.arange(n + 1, dtype=np.int64) * self.step_bytes
+            counts = np.repeat(np.arange(n + 1, dtype=np.int64)[:, None], nt, axis=1)
+            times = [t] * nt
+            offsets = [starts[:, j] for j in range(nt)]
         else:
             records = buf[np.repeat(pres, self.rec, axis=1)]
-            sizes = (pres * self.rec[None, :]).ravel()
-            starts = (np.cumsum(sizes) - sizes).reshape(n, len(self.topics))
+            sizes = pres * self.rec[None, :]
+            flat = np.cumsum(sizes.ravel())
+            starts = (flat - sizes.ravel()).reshape(n, nt)
+            step_start = np.concatenate([[0], flat.reshape(n, nt)[:, -1]]).astype(np.int64)
+            counts = np.vstack([np.zeros((1, nt), dtype=np.int64), np.cumsum(pres, axis=0)])
+            times = [t[pres[:, j]] for j in range(nt)]
+            offsets = [starts[pres[:, j], j] for j in range(nt)]
+        return RecordBlock(self.topics, records, step_start, counts, times, offsets)
+
+
+class RecordBlock:
+    """The MCAP records of a batch of steps; :meth:`part` gives those of a run of its steps."""
+
+    def __init__(
+        self,
+        topics: tuple[str, ...],
+        records: np.ndarray,
+        step_start: np.ndarray,
+        counts: np.ndarray,
+        times: list[np.ndarray],
+        offsets: list[np.ndarray],
+    ) -> None:
+        self.topics = topics
+        self.records = records
+        #: Byte offset of each step's first record (n + 1: the end last).
+        self.step_start = step_start
+        #: Per step (n + 1) and topic, the topic's records before that step.
+        self.counts = counts
+        self.times = times
+        self.offsets = offsets
+        self.n = len(step_start) - 1
+
+    def nbytes(self, a: int, b: int) -> int:
+        """Bytes of the records of steps a .. b-1 of the block."""
+        return int(self.step_start[b] - self.step_start[a])
+
+    def part(self, a: int, b: int) -> tuple[memoryview, list[tuple[str, list[int], list[int]]]]:
+        """``(records, index)`` of steps a .. b-1 of the block: what :meth:`BagWriter.write_records` takes."""
+        o0 = int(self.step_start[a])
         index = []
-        tl = t.tolist()
         for j, topic in enumerate(self.topics):
-            if whole:
-                index.append((topic, tl, starts[:, j].tolist()))
-            else:
-                m = pres[:, j]
-                index.append((topic, t[m].tolist(), starts[m, j].tolist()))
-        return records, index
+            i0, i1 = int(self.counts[a, j]), int(self.counts[b, j])
+            index.append((topic, self.times[j][i0:i1].tolist(), (self.offsets[j][i0:i1] - o0).tolist()))
+        return self.records[o0 : int(self.step_start[b])].data, index
 
 
 #: What the owner is told of each batch written: (first step, presence (n, topics), wall times (n,)).
@@ -167,8 +203,6 @@ class RingConsumer:
         self.checkpoint_s = checkpoint_s
         self.poll_s = poll_s
         self.records = StepRecords(ring.topics, [writer.channel_id(t) for t in ring.topics], max_batch)
-        # Steps per piece written at once: a chunk stays about the writer's chunk size.
-        self._piece = max(1, min(max_batch, writer.chunk_size // self.records.step_bytes))
         self._queue: deque[tuple[str, int, bytes, float]] = deque()
         self._held: list[tuple[str, int, bytes, float]] = []
         self._stop = threading.Event()
@@ -240,28 +274,30 @@ class RingConsumer:
                     return False
                 b = self.ring.take(ready)
                 assert b is not None  # noqa: S101 - the steps are still committed and not released
+        t0 = time.perf_counter()
+        block = self.records.encode(b.k0, b.present, b.values)
+        self.encode_s += time.perf_counter() - t0
+        t1 = time.perf_counter()
         s = 0
         while s < b.n:
-            # Fill the writer's chunk to its size, not past it: a piece of the steps that still fit.
-            room = (self.writer.chunk_size - self.writer.pending_bytes) // self.records.step_bytes
-            if room < 1 and self.writer.pending_bytes:
-                self.writer.flush()
-                room = self._piece
-            e = min(b.n, s + max(1, room))
-            k0 = b.k0 + s
-            self._write_queue(k0 * C.STEP_NS + 1)  # messages before step k0 (log time <= its stamp)
+            self._write_queue((b.k0 + s) * C.STEP_NS + 1)  # messages up to step k0 + s (log time <= its stamp)
+            e = b.n
             if self._held:
-                # A queued message of a later step of this piece: the piece ends before that step.
+                # A queued message of a later step of this batch: the part ends before that step.
                 first = min(m[1] for m in self._held)
                 e = min(e, max(s + 1, -(-first // C.STEP_NS) - b.k0))
-            t0 = time.perf_counter()
-            records, index = self.records.encode(k0, b.present[s:e], [v[s:e] for v in b.values])
-            t1 = time.perf_counter()
-            self.writer.write_records(records.data, index)
-            self.write_s += time.perf_counter() - t1
-            self.encode_s += t1 - t0
+            # Fill the writer's chunk to its size, not past it: the steps that still fit.
+            room = self.writer.chunk_size - self.writer.pending_bytes
+            if block.nbytes(s, s + 1) > room and self.writer.pending_bytes:
+                self.writer.flush()
+                room = self.writer.chunk_size
+            fit = int(np.searchsorted(block.step_start, block.step_start[s] + room, side='right')) - 1
+            e = min(e, max(s + 1, fit))
+            records, index = block.part(s, e)
+            self.writer.write_records(records, index)
             self._checkpoint(False)
             s = e
+        self.write_s += time.perf_counter() - t1
         self.steps_written = b.k0 + b.n
         if self.on_steps is not None:
             self.on_steps(b.k0, b.present, b.wall)
@@ -299,9 +335,7 @@ class RingConsumer:
             return
         now = time.monotonic()
         if force or now - self._last_flush >= self.checkpoint_s:
-            t0 = time.perf_counter()
             self.writer.flush()
-            self.write_s += time.perf_counter() - t0
             self._last_flush = now
 
     def stats(self) -> dict[str, Any]:

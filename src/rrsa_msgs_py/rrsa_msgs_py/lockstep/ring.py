@@ -37,7 +37,7 @@ import json
 import math
 import struct
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from multiprocessing import resource_tracker, shared_memory
 from typing import Any, Literal
@@ -96,11 +96,18 @@ class RingClosed(RingError):
 
 @dataclass(frozen=True)
 class RingSpec:
-    """What a ring holds: ``topics`` (names) with ``nfields`` float64 values each, ``capacity`` steps."""
+    """What a ring holds: ``topics`` (names) with ``nfields`` float64 values each, ``capacity`` steps.
+
+    A slot holds one row of ``width`` float64s; topic i's values are its ``columns[i]`` .. ``columns[i] +
+    nfields[i] - 1`` (default: the topics packed one after the other). A ring laid out like the loop's
+    frame (:meth:`for_frame`) takes a whole step in one ``pack_into`` (:meth:`StepRing.frame_writer`).
+    """
 
     topics: tuple[str, ...]
     nfields: tuple[int, ...]
     capacity: int = DEFAULT_CAPACITY
+    columns: tuple[int, ...] = ()
+    width: int = -1
 
     def __post_init__(self) -> None:
         if not 0 < len(self.topics) <= MAX_TOPICS or len(set(self.topics)) != len(self.topics):
@@ -111,6 +118,22 @@ class RingSpec:
             raise RingError(msg)
         if self.capacity < 2:
             msg = f'capacity must be >= 2 steps, got {self.capacity}'
+            raise RingError(msg)
+        if not self.columns:
+            cols = [0]
+            for nf in self.nfields[:-1]:
+                cols.append(cols[-1] + nf)
+            object.__setattr__(self, 'columns', tuple(cols))
+        if self.width < 0:
+            object.__setattr__(self, 'width', max(c + nf for c, nf in zip(self.columns, self.nfields, strict=True)))
+        spans = sorted(zip(self.columns, self.nfields, strict=False))
+        if (
+            len(self.columns) != len(self.topics)
+            or any(c < 0 for c in self.columns)
+            or any(a + na > b for (a, na), (b, _nb) in zip(spans, spans[1:], strict=False))
+            or spans[-1][0] + spans[-1][1] > self.width
+        ):
+            msg = f'columns {list(self.columns)} of widths {list(self.nfields)} must not overlap within a row of {self.width}'
             raise RingError(msg)
 
     @classmethod
@@ -127,13 +150,41 @@ class RingSpec:
         """The per-step topics of ``mode`` ('hil' | 'vehicle'), in the bag's order (:func:`ring_topics`)."""
         return cls.for_topics(ring_topics(mode), capacity)
 
+    @classmethod
+    def for_frame(
+        cls, topics: Sequence[str], spans: Mapping[str, tuple[int, int]], width: int, capacity: int = DEFAULT_CAPACITY
+    ) -> RingSpec:
+        """A ring of ``topics`` whose rows are laid out like a flat frame of ``width`` values, topic t at
+        ``spans[t] = (start, stop)`` (its codec's fields): the loop writes its frame in one call."""
+        base = cls.for_topics(topics, capacity)
+        for t, nf in zip(base.topics, base.nfields, strict=True):
+            a, b = spans[t]
+            if b - a != nf:
+                msg = f'{t}: a span of {b - a} values, its layout has {nf}'
+                raise RingError(msg)
+        return cls(base.topics, base.nfields, int(capacity), tuple(spans[t][0] for t in base.topics), int(width))
+
     def to_json(self) -> str:
-        return json.dumps({'topics': list(self.topics), 'nfields': list(self.nfields), 'capacity': self.capacity})
+        return json.dumps(
+            {
+                'topics': list(self.topics),
+                'nfields': list(self.nfields),
+                'capacity': self.capacity,
+                'columns': list(self.columns),
+                'width': self.width,
+            }
+        )
 
     @classmethod
     def from_json(cls, text: str) -> RingSpec:
         d = json.loads(text)
-        return cls(tuple(d['topics']), tuple(int(n) for n in d['nfields']), int(d['capacity']))
+        return cls(
+            tuple(d['topics']),
+            tuple(int(n) for n in d['nfields']),
+            int(d['capacity']),
+            tuple(int(c) for c in d['columns']),
+            int(d['width']),
+        )
 
 
 #: The loop's schedule order of its topics (the order a step produces them), then the power monitor's.
@@ -226,21 +277,18 @@ class StepRing:
         self._pres_off = off
         self._pres = mv[off : off + cap * nt]
         off = _align8(off + cap * nt)
-        self._data_off: list[int] = []
-        self._stride: list[int] = []
-        for nf in spec.nfields:
-            self._data_off.append(off)
-            self._stride.append(8 * nf)
-            off += 8 * nf * cap
+        # Values: one row of ``width`` float64s per slot; topic t's fields at its column of the row.
+        self._row_off = off
+        self._row_bytes = 8 * spec.width
+        self._data_off = [off + 8 * c for c in spec.columns]
+        self._stride = [self._row_bytes] * nt
         self._packers = [struct.Struct(f'<{nf}d').pack_into for nf in spec.nfields]
         self._n_topics = nt
         # numpy views for the reader (and the tests): one array per part, built once.
         self._np_wall = np.frombuffer(buf, dtype=np.float64, count=cap, offset=self._wall_off)
         self._np_pres = np.frombuffer(buf, dtype=np.uint8, count=cap * nt, offset=self._pres_off).reshape(cap, nt)
-        self._np_data = tuple(
-            np.frombuffer(buf, dtype=np.float64, count=nf * cap, offset=o).reshape(cap, nf)
-            for nf, o in zip(spec.nfields, self._data_off, strict=True)
-        )
+        rows = np.frombuffer(buf, dtype=np.float64, count=spec.width * cap, offset=off).reshape(cap, spec.width)
+        self._np_data = tuple(rows[:, c : c + nf] for c, nf in zip(spec.columns, spec.nfields, strict=True))
         # Writer state (the loop thread only): the first step the ring cannot hold until the reader
         # releases more, and the next step to commit.
         self._free_until = int(self._hdr[_H_RELEASED]) + cap
@@ -254,7 +302,7 @@ class StepRing:
     def nbytes(spec: RingSpec) -> int:
         """Bytes of a ring's buffer (header, spec, wall times, presence, values)."""
         cap, nt = spec.capacity, len(spec.topics)
-        return _align8(HEADER_BYTES + SPEC_BYTES + 8 * cap + cap * nt) + 8 * cap * sum(spec.nfields)
+        return _align8(HEADER_BYTES + SPEC_BYTES + 8 * cap + cap * nt) + 8 * cap * spec.width
 
     @classmethod
     def create(
@@ -378,6 +426,55 @@ class StepRing:
             return True
 
         return put
+
+    def frame_writer(self, ids: Sequence[tuple[int, int, int]]) -> Callable[[int, Sequence[float]], bool]:
+        """``write(k, values)``: every ring topic of step ``k`` from a flat list of values at once, topic
+        ``tid`` at ``values[start:stop]`` (``ids``: ``(tid, start, stop)`` per topic); all of them present.
+
+        For a ring laid out like the list (:meth:`RingSpec.for_frame`, every topic in ``ids``) it is one
+        ``pack_into`` of the whole row (``values`` must then be ``width`` long); otherwise one per topic.
+        False when the step was dropped (overflow; counted per topic as :meth:`put` counts it).
+        """
+        spec = self.spec
+        ids = list(ids)
+        mv, pres, nt, cap = self._mv, self._pres, self._n_topics, self.capacity
+        put = self.put
+        ones = b'\x01' * nt
+        whole = sorted(t for t, _a, _b in ids) == list(range(nt)) and all(
+            a == spec.columns[t] and b - a == spec.nfields[t] for t, a, b in ids
+        )
+
+        def checked(k: int, values: Sequence[float]) -> bool:
+            ok = True
+            for tid, a, b in ids:
+                ok = put(tid, k, *values[a:b]) and ok  # waits, raises or counts the drop, as put does
+            return ok
+
+        if whole:
+            pack = struct.Struct(f'<{spec.width}d').pack_into
+            base, row = self._row_off, self._row_bytes
+
+            def write(k: int, values: Sequence[float]) -> bool:
+                if k >= self._free_until or k < self._next:
+                    return checked(k, values)
+                i = k % cap
+                pack(mv, base + i * row, *values)
+                pres[i * nt : (i + 1) * nt] = ones
+                return True
+
+            return write
+        rows = [(self._packers[tid], self._data_off[tid], self._stride[tid], tid, a, b) for tid, a, b in ids]
+
+        def write_topics(k: int, values: Sequence[float]) -> bool:
+            if k >= self._free_until or k < self._next:
+                return checked(k, values)
+            i = k % cap
+            for pack1, off, stride, tid, a, b in rows:
+                pack1(mv, off + i * stride, *values[a:b])
+                pres[i * nt + tid] = 1
+            return True
+
+        return write_topics
 
     def put_row(self, tid: int, k: int, values: Sequence[float] | np.ndarray) -> bool:
         """:meth:`put` with the values as one sequence."""
