@@ -9,6 +9,8 @@ path is fed through the node's own subscription callbacks, the ring path by a lo
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -174,3 +176,48 @@ def test_a_ring_of_another_mode_is_refused_in_one_line(ros: None, tmp_path: Path
         RecorderNode(ring=ring)
     rclpy.try_shutdown()
     ring.close()
+
+
+def test_a_recorder_process_on_a_shared_ring_records_every_step_and_exits_0(ros_env: dict[str, str], tmp_path: Path) -> None:
+    # --compose loop: the loop's process owns the ring in shared memory, the recorder (its own process,
+    # started as the run starts it) attaches by name and writes the bag.
+    vals = _values()
+    ring = StepRing.create(RingSpec.for_mode('hil', capacity=256), shared=True, on_full='wait', wait_timeout_s=60.0)
+    exe = Path(sys.executable).parent / 'recorder'
+    cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ['-m', 'rrsa_hil.nodes.recorder'])]
+    proc = subprocess.Popen(
+        [
+            *cmd,
+            '--ros-args',
+            '-p', f'bag:={tmp_path / "bag"}',
+            '-p', f'duration:={DURATION}',
+            '-p', f'stats_file:={tmp_path / "stats.json"}',
+            '-p', f'ring:={ring.name}',
+        ],  # fmt: skip
+        env=ros_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        ring.mark_start(time.monotonic())
+        for k in range(N):  # waits on the full ring until the recorder process has attached and taken
+            for t, rows in vals.items():
+                ring.put(ring.topic_id(t), k, *rows[k])
+            ring.commit(k, time.monotonic())
+        ring.close_writer()
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, out
+    assert ring.reader_closed and ring.released == N
+    b = read_messages(tmp_path / 'bag', raw=True)
+    for t, rows in vals.items():
+        assert b[t] == [(k * C.STEP_NS, C.CODECS[t].encode_values(k, *rows[k])) for k in range(N)], t
+    stats = json.loads((tmp_path / 'stats.json').read_text())
+    assert stats['exit_code'] == 0 and stats['steps'] == N and stats['ring']['waits'] > 0
+    name = ring.name
+    ring.close()
+    assert name is not None and not Path('/dev/shm', name).exists()

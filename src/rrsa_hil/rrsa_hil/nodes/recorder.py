@@ -73,6 +73,7 @@ class RecorderNode(LockstepNode):
         #: the thread that writes its steps into the bag.
         self.ring: StepRing | None = None
         self._own_ring = False
+        self._ring_stats: dict[str, Any] | None = None
         self.consumer: RingConsumer | None = None
         self.bag_path = Path(self.declare_parameter('bag', 'bag').value)
         storage = self.declare_parameter('storage', 'mcap').value
@@ -431,10 +432,13 @@ class RecorderNode(LockstepNode):
                 self.reserve.unlink(missing_ok=True)
 
     def _release_ring(self) -> None:
-        if self.ring is not None:
-            self.ring.close_reader()  # a loop waiting on a full ring stops waiting
+        """Tell the loop the recorder takes no more (once), and detach from a ring it attached to."""
+        ring = self.ring
+        if ring is not None and self._ring_stats is None:
+            self._ring_stats = ring.stats()  # kept for the stats file: an attached ring's memory goes now
+            ring.close_reader()  # a loop waiting on a full ring stops waiting
             if self._own_ring:
-                self.ring.close()
+                ring.close()
 
     def close(self) -> None:
         self._stop_consumer()
@@ -515,7 +519,8 @@ class RecorderNode(LockstepNode):
             if self.loop_stats is not None:
                 stats['loop'] = self.loop_stats()
             if self.ring is not None and self.consumer is not None:
-                stats['ring'] = {**self.ring.stats(), **self.consumer.stats()}
+                ring_stats = self._ring_stats if self._ring_stats is not None else self.ring.stats()
+                stats['ring'] = {**ring_stats, **self.consumer.stats()}
             tmp = Path(self.stats_file + '.tmp')
             try:
                 tmp.write_text(json.dumps(stats))
