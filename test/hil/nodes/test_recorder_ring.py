@@ -189,10 +189,14 @@ def test_a_recorder_process_on_a_shared_ring_records_every_step_and_exits_0(ros_
         [
             *cmd,
             '--ros-args',
-            '-p', f'bag:={tmp_path / "bag"}',
-            '-p', f'duration:={DURATION}',
-            '-p', f'stats_file:={tmp_path / "stats.json"}',
-            '-p', f'ring:={ring.name}',
+            '-p',
+            f'bag:={tmp_path / "bag"}',
+            '-p',
+            f'duration:={DURATION}',
+            '-p',
+            f'stats_file:={tmp_path / "stats.json"}',
+            '-p',
+            f'ring:={ring.name}',
         ],  # fmt: skip
         env=ros_env,
         stdout=subprocess.PIPE,
@@ -221,3 +225,72 @@ def test_a_recorder_process_on_a_shared_ring_records_every_step_and_exits_0(ros_
     name = ring.name
     ring.close()
     assert name is not None and not Path('/dev/shm', name).exists()
+
+
+def test_a_recorder_stopped_mid_run_writes_every_committed_step_and_closes_the_bag(ros: None, tmp_path: Path) -> None:
+    # Ctrl-C / a trip of the loop: the loop stops committing, the recorder is destroyed as run_nodes
+    # destroys it: every step the loop committed is in the bag, which is closed (metadata.yaml, summary).
+    vals = _values()
+    ring = StepRing.create(RingSpec.for_mode('hil', capacity=4096), on_full='wait')
+    _init(tmp_path)
+    node = RecorderNode()
+    node.use_ring(ring)
+    for k in range(1234):
+        for t, rows in vals.items():
+            ring.put(ring.topic_id(t), k, *rows[k])
+        ring.commit(k, time.monotonic())
+    node.destroy_node()
+    rclpy.try_shutdown()
+    assert (tmp_path / 'bag' / 'metadata.yaml').is_file()
+    b = read_messages(tmp_path / 'bag', raw=True)
+    for t, rows in vals.items():
+        assert b[t] == [(k * C.STEP_NS, C.CODECS[t].encode_values(k, *rows[k])) for k in range(1234)], t
+    assert ring.reader_closed and ring.released == 1234
+    ring.close()
+
+
+def test_a_full_disk_under_the_ring_consumer_ends_the_recorder_disk_full_with_a_repairable_bag(
+    ros: None, tmpfs: Path, tmp_path: Path
+) -> None:
+    from rrsa_hil.bag.repair import repair_bag  # noqa: PLC0415 - lazy: only this test repairs
+
+    n = 200_001  # 50 s of steps: ~16 MB of zstd chunks, more than the 20 MB tmpfs holds with the filler
+    (tmpfs / 'filler').write_bytes(bytes(12 * 1024 * 1024))
+    ring = StepRing.create(RingSpec.for_mode('hil', capacity=8192), on_full='wait', wait_timeout_s=5.0)
+    rclpy.init(args=['--ros-args', '-p', f'bag:={tmpfs / "bag"}', '-p', f'duration:={(n - 1) / C.STEP_HZ}'])
+    node = RecorderNode()
+    node.use_ring(ring)
+    rng = np.random.default_rng(4)  # noise: zstd cannot shrink it much
+    block = {t: rng.standard_normal((4096, C.CODECS[t].n_values)).tolist() for t in ring.topics}
+    stop = threading.Event()
+
+    def loop() -> None:
+        try:
+            for k in range(n):
+                if stop.is_set():
+                    return
+                for t, rows in block.items():
+                    ring.put(ring.topic_id(t), k, *rows[k % 4096])
+                ring.commit(k, time.monotonic())
+        except Exception:  # noqa: BLE001, S110 - RingClosed once the recorder has gone: the loop stops
+            pass
+
+    th = threading.Thread(target=loop)
+    th.start()
+    try:
+        code = _spin_until_exit(node, timeout=120)
+    finally:
+        stop.set()
+        th.join(30)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    assert code == ExitCode.DISK_FULL
+    assert not (tmpfs / 'bag' / 'metadata.yaml').exists()  # abandoned at its last checkpoint
+    (tmpfs / 'filler').unlink()
+    rep = repair_bag(tmpfs / 'bag')
+    b = read_messages(tmpfs / 'bag', raw=True)
+    kept = len(b[C.TOPIC_ROAD])
+    assert 1000 < kept < n, rep
+    for t, rows in block.items():
+        assert b[t][:kept] == [(k * C.STEP_NS, C.CODECS[t].encode_values(k, *rows[k % 4096])) for k in range(kept)], t
+    ring.close()
