@@ -22,6 +22,7 @@ import pytest
 import rclpy
 
 from rrsa_hil.bag.io import read_messages
+from rrsa_hil.bag.repair import repair_bag
 from rrsa_hil.nodes.recorder import RecorderNode
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
@@ -252,8 +253,6 @@ def test_a_recorder_stopped_mid_run_writes_every_committed_step_and_closes_the_b
 def test_a_full_disk_under_the_ring_consumer_ends_the_recorder_disk_full_with_a_repairable_bag(
     ros: None, tmpfs: Path, tmp_path: Path
 ) -> None:
-    from rrsa_hil.bag.repair import repair_bag  # noqa: PLC0415 - lazy: only this test repairs
-
     n = 200_001  # 50 s of steps: ~16 MB of zstd chunks, more than the 20 MB tmpfs holds with the filler
     (tmpfs / 'filler').write_bytes(bytes(12 * 1024 * 1024))
     ring = StepRing.create(RingSpec.for_mode('hil', capacity=8192), on_full='wait', wait_timeout_s=5.0)
