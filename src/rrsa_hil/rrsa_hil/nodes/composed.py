@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 import time
 from collections.abc import Callable
 from functools import partial
@@ -39,11 +38,10 @@ from rrsa_compensator.compensator_node import CompensatorNode
 from rrsa_compensator.rrsa_controller_node import RrsaControllerNode
 from rrsa_hil.nodes.recorder import RecorderNode
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.contract.batch import BatchEncoder
 from rrsa_msgs_py.exit_codes import ExitCode
-from rrsa_msgs_py.lockstep import PROCESS, LockstepNode, NodeExit, run_nodes, set_timer_slack
+from rrsa_msgs_py.lockstep import PROCESS, LockstepNode, run_nodes, set_timer_slack
 from rrsa_msgs_py.lockstep.loop import ControlLoop, LoopFault, spin_loop
-from rrsa_msgs_py.lockstep.ring import RingSpec, StepRing, ring_topics
+from rrsa_msgs_py.lockstep.ring import DEFAULT_CAPACITY, RingSpec, StepRing, ring_topics
 from rrsa_qcm.quarter_car_node import QuarterCarNode
 from rrsa_qcm.road_profile_node import RoadProfileNode
 
@@ -190,70 +188,23 @@ def begin(mode: str, nodes: dict[str, Any], paced: bool) -> None:
         ctrl.pub_damping.publish(damping_message(0, c, c))
 
 
+#: Steps of a paced run's ring (8 s at 4 kHz): the recorder may fall that far behind (a loaded
+#: machine, a compressed chunk) before the run ends incomplete.
+RING_PACED_STEPS = 32768
 #: Seconds the loop waits, before step 0, for the outside recorder to subscribe every loop topic.
 GATE_TIMEOUT_S = 60.0
 #: Settle time after the subscriptions are there (endpoint matching completes after discovery), s.
 GATE_SETTLE_S = 0.3
 
 
-class RingFeed:
-    """The recorder's consumer of the step ring (a thread): every step taken in batches, encoded at once
-    per topic (:class:`BatchEncoder`) and written through the recorder's own per-topic path, under the
-    recorder's lock (its timers and non-loop subscriptions write from the main thread)."""
-
-    def __init__(self, recorder: RecorderNode, ring: StepRing, topics: tuple[str, ...], lock: threading.RLock) -> None:
-        self.recorder = recorder
-        self.ring = ring
-        self.lock = lock
-        self.rows = [(ring.topic_id(t), recorder._callback(t), BatchEncoder(C.CODECS[t])) for t in topics]
-        self.exit: NodeExit | None = None
-        self._thread = threading.Thread(target=self._run, name='recorder-ring', daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def join(self) -> None:
-        if self._thread.is_alive():
-            self._thread.join()
-
-    def _run(self) -> None:
-        ring = self.ring
-        rec = self.recorder
-        times = rec.times
-        try:
-            while True:
-                batch = ring.take(1024)
-                if batch is None:
-                    if ring.writer_closed and ring.drained:
-                        return
-                    time.sleep(0.002)
-                    continue
-                ks = batch.ks
-                with self.lock:
-                    if times.t0 is None and ring.start_time is not None:
-                        times.t0 = ring.start_time
-                    times.done[ks] = batch.wall
-                    for tid, cb, enc in self.rows:
-                        present = batch.present[:, tid].astype(bool)
-                        if not present.any():
-                            continue
-                        msgs = enc.encode(ks[present], batch.values[tid][present])
-                        for row in msgs:
-                            cb(row.tobytes())
-                ring.release(batch.n)
-        except NodeExit as exc:  # the recorder finished (the run is complete, or it failed)
-            self.exit = exc
-        finally:
-            ring.close_reader()
-
-
 def _on_event(recorder: RecorderNode, changes: ChangeSteps, buf: bytes) -> None:
     """A /parameter_events message into the bag at the step its change took effect (deferred until then)."""
     changes.deferred.append((_event_node(buf), buf))
-    _write_deferred(recorder, changes)
+    _post_deferred(recorder, changes)
 
 
-def _write_deferred(recorder: RecorderNode, changes: ChangeSteps) -> None:
+def _post_deferred(recorder: RecorderNode, changes: ChangeSteps) -> None:
+    """Hand the recorder's ring consumer the deferred /parameter_events whose change the loop has taken."""
     keep = []
     for name, buf in changes.deferred:
         k = changes.step_of(buf)
@@ -262,21 +213,10 @@ def _write_deferred(recorder: RecorderNode, changes: ChangeSteps) -> None:
         if k is None:
             keep.append((name, buf))
             continue
-        if not recorder.closed:
-            try:
-                recorder.writer.write_raw(C.TOPIC_PARAMETER_EVENTS, max(0, min(k, recorder.n_steps - 1)) * C.STEP_NS, buf)
-            except OSError as exc:
-                recorder.disk_failed(exc)
+        if not recorder.closed and recorder.consumer is not None:
+            recorder.consumer.post(C.TOPIC_PARAMETER_EVENTS, max(0, min(k, recorder.n_steps - 1)) * C.STEP_NS, buf)
             recorder.counts[C.TOPIC_PARAMETER_EVENTS] += 1
     changes.deferred[:] = keep
-
-
-def _locked(lock: threading.RLock, fn: Callable[..., Any]) -> Callable[..., Any]:
-    def call(*args: Any) -> Any:
-        with lock:
-            return fn(*args)
-
-    return call
 
 
 def spin_composed(nodes: list[Node], mode: str) -> int | None:
@@ -289,12 +229,12 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
     recorder: RecorderNode | None = by_name.get(C.NODE_RECORDER)
     topics = ring_topics(mode)
     ring = None
-    feed = None
-    lock = threading.RLock()
     if recorder is not None:
-        ring = StepRing.create(
-            RingSpec.for_mode(mode), on_full='overflow' if rate > 0 else 'wait', should_stop=lambda: loop.stopping()
-        )
+        # Laid out like the frame (one pack per step); paced, room for RING_PACED_STEPS of the recorder falling behind.
+        frame = PROCESS.frame
+        capacity = RING_PACED_STEPS if rate > 0 else DEFAULT_CAPACITY
+        spec = RingSpec.for_frame(topics, frame.spans, frame.width, capacity)
+        ring = StepRing.create(spec, on_full='overflow' if rate > 0 else 'wait', should_stop=lambda: loop.stopping())
     loop = ControlLoop(
         road.n_steps,
         [],
@@ -313,36 +253,16 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
             changes.watch(name, by_name[name].step)
     side: list[tuple[Any, Callable[[bytes], None]]] = []
     if recorder is not None and ring is not None:
-        # The recorder takes the loop topics from the ring: its DDS subscriptions of them go.
-        keep = []
-        for sub, cb in recorder._fast:
-            if sub.topic_name in topics:
-                recorder.destroy_subscription(sub)
-            elif sub.topic_name == C.TOPIC_PARAMETER_EVENTS:
-                keep.append((sub, _locked(lock, partial(_on_event, recorder, changes))))
-            else:
-                keep.append((sub, _locked(lock, cb)))
-        recorder._fast[:] = keep
-        for sub, cb in keep:
-            sub.callback = cb
-        side = keep
-        for tmr in recorder.timers:
-            tmr.callback = _locked(lock, tmr.callback)
-        recorder.loop_timed = True
+        # The recorder takes the loop topics from the ring (its consumer thread writes the bag); its
+        # other subscriptions queue for that thread; /parameter_events at the step its change took effect.
+        recorder.use_ring(ring)
         recorder.loop_stats = loop.as_dict
-        feed = RingFeed(recorder, ring, topics, lock)
-        close = recorder.close
-
-        def close_after_feed() -> None:
-            # The bag closes after the ring's last step is written (unless the feed itself finishes it).
-            if threading.current_thread() is not feed._thread:
-                loop.stop()
-                feed.join()
-            with lock:
-                close()
-
-        recorder.close = close_after_feed  # type: ignore[method-assign]
-        feed.start()
+        for i, (sub, _cb) in enumerate(recorder._fast):
+            if sub.topic_name == C.TOPIC_PARAMETER_EVENTS:
+                cb = partial(_on_event, recorder, changes)
+                sub.callback = cb
+                recorder._fast[i] = (sub, cb)
+        side = list(recorder._fast)
     else:
         _gate(loop_nodes[0], [PROCESS.publishers[t] for t in topics if t in PROCESS.publishers])
         for box in loop.outboxes:
@@ -352,13 +272,9 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
 
     def done() -> bool:
         if changes.deferred and recorder is not None:
-            with lock:
-                _write_deferred(recorder, changes)
-        if feed is not None:
-            if feed.exit is not None:
-                publisher.stop()
-                raise feed.exit
-            return False
+            _post_deferred(recorder, changes)
+        if recorder is not None:
+            return False  # the recorder ends the run (its timer: every step in, or the ring overflowed)
         if loop.finished.is_set() and loop.fault is None and loop.error is None:
             publisher.stop()
             for n in loop_nodes:

@@ -64,30 +64,6 @@ LOOP_SWITCH_INTERVAL_S = 0.0001
 SERVE_POLLS = 8
 
 
-def frame_writer(ring: Any, ids: list[tuple[int, int, int]]) -> Callable[[int, list[float]], bool]:
-    """``write(k, values)``: every ring topic of step ``k`` from the frame's flat ``values`` at once
-    (``ids``: ``(topic id, start, stop)`` in the frame), what ``ring.put`` does per topic without its
-    per-call overhead (one call per step instead of one per topic: ~1 us a topic less). False when the
-    ring dropped the step (overflow; counted per topic by ``ring.put``'s own path)."""
-    # The ring's writer internals (lockstep/ring.py), read once: one writer thread, the loop's.
-    mv, pres, nt, cap = ring._mv, ring._pres, ring._n_topics, ring.capacity
-    rows = [(ring._packers[tid], ring._data_off[tid], ring._stride[tid], tid, a, b) for tid, a, b in ids]
-    put = ring.put
-
-    def write(k: int, values: list[float]) -> bool:
-        if k >= ring._free_until and not ring._room(k):
-            for tid, a, b in ids:
-                put(tid, k, *values[a:b])  # counts the drop per topic
-            return False
-        i = k % cap
-        for pack, off, stride, tid, a, b in rows:
-            pack(mv, off + i * stride, *values[a:b])
-            pres[i * nt + tid] = 1
-        return True
-
-    return write
-
-
 class LoopFault(Exception):
     """A node's step stopped the run (a trip): ``node``, exit ``code``, ``message``."""
 
@@ -284,6 +260,8 @@ class ControlLoop:
         #: The next step the loop starts (read by the other threads).
         self.k = 0
         self.fault: LoopFault | None = None
+        #: The step ring overflowed (paced): the loop stopped there.
+        self.overflowed = False
         self.error: BaseException | None = None
         self.stats = LoopStats()
         #: Log lines for the main thread: (node, level, text).
@@ -355,7 +333,7 @@ class ControlLoop:
         schedule = [fn for _, fn in self.schedule]
         nodes = self.nodes
         ring = self.ring
-        write = frame_writer(ring, self.ring_ids) if ring is not None else None
+        write = ring.frame_writer(self.ring_ids) if ring is not None else None
         commit = ring.commit if ring is not None else None
         values = self.frame.values
         outboxes = self.outboxes
@@ -419,7 +397,8 @@ class ControlLoop:
                 self.fault = fault
                 break
             if ring is not None and ring.overflowed:
-                self.fault = LoopFault(C.NODE_RECORDER, ExitCode.FAILED, f'recorder ring overflow at step {ring.overflow_step}')
+                # The recorder could not keep up: the run ends incomplete (the recorder says so and exits).
+                self.overflowed = True
                 break
         stats.steps = self.k
         stats.late_steps = late
@@ -442,6 +421,7 @@ class ControlLoop:
             'lateness_max_us': round(s.lateness_max_us, 1),
             'overruns': s.overruns,
             'ring_waits': s.ring_waits,
+            'ring_overflowed': self.overflowed,
             'rt_refused': s.rt_refused,
             'wall_s': round(s.wall_s, 3),
             'cpu_us_per_step': round(s.cpu_s / s.steps * 1e6, 1) if s.steps else 0.0,
