@@ -11,6 +11,9 @@ The modules, bottom to top (each imports only those below it):
 * :mod:`.node`: :class:`LockstepNode` (raw loop I/O, start gate, refused input, diagnostics, the
   watchdog that names the node that stopped) and :class:`NodeExit`;
 * :mod:`.spin`: :func:`spin_nodes` (the wait-set loop and its slow path, or the events executor);
+* :mod:`.loop`: the composed process's controller-manager loop (:class:`~.loop.ControlLoop`: one
+  thread steps every node; topics off the loop, :class:`~.loop.RealtimeTopic`), imported by the
+  composed executable only (``rrsa_msgs_py.lockstep.loop``); :mod:`.ring`: the step ring it writes;
 * :mod:`.lifetime`: :func:`run_node` / :func:`run_nodes` (every node's ``main()``), stop signals,
   :class:`ParentWatch`, loop priority and timer slack, the drain after a fault.
 
