@@ -256,7 +256,9 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
         # The recorder takes the loop topics from the ring (its consumer thread writes the bag); its
         # other subscriptions queue for that thread; /parameter_events at the step its change took effect.
         recorder.use_ring(ring)
-        recorder.loop_stats = loop.as_dict
+        # At the end (the recorder's stats): the outboxes published or dropped first, so that per topic
+        # published + dropped are the steps offered.
+        recorder.loop_stats = lambda: (publisher.stop(), loop.as_dict())[1]
         for i, (sub, _cb) in enumerate(recorder._fast):
             if sub.topic_name == C.TOPIC_PARAMETER_EVENTS:
                 cb = partial(_on_event, recorder, changes)

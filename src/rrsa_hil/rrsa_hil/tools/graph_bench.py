@@ -295,7 +295,7 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None, rt: bool 
     out['paced_lateness_max_us'] = timing.get('lateness_max_us')
     out['paced_tool_messages'] = int(got.split()[-1]) if got.split() else -1
     out['paced_tool_dropped'] = tool.get('dropped', -1)
-    out['paced_tool_steps'] = cfg.n_steps - matched if matched is not None else 0
+    out['paced_tool_steps'] = int(loop.get('steps', 0)) - matched if matched is not None else 0
     out['paced_loop'] = {k: v for k, v in loop.items() if k != 'topics'}
     out['paced_steps'] = cfg.n_steps
     out['paced_lateness_histogram'] = lateness_histogram(lateness_us)

@@ -136,9 +136,10 @@ class TopicPublisher:
         self._thread.start()
 
     def stop(self) -> None:
-        """Publish what is queued, then end the thread."""
+        """Publish what is queued, then end the thread (at once if it never started)."""
         self._stop.set()
-        self._thread.join(timeout=5.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
 
     def _match(self) -> None:
         for t in self.topics:

@@ -382,8 +382,10 @@ class LockstepNode(SectionNode):
         # Armed once the node has made two steps on its inputs, i.e. once the whole loop has gone
         # round (its first step may need only inputs published at start: a peer that starts late,
         # e.g. the compensator under CPU load, must not fire it).
+        # Composed, the loop steps every node at once: no input of its own can be missing.
         if (
             self.started
+            and not self.in_loop
             and self.k > self._k_at_start + 1
             and not self.finished
             and now - self._last_progress > self.watchdog_timeout
