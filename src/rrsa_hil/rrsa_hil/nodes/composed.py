@@ -122,7 +122,7 @@ def schedule(mode: str, nodes: dict[str, Any], loop: ControlLoop) -> list[tuple[
         def control(k: int) -> None:
             change = ctrl.step(k)
             if change is not None:
-                announce(ctrl_node.pub_damping, C.NODE_RRSA_CONTROLLER, k, *change, log=False)
+                announce(ctrl_node.pub_damping, C.NODE_RRSA_CONTROLLER, k, change[0], change[1], log=False)
 
         steps.append((C.NODE_RRSA_CONTROLLER, control))
     steps += [(C.NODE_QUARTER_CAR, qc_step), (C.NODE_POWER_MONITOR, power.step)]
@@ -256,9 +256,14 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
         # The recorder takes the loop topics from the ring (its consumer thread writes the bag); its
         # other subscriptions queue for that thread; /parameter_events at the step its change took effect.
         recorder.use_ring(ring)
+
         # At the end (the recorder's stats): the outboxes published or dropped first, so that per topic
         # published + dropped are the steps offered.
-        recorder.loop_stats = lambda: (publisher.stop(), loop.as_dict())[1]
+        def loop_stats() -> dict[str, Any]:
+            publisher.stop()
+            return loop.as_dict()
+
+        recorder.loop_stats = loop_stats
         for i, (sub, _cb) in enumerate(recorder._fast):
             if sub.topic_name == C.TOPIC_PARAMETER_EVENTS:
                 cb = partial(_on_event, recorder, changes)
