@@ -64,6 +64,27 @@ LOOP_SWITCH_INTERVAL_S = 0.0001
 SERVE_POLLS = 8
 
 
+def _cpu_timed(node: str, fn: Callable[[int], None]) -> Callable[[int], None]:
+    """``fn`` with the loop thread's CPU time of each call added to the profile's ``(node, 'physics')``.
+
+    CPU, not wall time: on a loaded machine a call's wall time is mostly the time its thread waited
+    for a core (or the GIL)."""
+    assert PROFILE is not None  # noqa: S101 - profiling only
+    acc = PROFILE.ns[node]
+    calls = PROFILE.calls[node]
+    clock = time.thread_time_ns
+
+    def timed(k: int) -> None:
+        t0 = clock()
+        try:
+            fn(k)
+        finally:
+            acc['physics'] += clock() - t0
+            calls['physics'] += 1
+
+    return timed
+
+
 class LoopFault(Exception):
     """A node's step stopped the run (a trip): ``node``, exit ``code``, ``message``."""
 
@@ -275,7 +296,7 @@ class ControlLoop:
     def set_schedule(self, schedule: list[tuple[str, Callable[[int], None]]]) -> None:
         """The loop's steps, in order (profiled by node with :data:`~rrsa_msgs_py.envvars.PROFILE_ENV`)."""
         if PROFILE is not None:
-            schedule = [(n, PROFILE.timed(n, 'physics', fn)) for n, fn in schedule]
+            schedule = [(n, _cpu_timed(n, fn)) for n, fn in schedule]
         self.schedule = schedule
 
     def add_outboxes(self, pubs: dict[str, Any], topics: tuple[str, ...], clock_every: int = 1) -> TopicPublisher:
