@@ -47,7 +47,7 @@ from . import safepoint
 from .interfaces import Frame
 from .node import LockstepNode, NodeExit
 from .realtime import GcControl, apply_rt, rt_requested
-from .spin import SLOW_PERIOD_S, _SlowPath
+from .spin import _SlowPath
 
 RCLError = _rclpy_impl.RCLError
 
@@ -60,8 +60,11 @@ PUBLISH_IDLE_S = 0.001
 #: GIL switch interval of a paced loop process, s (CPython's 5 ms default: the loop, woken at its
 #: release, could wait that long for a thread that holds the GIL).
 LOOP_SWITCH_INTERVAL_S = 0.0001
-#: The main thread serves at most this many kinds of ready work (a timer, subscriptions, services) a period.
+#: The main thread serves at most this many kinds of ready work (a timer, subscriptions, services) a period ...
 SERVE_POLLS = 8
+#: ... of this, s (each poll builds a wait set of the six nodes' timers and ~40 services: ~0.1-0.3 ms of
+#: the GIL the loop thread may want; 20 ms keeps ``ros2 param set`` and the diagnostics prompt).
+SERVE_PERIOD_S = 0.02
 
 
 def _cpu_timed(node: str, fn: Callable[[int], None]) -> Callable[[int], None]:
@@ -480,7 +483,7 @@ def spin_loop(
                 if stop[0]:
                     loop.stop()
                     safepoint.check()
-                wait_s = SLOW_PERIOD_S
+                wait_s = SERVE_PERIOD_S
                 if ws is not None:
                     ws.clear_entities()
                     for h, _, _, _ in entries:
@@ -504,7 +507,7 @@ def spin_loop(
                     if node is not None:
                         getattr(node.get_logger(), level)(text)
                 now = time.monotonic()
-                if now - last_slow > SLOW_PERIOD_S:
+                if now - last_slow > SERVE_PERIOD_S:
                     # Off the loop: everything that is ready (timers, services: ``ros2 param set``), not one a period.
                     for _ in range(SERVE_POLLS):
                         if stop[0] or not slow.poll():
