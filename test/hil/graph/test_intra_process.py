@@ -1,4 +1,4 @@
-"""The in-process hand-off of a composed graph: the same bag as over DDS, and outside readers still served."""
+"""The composed graph's loop: the same bag as a process per node, and outside readers still served."""
 
 from __future__ import annotations
 
@@ -16,7 +16,6 @@ from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.run import GraphRun
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.envvars import INTRA_PROCESS_ENV
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -50,14 +49,11 @@ def _per_step_raw(bag: Path) -> dict[str, list[bytes]]:
     return {t: [m for _, m in rows] for t, rows in read_messages(bag, names, raw=True).items()}
 
 
-def test_a_composed_run_with_the_hand_off_records_the_same_bytes_as_a_process_per_node(
-    ros_env: dict[str, str], tmp_path: Path
-) -> None:
+def test_a_composed_run_records_the_same_bytes_as_a_process_per_node(ros_env: dict[str, str], tmp_path: Path) -> None:
     cfg = load('iso_b_70', {'duration': 1.0})
     bags = {}
     for compose in (None, 'all'):
-        env = {**ros_env, INTRA_PROCESS_ENV: '1'}
-        with GraphRun(cfg, tmp_path / f'run_{compose}', env=env, quiet=True, compose=compose) as graph:
+        with GraphRun(cfg, tmp_path / f'run_{compose}', env=ros_env, quiet=True, compose=compose) as graph:
             code, message = graph.wait(timeout=300)
         assert code == 0, message
         bags[compose] = _per_step_raw(graph.bag)
@@ -68,10 +64,12 @@ def test_a_composed_run_with_the_hand_off_records_the_same_bytes_as_a_process_pe
         assert composed[topic] == split[topic], topic
 
 
-def test_an_outside_subscriber_gets_every_step_from_its_match_on_without_duplicates_in_the_bag(
+def test_an_outside_subscriber_gets_the_steps_from_its_match_on_in_order_and_each_one_lost_is_counted(
     ros_env: dict[str, str], tmp_path: Path
 ) -> None:
-    # Paced at half real time: 3 s of run take 6 s of wall time, the subscriber matches mid-run.
+    # Paced at half real time: 3 s of run take 6 s of wall time, the subscriber matches mid-run. Its
+    # spin_once reader may be too slow for 2 kHz: what the loop's publisher thread drops for it is
+    # counted per topic in the stats (never waited for), and the bag still has every step.
     cfg = load('iso_b_70', {'duration': 3.0})
     n = cfg.n_steps
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose='all', rate=0.5) as graph:
@@ -90,12 +88,16 @@ def test_an_outside_subscriber_gets_every_step_from_its_match_on_without_duplica
     assert code == 0, message
     steps = json.loads(out.splitlines()[-1])
     assert steps, 'the outside subscriber received nothing'
-    first = steps[0]
-    assert first < n - 1
-    assert steps == list(range(first, n)), f'gap or repeat after step {first}'
+    assert steps == sorted(set(steps)), 'a step repeated or out of order'
+    stats = json.loads((graph.out / STATS_FILE).read_text())
+    tool = stats['loop']['topics'][C.TOPIC_MEASURED]
+    matched = tool['matched_at_step']
+    assert matched is not None and matched <= steps[0] < n - 1
+    # Every step from the match on was published (the reader got it) or dropped (counted), none twice.
+    assert tool['published'] + tool['dropped'] == n - matched
+    assert len(steps) == tool['published'], (len(steps), tool)
     bag = read_run(graph.bag)
     assert bag.duplicates == 0
     for spec in C.topics_for_mode('hil', per_step=True):
         assert bag.counts[spec.name] == n, spec.name
-    stats = json.loads((graph.out / STATS_FILE).read_text())
     assert stats['duplicate_steps'] == 0

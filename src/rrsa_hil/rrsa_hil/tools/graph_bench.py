@@ -23,6 +23,7 @@ from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.tools.live_client import LiveClient, LiveClientError
 from rrsa_hil.tools.roundtrip import measure_inprocess_us, measure_roundtrip_us
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.envvars import RT_ENV
 from rrsa_msgs_py.pacing import STEP_TIMES_FILE
 from rrsa_msgs_py.profiling import PROFILE_ENV, PROFILE_TAG
 
@@ -67,7 +68,9 @@ def profile_rows(profiles: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for proc, prof in profiles.items():
         steps = max(int(prof['steps']), 1)
-        main = prof['main_thread_ns']
+        # Composed: the loop thread steps the nodes ('physics': each node's step, its whole cost there).
+        loop_ns = int(prof.get('loop_thread_ns', 0))
+        main = loop_ns or prof['main_thread_ns']
         accounted = 0
         for node, ns in prof['nodes'].items():
             row = {'process': proc, 'node': node}
@@ -77,10 +80,10 @@ def profile_rows(profiles: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
             row['decode'] = ns.get('decode', 0) / steps / 1e3
             row['encode'] = ns.get('encode', 0) / steps / 1e3
             row['publish'] = ns.get('publish', 0) / steps / 1e3
-            row['physics'] = max(callback - inside, 0) / steps / 1e3 if callback else 0.0
+            row['physics'] = (max(callback - inside, 0) + ns.get('physics', 0)) / steps / 1e3
             row['record'] = ns.get('record', 0) / steps / 1e3
             # Outside the loop callback (publishes at start and from timers, e.g. the road's step driver).
-            accounted += ns.get('take', 0) + max(callback, inside) + ns.get('record', 0)
+            accounted += ns.get('take', 0) + max(callback, inside) + ns.get('record', 0) + ns.get('physics', 0)
             rows.append(row)
         rest = {
             'process': proc,
@@ -88,6 +91,11 @@ def profile_rows(profiles: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
             'loop': max(main - accounted, 0) / steps / 1e3,
             'dds': max(prof['process_ns'] - main, 0) / steps / 1e3,
         }
+        if loop_ns:
+            # The loop thread's rest (ring, outboxes, pacing); the other threads (main: parameters, timers;
+            # recorder; publisher; DDS) under 'DDS threads'.
+            rest['node'] = f'({proc}: loop thread rest; other threads)'
+
         rows.append(rest)
     for row in rows:
         row['total'] = sum(float(row.get(k, 0.0)) for k in KINDS)
@@ -201,6 +209,7 @@ _SUBSCRIBER = r"""
 import signal, rclpy
 from rclpy.executors import ExternalShutdownException
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.envvars import RT_ENV
 rclpy.init()
 node = rclpy.create_node('bench_outside_reader')
 spec = C.topic(C.TOPIC_MEASURED)
@@ -242,17 +251,21 @@ def lateness_histogram(late_us: np.ndarray, edges: tuple[float, ...] = (0, 50, 1
     return '\n'.join(lines)
 
 
-def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[str, Any]:
+def paced_figures(duration: float = 60.0, out_dir: Path | None = None, rt: bool = True, prefix: str = 'paced') -> dict[str, Any]:
     """``--rate 1.0 --compose all`` over ``duration`` s of HIL iso_b_70, recorder on with zstd, one
     subscriber in another process on /rrsa/measured for the whole run; and the floor loop after it.
 
     paced_late_fraction: steps completed after the next step's release; paced_lateness_p99_us: the
     99th percentile of the completion's lateness past its release (us, 0 when early);
-    paced_tool_messages: what the outside subscriber received; paced_floor_late_fraction: the bare
-    loop's wake-ups later than one period past their release. A text histogram (and a PNG in
-    ``out_dir``) of the per-step lateness."""
+    paced_tool_messages: what the outside subscriber received; paced_tool_dropped: the steps of
+    /rrsa/measured the loop's publisher thread dropped for it (the two add up to the steps after it
+    matched, paced_tool_steps); paced_floor_late_fraction: the bare loop's wake-ups later than one
+    period past their release. A text histogram (and a PNG in ``out_dir``) of the per-step lateness.
+    ``rt``: with ``--rt`` (SCHED_FIFO, one core, locked memory); the keys start with ``prefix``."""
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if rt:
+        env[RT_ENV] = '1'
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         cfg = load('iso_b_70', {'duration': duration})
@@ -269,6 +282,10 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
     # Completion past the step's own release (k * DT), us; the step is late past the next release.
     lateness_us = (done - k * C.DT) * 1e6
     lateness_us = lateness_us[np.isfinite(lateness_us)]
+    loop = stats.get('loop', {})
+    tool = loop.get('topics', {}).get(C.TOPIC_MEASURED, {})
+    matched = tool.get('matched_at_step')
+    out['paced_rt'] = rt
     out['paced_run_ok'] = code == 0
     out['paced_message'] = message
     out['paced_duration_s'] = duration
@@ -277,6 +294,9 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
     out['paced_lateness_p99_us'] = round(float(np.percentile(np.maximum(lateness_us - C.DT * 1e6, 0.0), 99)), 1)
     out['paced_lateness_max_us'] = timing.get('lateness_max_us')
     out['paced_tool_messages'] = int(got.split()[-1]) if got.split() else -1
+    out['paced_tool_dropped'] = tool.get('dropped', -1)
+    out['paced_tool_steps'] = int(loop.get('steps', 0)) - matched if matched is not None else 0
+    out['paced_loop'] = {k: v for k, v in loop.items() if k != 'topics'}
     out['paced_steps'] = cfg.n_steps
     out['paced_lateness_histogram'] = lateness_histogram(lateness_us)
     floor = floor_lateness(min(duration, 10.0)) * 1e6
@@ -300,11 +320,11 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
         ax.set_ylabel('steps')
         ax.legend()
         fig.tight_layout()
-        png = out_dir / 'paced_lateness.png'
+        png = out_dir / f'{prefix}_lateness.png'
         fig.savefig(png, dpi=100)
         plt.close(fig)
         out['paced_lateness_png'] = str(png)
-    return out
+    return {prefix + key[len('paced') :]: v for key, v in out.items()}
 
 
 def _watch(port: int, stop: threading.Event, got: dict[str, int]) -> None:
