@@ -57,7 +57,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from io import BytesIO
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
@@ -69,6 +69,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
 from rrsa_hil.bag.rosbags_adapter import (
+    BlockIndex,
     abandon_storage,
     deserialize,
     deserialize_lenient,
@@ -80,6 +81,9 @@ from rrsa_hil.bag.rosbags_adapter import (
     storage_offset,
 )
 from rrsa_msgs_py.contract import TOPIC_BY_NAME
+
+if TYPE_CHECKING:
+    import numpy as np
 
 #: rosbag2 metadata version written (Jazzy).
 BAG_VERSION: Final = 9
@@ -147,7 +151,7 @@ class BagWriter:
         #: topic -> the MCAP fast path of rosbags_adapter.fast_writer (None: the writer's own write).
         self._fast: dict[str, Callable[[int, bytes | memoryview], None] | None] = {}
         #: The MCAP many-records path of rosbags_adapter.fast_block_writer (None: message by message).
-        self._block: Callable[[bytes | memoryview, Sequence[tuple[int, list[int], list[int]]]], None] | None = None
+        self._block: Callable[[bytes | memoryview, BlockIndex], None] | None = None
         self.counts: dict[str, int] = {}
         self._pending = 0  # bytes written since the last flush
         self._last_flush = time.monotonic()
@@ -215,10 +219,11 @@ class BagWriter:
         ):
             self.flush()
 
-    def write_records(self, records: bytes | memoryview, index: Sequence[tuple[str, list[int], list[int]]]) -> None:
+    def write_records(self, records: bytes | memoryview, index: Sequence[tuple[str, np.ndarray, np.ndarray]]) -> None:
         """Write many messages at once: ``records`` are whole MCAP Message records (``<BQHIQQ`` header:
         opcode 0x05, record length, channel id, sequence 0, log time, publish time = log time; then the
-        CDR bytes), ``index`` is ``[(topic, log times ns, offsets of its records in records)]``.
+        CDR bytes), ``index`` is ``[(topic, log times ns, offsets of its records in records)]`` (int64
+        arrays).
 
         The bag is what :meth:`write_raw` of each message in ``records``' order writes (the recorder's
         batched path: one ``write`` of the pending chunk instead of one per message). The channel ids in
@@ -228,17 +233,16 @@ class BagWriter:
         for topic, _t, _o in index:
             if topic not in self._fast:
                 raise KeyError(f'topic {topic} was not added to the bag')
-        if self._block is not None:
-            self._block(records, [(self._connections[topic].id, t, o) for topic, t, o in index])
-            for topic, times, _o in index:
-                self.counts[topic] += len(times)
-        else:
+        if self._block is None:
             view = memoryview(records)
-            rows = sorted((o, topic, t) for topic, times, offsets in index for t, o in zip(times, offsets, strict=True))
+            rows = sorted((int(o), topic, int(t)) for topic, times, offsets in index for t, o in zip(times, offsets, strict=True))
             for o, topic, t in rows:
                 size = struct.unpack_from('<Q', view, o + 1)[0] - 22
                 self.write_raw(topic, t, bytes(view[o + 31 : o + 31 + size]))
             return
+        self._block(records, [(self._connections[topic].id, t, o) for topic, t, o in index])
+        for topic, times, _o in index:
+            self.counts[topic] += len(times)
         self._pending += len(records)
         if self._pending >= self.chunk_size or (
             self.flush_interval is not None and time.monotonic() - self._last_flush >= self.flush_interval

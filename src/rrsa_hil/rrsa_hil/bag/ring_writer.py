@@ -164,13 +164,13 @@ class RecordBlock:
         """Bytes of the records of steps a .. b-1 of the block."""
         return int(self.step_start[b] - self.step_start[a])
 
-    def part(self, a: int, b: int) -> tuple[memoryview, list[tuple[str, list[int], list[int]]]]:
+    def part(self, a: int, b: int) -> tuple[memoryview, list[tuple[str, np.ndarray, np.ndarray]]]:
         """``(records, index)`` of steps a .. b-1 of the block: what :meth:`BagWriter.write_records` takes."""
         o0 = int(self.step_start[a])
         index = []
         for j, topic in enumerate(self.topics):
             i0, i1 = int(self.counts[a, j]), int(self.counts[b, j])
-            index.append((topic, self.times[j][i0:i1].tolist(), (self.offsets[j][i0:i1] - o0).tolist()))
+            index.append((topic, self.times[j][i0:i1], self.offsets[j][i0:i1] - o0))
         return self.records[o0 : int(self.step_start[b])].data, index
 
 

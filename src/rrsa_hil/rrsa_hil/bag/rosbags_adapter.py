@@ -45,6 +45,7 @@ from io import BytesIO
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import Writer
@@ -113,13 +114,18 @@ def fast_writer(writer: Writer, connection: Any) -> Callable[[int, bytes | memor
     return write
 
 
-def fast_block_writer(writer: Writer) -> Callable[[bytes | memoryview, Sequence[tuple[int, list[int], list[int]]]], None] | None:
+#: One channel's part of a block of records: (channel id, log times ns, offsets of its records), int64 (m,).
+BlockIndex = Sequence[tuple[int, np.ndarray, np.ndarray]]
+
+
+def fast_block_writer(writer: Writer) -> Callable[[bytes | memoryview, BlockIndex], None] | None:
     """``write(records, index)`` that appends many MCAP Message records at once to ``writer``'s
     pending chunk: ``records`` are whole records (opcode, length, channel id, sequence 0, log time,
     publish time, data: what :func:`fast_writer` packs one by one), ``index`` is ``[(channel id, log
-    times, offsets of its records in records)]``. The chunk's message indexes, the channel and writer
-    counts and the time ranges are kept as :func:`fast_writer` keeps them, so the file is what writing
-    the records one by one in ``records``' order makes. None where :func:`fast_writer` is None."""
+    times, offsets of its records in records)]`` (int64 arrays). The chunk's message indexes (kept as
+    one uint64 (m, 2) array per part, packed by :func:`_close_chunk`), the channel and writer counts and
+    the time ranges are kept as :func:`fast_writer` keeps them, so the file is what writing the records
+    one by one in ``records``' order makes. None where :func:`fast_writer` is None."""
     storage = writer.storage
     if not isinstance(storage, McapWriter) or writer.compression_mode == CompressionMode.MESSAGE:
         return None
@@ -128,28 +134,57 @@ def fast_block_writer(writer: Writer) -> Callable[[bytes | memoryview, Sequence[
     stats = storage.channel_stats
     counts = writer.counts
 
-    def write(records: bytes | memoryview, index: Sequence[tuple[int, list[int], list[int]]]) -> None:
+    def write(records: bytes | memoryview, index: BlockIndex) -> None:
         chunk = storage.chunk
         bio = chunk.bio
         base = bio.tell()
         for cid, times, offsets in index:
-            if not times:
+            m = len(times)
+            if not m:
                 continue
-            lo, hi = min(times), max(times)
+            lo, hi = int(times.min()), int(times.max())
             storage.message_start_time = min(storage.message_start_time, lo)
             storage.message_end_time = max(storage.message_end_time, hi)
             chunk.message_start_time = min(chunk.message_start_time, lo)
             chunk.message_end_time = max(chunk.message_end_time, hi)
             writer.min_timestamp = min(writer.min_timestamp, lo)
             writer.max_timestamp = max(writer.max_timestamp, hi)
-            chunk.msgs[cid].extend(zip(times, [base + o for o in offsets], strict=True))
-            stats[cid] += len(times)
-            counts[cid] += len(times)
+            entries = np.empty((m, 2), dtype='<u8')
+            entries[:, 0] = times
+            entries[:, 1] = offsets + base
+            chunk.msgs[cid].append(entries)  # type: ignore[arg-type]  # see _message_index
+            stats[cid] += m
+            counts[cid] += m
         bio.write(records)
         if bio.tell() > 2**20:
             storage.close_chunk()
 
     return write
+
+
+def _message_index(cid: int, msgs: list[Any]) -> bytes:
+    """The MessageIndex record body of one channel: ``msgs`` holds (log time, offset) tuples (one
+    message each, :func:`fast_writer`) and uint64 (m, 2) arrays (a block's part, :func:`fast_block_writer`)."""
+    if all(type(e) is tuple for e in msgs):
+        n = len(msgs)
+        return struct.pack(f'<HI{2 * n}Q', cid, n * 16, *itertools.chain.from_iterable(msgs))
+    parts: list[bytes] = []
+    run: list[tuple[int, int]] = []
+    n = 0
+    for e in msgs:
+        if type(e) is tuple:
+            run.append(e)
+            continue
+        if run:
+            parts.append(struct.pack(f'<{2 * len(run)}Q', *itertools.chain.from_iterable(run)))
+            n += len(run)
+            run = []
+        parts.append(e.tobytes())
+        n += len(e)
+    if run:
+        parts.append(struct.pack(f'<{2 * len(run)}Q', *itertools.chain.from_iterable(run)))
+        n += len(run)
+    return struct.pack('<HI', cid, n * 16) + b''.join(parts)
 
 
 def _close_chunk(self: McapWriter) -> None:
@@ -173,8 +208,7 @@ def _close_chunk(self: McapWriter) -> None:
     offsets: list[tuple[int, int]] = []
     for cid, msgs in chunk.msgs.items():
         offsets.append((cid, self.bio.tell()))
-        n = len(msgs)
-        index = struct.pack(f'<HI{2 * n}Q', cid, n * 16, *itertools.chain.from_iterable(msgs))
+        index = _message_index(cid, msgs)
         self.bio.write(struct.pack('<BQ', 0x07, len(index)))
         self.bio.write(index)
     rec = BytesIO()
