@@ -27,6 +27,7 @@ Pure of ROS: numpy, the bag writer and the contract; the ring is duck-typed (``t
 
 from __future__ import annotations
 
+import heapq
 import threading
 import time
 from collections import deque
@@ -204,7 +205,9 @@ class RingConsumer:
         self.poll_s = poll_s
         self.records = StepRecords(ring.topics, [writer.channel_id(t) for t in ring.topics], max_batch)
         self._queue: deque[tuple[str, int, bytes, float]] = deque()
-        self._held: list[tuple[str, int, bytes, float]] = []
+        self._held: list[tuple[int, int, str, bytes, float]] = []
+        self._seq = 0
+        self._stale_check = 0.0
         self._stop = threading.Event()
         self._drain = True
         self._thread: threading.Thread | None = None
@@ -284,7 +287,7 @@ class RingConsumer:
             e = b.n
             if self._held:
                 # A queued message of a later step of this batch: the part ends before that step.
-                first = min(m[1] for m in self._held)
+                first = self._held[0][0]
                 e = min(e, max(s + 1, -(-first // C.STEP_NS) - b.k0))
             # Fill the writer's chunk to its size, not past it: the steps that still fit.
             room = self.writer.chunk_size - self.writer.pending_bytes
@@ -308,26 +311,27 @@ class RingConsumer:
 
     def _write_queue(self, before_ns: int | None) -> None:
         """Write the queued messages with a log time < ``before_ns`` (-1: all; None: those of steps
-        written, or waiting longer than :data:`QUEUE_WAIT_S`), in log-time order."""
+        written, and those waiting longer than :data:`QUEUE_WAIT_S`), in log-time order."""
         q = self._queue
+        held = self._held  # a heap by (log time, arrival order)
         while q:
-            self._held.append(q.popleft())
-        if not self._held:
+            topic, log_ns, data, t = q.popleft()
+            self._seq += 1
+            heapq.heappush(held, (log_ns, self._seq, topic, data, t))
+        if not held:
             return
-        now = time.monotonic()
         if before_ns is None:
             before_ns = self.steps_written * C.STEP_NS
-        keep = []
-        out = []
-        for m in self._held:
-            if before_ns < 0 or m[1] < before_ns or (now - m[3] > QUEUE_WAIT_S):
-                out.append(m)
-            else:
-                keep.append(m)
-        self._held = keep
-        out.sort(key=lambda m: m[1])
-        for topic, log_ns, data, _t in out:
-            self.writer.write_raw(topic, log_ns, data)
+            now = time.monotonic()
+            if now - self._stale_check > 0.1:
+                # A message whose steps do not come (the loop stopped) still goes in, after QUEUE_WAIT_S.
+                self._stale_check = now
+                if any(now - m[4] > QUEUE_WAIT_S for m in held):
+                    before_ns = -1
+        write = self.writer.write_raw
+        while held and (before_ns < 0 or held[0][0] < before_ns):
+            log_ns, _seq, topic, data, _t = heapq.heappop(held)
+            write(topic, log_ns, data)
             self.queued_written += 1
 
     def _checkpoint(self, force: bool) -> None:
