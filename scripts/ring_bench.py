@@ -9,15 +9,17 @@ engine's iso_b_70 run, zstd chunks of 256 KiB, /clock every 40 steps), best of `
   laid out like it: one ``pack_into`` a step) and one ``commit``;
 * ``ring_put_with_consumer_us``: the same with the consumer thread writing the bag meanwhile in this
   process (the GIL shared: what the loop thread pays for an in-process recorder);
+* ``ring_loop_and_consumer_us``: that run from its first step until its last is in the bag (with
+  ``--cpu``: both threads' CPU);
 * ``ring_consumer_us``: the consumer's side: take, encode (numpy), write the records, compress and
-  flush, over a full ring (``ring_encode_us`` and ``ring_write_us`` of it);
+  flush, over a full ring (``ring_encode_wall_us`` and ``ring_write_wall_us`` of it, wall time always);
 * ``per_message_us``: today's recorder path in process: the RecorderNode's own subscription callback
   for each message (stamp, bookkeeping, ``BagWriter.write_raw``) and its checkpoints (the CDR bytes
   made beforehand: over DDS they arrive made; the take itself is not counted);
 * ``per_message_encode_us``: what the nodes' ``encode_values`` of those messages cost (the CDR the
   ring path no longer makes on the loop thread).
 
-Usage: python scripts/ring_bench.py [--steps N] [--repeat R]
+Usage: python scripts/ring_bench.py [--steps N] [--repeat R] [--cpu]
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.lockstep.ring import RingSpec, StepRing
 
 CHUNK = 256 * 1024
+#: The clock of every figure: wall time, or with ``--cpu`` this process's CPU time (steadier on a loaded
+#: machine; for ``ring_put_with_consumer_us`` it then counts both threads, the loop's and the consumer's).
+clock = time.process_time if '--cpu' in sys.argv else time.perf_counter
 CLOCK_EVERY = 40
 
 
@@ -70,12 +75,12 @@ def _fill(ring: StepRing, rows: dict[str, list[list[float]]], n: int) -> float:
     puts = [(ring.putter(ring.topic_id(t)), r) for t, r in rows.items()]
     commit = ring.commit
     mono = time.monotonic
-    t0 = time.perf_counter()
+    t0 = clock()
     for k in range(n):
         for put, r in puts:
             put(k, *r[k])
         commit(k, mono())
-    dt = time.perf_counter() - t0
+    dt = clock() - t0
     ring.close_writer()
     return dt / n * 1e6
 
@@ -99,11 +104,11 @@ def ring_frame_put(rows: dict[str, list[list[float]]], n: int) -> float:
     frames = [[v for t in topics for v in rows[t][k]] for k in range(n)]
     commit = ring.commit
     mono = time.monotonic
-    t0 = time.perf_counter()
+    t0 = clock()
     for k in range(n):
         write(k, frames[k])
         commit(k, mono())
-    dt = time.perf_counter() - t0
+    dt = clock() - t0
     ring.close()
     return dt / n * 1e6
 
@@ -115,33 +120,36 @@ def ring_consumer(rows: dict[str, list[list[float]]], n: int, tmp: Path) -> dict
     cons = RingConsumer(ring, w, hold_s=0.0)
     for k in range(0, n, CLOCK_EVERY):
         cons.post(C.TOPIC_CLOCK, k * C.STEP_NS, C.CODECS[C.TOPIC_CLOCK].encode_values(k))
-    t0 = time.perf_counter()
+    t0 = clock()
     while cons.step_once():
         pass
     cons._write_queue(-1)
     w.flush()
-    dt = time.perf_counter() - t0
+    dt = clock() - t0
     w.close()
     ring.close()
     return {
         'ring_consumer_us': dt / n * 1e6,
-        'ring_encode_us': cons.encode_s / n * 1e6,
-        'ring_write_us': cons.write_s / n * 1e6,
+        'ring_encode_wall_us': cons.encode_s / n * 1e6,
+        'ring_write_wall_us': cons.write_s / n * 1e6,
     }
 
 
-def ring_put_with_consumer(rows: dict[str, list[list[float]]], n: int, tmp: Path) -> float:
+def ring_put_with_consumer(rows: dict[str, list[list[float]]], n: int, tmp: Path) -> tuple[float, float]:
+    """(the loop's us per step with the consumer running, us per step until the last step is in the bag)."""
     ring = StepRing.create(RingSpec.for_mode('hil'), on_full='wait')
     w = _writer(tmp / f'ring_concurrent_{time.monotonic_ns()}')
     cons = RingConsumer(ring, w)
     cons.start()
+    t0 = clock()
     us = _fill(ring, rows, n)
     while not ring.drained:
-        time.sleep(0.005)
+        time.sleep(0.001)
     cons.stop()
+    total = (clock() - t0) / n * 1e6
     w.close()
     ring.close()
-    return us
+    return us, total
 
 
 def per_message(rows: dict[str, list[list[float]]], n: int, tmp: Path) -> tuple[float, float]:
@@ -152,16 +160,16 @@ def per_message(rows: dict[str, list[list[float]]], n: int, tmp: Path) -> tuple[
     from rrsa_msgs_py.lockstep import NodeExit
 
     topics = list(rows)
-    t0 = time.perf_counter()
+    t0 = clock()
     msgs = []
-    clock = C.CODECS[C.TOPIC_CLOCK].encode_values
+    clock_msg = C.CODECS[C.TOPIC_CLOCK].encode_values
     enc = [C.CODECS[t].encode_values for t in topics]
     for k in range(n):
         if k % CLOCK_EVERY == 0:
-            msgs.append((C.TOPIC_CLOCK, clock(k)))
+            msgs.append((C.TOPIC_CLOCK, clock_msg(k)))
         for t, e in zip(topics, enc, strict=True):
             msgs.append((t, e(k, *rows[t][k])))
-    encode_us = (time.perf_counter() - t0) / n * 1e6
+    encode_us = (clock() - t0) / n * 1e6
     bag = tmp / f'per_message_{time.monotonic_ns()}'
     dur = (n - 1) / C.STEP_HZ
     rclpy.init(args=['--ros-args', '-p', f'bag:={bag}', '-p', f'duration:={dur}', '-p', 'mode:=hil'])
@@ -170,7 +178,7 @@ def per_message(rows: dict[str, list[list[float]]], n: int, tmp: Path) -> tuple[
     calls = [(cbs[t], b) for t, b in msgs]
     checkpoint = node.checkpoint
     last = time.monotonic()
-    t0 = time.perf_counter()
+    t0 = clock()
     try:
         for i, (cb, b) in enumerate(calls):
             cb(b)
@@ -179,7 +187,7 @@ def per_message(rows: dict[str, list[list[float]]], n: int, tmp: Path) -> tuple[
                 last = time.monotonic()
     except NodeExit:
         pass
-    dt = time.perf_counter() - t0
+    dt = clock() - t0
     node.destroy_node()
     rclpy.try_shutdown()
     return dt / n * 1e6, encode_us
@@ -204,7 +212,9 @@ def main() -> int:
             keep('ring_frame_put_us', ring_frame_put(rows, n))
             for k, v in ring_consumer(rows, n, tmp).items():
                 keep(k, v)
-            keep('ring_put_with_consumer_us', ring_put_with_consumer(rows, n, tmp))
+            loop_us, total_us = ring_put_with_consumer(rows, n, tmp)
+            keep('ring_put_with_consumer_us', loop_us)
+            keep('ring_loop_and_consumer_us', total_us)
             pm, pe = per_message(rows, n, tmp)
             keep('per_message_us', pm)
             keep('per_message_encode_us', pe)
@@ -212,6 +222,8 @@ def main() -> int:
     out['steps'] = n
     out['repeat'] = rep
     out['topics'] = len(rows)
+    out['clock'] = 'cpu' if '--cpu' in sys.argv else 'wall'
+    out['load_average_1min'] = os.getloadavg()[0]
     print(json.dumps(out))
     return 0
 
