@@ -139,8 +139,6 @@ class RecorderNode(LockstepNode):
         #: Wall-clock completion of each step (every per-step topic of it taken): wall time per
         #: step, and with ``rate`` > 0 the steps that missed their deadline.
         self.times = StepTimes(self.n_steps, rate)
-        #: Composed with the loop: the loop gives each step's completion time (the ring's), not arrival.
-        self.loop_timed = False
         #: Composed with the loop: its counters for the stats file (late steps, outside readers' drops).
         self.loop_stats: Callable[[], dict[str, Any]] | None = None
         self._parts = bytearray(self.n_steps)
