@@ -293,3 +293,37 @@ def test_a_full_disk_under_the_ring_consumer_ends_the_recorder_disk_full_with_a_
     for t, rows in block.items():
         assert b[t][:kept] == [(k * C.STEP_NS, C.CODECS[t].encode_values(k, *rows[k % 4096])) for k in range(kept)], t
     ring.close()
+
+
+def test_a_message_recorded_from_another_thread_on_the_ring_lands_at_its_log_time(ros: None, tmp_path: Path) -> None:
+    # The loop's /parameter_events of a change, logged at the step the change took effect, from the
+    # main thread while the consumer thread writes: queued, never written past the consumer.
+    vals = _values()
+    ring = StepRing.create(RingSpec.for_mode('hil', capacity=512), on_full='wait')
+    _init(tmp_path)
+    node = RecorderNode()
+    node.use_ring(ring)
+    event = b'\x00\x01\x00\x00' + bytes(range(60))  # bytes as the bag keeps them, whatever they say
+
+    def loop() -> None:
+        for k in range(N):
+            for t, rows in vals.items():
+                ring.put(ring.topic_id(t), k, *rows[k])
+            ring.commit(k, time.monotonic())
+            if k == 1000:
+                node.record(C.TOPIC_PARAMETER_EVENTS, 700 * C.STEP_NS, event)
+        ring.close_writer()
+
+    th = threading.Thread(target=loop)
+    th.start()
+    try:
+        code = _spin_until_exit(node)
+    finally:
+        th.join(30)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    assert code == ExitCode.OK
+    b = read_messages(tmp_path / 'bag', raw=True)
+    assert b[C.TOPIC_PARAMETER_EVENTS] == [(700 * C.STEP_NS, event)]
+    assert all(len(b[t]) == N for t in vals)
+    ring.close()

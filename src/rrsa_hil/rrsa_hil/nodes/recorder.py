@@ -256,6 +256,21 @@ class RecorderNode(LockstepNode):
         self.consumer.start()
         self.create_timer(RING_POLL_S, self._ring_poll, clock=rclpy.clock.Clock())
 
+    def record(self, topic: str, log_ns: int, data: bytes) -> None:
+        """Put one message into the bag at ``log_ns`` from any thread (e.g. a /parameter_events message
+        logged at the step its change took effect). On a ring it is queued for the consumer thread (which
+        owns the bag: never call ``writer.write_raw`` directly then); otherwise written at once."""
+        if self.closed:
+            return
+        self.counts[topic] += 1
+        if self.consumer is not None:
+            self.consumer.post(topic, log_ns, data)
+            return
+        try:
+            self.writer.write_raw(topic, log_ns, data)
+        except OSError as exc:
+            self.disk_failed(exc)
+
     def _ring_post(self, name: str) -> Any:
         """A non-per-step topic's callback in ring mode: its log time by the rules of :meth:`_callback`
         (the time reached is the loop's last committed step), queued for the consumer thread."""
