@@ -307,3 +307,14 @@ def test_a_frame_layout_with_overlapping_topics_is_refused() -> None:
         RingSpec(('/a', '/b'), (3, 3), 8, (0, 2), 6)
     with pytest.raises(RingError, match='span of 2 values'):
         RingSpec.for_frame((C.TOPIC_MEASURED,), {C.TOPIC_MEASURED: (0, 2)}, 4)
+
+
+def test_closing_a_shared_ring_unlinks_it_even_while_a_batch_view_is_alive() -> None:
+    ring = StepRing.create(SPEC, shared=True)
+    name = ring.name
+    ring.commit(0)
+    batch = ring.take()
+    assert batch is not None
+    ring.close()  # the recorder still holds a batch (an abandoned consumer): the name goes anyway
+    assert name is not None and not Path('/dev/shm', name).exists()
+    del batch

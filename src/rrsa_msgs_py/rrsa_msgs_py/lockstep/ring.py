@@ -33,6 +33,7 @@ CPU would need a fence here.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import struct
@@ -684,9 +685,14 @@ class StepRing:
         for v in (self._hdr, self._wall, self._pres, self._mv):
             v.release()
         if self._shm is not None:
-            self._shm.close()
-            if self._owner:
-                self._shm.unlink()
+            try:
+                self._shm.close()
+            except BufferError:  # a batch's views still alive somewhere: the mapping goes with them
+                pass
+            finally:
+                if self._owner:
+                    with contextlib.suppress(FileNotFoundError):
+                        self._shm.unlink()  # the name goes at once, so no segment outlives the run
 
     def __enter__(self) -> StepRing:
         return self
