@@ -16,6 +16,15 @@ parameter events do not count: stalled nodes still send them), or the first one 
 :attr:`ExitCode.STALLED` (3). Ctrl-C / SIGTERM close the bag cleanly (exit 130), and so does a
 crash of the node (:meth:`RecorderNode.destroy_node`).
 
+**On the loop's step ring** (a composed loop: :meth:`RecorderNode.use_ring`, or parameter ``ring``,
+the name of a shared-memory ring when the recorder has a process of its own) the per-step topics
+are not subscribed: a consumer thread (:mod:`rrsa_hil.bag.ring_writer`) takes the loop's committed
+steps in batches, encodes them with numpy into the very CDR bytes and log times the subscriptions
+would have recorded and appends them to the bag; the other topics' messages are queued for it with
+their log times (:meth:`RecorderNode.record` from any thread), and it checkpoints every 0.25 s. Step
+timing comes from the ring's commit times; a ring that overflowed (a paced loop outran the recorder)
+ends the recording FAILED with every step before the overflow in the bag.
+
 MCAP chunks are zstd-compressed by default (parameter ``compression``: zstd | none; about a
 third of the uncompressed size on the run's signals, see the README "Speed" section).
 
