@@ -268,10 +268,12 @@ class RingConsumer:
         b = self.ring.take(self.records.max_steps)
         if b is None:
             return False
-        if self.hold_s > 0 and not self._stop.is_set() and b.n and np.isfinite(b.wall[-1]):
+        now = time.monotonic()
+        if self.hold_s > 0 and not self._stop.is_set() and b.n and np.isfinite(b.wall[-1]) and b.wall[-1] <= now + 1.0:
             # Steps committed less than hold_s ago wait: the ROS messages of their time (published
             # at the step, through DDS) are then queued before them, and the file stays in log-time order.
-            ready = int(np.searchsorted(b.wall, time.monotonic() - self.hold_s, side='right'))
+            # (Commit times on another clock than time.monotonic's, seconds ahead of it: no hold.)
+            ready = int(np.searchsorted(b.wall, now - self.hold_s, side='right'))
             if ready < b.n:
                 if ready == 0:
                     return False
