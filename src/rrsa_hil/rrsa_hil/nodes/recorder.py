@@ -17,6 +17,15 @@ its first message: a node still loading), it closes the bag, names the topics th
 :attr:`ExitCode.STALLED` (3). Ctrl-C / SIGTERM close the bag cleanly (exit 130), and so does a
 crash of the node (:meth:`RecorderNode.destroy_node`).
 
+**On the loop's step ring** (a composed loop: :meth:`RecorderNode.use_ring`, or parameter ``ring``,
+the name of a shared-memory ring when the recorder has a process of its own) the per-step topics
+are not subscribed: a consumer thread (:mod:`rrsa_hil.bag.ring_writer`) takes the loop's committed
+steps in batches, encodes them with numpy into the very CDR bytes and log times the subscriptions
+would have recorded and appends them to the bag; the other topics' messages are queued for it with
+their log times (:meth:`RecorderNode.record` from any thread), and it checkpoints every 0.25 s. Step
+timing comes from the ring's commit times; a ring that overflowed (a paced loop outran the recorder)
+ends the recording FAILED with every step before the overflow in the bag.
+
 MCAP chunks are zstd-compressed by default (parameter ``compression``: zstd | none; about a
 third of the uncompressed size on the run's signals, see the README "Speed" section).
 
@@ -274,6 +283,21 @@ class RecorderNode(LockstepNode):
         self.consumer = RingConsumer(ring, self.writer, on_steps=self._ring_steps, checkpoint_s=CHECKPOINT_S)
         self.consumer.start()
         self.create_timer(RING_POLL_S, self._ring_poll, clock=rclpy.clock.Clock())
+
+    def record(self, topic: str, log_ns: int, data: bytes) -> None:
+        """Put one message into the bag at ``log_ns`` from any thread (e.g. a /parameter_events message
+        logged at the step its change took effect). On a ring it is queued for the consumer thread (which
+        owns the bag: never call ``writer.write_raw`` directly then); otherwise written at once."""
+        if self.closed:
+            return
+        self.counts[topic] += 1
+        if self.consumer is not None:
+            self.consumer.post(topic, log_ns, data)
+            return
+        try:
+            self.writer.write_raw(topic, log_ns, data)
+        except OSError as exc:
+            self.disk_failed(exc)
 
     def _ring_post(self, name: str) -> Any:
         """A non-per-step topic's callback in ring mode: its log time by the rules of :meth:`_callback`
