@@ -177,6 +177,6 @@ def test_a_figure_that_misses_its_target_says_so() -> None:
             continue
         op, goal, got = target.group(1), float(target.group(2)), float(value.group(1))
         missed = got < goal if op == '>=' else got > goal
-        if missed and 'not reached' not in line and 'not met' not in line:
+        if missed and not re.search(r'not (reached|met|shown)', line):
             bad.append(f'performance.md:{n}: {cells[0]} {got:g} against {op} {goal:g}')
     assert not bad, 'a missed target without "not reached": ' + '; '.join(bad)
