@@ -17,31 +17,84 @@ with zstd, a subscriber in another process on /rrsa/measured (paced_tool_message
 floor (paced_floor_late_fraction), a lateness histogram (text; PNG under ``--out``, default runs/bench).
 ``--no-graph`` skips the graph figures; ``--quick`` runs only the composed full-speed run and the paced
 run of the graph; ``--profile`` adds the profile table of each mode (CPU per step by node and kind, JSON
-key ``profile``, and as Markdown on stderr).
+key ``profile``, and as Markdown on stderr). ``--help`` lists the options; an unknown one is refused
+(exit 2, naming it). Ctrl-C ends the bench with one line and exit 130; its helper processes (graph runs,
+the outside reader, the round-trip peers) end with it however it ends, SIGKILL included.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import signal
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-
-import numpy as np
-
-from rrsa_hil.config.scenario import load
-from rrsa_hil.sim.engine import realtime_factor, run, run_vehicle
+from types import FrameType
 
 SKYHOOK_C = (100, 200, 500, 1000, 1200, 1500, 2000, 2500, 3000)
 SKYHOOK_CS = (1000, 2000, 3000, 5000, 10000, 20000, 30000, 40000, 50000)
 
 
-def _arg(name: str, default: str) -> str:
-    """The value after ``name`` on the command line, else ``default``."""
-    return sys.argv[sys.argv.index(name) + 1] if name in sys.argv[:-1] else default
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The bench's options (argparse: ``--help`` prints them, an unknown one exits 2 naming it)."""
+    ap = argparse.ArgumentParser(
+        prog='scripts/bench.sh',
+        description='Speed figures of the engine and the graph, printed as one JSON object on stdout (no pass/fail).',
+    )
+    ap.add_argument('--no-graph', action='store_true', help='engine figures only (no graph runs)')
+    ap.add_argument(
+        '--quick', action='store_true', help='of the graph, only the composed full-speed run and the paced run'
+    )
+    ap.add_argument(
+        '--paced-duration',
+        type=_positive,
+        default=60.0,
+        metavar='S',
+        help='length of the paced run (--rate 1.0 --compose all), s (default 60)',
+    )
+    ap.add_argument('--out', type=Path, default=Path('runs/bench'), metavar='DIR', help='folder of the PNG (default runs/bench)')
+    ap.add_argument('--profile', action='store_true', help='add the profile table of each mode (CPU per step by node and kind)')
+    return ap.parse_args(argv)
 
 
-def main() -> int:
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float('nan')
+    if not 0.0 < value <= 86400.0:
+        msg = f'a number of seconds in (0, 86400], got {text!r}'
+        raise argparse.ArgumentTypeError(msg)
+    return value
+
+
+def _interrupt_once(signum: int, frame: FrameType | None) -> None:
+    """The first Ctrl-C interrupts; later ones are ignored, so that they cannot cut the graph run's stop short."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # a background job's ignored SIGINT stays so
+        signal.signal(signal.SIGINT, _interrupt_once)
+    try:
+        return _bench(args)
+    except KeyboardInterrupt:
+        # The graph runs stopped their nodes on the way out (GraphRun's exit); the helpers die with us.
+        sys.stderr.write('bench: interrupted\n')
+        return 130
+
+
+def _bench(args: argparse.Namespace) -> int:
+    # lazy: --help and a refused option answer at once; a Ctrl-C while importing is caught in main()
+    import numpy as np
+
+    from rrsa_hil.config.scenario import load  # lazy: as above
+    from rrsa_hil.sim.engine import realtime_factor, run, run_vehicle  # lazy: as above
+
     out: dict[str, object] = {}
     res = run(load('iso_b_70', {'duration': 30.0}))
     out['hil_realtime_factor'] = realtime_factor(res)
@@ -49,12 +102,12 @@ def main() -> int:
     t0 = time.perf_counter()
     run_vehicle(load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook'}), c=cc.ravel(), c_s=ss.ravel())
     out['skyhook_grid_seconds'] = time.perf_counter() - t0
-    if '--no-graph' not in sys.argv:
+    if not args.no_graph:
         from rrsa_hil.tools.graph_bench import graph_figures, graph_run, paced_figures, profile_figures
 
-        paced_s = float(_arg('--paced-duration', '60'))
-        out_dir = Path(_arg('--out', 'runs/bench'))
-        if '--quick' in sys.argv:
+        paced_s = args.paced_duration
+        out_dir = args.out
+        if args.quick:
             r = graph_run(10.0, compose='all')
             out['graph_composed_steps_per_second'] = round(r['steps_per_second'], 1)
             out['graph_composed_realtime_factor'] = round(r['realtime_factor'], 3)
@@ -67,7 +120,7 @@ def main() -> int:
         hist = paced.pop('paced_lateness_histogram')
         out.update(paced)
         sys.stderr.write(f'\npaced lateness per step (completion after its release):\n{hist}\n')
-        if '--profile' in sys.argv:
+        if args.profile:
             # The README's profile table: CPU per step by node and kind, per mode (RRSA_PROFILE=1 runs).
             prof = profile_figures()
             out['profile'] = {m: {'steps_per_second': v['steps_per_second'], 'rows': v['rows']} for m, v in prof.items()}

@@ -10,6 +10,18 @@ Domain IDs: the run script picks from 100..199 (:data:`RUN_DOMAINS`); Fast DDS's
 port mapping refuses IDs above 232 (UDP ports past 65535), so IDs above that need a profile
 with another port base (the fault suite has one).
 
+What a run holds (:func:`hold_domain`, taken before anything else of the run looks at the
+domain): the file's ``flock`` (exclusive; shared for one host's part of a run across hosts), so a
+second run started at the same moment on the same ``--domain`` cannot take it and is refused in one
+line naming the first run's pid and ``--out`` (written into the file's first record once the lock is
+held). The holder may hand its domain to the processes it starts: a run whose own process or one of
+its ancestors holds the flock (the kernel says who does: ``/proc/locks``) runs on it without taking
+it, as a test does with the domain it holds for the run script it starts. Among such runs, and among
+the parts of a run across hosts, one lock per node decides: an open-file-description record lock
+(``F_OFD_SETLK``) on the node's record of the same file, holding the run's pid and ``--out``. A run
+locks the records of the nodes it starts (every node of the graph, unless ``--nodes``), so two whole
+runs exclude each other, and two parts only when they share a node.
+
 A lock only keeps out runs that take it. Nodes of a run whose launcher was killed before
 it could stop them, or a graph started by hand with ``ros2 run``, hold no lock: :func:`nodes_on_domain`
 asks the domain itself which nodes are alive (a short graph query in a process of its own, as
@@ -24,20 +36,24 @@ opens it to the LAN.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
 import random
 import re
+import struct
 import subprocess
 import sys
 import time
 from collections.abc import Iterator, Mapping, MutableMapping, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import IO, Any
 
 from rrsa_hil.errors import HilError
 from rrsa_hil.graph.fastdds import PROFILE_VARS
+from rrsa_hil.graph.processes import die_with_parent
 from rrsa_hil.output import UsageError
 
 #: Domain IDs the run script picks from when the environment names none.
@@ -60,14 +76,176 @@ def lock_path(domain: int) -> str:
     return f'/tmp/rrsa-domain-{domain}.lock'  # noqa: S108 - machine-wide on purpose: every checkout must see it
 
 
-def _try_lock(domain: int) -> IO[str] | None:
-    fh = open(lock_path(domain), 'w')  # noqa: SIM115 - returned open: it holds the lock
+def _open_lock(domain: int) -> IO[str]:
+    """The lock file of ``domain``, open for reading and writing and never truncated (another run's
+    records are in it), readable and writable by every user."""
+    path = lock_path(domain)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    with contextlib.suppress(OSError):  # another user's file: theirs to keep open
+        os.fchmod(fd, 0o666)
+    return os.fdopen(fd, 'r+')
+
+
+def _try_lock(domain: int, kind: int = fcntl.LOCK_EX) -> IO[str] | None:
+    fh = _open_lock(domain)
     try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fh, kind | fcntl.LOCK_NB)
     except OSError:
         fh.close()
         return None
+    _write_record(fh, 0, _owner_text())
     return fh
+
+
+#: Bytes of one record of a lock file: record 0 is the flock holder's, record 1 + i that of node i of the
+#: graph (:func:`hold_domain`): ``pid <PID> <what>`` (what: ``--out DIR`` of a run, else the program).
+RECORD_BYTES = 512
+#: ``struct flock`` of Linux x86_64/aarch64 (l_type, l_whence, l_start, l_len, l_pid, padding).
+_FLOCK = struct.Struct('hhqqi4x')
+#: Longest a refused run waits for the holder's record to name it (written right after its lock), s.
+RECORD_WAIT_S = 1.0
+
+
+def _owner_text(out: str | None = None) -> str:
+    what = f'--out {out}' if out is not None else ' '.join(os.path.basename(a) for a in sys.argv[:2])
+    return f'pid {os.getpid()} {what}'
+
+
+def _write_record(fh: IO[str], index: int, text: str) -> None:
+    """``text`` (one line, cut to fit) into record ``index`` of the lock file ``fh``."""
+    data = text.replace('\n', ' ').encode(errors='replace')[: RECORD_BYTES - 1] + b'\n'
+    with contextlib.suppress(OSError):  # a record is what a refusal quotes, never what locks
+        os.pwrite(fh.fileno(), data.ljust(RECORD_BYTES, b' '), index * RECORD_BYTES)
+
+
+def _read_record(fh: IO[str], index: int) -> str:
+    try:
+        return os.pread(fh.fileno(), RECORD_BYTES, index * RECORD_BYTES).decode(errors='replace').strip('\0 \n')
+    except OSError:
+        return ''
+
+
+def _record_pid(text: str) -> int | None:
+    m = re.match(r'pid (\d+) ', text + ' ')
+    return int(m.group(1)) if m else None
+
+
+def _ofd_lock(fh: IO[str], index: int) -> bool:
+    """Lock record ``index`` of ``fh`` (write lock of this open file description, not blocking)."""
+    arg = _FLOCK.pack(fcntl.F_WRLCK, os.SEEK_SET, index * RECORD_BYTES, RECORD_BYTES, 0)
+    try:
+        fcntl.fcntl(fh.fileno(), fcntl.F_OFD_SETLK, arg)
+    except OSError:
+        return False
+    return True
+
+
+def _flock_holders(path: str) -> list[int]:
+    """Pids holding a ``flock`` on ``path`` (``/proc/locks``: the pid that took each lock)."""
+    try:
+        st = os.stat(path)
+        text = Path('/proc/locks').read_text()
+    except OSError:
+        return []
+    dev = f'{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}'
+    pids = []
+    for line in text.splitlines():
+        f = line.split()
+        # "1: FLOCK  ADVISORY  WRITE 1234 fe:00:56789 0 EOF"; a waiter's line has "->" in front of FLOCK.
+        if len(f) >= 6 and f[1] == 'FLOCK' and f[5] == dev and f[4].isdigit():
+            pids.append(int(f[4]))
+    return pids
+
+
+def _ancestors() -> set[int]:
+    """This process and every process above it (parent pids up to init)."""
+    found = {os.getpid()}
+    pid = os.getppid()
+    while pid > 1 and pid not in found:
+        found.add(pid)
+        try:
+            stat = Path(f'/proc/{pid}/stat').read_text()
+            pid = int(stat[stat.rindex(')') + 2 :].split()[1])
+        except (OSError, ValueError, IndexError):
+            break
+    return found
+
+
+def _holder_text(fh: IO[str], index: int, pid: int | None) -> str:
+    """What record ``index`` says of its holder ``pid`` (None: whoever the record names), waiting up to
+    :data:`RECORD_WAIT_S` for a holder that has just taken its lock to write it."""
+    deadline = time.monotonic() + RECORD_WAIT_S
+    while True:
+        text = _read_record(fh, index)
+        named = _record_pid(text)
+        if named is not None and (pid is None or named == pid):
+            return text
+        if time.monotonic() >= deadline:
+            return f'pid {pid}' if pid is not None else (text or 'another process')
+        time.sleep(0.02)
+
+
+class DomainHold:
+    """A run's hold on its domain (:func:`hold_domain`); :meth:`close` (or the process's end) releases it."""
+
+    def __init__(self, domain: int, fh: IO[str], handed_by: int | None) -> None:
+        self.domain = domain
+        self.fh: IO[str] | None = fh
+        #: The pid of the ancestor whose flock the run uses (None: the run holds the flock itself).
+        self.handed_by = handed_by
+
+    def close(self) -> None:
+        if self.fh is not None:
+            self.fh.close()  # the flock and the record locks go with the open file description
+            self.fh = None
+
+
+def hold_domain(
+    domain: int, nodes: Sequence[str], graph: Sequence[str], out: str, fh: IO[str] | None = None
+) -> DomainHold:
+    """Hold ``domain`` for a run of ``nodes`` (of all ``graph``'s, in its fixed order: the records' order)
+    with output folder ``out``, before anything of the run looks at the domain.
+
+    ``fh``: the domain's lock file already flocked by :func:`pick_domain` (else it is taken here:
+    exclusive for a whole run, shared for a part of a run across hosts, none when an ancestor holds it).
+    Refused (:class:`DomainBusy`, one line naming the holder's pid and ``--out``) when another run or
+    test holds the domain, or another run on it (one started by the same holder, another host part
+    on this machine) runs one of ``nodes``."""
+    whole = set(graph) <= set(nodes)
+    handed_by = None
+    if fh is None:
+        fh = _open_lock(domain)
+        try:
+            fcntl.flock(fh, (fcntl.LOCK_EX if whole else fcntl.LOCK_SH) | fcntl.LOCK_NB)
+        except OSError:
+            holders = _flock_holders(lock_path(domain))
+            mine = _ancestors()
+            handed_by = next((h for h in holders if h in mine), None)
+            if handed_by is None:
+                who = _holder_text(fh, 0, holders[0] if len(holders) == 1 else None)
+                fh.close()
+                msg = (
+                    f'ROS domain {domain} is held on this host by {who}: one run per domain; '
+                    'pass another --domain (or ROS_DOMAIN_ID), or wait for that run to end'
+                )
+                raise DomainBusy(msg) from None
+        else:
+            _write_record(fh, 0, _owner_text(out))
+    else:
+        _write_record(fh, 0, _owner_text(out))
+    me = _owner_text(out)
+    for name in sorted(set(nodes), key=list(graph).index):
+        index = 1 + list(graph).index(name)
+        if not _ofd_lock(fh, index):
+            who = _holder_text(fh, index, None)
+            fh.close()
+            msg = (
+                f'ROS domain {domain}: {name} runs there already, in the run of {who}: one run per domain; '
+                'pass another --domain (or ROS_DOMAIN_ID), or wait for that run to end'
+            )
+            raise DomainBusy(msg)
+        _write_record(fh, index, me)
+    return DomainHold(domain, fh, handed_by)
 
 
 def pick_domain(ids: Sequence[int] = RUN_DOMAINS, wait: float = 0.0) -> tuple[int, IO[str]]:
@@ -239,7 +417,16 @@ def _query(env: Mapping[str, str], *args: str) -> Any:
     """
     cmd = [sys.executable, '-P', '-m', 'rrsa_hil.graph.domain', *args]
     try:
-        res = subprocess.run(cmd, env=dict(env), capture_output=True, text=True, timeout=PROBE_TIMEOUT_S, check=False)
+        # die_with_parent: a query of a launcher that is killed must not stay on the domain after it.
+        res = subprocess.run(
+            cmd,
+            env=dict(env),
+            capture_output=True,
+            text=True,
+            timeout=PROBE_TIMEOUT_S,
+            check=False,
+            preexec_fn=die_with_parent(),
+        )
     except subprocess.TimeoutExpired as exc:
         msg = f'the ROS graph query on domain {env.get("ROS_DOMAIN_ID", "0")} did not answer in {PROBE_TIMEOUT_S:g} s'
         raise HilError(msg) from exc

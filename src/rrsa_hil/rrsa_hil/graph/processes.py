@@ -13,12 +13,14 @@ the nodes short and no traceback reaches the terminal.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +40,35 @@ class Proc:
     name: str
     popen: subprocess.Popen[bytes]
     log: IO[bytes]
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(sig: signal.Signals = signal.SIGKILL) -> Callable[[], None]:
+    """A ``preexec_fn`` for :class:`subprocess.Popen`: the child gets ``sig`` from the kernel when the
+    process that starts it ends, however it ends (SIGKILL included: no handler of the parent runs then).
+
+    For helpers that hold nothing to save (a benchmark's outside reader, a round-trip peer, a graph
+    query): SIGKILL by default. Linux only (``prctl(PR_SET_PDEATHSIG)``, kept across ``exec``);
+    elsewhere a no-op. The parent may die between the fork and the ``prctl``: the child then sees
+    another parent and leaves at once. The death signal comes when the parent's *thread* that
+    started the child ends: start such helpers from the main thread."""
+    parent = os.getpid()
+    prctl = None
+    if sys.platform.startswith('linux'):
+        # Looked up here: the child of a threaded parent must not dlopen between fork and exec.
+        with suppress(OSError, AttributeError):
+            prctl = ctypes.CDLL(None, use_errno=True).prctl
+
+    def preexec() -> None:
+        if prctl is None:
+            return
+        prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        if os.getppid() != parent:
+            os._exit(1)
+
+    return preexec
 
 
 #: The signals that stop a run (Ctrl-C, ``kill``, a closed terminal).

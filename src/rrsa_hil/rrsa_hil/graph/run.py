@@ -31,7 +31,16 @@ from rrsa_hil.bag.repair import copy_atomic
 from rrsa_hil.bag.runfiles import BAG_DIR, LOGS_DIR, PARAMS_FILE, STATS_FILE
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
-from rrsa_hil.graph.domain import DomainBusy, absent_nodes, nodes_on_domain, parse_domain_id, pick_domain, set_discovery
+from rrsa_hil.graph.domain import (
+    DomainBusy,
+    DomainHold,
+    absent_nodes,
+    hold_domain,
+    nodes_on_domain,
+    parse_domain_id,
+    pick_domain,
+    set_discovery,
+)
 from rrsa_hil.graph.fastdds import fastdds_profile
 from rrsa_hil.graph.options import GraphOptions
 from rrsa_hil.graph.outdir import OUT_LOCK, RUN_MARKER, claim_out
@@ -149,7 +158,8 @@ class GraphRun:
             self.env['ROS_DOMAIN_ID'] = str(options.domain)
         self.quiet = quiet
         self.procs: list[Proc] = []
-        self._lock: IO[str] | None = None
+        #: The run's hold on its domain (:func:`~rrsa_hil.graph.domain.hold_domain`), from before the domain's check to the end.
+        self._lock: DomainHold | None = None
         #: The lock of ``out`` (:func:`claim_out`), held from the start to the end of the run.
         self._out_lock: IO[str] | None = None
         #: Loop nodes that left by themselves with their run complete (not a failure).
@@ -292,7 +302,10 @@ class GraphRun:
         if self.options.domain is not None:
             dom = self.options.domain
             self.env['ROS_DOMAIN_ID'] = str(dom)
-            self.log(f'ROS_DOMAIN_ID={dom} (given)')
+            # The lock first: two runs started at the same moment both pass a check of the domain.
+            self._lock = hold_domain(dom, self.local, GRAPH_NODES, str(self.out))
+            how = 'given' if self._lock.handed_by is None else f'given, held for this run by pid {self._lock.handed_by}'
+            self.log(f'ROS_DOMAIN_ID={dom} ({how})')
             found = self._others()
             if found:
                 msg = f'nodes of another run are alive on ROS domain {dom}: {", ".join(found)} ' + (
@@ -302,17 +315,18 @@ class GraphRun:
                 )
                 raise DomainBusy(msg)
             return
-        busy: list[IO[str]] = []  # held while we look further, so that no other ID repeats
+        busy: list[DomainHold] = []  # held while we look further, so that no other ID repeats
         try:
             for _ in range(DOMAIN_TRIES):
                 picked, fh = pick_domain()
+                hold = hold_domain(picked, self.local, GRAPH_NODES, str(self.out), fh)
                 self.env['ROS_DOMAIN_ID'] = str(picked)
                 found = self._others()
                 if not found:
-                    self._lock = fh
+                    self._lock = hold
                     self.log(f'ROS_DOMAIN_ID={picked} (picked)')
                     return
-                busy.append(fh)
+                busy.append(hold)
                 self.log(f'ROS domain {picked} has nodes of another run alive ({", ".join(found)}): picking another')
         finally:
             for fh in busy:

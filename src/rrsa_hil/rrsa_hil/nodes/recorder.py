@@ -1,6 +1,9 @@
 """recorder node: every topic of the run into a rosbag2 bag (MCAP by default), written with rosbags.
 
-Messages are taken raw (CDR bytes, no deserialisation) and written unchanged. One clock in the
+Messages are taken raw (CDR bytes, no deserialisation) and written unchanged, only those of the run's
+own nodes (:mod:`rrsa_hil.nodes.sources`: by the writer's GID, against the graph): a message of any
+other publisher on the recorded topics is dropped, the publisher named once in the log (WARN) and
+counted in the stats (``foreign_messages``, ``foreign_publishers``). One clock in the
 bag: every message's log time is the run's sim time. A message stamped on a step of the run (the
 loop topics, the latched damping, the nodes' diagnostics) is logged at its stamp; /clock at its own
 time; any other (``/parameter_events``: stamped by its node's wall clock) at the sim time the loop
@@ -42,6 +45,7 @@ from rclpy.serialization import serialize_message
 
 from rrsa_hil.bag.io import BagWriter, describe_disk, is_disk_full
 from rrsa_hil.bag.repair import copy_atomic
+from rrsa_hil.nodes.sources import SourceFilter
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode, describe
 from rrsa_msgs_py.lockstep import LockstepNode, NodeExit, run_node
@@ -122,10 +126,15 @@ class RecorderNode(LockstepNode):
         self.last_rx = time.monotonic()
         #: The run's sim time reached, ns: the latest step stamp of a loop topic (the log time of every other message).
         self._sim_ns = [0]
+        #: Keeps only what the run's own nodes publish (a stray publisher on the run's topics, another
+        #: program's /parameter_events): named once each in the log, counted in the stats.
+        self.sources = SourceFilter(self, self.get_logger().warning)
         for spec in C.topics_for_mode(self.mode):
             self.writer.add_topic(spec.name, spec.type_name)
             self.counts[spec.name] = 0
-            self.fast_subscription(spec.name, self._callback(spec.name))
+            self.fast_subscription(
+                spec.name, self._callback(spec.name), take=lambda sub, t=spec.name: self.sources.take_for(sub, t)
+            )
         self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
         self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
         self.get_logger().info(
@@ -296,6 +305,8 @@ class RecorderNode(LockstepNode):
         """Close the bag first: on any end of the process (done, stalled, Ctrl-C, SIGTERM, a crash)."""
         self.close()
         super().destroy_node()
+        if hasattr(self, 'sources'):  # not when the start failed before it
+            self.sources.close()
 
     def _record_timing(self, code: ExitCode) -> None:
         """The run's step timing as the recorder's last /diagnostics message in the bag (written
@@ -337,6 +348,12 @@ class RecorderNode(LockstepNode):
                 if timing.rate > 0
                 else ''
             )
+            + (
+                f'; {self.sources.dropped} message(s) of {len(self.sources.foreign)} publisher(s) not of this run '
+                'not recorded'
+                if self.sources.foreign
+                else ''
+            )
         )
         if self.stats_file:
             stats = {
@@ -346,6 +363,9 @@ class RecorderNode(LockstepNode):
                 'realtime_factor': rate / C.STEP_HZ,
                 'exit_code': int(code),
                 'duplicate_steps': self.duplicates,
+                # Messages of writers not of this run, dropped (the log names each writer once).
+                'foreign_messages': self.sources.dropped,
+                'foreign_publishers': sorted({f'{node} on {topic}' for topic, node in self.sources.foreign}),
                 'timing': timing.as_dict(),
             }
             tmp = Path(self.stats_file + '.tmp')

@@ -19,6 +19,7 @@ import numpy as np
 
 from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.config.scenario import load
+from rrsa_hil.graph.processes import die_with_parent
 from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.tools.live_client import LiveClient, LiveClientError
 from rrsa_hil.tools.roundtrip import measure_inprocess_us, measure_roundtrip_us
@@ -258,7 +259,10 @@ def paced_figures(duration: float = 60.0, out_dir: Path | None = None) -> dict[s
         cfg = load('iso_b_70', {'duration': duration})
         run_dir = Path(tmp) / 'run'
         with GraphRun(cfg, run_dir, env=env, quiet=True, compose='all', rate=1.0, compression='zstd') as run:
-            reader = subprocess.Popen([sys.executable, '-c', _SUBSCRIBER], env=run.env, stdout=subprocess.PIPE, text=True)
+            # Ends with the bench however the bench ends (a reader of a killed bench once spun for 40 min).
+            reader = subprocess.Popen(
+                [sys.executable, '-c', _SUBSCRIBER], env=run.env, stdout=subprocess.PIPE, text=True, preexec_fn=die_with_parent()
+            )
             code, message = run.wait(timeout=max(600.0, duration * 40.0))
             reader.send_signal(signal.SIGINT)
             got, _ = reader.communicate(timeout=30)

@@ -88,6 +88,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from rrsa_hil.graph.domain import held_domain
+from rrsa_hil.graph.processes import die_with_parent
 from rrsa_msgs_py import contract as C
 
 PING = '/rrsa_roundtrip/ping'
@@ -249,6 +250,7 @@ def _measure_one(method: str, n: int, warmup: int, domain_id: int, timeout_s: fl
         env=env,
         stdout=subprocess.PIPE,
         text=True,
+        preexec_fn=die_with_parent(),  # the peer ends with the bench however it ends
     )
     ep = None
     try:

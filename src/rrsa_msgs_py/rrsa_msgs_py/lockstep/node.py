@@ -244,10 +244,18 @@ class LockstepNode(SectionNode):
             else:
                 self.peers_waiting.pop(st.name, None)
 
-    def fast_subscription(self, topic: str, on_msg: Callable[[bytes], None]) -> Any:
-        """A raw subscription served by :func:`spin_lockstep`'s own wait set (the hot path)."""
+    def fast_subscription(
+        self, topic: str, on_msg: Callable[[bytes], None], take: Callable[[Any], Callable[..., Any]] | None = None
+    ) -> Any:
+        """A raw subscription served by :func:`spin_lockstep`'s own wait set (the hot path).
+
+        ``take``: given the subscription, what the wait set takes its messages with instead of
+        ``sub.handle.take_message(type, raw)`` (same signature and result; the recorder's drops
+        foreign writers' messages, :mod:`rrsa_hil.nodes.sources`)."""
         spec = C.topic(topic)
         sub = self.create_subscription(spec.msg_class, topic, on_msg, C.qos_profile(spec.qos_spec), raw=True)
+        if take is not None:
+            sub.rrsa_take = take(sub)
         self._fast.append((sub, on_msg))
         INTRA.add_subscription(topic, self.get_name(), on_msg)
         return sub

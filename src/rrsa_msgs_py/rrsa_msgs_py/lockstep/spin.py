@@ -168,7 +168,7 @@ def _waitset_loop(
         local: dict[Any, Any] = {}
         for name, sub, cb in fast:
             stack.enter_context(sub.handle)
-            take = sub.handle.take_message
+            take = getattr(sub, 'rrsa_take', None) or sub.handle.take_message  # fast_subscription(take=)
             raw_cb = cb
             if PROFILE is not None:
                 take = PROFILE.timed(name, 'take', take)
