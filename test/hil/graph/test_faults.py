@@ -295,6 +295,7 @@ def injected(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         'injected': injected,
         'diag': diagnostics,
         'bag_diag': fk.bag_diagnostics(graph.bag),
+        'stats': json.loads((tmp / 'run' / STATS_FILE).read_text()),
     }
 
 
@@ -307,13 +308,17 @@ def test_the_run_with_injected_messages_completes_with_the_engine_data(injected:
     n = injected['cfg'].n_steps
     sig, found = fk.loop_view(injected['bag'], [(i['topic'], bytes.fromhex(i['raw'])) for i in inj])
     fk.assert_signals_match(engine(1.0).signals, sig, n)
-    # The bag keeps the refused messages too (as they were on the wire), beside the loop's own.
-    sent = {t: sum(1 for i in inj if i['topic'] == t) for t in fk.HIL_INPUTS}
+    # The bag holds the loop's own messages only: the recorder drops the foreign node's (by its
+    # writer's GID) and counts them in its stats.
     bag = read_run(injected['bag'])
-    for topic, k in sent.items():
-        assert found[topic] == k and bag.counts[topic] == n + k, (topic, found[topic], bag.counts[topic])
-    assert bag.refused == len(LAYOUT_FAULTS)  # read_run skips the foreign layouts
+    for topic in fk.HIL_INPUTS:
+        assert found[topic] == 0 and bag.counts[topic] == n, (topic, found[topic], bag.counts[topic])
+    assert bag.refused == 0
     assert bag.steps == n
+    stats = injected['stats']
+    assert stats['foreign_messages'] >= len(inj), stats
+    for topic in {i['topic'] for i in inj}:
+        assert f'/fault_injector on {topic}' in stats['foreign_publishers'], stats
 
 
 @pytest.mark.parametrize('topic', list(fk.HIL_INPUTS))
