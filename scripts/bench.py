@@ -44,9 +44,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         description='Speed figures of the engine and the graph, printed as one JSON object on stdout (no pass/fail).',
     )
     ap.add_argument('--no-graph', action='store_true', help='engine figures only (no graph runs)')
-    ap.add_argument(
-        '--quick', action='store_true', help='of the graph, only the composed full-speed run and the paced run'
-    )
+    ap.add_argument('--quick', action='store_true', help='of the graph, only the composed full-speed run and the paced run')
     ap.add_argument(
         '--paced-duration',
         type=_positive,

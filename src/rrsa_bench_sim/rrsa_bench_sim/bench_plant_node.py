@@ -4,7 +4,8 @@ Step k: publishes /rrsa/measured(k) (theta_out, speed, RRSA torque), /bench/load
 and /rrsa/current(k) from its state; on /kollmorgen/current(k) and /rrsa/reference(k) it
 checks the interlocks and advances to k+1. A damping change accepted while step k is in
 progress acts from step k+1 (outputs and dynamics) and is announced on /bench/damping
-stamped with that step.
+stamped with that step; a change of another bench parameter (``interlocks``, a limit) is no damping
+event.
 
 On an interlock trip at step k the current is forced to zero, the piston is brought to rest, the
 cause and the step go out on /diagnostics at ERROR (values ``trip_cause``, ``trip_step``,
@@ -45,8 +46,13 @@ class BenchPlantNode(LockstepNode):
             old = self.plant.params.damping
             self.plant.set_params(new)
             self.interlock.params = new
-            self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(k, damping=new.damping, step=float(k), previous=old))
-            self.get_logger().info(f'damping {old:g} -> {new.damping:g} Ns/m from step {k}')
+            # An event only for a new damping: another bench parameter (interlocks, limits) changes
+            # nothing the damping's readers see, and a "1500 -> 1500" event would read as a change.
+            if new.damping != old:
+                self.pub_damping.publish(C.CODECS[C.TOPIC_DAMPING].encode(k, damping=new.damping, step=float(k), previous=old))
+                self.get_logger().info(f'damping {old:g} -> {new.damping:g} Ns/m from step {k}')
+            else:
+                self.get_logger().info(f'bench parameters changed from step {k} (damping {old:g} Ns/m unchanged)')
         b = self.plant.output()
         self.pub_measured(k, theta_out=b.theta_out, omega_out=b.omega_out, torque=b.rrsa_torque)
         self.pub_load_cell(k, load_cell=b.load_cell)

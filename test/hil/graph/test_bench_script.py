@@ -39,7 +39,11 @@ def test_bench_help_lists_its_options_and_runs_nothing() -> None:
 
 @pytest.mark.parametrize(
     ('args', 'named'),
-    [(['--bogus'], '--bogus'), (['--paced-duration', 'abc'], '--paced-duration'), (['--paced-duration', '-1'], '--paced-duration')],
+    [
+        (['--bogus'], '--bogus'),
+        (['--paced-duration', 'abc'], '--paced-duration'),
+        (['--paced-duration', '-1'], '--paced-duration'),
+    ],
 )
 def test_bench_refuses_an_unknown_flag_or_a_bad_value_in_one_line_with_exit_2(args: list[str], named: str) -> None:
     r = subprocess.run(['bash', BENCH, *args], capture_output=True, text=True, timeout=600, env=_bench_env())

@@ -54,9 +54,7 @@ def test_two_runs_started_at_once_on_one_domain_one_runs_and_the_other_is_refuse
     a, b = _run(a_out, ros_env, 1000), _run(b_out, ros_env, 3000)
     (ca, ea), (cb, eb) = _finish(a), _finish(b)
     assert sorted([ca, cb]) == [0, 2], (ca, ea[-2000:], cb, eb[-2000:])
-    (win, win_out, win_c), (lose_err, lose_out) = (
-        ((a, a_out, 1000), (eb, b_out)) if ca == 0 else ((b, b_out, 3000), (ea, a_out))
-    )
+    (win, win_out, win_c), (lose_err, lose_out) = ((a, a_out, 1000), (eb, b_out)) if ca == 0 else ((b, b_out, 3000), (ea, a_out))
     last = lose_err.strip().splitlines()[-1]
     assert f'ROS domain {ros_env["ROS_DOMAIN_ID"]}' in last, lose_err[-2000:]
     assert f'pid {win.pid} --out {win_out}' in last, lose_err[-2000:]

@@ -15,6 +15,7 @@ from typing import Any
 from rrsa_bench_sim.iso2631 import CREST_FACTOR_LIMIT, MTVV_RATIO_LIMIT, VDV_RATIO_LIMIT
 from rrsa_hil.analysis.plots import make_plots
 from rrsa_hil.analysis.run import CSV_NAME, REPORT_NAME, SIGNAL_UNITS, Analysis, load, signal_names, write_csv
+from rrsa_hil.bag.layout import BagRun
 from rrsa_hil.errors import HilError
 from rrsa_hil.output import check_output_dir, fmt
 from rrsa_hil.sim.metrics import METRIC_KEYS, METRIC_UNITS, MIN_RATED_DURATION, trip_text
@@ -78,6 +79,13 @@ def comfort_lines(metrics: Mapping[str, Any]) -> list[str]:
     return lines
 
 
+def damping_rows(run: BagRun) -> list[tuple[int, float, float]]:
+    """The report's damping rows ``(effective step, damping, previous)``: the first event (the initial
+    value) and every change. An event with the same value before and after (a bag of an older run,
+    where a change of another bench parameter went out as one) is no damping change."""
+    return [e for i, e in enumerate(run.damping_events) if i == 0 or e[1] != e[2]]
+
+
 def report_markdown(a: Analysis, plots: Sequence[Path] = (), csv: Path | None = None) -> str:
     """The short Markdown report of a run."""
     if a.complete is None:
@@ -129,7 +137,7 @@ def report_markdown(a: Analysis, plots: Sequence[Path] = (), csv: Path | None = 
     if a.run.duplicates:
         out += ['', f'Duplicate step messages in the bag: {a.run.duplicates} (the last one kept).']
     out += ['', '## Damping changes', '']
-    events = a.run.damping_events
+    events = damping_rows(a.run)
     if a.mode != 'hil':
         out.append('None (vehicle mode: no bench).')
     elif not events:

@@ -200,9 +200,7 @@ class DomainHold:
             self.fh = None
 
 
-def hold_domain(
-    domain: int, nodes: Sequence[str], graph: Sequence[str], out: str, fh: IO[str] | None = None
-) -> DomainHold:
+def hold_domain(domain: int, nodes: Sequence[str], graph: Sequence[str], out: str, fh: IO[str] | None = None) -> DomainHold:
     """Hold ``domain`` for a run of ``nodes`` (of all ``graph``'s, in its fixed order: the records' order)
     with output folder ``out``, before anything of the run looks at the domain.
 

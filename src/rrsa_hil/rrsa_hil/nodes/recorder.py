@@ -349,8 +349,7 @@ class RecorderNode(LockstepNode):
                 else ''
             )
             + (
-                f'; {self.sources.dropped} message(s) of {len(self.sources.foreign)} publisher(s) not of this run '
-                'not recorded'
+                f'; {self.sources.dropped} message(s) of {len(self.sources.foreign)} publisher(s) not of this run not recorded'
                 if self.sources.foreign
                 else ''
             )
