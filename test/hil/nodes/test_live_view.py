@@ -69,6 +69,10 @@ def test_a_live_run_serves_the_bags_values_to_a_foxglove_client(
     assert proc.returncode == 0, stderr
     assert json.loads(stdout.strip().splitlines()[-1])['complete'] is True
     assert client.got.channels['/live/tracking']['encoding'] == 'json'
+    # The view's log counts what it advertised (the signals' channels and the log's).
+    advertised = len(client.got.channels)
+    assert advertised == len(CHANNELS) + 1
+    assert f'({advertised} channels: ' in (out / 'logs' / 'live_view.log').read_text()
     sig = read_run(out / 'bag').signals
     tracking = client.got.messages['/live/tracking']
     # Best-effort: the first steps may go by before the subscription is matched; most must be there.

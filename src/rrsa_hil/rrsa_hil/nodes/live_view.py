@@ -309,9 +309,16 @@ class LiveViewNode(Node):
             sub = self.create_subscription(spec.msg_class, topic, cb, LIVE_QOS, raw=True)
             self.entries.append((sub, spec.msg_class, cb))
         self.get_logger().info(
-            f'Foxglove WebSocket server on ws://{host}:{self.server.port} ({len(self.channels)} channels, '
+            # Every channel advertised: the signals' and the log's (a client counts them all).
+            f'Foxglove WebSocket server on ws://{host}:{self.server.port} ({self.advertised} channels: '
+            f'{len(self.channels)} of signals and {LOG_TOPIC}, '
             f'{C.STEP_HZ / self.signals.every:g} Hz of simulated time)'
         )
+
+    @property
+    def advertised(self) -> int:
+        """Channels the server advertises to a client: the signals' and the log's."""
+        return len(self.channels) + 1
 
     def _emit(self, messages: list[LiveMessage]) -> None:
         for m in messages:

@@ -15,17 +15,27 @@ dask.distributed cluster (``rrsa study NAME --scheduler tcp://HOST:8786``) throu
 are the same. A point whose worker dies is rerun by the scheduler on another worker (up to the
 scheduler's ``distributed.scheduler.allowed-failures`` deaths, default 3); a point lost beyond that
 fails the study with a :class:`ClusterError` naming it, never a CSV with a hole.
+
+Ctrl-C (SIGINT to the process group): the worker processes ignore it (:func:`_worker_init`); the
+study's process stops its pool at once (the local workers are killed, the cluster's futures
+cancelled, nothing waits for a point in progress), and every point finished so far stays in
+:data:`FINISHED`, from which :func:`write_partial` writes ``points_done.csv`` and
+``incomplete.json``, both marked incomplete (:mod:`rrsa_hil.studies.registry` does it before the
+CLI exits 130).
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
+import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import CancelledError, ProcessPoolExecutor, as_completed
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -139,6 +149,8 @@ class Cluster:
         return f'points on the dask scheduler {self.address} ({len(nthreads)} worker(s), {sum(nthreads.values())} thread(s))'
 
 
+#: Longest the client's close may take after Ctrl-C, s (the study must end within 1 s).
+CLOSE_ON_INTERRUPT_S = 0.5
 #: The cluster of the innermost :func:`on_scheduler` block (None: local worker processes).
 _cluster: Cluster | None = None
 
@@ -170,31 +182,81 @@ def on_scheduler(address: str | None, timeout: float = 10.0) -> Iterator[Cluster
     try:
         _cluster = Cluster(address, client)
         yield _cluster
+    except KeyboardInterrupt:
+        # Ctrl-C: leave the cluster at once (a clean close waits for the scheduler's answers).
+        _cluster = outer
+        with suppress(Exception):
+            client.close(timeout=CLOSE_ON_INTERRUPT_S)
+        raise
     finally:
         _cluster = outer
-        client.close()
+        if client.status not in ('closed', 'closing'):
+            client.close()
+
+
+@dataclass
+class Finished:
+    """The points a study has finished so far (every :func:`pmap` of it), for an interrupted study's
+    files: ``(label, result)`` in the order they finished, and the points of the :func:`pmap` running."""
+
+    points: list[tuple[str, Any]]
+    running_total: int = 0
+
+    def clear(self) -> None:
+        self.points.clear()
+        self.running_total = 0
+
+
+#: The points finished by the study now running (cleared by :func:`rrsa_hil.studies.registry.run_study`).
+FINISHED = Finished([])
+
+
+def _worker_init() -> None:
+    """A worker process ignores Ctrl-C: the study's process stops the pool (a KeyboardInterrupt in
+    each worker printed a traceback per worker and the pool waited for the points in progress)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _kill_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop ``pool`` now: cancel what has not started, kill the workers of the points in progress.
+    ``shutdown`` alone waits for the running points (seconds each); the workers are only reachable
+    through the pool's ``_processes`` (CPython's concurrent.futures: pid -> Process)."""
+    procs = list(getattr(pool, '_processes', None) or {})
+    for pid in procs:
+        with suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def pmap(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int, log: Log, label: Callable[[Any], str] = str) -> list[Any]:
     """``[fn(t) for t in tasks]`` over ``jobs`` worker processes (or the cluster of :func:`on_scheduler`,
-    whatever ``jobs``), a stderr line per finished task; results in task order."""
+    whatever ``jobs``), a stderr line per finished task; results in task order. Each finished point
+    also goes to :data:`FINISHED` (what an interrupted study keeps)."""
     n = len(tasks)
     results: list[Any] = [None] * n
     t0 = time.perf_counter()
+    FINISHED.running_total = n
     if _cluster is not None:
         results = _pmap_cluster(_cluster, fn, tasks, log, label, t0)
     elif jobs <= 1 or n <= 1:
         for i, t in enumerate(tasks):
             results[i] = fn(t)
+            FINISHED.points.append((label(t), results[i]))
             log(f'{i + 1}/{n} done: {label(t)} ({time.perf_counter() - t0:.1f} s)')
         return results
     else:
-        with ProcessPoolExecutor(max_workers=min(jobs, n)) as pool:
+        pool = ProcessPoolExecutor(max_workers=min(jobs, n), initializer=_worker_init)
+        try:
             futs = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
             for done, fut in enumerate(as_completed(futs), 1):
                 i = futs[fut]
                 results[i] = fut.result()
+                FINISHED.points.append((label(tasks[i]), results[i]))
                 log(f'{done}/{n} done: {label(tasks[i])} ({time.perf_counter() - t0:.1f} s)')
+        except BaseException:
+            _kill_pool(pool)  # Ctrl-C or a failed point: nothing waits for the others
+            raise
+        pool.shutdown(wait=True)
     for t, r in zip(tasks, results):
         if isinstance(r, dict) and r.get('trip'):
             log(f'WARNING: {label(t)}: {r["trip"]["message"]}')
@@ -215,7 +277,9 @@ def _pmap_cluster(
     lost: dict[int, str] = {}
     # pure=False: two equal tasks are two points, as in the local pool. A worker's death is not a task
     # error: the scheduler reruns the points it was running elsewhere (allowed-failures), so no retries=.
-    with cluster.client.get_executor(pure=False) as pool:
+    pool = cluster.client.get_executor(pure=False)
+    futs: dict[Any, int] = {}
+    try:
         futs = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
         done = 0
         for fut in as_completed(futs):
@@ -235,9 +299,18 @@ def _pmap_cluster(
                 raise ClusterError(msg) from None
             else:
                 done += 1
+                FINISHED.points.append((label(tasks[i]), results[i]))
                 log(f'{done}/{n} done: {label(tasks[i])} ({time.perf_counter() - t0:.1f} s)')
                 continue
             log(f'LOST: {label(tasks[i])}: {lost[i]}')
+    except BaseException:
+        # Ctrl-C: the points not finished are cancelled on the scheduler; nothing waits for them
+        # (the executor's shutdown(wait=True) would wait for every point submitted).
+        for fut in futs:
+            fut.cancel()
+        pool.shutdown(wait=False)
+        raise
+    pool.shutdown(wait=True)
     if lost:
         names = '; '.join(f'{label(tasks[i])} ({why})' for i, why in sorted(lost.items()))
         msg = f'{len(lost)} of {n} points lost on the dask cluster at {cluster.address}: {names}'
@@ -273,6 +346,58 @@ def write_csv(
         for r in rows:
             w.writerow([_cell(r.get(c)) for c in cols])
     return path
+
+
+#: Files of an interrupted study: its finished points, and what it reached.
+PARTIAL_CSV = 'points_done.csv'
+PARTIAL_JSON = 'incomplete.json'
+
+
+def _flat(result: Any) -> dict[str, Any]:
+    """The scalar fields of one point's result (a run's metrics, steps, trip; a dataclass's numbers)."""
+    if isinstance(result, Mapping):
+        items: dict[str, Any] = {}
+        for k, v in result.items():
+            if k == 'metrics' and isinstance(v, Mapping):
+                items.update({mk: mv for mk, mv in v.items() if not isinstance(mv, (Mapping, list, tuple, np.ndarray))})
+            elif k == 'trip':
+                items['trip'] = v
+            elif isinstance(v, (int, float, str, bool, np.integer, np.floating, np.bool_)) or v is None:
+                items[k] = v
+        return items
+    if hasattr(result, '__dataclass_fields__'):
+        return _flat({k: getattr(result, k) for k in result.__dataclass_fields__})
+    if isinstance(result, (int, float, str, bool, np.integer, np.floating)):
+        return {'value': result}
+    return {}
+
+
+def write_partial(out: Path, name: str, reason: str, finished: Finished = FINISHED) -> tuple[Path, Path]:
+    """The files of study ``name`` interrupted (``reason``) in ``out``: ``points_done.csv`` (one row per
+    finished point: ``point``, ``study_complete`` = false, then the point's scalar results) and
+    ``incomplete.json`` (``complete: false``, the points done, the reason)."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [{'point': lbl, 'study_complete': False, **_flat(r)} for lbl, r in finished.points]
+    cols: list[str] = []
+    for r in rows:
+        cols += [c for c in r if c not in cols]
+    csv_path = out / PARTIAL_CSV
+    with open(csv_path, 'w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(cols or ['point', 'study_complete'])
+        for r in rows:
+            w.writerow([_cell(r.get(c)) for c in cols])
+    info = {
+        'study': name,
+        'complete': False,
+        'reason': reason,
+        'points_done': len(rows),
+        'points_of_the_step_running': finished.running_total,
+        'points_csv': csv_path.name,
+    }
+    json_path = out / PARTIAL_JSON
+    json_path.write_text(json.dumps(info, indent=1) + '\n')
+    return csv_path, json_path
 
 
 def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:

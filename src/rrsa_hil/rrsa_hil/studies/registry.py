@@ -134,7 +134,7 @@ def run_study(
         msg = f'unknown study {name!r}; available: {", ".join(STUDIES)}, all'
         raise StudyError(msg)
     # lazy: common imports numpy and the engine; rrsa study --help needs only the names above
-    from rrsa_hil.studies.common import Log, on_scheduler
+    from rrsa_hil.studies.common import FINISHED, PARTIAL_CSV, PARTIAL_JSON, Log, on_scheduler, write_partial
 
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     names = list(STUDIES) if name == 'all' else [name]
@@ -146,8 +146,20 @@ def run_study(
             log = Log(n)
             log(f'start, output in {folder}, {cluster.describe() if cluster else f"{jobs} worker process(es)"}')
             s = study(n)
-            result = s.compute(duration=duration, jobs=jobs, log=log)
-            files = s.render(result, folder)
+            FINISHED.clear()
+            try:
+                result = s.compute(duration=duration, jobs=jobs, log=log)
+                files = s.render(result, folder)
+            except KeyboardInterrupt:
+                # Ctrl-C: the points finished so far are kept, marked incomplete; the CLI exits 130.
+                write_partial(folder, n, 'interrupted (Ctrl-C)')
+                done = ', '.join(r.name for r in runs)
+                log(
+                    f'INTERRUPTED after {time.perf_counter() - t0:.1f} s: study INCOMPLETE; '
+                    f'{len(FINISHED.points)} point(s) finished, kept in {folder / PARTIAL_CSV} '
+                    f'(and {PARTIAL_JSON})' + (f'; studies complete before it: {done}' if done else '')
+                )
+                raise
             wall_time = time.perf_counter() - t0
             log(f'done in {wall_time:.1f} s: {", ".join(p.name for p in files)}')
             runs.append(StudyRun(n, folder, result, files, wall_time))
