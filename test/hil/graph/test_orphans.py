@@ -35,7 +35,6 @@ from rrsa_hil.bag.reader import read_run
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph import run as runner
 from rrsa_hil.graph.domain import pick_domain
-from rrsa_hil.graph.plan import nodes_for
 from rrsa_hil.graph.run import GraphRun
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.envvars import LAUNCHER_PID_ENV
@@ -127,7 +126,8 @@ def test_a_sighup_stops_the_run_like_ctrl_c_and_a_second_run_on_its_domain_or_ou
             timeout=60,
             check=False,
         )
-        # Same domain (ROS_DOMAIN_ID set), another --out: refused, naming the nodes found.
+        # Same domain (ROS_DOMAIN_ID set), another --out: refused by the domain's lock (the test hands
+        # its domain to both runs; the first run's node records keep the second out), naming the first run.
         same_domain = subprocess.run(
             [fk.PYTHON, '-P', '-m', 'rrsa_hil.graph.cli', '--duration', '1', '--out', str(tmp_path / 'other'), '--no-plots'],
             env=ros_env,
@@ -136,9 +136,12 @@ def test_a_sighup_stops_the_run_like_ctrl_c_and_a_second_run_on_its_domain_or_ou
             timeout=60,
             check=False,
         )
-        # A domain the launcher picked itself: it says so and moves on to the next free one.
+        # A domain the launcher picked itself where nodes of a run that holds no lock are alive (here:
+        # the lock is bypassed, a file of its own stands in for the domain's): it says so and moves on.
         busy = int(ros_env['ROS_DOMAIN_ID'])
-        picks = iter([(busy, open(os.devnull))])  # noqa: SIM115 - closed by _take_domain
+        stand_in = tmp_path / 'stand-in.lock'
+        stand_in.touch()
+        picks = iter([(busy, open(stand_in, 'r+'))])  # noqa: SIM115 - closed by _take_domain
         monkeypatch.setattr(runner, 'pick_domain', lambda: next(picks, None) or pick_domain(gk.TEST_DOMAINS))
         unset = {k: v for k, v in ros_env.items() if k != 'ROS_DOMAIN_ID'}
         picker = GraphRun(load('iso_b_70', {'duration': 1.0}), tmp_path / 'picked', env=unset)
@@ -156,12 +159,11 @@ def test_a_sighup_stops_the_run_like_ctrl_c_and_a_second_run_on_its_domain_or_ou
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    for res, words in ((same_out, ('in use by another run',)), (same_domain, ('alive on ROS domain',))):
+    first = (f'ROS domain {busy}: recorder runs there already', f'in the run of pid {proc.pid} --out {out}')
+    for res, words in ((same_out, ('in use by another run',)), (same_domain, first)):
         errors = [line for line in res.stderr.splitlines() if line.startswith('run_graph: error: ')]
         assert res.returncode == 2 and len(errors) == 1, res.stderr
         assert all(w in errors[0] for w in words) and 'Traceback' not in res.stderr, res.stderr
-    named = errors[0].split(': ', 2)[-1]
-    assert any(n in named for n in nodes_for('hil')), errors[0]  # the nodes found are named
     assert not (tmp_path / 'other').exists()  # the refused run left nothing behind
     assert moved_to != busy
     said = capsys.readouterr().err

@@ -28,8 +28,9 @@ RRSA = Path(sys.executable).with_name('rrsa')
 STUDY = 'robustness'  # 11 engine runs
 #: Runs long enough that Ctrl-C lands with points still running, s.
 DURATION = 20.0
-#: The stop the issue asks for is 1 s; the assertion leaves room for a loaded 2-core machine.
-STOP_LIMIT_S = 3.0
+#: The stop is well under 1 s (0.3 s measured); the bound is a point's run (6 to 14 s here), so that a study that finished
+#: its running points first fails, with room for a loaded 2-core machine.
+STOP_LIMIT_S = 2.0
 
 
 def _interrupted(out: Path, *args: str) -> tuple[subprocess.Popen[str], str, float, int]:
@@ -94,10 +95,11 @@ def test_ctrl_c_stops_a_local_study_at_once_and_keeps_its_finished_points_marked
     proc, err, stop_s, done_then = _interrupted(out, '--jobs', '2')
     print(f'local study stopped {stop_s:.2f} s after SIGINT')
     _check(out, proc, err, stop_s, done_then)
-    # The worker processes went with it.
+    # The worker processes went with it (a zombie waiting for init to reap it has ended).
     time.sleep(1.0)
-    ps = subprocess.run(['pgrep', '-s', str(proc.pid)], capture_output=True, text=True)
-    assert ps.stdout.strip() == '', ps.stdout
+    ps = subprocess.run(['ps', '-o', 'pid=,stat=,args=', '-s', str(proc.pid)], capture_output=True, text=True)
+    alive = [line for line in ps.stdout.splitlines() if line.split()[1][0] != 'Z']
+    assert not alive, ps.stdout
 
 
 def test_ctrl_c_stops_a_study_on_dask_at_once_and_keeps_its_finished_points_marked_incomplete(tmp_path: Path) -> None:

@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 from pathlib import Path
 
 from rrsa_hil.output import check_output_dir
@@ -36,7 +38,17 @@ def cmd_study(args: argparse.Namespace) -> int:
     """Run the study (or all); progress on stderr, each study's summary on stdout."""
     if Path(args.out).exists():  # a folder that is there but cannot be written: before the compute
         check_output_dir(args.out, '--out')
-    for r in run_study(args.name, Path(args.out), args.duration, args.jobs, args.scheduler):
+    try:
+        runs = run_study(args.name, Path(args.out), args.duration, args.jobs, args.scheduler)
+    except KeyboardInterrupt:
+        # Ctrl-C: the finished points are on disk (run_study wrote them, marked incomplete), the
+        # workers are gone. Leave now: the interpreter's teardown of numpy, scipy and dask took
+        # 0.5 to 2 s on a loaded machine, and nothing is left to save.
+        sys.stderr.write('rrsa: interrupted\n')
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(130)
+    for r in runs:
         print(f'== study {r.name} ({r.wall_time:.1f} s) -> {r.out}')
         for line in r.summary:
             print(line)
