@@ -7,6 +7,7 @@ run's outside reader and the round-trip peers (the kernel's parent-death signal,
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -140,10 +141,8 @@ def test_sigkill_of_the_bench_during_its_paced_run_leaves_no_process_of_it_5_s_l
     finally:
         with_pids = [p for p, start in seen.items() if _running(p, start)] + _launched_by(bench.pid)
         for p in with_pids:  # only processes this test's bench started
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(p, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
         if bench.poll() is None:
             os.killpg(bench.pid, signal.SIGKILL)
             bench.wait(timeout=30)

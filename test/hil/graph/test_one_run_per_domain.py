@@ -106,7 +106,7 @@ def test_a_foreign_publisher_on_the_run_topics_is_not_recorded_and_the_recorder_
     assert [e[1] for e in run.damping_events] == [pytest.approx(1000.0, abs=1e-9)], run.damping_events
     stats = json.loads((out / STATS_FILE).read_text())
     assert stats['foreign_messages'] > 0
-    assert any('/stray_damping on /bench/damping' == f for f in stats['foreign_publishers']), stats
+    assert '/stray_damping on /bench/damping' in stats['foreign_publishers'], stats
     log = (out / 'logs' / 'recorder.log').read_text()
     named = [line for line in log.splitlines() if 'stray_damping' in line and 'not recorded' in line]
     # One line per foreign writer and topic: its /bench/damping (and its /parameter_events, if any came).

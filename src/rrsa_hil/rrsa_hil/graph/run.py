@@ -329,8 +329,8 @@ class GraphRun:
                 busy.append(hold)
                 self.log(f'ROS domain {picked} has nodes of another run alive ({", ".join(found)}): picking another')
         finally:
-            for fh in busy:
-                fh.close()
+            for held in busy:
+                held.close()
         msg = f'nodes of other runs are alive on {DOMAIN_TRIES} ROS domains in a row; stop them (ros2 node list names them)'
         raise DomainBusy(msg)
 

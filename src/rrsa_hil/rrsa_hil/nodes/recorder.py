@@ -37,6 +37,7 @@ import contextlib
 import json
 import struct
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -132,14 +133,20 @@ class RecorderNode(LockstepNode):
         for spec in C.topics_for_mode(self.mode):
             self.writer.add_topic(spec.name, spec.type_name)
             self.counts[spec.name] = 0
-            self.fast_subscription(
-                spec.name, self._callback(spec.name), take=lambda sub, t=spec.name: self.sources.take_for(sub, t)
-            )
+            self.fast_subscription(spec.name, self._callback(spec.name), take=self._take_for(spec.name))
         self.create_timer(0.5, self._watch, clock=rclpy.clock.Clock())
         self.create_timer(CHECKPOINT_S, self.checkpoint, clock=rclpy.clock.Clock())
         self.get_logger().info(
             f'recording {len(self.counts)} topics into {self.bag_path} ({storage}{", zstd" if compressed else ""})'
         )
+
+    def _take_for(self, topic: str) -> Callable[[Any], Callable[..., Any]]:
+        """For :meth:`fast_subscription`: the take of ``topic`` that keeps the run's own messages only."""
+
+        def make(sub: Any) -> Callable[..., Any]:
+            return self.sources.take_for(sub, topic)
+
+        return make
 
     def _callback(self, name: str) -> Any:
         write = self.writer.write_raw

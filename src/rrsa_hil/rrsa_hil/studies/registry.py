@@ -138,7 +138,7 @@ def run_study(
 
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     names = list(STUDIES) if name == 'all' else [name]
-    runs = []
+    runs: list[StudyRun] = []
     with on_scheduler(scheduler) as cluster:
         for n in names:
             folder = _out_dir(out / n if name == 'all' else out)

@@ -255,7 +255,7 @@ class LockstepNode(SectionNode):
         spec = C.topic(topic)
         sub = self.create_subscription(spec.msg_class, topic, on_msg, C.qos_profile(spec.qos_spec), raw=True)
         if take is not None:
-            sub.rrsa_take = take(sub)
+            sub.rrsa_take = take(sub)  # type: ignore[attr-defined]  # read by spin_lockstep
         self._fast.append((sub, on_msg))
         INTRA.add_subscription(topic, self.get_name(), on_msg)
         return sub
