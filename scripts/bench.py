@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -92,7 +93,11 @@ def _bench(args: argparse.Namespace) -> int:
 
     from rrsa_hil.config.scenario import load  # lazy: as above
     from rrsa_hil.sim.engine import realtime_factor, run, run_vehicle  # lazy: as above
+    from rrsa_msgs_py.envvars import ORPHAN_KILL_ENV  # lazy: as above
 
+    # The bench's graph runs write into temporary folders nobody keeps: should the bench be killed,
+    # their nodes are killed at once with it (not stopped cleanly, which takes seconds).
+    os.environ[ORPHAN_KILL_ENV] = '1'
     out: dict[str, object] = {}
     res = run(load('iso_b_70', {'duration': 30.0}))
     out['hil_realtime_factor'] = realtime_factor(res)

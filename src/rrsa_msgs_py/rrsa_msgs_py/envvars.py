@@ -38,3 +38,8 @@ RT_ENV = 'RRSA_RT'
 #: ``0``: a paced loop leaves the garbage collector automatic (a measuring aid; default: collections
 #: only in the loop's slack, ``rrsa_msgs_py.lockstep.realtime``).
 LOOP_GC_ENV = 'RRSA_LOOP_GC'
+
+#: ``1``: a node whose launcher is gone is killed at once (SIGKILL from the kernel and the parent
+#: watch) instead of stopping as on SIGTERM: for runs whose output nobody keeps (the benchmark's,
+#: in a temporary folder), so that nothing of a killed benchmark outlives it by more than a moment.
+ORPHAN_KILL_ENV = 'RRSA_ORPHAN_KILL'

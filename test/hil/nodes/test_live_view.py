@@ -61,6 +61,7 @@ def test_a_live_run_serves_the_bags_values_to_a_foxglove_client(
         client.subscribe(['/live/tracking', '/live/load_cell', LOG_TOPIC])
         # Until the run ends and the run script stops the live view (the server closes the connection).
         client.run(time.monotonic() + 300.0)
+        close_code = client.close_code
         client.close()
         stdout, stderr = proc.communicate(timeout=300)
     finally:
@@ -69,6 +70,8 @@ def test_a_live_run_serves_the_bags_values_to_a_foxglove_client(
     assert proc.returncode == 0, stderr
     assert json.loads(stdout.strip().splitlines()[-1])['complete'] is True
     assert client.got.channels['/live/tracking']['encoding'] == 'json'
+    # The view said goodbye: a close frame with a status (1001, going away), not 1005 or a cut.
+    assert close_code in (1000, 1001), close_code
     # The view's log counts what it advertised (the signals' channels and the log's).
     advertised = len(client.got.channels)
     assert advertised == len(CHANNELS) + 1

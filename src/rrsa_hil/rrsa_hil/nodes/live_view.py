@@ -49,6 +49,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
+from rrsa_hil.nodes.ws_close import CloseFrameRelay
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
 from rrsa_msgs_py.lockstep import run_node
@@ -296,9 +297,15 @@ class LiveViewNode(Node):
         }
         self.log_channel = foxglove.channels.LogChannel(LOG_TOPIC)
         self.server: WebSocketServer | None = None
+        self.relay: CloseFrameRelay | None = None
         try:
-            self.server = foxglove.start_server(name='rrsa live view', host=host, port=port)
+            # The SDK's server on a free local port; clients connect to the relay on host:port, which
+            # ends each connection with a close frame that has a status (the SDK's has none).
+            self.server = foxglove.start_server(name='rrsa live view', host='127.0.0.1', port=0)
+            self.relay = CloseFrameRelay(host, port, self.server.port)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types (port in use, bad host)
+            if self.server is not None:
+                self.server.stop()
             msg = f'cannot serve on {host}:{port}: {exc}'
             raise ParameterError(msg) from None
         self.entries: list[tuple[Any, Any, Callable[[bytes], None]]] = []
@@ -310,7 +317,7 @@ class LiveViewNode(Node):
             self.entries.append((sub, spec.msg_class, cb))
         self.get_logger().info(
             # Every channel advertised: the signals' and the log's (a client counts them all).
-            f'Foxglove WebSocket server on ws://{host}:{self.server.port} ({self.advertised} channels: '
+            f'Foxglove WebSocket server on ws://{host}:{self.relay.port} ({self.advertised} channels: '
             f'{len(self.channels)} of signals and {LOG_TOPIC}, '
             f'{C.STEP_HZ / self.signals.every:g} Hz of simulated time)'
         )
@@ -382,6 +389,10 @@ class LiveViewNode(Node):
         if server is not None:
             server.stop()
             self.server = None
+        relay = getattr(self, 'relay', None)
+        if relay is not None:
+            relay.close()  # every client gets its close frame (1001, going away)
+            self.relay = None
         super().destroy_node()
 
 

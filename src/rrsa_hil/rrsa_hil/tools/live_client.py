@@ -57,6 +57,9 @@ class LiveClient:
                     raise LiveClientError(msg) from None
                 time.sleep(0.1)
         self.got = Received()
+        #: The status of the server's close frame (1005: a close frame without one; None: no close
+        #: frame yet, or the connection ended without one).
+        self.close_code: int | None = None
         self._subs: dict[int, str] = {}
         self._by_id: dict[int, str] = {}
 
@@ -70,6 +73,7 @@ class LiveClient:
         except (websocket.WebSocketConnectionClosedException, OSError):
             return False
         if opcode == websocket.ABNF.OPCODE_CLOSE:
+            self.close_code = int.from_bytes(data[:2], 'big') if len(data) >= 2 else 1005
             return False
         if opcode == websocket.ABNF.OPCODE_TEXT:
             msg = json.loads(data)

@@ -25,7 +25,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from ..envvars import LAUNCHER_PID_ENV, LOOP_NICE_ENV
+from ..envvars import LAUNCHER_PID_ENV, LOOP_NICE_ENV, ORPHAN_KILL_ENV
 from ..exit_codes import ExitCode, describe
 from ..params import ParameterError
 from ..profiling import PROFILE
@@ -169,6 +169,12 @@ def _start_time(pid: int) -> str | None:
     return fields[19] if len(fields) > 19 and fields[0] != 'Z' else None
 
 
+def orphan_signal(env: dict[str, str] | None = None) -> signal.Signals:
+    """What ends a node whose launcher is gone: SIGTERM (a clean stop, the recorder closes its bag),
+    or SIGKILL with :data:`ORPHAN_KILL_ENV` = ``1`` (runs whose output nobody keeps: the benchmark's)."""
+    return signal.SIGKILL if (os.environ if env is None else env).get(ORPHAN_KILL_ENV) == '1' else signal.SIGTERM
+
+
 class ParentWatch:
     """A daemon thread that sends SIGTERM to this process once the process that started it is gone.
 
@@ -215,7 +221,7 @@ class ParentWatch:
                 self.reason = reason
                 sys.stderr.write(f'[parent-watch] {reason}: stopping\n')
                 sys.stderr.flush()
-                os.kill(os.getpid(), signal.SIGTERM)
+                os.kill(os.getpid(), orphan_signal())
                 return
 
 
@@ -273,7 +279,7 @@ def run_nodes(
     """
     signal.signal(signal.SIGINT, _on_stop_signal)
     signal.signal(signal.SIGTERM, _on_stop_signal)
-    set_parent_death_signal(signal.SIGTERM)
+    set_parent_death_signal(orphan_signal())
     watch = ParentWatch().start()
     # The parent may have died before the death signal was armed.
     gone = watch.gone()
