@@ -15,11 +15,12 @@ import contextlib
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import replace
 from pathlib import Path
@@ -54,10 +55,10 @@ from rrsa_hil.graph.plan import (
     node_parameters,
     nodes_for,
 )
-from rrsa_hil.graph.processes import Interrupted, Proc, StopSignals, stop_processes
+from rrsa_hil.graph.processes import Interrupted, Proc, StopSignals, die_with_parent, stop_processes
 from rrsa_hil.graph.progress import describe_exit, last_error, log_lines, recorder_progress
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.envvars import EXECUTOR_ENV, LAUNCHER_PID_ENV
+from rrsa_msgs_py.envvars import EXECUTOR_ENV, LAUNCHER_PID_ENV, ORPHAN_KILL_ENV
 from rrsa_msgs_py.exit_codes import ExitCode, describe
 
 #: Domains the launcher tries, when it picks one, before it gives up on finding one without nodes.
@@ -247,13 +248,27 @@ class GraphRun:
             cmd = command(LIVE_VIEW, live_params)
             with self._spawning():
                 log = open(logs / f'{LIVE_VIEW}.log', 'wb')  # noqa: SIM115 - closed in stop()
-                p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                p = subprocess.Popen(
+                    cmd,
+                    env=self.env,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                    preexec_fn=self._orphan_death(),
+                )
                 self.live = Proc(LIVE_VIEW, p, log)
             self.log(f'live view on ws://localhost:{opts.live} (Foxglove: Open connection)')
         for name, cmd in self.commands():
             with self._spawning():
                 log = open(logs / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
-                p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                p = subprocess.Popen(
+                    cmd,
+                    env=self.env,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                    preexec_fn=self._orphan_death(),
+                )
                 self.procs.append(Proc(name, p, log))
         how = ' '.join(self.commands()[-1][1][:3])
         what = ', '.join(p.name for p in self.procs)
@@ -264,6 +279,14 @@ class GraphRun:
             what += f' ({COMPOSED}: {loop} in one process)'
         self.log(f'started {what} ({how} ...)' + (f', paced at {opts.rate:g} x real time' if opts.rate else ''))
         return self
+
+    def _orphan_death(self) -> Callable[[], None]:
+        """The kernel's parent-death signal, armed before a node's process imports anything: killed
+        while it still starts up (seconds on a loaded machine), the launcher's nodes leave with it
+        (SIGTERM: nothing to save yet; SIGKILL with ``RRSA_ORPHAN_KILL=1``, the bench's). The node's
+        own stop handling (``rrsa_msgs_py.lockstep.run_nodes``) arms the same signal again."""
+        kill = self.env.get(ORPHAN_KILL_ENV) == '1'
+        return die_with_parent(signal.SIGKILL if kill else signal.SIGTERM)
 
     def write_params(self) -> None:
         """The nodes' parameter file of the run (``params.yaml``: what the bag's ``rrsa_params.yaml`` copies)."""
