@@ -306,7 +306,9 @@ def test_the_run_with_injected_messages_completes_with_the_engine_data(injected:
     assert all(i['subscribers'] == len(fk.HIL_INPUTS[i['topic']]) + 1 for i in inj)  # receivers + recorder
     assert all(i['clock'] >= INJECT_TRIGGER for i in inj)
     n = injected['cfg'].n_steps
-    sig, found = fk.loop_view(injected['bag'], [(i['topic'], bytes.fromhex(i['raw'])) for i in inj])
+    # Nothing to skip: the bag holds the loop's own messages only, one valid message per step (loop_view
+    # asserts it), so none of the injected ones (a NaN, a stale or duplicate stamp, a foreign layout).
+    sig, found = fk.loop_view(injected['bag'], [])
     fk.assert_signals_match(engine(1.0).signals, sig, n)
     # The bag holds the loop's own messages only: the recorder drops the foreign node's (by its
     # writer's GID) and counts them in its stats.

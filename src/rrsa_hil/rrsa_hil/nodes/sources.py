@@ -8,9 +8,10 @@ whose ``publisher_gid`` names the writer. The graph (``get_publishers_info_by_to
 is one of :data:`OWN_NODES` (in the root namespace), and dropped otherwise. Each foreign writer is
 named once in the log; :attr:`SourceFilter.foreign` counts what was dropped per writer.
 
-A writer the graph does not know yet (its discovery is a few microseconds behind its first data) is
-looked up again for up to :data:`LEARN_WAIT_S`; one still unknown then is not of the run (every node
-of the run is matched before step 0: the start gate).
+A writer the graph does not know yet (its discovery can be behind its first data) is looked up
+again for up to :data:`LEARN_WAIT_S`; a message of one still unknown then (no node name yet) is kept,
+and its writer asked about again on its next message: a run's own data is never dropped for the
+graph's lag (a foreign writer's first messages may get through that way, within 0.2 s of its start).
 
 Cost: one take is about 5 us (rclpy's is 1 to 2 us): a few tens of us per step for the recorder.
 """
@@ -44,6 +45,8 @@ OWN_NODES = frozenset(
 )
 #: How long a writer the graph does not know yet is looked up again, s.
 LEARN_WAIT_S = 0.2
+#: How rmw names a writer's node before it knows it.
+_UNKNOWN = '_NODE_NAME_UNKNOWN_'
 #: ``RCL_RET_OK``.
 _OK = 0
 #: Bytes of a GID compared (``RMW_GID_STORAGE_SIZE`` of Jazzy).
@@ -166,15 +169,20 @@ class SourceFilter:
         while True:
             for i in self.node.get_publishers_info_by_topic(topic):
                 g = bytes(i.endpoint_gid)[:GID_BYTES]
-                if g in self._known:
+                # The graph may know a writer before its node's name (rmw's "_NODE_NAME_UNKNOWN_"): not yet.
+                if g in self._known or i.node_name.startswith(_UNKNOWN):
                     continue
                 ns = i.node_namespace
                 self._names[g] = f'{ns.rstrip("/")}/{i.node_name}'
                 self._known[g] = ns == '/' and i.node_name in self.own
-            if gid in self._known or time.monotonic() >= deadline:
+            if gid in self._known:
                 break
+            if time.monotonic() >= deadline:
+                # Still no node name: kept, not remembered (asked again on its next message). Losing a
+                # node's first /parameter_events while the graph catches up would lose the run's data.
+                return True
             time.sleep(0.005)
-        own = self._known.setdefault(gid, False)
+        own = self._known[gid]
         if not own:
             name = self._names.get(gid, 'a publisher the graph does not know')
             self._names.setdefault(gid, name)
