@@ -9,7 +9,6 @@ command (```rrsa identify```), are left to the fenced blocks.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 import re
@@ -138,11 +137,10 @@ def _parse_bench(args: list[str]) -> str | None:
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    parser = getattr(mod, 'build_parser', None)
-    if parser is None:
+    parse = getattr(mod, 'parse_args', None)
+    if parse is None:
         return None  # before bench.py took argparse: any flag list is read by hand
-    ap: argparse.ArgumentParser = parser()
-    ap.parse_args(args)
+    parse(args)
     return None
 
 

@@ -4,7 +4,8 @@ Step k: publishes /rrsa/measured(k) (theta_out, speed, RRSA torque), /bench/load
 and /rrsa/current(k) from its state; on /kollmorgen/current(k) and /rrsa/reference(k) it
 checks the interlocks and advances to k+1. A damping change accepted while step k is in
 progress acts from step k+1 (outputs and dynamics) and is announced on /bench/damping
-stamped with that step.
+stamped with that step; a change of another bench parameter (``interlocks``, a limit) is no damping
+event.
 
 On an interlock trip at step k the current is forced to zero, the piston is brought to rest, the
 cause and the step go out on /diagnostics at ERROR (values ``trip_cause``, ``trip_step``,
@@ -49,9 +50,13 @@ class BenchStep:
         change = None
         new = self.take()
         if new is not None:
-            change = (self.plant.params.damping, new.damping)
+            old = self.plant.params.damping
             self.plant.set_params(new)
             self.interlock.params = new
+            # An event only for a new damping: another bench parameter (interlocks, limits) changes
+            # nothing the damping's readers see, and a "1500 -> 1500" event would read as a change.
+            if new.damping != old:
+                change = (old, new.damping)
         b = self.plant.output()
         v, i = self.values, self.i_meas
         v[i[0]], v[i[1]], v[i[2]] = b.theta_out, b.omega_out, b.rrsa_torque

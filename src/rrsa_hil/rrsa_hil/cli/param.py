@@ -20,8 +20,6 @@ from __future__ import annotations
 import argparse
 import atexit
 import contextlib
-import fcntl
-import json
 import math
 import os
 import re
@@ -308,29 +306,25 @@ def run_domain(run: str) -> int:
 
 def running_graphs() -> list[tuple[str, int]]:
     """(run folder, ROS domain) of every graph the run script runs on this machine now: the domain
-    locks that are held, and the run folders their holders wrote into them."""
+    locks that are held (``/proc/locks``: looked at, never taken, so no run starting meanwhile is
+    kept off its domain) and the run folders their holders wrote into them."""
     # lazy: as above.
-    from rrsa_hil.graph.outdir import read_marker
+    from rrsa_hil.graph.domain import RECORD_BYTES, flock_holders
+    from rrsa_hil.graph.outdir import read_marker  # lazy: as above
 
     found = []
     for lock in sorted(Path('/tmp').glob('rrsa-domain-*.lock')):  # noqa: S108 - the machine-wide locks of graph.domain
+        if not flock_holders(str(lock)):
+            continue  # nobody holds it: no run on that domain
         try:
-            with open(lock) as fh:
-                try:
-                    fcntl.flock(fh, fcntl.LOCK_SH | fcntl.LOCK_NB)
-                except OSError:
-                    text = fh.read()
-                else:
-                    continue  # nobody holds it: no run on that domain
+            with open(lock, 'rb') as fh:
+                text = fh.read(RECORD_BYTES).decode(errors='replace')
         except OSError:
             continue
-        try:
-            holder = json.loads(text)
-        except ValueError:
-            continue  # a test's lock, or a lock of a launcher that wrote nothing into it
-        out = holder.get('out') if isinstance(holder, dict) else None
-        if not isinstance(out, str):
-            continue
+        m = re.match(r'pid \d+ --out (.+?)\s*$', text.strip('\0 \n'))
+        if m is None:
+            continue  # a test's lock, or a holder that names no run folder
+        out = m.group(1)
         marker = read_marker(Path(out))
         if marker is not None and isinstance(marker.get('ros_domain'), int) and _alive(marker.get('pid')):
             found.append((out, int(marker['ros_domain'])))

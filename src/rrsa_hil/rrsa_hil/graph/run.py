@@ -16,11 +16,12 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import replace
 from pathlib import Path
@@ -32,7 +33,16 @@ from rrsa_hil.bag.repair import copy_atomic
 from rrsa_hil.bag.runfiles import BAG_DIR, LOGS_DIR, PARAMS_FILE, STATS_FILE
 from rrsa_hil.config.run import RunConfig
 from rrsa_hil.errors import HilError
-from rrsa_hil.graph.domain import DomainBusy, absent_nodes, nodes_on_domain, parse_domain_id, pick_domain, set_discovery
+from rrsa_hil.graph.domain import (
+    DomainBusy,
+    DomainHold,
+    absent_nodes,
+    hold_domain,
+    nodes_on_domain,
+    parse_domain_id,
+    pick_domain,
+    set_discovery,
+)
 from rrsa_hil.graph.fastdds import fastdds_profile
 from rrsa_hil.graph.options import GraphOptions
 from rrsa_hil.graph.outdir import OUT_LOCK, RUN_MARKER, claim_out, record_domain
@@ -46,10 +56,10 @@ from rrsa_hil.graph.plan import (
     node_parameters,
     nodes_for,
 )
-from rrsa_hil.graph.processes import Interrupted, Proc, StopSignals, stop_processes
+from rrsa_hil.graph.processes import Interrupted, Proc, StopSignals, die_with_parent, stop_processes
 from rrsa_hil.graph.progress import describe_exit, last_error, log_lines, recorder_progress
 from rrsa_msgs_py import contract as C
-from rrsa_msgs_py.envvars import EXECUTOR_ENV, LAUNCHER_PID_ENV
+from rrsa_msgs_py.envvars import EXECUTOR_ENV, LAUNCHER_PID_ENV, ORPHAN_KILL_ENV
 from rrsa_msgs_py.exit_codes import ExitCode, describe, run_script_code
 
 #: The bench emulator's per-tick log in the run's logs folder (``--bench emulator``).
@@ -152,7 +162,8 @@ class GraphRun:
             self.env['ROS_DOMAIN_ID'] = str(options.domain)
         self.quiet = quiet
         self.procs: list[Proc] = []
-        self._lock: IO[str] | None = None
+        #: The run's hold on its domain (:func:`~rrsa_hil.graph.domain.hold_domain`), from before the domain's check to the end.
+        self._lock: DomainHold | None = None
         #: The lock of ``out`` (:func:`claim_out`), held from the start to the end of the run.
         self._out_lock: IO[str] | None = None
         #: Loop nodes that left by themselves with their run complete (not a failure).
@@ -245,13 +256,27 @@ class GraphRun:
             cmd = command(LIVE_VIEW, live_params)
             with self._spawning():
                 log = open(logs / f'{LIVE_VIEW}.log', 'wb')  # noqa: SIM115 - closed in stop()
-                p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                p = subprocess.Popen(
+                    cmd,
+                    env=self.env,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                    preexec_fn=self._orphan_death(),
+                )
                 self.live = Proc(LIVE_VIEW, p, log)
             self.log(f'live view on ws://localhost:{opts.live} (Foxglove: Open connection)')
         for name, cmd in self.commands():
             with self._spawning():
                 log = open(logs / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
-                p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                p = subprocess.Popen(
+                    cmd,
+                    env=self.env,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                    preexec_fn=self._orphan_death(),
+                )
                 self.procs.append(Proc(name, p, log))
         if opts.bench is not None:
             self._bring_up_bench_io()
@@ -280,7 +305,9 @@ class GraphRun:
             cmd += ['--lockstep-check', '--fault-time', '1000']
         with self._spawning():
             log = open(logs / 'bench_emulator.log', 'wb')  # noqa: SIM115 - closed in stop()
-            p = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            p = subprocess.Popen(
+                cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=self._orphan_death()
+            )
             self.emulator = Proc('bench_emulator', p, log)
         t0 = time.monotonic()
         while True:
@@ -308,6 +335,14 @@ class GraphRun:
                 msg = f'bench_io: {why}' if why else f'bench_io: {transition} failed: {r.stderr.strip() or r.returncode}'
                 raise HilError(msg)
             self.log(f'bench_io: {transition} done ({C.NODE_BENCH_IO} talks to {self.bench_url})')
+
+    def _orphan_death(self) -> Callable[[], None]:
+        """The kernel's parent-death signal, armed before a node's process imports anything: killed
+        while it still starts up (seconds on a loaded machine), the launcher's nodes leave with it
+        (SIGTERM: nothing to save yet; SIGKILL with ``RRSA_ORPHAN_KILL=1``, the bench's). The node's
+        own stop handling (``rrsa_msgs_py.lockstep.run_nodes``) arms the same signal again."""
+        kill = self.env.get(ORPHAN_KILL_ENV) == '1'
+        return die_with_parent(signal.SIGKILL if kill else signal.SIGTERM)
 
     def write_params(self) -> None:
         """The nodes' parameter file of the run (``params.yaml``: what the bag's ``rrsa_params.yaml`` copies)."""
@@ -357,7 +392,10 @@ class GraphRun:
         if self.options.domain is not None:
             dom = self.options.domain
             self.env['ROS_DOMAIN_ID'] = str(dom)
-            self.log(f'ROS_DOMAIN_ID={dom} (given)')
+            # The lock first: two runs started at the same moment both pass a check of the domain.
+            self._lock = hold_domain(dom, self.local, GRAPH_NODES, str(self.out))
+            how = 'given' if self._lock.handed_by is None else f'given, held for this run by pid {self._lock.handed_by}'
+            self.log(f'ROS_DOMAIN_ID={dom} ({how})')
             record_domain(self.out, dom)
             found = self._others()
             if found:
@@ -368,27 +406,23 @@ class GraphRun:
                 )
                 raise DomainBusy(msg)
             return
-        busy: list[IO[str]] = []  # held while we look further, so that no other ID repeats
+        busy: list[DomainHold] = []  # held while we look further, so that no other ID repeats
         try:
             for _ in range(DOMAIN_TRIES):
                 picked, fh = pick_domain()
+                hold = hold_domain(picked, self.local, GRAPH_NODES, str(self.out), fh)
                 self.env['ROS_DOMAIN_ID'] = str(picked)
                 found = self._others()
                 if not found:
-                    self._lock = fh
-                    # Who holds the domain, for `rrsa param` to find a running graph by itself.
-                    fh.seek(0)
-                    fh.truncate()
-                    fh.write(json.dumps({'pid': os.getpid(), 'out': str(self.out.resolve())}) + '\n')
-                    fh.flush()
+                    self._lock = hold
                     self.log(f'ROS_DOMAIN_ID={picked} (picked)')
                     record_domain(self.out, picked)
                     return
-                busy.append(fh)
+                busy.append(hold)
                 self.log(f'ROS domain {picked} has nodes of another run alive ({", ".join(found)}): picking another')
         finally:
-            for fh in busy:
-                fh.close()
+            for held in busy:
+                held.close()
         msg = f'nodes of other runs are alive on {DOMAIN_TRIES} ROS domains in a row; stop them (ros2 node list names them)'
         raise DomainBusy(msg)
 

@@ -49,6 +49,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
+from rrsa_hil.nodes.ws_close import CloseFrameRelay
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
 from rrsa_msgs_py.lockstep import run_node
@@ -296,9 +297,15 @@ class LiveViewNode(Node):
         }
         self.log_channel = foxglove.channels.LogChannel(LOG_TOPIC)
         self.server: WebSocketServer | None = None
+        self.relay: CloseFrameRelay | None = None
         try:
-            self.server = foxglove.start_server(name='rrsa live view', host=host, port=port)
+            # The SDK's server on a free local port; clients connect to the relay on host:port, which
+            # ends each connection with a close frame that has a status (the SDK's has none).
+            self.server = foxglove.start_server(name='rrsa live view', host='127.0.0.1', port=0)
+            self.relay = CloseFrameRelay(host, port, self.server.port)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types (port in use, bad host)
+            if self.server is not None:
+                self.server.stop()
             msg = f'cannot serve on {host}:{port}: {exc}'
             raise ParameterError(msg) from None
         self.entries: list[tuple[Any, Any, Callable[[bytes], None]]] = []
@@ -309,9 +316,16 @@ class LiveViewNode(Node):
             sub = self.create_subscription(spec.msg_class, topic, cb, LIVE_QOS, raw=True)
             self.entries.append((sub, spec.msg_class, cb))
         self.get_logger().info(
-            f'Foxglove WebSocket server on ws://{host}:{self.server.port} ({len(self.channels)} channels, '
+            # Every channel advertised: the signals' and the log's (a client counts them all).
+            f'Foxglove WebSocket server on ws://{host}:{self.relay.port} ({self.advertised} channels: '
+            f'{len(self.channels)} of signals and {LOG_TOPIC}, '
             f'{C.STEP_HZ / self.signals.every:g} Hz of simulated time)'
         )
+
+    @property
+    def advertised(self) -> int:
+        """Channels the server advertises to a client: the signals' and the log's."""
+        return len(self.channels) + 1
 
     def _emit(self, messages: list[LiveMessage]) -> None:
         for m in messages:
@@ -375,6 +389,10 @@ class LiveViewNode(Node):
         if server is not None:
             server.stop()
             self.server = None
+        relay = getattr(self, 'relay', None)
+        if relay is not None:
+            relay.close()  # every client gets its close frame (1001, going away)
+            self.relay = None
         super().destroy_node()
 
 

@@ -166,7 +166,7 @@ def _waitset_loop(
         entries = []
         for name, sub, cb in fast:
             stack.enter_context(sub.handle)
-            take = sub.handle.take_message
+            take = getattr(sub, 'rrsa_take', None) or sub.handle.take_message  # fast_subscription(take=)
             if PROFILE is not None:
                 take = PROFILE.timed(name, 'take', take)
                 cb = PROFILE.timed(name, 'record' if name == C.NODE_RECORDER else 'callback', cb)
