@@ -20,7 +20,58 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from rrsa_msgs_py.jit import njit
+
 from .bench import BenchParams
+
+#: Trip causes by the code :func:`interlock_step` returns (0: no trip).
+CAUSES = ('', 'non_finite', 'saturation', 'load_cell', 'tracking')
+#: Warning bits of :func:`interlock_step`'s result (``code + 8 * bits``).
+WARN_SATURATED, WARN_LOAD_CELL, WARN_TRACKING = 1, 2, 4
+WARNINGS = {
+    WARN_SATURATED: 'Kollmorgen current saturated',
+    WARN_LOAD_CELL: 'load cell near full scale',
+    WARN_TRACKING: 'tracking error near limit',
+}
+
+
+def thresholds(p: BenchParams) -> np.ndarray:
+    """The kernel's thresholds: armed (1/0), saturation trip time (s), full scale (N), tracking limit
+    (rad), warn fraction."""
+    return np.array(
+        [1.0 if p.interlocks else 0.0, p.saturation_trip_time, p.load_cell_full_scale, p.tracking_limit, p.warn_fraction]
+    )
+
+
+@njit(cache=True)
+def interlock_step(
+    th: np.ndarray, sat_steps: np.ndarray, dt: float, current: float, request: float, theta_ref: float, theta_out: float,
+    load_cell: float,
+) -> int:  # fmt: skip  # pragma: no cover - compiled
+    """One step of the interlock logic (:meth:`Interlock.check` before a trip): trip cause code
+    (index of :data:`CAUSES`) plus 8 times the warning bits; ``sat_steps[0]`` counts saturated steps."""
+    # One finiteness test per step (the sum is non-finite iff a term is, or on overflow).
+    if not math.isfinite(current + request + theta_ref + theta_out + load_cell):
+        return 1
+    saturated = abs(request) > abs(current)
+    sat_steps[0] = sat_steps[0] + 1 if saturated else 0
+    warn = WARN_SATURATED if saturated else 0
+    if th[0] == 0.0:
+        return 8 * warn
+    if sat_steps[0] * dt > th[1]:
+        return 2
+    if abs(load_cell) > th[2]:
+        return 3
+    err = abs(theta_ref - theta_out)
+    if err > th[3]:
+        return 4
+    if abs(load_cell) > th[4] * th[2]:
+        warn |= WARN_LOAD_CELL
+    if err > th[4] * th[3]:
+        warn |= WARN_TRACKING
+    return 8 * warn
 
 
 @dataclass(frozen=True)
@@ -42,23 +93,55 @@ class Interlock:
     """Step-by-step interlock state; :meth:`check` once per step."""
 
     def __init__(self, params: BenchParams, dt: float) -> None:
-        self.params = params
         self.full_scale = params.load_cell_full_scale
         self.dt = dt
-        self.saturated_steps = 0
+        #: Saturated steps in a row, the array the kernel counts in.
+        self.sat_steps = np.zeros(1, dtype=np.int64)
         self.trip: Trip | None = None
         self.warnings: set[str] = set()
+        self.params = params
+
+    @property
+    def params(self) -> BenchParams:
+        return self._params
+
+    @params.setter
+    def params(self, p: BenchParams) -> None:
+        self._params = p
+        self.thresholds = thresholds(p)
+        self.thresholds[2] = self.full_scale  # the full scale the interlock was armed with
+
+    @property
+    def saturated_steps(self) -> int:
+        return int(self.sat_steps[0])
 
     def check(self, k: int, current: float, request: float, theta_ref: float, theta_out: float, load_cell: float) -> Trip | None:
         """Trip (or None) for the signals of step ``k``; warnings of this step in ``warnings``."""
-        p = self.params
         if self.warnings:
             self.warnings = set()
         if self.trip is not None:
             return self.trip
+        r = interlock_step(
+            self.thresholds, self.sat_steps, self.dt, float(current), float(request), float(theta_ref), float(theta_out),
+            float(load_cell),
+        )  # fmt: skip
+        code, bits = r % 8, r // 8
+        for bit, text in WARNINGS.items():
+            if bits & bit:
+                self.warnings.add(text)
+        if code == 0:
+            return None
+        return self.trip_of(code, k, current, request, theta_ref, theta_out, load_cell)
+
+    def trip_of(
+        self, code: int, k: int, current: float, request: float, theta_ref: float, theta_out: float, load_cell: float
+    ) -> Trip:
+        """The trip of cause ``code`` (of :data:`CAUSES`) at step ``k`` with that step's signals, its
+        sentence for the operator; the interlock stays tripped."""
+        p = self.params
         t = k * self.dt
-        # One finiteness test per step (the sum is non-finite iff a term is, or on overflow).
-        if not math.isfinite(current + request + theta_ref + theta_out + load_cell):
+        cause = CAUSES[code]
+        if cause == 'non_finite':
             values = {
                 'Kollmorgen current': current,
                 'current request': request,
@@ -67,32 +150,16 @@ class Interlock:
                 'load cell': load_cell,
             }
             bad = [name for name, v in values.items() if not math.isfinite(v)] or ['sum of inputs']
-            return self._trip('non_finite', k, t, f'non-finite {", ".join(bad)}')
-        saturated = abs(request) > abs(current)
-        self.saturated_steps = self.saturated_steps + 1 if saturated else 0
-        if saturated:
-            self.warnings.add('Kollmorgen current saturated')
-        if not p.interlocks:
-            return None
-        if self.saturated_steps * self.dt > p.saturation_trip_time:
-            return self._trip(
-                'saturation',
-                k,
-                t,
+            detail = f'non-finite {", ".join(bad)}'
+        elif cause == 'saturation':
+            detail = (
                 f'Kollmorgen current saturated for '
-                f'{self.saturated_steps * self.dt * 1e3:.1f} ms (limit {p.saturation_trip_time * 1e3:.0f} ms)',
+                f'{self.saturated_steps * self.dt * 1e3:.1f} ms (limit {p.saturation_trip_time * 1e3:.0f} ms)'
             )
-        if abs(load_cell) > self.full_scale:
-            return self._trip('load_cell', k, t, f'load cell {load_cell:.0f} N beyond full scale {self.full_scale:.0f} N')
-        err = abs(theta_ref - theta_out)
-        if err > p.tracking_limit:
-            return self._trip('tracking', k, t, f'tracking error {err:.3f} rad beyond {p.tracking_limit:.3f} rad')
-        if abs(load_cell) > p.warn_fraction * self.full_scale:
-            self.warnings.add('load cell near full scale')
-        if err > p.warn_fraction * p.tracking_limit:
-            self.warnings.add('tracking error near limit')
-        return None
-
-    def _trip(self, cause: str, k: int, t: float, detail: str) -> Trip:
+        elif cause == 'load_cell':
+            detail = f'load cell {load_cell:.0f} N beyond full scale {self.full_scale:.0f} N'
+        else:
+            err = abs(theta_ref - theta_out)
+            detail = f'tracking error {err:.3f} rad beyond {p.tracking_limit:.3f} rad'
         self.trip = Trip(cause, k, t, detail)
         return self.trip

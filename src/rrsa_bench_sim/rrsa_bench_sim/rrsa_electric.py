@@ -54,6 +54,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.interpolate import RegularGridInterpolator
 
+from rrsa_msgs_py.jit import njit
 from rrsa_msgs_py.params import ParamSet, param
 
 from .errors import BenchSimError, BenchSimParameterError
@@ -375,6 +376,20 @@ class RrsaPower:
     speed: FloatArray
 
 
+@njit(cache=True)
+def delivered_force_step(mp: np.ndarray, force_cmd: float, v_rel: float, a_rel: float) -> float:  # pragma: no cover - compiled
+    """:meth:`RrsaMachine.delivered_force` of one step; ``mp`` = :attr:`RrsaMachine.kernel_params`
+    (ideal 1/0, ratio tau_gb/tau_qc, t_max, p_max, reflected mass, friction force, viscous damping)."""
+    if mp[0] != 0.0:
+        return force_cmd
+    ratio = mp[1]
+    w = abs(v_rel * ratio)
+    limit = mp[3] / w if w > 0.0 else math.inf
+    lim = min(mp[2], limit) * ratio
+    f_em = min(max(force_cmd, -lim), lim)
+    return f_em - mp[4] * a_rel - mp[5] * np.sign(v_rel) - mp[6] * v_rel
+
+
 class RrsaMachine:
     """The RRSA machine between the sprung and unsprung masses.
 
@@ -406,6 +421,19 @@ class RrsaMachine:
         self.friction_force = p.friction_torque * self.ratio
         #: Viscous drag at the suspension, Ns/m.
         self.viscous_damping = p.viscous * self.ratio**2
+        lm = self.loss_map
+        #: The parameters of :func:`delivered_force_step`.
+        self.kernel_params = np.array(
+            [
+                1.0 if lm is None else 0.0,
+                self.ratio,
+                math.inf if lm is None else lm.t_max,
+                math.inf if lm is None else lm.p_max,
+                self.reflected_mass,
+                self.friction_force,
+                self.viscous_damping,
+            ]
+        )
 
     def current_for_force(self, force: npt.ArrayLike) -> FloatArray:
         """Current (A) for a force F (N): ``F tau_qc / (tau_gb kT)`` (docs/modelling.md)."""
@@ -452,6 +480,9 @@ class RrsaMachine:
         viscous drag ``c_v v_rel`` (all referred to the suspension, opposing the relative
         motion; no stiction: at v_rel = 0 the friction term is 0). ``a_rel`` in m/s^2.
         """
+        if type(force_cmd) is float and type(v_rel) is float and type(a_rel) is float:
+            # One step of a node: the kernel the engine's fused loop runs.
+            return np.float64(delivered_force_step(self.kernel_params, force_cmd, v_rel, a_rel))  # type: ignore[return-value]
         if self.ideal:
             f, _, _ = np.broadcast_arrays(
                 np.asarray(force_cmd, dtype=float), np.asarray(v_rel, dtype=float), np.asarray(a_rel, dtype=float)

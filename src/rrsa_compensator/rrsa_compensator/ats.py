@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 import scipy.signal as sig
 
-from rrsa_msgs_py.lti import DiscreteLti
+from rrsa_msgs_py.jit import njit
+from rrsa_msgs_py.lti import DiscreteLti, lti_step1
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,58 @@ class AtsSettings:
     ridge: float
 
 
+#: Layout of :attr:`AtsCompensator.fstate`: applied (3), ramp (3), fitted coefficients (3), the filtered
+#: command of the two steps before (2), the twice-filtered rotation of the two steps before (2).
+F_APPLIED, F_RAMP, F_COEF, F_CMD_PREV, F_Y_PREV = 0, 3, 6, 9, 11
+#: Layout of :attr:`AtsCompensator.istate`: ramp steps left, steps observed, steps since a saturated
+#: current, rows fitted; then the settings window, update period, holdoff (steps).
+I_RAMP_LEFT, I_STEPS, I_SINCE_SAT, I_ROWS, I_WINDOW, I_EVERY, I_HOLDOFF = range(7)
+
+
+@njit(cache=True)
+def ats_command(
+    fs: np.ndarray, fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fd: np.ndarray, fx: np.ndarray, ist: np.ndarray,
+    dt: float, theta_ref: float,
+) -> float:  # fmt: skip  # pragma: no cover - compiled
+    """:meth:`AtsCompensator.command` on its state arrays."""
+    if ist[0] > 0:
+        ist[0] -= 1
+        for j in range(3):
+            # the last step lands on the fit exactly, not on a sum of increments
+            fs[j] = fs[j] + fs[3 + j] if ist[0] else fs[6 + j]
+    a0, a1, a2 = fs[0], fs[1], fs[2]
+    xf = lti_step1(fa, fb, fc, fd, fx[0], theta_ref)
+    x1, x2 = fs[9], fs[10]
+    fs[9] = xf
+    fs[10] = x1
+    return a0 * theta_ref + a1 * (xf - x1) / dt + a2 * (xf - 2.0 * x1 + x2) / (dt * dt)
+
+
+@njit(cache=True)
+def ats_observe(
+    fs: np.ndarray, fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fd: np.ndarray, fx: np.ndarray, ist: np.ndarray,
+    reg: np.ndarray, rhs: np.ndarray, dt: float, u: float, theta_out: float, saturated: bool,
+) -> bool:  # fmt: skip  # pragma: no cover - compiled
+    """:meth:`AtsCompensator.observe` on its state arrays, up to the fit: True when a fit is due now."""
+    uf = lti_step1(fa, fb, fc, fd, fx[1], u)
+    y1 = lti_step1(fa, fb, fc, fd, fx[2], theta_out)
+    y2 = lti_step1(fa, fb, fc, fd, fx[3], y1)
+    p1, p2 = fs[11], fs[12]
+    fs[11] = y2
+    fs[12] = p1
+    ist[1] += 1
+    ist[2] = 0 if saturated else ist[2] + 1
+    window = ist[4]
+    if ist[1] > 2 and ist[2] >= ist[6]:
+        row = ist[3] % window
+        reg[row, 0] = y1
+        reg[row, 1] = (y2 - p1) / dt
+        reg[row, 2] = (y2 - 2.0 * p1 + p2) / (dt * dt)
+        rhs[row] = uf
+        ist[3] += 1
+    return ist[3] >= window and ist[1] % ist[5] == 0
+
+
 class AtsCompensator:
     """Online ATS: :meth:`command` gives this step's u; :meth:`observe` feeds the fit.
 
@@ -122,6 +175,10 @@ class AtsCompensator:
     base's feed-forward (Bessel times the plant's inverse) turns into a current spike: ISO-B 70 km/h,
     10 s, bench at 0 / 5000 Ns/m, J2 1.95 / 2.96 % with the current saturated 2.0 / 1.1 % of the
     steps; ramped 0.44 / 1.19 %, 0.03 / 0 % (the inverse base: 0.81 / 1.57 % either way).
+
+    The per-step work is two compiled kernels (:func:`ats_command`, :func:`ats_observe`) on the state
+    arrays :attr:`fstate`, :attr:`istate`, :attr:`filter_states` and the window; the engine's fused
+    loop calls the same kernels on the same arrays and hands the fit (:meth:`fit`) back to Python.
     """
 
     def __init__(self, initial: AtsCoefficients, settings: AtsSettings, dt: float) -> None:
@@ -131,59 +188,53 @@ class AtsCompensator:
         a0 = initial.as_array()
         self._scale = np.where(a0 != 0.0, a0, 1.0)
         self.ratio = np.ones(3)
-        self.coefficients = initial
-        #: The coefficients the command uses this step (a0, a1, a2): ramping to :attr:`coefficients`.
-        self.applied = initial.as_array().copy()
-        self._ramp = np.zeros(3)
-        self._ramp_left = 0
         self.updates = 0
         self.window = max(8, round(settings.window / dt))
         self.every = max(1, round(settings.update / dt))
         self.holdoff = round(HOLDOFF_S / dt)
-        self._f_cmd, self._f_u, self._f_y1, self._f_y2 = (derivative_filter(settings.filter_hz, dt) for _ in range(4))
+        self.filter = derivative_filter(settings.filter_hz, dt)
+        #: States of the four filters F: command, u, theta_out, and theta_out filtered twice.
+        self.filter_states = np.zeros((4, self.filter.n_states))
+        self.fstate = np.zeros(13)
+        self.fstate[F_APPLIED : F_APPLIED + 3] = a0
+        self.fstate[F_COEF : F_COEF + 3] = a0
+        self.istate = np.array([0, 0, self.holdoff, 0, self.window, self.every, self.holdoff], dtype=np.int64)
         self._reg = np.zeros((self.window, 3))
         self._rhs = np.zeros(self.window)
-        self._rows = 0
-        self._since_sat = self.holdoff
-        self._steps = 0
-        self._cmd_prev = [0.0, 0.0]
-        self._y_prev = [0.0, 0.0]
+
+    @property
+    def coefficients(self) -> AtsCoefficients:
+        """The coefficients of the last fit (the initial ones before it)."""
+        c = self.fstate[F_COEF : F_COEF + 3]
+        return AtsCoefficients(float(c[0]), float(c[1]), float(c[2]))
+
+    @property
+    def applied(self) -> np.ndarray:
+        """The coefficients the command uses this step (a0, a1, a2): ramping to :attr:`coefficients`."""
+        return self.fstate[F_APPLIED : F_APPLIED + 3].copy()
+
+    @property
+    def kernel_args(self) -> tuple[np.ndarray, ...]:
+        """(fstate, F's a, b, c, d, filter states, istate, window regressors, window right-hand side)."""
+        f = self.filter
+        return (self.fstate, f.a, f.b, f.c, f.d, self.filter_states, self.istate, self._reg, self._rhs)
 
     def reset(self) -> None:
         self.__init__(self.initial, self.settings, self.dt)  # type: ignore[misc]
 
     def command(self, theta_ref: float) -> float:
         """u of this step from theta_ref (rad)."""
-        if self._ramp_left > 0:
-            self._ramp_left -= 1
-            # the last step lands on the fit exactly, not on a sum of increments
-            self.applied = self.applied + self._ramp if self._ramp_left else self.coefficients.as_array()
-        a0, a1, a2 = self.applied
-        dt = self.dt
-        xf = self._f_cmd.step([theta_ref])[0]
-        x1, x2 = self._cmd_prev
-        self._cmd_prev = [xf, x1]
-        return float(a0 * theta_ref + a1 * (xf - x1) / dt + a2 * (xf - 2.0 * x1 + x2) / (dt * dt))
+        fs, fa, fb, fc, fd, fx, ist, _, _ = self.kernel_args
+        return float(ats_command(fs, fa, fb, fc, fd, fx, ist, self.dt, float(theta_ref)))
 
     def observe(self, u: float, theta_out: float, saturated: bool) -> None:
         """The ATS output of this step, the rotation it measured (rad), and whether the current saturated."""
-        uf = self._f_u.step([u])[0]
-        y1 = self._f_y1.step([theta_out])[0]
-        y2 = self._f_y2.step([y1])[0]
-        p1, p2 = self._y_prev
-        self._y_prev = [y2, p1]
-        self._steps += 1
-        self._since_sat = 0 if saturated else self._since_sat + 1
-        if self._steps > 2 and self._since_sat >= self.holdoff:
-            dt = self.dt
-            row = self._rows % self.window
-            self._reg[row, 0] = y1
-            self._reg[row, 1] = (y2 - p1) / dt
-            self._reg[row, 2] = (y2 - 2.0 * p1 + p2) / (dt * dt)
-            self._rhs[row] = uf
-            self._rows += 1
-        if self._rows >= self.window and self._steps % self.every == 0:
-            self._update()
+        if ats_observe(*self.kernel_args, self.dt, float(u), float(theta_out), bool(saturated)):
+            self.fit()
+
+    def fit(self) -> None:
+        """The window's least-squares fit (numpy), due when :func:`ats_observe` says so."""
+        self._update()
 
     def _update(self) -> None:
         s = self.settings
@@ -202,9 +253,10 @@ class AtsCompensator:
         sol = np.clip(sol, self.ratio - step, self.ratio + step)
         self.ratio = np.clip(sol, s.min_ratio, s.max_ratio)
         a = self.ratio * self._scale
-        self.coefficients = AtsCoefficients(float(a[0]), float(a[1]), float(a[2]))
-        self._ramp = (a - self.applied) / self.every
-        self._ramp_left = self.every
+        fs = self.fstate
+        fs[F_COEF : F_COEF + 3] = [float(a[0]), float(a[1]), float(a[2])]
+        fs[F_RAMP : F_RAMP + 3] = (a - fs[F_APPLIED : F_APPLIED + 3]) / self.every
+        self.istate[I_RAMP_LEFT] = self.every
         self.updates += 1
 
     def state(self) -> dict[str, Any]:
@@ -218,5 +270,5 @@ class AtsCompensator:
             'applied': [float(v) for v in self.applied],
             'ratio': [float(r) for r in self.ratio],
             'updates': self.updates,
-            'rows': self._rows,
+            'rows': int(self.istate[I_ROWS]),
         }

@@ -61,11 +61,12 @@ import scipy.signal as sig
 import yaml
 
 from rrsa_bench_sim.bench import OUTPUTS, BenchParams, linear_model
-from rrsa_msgs_py.lti import DiscreteLti, series, sos_lti
+from rrsa_msgs_py.jit import njit
+from rrsa_msgs_py.lti import DiscreteLti, lti_step1, series, sos_lti
 from rrsa_msgs_py.params import ParamSet, param
 from rrsa_msgs_py.timebase import DT
 
-from .ats import AtsCoefficients, AtsCompensator, AtsSettings, command_lti, fit_inverse
+from .ats import AtsCoefficients, AtsCompensator, AtsSettings, ats_command, ats_observe, command_lti, fit_inverse
 from .errors import CompensatorError, CompensatorParameterError
 
 DEG = 180.0 / math.pi
@@ -323,6 +324,58 @@ def ats_initial(p: ControllerParams, bench: BenchParams, damping: float) -> AtsC
     return fit_inverse(np.asarray(zb), np.asarray(pb), float(kb), p.ats_band)
 
 
+#: An absent block for the kernel (no states, unit feedthrough unused): keeps the kernel's argument types fixed.
+NO_BLOCK = (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.zeros((1, 1)), np.zeros(0))
+#: An absent ATS for the kernel.
+NO_ATS = (np.zeros(13), *NO_BLOCK[:4], np.zeros((4, 0)), np.zeros(7, dtype=np.int64), np.zeros((1, 3)), np.zeros(1))
+
+
+@njit(cache=True)
+def controller_step(
+    ref_on: bool, ra: np.ndarray, rb: np.ndarray, rc: np.ndarray, rd: np.ndarray, rx: np.ndarray,
+    ff_on: bool, fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fd: np.ndarray, fx: np.ndarray,
+    pa: np.ndarray, pb: np.ndarray, pc: np.ndarray, pd: np.ndarray, px: np.ndarray,
+    error_gain: float, lim: float,
+    delay: int, dl_meas: np.ndarray, dl_cmd: np.ndarray, dpos: np.ndarray,
+    ats_on: bool, afs: np.ndarray, afa: np.ndarray, afb: np.ndarray, afc: np.ndarray, afd: np.ndarray,
+    afx: np.ndarray, aist: np.ndarray, areg: np.ndarray, arhs: np.ndarray,
+    dt: float, theta_ref: float, theta_out: float,
+) -> tuple[float, float, bool, float, float, bool]:  # fmt: skip  # pragma: no cover - compiled
+    """:meth:`KollmorgenController.step` on the controller's state arrays: (current, request, saturated,
+    target, feed-forward, ATS fit due). The delay lines are rings of ``delay`` samples at ``dpos[0]``."""
+    if delay:
+        j = dpos[0]
+        v = dl_meas[j]
+        dl_meas[j] = theta_out
+        theta_out = v
+    u_ref = ats_command(afs, afa, afb, afc, afd, afx, aist, dt, theta_ref) if ats_on else theta_ref
+    target = lti_step1(ra, rb, rc, rd, rx, u_ref) if ref_on else u_ref
+    i_ff = lti_step1(fa, fb, fc, fd, fx, u_ref) if ff_on else 0.0
+    e = (target - theta_out) * error_gain
+    x0 = px[0]
+    u = lti_step1(pa, pb, pc, pd, px, e) + i_ff
+    sat = u > lim or u < -lim
+    if sat:
+        # anti-windup: the integral keeps its value while the error drives further into saturation
+        if (u > 0.0) == (e > 0.0):
+            px[0] = x0
+        i = lim if u > 0.0 else -lim
+    else:
+        i = u
+    fit = False
+    if ats_on:
+        fit = ats_observe(afs, afa, afb, afc, afd, afx, aist, areg, arhs, dt, u_ref, theta_out, sat)
+    if delay:
+        j = dpos[0]
+        vi, vu, vs = dl_cmd[j, 0], dl_cmd[j, 1], dl_cmd[j, 2] != 0.0
+        dl_cmd[j, 0] = i
+        dl_cmd[j, 1] = u
+        dl_cmd[j, 2] = 1.0 if sat else 0.0
+        dpos[0] = (j + 1) % delay
+        i, u, sat = vi, vu, vs
+    return i, u, sat, target, i_ff, fit
+
+
 @dataclass(frozen=True)
 class ControllerSample:
     """Controller signals at one step: current (A, saturated), current_request (A, before
@@ -355,8 +408,11 @@ class KollmorgenController:
         self._blocks = self._stepped_blocks()
         self.ats: AtsCompensator | None = None
         self._history: deque[float] = deque(maxlen=1)
-        self._meas_line: deque[float] = deque()
-        self._cmd_line: deque[tuple[float, float, bool]] = deque()
+        #: The delay lines (rings of delay_steps samples at delay_pos[0]): theta_out in; current,
+        #: request, saturated (1.0/0.0) out.
+        self.delay_meas = np.zeros(0)
+        self.delay_cmd = np.zeros((0, 3))
+        self.delay_pos = np.zeros(1, dtype=np.int64)
         self._init_kind()
         self._fill_delay_lines()
 
@@ -374,8 +430,9 @@ class KollmorgenController:
     def _fill_delay_lines(self) -> None:
         """The k samples in flight, at rest (the run starts from rest on both sides)."""
         k = self.params.delay_steps
-        self._meas_line = deque([0.0] * k)
-        self._cmd_line = deque([(0.0, 0.0, False)] * k)
+        self.delay_meas = np.zeros(k)
+        self.delay_cmd = np.zeros((k, 3))
+        self.delay_pos = np.zeros(1, dtype=np.int64)
 
     def set_params(self, params: ControllerParams) -> None:
         """New gains or a new design from the next step; the PID state is kept, a new
@@ -445,33 +502,26 @@ class KollmorgenController:
         and the sample's current, current_request and saturated are those it computed at step
         n - k (what reaches the bench now); target and feedforward are step n's.
         """
-        p = self.params
-        if p.delay_steps:
-            self._meas_line.append(theta_out)
-            theta_out = self._meas_line.popleft()
-        ats = self.ats
-        u_ref = theta_ref if ats is None else ats.command(theta_ref)
-        ref, ff = self._blocks
-        target = ref.step([u_ref])[0] if ref is not None else u_ref
-        i_ff = ff.step([u_ref])[0] if ff is not None else 0.0
         self._history.append(theta_ref)
-        e = (target - theta_out) * p.error_gain
-        x_prev = self.pid.x
-        u = self.pid.step([e])[0] + i_ff
-        lim = p.current_limit
-        sat = u > lim or u < -lim
-        if sat:
-            if (u > 0.0) == (e > 0.0):
-                self.pid.x = [x_prev[0]] + self.pid.x[1:]
-            i = lim if u > 0.0 else -lim
-        else:
-            i = u
-        if ats is not None:
-            ats.observe(u_ref, theta_out, sat)
-        if p.delay_steps:
-            self._cmd_line.append((i, u, sat))
-            i, u, sat = self._cmd_line.popleft()
+        i, u, sat, target, i_ff, fit = controller_step(*self.kernel_args(), float(theta_ref), float(theta_out))
+        if fit and self.ats is not None:
+            self.ats.fit()
         return ControllerSample(i, u, sat, target, i_ff)
+
+    def kernel_args(self) -> tuple[Any, ...]:
+        """The arguments of :func:`controller_step` before theta_ref and theta_out: the blocks and state
+        arrays this controller steps (the engine's fused loop passes the same)."""
+        p = self.params
+        ref, ff = self._blocks
+        rb = NO_BLOCK if ref is None else (ref.a, ref.b, ref.c, ref.d, ref.state)
+        fb = NO_BLOCK if ff is None else (ff.a, ff.b, ff.c, ff.d, ff.state)
+        pid = self.pid
+        ats = NO_ATS if self.ats is None else self.ats.kernel_args
+        return (
+            ref is not None, *rb, ff is not None, *fb, pid.a, pid.b, pid.c, pid.d, pid.state,
+            p.error_gain, p.current_limit, p.delay_steps, self.delay_meas, self.delay_cmd, self.delay_pos,
+            self.ats is not None, *ats, self.dt,
+        )  # fmt: skip
 
 
 def frequency_response(z: np.ndarray, pl: np.ndarray, k: float, f_hz: Any) -> np.ndarray:

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from rrsa_msgs_py.jit import njit
 from rrsa_msgs_py.params import ParamSet, param
 
 from .errors import CompensatorParameterError
@@ -50,7 +51,17 @@ def strategy_gains(p: StrategyParams, c: Any = None, c_s: Any = None) -> tuple[A
     return p.spring_stiffness, 0.0, -c
 
 
+@njit(cache=True)
+def strategy_force_step(k_defl: float, k_vs: float, k_vrel: float, deflection: float, vs: float, v_rel: float) -> float:  # pragma: no cover - compiled
+    """Force on the sprung mass of one step, N (the engine's fused loop runs this kernel too)."""
+    return k_defl * deflection + k_vs * vs + k_vrel * v_rel
+
+
 def strategy_force(gains: tuple[Any, Any, Any], deflection: Any, vs: Any, v_rel: Any) -> Any:
-    """Force on the sprung mass, N, for gains from :func:`strategy_gains`."""
+    """Force on the sprung mass, N, for gains from :func:`strategy_gains` (floats: the kernel
+    :func:`strategy_force_step`; arrays: elementwise, the same operations)."""
     k_defl, k_vs, k_vrel = gains
+    args = (k_defl, k_vs, k_vrel, deflection, vs, v_rel)
+    if all(type(a) is float for a in args):
+        return strategy_force_step(*args)
     return k_defl * deflection + k_vs * vs + k_vrel * v_rel

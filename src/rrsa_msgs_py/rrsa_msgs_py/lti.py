@@ -1,52 +1,94 @@
 """Discrete linear time-invariant blocks stepped one sample at a time.
 
-Pure numpy/scipy/stdlib. Every linear block of the installation (quarter car, bench plant, PID,
-compensators) is held as a discrete state space ``x[k+1] = A x[k] + B u[k]``,
-``y[k] = C x[k] + D u[k]``. The engine and the nodes step the same objects, one sample per
-call, so their arithmetic is identical.
+Pure numpy/scipy/numba/stdlib. Every linear block of the installation (quarter car, bench plant,
+PID, compensators) is held as a discrete state space ``x[k+1] = A x[k] + B u[k]``,
+``y[k] = C x[k] + D u[k]``, its state in a float64 array. The nodes step a block one sample per
+call (:meth:`DiscreteLti.step`); the engine's fused loops (rrsa_hil.sim.fused) call the very same
+compiled kernels (:func:`lti_output`, :func:`lti_advance`) on the very same state arrays, so their
+arithmetic is identical.
 
-Why generated code: a 4 kHz loop in CPython spends most of its time in per-call overhead;
-numpy's small matrix products cost about a microsecond each, more than the arithmetic. The
-step function is therefore generated once per matrix set as straight-line float code (the
-coefficients inlined with ``repr``, exact). The same function steps numpy arrays of
-configurations elementwise, which is how batched studies run.
+Why compiled kernels (numba, ``cache=True``; docs/performance.md): a 4 kHz loop in CPython spends
+most of its time in per-call overhead, numpy's small matrix products cost about a microsecond
+each. Each row is summed left to right over its non-zero coefficients (the order of the
+generated straight-line code the kernels replaced, so the figures of earlier runs stand), with
+no fast-math: IEEE double arithmetic, the same in Python and in the kernel.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
 
-_Step = Callable[[Sequence[Any], Sequence[Any]], tuple[list[Any], list[Any]]]
+from .jit import njit
 
 
-def _lin(row: np.ndarray, names: Sequence[str]) -> str:
-    terms = [f'{float(a)!r}*{n}' for a, n in zip(row, names) if a != 0.0]
-    return ' + '.join(terms) if terms else '0.0'
+@njit(cache=True)
+def lti_output(c: np.ndarray, d: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:  # pragma: no cover
+    """y = C x + D u (rows summed left to right over their non-zero coefficients)."""
+    for i in range(c.shape[0]):
+        s = 0.0
+        for j in range(c.shape[1]):
+            if c[i, j] != 0.0:
+                s += c[i, j] * x[j]
+        for j in range(d.shape[1]):
+            if d[i, j] != 0.0:
+                s += d[i, j] * u[j]
+        y[i] = s
 
 
-def compile_step(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> _Step:
-    """Straight-line ``(x, u) -> (x_next, y)`` for the given matrices (shapes n x n, n x m, p x n, p x m)."""
-    n, m, p = a.shape[0], b.shape[1], c.shape[0]
-    xs = [f'x{i}' for i in range(n)]
-    us = [f'u{j}' for j in range(m)]
-    lines = ['def step(x, u):']
-    if n:
-        lines.append(f'    {", ".join(xs)}, = x')
-    if m:
-        lines.append(f'    {", ".join(us)}, = u')
-    for i in range(p):
-        lines.append(f'    y{i} = {_lin(np.concatenate([c[i], d[i]]), xs + us)}')
+@njit(cache=True)
+def lti_next(a: np.ndarray, b: np.ndarray, x: np.ndarray, u: np.ndarray, xn: np.ndarray) -> None:  # pragma: no cover
+    """xn = A x + B u (xn must not be x)."""
+    for i in range(a.shape[0]):
+        s = 0.0
+        for j in range(a.shape[1]):
+            if a[i, j] != 0.0:
+                s += a[i, j] * x[j]
+        for j in range(b.shape[1]):
+            if b[i, j] != 0.0:
+                s += b[i, j] * u[j]
+        xn[i] = s
+
+
+@njit(cache=True)
+def lti_advance(a: np.ndarray, b: np.ndarray, x: np.ndarray, u: np.ndarray) -> None:  # pragma: no cover
+    """x <- A x + B u, in place."""
+    xn = np.empty(a.shape[0])
+    lti_next(a, b, x, u, xn)
+    x[:] = xn
+
+
+@njit(cache=True)
+def lti_step(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:  # pragma: no cover
+    """y = C x + D u, then x <- A x + B u."""
+    lti_output(c, d, x, u, y)
+    lti_advance(a, b, x, u)
+
+
+@njit(cache=True)
+def lti_step1(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray, u0: float) -> float:  # pragma: no cover
+    """A single-input single-output block: its output for ``u0``, then x <- A x + B u0."""
+    s = 0.0
+    for j in range(c.shape[1]):
+        if c[0, j] != 0.0:
+            s += c[0, j] * x[j]
+    if d[0, 0] != 0.0:
+        s += d[0, 0] * u0
+    n = a.shape[0]
+    xn = np.empty(n)
     for i in range(n):
-        lines.append(f'    n{i} = {_lin(np.concatenate([a[i], b[i]]), xs + us)}')
-    lines.append(f'    return [{", ".join(f"n{i}" for i in range(n))}], [{", ".join(f"y{i}" for i in range(p))}]')
-    scope: dict[str, Any] = {}
-    exec('\n'.join(lines), scope)  # noqa: S102 - source built above from float reprs only
-    step: _Step = scope['step']
-    return step
+        t = 0.0
+        for j in range(n):
+            if a[i, j] != 0.0:
+                t += a[i, j] * x[j]
+        if b[i, 0] != 0.0:
+            t += b[i, 0] * u0
+        xn[i] = t
+    x[:] = xn
+    return s
 
 
 class DiscreteLti:
@@ -64,8 +106,19 @@ class DiscreteLti:
         self.c = np.asarray(c, dtype=float).reshape(-1, n)
         self.d = np.asarray(d, dtype=float).reshape(self.c.shape[0], self.b.shape[1])
         self.dt = float(dt)
-        self._step = compile_step(self.a, self.b, self.c, self.d)
-        self.x: list[Any] = [0.0] * n
+        #: The state, shape (n,): the array the kernels step in place.
+        self.state = np.zeros(n)
+        self._u = np.zeros(self.b.shape[1])
+        self._y = np.zeros(self.c.shape[0])
+
+    @property
+    def x(self) -> list[float]:
+        """The state as a list of floats (a copy; assign to set it)."""
+        return [float(v) for v in self.state]
+
+    @x.setter
+    def x(self, values: Sequence[Any]) -> None:
+        self.state[:] = np.asarray(values, dtype=float)
 
     @property
     def n_states(self) -> int:
@@ -73,16 +126,24 @@ class DiscreteLti:
 
     def reset(self, x0: Sequence[Any] | None = None) -> None:
         """Set the state (zeros by default)."""
-        self.x = list(x0) if x0 is not None else [0.0] * self.n_states
+        self.state[:] = 0.0 if x0 is None else np.asarray(x0, dtype=float)
 
     def step(self, u: Sequence[Any]) -> list[Any]:
         """Output for input ``u`` at this sample, then advance the state one sample."""
-        self.x, y = self._step(self.x, u)
-        return y
+        uu = self._u
+        uu[:] = u
+        y = self._y
+        lti_step(self.a, self.b, self.c, self.d, self.state, uu, y)
+        return [float(v) for v in y]
 
     def peek(self, u: Sequence[Any]) -> tuple[list[Any], list[Any]]:
         """(next state, output) for ``u`` without changing the state."""
-        return self._step(self.x, u)
+        uu = np.asarray(u, dtype=float).reshape(self.b.shape[1])
+        y = np.empty(self.c.shape[0])
+        xn = np.empty(self.n_states)
+        lti_output(self.c, self.d, self.state, uu, y)
+        lti_next(self.a, self.b, self.state, uu, xn)
+        return [float(v) for v in xn], [float(v) for v in y]
 
     def dc_gain(self) -> np.ndarray:
         """Steady-state gain C (I - A)^-1 B + D, shape (p, m)."""

@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from rrsa_msgs_py.lti import DiscreteLti, zoh
+from rrsa_msgs_py.jit import njit
+from rrsa_msgs_py.lti import DiscreteLti, lti_advance, zoh
 from rrsa_msgs_py.params import ParamSet, param
 from rrsa_msgs_py.timebase import DT
 
@@ -143,6 +144,74 @@ class QcSample:
     force: Any
 
 
+#: Layout of the quarter car's parameter vector (:attr:`QuarterCar.p`) and of a step's output row.
+P_FIELDS = ('ks', 'cs', 'kt', 'ct', 'ms', 'mu', 'fz0')
+OUT_FIELDS = ('zs', 'vs', 'zu', 'vu', 'acc_s', 'acc_u', 'tyre_force')
+
+
+@njit(cache=True)
+def qc_step(
+    p: np.ndarray,
+    ac: np.ndarray,
+    bc: np.ndarray,
+    al: np.ndarray,
+    bl: np.ndarray,
+    x: np.ndarray,
+    zr: float,
+    w: float,
+    force: float,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """One step of the quarter car in place: state ``x`` (5,) of step k -> k+1 for road (zr, w) and
+    damper force ``force`` of step k; ``out`` (7,) gets the signals of step k (:data:`OUT_FIELDS`).
+    ``p``: :data:`P_FIELDS`; (ac, bc) / (al, bl): the discrete model in contact / lifted off."""
+    zs, vs, zu, vu = x[0], x[1], x[2], x[3]
+    fz0 = p[6]
+    spring = p[0] * (zs - zu) + p[1] * (vs - vu)
+    ft_lin = fz0 + p[2] * (zr - zu) + p[3] * (w - vu)
+    u = np.empty(3)
+    u[0] = w
+    u[1] = force
+    u[2] = 1.0
+    x[4] = zr
+    if ft_lin > 0.0:
+        ft = ft_lin
+        lti_advance(ac, bc, x, u)
+    else:
+        ft = 0.0
+        lti_advance(al, bl, x, u)
+    out[0] = zs
+    out[1] = vs
+    out[2] = zu
+    out[3] = vu
+    out[4] = (-spring + force) / p[4]
+    out[5] = (spring - force + ft - fz0) / p[5]
+    out[6] = ft
+
+
+@njit(cache=True)
+def qc_step_batch(
+    p: np.ndarray,
+    ac: np.ndarray,
+    bc: np.ndarray,
+    al: np.ndarray,
+    bl: np.ndarray,
+    x: np.ndarray,
+    zr: np.ndarray,
+    w: np.ndarray,
+    force: np.ndarray,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """:func:`qc_step` for each configuration j: ``x`` (5, batch), zr, w, force (batch,), out (7, batch)."""
+    xj = np.empty(5)
+    oj = np.empty(7)
+    for j in range(x.shape[1]):
+        xj[:] = x[:, j]
+        qc_step(p, ac, bc, al, bl, xj, zr[j], w[j], force[j], oj)
+        x[:, j] = xj
+        out[:, j] = oj
+
+
 class QuarterCar:
     """The quarter car stepped at ``dt`` s (default the loop step ``DT`` = 1/4000 s).
 
@@ -161,17 +230,30 @@ class QuarterCar:
             ad, bd = zoh(a, b, dt)
             blocks.append(DiscreteLti(ad, bd, out_c, np.zeros((0, 3)), dt))
         self._contact, self._lifted = blocks
-        #: [zs, vs, zu, vu, zr]: a list of floats, or an array of shape (5, batch) for a batch.
-        self.x: Any = [0.0] * 5
+        #: :data:`P_FIELDS` for the kernel.
+        self.p = np.array(
+            [
+                params.spring_stiffness,
+                params.passive_damping,
+                params.tyre_stiffness,
+                params.tyre_damping,
+                params.sprung_mass,
+                params.unsprung_mass,
+                params.static_load,
+            ]
+        )
+        #: The kernel's matrices: (A, B) in contact, then lifted off.
+        self.matrices = (self._contact.a, self._contact.b, self._lifted.a, self._lifted.b)
+        #: [zs, vs, zu, vu, zr]: shape (5,), or (5, batch) for a batch; the array the kernel steps.
+        self.x: Any = np.zeros(5)
+        self._out = np.zeros(7)
 
     def reset(self, x0: list[Any] | None = None) -> None:
-        """Back to the loaded equilibrium (or ``x0`` = [zs, vs, zu, vu, zr])."""
+        """Back to the loaded equilibrium (or ``x0`` = [zs, vs, zu, vu, zr]; arrays for a batch)."""
         if x0 is None:
-            self.x = [0.0] * 5
-        elif isinstance(x0[0], np.ndarray):
-            self.x = np.array(x0, dtype=float)  # batch: shape (5, batch)
+            self.x = np.zeros(5)
         else:
-            self.x = list(x0)
+            self.x = np.array(x0, dtype=float)  # shape (5,) or (5, batch)
 
     @property
     def deflection(self) -> Any:
@@ -190,34 +272,22 @@ class QuarterCar:
 
     def step(self, zr: Any, w: Any, force: Any) -> QcSample:
         """Signals of this step for road (zr, w) and damper force ``force``; then advance."""
-        p = self.params
-        zs, vs, zu, vu, _ = self.x
-        fz0 = p.static_load
-        spring = p.spring_stiffness * (zs - zu) + p.passive_damping * (vs - vu)
-        ft_lin = fz0 + p.tyre_stiffness * (zr - zu) + p.tyre_damping * (w - vu)
-        ft: Any
-        if isinstance(ft_lin, np.ndarray):
-            # A batch of configurations: state (5, batch), one matrix product per step.
-            contact = ft_lin > 0.0
-            xb = np.array(self.x)
-            xb[4] = zr
-            u_b = np.array([w * np.ones_like(ft_lin), force * np.ones_like(ft_lin), np.ones_like(ft_lin)])
-            xc = self._contact.a @ xb + self._contact.b @ u_b
-            if contact.all():
-                ft = ft_lin
-                self.x = xc
-            else:
-                ft = np.where(contact, ft_lin, 0.0)
-                self.x = np.where(contact, xc, self._lifted.a @ xb + self._lifted.b @ u_b)
-        else:
-            x = [zs, vs, zu, vu, zr]
-            u = [w, force, 1.0]
-            if ft_lin > 0.0:
-                ft = ft_lin
-                self.x, _ = self._contact._step(x, u)
-            else:
-                ft = 0.0
-                self.x, _ = self._lifted._step(x, u)
-        acc_s = (-spring + force) / p.sprung_mass
-        acc_u = (spring - force + ft - fz0) / p.unsprung_mass
+        if self.x.ndim == 2:
+            # A batch of configurations: state (5, batch), the same kernel per configuration.
+            nb = self.x.shape[1]
+            o = np.empty((7, nb))
+            qc_step_batch(
+                self.p,
+                *self.matrices,
+                self.x,
+                np.broadcast_to(np.asarray(zr, dtype=float), (nb,)).copy(),
+                np.broadcast_to(np.asarray(w, dtype=float), (nb,)).copy(),
+                np.broadcast_to(np.asarray(force, dtype=float), (nb,)).copy(),
+                o,
+            )
+            zs, vs, zu, vu, acc_s, acc_u, ft = o
+            return QcSample(zs, vs, zu, vu, acc_s, acc_u, ft, vs - vu, zs - zu, force)
+        out = self._out
+        qc_step(self.p, *self.matrices, self.x, float(zr), float(w), float(force), out)
+        zs, vs, zu, vu, acc_s, acc_u, ft = (float(v) for v in out)
         return QcSample(zs, vs, zu, vu, acc_s, acc_u, ft, vs - vu, zs - zu, force)

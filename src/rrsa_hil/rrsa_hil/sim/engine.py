@@ -39,9 +39,10 @@ import numpy as np
 from rrsa_bench_sim.bench import BenchPlant
 from rrsa_bench_sim.interlock import Interlock, Trip
 from rrsa_bench_sim.rrsa_electric import RrsaMachine
-from rrsa_compensator.controller import KollmorgenController
-from rrsa_compensator.strategies import strategy_force, strategy_gains
+from rrsa_compensator.controller import NO_BLOCK, KollmorgenController
+from rrsa_compensator.strategies import strategy_gains
 from rrsa_hil.config.run import RunConfig
+from rrsa_hil.sim import fused
 from rrsa_hil.sim.metrics import compute_metrics, trip_json
 from rrsa_msgs_py import contract as C
 from rrsa_qcm.quarter_car import QuarterCar
@@ -149,9 +150,33 @@ def _apply_change(cfg: RunConfig, ch: ParamChange, bench: BenchPlant | None, ctr
     raise ValueError(msg)
 
 
+#: bench_plant parameters whose change mid-run alters the sensor-noise draws of a step.
+NOISE_PARAMS = ('load_cell_noise', 'position_noise')
+
+
+def _block(blk: Any) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(present, A, B, C, D, state) of a DiscreteLti or None, for the fused loop."""
+    if blk is None:
+        z = NO_BLOCK
+        return (False, z[0], z[1], z[2], z[3], z[4])
+    return (True, blk.a, blk.b, blk.c, blk.d, blk.state)
+
+
+def _noise(bench: BenchPlant, steps: int) -> tuple[np.ndarray, float, float]:
+    """The bench's uniform [0, 1) draws for ``steps`` steps (position, then load cell, each when its
+    amplitude is above 0: the order BenchPlant.output draws them in) and the two amplitudes."""
+    p = bench.params
+    m = int(p.position_noise > 0.0) + int(p.load_cell_noise > 0.0)
+    draws = bench._rng.random(steps * m).reshape(steps, m) if m else np.zeros((steps, 0))
+    return draws, p.position_noise, p.load_cell_noise
+
+
 def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progress | None = None) -> RunResult:
     """Run the HIL loop for ``cfg.n_steps`` steps (stops early on divergence, and on an interlock trip
-    at the step that tripped: that step is the run's last, as in the graph)."""
+    at the step that tripped: that step is the run's last, as in the graph).
+
+    The steps run in :func:`rrsa_hil.sim.fused.hil_loop` on the state arrays of the core objects
+    built here; parameter changes, the ATS fit and progress run in Python between its calls."""
     n, dt = cfg.n_steps, 1.0 / cfg.fs
     road = RoadProfile(cfg.road, n, cfg.fs)
     qc = QuarterCar(cfg.quarter_car, dt)
@@ -162,7 +187,7 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     machine = RrsaMachine(cfg.rrsa)
     interlock = Interlock(cfg.bench, dt)
     trip = None
-    sig = _alloc(COMMON_SIGNALS + HIL_SIGNALS, n, None)
+    rows = np.full((len(fused.HIL_ROWS), n), np.nan)
     pending = sorted(changes, key=lambda c: c.step)
     ratio = cfg.bench.tau_bench / cfg.quarter_car.tau_qc
     tau_qc = cfg.quarter_car.tau_qc
@@ -170,59 +195,57 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
     t0 = time.perf_counter()
     diverged = False
     k = 0
-    # Local names for the hot loop.
-    s_theta_ref, s_theta_out, s_lc, s_i = sig['theta_ref'], sig['theta_out'], sig['load_cell'], sig['koll_current']
-    s_req, s_tgt, s_omr, s_omo, s_fr = (
-        sig['koll_request'],
-        sig['theta_target'],
-        sig['omega_ref'],
-        sig['omega_out'],
-        sig['rrsa_force'],
-    )
-    s_f, s_acs, s_acu, s_ft, s_vr = sig['force'], sig['acc_s'], sig['acc_u'], sig['tyre_force'], sig['v_rel']
-    s_zs, s_vs, s_zu, s_vu, s_ir, s_damp = sig['zs'], sig['vs'], sig['zu'], sig['vu'], sig['rrsa_current'], sig['damping']
-    for k in range(n):
+    last = 0
+    while k < n:
+        if pending and pending[0].step <= k:
+            # The theta_ref history a scheduled redesign replays: the run's so far.
+            hist = ctrl._history
+            hist.clear()
+            hist.extend(float(v) for v in rows[0, max(0, k - (hist.maxlen or 1)) : k])
         while pending and pending[0].step <= k:
             cfg = _apply_change(cfg, pending.pop(0), bench, ctrl)
             interlock.params = bench.params  # the interlock's thresholds are bench_plant parameters
             ctrl.observe_damping(bench.params.damping)
-        zr, w = float(zr_all[k]), float(w_all[k])
-        theta_ref = qc.theta_ref
-        b = bench.output()
-        c = ctrl.step(theta_ref, b.theta_out)
-        trip = interlock.check(k, c.current, c.current_request, theta_ref, b.theta_out, b.load_cell)
-        bench.advance(c.current)
-        force = -b.load_cell * ratio
-        q = qc.step(zr, w, force)
-        s_theta_ref[k] = theta_ref
-        s_omr[k] = (q.vs - q.vu) / tau_qc
-        s_theta_out[k] = b.theta_out
-        s_omo[k] = b.omega_out
-        s_lc[k] = b.load_cell
-        s_fr[k] = b.rrsa_force
-        s_i[k] = c.current
-        s_req[k] = c.current_request
-        s_tgt[k] = c.target
-        s_f[k] = force
-        s_acs[k] = q.acc_s
-        s_acu[k] = q.acc_u
-        s_ft[k] = q.tyre_force
-        s_vr[k] = q.v_rel
-        s_zs[k] = q.zs
-        s_vs[k] = q.vs
-        s_zu[k] = q.zu
-        s_vu[k] = q.vu
-        s_ir[k] = b.rrsa_current
-        s_damp[k] = bench.params.damping
-        if trip is not None:
+        seg_end = n if not pending else min(n, pending[0].step)
+        if progress is not None:
+            seg_end = min(seg_end, (k + C.STEP_HZ - 1) // C.STEP_HZ * C.STEP_HZ + 1)
+        noise, pos_amp, lc_amp = _noise(bench, seg_end - k)
+        seg_start = k
+        lti = bench._lti
+        enc, lcf = bench._filters['theta_out'], bench._filters['load_cell']
+        qa = qc.matrices
+        status = fused.DONE
+        while k < seg_end:
+            last, status, code = fused.hil_loop(
+                k, seg_end, seg_start, zr_all, w_all,
+                qc.p, qa[0], qa[1], qa[2], qa[3], qc.x, tau_qc,
+                lti.a, lti.b, lti.c, lti.d, lti.state, bench.params.tau_bench,
+                noise, pos_amp, lc_amp, *_block(enc), *_block(lcf),
+                ctrl.kernel_args(), interlock.thresholds, interlock.sat_steps, dt, ratio, bench.params.damping,
+                DIVERGENCE_DEFLECTION, rows,
+            )  # fmt: skip
+            if status == fused.FIT and ctrl.ats is not None:
+                ctrl.ats.fit()
+            if status in (fused.TRIP, fused.DIVERGED):
+                break
+            if progress is not None and last % C.STEP_HZ == 0:
+                progress(last, n)
+            k = last + 1
+        bench.k = last + 1
+        bench._cache = None
+        if status == fused.TRIP:
+            r = rows[:, last]
+            ix = fused.HIL_ROWS.index
+            trip = interlock.trip_of(
+                code, last, r[ix('koll_current')], r[ix('koll_request')], r[ix('theta_ref')], r[ix('theta_out')],
+                r[ix('load_cell')],
+            )  # fmt: skip
             break
-        if not abs(q.deflection) < DIVERGENCE_DEFLECTION:
+        if status == fused.DIVERGED:
             diverged = True
             break
-        if progress is not None and k % C.STEP_HZ == 0:
-            progress(k, n)
-    steps = k + 1
-    sig = {key: v[:steps] for key, v in sig.items()}
+    steps = last + 1
+    sig = {name: rows[i, :steps].copy() for i, name in enumerate(fused.HIL_ROWS)}
     sig['zr'], sig['w'] = zr_all[:steps].copy(), w_all[:steps].copy()
     # The RRSA on the bench, seen from the suspension: force on the sprung mass and its speed.
     f_eq = -sig['rrsa_force'] * ratio
@@ -255,8 +278,9 @@ def run_vehicle(
     """Run vehicle mode.
 
     ``c``, ``c_s`` and ``seeds`` (road seeds), given as arrays, broadcast together into a
-    batch of configurations stepped as one array each (shape (batch,)); signals then have
-    shape (batch, steps) and ``metrics`` is a list, one per configuration.
+    batch of configurations stepped together (shape (batch,)); signals then have
+    shape (batch, steps) and ``metrics`` is a list, one per configuration. The steps run in
+    :func:`rrsa_hil.sim.fused.vehicle_loop`; changes and progress in Python between its calls.
     """
     n, dt = cfg.n_steps, 1.0 / cfg.fs
     qc = QuarterCar(cfg.quarter_car, dt)
@@ -264,72 +288,54 @@ def run_vehicle(
     batch = None
     if c is None and c_s is None and seeds is None:
         road = RoadProfile(cfg.road, n, cfg.fs)
-        zr_all, w_all = road.signal.z, road.signal.zdot
+        zr_b, w_b = road.signal.z[None, :], road.signal.zdot[None, :]
+        nb = 1
     else:
         c_arr, cs_arr, seed_arr = np.broadcast_arrays(
             np.asarray(cfg.strategy.c if c is None else c, dtype=float),
             np.asarray(cfg.strategy.c_s if c_s is None else c_s, dtype=float),
             np.asarray(cfg.road.seed if seeds is None else seeds, dtype=int),
         )
-        batch = c_arr.size
+        batch = nb = c_arr.size
         c, c_s = c_arr.ravel().copy(), cs_arr.ravel().copy()
         roads: dict[int, RoadProfile] = {}
         for sd in np.unique(seed_arr):
             roads[int(sd)] = RoadProfile(cfg.road.replace(seed=int(sd)), n, cfg.fs)
         zr_b = np.stack([roads[int(sd)].signal.z for sd in seed_arr.ravel()])
         w_b = np.stack([roads[int(sd)].signal.zdot for sd in seed_arr.ravel()])
-        # Step-major copies for the loop (one contiguous row per step).
-        zr_all, w_all = np.ascontiguousarray(zr_b.T), np.ascontiguousarray(w_b.T)
-        qc.reset([np.zeros(batch) for _ in range(5)])
-    sig = _alloc(COMMON_SIGNALS + VEHICLE_SIGNALS, n, batch)
+    # Step-major copies for the loop (one contiguous row per step).
+    zr_all, w_all = np.ascontiguousarray(zr_b.T), np.ascontiguousarray(w_b.T)
+    x = np.zeros((5, nb))
+    rows = np.full((len(fused.VEHICLE_ROWS), nb, n), np.nan)
     pending = sorted(changes, key=lambda ch: ch.step)
-    gains = strategy_gains(cfg.strategy, c, c_s)
-    ideal = cfg.rrsa.model == 'ideal'
+    a_rel = np.zeros(nb)
+    qa = qc.matrices
     t0 = time.perf_counter()
     diverged = False
-    a_rel = 0.0
     k = 0
-    s_f, s_fc, s_acs, s_acu, s_ft, s_vr = (
-        sig['force'],
-        sig['force_cmd'],
-        sig['acc_s'],
-        sig['acc_u'],
-        sig['tyre_force'],
-        sig['v_rel'],
-    )
-    s_zs, s_vs, s_zu, s_vu = sig['zs'], sig['vs'], sig['zu'], sig['vu']
-    for k in range(n):
+    last = 0
+    while k < n:
         while pending and pending[0].step <= k:
             cfg = _apply_change(cfg, pending.pop(0), None, None)
-            gains = strategy_gains(cfg.strategy, c, c_s)
-        zr, w = zr_all[k], w_all[k]
-        x = qc.x
-        v_rel = x[1] - x[3]
-        f_cmd = strategy_force(gains, x[0] - x[2], x[1], v_rel)
-        # The machine's inertia sees the relative acceleration of the previous step (one
-        # sample of lag, 250 us): the force of this step must be known before the step.
-        force = f_cmd if ideal else machine.delivered_force(f_cmd, v_rel, a_rel)
-        q = qc.step(zr, w, force)
-        a_rel = q.acc_s - q.acc_u
-        s_fc[..., k] = f_cmd
-        s_f[..., k] = force
-        s_acs[..., k] = q.acc_s
-        s_acu[..., k] = q.acc_u
-        s_ft[..., k] = q.tyre_force
-        s_vr[..., k] = q.v_rel
-        s_zs[..., k] = q.zs
-        s_vs[..., k] = q.vs
-        s_zu[..., k] = q.zu
-        s_vu[..., k] = q.vu
-        if not np.all(np.abs(q.deflection) < DIVERGENCE_DEFLECTION):
+        gains = [np.ascontiguousarray(np.broadcast_to(np.asarray(g, dtype=float), (nb,))) for g in strategy_gains(cfg.strategy, c, c_s)]
+        seg_end = n if not pending else min(n, pending[0].step)
+        if progress is not None:
+            seg_end = min(seg_end, (k + C.STEP_HZ - 1) // C.STEP_HZ * C.STEP_HZ + 1)
+        last, status = fused.vehicle_loop(
+            k, seg_end, zr_all, w_all, qc.p, qa[0], qa[1], qa[2], qa[3], x, gains[0], gains[1], gains[2],
+            machine.kernel_params, a_rel, DIVERGENCE_DEFLECTION, rows,
+        )  # fmt: skip
+        if status == fused.DIVERGED:
             diverged = True
             break
-        if progress is not None and k % C.STEP_HZ == 0:
-            progress(k, n)
-    steps = k + 1
-    sig = {key: v[..., :steps] for key, v in sig.items()}
+        if progress is not None and last % C.STEP_HZ == 0:
+            progress(last, n)
+        k = last + 1
+    qc.reset(list(x[:, 0]) if batch is None else list(x))
+    steps = last + 1
+    sig = {name: (rows[i, 0] if batch is None else rows[i])[..., :steps].copy() for i, name in enumerate(fused.VEHICLE_ROWS)}
     if batch is None:
-        sig['zr'], sig['w'] = zr_all[:steps].copy(), w_all[:steps].copy()
+        sig['zr'], sig['w'] = zr_b[0, :steps].copy(), w_b[0, :steps].copy()
     else:
         sig['zr'], sig['w'] = zr_b[:, :steps], w_b[:, :steps]
     pw = machine.power(sig['force'], sig['v_rel'])
