@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent setup: .venv with pinned dependencies, editable packages (rrsa CLI in .venv/bin),
-# and a colcon build of the ament_python workspace into install/ (what `ros2 run` starts).
+# a colcon build of the ament_python workspace into install/ (what `ros2 run` starts), and the numba
+# kernels' compile cache.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 ROOT=$(pwd)
@@ -26,4 +27,7 @@ if [ ! -f install/setup.bash ] || [ "$want" != "$have" ]; then
     --event-handlers console_direct- >/dev/null 2>log-colcon.txt || { cat log-colcon.txt >&2; exit 1; }
   rm -f log-colcon.txt
 fi
+# Compile the engine's numba kernels into their on-disk cache now (seconds when it is current), so that
+# no run, node or timed benchmark compiles (docs/performance.md).
+MPLBACKEND=Agg .venv/bin/python -m rrsa_hil.sim.fused
 echo "$want" > .venv/.rrsa-setup-stamp

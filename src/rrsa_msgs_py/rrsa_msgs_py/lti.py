@@ -100,11 +100,12 @@ class DiscreteLti:
     """
 
     def __init__(self, a: Any, b: Any, c: Any, d: Any, dt: float) -> None:
-        self.a = np.atleast_2d(np.asarray(a, dtype=float))
+        # C-contiguous float64 matrices: the kernels' argument types stay one (one compiled version each).
+        self.a = np.ascontiguousarray(np.atleast_2d(np.asarray(a, dtype=float)))
         n = self.a.shape[0]
-        self.b = np.asarray(b, dtype=float).reshape(n, -1)
-        self.c = np.asarray(c, dtype=float).reshape(-1, n)
-        self.d = np.asarray(d, dtype=float).reshape(self.c.shape[0], self.b.shape[1])
+        self.b = np.ascontiguousarray(np.asarray(b, dtype=float).reshape(n, -1))
+        self.c = np.ascontiguousarray(np.asarray(c, dtype=float).reshape(-1, n))
+        self.d = np.ascontiguousarray(np.asarray(d, dtype=float).reshape(self.c.shape[0], self.b.shape[1]))
         self.dt = float(dt)
         #: The state, shape (n,): the array the kernels step in place.
         self.state = np.zeros(n)
