@@ -15,6 +15,9 @@ composed_to_engine_ratio: graph_composed_realtime_factor / hil_realtime_factor o
 paced_*: ``--rate 1.0 --compose all`` over ``--paced-duration`` s (default 60) of HIL iso_b_70, recorder
 with zstd, a subscriber in another process on /rrsa/measured (paced_tool_messages), the bare sleep loop's
 floor (paced_floor_late_fraction), a lateness histogram (text; PNG under ``--out``, default runs/bench).
+reference_hil_realtime_factor (with ``--reference-src DIR``, a second checkout, e.g. of the engine before
+it was compiled): that checkout's engine on the same run in a child process of this bench run, and
+hil_speedup_vs_reference, the ratio of the two.
 ``--no-graph`` skips the graph figures; ``--quick`` runs only the composed full-speed run and the paced
 run of the graph; ``--profile`` adds the profile table of each mode (CPU per step by node and kind, JSON
 key ``profile``, and as Markdown on stderr).
@@ -23,6 +26,8 @@ key ``profile``, and as Markdown on stderr).
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -30,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from rrsa_hil.config.scenario import load
-from rrsa_hil.sim.engine import realtime_factor, run, run_vehicle
+from rrsa_hil.sim.engine import run_vehicle
 
 SKYHOOK_C = (100, 200, 500, 1000, 1200, 1500, 2000, 2500, 3000)
 SKYHOOK_CS = (1000, 2000, 3000, 5000, 10000, 20000, 30000, 40000, 50000)
@@ -41,10 +46,48 @@ def _arg(name: str, default: str) -> str:
     return sys.argv[sys.argv.index(name) + 1] if name in sys.argv[:-1] else default
 
 
+#: The engine figure's run, as a program for this or another checkout's Python path: one short run first
+#: (loads the compiled kernels from their cache, imports what the run imports), then the timed 30 s run.
+HIL_RTF_PROGRAM = """
+from rrsa_hil.config.scenario import load
+from rrsa_hil.sim.engine import realtime_factor, run
+run(load('iso_b_70', {'duration': 0.1}))
+print(realtime_factor(run(load('iso_b_70', {'duration': 30.0}))))
+"""
+
+
+def hil_rtf(src: str | None = None) -> float:
+    """hil_realtime_factor of this checkout (``src`` None, in this process) or of the checkout at ``src``
+    (its src/ packages first on the Python path of a child process of this Python)."""
+    if src is None:
+        scope: dict[str, object] = {}
+        code = HIL_RTF_PROGRAM.replace('print(', 'rtf = (')
+        exec(code, scope)  # noqa: S102 - the constant program above
+        return float(scope['rtf'])  # type: ignore[arg-type]
+    root = Path(src).resolve() / 'src'
+    pkgs = sorted(str(d) for d in root.iterdir() if (d / d.name / '__init__.py').is_file())
+    if not pkgs:
+        msg = f'--reference-src {src}: no packages under {root}'
+        raise SystemExit(msg)
+    env = {**os.environ, 'PYTHONPATH': os.pathsep.join(pkgs)}
+    r = subprocess.run(
+        [sys.executable, '-c', HIL_RTF_PROGRAM], env=env, cwd=str(root.parent), capture_output=True, text=True, check=False
+    )
+    if r.returncode != 0:
+        msg = f'--reference-src {src}: its engine run failed: {r.stderr.strip().splitlines()[-1:]}'
+        raise SystemExit(msg)
+    return float(r.stdout.strip().splitlines()[-1])
+
+
 def main() -> int:
     out: dict[str, object] = {}
-    res = run(load('iso_b_70', {'duration': 30.0}))
-    out['hil_realtime_factor'] = realtime_factor(res)
+    out['hil_realtime_factor'] = hil_rtf()
+    ref_src = _arg('--reference-src', '')
+    if ref_src:
+        out['reference_hil_realtime_factor'] = hil_rtf(ref_src)
+        out['hil_speedup_vs_reference'] = round(
+            float(out['hil_realtime_factor']) / float(out['reference_hil_realtime_factor']), 2
+        )  # type: ignore[arg-type]
     cc, ss = np.meshgrid(SKYHOOK_C, SKYHOOK_CS, indexing='ij')
     t0 = time.perf_counter()
     run_vehicle(load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook'}), c=cc.ravel(), c_s=ss.ravel())

@@ -29,5 +29,5 @@ if [ ! -f install/setup.bash ] || [ "$want" != "$have" ]; then
 fi
 # Compile the engine's numba kernels into their on-disk cache now (seconds when it is current), so that
 # no run, node or timed benchmark compiles (docs/performance.md).
-MPLBACKEND=Agg .venv/bin/python -m rrsa_hil.sim.fused
+MPLBACKEND=Agg .venv/bin/python -m rrsa_hil.sim.warm
 echo "$want" > .venv/.rrsa-setup-stamp

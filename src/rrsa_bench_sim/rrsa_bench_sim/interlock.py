@@ -49,7 +49,7 @@ def thresholds(p: BenchParams) -> np.ndarray:
 def interlock_step(
     th: np.ndarray, sat_steps: np.ndarray, dt: float, current: float, request: float, theta_ref: float, theta_out: float,
     load_cell: float,
-) -> int:  # fmt: skip  # pragma: no cover - compiled
+) -> int:  # fmt: skip
     """One step of the interlock logic (:meth:`Interlock.check` before a trip): trip cause code
     (index of :data:`CAUSES`) plus 8 times the warning bits; ``sat_steps[0]`` counts saturated steps."""
     # One finiteness test per step (the sum is non-finite iff a term is, or on overflow).

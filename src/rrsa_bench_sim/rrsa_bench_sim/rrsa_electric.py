@@ -377,7 +377,7 @@ class RrsaPower:
 
 
 @njit(cache=True)
-def delivered_force_step(mp: np.ndarray, force_cmd: float, v_rel: float, a_rel: float) -> float:  # pragma: no cover - compiled
+def delivered_force_step(mp: np.ndarray, force_cmd: float, v_rel: float, a_rel: float) -> float:
     """:meth:`RrsaMachine.delivered_force` of one step; ``mp`` = :attr:`RrsaMachine.kernel_params`
     (ideal 1/0, ratio tau_gb/tau_qc, t_max, p_max, reflected mass, friction force, viscous damping)."""
     if mp[0] != 0.0:
@@ -482,7 +482,7 @@ class RrsaMachine:
         """
         if type(force_cmd) is float and type(v_rel) is float and type(a_rel) is float:
             # One step of a node: the kernel the engine's fused loop runs.
-            return np.float64(delivered_force_step(self.kernel_params, force_cmd, v_rel, a_rel))  # type: ignore[return-value]
+            return np.float64(delivered_force_step(self.kernel_params, force_cmd, v_rel, a_rel))
         if self.ideal:
             f, _, _ = np.broadcast_arrays(
                 np.asarray(force_cmd, dtype=float), np.asarray(v_rel, dtype=float), np.asarray(a_rel, dtype=float)

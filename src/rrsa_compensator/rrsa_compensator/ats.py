@@ -119,7 +119,7 @@ I_RAMP_LEFT, I_STEPS, I_SINCE_SAT, I_ROWS, I_WINDOW, I_EVERY, I_HOLDOFF = range(
 def ats_command(
     fs: np.ndarray, fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fd: np.ndarray, fx: np.ndarray, ist: np.ndarray,
     dt: float, theta_ref: float,
-) -> float:  # fmt: skip  # pragma: no cover - compiled
+) -> float:  # fmt: skip
     """:meth:`AtsCompensator.command` on its state arrays."""
     if ist[0] > 0:
         ist[0] -= 1
@@ -138,7 +138,7 @@ def ats_command(
 def ats_observe(
     fs: np.ndarray, fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fd: np.ndarray, fx: np.ndarray, ist: np.ndarray,
     reg: np.ndarray, rhs: np.ndarray, dt: float, u: float, theta_out: float, saturated: bool,
-) -> bool:  # fmt: skip  # pragma: no cover - compiled
+) -> bool:  # fmt: skip
     """:meth:`AtsCompensator.observe` on its state arrays, up to the fit: True when a fit is due now."""
     uf = lti_step1(fa, fb, fc, fd, fx[1], u)
     y1 = lti_step1(fa, fb, fc, fd, fx[2], theta_out)
@@ -214,7 +214,7 @@ class AtsCompensator:
         return self.fstate[F_APPLIED : F_APPLIED + 3].copy()
 
     @property
-    def kernel_args(self) -> tuple[np.ndarray, ...]:
+    def kernel_args(self) -> tuple[Any, ...]:
         """(fstate, F's a, b, c, d, filter states, istate, window regressors, window right-hand side)."""
         f = self.filter
         return (self.fstate, f.a, f.b, f.c, f.d, self.filter_states, self.istate, self._reg, self._rhs)
@@ -229,7 +229,8 @@ class AtsCompensator:
 
     def observe(self, u: float, theta_out: float, saturated: bool) -> None:
         """The ATS output of this step, the rotation it measured (rad), and whether the current saturated."""
-        if ats_observe(*self.kernel_args, self.dt, float(u), float(theta_out), bool(saturated)):
+        args = (*self.kernel_args, self.dt, float(u), float(theta_out), bool(saturated))
+        if ats_observe(*args):
             self.fit()
 
     def fit(self) -> None:

@@ -340,7 +340,7 @@ def controller_step(
     ats_on: bool, afs: np.ndarray, afa: np.ndarray, afb: np.ndarray, afc: np.ndarray, afd: np.ndarray,
     afx: np.ndarray, aist: np.ndarray, areg: np.ndarray, arhs: np.ndarray,
     dt: float, theta_ref: float, theta_out: float,
-) -> tuple[float, float, bool, float, float, bool]:  # fmt: skip  # pragma: no cover - compiled
+) -> tuple[float, float, bool, float, float, bool]:  # fmt: skip
     """:meth:`KollmorgenController.step` on the controller's state arrays: (current, request, saturated,
     target, feed-forward, ATS fit due). The delay lines are rings of ``delay`` samples at ``dpos[0]``."""
     if delay:
@@ -503,7 +503,8 @@ class KollmorgenController:
         n - k (what reaches the bench now); target and feedforward are step n's.
         """
         self._history.append(theta_ref)
-        i, u, sat, target, i_ff, fit = controller_step(*self.kernel_args(), float(theta_ref), float(theta_out))
+        args = (*self.kernel_args(), float(theta_ref), float(theta_out))
+        i, u, sat, target, i_ff, fit = controller_step(*args)
         if fit and self.ats is not None:
             self.ats.fit()
         return ControllerSample(i, u, sat, target, i_ff)

@@ -52,7 +52,7 @@ def strategy_gains(p: StrategyParams, c: Any = None, c_s: Any = None) -> tuple[A
 
 
 @njit(cache=True)
-def strategy_force_step(k_defl: float, k_vs: float, k_vrel: float, deflection: float, vs: float, v_rel: float) -> float:  # pragma: no cover - compiled
+def strategy_force_step(k_defl: float, k_vs: float, k_vrel: float, deflection: float, vs: float, v_rel: float) -> float:
     """Force on the sprung mass of one step, N (the engine's fused loop runs this kernel too)."""
     return k_defl * deflection + k_vs * vs + k_vrel * v_rel
 

@@ -26,7 +26,7 @@ from .jit import njit
 
 
 @njit(cache=True)
-def lti_output(c: np.ndarray, d: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:  # pragma: no cover
+def lti_output(c: np.ndarray, d: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
     """y = C x + D u (rows summed left to right over their non-zero coefficients)."""
     for i in range(c.shape[0]):
         s = 0.0
@@ -40,7 +40,7 @@ def lti_output(c: np.ndarray, d: np.ndarray, x: np.ndarray, u: np.ndarray, y: np
 
 
 @njit(cache=True)
-def lti_next(a: np.ndarray, b: np.ndarray, x: np.ndarray, u: np.ndarray, xn: np.ndarray) -> None:  # pragma: no cover
+def lti_next(a: np.ndarray, b: np.ndarray, x: np.ndarray, u: np.ndarray, xn: np.ndarray) -> None:
     """xn = A x + B u (xn must not be x)."""
     for i in range(a.shape[0]):
         s = 0.0
@@ -54,7 +54,7 @@ def lti_next(a: np.ndarray, b: np.ndarray, x: np.ndarray, u: np.ndarray, xn: np.
 
 
 @njit(cache=True)
-def lti_advance(a: np.ndarray, b: np.ndarray, x: np.ndarray, u: np.ndarray) -> None:  # pragma: no cover
+def lti_advance(a: np.ndarray, b: np.ndarray, x: np.ndarray, u: np.ndarray) -> None:
     """x <- A x + B u, in place."""
     xn = np.empty(a.shape[0])
     lti_next(a, b, x, u, xn)
@@ -62,14 +62,14 @@ def lti_advance(a: np.ndarray, b: np.ndarray, x: np.ndarray, u: np.ndarray) -> N
 
 
 @njit(cache=True)
-def lti_step(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:  # pragma: no cover
+def lti_step(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
     """y = C x + D u, then x <- A x + B u."""
     lti_output(c, d, x, u, y)
     lti_advance(a, b, x, u)
 
 
 @njit(cache=True)
-def lti_step1(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray, u0: float) -> float:  # pragma: no cover
+def lti_step1(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray, u0: float) -> float:
     """A single-input single-output block: its output for ``u0``, then x <- A x + B u0."""
     s = 0.0
     for j in range(c.shape[1]):

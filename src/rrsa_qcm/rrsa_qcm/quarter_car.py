@@ -161,7 +161,7 @@ def qc_step(
     w: float,
     force: float,
     out: np.ndarray,
-) -> None:  # pragma: no cover - compiled
+) -> None:
     """One step of the quarter car in place: state ``x`` (5,) of step k -> k+1 for road (zr, w) and
     damper force ``force`` of step k; ``out`` (7,) gets the signals of step k (:data:`OUT_FIELDS`).
     ``p``: :data:`P_FIELDS`; (ac, bc) / (al, bl): the discrete model in contact / lifted off."""
@@ -201,7 +201,7 @@ def qc_step_batch(
     w: np.ndarray,
     force: np.ndarray,
     out: np.ndarray,
-) -> None:  # pragma: no cover - compiled
+) -> None:
     """:func:`qc_step` for each configuration j: ``x`` (5, batch), zr, w, force (batch,), out (7, batch)."""
     xj = np.empty(5)
     oj = np.empty(7)

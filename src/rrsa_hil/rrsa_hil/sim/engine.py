@@ -317,7 +317,7 @@ def run_vehicle(
     while k < n:
         while pending and pending[0].step <= k:
             cfg = _apply_change(cfg, pending.pop(0), None, None)
-        gains = [np.ascontiguousarray(np.broadcast_to(np.asarray(g, dtype=float), (nb,))) for g in strategy_gains(cfg.strategy, c, c_s)]
+        gains = [np.ascontiguousarray(np.broadcast_to(np.asarray(g, float), (nb,))) for g in strategy_gains(cfg.strategy, c, c_s)]
         seg_end = n if not pending else min(n, pending[0].step)
         if progress is not None:
             seg_end = min(seg_end, (k + C.STEP_HZ - 1) // C.STEP_HZ * C.STEP_HZ + 1)

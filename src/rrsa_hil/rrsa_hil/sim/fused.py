@@ -62,10 +62,10 @@ def hil_loop(
     noise: np.ndarray, pos_amp: float, lc_amp: float,
     enc_on: bool, ea: np.ndarray, eb: np.ndarray, ec: np.ndarray, ed: np.ndarray, ex: np.ndarray,
     lcf_on: bool, la: np.ndarray, lb: np.ndarray, lc: np.ndarray, ld: np.ndarray, lx: np.ndarray,
-    ctrl: tuple,  # type: ignore[type-arg]
+    ctrl: tuple,
     th: np.ndarray, sat_steps: np.ndarray, dt: float, ratio: float, damping: float, limit: float,
     sig: np.ndarray,
-) -> tuple[int, int, int]:  # fmt: skip  # pragma: no cover - compiled
+) -> tuple[int, int, int]:  # fmt: skip
     """Steps k0 .. k1-1 of the HIL loop (schedule of rrsa_hil.sim.engine); signals into ``sig``
     (:data:`HIL_ROWS`, shape (rows, n)). ``noise``: uniform [0, 1) draws of steps n0.. (position, then
     load cell, each when its amplitude is above 0); ``ctrl``: the controller's kernel arguments;
@@ -91,7 +91,7 @@ def hil_loop(
             theta = lti_step1(ea, eb, ec, ed, ex, theta)
         if lcf_on:
             f_lc = lti_step1(la, lb, lc, ld, lx, f_lc)
-        i, req, _, target, _, fit = controller_step(*ctrl, theta_ref, theta)
+        i, req, _, target, _, fit = controller_step(*ctrl, theta_ref, theta)  # type: ignore[call-arg]
         r = interlock_step(th, sat_steps, dt, i, req, theta_ref, theta, f_lc)
         u1[0] = i
         lti_advance(ba, bb, bx, u1)
@@ -133,7 +133,7 @@ def vehicle_loop(
     qp: np.ndarray, qac: np.ndarray, qbc: np.ndarray, qal: np.ndarray, qbl: np.ndarray, x: np.ndarray,
     kd: np.ndarray, kvs: np.ndarray, kvr: np.ndarray, mp: np.ndarray, a_rel: np.ndarray, limit: float,
     sig: np.ndarray,
-) -> tuple[int, int]:  # fmt: skip  # pragma: no cover - compiled
+) -> tuple[int, int]:  # fmt: skip
     """Steps k0 .. k1-1 of vehicle mode for a batch: road ``zr_all``, ``w_all`` (n, batch), states ``x``
     (5, batch), strategy gains (batch,) each, the machine's kernel parameters ``mp``, the relative
     acceleration of the step before ``a_rel`` (batch,); signals into ``sig`` (:data:`VEHICLE_ROWS`,
@@ -170,69 +170,3 @@ def vehicle_loop(
         if not ok:
             return k, DIVERGED
     return k, DONE
-
-
-def warm() -> list[str]:
-    """Compile (or load from numba's on-disk cache) every kernel with the argument types the engine and
-    the nodes call it with: short engine runs of each mode and the nodes' per-step calls. Run by
-    ``scripts/setup.sh`` (``python -m rrsa_hil.sim.fused``), so that no run compiles. Returns what ran."""
-    # lazy: warm() needs the engine and the cores' objects; the engine imports this module
-    from rrsa_bench_sim.bench import BenchPlant
-    from rrsa_bench_sim.interlock import Interlock
-    from rrsa_bench_sim.rrsa_electric import RrsaMachine
-    from rrsa_compensator.controller import KollmorgenController
-    from rrsa_compensator.strategies import strategy_force
-    from rrsa_hil.config.scenario import load
-    from rrsa_hil.sim.engine import ParamChange, run, run_vehicle
-    from rrsa_qcm.quarter_car import QuarterCar
-
-    done = []
-    hil = {
-        'inverse': {},
-        'model_following+filters+noise': {
-            'compensator.kind': 'model_following',
-            'bench_plant.encoder_filter_order': 2,
-            'bench_plant.load_cell_filter_order': 2,
-            'bench_plant.load_cell_noise': 1.0,
-            'bench_plant.position_noise': 1e-5,
-        },
-        'adaptive': {'compensator.kind': 'adaptive', 'compensator.ats_window': 0.005, 'compensator.ats_update': 0.001},
-        'delay': {'compensator.delay_steps': 2},
-    }
-    for name, ov in hil.items():
-        run(load('iso_b_70', {'duration': 0.01, **ov}), progress=lambda k, n: None)
-        done.append(f'hil {name}')
-    run(load('iso_b_70', {'duration': 0.01, 'compensator.kind': 'scheduled'}), [ParamChange(10, 'bench_plant.damping', 500.0)])
-    done.append('hil scheduled with a change')
-    veh = load('vehicle_iso_b_70', {'duration': 0.01})
-    run(veh)
-    run_vehicle(load('vehicle_iso_b_70', {'duration': 0.01, 'power_monitor.model': 'loss_map'}), c=np.array([1.0, 2.0]))
-    done.append('vehicle single and batch')
-    # The nodes' per-step calls, on the cores' own methods.
-    hc = load('iso_b_70', {'compensator.kind': 'adaptive'})
-    qc = QuarterCar(hc.quarter_car)
-    bench = BenchPlant(hc.bench.replace(load_cell_filter_order=2))
-    ctrl = KollmorgenController(hc.controller)
-    inter = Interlock(hc.bench, 1.0 / hc.fs)
-    machine = RrsaMachine(veh.rrsa)
-    b = bench.output()
-    c = ctrl.step(float(qc.theta_ref), b.theta_out)
-    inter.check(0, c.current, c.current_request, 0.0, b.theta_out, b.load_cell)
-    bench.advance(c.current)
-    q = qc.step(0.0, 0.0, 1.0)
-    machine.delivered_force(1.0, 0.1, 0.0)
-    strategy_force((0.0, -1.0, -1.0), 0.0, float(q.vs), 0.1)
-    batch = QuarterCar(hc.quarter_car)
-    batch.reset([np.zeros(2)] * 5)
-    batch.step(np.zeros(2), np.zeros(2), np.zeros(2))
-    done.append('node steps')
-    return done
-
-
-if __name__ == '__main__':
-    import sys
-    import time
-
-    t0 = time.perf_counter()
-    what = warm()
-    sys.stderr.write(f'[setup] numba kernels ready ({", ".join(what)}) in {time.perf_counter() - t0:.1f} s\n')
