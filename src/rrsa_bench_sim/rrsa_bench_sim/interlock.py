@@ -122,7 +122,7 @@ class Interlock:
         if self.trip is not None:
             return self.trip
         r = interlock_step(
-            self.thresholds, self.sat_steps, self.dt, float(current), float(request), float(theta_ref), float(theta_out),
+            self.thresholds, self.sat_steps, float(self.dt), float(current), float(request), float(theta_ref), float(theta_out),
             float(load_cell),
         )  # fmt: skip
         code, bits = r % 8, r // 8

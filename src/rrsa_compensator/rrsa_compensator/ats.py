@@ -225,11 +225,11 @@ class AtsCompensator:
     def command(self, theta_ref: float) -> float:
         """u of this step from theta_ref (rad)."""
         fs, fa, fb, fc, fd, fx, ist, _, _ = self.kernel_args
-        return float(ats_command(fs, fa, fb, fc, fd, fx, ist, self.dt, float(theta_ref)))
+        return float(ats_command(fs, fa, fb, fc, fd, fx, ist, float(self.dt), float(theta_ref)))
 
     def observe(self, u: float, theta_out: float, saturated: bool) -> None:
         """The ATS output of this step, the rotation it measured (rad), and whether the current saturated."""
-        args = (*self.kernel_args, self.dt, float(u), float(theta_out), bool(saturated))
+        args = (*self.kernel_args, float(self.dt), float(u), float(theta_out), bool(saturated))
         if ats_observe(*args):
             self.fit()
 

@@ -520,8 +520,8 @@ class KollmorgenController:
         ats = NO_ATS if self.ats is None else self.ats.kernel_args
         return (
             ref is not None, *rb, ff is not None, *fb, pid.a, pid.b, pid.c, pid.d, pid.state,
-            p.error_gain, p.current_limit, p.delay_steps, self.delay_meas, self.delay_cmd, self.delay_pos,
-            self.ats is not None, *ats, self.dt,
+            float(p.error_gain), float(p.current_limit), int(p.delay_steps), self.delay_meas, self.delay_cmd,
+            self.delay_pos, self.ats is not None, *ats, float(self.dt),
         )  # fmt: skip
 
 

@@ -168,7 +168,7 @@ def _noise(bench: BenchPlant, steps: int) -> tuple[np.ndarray, float, float]:
     p = bench.params
     m = int(p.position_noise > 0.0) + int(p.load_cell_noise > 0.0)
     draws = bench._rng.random(steps * m).reshape(steps, m) if m else np.zeros((steps, 0))
-    return draws, p.position_noise, p.load_cell_noise
+    return draws, float(p.position_noise), float(p.load_cell_noise)
 
 
 def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progress | None = None) -> RunResult:
@@ -177,7 +177,7 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
 
     The steps run in :func:`rrsa_hil.sim.fused.hil_loop` on the state arrays of the core objects
     built here; parameter changes, the ATS fit and progress run in Python between its calls."""
-    n, dt = cfg.n_steps, 1.0 / cfg.fs
+    n, dt = cfg.n_steps, float(1.0 / cfg.fs)
     road = RoadProfile(cfg.road, n, cfg.fs)
     qc = QuarterCar(cfg.quarter_car, dt)
     bench = BenchPlant(cfg.bench, dt)
@@ -218,10 +218,10 @@ def run_hil(cfg: RunConfig, changes: Sequence[ParamChange] = (), progress: Progr
         while k < seg_end:
             last, status, code = fused.hil_loop(
                 k, seg_end, seg_start, zr_all, w_all,
-                qc.p, qa[0], qa[1], qa[2], qa[3], qc.x, tau_qc,
-                lti.a, lti.b, lti.c, lti.d, lti.state, bench.params.tau_bench,
+                qc.p, qa[0], qa[1], qa[2], qa[3], qc.x, float(tau_qc),
+                lti.a, lti.b, lti.c, lti.d, lti.state, float(bench.params.tau_bench),
                 noise, pos_amp, lc_amp, *_block(enc), *_block(lcf),
-                ctrl.kernel_args(), interlock.thresholds, interlock.sat_steps, dt, ratio, bench.params.damping,
+                ctrl.kernel_args(), interlock.thresholds, interlock.sat_steps, dt, float(ratio), float(bench.params.damping),
                 DIVERGENCE_DEFLECTION, rows,
             )  # fmt: skip
             if status == fused.FIT and ctrl.ats is not None:
