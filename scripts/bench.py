@@ -15,6 +15,9 @@ composed_to_engine_ratio: graph_composed_realtime_factor / hil_realtime_factor o
 paced_*: ``--rate 1.0 --compose all`` over ``--paced-duration`` s (default 60) of HIL iso_b_70, recorder
 with zstd, a subscriber in another process on /rrsa/measured (paced_tool_messages), the bare sleep loop's
 floor (paced_floor_late_fraction), a lateness histogram (text; PNG under ``--out``, default runs/bench).
+reference_hil_realtime_factor (with ``--reference-src DIR``, a second checkout, e.g. of the engine before
+it was compiled): that checkout's engine on the same run in a child process of this bench run, and
+hil_speedup_vs_reference, the ratio of the two.
 ``--no-graph`` skips the graph figures; ``--quick`` runs only the composed full-speed run and the paced
 run of the graph; ``--profile`` adds the profile table of each mode (CPU per step by node and kind, JSON
 key ``profile``, and as Markdown on stderr). ``--help`` lists the options; an unknown one is refused
@@ -28,6 +31,7 @@ import argparse
 import json
 import os
 import signal
+import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -55,6 +59,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     )
     ap.add_argument('--out', type=Path, default=Path('runs/bench'), metavar='DIR', help='folder of the PNG (default runs/bench)')
     ap.add_argument('--profile', action='store_true', help='add the profile table of each mode (CPU per step by node and kind)')
+    ap.add_argument(
+        '--reference-src',
+        metavar='DIR',
+        default=None,
+        help='a second checkout whose engine runs the same HIL run in a child process (default: none)',
+    )
     return ap.parse_args(argv)
 
 
@@ -87,20 +97,56 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+#: The engine figure's run, as a program for this or another checkout's Python path: one short run first
+#: (loads the compiled kernels from their cache, imports what the run imports), then the timed 30 s run.
+HIL_RTF_PROGRAM = """
+from rrsa_hil.config.scenario import load
+from rrsa_hil.sim.engine import realtime_factor, run
+run(load('iso_b_70', {'duration': 0.1}))
+print(realtime_factor(run(load('iso_b_70', {'duration': 30.0}))))
+"""
+
+
+def hil_rtf(src: str | None = None) -> float:
+    """hil_realtime_factor of this checkout (``src`` None, in this process) or of the checkout at ``src``
+    (its src/ packages first on the Python path of a child process of this Python)."""
+    if src is None:
+        scope: dict[str, object] = {}
+        code = HIL_RTF_PROGRAM.replace('print(', 'rtf = (')
+        exec(code, scope)  # noqa: S102 - the constant program above
+        return float(scope['rtf'])  # type: ignore[arg-type]
+    root = Path(src).resolve() / 'src'
+    pkgs = sorted(str(d) for d in root.iterdir() if (d / d.name / '__init__.py').is_file()) if root.is_dir() else []
+    if not pkgs:
+        msg = f'--reference-src {src}: no packages under {root}'
+        raise SystemExit(msg)
+    env = {**os.environ, 'PYTHONPATH': os.pathsep.join(pkgs)}
+    r = subprocess.run(
+        [sys.executable, '-c', HIL_RTF_PROGRAM], env=env, cwd=str(root.parent), capture_output=True, text=True, check=False
+    )
+    if r.returncode != 0:
+        msg = f'--reference-src {src}: its engine run failed: {r.stderr.strip().splitlines()[-1:]}'
+        raise SystemExit(msg)
+    return float(r.stdout.strip().splitlines()[-1])
+
+
 def _bench(args: argparse.Namespace) -> int:
     # lazy: --help and a refused option answer at once; a Ctrl-C while importing is caught in main()
     import numpy as np
 
     from rrsa_hil.config.scenario import load  # lazy: as above
-    from rrsa_hil.sim.engine import realtime_factor, run, run_vehicle  # lazy: as above
+    from rrsa_hil.sim.engine import run_vehicle  # lazy: as above
     from rrsa_msgs_py.envvars import ORPHAN_KILL_ENV  # lazy: as above
 
     # The bench's graph runs write into temporary folders nobody keeps: should the bench be killed,
     # their nodes are killed at once with it (not stopped cleanly, which takes seconds).
     os.environ[ORPHAN_KILL_ENV] = '1'
     out: dict[str, object] = {}
-    res = run(load('iso_b_70', {'duration': 30.0}))
-    out['hil_realtime_factor'] = realtime_factor(res)
+    out['hil_realtime_factor'] = hil_rtf()
+    if args.reference_src:
+        out['reference_hil_realtime_factor'] = hil_rtf(args.reference_src)
+        ratio = float(out['hil_realtime_factor']) / float(out['reference_hil_realtime_factor'])  # type: ignore[arg-type]
+        out['hil_speedup_vs_reference'] = round(ratio, 2)
     cc, ss = np.meshgrid(SKYHOOK_C, SKYHOOK_CS, indexing='ij')
     t0 = time.perf_counter()
     run_vehicle(load('vehicle_iso_b_70', {'rrsa_controller.strategy': 'skyhook'}), c=cc.ravel(), c_s=ss.ravel())
