@@ -58,11 +58,11 @@ from typing import Any
 
 import numpy as np
 import scipy.signal as sig
-import yaml
 
 from rrsa_bench_sim.bench import OUTPUTS, BenchParams, linear_model
 from rrsa_msgs_py.lti import DiscreteLti, series, sos_lti
 from rrsa_msgs_py.params import ParamSet, param
+from rrsa_msgs_py.textfiles import InputFileError, load_yaml
 from rrsa_msgs_py.timebase import DT
 
 from .ats import AtsCoefficients, AtsCompensator, AtsSettings, command_lti, fit_inverse
@@ -171,10 +171,9 @@ _LOADED: dict[str, BenchParams] = {}
 
 def _bench_from_file(path: str) -> BenchParams:
     try:
-        data = yaml.safe_load(Path(path).read_text())
-    except yaml.YAMLError as exc:
-        msg = f'design model file {path}: not valid YAML ({" ".join(str(exc).split())})'
-        raise CompensatorError(msg) from None
+        data = load_yaml(path, 'design model file')
+    except InputFileError as exc:
+        raise CompensatorError(str(exc)) from None
     body = data.get('bench_plant') if isinstance(data, dict) else None
     if isinstance(body, dict) and 'ros__parameters' in body:
         body = body['ros__parameters']
@@ -182,7 +181,7 @@ def _bench_from_file(path: str) -> BenchParams:
         msg = f'design model file {path}: no bench_plant section mapping parameters to values'
         raise CompensatorError(msg)
     try:
-        return BenchParams().replace(**body)
+        return BenchParams().replace(**{str(k): v for k, v in body.items()})
     except ValueError as exc:
         msg = f'design model file {path}: {exc}'
         raise CompensatorError(msg) from None

@@ -1,7 +1,8 @@
 """Output shared by every command and report: ``--set`` parsing, one-line usage errors, checked
 output paths, JSON emission, the number formatter.
 
-Standard library only (plus the parameter coercion of rrsa_msgs_py), so that any layer may use it.
+Standard library only (plus the parameter coercion, the shortened values and the input limits of
+rrsa_msgs_py), so that any layer may use it.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from rrsa_msgs_py.oneline import one_line, shown
 from rrsa_msgs_py.params import coerce
+from rrsa_msgs_py.textfiles import MAX_ITEMS, MAX_SCALAR_CHARS
 
 
 class UsageError(Exception):
@@ -27,7 +30,7 @@ class OneLineParser(argparse.ArgumentParser):
     exit code 2, instead of argparse's usage block and error line. Its subparsers are of this class too."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f'{self.prog}: error: {" ".join(message.split())} (see {self.prog} --help)\n')
+        self.exit(2, f'{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n')
 
 
 def _why(exc: OSError) -> str:
@@ -83,13 +86,26 @@ def check_output_dir(out: str | os.PathLike[str], option: str = '--out') -> Path
     return path
 
 
+#: ``--set`` options of one command at most, and characters of one's value at most (the limits of a
+#: parameter file's mapping and scalar, :mod:`rrsa_msgs_py.textfiles`).
+MAX_SETS = MAX_ITEMS
+MAX_SET_CHARS = MAX_SCALAR_CHARS
+
+
 def parse_sets(items: Sequence[str]) -> dict[str, Any]:
-    """``NAME=VALUE`` pairs -> {name: value} (values parsed as bool, int, float or string)."""
+    """``NAME=VALUE`` pairs -> {name: value} (values parsed as bool, int, float or string); more than
+    :data:`MAX_SETS` of them, or a value longer than :data:`MAX_SET_CHARS`, is refused (:class:`UsageError`)."""
+    if len(items) > MAX_SETS:
+        msg = f'--set given {len(items)} times: at most {MAX_SETS}'
+        raise UsageError(msg)
     out: dict[str, Any] = {}
     for item in items:
         name, sep, value = item.partition('=')
-        if not sep or not name:
-            msg = f'--set expects NAME=VALUE, got {item!r}'
+        if not sep or not name.strip():
+            msg = f'--set expects NAME=VALUE, got {shown(item)}'
+            raise UsageError(msg)
+        if len(item) > MAX_SET_CHARS:
+            msg = f'--set {shown(name.strip())}: {len(item)} characters, at most {MAX_SET_CHARS}'
             raise UsageError(msg)
         out[name.strip()] = coerce(value)
     return out

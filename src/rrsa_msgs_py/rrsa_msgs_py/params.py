@@ -14,6 +14,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
+from rrsa_msgs_py.oneline import shown
+
 
 class ParameterError(ValueError):
     """A parameter value is invalid; the message names the parameter and the reason."""
@@ -85,23 +87,23 @@ class ParamSet:
         kind = typ if isinstance(typ, str) else getattr(typ, '__name__', str(typ))
         if kind == 'float':
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise self.fail(name, f'expected a number, got {type(value).__name__} {value!r}')
+                raise self.fail(name, f'expected a number, got {type(value).__name__} {shown(value)}')
             value = float(value)
             if not math.isfinite(value):
-                raise self.fail(name, f'must be finite, got {value!r}')
+                raise self.fail(name, f'must be finite, got {shown(value)}')
         elif kind == 'int':
             if isinstance(value, bool) or not isinstance(value, int):
                 if isinstance(value, float) and value.is_integer():
                     value = int(value)
                 else:
-                    raise self.fail(name, f'expected an integer, got {type(value).__name__} {value!r}')
+                    raise self.fail(name, f'expected an integer, got {type(value).__name__} {shown(value)}')
         elif kind == 'bool':
             if not isinstance(value, bool):
-                raise self.fail(name, f'expected true or false, got {value!r}')
+                raise self.fail(name, f'expected true or false, got {shown(value)}')
         elif kind == 'str' and not isinstance(value, str):
-            raise self.fail(name, f'expected a string, got {type(value).__name__} {value!r}')
+            raise self.fail(name, f'expected a string, got {type(value).__name__} {shown(value)}')
         if spec.choices is not None and value not in spec.choices:
-            raise self.fail(name, f'must be one of {", ".join(spec.choices)}, got {value!r}')
+            raise self.fail(name, f'must be one of {", ".join(spec.choices)}, got {shown(value)}')
         if kind in ('float', 'int'):
             unit = f' {spec.units}' if spec.units else ''
             if spec.lo is not None:

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from rrsa_msgs_py.lti import DiscreteLti, zoh
+from rrsa_msgs_py.oneline import shown
 from rrsa_msgs_py.params import ParamSet, param
 from rrsa_msgs_py.timebase import DT
 
@@ -77,7 +78,7 @@ def preset(name: str) -> QuarterCarParams:
     try:
         return PRESETS[name]
     except KeyError:
-        msg = f'invalid parameter vehicle: must be one of {", ".join(PRESETS)}, got {name!r}'
+        msg = f'invalid parameter vehicle: must be one of {", ".join(PRESETS)}, got {shown(name)}'
         raise QcmParameterError(msg) from None
 
 

@@ -22,7 +22,6 @@ so over long runs the road height drifts like the ISO spectrum says it should.
 
 from __future__ import annotations
 
-import csv
 import math
 import operator
 from dataclasses import dataclass
@@ -32,7 +31,9 @@ from typing import ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from rrsa_msgs_py.oneline import shown
 from rrsa_msgs_py.params import ParamSet, param
+from rrsa_msgs_py.textfiles import InputFileError, csv_rows
 from rrsa_msgs_py.timebase import STEP_HZ
 from rrsa_qcm.errors import QcmError, QcmParameterError
 
@@ -45,6 +46,7 @@ __all__ = [
     'generate_road',
     'iso_displacement_psd',
     'iso_velocity_psd',
+    'check_road_file',
     'load_road_file',
 ]
 
@@ -67,6 +69,12 @@ ISO_CLASSES: dict[str, float] = {
 
 #: Names of the columns a road file must have (header line).
 FILE_COLUMNS: tuple[str, str] = ('time_s', 'z_m')
+
+#: Samples (data lines) a road file has at least: the road is the line through them.
+MIN_FILE_ROWS = 2
+
+#: Seconds a road file may end before the run's end (rounding of the file's time column).
+TIME_TOL = 1e-9
 
 #: Folder searched for a relative road file that is not found from the working directory.
 DATA_DIR: Path = Path(__file__).resolve().parent / 'data'
@@ -238,38 +246,42 @@ def _sine_road(params: RoadParams, t: FloatArray, fs: float) -> FloatArray:
 
 def _resolve(path: str) -> Path:
     """Road file path: as given (from the working directory), else in the package data."""
-    p = Path(path).expanduser()
-    if p.is_file():
-        return p
-    if not p.is_absolute():
+    try:
+        p = Path(path).expanduser()
+        if p.is_file():
+            return p
         alt = DATA_DIR / p
-        if alt.is_file():
+        if not p.is_absolute() and alt.is_file():
             return alt
+    except (OSError, ValueError, RuntimeError) as exc:  # too long, a NUL, an unknown ~user
+        msg = f'road file {shown(path)}: cannot be looked up ({shown(getattr(exc, "strerror", None) or str(exc))})'
+        raise QcmError(msg) from None
+    if not p.is_absolute():
         msg = f'road file {path!r}: not found (also looked in {DATA_DIR})'
     else:
         msg = f'road file {path!r}: not found'
     raise QcmError(msg)
 
 
-def load_road_file(path: str) -> tuple[FloatArray, FloatArray]:
+def load_road_file(path: str, duration: float | None = None) -> tuple[FloatArray, FloatArray]:
     """Read a road CSV: header line naming ``time_s`` and ``z_m``, then one sample a line.
 
     Returns ``(time_s, z_m)``, shape (m,) each, s and m. Blank lines and lines starting with
-    ``#`` are skipped; extra columns are ignored. Time must be strictly increasing and every
-    value finite. Raises :class:`QcmError` naming the file (and the line) on any problem.
+    ``#`` are skipped; extra columns are ignored. Time must be strictly increasing, every value
+    finite, and there must be at least :data:`MIN_FILE_ROWS` samples (one height is no road); with
+    ``duration`` (s) the file must reach it (its last time >= ``duration``, to :data:`TIME_TOL`).
+    The file is read through :func:`rrsa_msgs_py.textfiles.csv_rows` (bounded size, lines and line
+    length). Raises :class:`QcmError` naming the file and the line on any problem, in one line.
     """
     p = _resolve(path)
     name = str(p)
+    rows: list[tuple[int, list[str]]] = []
     try:
-        with p.open(newline='', encoding='utf-8') as fh:
-            rows = [
-                (lineno, row)
-                for lineno, row in enumerate(csv.reader(fh), start=1)
-                if row and any(c.strip() for c in row) and not row[0].lstrip().startswith('#')
-            ]
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        msg = f'road file {name!r}: cannot be read ({exc})'
-        raise QcmError(msg) from exc
+        for lineno, row in csv_rows(p, 'road file'):
+            if row and any(c.strip() for c in row) and not row[0].lstrip().startswith('#'):
+                rows.append((lineno, row))
+    except InputFileError as exc:
+        raise QcmError(str(exc)) from None
     if not rows:
         msg = f'road file {name!r}: empty, expected a header line {",".join(FILE_COLUMNS)}'
         raise QcmError(msg)
@@ -278,7 +290,7 @@ def load_road_file(path: str) -> tuple[FloatArray, FloatArray]:
     missing = [c for c in FILE_COLUMNS if c not in names]
     if missing:
         msg = (
-            f'road file {name!r}: bad header at line {header_line} {header!r}: expected the '
+            f'road file {name!r}: bad header at line {header_line} {shown(header)}: expected the '
             f'columns {",".join(FILE_COLUMNS)} (missing {", ".join(missing)})'
         )
         raise QcmError(msg)
@@ -286,6 +298,7 @@ def load_road_file(path: str) -> tuple[FloatArray, FloatArray]:
     need = max(it, iz) + 1
     times: list[float] = []
     heights: list[float] = []
+    last_line = header_line
     for lineno, row in rows[1:]:
         if len(row) < need:
             msg = f'road file {name!r}: line {lineno} has {len(row)} fields, expected {need}'
@@ -293,7 +306,7 @@ def load_road_file(path: str) -> tuple[FloatArray, FloatArray]:
         try:
             ti, zi = float(row[it]), float(row[iz])
         except ValueError:
-            msg = f'road file {name!r}: line {lineno} is not numeric: {",".join(row)!r}'
+            msg = f'road file {name!r}: line {lineno} is not numeric: {shown(",".join(row))}'
             raise QcmError(msg) from None
         if not (math.isfinite(ti) and math.isfinite(zi)):
             msg = f'road file {name!r}: NaN or infinite value at line {lineno}'
@@ -303,10 +316,32 @@ def load_road_file(path: str) -> tuple[FloatArray, FloatArray]:
             raise QcmError(msg)
         times.append(ti)
         heights.append(zi)
+        last_line = lineno
     if not times:
         msg = f'road file {name!r}: no data lines after the header'
         raise QcmError(msg)
+    if len(times) < MIN_FILE_ROWS:
+        msg = (
+            f'road file {name!r}: only one sample (line {last_line}): a road needs at least {MIN_FILE_ROWS} '
+            f'(time_s, z_m) lines, one height is no road'
+        )
+        raise QcmError(msg)
+    if duration is not None and times[-1] < duration - TIME_TOL:
+        msg = (
+            f'road file {name!r}: ends at t = {times[-1]:g} s (line {last_line}), before the end of the '
+            f'run at {duration:g} s (--duration): extend the file or shorten the run'
+        )
+        raise QcmError(msg)
     return np.asarray(times, dtype=np.float64), np.asarray(heights, dtype=np.float64)
+
+
+def check_road_file(params: RoadParams, duration: float) -> str:
+    """Validate a ``kind: file`` road completely before a run of ``duration`` s starts
+    (:func:`load_road_file` with the duration); returns the file's path as found (absolute: the nodes
+    may start in another folder). :class:`QcmError` naming the file and the line."""
+    p = _resolve(params.file)
+    load_road_file(str(p), duration)
+    return str(p.resolve())
 
 
 def _file_road(params: RoadParams, t: FloatArray) -> FloatArray:

@@ -50,6 +50,8 @@ from rrsa_hil.config.run import build_config
 from rrsa_hil.errors import HilError
 from rrsa_hil.output import check_output_dir, emit, fmt
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.oneline import shown
+from rrsa_msgs_py.textfiles import MAX_SIGNAL_CSV_BYTES, InputFileError, csv_rows
 
 #: Default fitted parameters: the motor + pump inertia Jm, the oil volume V and the piston viscous coefficient cp.
 DEFAULT_FIT = ('bench_plant.motor_inertia', 'bench_plant.oil_volume', 'bench_plant.piston_viscous')
@@ -58,6 +60,15 @@ OUTPUTS: dict[str, tuple[int, str]] = {'theta_out': (0, 'rad'), 'load_cell': (2,
 #: Confidence level of the reported intervals and its two-sided normal quantile.
 CONFIDENCE = 0.95
 Z95 = 1.959963984540054
+
+
+#: Least RMS of the Kollmorgen current (A) a run must have to be identified: the current is the only input
+#: of the fitted model, and below this the bench's motion is lost in the sensors' resolution (the lab's
+#: identification runs drive ~1-3 A RMS; a run with the drive off has 0).
+MIN_CURRENT_RMS = 0.01
+#: Least ratio of a fitted output's variation (RMS about its mean) to its estimated sensor noise
+#: (:func:`noise_rms`): an output that is noise only holds nothing to fit.
+MIN_OUTPUT_SNR = 3.0
 
 
 class IdentifyError(HilError):
@@ -253,6 +264,41 @@ def output_fit(name: str, unit: str, measured: np.ndarray, sim: np.ndarray) -> O
     return OutputFit(name, unit, 100.0 * nrmse, 100.0 * (1.0 - nrmse), sigma, fit_dn, math.sqrt(err2 / max(n, 1)))
 
 
+def check_excitation(data: IdentData, source: str = 'the run') -> None:
+    """Refuse (:class:`IdentifyError`, one line naming the signal, its RMS and the minimum) a run that does not
+    excite what the fit needs: every value finite, the Kollmorgen current's RMS at least :data:`MIN_CURRENT_RMS`,
+    each fitted output varying by at least :data:`MIN_OUTPUT_SNR` times its sensor noise. Why before the fit:
+    without excitation least squares still "converges", to any value, with intervals [0, inf]."""
+    signals = {
+        f'{C.TOPIC_KOLLMORGEN_CURRENT} (koll_current)': (np.asarray(data.current, dtype=float), 'A'),
+        f'{C.TOPIC_MEASURED} (theta_out)': (np.asarray(data.theta_out, dtype=float), 'rad'),
+        f'{C.TOPIC_LOAD_CELL} (load_cell)': (np.asarray(data.load_cell, dtype=float), 'N'),
+    }
+    for name, (y, _) in signals.items():
+        bad = np.flatnonzero(~np.isfinite(y))
+        if bad.size:
+            msg = f'{source}: {name} is not finite at step {int(bad[0])} ({bad.size} steps): nothing can be fitted to it'
+            raise IdentifyError(msg)
+    current = signals[f'{C.TOPIC_KOLLMORGEN_CURRENT} (koll_current)'][0]
+    rms = float(np.sqrt(np.mean(current**2))) if current.size else 0.0
+    if not rms >= MIN_CURRENT_RMS:
+        msg = (
+            f'{source}: too little excitation: {C.TOPIC_KOLLMORGEN_CURRENT} (koll_current) RMS {rms:.3g} A, '
+            f'at least {MIN_CURRENT_RMS:g} A needed to identify the bench (was the drive on?); no parameters written'
+        )
+        raise IdentifyError(msg)
+    for name, (y, unit) in list(signals.items())[1:]:
+        spread = float(np.std(y)) if y.size else 0.0
+        noise = noise_rms(y)
+        if not (spread > 0.0 and spread >= MIN_OUTPUT_SNR * noise):
+            msg = (
+                f'{source}: too little excitation: {name} varies by RMS {spread:.3g} {unit}, at least '
+                f'{MIN_OUTPUT_SNR:g} x its noise {noise:.3g} {unit} = {MIN_OUTPUT_SNR * noise:.3g} {unit} needed '
+                '(does the sensor read?); no parameters written'
+            )
+            raise IdentifyError(msg)
+
+
 def identify(
     data: IdentData,
     fixed: BenchParams,
@@ -275,6 +321,7 @@ def identify(
         msg = f'{n} steps are too few to fit {len(names)} parameters'
         raise IdentifyError(msg)
     meas = {'theta_out': np.asarray(data.theta_out, dtype=float), 'load_cell': np.asarray(data.load_cell, dtype=float)}
+    check_excitation(data)
     current = np.asarray(data.current, dtype=float)
     for key, arr in (('current', current), *meas.items()):
         if len(arr) != n or not np.all(np.isfinite(arr)):
@@ -360,6 +407,13 @@ def identify(
         notes.append(f'at the bound of its range: {", ".join(at_bound)} (the interval is not meaningful)')
     if np.any(sd > 0.5):
         notes.append('some parameters are poorly determined by this run (relative sd > 50 %): fit fewer or excite more')
+    success, message = bool(sol.success), str(sol.message)
+    open_ended = [p.name for p in params if not all(math.isfinite(v) for v in (p.value, p.low, p.high, p.rel_sd))]
+    if open_ended:
+        # An interval without an end is no estimate, whatever the optimiser says about its steps.
+        success = False
+        message = f'the 95 % interval of {", ".join(open_ended)} is not finite: this run does not determine it ({message})'
+        notes.append(f'not finite: the 95 % interval of {", ".join(open_ended)}; fit fewer parameters or excite more')
     return IdentifyResult(
         params,
         outputs,
@@ -367,8 +421,8 @@ def identify(
         base,
         n,
         data.fs,
-        bool(sol.success),
-        str(sol.message),
+        success,
+        message,
         nfev,
         corr,
         meas,
@@ -447,17 +501,45 @@ CSV_COLUMNS: dict[str, tuple[str, ...]] = {
 }
 
 
+def read_signal_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Column name -> values (float, one per data line) of a CSV with a header line, read through the one
+    bounded reader (:func:`rrsa_msgs_py.textfiles.csv_rows`, at most :data:`~rrsa_msgs_py.textfiles.MAX_SIGNAL_CSV_BYTES`);
+    :class:`IdentifyError` naming the file and the line of a row that is short or not numeric. An empty
+    field is NaN (refused by :func:`check_excitation` when it is a fitted signal)."""
+    header: list[str] | None = None
+    columns: list[list[float]] = []
+    try:
+        for lineno, row in csv_rows(path, 'CSV', MAX_SIGNAL_CSV_BYTES):
+            if not row or not any(c.strip() for c in row):
+                continue
+            if header is None:
+                header = [c.strip() for c in row]
+                columns = [[] for _ in header]
+                continue
+            if len(row) != len(header):
+                msg = f'CSV {path}: line {lineno} has {len(row)} fields, the header {len(header)}'
+                raise IdentifyError(msg)
+            try:
+                for col, cell in zip(columns, row):
+                    col.append(float(cell) if cell.strip() else math.nan)
+            except ValueError:
+                msg = f'CSV {path}: line {lineno} is not numeric: {shown(",".join(row))}'
+                raise IdentifyError(msg) from None
+    except InputFileError as exc:
+        raise IdentifyError(str(exc)) from None
+    if header is None:
+        msg = f'CSV {path}: empty, expected a header line naming the columns'
+        raise IdentifyError(msg)
+    return {name: np.asarray(col, dtype=float) for name, col in zip(header, columns)}
+
+
 def data_of_csv(path: str | Path, bench: BenchParams) -> tuple[IdentData, list[str]]:
     """The fit's inputs from a CSV file with a header row (``rrsa analyze --out``'s signals.csv, or an export
     of the real bench): ``koll_current`` (or ``current``, A), ``theta_out`` (rad), ``load_cell`` (N), one
     row a step at the loop rate; optional ``t_s`` (s, checked against the loop rate) and ``damping`` (Ns/m
     per step; else ``bench.damping`` throughout)."""
-    try:
-        table = np.genfromtxt(path, delimiter=',', names=True, dtype=float, encoding='utf-8')
-    except (OSError, ValueError) as exc:
-        msg = f'CSV {path}: {exc}'
-        raise IdentifyError(msg) from None
-    cols = table.dtype.names or ()
+    table = read_signal_csv(path)
+    cols = tuple(table)
     got: dict[str, np.ndarray] = {}
     for key, aliases in CSV_COLUMNS.items():
         name = next((a for a in aliases if a in cols), None)
@@ -510,6 +592,7 @@ def identify_bag(
     recorded = {nm: float(getattr(bench, nm)) for nm in names} if params.get(C.NODE_BENCH_PLANT) else None
     starts = recorded if start == 'run' and recorded else None
     data, more = data_of_csv(path, bench) if run is None else data_of_run(run, path, bench)
+    check_excitation(data, f'{"CSV" if run is None else "bag"} {path}')
     res = identify(data, bench, fit, starts, recorded)
     res.source = str(path)
     res.notes[:0] = notes + more
@@ -612,11 +695,14 @@ def report_markdown(res: IdentifyResult) -> str:
 
 def write_outputs(res: IdentifyResult, out: str | Path) -> list[Path]:
     """Write :data:`FILES` into ``out`` (created; a folder that cannot be: a
-    :class:`~rrsa_hil.output.UsageError` naming it); returns the paths."""
+    :class:`~rrsa_hil.output.UsageError` naming it), bench_params.yaml only for a fit that succeeded
+    (``res.success``); returns the paths."""
     out = check_output_dir(out, '--out')
     emit(res.as_json(), str(out / 'identify.json'))
     (out / 'identify.md').write_text(report_markdown(res))
-    files = [out / 'identify.json', out / 'identify.md', write_param_file(res, out / 'bench_params.yaml')]
+    files = [out / 'identify.json', out / 'identify.md']
+    if res.success:  # a fit that did not succeed gives no parameters to run a twin with
+        files.append(write_param_file(res, out / 'bench_params.yaml'))
     files.append(plot_overlay(res, out / 'overlay.png'))
     files.append(plot_residuals(res, out / 'residuals.png'))
     return files

@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import yaml
 
 from rrsa_bench_sim.bench import BenchParams
 from rrsa_hil.errors import HilError
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.textfiles import InputFileError, load_yaml
 from rrsa_qcm.quarter_car import QuarterCarParams
 
 #: (topic, field of its layout) -> signal name, for every value a run's analysis keeps.
@@ -149,5 +149,8 @@ def params_of(path: str | Path) -> Mapping[str, Any]:
     p = params_file(path)
     if not p.is_file():
         return {}
-    data = yaml.safe_load(p.read_text()) or {}
+    try:  # the one bounded reader of YAML input (no aliases, bounded size)
+        data = load_yaml(p, 'parameter file') or {}
+    except InputFileError as exc:
+        raise HilError(str(exc)) from None
     return {node: v.get('ros__parameters', {}) for node, v in data.items()}

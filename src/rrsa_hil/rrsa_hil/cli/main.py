@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from rrsa_hil.errors import HilError
 from rrsa_hil.output import OneLineParser, UsageError
+from rrsa_msgs_py.oneline import one_line
 from rrsa_msgs_py.params import ParameterError
 
 
@@ -106,14 +107,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = ap.parse_args(argv)
         return int(args.func(args))
     except (UsageError, ParameterError, HilError) as exc:
-        sys.stderr.write(f'rrsa: error: {exc}\n')
+        sys.stderr.write(f'rrsa: error: {one_line(str(exc))}\n')
         return 2
     except OSError as exc:
         # A path the command was given that the checks above did not catch (a file vanished, a
         # permission changed meanwhile): one line naming it, not a traceback.
         if exc.filename is None:
             raise
-        sys.stderr.write(f'rrsa: error: {exc.filename}: {exc.strerror or exc}\n')
+        sys.stderr.write(f'rrsa: error: {one_line(f"{exc.filename}: {exc.strerror or exc}")}\n')
         return 2
     except KeyboardInterrupt:
         sys.stderr.write('rrsa: interrupted\n')

@@ -30,9 +30,11 @@ from rrsa_compensator.controller import ControllerParams
 from rrsa_compensator.strategies import StrategyParams
 from rrsa_hil.errors import HilParameterError
 from rrsa_msgs_py import contract as C
+from rrsa_msgs_py.oneline import shown
 from rrsa_msgs_py.params import ParameterError, ParamSet
+from rrsa_qcm.errors import QcmError
 from rrsa_qcm.quarter_car import QuarterCarParams, preset
-from rrsa_qcm.road import RoadParams
+from rrsa_qcm.road import RoadParams, check_road_file
 
 #: Sample rate of a run (the lockstep rate of the contract's time base), Hz.
 FS = float(C.STEP_HZ)
@@ -125,7 +127,7 @@ def _check_shared(values: Mapping[str, Any], sections: Mapping[str, ParamSet]) -
         for copy in fact.copies:
             if copy in values and _field(sections, copy) != home:
                 msg = (
-                    f'{copy}={values[copy]!r} disagrees with {fact.home}={home!r}: '
+                    f'{copy}={shown(values[copy])} disagrees with {fact.home}={home!r}: '
                     f'set {fact.home} (the one home of the {fact.what})'
                 )
                 raise _fail(msg)
@@ -135,10 +137,10 @@ def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
     """Build and validate a configuration from flat ``node.parameter`` (and run-level) values."""
     unknown = [k for k in values if k not in RUN_KEYS and k.split('.', 1)[0] not in NODE_PARAMS]
     if unknown:
-        raise _fail(f'unknown parameter {unknown[0]!r} (nodes: {", ".join(NODE_PARAMS)}; run: {", ".join(RUN_KEYS)})')
+        raise _fail(f'unknown parameter {shown(unknown[0])} (nodes: {", ".join(NODE_PARAMS)}; run: {", ".join(RUN_KEYS)})')
     mode = values.get('mode', 'hil')
     if mode not in ('hil', 'vehicle'):
-        raise _fail(f'invalid parameter mode: must be hil or vehicle, got {mode!r}')
+        raise _fail(f'invalid parameter mode: must be hil or vehicle, got {shown(mode)}')
     vehicle = values.get('vehicle', 'jeep' if mode == 'hil' else 'stelvio')
     duration = values.get('duration', 30.0)
     if (
@@ -147,20 +149,20 @@ def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
         or not math.isfinite(duration)
         or not 0.0 < duration <= 3600.0
     ):
-        raise _fail(f'invalid parameter duration: must be a number in (0, 3600] s, got {duration!r}')
+        raise _fail(f'invalid parameter duration: must be a number in (0, 3600] s, got {shown(duration)}')
     seed = values.get('seed', 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise _fail(f'invalid parameter seed: must be a non-negative integer, got {seed!r}')
+        raise _fail(f'invalid parameter seed: must be a non-negative integer, got {shown(seed)}')
     weighting = values.get('comfort_weighting', 'thesis')
     if weighting not in WEIGHTINGS:
-        raise _fail(f'invalid parameter comfort_weighting: must be one of {", ".join(WEIGHTINGS)}, got {weighting!r}')
+        raise _fail(f'invalid parameter comfort_weighting: must be one of {", ".join(WEIGHTINGS)}, got {shown(weighting)}')
     per_node: dict[str, dict[str, Any]] = {n: {} for n in NODE_PARAMS}
     for key, val in values.items():
         if key in RUN_KEYS:
             continue
         node, _, field = key.partition('.')
         if field not in NODE_PARAMS[node].specs():
-            raise _fail(f'unknown parameter {key!r}; {node} has: {", ".join(NODE_PARAMS[node].specs())}')
+            raise _fail(f'unknown parameter {shown(key)}; {node} has: {", ".join(NODE_PARAMS[node].specs())}')
         if key == 'compensator.design_model' and isinstance(val, str) and val:
             # Taken from where the run is started: the nodes' and workers' directories may differ.
             val = os.path.abspath(val)
@@ -174,10 +176,16 @@ def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
         bench = BenchParams(**{**bench_shared, **per_node[C.NODE_BENCH_PLANT]})
         controller = ControllerParams(**per_node[C.NODE_COMPENSATOR])
         strategy = StrategyParams(**{'spring_stiffness': qc.spring_stiffness, **per_node[C.NODE_RRSA_CONTROLLER]})
+        if road.kind == 'file':
+            # Every line of the file checked now, before anything starts (a NaN found by the road node
+            # would end a started run); the path as found, absolute: the nodes may start elsewhere.
+            road = dataclasses.replace(road, file=check_road_file(road, float(duration)))
     except ParameterError as exc:
         raise _fail(str(exc)) from None
+    except QcmError as exc:
+        raise _fail(str(exc)) from None
     except TypeError as exc:  # dataclass rejected a keyword
-        raise _fail(f'invalid parameter: {exc}') from None
+        raise _fail(f'invalid parameter: {shown(str(exc), 200)}') from None
     _check_shared(values, {C.NODE_QUARTER_CAR: qc, C.NODE_BENCH_PLANT: bench, C.NODE_POWER_MONITOR: rrsa})
     return RunConfig(
         str(mode), float(duration), str(vehicle), int(seed), road, qc, bench, controller, strategy, rrsa, FS, name, str(weighting)

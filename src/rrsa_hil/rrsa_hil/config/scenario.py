@@ -24,17 +24,22 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from rrsa_hil.config.run import NODE_PARAMS, RUN_KEYS, RunConfig, build_config
 from rrsa_hil.errors import HilError, HilParameterError
+from rrsa_msgs_py.oneline import cut, one_line, shown
 from rrsa_msgs_py.params import ParameterError
+from rrsa_msgs_py.textfiles import InputFileError, load_yaml
 
 TOP_KEYS = ('name', 'description', *RUN_KEYS, 'parameters')
 
 
 class ScenarioError(HilError):
     """A scenario file or name is invalid."""
+
+
+def _key(key: Any) -> str:
+    """A key of a file for an error line: a string as it is, shortened; anything else as its repr, shortened."""
+    return cut(one_line(key)) if isinstance(key, str) else shown(key)
 
 
 def scenario_dir() -> Path:
@@ -48,48 +53,38 @@ def available() -> list[str]:
 
 
 def resolve(name_or_path: str) -> Path:
-    """An installed scenario by name, or a path to a YAML file."""
+    """An installed scenario by name, or a path to a YAML file (refused in one line, :class:`ScenarioError`,
+    when it is neither: a name or path that cannot even be looked up, too long or with a NUL, included)."""
     p = Path(name_or_path)
-    if p.suffix in ('.yaml', '.yml') or p.exists():
-        if p.is_dir():
-            msg = f'scenario file {p} is a directory, not a file'
-            raise ScenarioError(msg)
-        if not p.is_file():
-            msg = f'scenario file {p} not found'
-            raise ScenarioError(msg)
-        return p
-    cand = scenario_dir() / f'{name_or_path}.yaml'
-    if not cand.is_file():
-        msg = f'unknown scenario {name_or_path!r}; available: {", ".join(available())}'
+    try:
+        if p.suffix in ('.yaml', '.yml') or p.exists():
+            if p.is_dir():
+                msg = f'scenario file {p} is a directory, not a file'
+                raise ScenarioError(msg)
+            if not p.is_file():
+                msg = f'scenario file {p} not found'
+                raise ScenarioError(msg)
+            return p
+        cand = scenario_dir() / f'{name_or_path}.yaml'
+        found = cand.is_file()
+    except (OSError, ValueError) as exc:
+        msg = f'scenario {shown(name_or_path)}: cannot be looked up ({shown(getattr(exc, "strerror", None) or str(exc))})'
+        raise ScenarioError(msg) from None
+    if not found:
+        msg = f'unknown scenario {shown(name_or_path)}; available: {", ".join(available())}'
         raise ScenarioError(msg)
     return cand
 
 
 def read_yaml(path: Path, what: str) -> Any:
-    """The YAML document of ``path``; :class:`ScenarioError` naming ``what`` and the path, in one line,
-    when it is a folder, cannot be read, is not UTF-8 text (a binary file) or not valid YAML."""
+    """The YAML document of ``path`` through the one hardened reader (:func:`rrsa_msgs_py.textfiles.load_yaml`:
+    no anchors or aliases, bounded size, depth and values); :class:`ScenarioError` naming ``what`` and the
+    path, in one line, when it is missing, a folder, cannot be read, too large, not UTF-8 text (a binary
+    file) or not valid YAML."""
     try:
-        raw = path.read_bytes()
-    except IsADirectoryError:
-        msg = f'{what} {path} is a directory, not a file'
-        raise ScenarioError(msg) from None
-    except OSError as exc:
-        msg = f'{what} {path} cannot be read: {exc.strerror or exc}'
-        raise ScenarioError(msg) from None
-    try:
-        text = raw.decode('utf-8')
-    except UnicodeDecodeError as exc:
-        msg = f'{what} {path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}): not a YAML file?'
-        raise ScenarioError(msg) from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        # One line: PyYAML's own text spans several (context, caret, problem).
-        mark = getattr(exc, 'problem_mark', None)
-        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark is not None else ''
-        problem = ' '.join(str(getattr(exc, 'problem', None) or exc).split())
-        msg = f'{what} {path}: not valid YAML ({problem}{where})'
-        raise ScenarioError(msg) from None
+        return load_yaml(path, what)
+    except InputFileError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 def load_values(path: Path) -> tuple[str, dict[str, Any]]:
@@ -100,7 +95,7 @@ def load_values(path: Path) -> tuple[str, dict[str, Any]]:
         raise ScenarioError(msg)
     for key in data:
         if key not in TOP_KEYS:
-            msg = f'scenario {path}: unknown field {key!r} (allowed: {", ".join(TOP_KEYS)})'
+            msg = f'scenario {path}: unknown field {shown(key)} (allowed: {", ".join(TOP_KEYS)})'
             raise ScenarioError(msg)
     values: dict[str, Any] = {k: data[k] for k in RUN_KEYS if k in data}
     params = data.get('parameters') or {}
@@ -109,7 +104,7 @@ def load_values(path: Path) -> tuple[str, dict[str, Any]]:
         raise ScenarioError(msg)
     for node, fields in params.items():
         if node not in NODE_PARAMS:
-            msg = f'scenario {path}: field parameters.{node}: unknown node (nodes: {", ".join(NODE_PARAMS)})'
+            msg = f'scenario {path}: field parameters.{_key(node)}: unknown node (nodes: {", ".join(NODE_PARAMS)})'
             raise ScenarioError(msg)
         if not isinstance(fields, dict):
             msg = f'scenario {path}: field parameters.{node} must be a mapping of parameter: value'
@@ -145,9 +140,6 @@ def load_params_file(path: str | Path) -> dict[str, Any]:
     made when the values are applied (:func:`load`).
     """
     p = Path(path)
-    if not p.exists():
-        msg = f'parameter file {p} not found'
-        raise ScenarioError(msg)
     data = read_yaml(p, 'parameter file')
     if not isinstance(data, dict):
         msg = f'parameter file {p}: top level must map node names ({", ".join(NODE_PARAMS)}) to parameters'
@@ -155,13 +147,13 @@ def load_params_file(path: str | Path) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for node, body in data.items():
         if node not in NODE_PARAMS:
-            msg = f'parameter file {p}: unknown node {node!r} (nodes: {", ".join(NODE_PARAMS)})'
+            msg = f'parameter file {p}: unknown node {shown(node)} (nodes: {", ".join(NODE_PARAMS)})'
             raise ScenarioError(msg)
         fields = body
         if isinstance(body, dict) and 'ros__parameters' in body:
             extra = [str(k) for k in body if k != 'ros__parameters']
             if extra:
-                msg = f'parameter file {p}: {node} has keys beside ros__parameters: {", ".join(extra)}'
+                msg = f'parameter file {p}: {node} has keys beside ros__parameters: {shown(", ".join(extra))}'
                 raise ScenarioError(msg)
             fields = body['ros__parameters']
         if not isinstance(fields, dict):
@@ -170,7 +162,7 @@ def load_params_file(path: str | Path) -> dict[str, Any]:
         specs = NODE_PARAMS[node].specs()
         for field, val in fields.items():
             if field not in specs:
-                msg = f'parameter file {p}: unknown parameter {node}.{field} ({node} has: {", ".join(specs)})'
+                msg = f'parameter file {p}: unknown parameter {node}.{_key(field)} ({node} has: {", ".join(specs)})'
                 raise ScenarioError(msg)
             _check_value(p, node, str(field), val)
             out[f'{node}.{field}'] = val

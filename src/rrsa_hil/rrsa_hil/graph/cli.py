@@ -89,10 +89,11 @@ from rrsa_hil.graph.outdir import OutDirError, unique_out  # noqa: E402
 from rrsa_hil.graph.plan import COMPOSE_MODES, COMPRESSIONS, ROOT  # noqa: E402
 from rrsa_hil.graph.progress import bag_metrics, empty_bag, empty_metrics, recorder_progress, timing_line  # noqa: E402
 from rrsa_hil.graph.run import GraphRun  # noqa: E402
-from rrsa_hil.output import UsageError, emit  # noqa: E402
+from rrsa_hil.output import OneLineParser, UsageError, emit  # noqa: E402
 from rrsa_msgs_py import contract as C  # noqa: E402
 from rrsa_msgs_py.envvars import EXECUTORS, RT_ENV  # noqa: E402
 from rrsa_msgs_py.exit_codes import ExitCode  # noqa: E402
+from rrsa_msgs_py.oneline import one_line  # noqa: E402
 
 #: Bytes a run takes besides its bag: node logs, parameter files, the recorder's reserve (1 MiB).
 RUN_OVERHEAD_BYTES = 3_000_000
@@ -119,7 +120,8 @@ def check_disk_space(out: Path, cfg: RunConfig, storage: str = 'mcap', compresse
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='run_graph.sh', description='Run the RRSA node graph on a scenario.')
+    # One line for a bad option too (the rrsa commands' parser), not argparse's usage block.
+    ap = OneLineParser(prog='run_graph.sh', description='Run the RRSA node graph on a scenario.')
     ap.add_argument('scenario', nargs='?', default='iso_b_70')
     ap.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE')
     ap.add_argument(
@@ -213,7 +215,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _error(exc: Exception) -> None:
-    sys.stderr.write(f'run_graph: error: {exc}\n')
+    sys.stderr.write(f'run_graph: error: {one_line(str(exc))}\n')
 
 
 def main(argv: Sequence[str] | None = None) -> int:
