@@ -24,6 +24,8 @@ from pathlib import Path
 import pytest
 
 from rrsa_hil.bag.io import BagWriter
+from rrsa_hil.config.scenario import load
+from rrsa_hil.sim.engine import run
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
 from rrsa_msgs_py.timebase import ns_of_step
@@ -60,6 +62,12 @@ def run_graph(id: str, *argv: str, names: str | tuple[str, ...]) -> Case:
 
 
 SIM = ('simulate', '--scenario', 'iso_b_70', '--duration', '0.01', '--quiet')
+
+
+def road(key: str) -> tuple[str, ...]:
+    """The ``--set`` options of a file road: the input ``key`` of :func:`inputs`."""
+    return ('--set', 'road_profile.kind=file', '--set', f'road_profile.file={{{key}}}')
+
 
 #: The table (at least 40 cases, about 1.5 s of CPU each for a command that imports the engine: all of
 #: them together well under a minute on two cores).
@@ -125,7 +133,39 @@ CASES: list[Case] = [
     rrsa('param-timeout-negative', 'param', 'get', '/bench_plant', 'damping', '--timeout', '-1', names='--timeout'),
     rrsa('param-timeout-not-a-number', 'param', 'get', '/bench_plant', 'damping', '--timeout', 'abc', names='--timeout'),
     rrsa('param-unknown-verb', 'param', 'frob', '/bench_plant', names="'frob'"),
+    rrsa(
+        'identify-no-excitation',
+        'identify',
+        '{hil_bag}',
+        '--out',
+        '{tmp}/ident-none',
+        names=('bag {hil_bag}: too little excitation', f'{C.TOPIC_KOLLMORGEN_CURRENT} (koll_current) RMS 0 A', 'at least 0.1 A'),
+    ),
+    # --- config files: an alias bomb, a road file that is no road ------------------------------------
+    rrsa('simulate-params-alias-bomb', *SIM, '--params', '{alias_bomb}', names=('parameter file {alias_bomb}', 'aliases')),
+    rrsa('simulate-road-nan', *SIM, *road('nan_road'), names=("road file '{nan_road}'", 'NaN', 'line 3')),
     # --- scripts/run_graph.sh: refused before a graph starts -------------------------------------------
+    run_graph(
+        'run-graph-params-alias-bomb', 'iso_b_70', '--params', '{alias_bomb}', names=('parameter file {alias_bomb}', 'line 3')
+    ),
+    run_graph('run-graph-road-nan', 'iso_b_70', *road('nan_road'), names=("road file '{nan_road}'", 'NaN', 'line 3')),
+    run_graph(
+        'run-graph-road-time-backwards',
+        'iso_b_70',
+        *road('backwards_road'),
+        names=("road file '{backwards_road}'", 'not strictly increasing at line 4'),
+    ),
+    run_graph(
+        'run-graph-road-single-row', 'iso_b_70', *road('single_row_road'), names=("road file '{single_row_road}'", 'line 2')
+    ),
+    run_graph(
+        'run-graph-road-shorter-than-the-run',
+        'iso_b_70',
+        '--duration',
+        '2',
+        *road('short_road'),
+        names=("road file '{short_road}'", 'ends at t = 1 s (line 4)', '2 s (--duration)'),
+    ),
     run_graph('run-graph-set-without-value', 'iso_b_70', '--set', 'bench_plant.damping', names='--set expects NAME=VALUE'),
     run_graph('run-graph-duration-negative', 'iso_b_70', '--duration', '-1', names='parameter duration'),
     run_graph('run-graph-rate-zero', 'iso_b_70', '--rate', '0', names='--rate'),
@@ -246,8 +286,21 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
         'wrong_type': b'bench_plant:\n  ros__parameters:\n    damping: abc\n',
         'unknown_node': b'gearbox:\n  ratio: 3\n',
         'a_file': b'not a folder\n',
+        # 6 levels of aliases, 9 each, inside a parameter's value: 9**6 strings once composed.
+        'alias_bomb': (
+            b'bench_plant:\n  damping:\n    a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]\n'
+            + b''.join(f'    {n}: &{n} [{",".join(["*" + p] * 9)}]\n'.encode() for p, n in zip('abcde', 'bcdef'))
+        ),
+        'nan_road': b'time_s,z_m\n0,0\nnan,0.01\n2,0\n',
+        'backwards_road': b'time_s,z_m\n0,0\n1,0.01\n0.5,0\n',
+        'single_row_road': b'time_s,z_m\n0,0.01\n',
+        'short_road': b'time_s,z_m\n0,0\n0.5,0.01\n1,0\n',
     }
-    names = {'binary_csv': 'binary.csv', 'a_file': 'a_file.txt'}
+    names = {
+        'binary_csv': 'binary.csv',
+        'a_file': 'a_file.txt',
+        **{k: f'{k}.csv' for k in ('nan_road', 'backwards_road', 'single_row_road', 'short_road')},
+    }
     out = {'tmp': str(tmp)}
     for key, data in files.items():
         p = tmp / names.get(key, f'{key}.yaml')
@@ -338,12 +391,23 @@ def test_the_run_script_refuses_a_bad_live_port(case: Case, inputs: dict[str, st
     _check(case, _run(case, values), values)
 
 
+def _excited_csv(path: Path) -> Path:
+    """A signals CSV of a 0.1 s engine run (a current that excites the bench: what identify needs)."""
+    sig = run(load('sine_1hz_10mm', {'duration': 0.1})).signals
+    cols = ('koll_current', 'theta_out', 'load_cell')
+    rows = zip(*(sig[c] for c in cols))
+    path.write_text(','.join(cols) + '\n' + ''.join(','.join(f'{v:.17g}' for v in r) + '\n' for r in rows))
+    return path
+
+
 @pytest.mark.parametrize('command', ['analyze', 'identify'])
 def test_a_json_inside_the_new_out_folder_is_no_bad_input(command: str, inputs: dict[str, str], tmp_path: Path) -> None:
-    # --out is created before --json is checked: the JSON may go into it.
+    # --out is created before --json is checked: the JSON may go into it. The all-zero bag excites nothing to
+    # identify (refused, a case of the table): identify reads an engine run's CSV.
     out = tmp_path / 'new' / 'out'
+    source = inputs['hil_bag'] if command == 'analyze' else str(_excited_csv(tmp_path / 'signals.csv'))
     proc = subprocess.run(
-        [RRSA, command, inputs['hil_bag'], '--out', str(out), '--json', str(out / 'r.json')],
+        [RRSA, command, source, '--out', str(out), '--json', str(out / 'r.json')],
         capture_output=True,
         text=True,
         timeout=CASE_TIMEOUT_S,

@@ -63,12 +63,9 @@ Z95 = 1.959963984540054
 
 
 #: Least RMS of the Kollmorgen current (A) a run must have to be identified: the current is the only input
-#: of the fitted model, and below this the bench's motion is lost in the sensors' resolution (the lab's
-#: identification runs drive ~1-3 A RMS; a run with the drive off has 0).
-MIN_CURRENT_RMS = 0.01
-#: Least ratio of a fitted output's variation (RMS about its mean) to its estimated sensor noise
-#: (:func:`noise_rms`): an output that is noise only holds nothing to fit.
-MIN_OUTPUT_SNR = 3.0
+#: of the fitted model. The installed scenarios drive 2.4 A (sine 1 Hz, 10 mm) to 36 A (ISO-C, 35 km/h)
+#: RMS; a run with the drive off has 0, and its "fit" converges to any value with intervals [0, inf].
+MIN_CURRENT_RMS = 0.1
 
 
 class IdentifyError(HilError):
@@ -267,7 +264,7 @@ def output_fit(name: str, unit: str, measured: np.ndarray, sim: np.ndarray) -> O
 def check_excitation(data: IdentData, source: str = 'the run') -> None:
     """Refuse (:class:`IdentifyError`, one line naming the signal, its RMS and the minimum) a run that does not
     excite what the fit needs: every value finite, the Kollmorgen current's RMS at least :data:`MIN_CURRENT_RMS`,
-    each fitted output varying by at least :data:`MIN_OUTPUT_SNR` times its sensor noise. Why before the fit:
+    each fitted output not constant (a sensor that reads). Why before the fit:
     without excitation least squares still "converges", to any value, with intervals [0, inf]."""
     signals = {
         f'{C.TOPIC_KOLLMORGEN_CURRENT} (koll_current)': (np.asarray(data.current, dtype=float), 'A'),
@@ -289,12 +286,10 @@ def check_excitation(data: IdentData, source: str = 'the run') -> None:
         raise IdentifyError(msg)
     for name, (y, unit) in list(signals.items())[1:]:
         spread = float(np.std(y)) if y.size else 0.0
-        noise = noise_rms(y)
-        if not (spread > 0.0 and spread >= MIN_OUTPUT_SNR * noise):
+        if not spread > 0.0:
             msg = (
-                f'{source}: too little excitation: {name} varies by RMS {spread:.3g} {unit}, at least '
-                f'{MIN_OUTPUT_SNR:g} x its noise {noise:.3g} {unit} = {MIN_OUTPUT_SNR * noise:.3g} {unit} needed '
-                '(does the sensor read?); no parameters written'
+                f'{source}: too little excitation: {name} varies by RMS {spread:.3g} {unit} (constant at '
+                f'{float(y[0]) if y.size else 0.0:.6g} {unit}), more than 0 needed: does the sensor read?; no parameters written'
             )
             raise IdentifyError(msg)
 
