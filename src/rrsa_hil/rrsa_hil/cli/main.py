@@ -10,16 +10,33 @@ cannot be read or written) gives one line on stderr and exit code 2, never a tra
 
 from __future__ import annotations
 
-import argparse
-import importlib
+import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from types import FrameType
 
-from rrsa_hil.errors import HilError
-from rrsa_hil.output import OneLineParser, UsageError
-from rrsa_msgs_py.oneline import one_line
-from rrsa_msgs_py.params import ParameterError
+
+def _interrupted_outside_main(signum: int, frame: FrameType | None) -> None:
+    """Ctrl-C where :func:`main` cannot catch it (its modules loading, the interpreter's end): one line, 130."""
+    os.write(2, b'rrsa: interrupted\n')
+    os._exit(130)
+
+
+#: The console script installs :func:`_interrupted_outside_main` from its first line (a Ctrl-C while the
+#: modules below load, seconds on a loaded PC, is no traceback); :func:`main` takes Ctrl-C itself.
+_EARLY = os.path.basename(sys.argv[0]) == 'rrsa' and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+if _EARLY:
+    signal.signal(signal.SIGINT, _interrupted_outside_main)
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+
+from rrsa_hil.errors import HilError  # noqa: E402
+from rrsa_hil.output import OneLineParser, UsageError  # noqa: E402
+from rrsa_msgs_py.oneline import one_line  # noqa: E402
+from rrsa_msgs_py.params import ParameterError  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -32,6 +49,10 @@ class Command:
     handler: str
     help: str
     raw: bool = False
+    #: The module's ``check(args) -> None`` that validates the parsed options (files loaded, values
+    #: checked) without doing the work, for :func:`main`'s ``check_only`` ('': parsing is all there is;
+    #: a raw command's ``check(argv) -> exit code`` parses too).
+    check: str = ''
 
 
 COMMANDS: dict[str, Command] = {
@@ -40,15 +61,21 @@ COMMANDS: dict[str, Command] = {
         'add_simulate_arguments',
         'cmd_simulate',
         'run a scenario in the in-process engine, print metrics JSON',
+        check='check_simulate',
     ),
     'stability': Command(
-        'rrsa_hil.cli.sim', 'add_stability_arguments', 'cmd_stability', 'poles and margins of the bench and of the HIL loop'
+        'rrsa_hil.cli.sim',
+        'add_stability_arguments',
+        'cmd_stability',
+        'poles and margins of the bench and of the HIL loop',
+        check='check_stability',
     ),
     'spectral': Command(
         'rrsa_hil.cli.sim',
         'add_spectral_arguments',
         'cmd_spectral',
         'metrics predicted from the road PSD (no time simulation)',
+        check='check_simulate',
     ),
     'analyze': Command(
         'rrsa_hil.cli.analyze',
@@ -73,6 +100,7 @@ COMMANDS: dict[str, Command] = {
         'run_param',
         'get/set/list parameters of a running node (like ros2 param)',
         raw=True,
+        check='check_param',
     ),
 }
 
@@ -97,14 +125,35 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+def main(argv: Sequence[str] | None = None, *, check_only: bool = False) -> int:
+    """``rrsa`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code. ``check_only``: the parse
+    and validate stage only (the options parsed, the command's files loaded and values checked by its
+    ``check`` function, nothing run): 0, or 2 with the one error line a run would print."""
+    if _EARLY and signal.getsignal(signal.SIGINT) is _interrupted_outside_main:
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # from here a KeyboardInterrupt, caught below
+    try:
+        return _main(list(sys.argv[1:] if argv is None else argv), check_only)
+    except KeyboardInterrupt:  # outside the command's own handling (the raw commands' parsing, say)
+        sys.stderr.write('rrsa: interrupted\n')
+        return 130
+    finally:
+        if _EARLY:
+            signal.signal(signal.SIGINT, _interrupted_outside_main)
+
+
+def _main(argv: list[str], check_only: bool) -> int:
     cmd = COMMANDS.get(argv[0]) if argv else None
     if cmd is not None and cmd.raw:
+        if check_only:
+            return int(getattr(importlib.import_module(cmd.module), cmd.check)(argv[1:]))
         return int(_handler(cmd)(argv[1:]))
     try:
         ap = build_parser(argv[0] if cmd is not None else None)
         args = ap.parse_args(argv)
+        if check_only:
+            if cmd is not None and cmd.check:
+                getattr(importlib.import_module(cmd.module), cmd.check)(args)
+            return 0
         return int(args.func(args))
     except (UsageError, ParameterError, HilError) as exc:
         sys.stderr.write(f'rrsa: error: {one_line(str(exc))}\n')
@@ -116,6 +165,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         sys.stderr.write(f'rrsa: error: {one_line(f"{exc.filename}: {exc.strerror or exc}")}\n')
         return 2
+    except SystemExit as exc:  # argparse: --help (0) or its one-line usage error (2), already printed
+        if check_only:
+            return int(exc.code or 0)
+        raise
     except KeyboardInterrupt:
         sys.stderr.write('rrsa: interrupted\n')
         return 130

@@ -37,6 +37,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from rrsa_hil.output import OneLineParser
+from rrsa_msgs_py.oneline import one_line, shown
 
 DEFAULT_TIMEOUT = 5.0
 DEFAULT_SERVICE_TIMEOUT = 5.0
@@ -250,7 +251,7 @@ def usage_problem(args: argparse.Namespace) -> str | None:
         if not (math.isfinite(val) and val >= 0.0):
             return f'{opt} must be a number of seconds >= 0, got {val:g}'
     if not _NODE_NAME.fullmatch(args.node):
-        return f'node {args.node!r}: not a ROS node name (letters, digits and _ between /, no token starting with a digit)'
+        return f'node {shown(args.node)}: not a ROS node name (letters, digits and _ between /, no token starting with a digit)'
     return None
 
 
@@ -280,27 +281,40 @@ def close_shared_sessions() -> None:
             s.close()
 
 
+def _parsed(argv: Sequence[str]) -> tuple[int, argparse.Namespace | None]:
+    """(exit code, None) when ``argv`` is refused or only asks for help (the line printed), else (0, args)."""
+    try:
+        args = build_parser().parse_args(list(argv))
+    except SystemExit as e:  # argparse: --help (0) or usage error (2)
+        return int(e.code or 0), None
+    if args.verb == 'set' and len(args.params_and_values) % 2:
+        n = len(args.params_and_values)
+        print(
+            f'Parameters must be provided as name/value pairs: name value [name value ...]. Got {n} argument(s).', file=sys.stderr
+        )
+        return 1, None
+    args.node = args.node if args.node.startswith('/') else '/' + args.node
+    problem = usage_problem(args)
+    if problem is not None:
+        print(f'rrsa param {args.verb}: error: {one_line(problem)}', file=sys.stderr)
+        return 2, None
+    return 0, args
+
+
+def check_param(argv: Sequence[str]) -> int:
+    """The parse and validate stage of ``rrsa param`` only (no ROS participant): its exit code."""
+    return _parsed(argv)[0]
+
+
 def run_param(argv: Sequence[str], *, reuse_session: bool = False) -> int:
     """Run ``rrsa param ...`` with ``argv`` (without the leading 'param'); returns the exit code.
 
     Each call starts its own DDS participant and waits for discovery (Fast DDS on localhost:
     0-2.5 s); ``reuse_session=True`` keeps one until :func:`close_shared_sessions` (or exit).
     """
-    try:
-        args = build_parser().parse_args(list(argv))
-    except SystemExit as e:  # argparse: --help (0) or usage error (2)
-        return int(e.code or 0)
-    if args.verb == 'set' and len(args.params_and_values) % 2:
-        n = len(args.params_and_values)
-        print(
-            f'Parameters must be provided as name/value pairs: name value [name value ...]. Got {n} argument(s).', file=sys.stderr
-        )
-        return 1
-    args.node = args.node if args.node.startswith('/') else '/' + args.node
-    problem = usage_problem(args)
-    if problem is not None:
-        print(f'rrsa param {args.verb}: error: {problem}', file=sys.stderr)
-        return 2
+    code, args = _parsed(argv)
+    if args is None:
+        return code
     try:
         session, own = _session(reuse_session)
         try:

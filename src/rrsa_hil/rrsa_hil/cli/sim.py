@@ -45,6 +45,22 @@ def _config(args: argparse.Namespace) -> RunConfig:
     return scenario.load(args.scenario, overrides)
 
 
+def check_simulate(args: argparse.Namespace) -> None:
+    """The validation of ``simulate`` / ``spectral`` without the run (``rrsa``'s check-only stage): the
+    output path, the scenario, the parameter file and every value."""
+    _config(args)
+
+
+def check_stability(args: argparse.Namespace) -> None:
+    """The validation of ``stability`` without the analysis."""
+    check_output_file(args.json, '--json')
+    values = parse_sets(args.set or [])
+    if args.scenario:
+        scenario.load(args.scenario, values)
+    else:
+        build_config(values)
+
+
 def _progress(k: int, n: int) -> None:
     sys.stderr.write(f'\r[rrsa] step {k}/{n} ({100.0 * k / max(n, 1):5.1f} %)')
     sys.stderr.flush()

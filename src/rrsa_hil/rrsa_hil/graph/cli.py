@@ -218,7 +218,7 @@ def _error(exc: Exception) -> None:
     sys.stderr.write(f'run_graph: error: {one_line(str(exc))}\n')
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, *, check_only: bool = False) -> int:
     """The run script; returns its exit code (an :class:`ExitCode`).
 
     SIGINT, SIGTERM and SIGHUP (:class:`StopSignals`) stop the run at any moment: during start-up,
@@ -228,6 +228,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     (the signal came after the run completed), and the metrics JSON is printed all the same, its
     ``trip`` naming the signal. A second signal is counted, and changes nothing: the stop is already
     on its way (well under a second).
+
+    ``check_only``: the parse and validate stage only (every option, the scenario, parameter and road
+    files; nothing started, no folder made): 0, or :attr:`ExitCode.USAGE` with the one error line.
     """
     signals = _EARLY or StopSignals().install()
     cfg: RunConfig | None = None
@@ -242,6 +245,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (UsageError, HilError, ValueError) as exc:  # an option, a scenario or parameter file that does not load
             _error(exc)
             return ExitCode.USAGE
+        if check_only:
+            return ExitCode.OK
         return _run(cfg, opts, signals)
     except Interrupted as exc:  # before a run folder was claimed: nothing was started
         signals.disarm()
