@@ -153,6 +153,6 @@ def test_unknown_node_fails_within_timeout(ros_domain: int, capsys: pytest.Captu
 
 
 def test_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
-    assert param('set', NODE, 'damping') == 1  # odd number of name/value tokens
+    assert param('set', NODE, 'damping') == 2  # odd number of name/value tokens: a usage error
     assert 'name/value pairs' in capsys.readouterr().err
     assert param('frobnicate', NODE) == 2  # argparse usage error

@@ -289,10 +289,13 @@ def _parsed(argv: Sequence[str]) -> tuple[int, argparse.Namespace | None]:
         return int(e.code or 0), None
     if args.verb == 'set' and len(args.params_and_values) % 2:
         n = len(args.params_and_values)
+        # Exit 2, a usage error as every other one here (ros2 param says the same words, with exit 1).
         print(
-            f'Parameters must be provided as name/value pairs: name value [name value ...]. Got {n} argument(s).', file=sys.stderr
+            f'rrsa param set: error: parameters must be provided as name/value pairs: name value [name value ...]. '
+            f'Got {n} argument(s).',
+            file=sys.stderr,
         )
-        return 1, None
+        return 2, None
     args.node = args.node if args.node.startswith('/') else '/' + args.node
     problem = usage_problem(args)
     if problem is not None:
