@@ -21,9 +21,8 @@ _REPR = reprlib.Repr()
 _REPR.maxlevel = 3
 _REPR.maxtuple = _REPR.maxlist = _REPR.maxarray = _REPR.maxset = _REPR.maxfrozenset = _REPR.maxdeque = 4
 _REPR.maxdict = 4
-_REPR.maxstring = SHOWN_CHARS + 2
-_REPR.maxlong = SHOWN_CHARS
-_REPR.maxother = SHOWN_CHARS
+# Long enough that reprlib does not cut a string in its middle before :func:`cut` keeps the head.
+_REPR.maxstring = _REPR.maxlong = _REPR.maxother = 4 * SHOWN_CHARS
 
 
 def cut(text: str, limit: int = SHOWN_CHARS) -> str:

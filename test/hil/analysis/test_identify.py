@@ -13,9 +13,11 @@ import yaml
 from rrsa_bench_sim.bench import BenchParams
 from rrsa_hil.analysis.identify import (
     DEFAULT_FIT,
+    MIN_CURRENT_RMS,
     IdentData,
     IdentifyError,
     IdentifyResult,
+    check_excitation,
     fittable,
     identify,
     identify_bag,
@@ -213,3 +215,65 @@ def test_rrsa_identify_recovers_the_perturbed_bench_from_a_graph_bag(ros_env: di
     # The parameter file it wrote runs the twin.
     params = out / 'bench_params.yaml'
     assert load(SCENARIO, load_params_file(params)).bench.oil_volume == pytest.approx(doc['params'][1]['value'])
+
+
+# --- excitation: a run that does not move the bench is no identification -----------------------------
+
+
+def _sine_data(n: int = 400) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = np.arange(n) / 4000.0
+    return np.sin(2 * np.pi * 20 * t), 0.01 * np.sin(2 * np.pi * 20 * t), 100.0 * np.cos(2 * np.pi * 20 * t)
+
+
+def test_a_run_whose_current_is_all_zeros_is_refused_naming_the_current_its_rms_and_the_minimum() -> None:
+    _, theta, force = _sine_data()
+    with pytest.raises(IdentifyError) as info:
+        identify(IdentData(np.zeros(400), theta, force, ((0, 0.0),)), BenchParams())
+    msg = str(info.value)
+    assert 'too little excitation: /kollmorgen/current (koll_current) RMS 0 A, at least 0.1 A needed' in msg
+    assert '\n' not in msg and 'no parameters written' in msg
+
+
+def test_a_current_just_below_the_minimum_is_refused_and_one_at_it_is_not() -> None:
+    current, theta, force = _sine_data()
+    scale = MIN_CURRENT_RMS / float(np.sqrt(np.mean(current**2)))
+    with pytest.raises(IdentifyError, match=r'RMS 0\.099 A, at least 0\.1 A'):
+        check_excitation(IdentData(0.99 * scale * current, theta, force, ((0, 0.0),)))
+    check_excitation(IdentData(1.0001 * scale * current, theta, force, ((0, 0.0),)))
+
+
+def test_a_sensor_that_reads_a_constant_or_a_value_that_is_not_finite_is_refused_naming_it() -> None:
+    current, theta, force = _sine_data()
+    with pytest.raises(IdentifyError, match=r'/rrsa/measured \(theta_out\) varies by RMS 0 rad \(constant at 0\.5 rad\)'):
+        check_excitation(IdentData(current, np.full(400, 0.5), force, ((0, 0.0),)), 'bag B')
+    bad = force.copy()
+    bad[17] = np.nan
+    with pytest.raises(IdentifyError, match=r'^bag B: /bench/load_cell \(load_cell\) is not finite at step 17 \(1 steps\)'):
+        check_excitation(IdentData(current, theta, bad, ((0, 0.0),)), 'bag B')
+
+
+def test_rrsa_identify_of_a_run_without_excitation_exits_2_and_writes_no_parameters(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    csv = tmp_path / 'signals.csv'
+    csv.write_text('koll_current,theta_out,load_cell\n' + '0,0.1,5\n0,0.2,6\n' * 100)
+    out = tmp_path / 'ident'
+    assert main(['identify', str(csv), '--out', str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f'CSV {csv}: too little excitation' in err[0], err
+    assert not (out / 'bench_params.yaml').exists() and list(out.iterdir()) == []
+
+
+@pytest.mark.slow  # a least-squares fit of a run: seconds each, out of the quick loop
+def test_an_interval_that_is_not_finite_is_never_called_success(tmp_path: Path) -> None:
+    # beta and V enter the model only as beta/V: fitting both leaves their ratio's direction undetermined.
+    cfg = load(SCENARIO, {**EXPERIMENT, **NOISE, 'duration': 0.25})
+    res = run(cfg)
+    ident = identify(_data(res), cfg.bench, ['bench_plant.bulk_modulus', 'bench_plant.oil_volume'])
+    assert not ident.success
+    assert 'is not finite: this run does not determine them' in ident.message
+    assert all(p.high == np.inf for p in ident.params), ident.params
+    files = write_outputs(ident, tmp_path / 'ident')
+    assert 'bench_params.yaml' not in {f.name for f in files}
+    assert not (tmp_path / 'ident' / 'bench_params.yaml').exists()
+    assert 'NOT converged' in (tmp_path / 'ident' / 'identify.md').read_text()

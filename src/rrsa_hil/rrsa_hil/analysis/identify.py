@@ -377,6 +377,9 @@ def identify(
     with np.errstate(invalid='ignore', divide='ignore'):
         corr = cov / np.outer(sd, sd)
     values = p0 * np.exp(q)
+    # The interval's ends; a parameter the run does not determine has an sd so large that they overflow: 0 and inf.
+    with np.errstate(over='ignore', invalid='ignore'):
+        lows, highs = values * np.exp(-Z95 * sd), values * np.exp(Z95 * sd)
     rec = {_field(k): float(v) for k, v in (recorded or {}).items()}
     params = []
     for j, nm in enumerate(names):
@@ -387,8 +390,8 @@ def identify(
                 spec.units,
                 float(p0[j]),
                 float(values[j]),
-                float(values[j] * math.exp(-Z95 * sd[j])),
-                float(values[j] * math.exp(Z95 * sd[j])),
+                float(lows[j]),
+                float(highs[j]),
                 float(sd[j]),
                 rec.get(nm),
             )
@@ -407,7 +410,8 @@ def identify(
     if open_ended:
         # An interval without an end is no estimate, whatever the optimiser says about its steps.
         success = False
-        message = f'the 95 % interval of {", ".join(open_ended)} is not finite: this run does not determine it ({message})'
+        them = 'them' if len(open_ended) > 1 else 'it'
+        message = f'the 95 % interval of {", ".join(open_ended)} is not finite: this run does not determine {them} ({message})'
         notes.append(f'not finite: the 95 % interval of {", ".join(open_ended)}; fit fewer parameters or excite more')
     return IdentifyResult(
         params,
