@@ -17,9 +17,11 @@ from rrsa_qcm.road import (
     N0,
     RoadParams,
     RoadProfile,
+    check_road_file,
     generate_road,
     iso_displacement_psd,
     iso_velocity_psd,
+    load_road_file,
 )
 
 FS = 4000.0
@@ -319,3 +321,17 @@ def test_psd_functions_refuse_an_unknown_class_or_a_non_positive_speed() -> None
         iso_velocity_psd('Z', 70.0)
     with pytest.raises(QcmError, match='speed'):
         iso_displacement_psd('B', -1.0, np.array([1.0]))
+
+
+def test_a_single_row_road_file_is_no_road(tmp_path: Path) -> None:
+    path = _write(tmp_path / 'one.csv', '# one point\ntime_s,z_m\n0,0.01\n')
+    with pytest.raises(QcmError, match=r"one.csv': only one sample \(line 3\): a road needs at least 2"):
+        load_road_file(path)
+
+
+def test_a_road_file_shorter_than_the_run_is_refused_naming_its_last_line(tmp_path: Path) -> None:
+    path = _write(tmp_path / 'short.csv', 'time_s,z_m\n0,0\n0.5,0.01\n1,0\n\n')
+    with pytest.raises(QcmError, match=r"short.csv': ends at t = 1 s \(line 4\), before the end of the run at 2 s"):
+        check_road_file(RoadParams(kind='file', file=path), 2.0)
+    # A file that reaches the run's end, to the rounding of its time column, is the run's road.
+    assert check_road_file(RoadParams(kind='file', file=path), 1.0 + 1e-12) == str(Path(path).resolve())
