@@ -201,7 +201,7 @@ def test_malformed_csv_raises(tmp_path: Path, text: str, match: str) -> None:
 
 def test_missing_csv_file_raises_naming_it(tmp_path: Path) -> None:
     path = tmp_path / 'nope.csv'
-    with pytest.raises(BenchSimError, match='nope.csv.*cannot read'):
+    with pytest.raises(BenchSimError, match='loss map .*nope.csv not found'):
         RrsaMachine(RrsaParams(model='loss_map', loss_map_file=str(path)))
 
 

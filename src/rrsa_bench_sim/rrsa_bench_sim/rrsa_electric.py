@@ -55,6 +55,7 @@ import numpy.typing as npt
 from scipy.interpolate import RegularGridInterpolator
 
 from rrsa_msgs_py.params import ParamSet, param
+from rrsa_msgs_py.textfiles import InputFileError, csv_rows
 
 from .errors import BenchSimError, BenchSimParameterError
 
@@ -253,12 +254,10 @@ class LossMap:
         BenchSimError naming the file and the problem.
         """
         name = str(path)
-        try:
-            with open(path, newline='', encoding='utf-8') as fh:
-                rows = list(csv.reader(fh))
-        except (OSError, UnicodeDecodeError) as exc:
-            msg = f'loss map {name}: cannot read: {exc}'
-            raise BenchSimError(msg) from exc
+        try:  # the one bounded reader of CSV input (size, lines, line length)
+            rows = [row for _, row in csv_rows(path, 'loss map')]
+        except InputFileError as exc:
+            raise BenchSimError(str(exc)) from None
         rows = [r for r in rows if any(c.strip() for c in r)]
         if not rows:
             msg = f'loss map {name}: empty file (expected header {",".join(CSV_COLUMNS)})'

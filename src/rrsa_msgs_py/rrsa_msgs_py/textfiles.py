@@ -10,9 +10,9 @@ project needs an alias, so :class:`BoundedSafeLoader` refuses the first anchor o
 any node is composed, and stops composing at the first limit passed. The limits (docs/safety.md,
 "Config files"):
 
-* a YAML file: :data:`MAX_YAML_BYTES` (the largest params.yaml is ~10 kB), nested at most
+* a YAML file: :data:`MAX_YAML_BYTES` (a params.yaml of every parameter of every node is ~2 kB), nested at most
   :data:`MAX_DEPTH` deep (node -> ros__parameters -> value is 3), :data:`MAX_NODES` values (every
-  parameter of every node is ~300), :data:`MAX_ITEMS` entries in one list or mapping, a scalar of
+  parameter of every node is ~90), :data:`MAX_ITEMS` entries in one list or mapping, a scalar of
   :data:`MAX_SCALAR_CHARS` characters (a path: PATH_MAX);
 * a CSV file: :data:`MAX_CSV_BYTES` (a road sampled at 4 kHz for the longest run, 3600 s, is ~400 MB),
   :data:`MAX_CSV_ROWS` lines, :data:`MAX_CSV_LINE_CHARS` characters a line; an identification CSV

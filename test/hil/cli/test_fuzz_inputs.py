@@ -34,7 +34,7 @@ from rrsa_msgs_py.textfiles import MAX_YAML_BYTES
 
 #: The fuzz seed (hypothesis ``@seed``): change it to explore other inputs; printed by every test.
 SEED = 25_2026
-#: Output of one input at most (the issue's bound: under 1 KB of stderr).
+#: Output of one input at most: under 1 KB of stderr, whatever the input.
 MAX_STDERR_BYTES = 1024
 #: Seconds one input may take at most: a hang or an exponential blow-up, not a slow machine, passes it.
 MAX_SECONDS = 10.0

@@ -686,7 +686,8 @@ def report_markdown(res: IdentifyResult) -> str:
         lines.append('|---' * (len(names) + 1) + '|')
         for j, nm in enumerate(names):
             lines.append(f'| {nm} | ' + ' | '.join(fmt(float(v), 3, plain=True) for v in res.correlation[j]) + ' |')
-    lines += ['', 'Figures: overlay.png (measured vs fitted model), residuals.png. Parameter file: bench_params.yaml.']
+    params = 'Parameter file: bench_params.yaml.' if res.success else 'No parameter file: the fit did not succeed.'
+    lines += ['', f'Figures: overlay.png (measured vs fitted model), residuals.png. {params}']
     if res.notes:
         lines += ['', *[f'- {n}' for n in res.notes]]
     return '\n'.join(lines) + '\n'
