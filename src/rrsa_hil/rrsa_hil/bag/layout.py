@@ -153,4 +153,7 @@ def params_of(path: str | Path) -> Mapping[str, Any]:
         data = load_yaml(p, 'parameter file') or {}
     except InputFileError as exc:
         raise HilError(str(exc)) from None
+    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+        msg = f'parameter file {p}: not a run parameter file (node: {{ros__parameters: {{...}}}})'
+        raise HilError(msg)
     return {node: v.get('ros__parameters', {}) for node, v in data.items()}
