@@ -243,6 +243,7 @@ def main(argv: Sequence[str] | None = None, *, check_only: bool = False) -> int:
             cfg = opts.load_config()
             opts.validate(cfg.mode)
         except (UsageError, HilError, ValueError) as exc:  # an option, a scenario or parameter file that does not load
+            signals.disarm()  # refused: a signal from here on interrupts nothing (and adds no second line)
             _error(exc)
             return ExitCode.USAGE
         if check_only:
