@@ -54,6 +54,9 @@ def fuzz(name: str) -> settings:
     )
 
 
+#: The seed in every fuzz test's id (``pytest -v`` prints it: ``...[seed=252026]``) and on its stdout.
+SEEDED = pytest.mark.parametrize('fuzz_seed', [SEED], ids=[f'seed={SEED}'])
+
 NODES = sorted(NODE_PARAMS)
 PARAMS = sorted({name for cls in NODE_PARAMS.values() for name in cls.specs()})
 
@@ -210,18 +213,20 @@ scenario_text = (
 
 @fuzz('params')
 @seed(SEED)
+@SEEDED
 @given(text=params_text)
-def test_any_parameter_file_is_accepted_or_refused_in_one_line(workdir: Path, text: str) -> None:
-    print(f'fuzz seed {SEED}')
+def test_any_parameter_file_is_accepted_or_refused_in_one_line(fuzz_seed: int, workdir: Path, text: str) -> None:
+    print(f'fuzz seed {fuzz_seed}')
     path = write(workdir, 'params.yaml', text)
     rrsa(['simulate', '--scenario', SCENARIO, '--duration', '0.01', '--quiet', '--params', path])
 
 
 @fuzz('scenario')
 @seed(SEED)
+@SEEDED
 @given(text=scenario_text)
-def test_any_scenario_file_is_accepted_or_refused_in_one_line(workdir: Path, text: str) -> None:
-    print(f'fuzz seed {SEED}')
+def test_any_scenario_file_is_accepted_or_refused_in_one_line(fuzz_seed: int, workdir: Path, text: str) -> None:
+    print(f'fuzz seed {fuzz_seed}')
     path = write(workdir, 'scenario.yaml', text)
     rrsa(['simulate', '--scenario', path, '--quiet'])
 
@@ -257,9 +262,12 @@ def road_text(draw: st.DrawFn) -> str:
 
 @fuzz('road')
 @seed(SEED)
+@SEEDED
 @given(text=road_text(), duration=st.sampled_from(['0.01', '0.5', '1', '2', '10']), runner=st.booleans())
-def test_any_road_file_is_accepted_or_refused_in_one_line(workdir: Path, text: str, duration: str, runner: bool) -> None:
-    print(f'fuzz seed {SEED}')
+def test_any_road_file_is_accepted_or_refused_in_one_line(
+    fuzz_seed: int, workdir: Path, text: str, duration: str, runner: bool
+) -> None:
+    print(f'fuzz seed {fuzz_seed}')
     path = write(workdir, 'road.csv', text)
     road = ['--duration', duration, '--set', 'road_profile.kind=file', '--set', f'road_profile.file={path}']
     if runner:
@@ -327,17 +335,19 @@ def graph_argv(draw: st.DrawFn) -> list[str]:
 
 @fuzz('rrsa')
 @seed(SEED)
+@SEEDED
 @given(argv=rrsa_argv())
-def test_any_rrsa_command_line_is_accepted_or_refused_in_one_line(workdir: Path, argv: list[str]) -> None:
-    print(f'fuzz seed {SEED}')
+def test_any_rrsa_command_line_is_accepted_or_refused_in_one_line(fuzz_seed: int, workdir: Path, argv: list[str]) -> None:
+    print(f'fuzz seed {fuzz_seed}')
     rrsa(argv)
 
 
 @fuzz('run_graph')
 @seed(SEED)
+@SEEDED
 @given(argv=graph_argv())
-def test_any_run_script_command_line_is_accepted_or_refused_in_one_line(workdir: Path, argv: list[str]) -> None:
-    print(f'fuzz seed {SEED}')
+def test_any_run_script_command_line_is_accepted_or_refused_in_one_line(fuzz_seed: int, workdir: Path, argv: list[str]) -> None:
+    print(f'fuzz seed {fuzz_seed}')
     run_graph(argv)
 
 
