@@ -170,12 +170,18 @@ class BoundedSafeLoader(Composer, _Parser or yaml.SafeLoader, SafeConstructor, R
             self._depth -= 1
 
 
-def parse_yaml(text: str, where: str) -> Any:
-    """The one YAML document of ``text`` (:class:`BoundedSafeLoader`); :class:`InputFileError`
+#: Line numbers of a YAML document's mapping keys: ``('bench_plant', 'ros__parameters', 'damping') -> 4``.
+KeyLines = dict[tuple[str, ...], int]
+
+
+def parse_yaml_lines(text: str, where: str) -> tuple[Any, KeyLines]:
+    """The one YAML document of ``text`` (:class:`BoundedSafeLoader`) and the line of each mapping key (the
+    first four levels, keys as written); :class:`InputFileError`
     ``'{where}: not valid YAML (problem at line L, column C)'`` in one line otherwise."""
     loader = BoundedSafeLoader(text)
     try:
-        return loader.get_single_data()
+        node = loader.get_single_node()
+        data = loader.construct_document(node) if node is not None else None
     except LimitError as exc:
         msg = f'{where}: refused at line {exc.line}: {exc.problem}'
         raise InputFileError(one_line(msg)) from None
@@ -192,6 +198,29 @@ def parse_yaml(text: str, where: str) -> Any:
         raise InputFileError(one_line(msg)) from None
     finally:
         loader.dispose()
+    lines: KeyLines = {}
+
+    def walk(n: yaml.Node | None, prefix: tuple[str, ...]) -> None:
+        if not isinstance(n, yaml.MappingNode) or len(prefix) >= 4:
+            return
+        for k, v in n.value:
+            if isinstance(k, yaml.ScalarNode):
+                lines.setdefault((*prefix, k.value), k.start_mark.line + 1)
+                walk(v, (*prefix, k.value))
+
+    walk(node, ())
+    return data, lines
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    """The one YAML document of ``text`` (:func:`parse_yaml_lines` without the lines)."""
+    return parse_yaml_lines(text, where)[0]
+
+
+def load_yaml_lines(path: str | os.PathLike[str], what: str, max_bytes: int = MAX_YAML_BYTES) -> tuple[Any, KeyLines]:
+    """:func:`load_yaml` and the line of each mapping key (:func:`parse_yaml_lines`)."""
+    text = read_text(path, what, max_bytes)
+    return parse_yaml_lines(text, f'{what} {Path(path)}')
 
 
 def load_yaml(path: str | os.PathLike[str], what: str, max_bytes: int = MAX_YAML_BYTES) -> Any:

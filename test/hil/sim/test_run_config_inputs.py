@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from rrsa_hil.config.run import build_config
-from rrsa_hil.config.scenario import ScenarioError, load
+from rrsa_hil.config.scenario import ScenarioError, load, load_params_file
 from rrsa_hil.errors import HilParameterError
 
 
@@ -30,3 +30,37 @@ def test_a_relative_road_file_is_recorded_by_its_absolute_path(tmp_path: Path, m
     monkeypatch.chdir(tmp_path)
     cfg = build_config({'road_profile.kind': 'file', 'road_profile.file': 'good.csv', 'duration': 1.0})
     assert cfg.road.file == str((tmp_path / 'good.csv').resolve())  # the nodes may start in another folder
+
+
+@pytest.mark.parametrize(
+    ('text', 'expected'),
+    [
+        ('duration: .nan\n', 'invalid parameter duration: must be a number in (0, 3600] s, got nan (line 1)'),
+        ('name: x\nmode: car\n', "invalid parameter mode: must be hil or vehicle, got 'car' (line 2)"),
+        (
+            'parameters:\n  bench_plant:\n    damping: -5\n',
+            'invalid parameter bench_plant.damping: must be >= 0 Ns/m, got -5 (line 3)',
+        ),
+        ('parameters:\n  bench_plant:\n\n    dampin: 1\n', 'unknown parameter bench_plant.dampin (bench_plant has: '),
+        ('duration: 1\ncolour: red\n', "unknown field 'colour' (allowed: "),
+    ],
+    ids=['nan-duration', 'unknown-mode', 'negative-damping', 'unknown-parameter', 'unknown-field'],
+)
+def test_a_bad_scenario_value_is_refused_naming_the_file_and_its_line(tmp_path: Path, text: str, expected: str) -> None:
+    path = tmp_path / 's.yaml'
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as info:
+        load(str(path))
+    msg = str(info.value)
+    assert msg.startswith(f'scenario {path}: {expected}'), msg
+    assert msg.endswith(f'(line {text.count(chr(10))})'), msg  # the last line holds the culprit in each case
+
+
+def test_a_bad_parameter_file_value_is_refused_naming_its_line(tmp_path: Path) -> None:
+    path = tmp_path / 'p.yaml'
+    path.write_text('# calibrated\nbench_plant:\n  ros__parameters:\n    motor_inertia: 0.01\n    damping: abc\n')
+    with pytest.raises(ScenarioError) as info:
+        load_params_file(path)
+    assert str(info.value) == (
+        f"parameter file {path}: invalid parameter bench_plant.damping: expected a number, got str 'abc' (line 5)"
+    )

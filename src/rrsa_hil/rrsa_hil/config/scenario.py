@@ -19,7 +19,7 @@ value) is refused with a :class:`ScenarioError` naming the file and the field.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -28,7 +28,7 @@ from rrsa_hil.config.run import NODE_PARAMS, RUN_KEYS, RunConfig, build_config
 from rrsa_hil.errors import HilError, HilParameterError
 from rrsa_msgs_py.oneline import cut, one_line, shown
 from rrsa_msgs_py.params import ParameterError
-from rrsa_msgs_py.textfiles import InputFileError, load_yaml
+from rrsa_msgs_py.textfiles import InputFileError, load_yaml_lines
 
 TOP_KEYS = ('name', 'description', *RUN_KEYS, 'parameters')
 
@@ -81,35 +81,69 @@ def read_yaml(path: Path, what: str) -> Any:
     no anchors or aliases, bounded size, depth and values); :class:`ScenarioError` naming ``what`` and the
     path, in one line, when it is missing, a folder, cannot be read, too large, not UTF-8 text (a binary
     file) or not valid YAML."""
+    return read_yaml_lines(path, what)[0]
+
+
+def read_yaml_lines(path: Path, what: str) -> tuple[Any, Callable[..., str]]:
+    """:func:`read_yaml` and ``at(*keys)``: ``' (line N)'``, the line of that key in the file ('' if unknown),
+    for the end of an error line."""
     try:
-        return load_yaml(path, what)
+        data, lines = load_yaml_lines(path, what)
     except InputFileError as exc:
         raise ScenarioError(str(exc)) from None
 
+    def at(*keys: Any) -> str:
+        line = lines.get(tuple(str(k) for k in keys))
+        return f' (line {line})' if line else ''
+
+    return data, at
+
+
+def _check_run_value(path: Path, key: str, value: Any, where: str) -> None:
+    """One run-level value of a scenario (``duration``, ``mode``, ...) checked on its own, the file and
+    the line named when wrong."""
+    try:
+        build_config({key: value})
+    except HilParameterError as exc:
+        msg = f'scenario {path}: {exc}{where}'
+        raise ScenarioError(msg) from None
+
 
 def load_values(path: Path) -> tuple[str, dict[str, Any]]:
-    """(name, flat node.parameter values) of a scenario file."""
-    data = read_yaml(path, 'scenario')
+    """(name, flat node.parameter values) of a scenario file, each value checked on its own (type and
+    range; the file and the line named when wrong). Checks across values are made when they are applied."""
+    data, at = read_yaml_lines(path, 'scenario')
     if not isinstance(data, dict):
         msg = f'scenario {path}: top level must be a mapping of fields ({", ".join(TOP_KEYS)})'
         raise ScenarioError(msg)
     for key in data:
         if key not in TOP_KEYS:
-            msg = f'scenario {path}: unknown field {shown(key)} (allowed: {", ".join(TOP_KEYS)})'
+            msg = f'scenario {path}: unknown field {shown(key)} (allowed: {", ".join(TOP_KEYS)}){at(key)}'
             raise ScenarioError(msg)
     values: dict[str, Any] = {k: data[k] for k in RUN_KEYS if k in data}
+    for key, val in values.items():
+        _check_run_value(path, key, val, at(key))
     params = data.get('parameters') or {}
     if not isinstance(params, dict):
-        msg = f'scenario {path}: field parameters must map node names to parameter mappings'
+        msg = f'scenario {path}: field parameters must map node names to parameter mappings{at("parameters")}'
         raise ScenarioError(msg)
     for node, fields in params.items():
         if node not in NODE_PARAMS:
-            msg = f'scenario {path}: field parameters.{_key(node)}: unknown node (nodes: {", ".join(NODE_PARAMS)})'
+            msg = (
+                f'scenario {path}: field parameters.{_key(node)}: unknown node (nodes: {", ".join(NODE_PARAMS)})'
+                f'{at("parameters", node)}'
+            )
             raise ScenarioError(msg)
         if not isinstance(fields, dict):
-            msg = f'scenario {path}: field parameters.{node} must be a mapping of parameter: value'
+            msg = f'scenario {path}: field parameters.{node} must be a mapping of parameter: value{at("parameters", node)}'
             raise ScenarioError(msg)
+        specs = NODE_PARAMS[node].specs()
         for field, val in fields.items():
+            where = at('parameters', node, field)
+            if field not in specs:
+                msg = f'scenario {path}: unknown parameter {node}.{_key(field)} ({node} has: {", ".join(specs)}){where}'
+                raise ScenarioError(msg)
+            _check_value(f'scenario {path}', node, str(field), val, where)
             values[f'{node}.{field}'] = val
     return str(data.get('name', path.stem)), values
 
@@ -140,42 +174,47 @@ def load_params_file(path: str | Path) -> dict[str, Any]:
     made when the values are applied (:func:`load`).
     """
     p = Path(path)
-    data = read_yaml(p, 'parameter file')
+    data, at = read_yaml_lines(p, 'parameter file')
     if not isinstance(data, dict):
         msg = f'parameter file {p}: top level must map node names ({", ".join(NODE_PARAMS)}) to parameters'
         raise ScenarioError(msg)
     out: dict[str, Any] = {}
     for node, body in data.items():
         if node not in NODE_PARAMS:
-            msg = f'parameter file {p}: unknown node {shown(node)} (nodes: {", ".join(NODE_PARAMS)})'
+            msg = f'parameter file {p}: unknown node {shown(node)} (nodes: {", ".join(NODE_PARAMS)}){at(node)}'
             raise ScenarioError(msg)
-        fields = body
+        fields: Any = body
+        keys: tuple[Any, ...] = (node,)  # the keys down to the parameters' mapping, for their lines
         if isinstance(body, dict) and 'ros__parameters' in body:
             extra = [str(k) for k in body if k != 'ros__parameters']
             if extra:
-                msg = f'parameter file {p}: {node} has keys beside ros__parameters: {shown(", ".join(extra))}'
+                msg = f'parameter file {p}: {node} has keys beside ros__parameters: {shown(", ".join(extra))}{at(node)}'
                 raise ScenarioError(msg)
-            fields = body['ros__parameters']
+            fields, keys = body['ros__parameters'], (node, 'ros__parameters')
         if not isinstance(fields, dict):
-            msg = f'parameter file {p}: {node} must map parameter names to values'
+            msg = f'parameter file {p}: {node} must map parameter names to values{at(*keys)}'
             raise ScenarioError(msg)
         specs = NODE_PARAMS[node].specs()
         for field, val in fields.items():
             if field not in specs:
-                msg = f'parameter file {p}: unknown parameter {node}.{_key(field)} ({node} has: {", ".join(specs)})'
+                msg = (
+                    f'parameter file {p}: unknown parameter {node}.{_key(field)} ({node} has: {", ".join(specs)})'
+                    f'{at(*keys, field)}'
+                )
                 raise ScenarioError(msg)
-            _check_value(p, node, str(field), val)
+            _check_value(f'parameter file {p}', node, str(field), val, at(*keys, field))
             out[f'{node}.{field}'] = val
     return out
 
 
-def _check_value(path: Path, node: str, field: str, value: Any) -> None:
-    """Type and range of one value of a parameter file (the file named when wrong): a wrong value found
-    only when the scenario is applied would be blamed on the scenario or the command line."""
+def _check_value(source: str, node: str, field: str, value: Any, where: str = '') -> None:
+    """Type and range of one value of a file (``source``: 'parameter file PATH', 'scenario PATH'; ``where``:
+    its line, for the end of the message): a wrong value found only when the scenario is applied would be
+    blamed on the scenario or the command line."""
     cls = NODE_PARAMS[node]
     types = {f.name: f.type for f in dataclasses.fields(cls)}
     try:
         cls()._validate_field(field, types[field], cls.specs()[field][1], value)
     except ParameterError as exc:
-        msg = f'parameter file {path}: {exc}'
+        msg = f'{source}: {exc}{where}'
         raise ScenarioError(msg) from None
