@@ -133,8 +133,9 @@ def _check_shared(values: Mapping[str, Any], sections: Mapping[str, ParamSet]) -
                 raise _fail(msg)
 
 
-def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
-    """Build and validate a configuration from flat ``node.parameter`` (and run-level) values."""
+def build_config(values: Mapping[str, Any], name: str = '', *, check_files: bool = True) -> RunConfig:
+    """Build and validate a configuration from flat ``node.parameter`` (and run-level) values; with
+    ``check_files`` (the default) a road file is read and checked line by line too (:func:`check_road_file`)."""
     unknown = [k for k in values if k not in RUN_KEYS and k.split('.', 1)[0] not in NODE_PARAMS]
     if unknown:
         raise _fail(f'unknown parameter {shown(unknown[0])} (nodes: {", ".join(NODE_PARAMS)}; run: {", ".join(RUN_KEYS)})')
@@ -176,7 +177,7 @@ def build_config(values: Mapping[str, Any], name: str = '') -> RunConfig:
         bench = BenchParams(**{**bench_shared, **per_node[C.NODE_BENCH_PLANT]})
         controller = ControllerParams(**per_node[C.NODE_COMPENSATOR])
         strategy = StrategyParams(**{'spring_stiffness': qc.spring_stiffness, **per_node[C.NODE_RRSA_CONTROLLER]})
-        if road.kind == 'file':
+        if road.kind == 'file' and check_files:
             # Every line of the file checked now, before anything starts (a NaN found by the road node
             # would end a started run); the path as found, absolute: the nodes may start elsewhere.
             road = dataclasses.replace(road, file=check_road_file(road, float(duration)))

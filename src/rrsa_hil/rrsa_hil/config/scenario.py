@@ -148,17 +148,24 @@ def load_values(path: Path) -> tuple[str, dict[str, Any]]:
     return str(data.get('name', path.stem)), values
 
 
-def load(name_or_path: str, overrides: Mapping[str, Any] | None = None, extra: Sequence[tuple[str, Any]] = ()) -> RunConfig:
+def load(
+    name_or_path: str,
+    overrides: Mapping[str, Any] | None = None,
+    extra: Sequence[tuple[str, Any]] = (),
+    *,
+    check_files: bool = True,
+) -> RunConfig:
     """The run configuration of a scenario with ``overrides`` (``node.parameter`` -> value) applied.
 
     An invalid value is refused naming the scenario as it was given (``scenario FILE|NAME: ...``, a
-    file by its path, not by its ``name:`` field) and the parameter."""
+    file by its path, not by its ``name:`` field) and the parameter. ``check_files``: see
+    :func:`~rrsa_hil.config.run.build_config`."""
     path = resolve(name_or_path)
     name, values = load_values(path)
     values.update(overrides or {})
     values.update(dict(extra))
     try:
-        return build_config(values, name)
+        return build_config(values, name, check_files=check_files)
     except HilParameterError as exc:
         msg = f'scenario {name_or_path}: {exc}'
         raise ScenarioError(msg) from None

@@ -252,9 +252,9 @@ def main(argv: Sequence[str] | None = None, *, check_only: bool = False) -> int:
     except Interrupted as exc:  # before a run folder was claimed: nothing was started
         signals.disarm()
         if cfg is None:
-            try:  # the scenario's steps, for the lines that count them
+            try:  # the scenario's steps, for the lines that count them (not the road file again: it may be long)
                 args = args or _parser().parse_args(argv)
-                cfg = GraphOptions.from_args(args, os.environ).load_config()
+                cfg = GraphOptions.from_args(args, os.environ).load_config(check_files=False)
             except (UsageError, HilError, ValueError, SystemExit):
                 pass
         return _not_started(exc.signame, cfg)

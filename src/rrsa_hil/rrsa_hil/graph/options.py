@@ -112,15 +112,16 @@ class GraphOptions:
             mode=args.mode,
         )
 
-    def load_config(self) -> RunConfig:
+    def load_config(self, *, check_files: bool = True) -> RunConfig:
         """The run's configuration: the scenario, then ``params`` (a parameter file, e.g. rrsa identify's
-        bench_params.yaml), then ``sets``, then ``duration``, ``seed``, ``mode``."""
+        bench_params.yaml), then ``sets``, then ``duration``, ``seed``, ``mode``; ``check_files``: the
+        road file read and checked too (:func:`~rrsa_hil.config.run.build_config`)."""
         overrides: dict[str, Any] = scenario.load_params_file(self.params) if self.params else {}
         overrides.update(parse_sets(list(self.sets)))
         for key in ('duration', 'seed', 'mode'):
             if getattr(self, key) is not None:
                 overrides[key] = getattr(self, key)
-        return scenario.load(self.scenario, overrides)
+        return scenario.load(self.scenario, overrides, check_files=check_files)
 
     @property
     def across_hosts(self) -> bool:
