@@ -41,7 +41,7 @@ def test_a_relative_road_file_is_recorded_by_its_absolute_path(tmp_path: Path, m
             'parameters:\n  bench_plant:\n    damping: -5\n',
             'invalid parameter bench_plant.damping: must be >= 0 Ns/m, got -5 (line 3)',
         ),
-        ('parameters:\n  bench_plant:\n\n    dampin: 1\n', 'unknown parameter bench_plant.dampin (bench_plant has: '),
+        ('parameters:\n  bench_plant:\n\n    dampin: 1\n', "unknown parameter 'bench_plant.dampin'; bench_plant has: "),
         ('duration: 1\ncolour: red\n', "unknown field 'colour' (allowed: "),
     ],
     ids=['nan-duration', 'unknown-mode', 'negative-damping', 'unknown-parameter', 'unknown-field'],

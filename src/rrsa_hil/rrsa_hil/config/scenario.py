@@ -141,7 +141,8 @@ def load_values(path: Path) -> tuple[str, dict[str, Any]]:
         for field, val in fields.items():
             where = at('parameters', node, field)
             if field not in specs:
-                msg = f'scenario {path}: unknown parameter {node}.{_key(field)} ({node} has: {", ".join(specs)}){where}'
+                # The words of build_config's refusal of the same name from --set, and the line.
+                msg = f'scenario {path}: unknown parameter {shown(f"{node}.{field}")}; {node} has: {", ".join(specs)}{where}'
                 raise ScenarioError(msg)
             _check_value(f'scenario {path}', node, str(field), val, where)
             values[f'{node}.{field}'] = val
