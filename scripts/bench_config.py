@@ -2,7 +2,8 @@
 each, and how much it writes to stderr (the target: under 2 s and under 1 KB, whatever the shape).
 
 Two figures per file: the whole command (a subprocess: interpreter and imports included, the figure a user
-sees) and the loading and validating alone, in-process (``load_params_file`` + the scenario's configuration).
+sees; the baseline line gives ``rrsa simulate --help``, the same start-up without a file) and the loading
+and validating alone, in-process (``load_params_file`` + the scenario's configuration).
 
 Usage: .venv/bin/python scripts/bench_config.py   (one line per file; exit 1 if any misses the target)
 """
@@ -54,6 +55,9 @@ SHAPES: dict[str, Callable[[], str]] = {
 
 def main() -> int:
     bad = 0
+    t0 = time.perf_counter()
+    subprocess.run([RRSA, 'simulate', '--help'], capture_output=True, timeout=120, check=False)
+    print(f'baseline: rrsa simulate --help (interpreter and imports, no file) {time.perf_counter() - t0:5.2f} s')
     with tempfile.TemporaryDirectory() as tmp:
         for name, make in SHAPES.items():
             path = Path(tmp) / 'params.yaml'
