@@ -17,7 +17,7 @@ from types import FrameType
 
 
 def _interrupted_outside_main(signum: int, frame: FrameType | None) -> None:
-    """Ctrl-C where :func:`main` cannot catch it (its modules loading, the interpreter's end): one line, 130."""
+    """Ctrl-C where :func:`main` cannot catch it (its modules loading): one line, 130."""
     os.write(2, b'rrsa: interrupted\n')
     os._exit(130)
 
@@ -138,7 +138,10 @@ def main(argv: Sequence[str] | None = None, *, check_only: bool = False) -> int:
         return 130
     finally:
         if _EARLY:
-            signal.signal(signal.SIGINT, _interrupted_outside_main)
+            # The command is over: a Ctrl-C now has nothing to stop. Ignored, as the run script does: the
+            # interpreter's teardown resets the handler to the default, which would end the process with
+            # -SIGINT instead of its exit code.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _main(argv: list[str], check_only: bool) -> int:
