@@ -78,7 +78,7 @@ COMMANDS: dict[str, Command] = {
         'the metrics of two runs side by side (run folders, bags or metrics JSON files)',
     ),
     'study': Command('rrsa_hil.cli.study', 'add_arguments', 'cmd_study', "run one of the lab's studies (CSV + PNG + Markdown)"),
-    'scenarios': Command('rrsa_hil.cli.sim', 'add_scenarios_arguments', 'cmd_scenarios', 'list the installed scenarios'),
+    'scenarios': Command('rrsa_hil.cli.scenarios', 'add_arguments', 'cmd_scenarios', 'list the installed scenarios'),
     'param': Command(
         'rrsa_hil.cli.param',
         '',
