@@ -89,10 +89,11 @@ from rrsa_hil.graph.outdir import OutDirError, unique_out  # noqa: E402
 from rrsa_hil.graph.plan import COMPOSE_MODES, COMPRESSIONS, ROOT  # noqa: E402
 from rrsa_hil.graph.progress import bag_metrics, empty_bag, empty_metrics, recorder_progress, timing_line  # noqa: E402
 from rrsa_hil.graph.run import GraphRun  # noqa: E402
-from rrsa_hil.output import UsageError, add_run_arguments, emit  # noqa: E402
+from rrsa_hil.output import OneLineParser, UsageError, add_run_arguments, emit  # noqa: E402
 from rrsa_msgs_py import contract as C  # noqa: E402
 from rrsa_msgs_py.envvars import EXECUTORS, RT_ENV  # noqa: E402
 from rrsa_msgs_py.exit_codes import ExitCode  # noqa: E402
+from rrsa_msgs_py.oneline import one_line  # noqa: E402
 
 #: Bytes a run takes besides its bag: node logs, parameter files, the recorder's reserve (1 MiB).
 RUN_OVERHEAD_BYTES = 3_000_000
@@ -119,7 +120,8 @@ def check_disk_space(out: Path, cfg: RunConfig, storage: str = 'mcap', compresse
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='run_graph.sh', description='Run the RRSA node graph on a scenario.')
+    # One line for a bad option too (the rrsa commands' parser), not argparse's usage block.
+    ap = OneLineParser(prog='run_graph.sh', description='Run the RRSA node graph on a scenario.')
     ap.add_argument(
         'scenario',
         nargs='?',
@@ -252,10 +254,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _error(exc: Exception) -> None:
-    sys.stderr.write(f'run_graph: error: {exc}\n')
+    sys.stderr.write(f'run_graph: error: {one_line(str(exc))}\n')
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, *, check_only: bool = False) -> int:
     """The run script; returns its exit code (an :class:`ExitCode`).
 
     SIGINT, SIGTERM and SIGHUP (:class:`StopSignals`) stop the run at any moment: during start-up,
@@ -265,6 +267,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     (the signal came after the run completed), and the metrics JSON is printed all the same, its
     ``trip`` naming the signal. A second signal is counted, and changes nothing: the stop is already
     on its way (well under a second).
+
+    ``check_only``: the parse and validate stage only (every option, the scenario, parameter and road
+    files; nothing started, no folder made): 0, or :attr:`ExitCode.USAGE` with the one error line.
     """
     signals = _EARLY or StopSignals().install()
     cfg: RunConfig | None = None
@@ -277,15 +282,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             cfg = opts.load_config()
             opts.validate(cfg.mode)
         except (UsageError, HilError, ValueError) as exc:  # an option, a scenario or parameter file that does not load
+            signals.disarm()  # refused: a signal from here on interrupts nothing (and adds no second line)
             _error(exc)
             return ExitCode.USAGE
+        if check_only:
+            return ExitCode.OK
         return _run(cfg, opts, signals)
     except Interrupted as exc:  # before a run folder was claimed: nothing was started
         signals.disarm()
         if cfg is None:
-            try:  # the scenario's steps, for the lines that count them
+            try:  # the scenario's steps, for the lines that count them (not the road file again: it may be long)
                 args = args or _parser().parse_args(argv)
-                cfg = GraphOptions.from_args(args, os.environ).load_config()
+                cfg = GraphOptions.from_args(args, os.environ).load_config(check_files=False)
             except (UsageError, HilError, ValueError, SystemExit):
                 pass
         return _not_started(exc.signame, cfg)
