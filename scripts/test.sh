@@ -48,6 +48,14 @@ fi
 if [ "$quick" = 1 ]; then
   # The unit tests, and one short process-per-node graph run whose bag equals the engine (marker smoke).
   .venv/bin/python -m pytest -q "${parallel[@]}" -m "(not ros and not slow) or smoke" "$@"
-else
+elif [ "$#" -gt 0 ] || [ "$workers" = 0 ]; then
   .venv/bin/python -m pytest -q "${parallel[@]}" "$@"
+else
+  # The whole suite: everything side by side, then the tests that hold the wall clock to a bound
+  # (marker serial) one at a time on the idle machine. Both parts must pass.
+  rc=0
+  .venv/bin/python -m pytest -q "${parallel[@]}" -m "not serial" || rc=$?
+  echo "[test] the serial part (tests that measure the wall clock), one at a time" >&2
+  .venv/bin/python -m pytest -q -p no:xdist -m serial || rc=$?
+  exit "$rc"
 fi

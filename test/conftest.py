@@ -17,6 +17,10 @@ Running side by side (pytest-xdist; scripts/test.sh passes ``-n``, see docs/gett
   a free one), tmp_path is per test and per worker, the tmpfs below is mounted in the test's own
   tmp_path, network namespaces carry the test process's pid and a random tag.
 * Without ``-n`` (``pytest`` run by hand, ``-p no:xdist``) nothing changes: the groups are unused.
+* Tests that measure the wall clock against a bound (a stop within 1 s of a signal, a node found
+  within ros2cli's 0.5 s, a paced loop's deadlines, a UDP link's periods) are marked ``serial``
+  (:data:`SERIAL_MODULES`): scripts/test.sh runs them after the rest, one at a time, on an
+  otherwise idle machine, so that a neighbour's work is not what they measure.
 """
 
 from __future__ import annotations
@@ -31,12 +35,30 @@ import pytest
 from _pytest.nodeid import NodeId
 
 
+#: Test modules whose tests hold the wall clock to a bound: run alone (marker ``serial``).
+SERIAL_MODULES = frozenset(
+    {
+        'test/hil/graph/test_interrupts.py',
+        'test/hil/graph/test_tools_discovery.py',
+        'test/hil/graph/test_pacing.py',
+        'test/hil/graph/test_intra_process.py',
+        'test/hil/graph/test_faults.py',
+        'test/hil/graph/test_bench_graph.py',
+        'test/hil/nodes/test_bench_io.py',
+        'test/hil/nodes/test_bag_player.py',
+        'test/hil/studies/test_study_interrupt.py',
+    }
+)
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Every test without an ``xdist_group`` mark joins its module's group (one worker per module,
     so module-scoped fixtures run once under ``--dist loadgroup``). Before xdist's own hook, which
     turns the marks into the groups it schedules by."""
     for item in items:
+        if item.nodeid.split('::', 1)[0].split('@', 1)[0] in SERIAL_MODULES:
+            item.add_marker(pytest.mark.serial)
         if item.get_closest_marker('xdist_group') is None:
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split('::', 1)[0]))
     if getattr(config.option, 'loadgroup', False):
