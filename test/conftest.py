@@ -34,7 +34,6 @@ import graphkit as gk
 import pytest
 from _pytest.nodeid import NodeId
 
-
 #: Test modules whose tests hold the wall clock to a bound: run alone (marker ``serial``).
 SERIAL_MODULES = frozenset(
     {
