@@ -45,6 +45,8 @@ SERIAL_MODULES = frozenset(
         'test/hil/graph/test_bench_graph.py',
         'test/hil/nodes/test_bench_io.py',
         'test/hil/nodes/test_bag_player.py',
+        # raises KeyboardInterrupt from a SIGALRM handler inside the test's own process (an xdist worker dies of it)
+        'test/hil/nodes/test_live_view_stop.py',
         'test/hil/studies/test_study_interrupt.py',
     }
 )
