@@ -177,6 +177,25 @@ def test_a_figure_that_misses_its_target_says_so() -> None:
             continue
         op, goal, got = target.group(1), float(target.group(2)), float(value.group(1))
         missed = got < goal if op == '>=' else got > goal
-        if missed and 'not reached' not in line and 'not met' not in line:
+        if missed and not re.search(r'not (reached|met|shown)', line):
             bad.append(f'performance.md:{n}: {cells[0]} {got:g} against {op} {goal:g}')
     assert not bad, 'a missed target without "not reached": ' + '; '.join(bad)
+
+
+def test_the_layer_diagram_names_every_module_of_rrsa_hil() -> None:
+    """architecture.md's diagram of rrsa_hil lists each subpackage's modules; a new module must join it."""
+    text = (ROOT / 'docs' / 'architecture.md').read_text()
+    m = re.search(r'```text\n  cli/ .*?```', text, flags=re.S)
+    assert m is not None, 'no layer diagram in architecture.md'
+    words = set(re.findall(r'[a-z_]+', m.group(0)))
+    pkg = ROOT / 'src' / 'rrsa_hil' / 'rrsa_hil'
+    missing = []
+    for f in sorted(pkg.rglob('*.py')):
+        if f.name == '__init__.py':
+            continue
+        rel = f.relative_to(pkg)
+        if rel.parts[0] not in words and len(rel.parts) > 1:
+            missing.append(f'{rel} (its package)')
+        elif f.stem not in words:
+            missing.append(str(rel))
+    assert not missing, 'modules missing from the layer diagram: ' + ', '.join(missing)

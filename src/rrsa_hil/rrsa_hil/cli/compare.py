@@ -26,7 +26,12 @@ STATUS_KEYS = ('complete', 'diverged', 'trip', 'steps', 'duration_reached')
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('a', metavar='A', help='first run: a run folder (its bag/), a bag folder or a metrics JSON file')
     p.add_argument('b', metavar='B', help='second run, the same kinds as A')
-    p.add_argument('--json', default=None, metavar='PATH', help="also write the comparison as JSON here ('-': stdout)")
+    p.add_argument(
+        '--json',
+        default=None,
+        metavar='PATH',
+        help="also write the comparison as JSON here ('-': stdout; default: the table only)",
+    )
 
 
 def metrics_of(what: str) -> dict[str, Any]:

@@ -41,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=0.0,
         metavar='FACTOR',
-        help='replay speed on bag time: 1.0 the original timing, 0 as fast as possible (default 0)',
+        help='replay speed, a factor of bag time: 1.0 the original timing, 0 as fast as possible (default 0)',
     )
 
 
