@@ -15,9 +15,6 @@ starts, both need the same domain and the run's parameters, and both must end to
 from __future__ import annotations
 
 import argparse
-import contextlib
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -76,25 +73,11 @@ def _start(cmd: list[str], env: dict[str, str], log: IO[bytes]) -> subprocess.Po
     return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 
 
-def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
-    for p in procs:
-        if p.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGINT)
-    deadline = time.monotonic() + 10.0
-    for p in procs:
-        try:
-            p.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-
-
 def cmd_replay(args: argparse.Namespace) -> int:
     # lazy: the checks and the domain lock load the bag and launcher modules only when replaying.
     from rrsa_hil.cli.analyze import check_bag
     from rrsa_hil.graph.domain import domain_env, held_domain  # lazy: as above
+    from rrsa_hil.graph.processes import stop_processes  # lazy: as above
 
     bag = Path(args.bag)
     if not bag.is_dir():
@@ -142,7 +125,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     raise HilError(msg)
                 time.sleep(0.1)
         finally:
-            _stop(procs)
+            stop_processes(procs)
     if procs[0].returncode != 0:
         msg = f'the recorder ended with exit code {procs[0].returncode}: see {logs / "recorder.log"}'
         raise HilError(msg)
