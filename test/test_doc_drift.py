@@ -114,15 +114,21 @@ def test_the_model_tables_give_the_codes_defaults() -> None:
 
 def test_the_trip_exit_code_names_every_interlock_cause_and_no_other() -> None:
     tree = ast.parse((ROOT / 'src/rrsa_bench_sim/rrsa_bench_sim/interlock.py').read_text())
-    causes = {
-        n.args[0].value
+    # The compiled interlock step returns a cause's index in CAUSES (0: no trip); trip_of words each one.
+    table = next(
+        n.value
         for n in ast.walk(tree)
-        if isinstance(n, ast.Call)
-        and isinstance(n.func, ast.Attribute)
-        and n.func.attr == '_trip'
-        and n.args
-        and isinstance(n.args[0], ast.Constant)
+        if isinstance(n, ast.Assign) and any(isinstance(t, ast.Name) and t.id == 'CAUSES' for t in n.targets)
+    )
+    causes = set(ast.literal_eval(table)) - {''}
+    worded = {
+        c.value
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Compare) and isinstance(n.left, ast.Name) and n.left.id == 'cause'
+        for c in n.comparators
+        if isinstance(c, ast.Constant)
     }
+    assert worded < causes and len(causes - worded) == 1, (worded, causes)  # the last one is trip_of's else
     assert causes == {'saturation', 'load_cell', 'tracking', 'non_finite'}
     src = (ROOT / 'src/rrsa_msgs_py/rrsa_msgs_py/exit_codes.py').read_text()
     comment = re.search(r'#: (.*)\n\s*TRIPPED = ', src)

@@ -65,11 +65,27 @@ def _call(ex: SingleThreadedExecutor, client: Any, request: Any, timeout: float)
     return fut.result()
 
 
-def run_lifecycle(argv: Sequence[str]) -> int:
-    args = _parser().parse_args(list(argv))
+def _parsed(argv: Sequence[str]) -> tuple[int, argparse.Namespace | None]:
+    """(exit code, None) when ``argv`` is refused or only asks for help (the line printed), else (0, args)."""
+    try:
+        args = _parser().parse_args(list(argv))
+    except SystemExit as e:  # argparse: --help (0) or usage error (2)
+        return int(e.code or 0), None
     if args.verb == 'set' and args.transition is None:
         sys.stderr.write('rrsa lifecycle: error: set needs a transition (' + ', '.join(TRANSITIONS) + ')\n')
-        return 2
+        return 2, None
+    return 0, args
+
+
+def check_lifecycle(argv: Sequence[str]) -> int:
+    """The parse and validate stage of ``rrsa lifecycle`` only (no ROS participant): its exit code."""
+    return _parsed(argv)[0]
+
+
+def run_lifecycle(argv: Sequence[str]) -> int:
+    code, args = _parsed(argv)
+    if args is None:
+        return code
     node_name = args.node if args.node.startswith('/') else '/' + args.node
     ctx = Context()
     rclpy.init(args=[], context=ctx, signal_handler_options=SignalHandlerOptions.NO)

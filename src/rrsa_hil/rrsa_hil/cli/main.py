@@ -55,6 +55,11 @@ class Command:
     #: a raw command's ``check(argv) -> exit code`` parses too).
     check: str = ''
 
+    def __post_init__(self) -> None:
+        if self.raw and not self.check:  # check_only could not parse its argv (the fuzz of command lines)
+            msg = f'raw command {self.module} needs its check function'
+            raise ValueError(msg)
+
 
 COMMANDS: dict[str, Command] = {
     'simulate': Command(
@@ -119,6 +124,7 @@ COMMANDS: dict[str, Command] = {
         'run_lifecycle',
         'get/set the state of a managed node, e.g. bench_io (like ros2 lifecycle)',
         raw=True,
+        check='check_lifecycle',
     ),
     'param': Command(
         'rrsa_hil.cli.param',
