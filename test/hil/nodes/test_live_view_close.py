@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import socket
 import struct
+import time
 
 import foxglove
 import pytest
@@ -34,16 +35,27 @@ def test_a_client_of_the_relay_gets_the_channels_and_then_a_close_frame_with_100
         client = LiveClient(f'ws://127.0.0.1:{relay.port}', timeout=10.0)
         client.wait_channels(['/t'], timeout=10.0)
         client.subscribe(['/t'])
+        deadline = time.monotonic() + 20.0  # a bound on a broken relay, not a timing check
+        # The server takes the subscription on its own thread: until a probe comes back, a message logged
+        # has no subscriber yet and is dropped.
+        while not client.got.messages.get('/t') and time.monotonic() < deadline:
+            channel.log({'k': -1}, log_time=0)
+            client.poll(0.1)
         for k in range(5):  # frames pass through unchanged (payloads of 1, 2 and 8 length bytes)
             channel.log({'k': k, 'pad': 'x' * (10**k)}, log_time=k)
-        while len(client.got.messages.get('/t', [])) < 5 and client.poll(2.0):
+
+        def data() -> list[int]:
+            return [m['k'] for _, m in client.got.messages.get('/t', []) if m['k'] >= 0]
+
+        while len(data()) < 5 and client.poll(0.5) and time.monotonic() < deadline:
             pass
-        assert [m['k'] for _, m in client.got.messages['/t']] == list(range(5))
+        assert data() == list(range(5))
         if how == 'server_stops':
             server.stop()  # the live view's end: the SDK closes, the relay passes it on with a status
         else:
             relay.close()
-        while client.poll(2.0):
+        deadline = time.monotonic() + 20.0
+        while client.poll(0.5) and time.monotonic() < deadline:
             pass
         assert client.close_code == GOING_AWAY
         client.close()
