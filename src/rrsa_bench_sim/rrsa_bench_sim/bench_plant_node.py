@@ -46,17 +46,14 @@ class BenchStep:
         self.i_ref = ix(C.TOPIC_REFERENCE, 'theta_ref')
 
     def outputs(self) -> tuple[float, float] | None:
-        """Step k's outputs; ``(old, new)`` damping if a change acts from this step."""
+        """Step k's outputs; ``(old, new)`` damping if a parameter change acts from this step (``old ==
+        new`` when another bench parameter changed: see :func:`is_damping_event`)."""
         change = None
         new = self.take()
         if new is not None:
-            old = self.plant.params.damping
+            change = (self.plant.params.damping, new.damping)
             self.plant.set_params(new)
             self.interlock.params = new
-            # An event only for a new damping: another bench parameter (interlocks, limits) changes
-            # nothing the damping's readers see, and a "1500 -> 1500" event would read as a change.
-            if new.damping != old:
-                change = (old, new.damping)
         b = self.plant.output()
         v, i = self.values, self.i_meas
         v[i[0]], v[i[1]], v[i[2]] = b.theta_out, b.omega_out, b.rrsa_torque
@@ -76,6 +73,17 @@ class BenchStep:
             return trip
         self.plant.advance(i)
         return None
+
+
+def is_damping_event(old: float, new: float) -> bool:
+    """Whether a bench parameter change is a damping event. Another bench parameter (interlocks, limits)
+    changes nothing the damping's readers see, and a "1500 -> 1500" event would read as a change."""
+    return new != old
+
+
+def unchanged_line(k: int, damping: float) -> str:
+    """The log line of a bench parameter change that leaves the damping as it is."""
+    return f'bench parameters changed from step {k} (damping {damping:g} Ns/m unchanged)'
 
 
 def damping_message(k: int, new: float, old: float) -> bytes:
@@ -109,8 +117,10 @@ class BenchPlantNode(LockstepNode):
 
     def _outputs(self, k: int) -> None:
         change = self.step.outputs()
-        if change is not None:
+        if change is not None and is_damping_event(*change):
             self.announce(k, *change)
+        elif change is not None:
+            self.get_logger().info(unchanged_line(k, change[0]))
         self.pub_measured(k)
         self.pub_load_cell(k)
         self.pub_current(k)

@@ -32,7 +32,7 @@ from typing import Any
 
 from rclpy.node import Node
 
-from rrsa_bench_sim.bench_plant_node import BenchPlantNode, damping_message
+from rrsa_bench_sim.bench_plant_node import BenchPlantNode, damping_message, is_damping_event, unchanged_line
 from rrsa_bench_sim.power_monitor_node import PowerMonitorNode
 from rrsa_compensator.compensator_node import CompensatorNode
 from rrsa_compensator.rrsa_controller_node import RrsaControllerNode
@@ -105,9 +105,11 @@ def schedule(mode: str, nodes: dict[str, Any], loop: ControlLoop) -> list[tuple[
 
         def outputs(k: int) -> None:
             change = bench.outputs()
-            if change is not None:
+            if change is not None and is_damping_event(*change):
                 announce(bench_node.pub_damping, C.NODE_BENCH_PLANT, k, *change)
                 comp.note_damping(k, change[1])
+            elif change is not None:
+                loop.log(C.NODE_BENCH_PLANT, 'info', unchanged_line(k, change[0]))
 
         def advance(k: int) -> None:
             trip = bench.advance(k)
