@@ -14,7 +14,6 @@ once in its log and counts it in its stats.
 from __future__ import annotations
 
 import json
-import re
 import signal
 import subprocess
 import sys
@@ -30,8 +29,9 @@ from rrsa_msgs_py import contract as C
 RUN_GRAPH = gk.RUN_GRAPH
 
 
-def _run(out: Path, env: dict[str, str], damping: float, duration: float = 1.0) -> subprocess.Popen[str]:
+def _run(out: Path, env: dict[str, str], damping: float, duration: float = 1.0, rate: float = 0.0) -> subprocess.Popen[str]:
     cmd = ['bash', RUN_GRAPH, 'iso_b_70', '--duration', str(duration), '--out', str(out), '--no-plots']
+    cmd += ['--rate', str(rate)] if rate else []
     cmd += ['--domain', env['ROS_DOMAIN_ID'], '--set', f'bench_plant.damping={damping:g}']
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
@@ -70,17 +70,19 @@ def test_two_runs_started_at_once_on_one_domain_one_runs_and_the_other_is_refuse
 
 
 _STRAY = r"""
-import sys, time, rclpy
+import sys, time, rclpy, rclpy.parameter
 from rrsa_msgs_py import contract as C
 rclpy.init()
 node = rclpy.create_node('stray_damping')
+node.declare_parameter('x', 0)
 spec = C.topic(C.TOPIC_DAMPING)
 pub = node.create_publisher(spec.msg_class, spec.name, C.qos_profile(spec.qos_spec))
 codec = C.CODECS[C.TOPIC_DAMPING]
 print('READY', flush=True)
 k = 0
-while True:  # until the test ends it: one stray damping event of 7777 Ns/m every 20 ms
+while True:  # until the test ends it: one stray damping event of 7777 Ns/m and a parameter event every 20 ms
     pub.publish(codec.encode(k, damping=7777.0, step=float(k), previous=1500.0))
+    node.set_parameters([rclpy.parameter.Parameter('x', value=k)])
     k = (k + 1) % 4000
     time.sleep(0.02)
 """
@@ -95,7 +97,15 @@ def test_a_foreign_publisher_on_the_run_topics_is_not_recorded_and_the_recorder_
     try:
         assert stray.stdout is not None and 'READY' in stray.stdout.readline()
         out = tmp_path / 'run'
-        code, err = _finish(_run(out, ros_env, 1000, duration=2.0))
+        proc = _run(out, ros_env, 1000, duration=2.0, rate=0.25)
+        # One parameter event of the run's own (another bench parameter: no damping event), mid-run.
+        gk.wait_until(
+            lambda: (gk.progress(out) or 0) >= 1, 'step 1 recorded', lambda: str(gk.progress(out)), 300, gk.procs_alive([proc])
+        )
+        cmd = [gk.RRSA, 'param', 'set', '/bench_plant', 'interlocks', 'false', '--timeout', '20']
+        res = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=90)
+        assert res.returncode == 0, res.stderr
+        code, err = _finish(proc)
     finally:
         stray.kill()
         stray.wait(timeout=30)
@@ -119,7 +129,7 @@ def test_a_foreign_publisher_on_the_run_topics_is_not_recorded_and_the_recorder_
     with Reader(out / 'bag') as reader:
         conns = [c for c in reader.connections if c.topic == C.TOPIC_PARAMETER_EVENTS]
         nodes = {deserialize_message(bytes(raw), ParameterEvent).node for _, _, raw in reader.messages(connections=conns)}
-    assert nodes and not any(re.search('stray', n) for n in nodes), nodes
+    assert nodes == {'/bench_plant'}, nodes
 
 
 _HOLDER = r"""
