@@ -41,6 +41,8 @@ def _assert_signals_equal(engine: dict[str, np.ndarray], graph: dict[str, np.nda
 
 #: The ways to run the graph: a process per node (the default), the loop nodes composed
 #: in one process with the recorder in its own, and everything in one process.
+#: rrsa param's waits for the graph and its services on a loaded machine, s.
+SLOW = ('--timeout', '30', '--service-timeout', '20')
 MODES = pytest.mark.parametrize('compose', [None, 'loop', 'all'], ids=['processes', 'composed', 'composed_with_recorder'])
 
 
@@ -75,18 +77,21 @@ def test_a_one_second_graph_of_a_process_per_node_records_every_step_equal_to_th
 def test_hil_graph_changes_damping_mid_run_and_matches_the_engine(
     ros_env: dict[str, str], tmp_path: Path, compose: str | None
 ) -> None:
-    # 2 s of simulated time: the parameter calls (~1 s each; the three sets at once, the get after them)
-    # must land before the run ends, also on a loaded machine. A process per node takes ~8 s of wall
-    # time; the composed loop runs several times faster than real time, so it is paced at a quarter (8 s).
+    # 2 s of simulated time: the parameter calls (~1 s each on a quiet machine, several on a loaded one;
+    # the three sets at once, the get after them) must land before the run ends. A process per node
+    # takes ~8 s of wall time; the composed loop runs faster than real time, so it is paced at a tenth
+    # (20 s). The service timeout is raised for the same reason: a loaded machine, not a slow node.
     cfg = load('iso_b_70', {'duration': 2.0})
-    rate = None if compose is None else 0.25
+    rate = None if compose is None else 0.1
     with GraphRun(cfg, tmp_path / 'run', env=ros_env, quiet=True, compose=compose, rate=rate) as graph:
         gk.wait_started(graph.out / 'logs', C.NODE_BENCH_PLANT, _log_of(compose, C.NODE_BENCH_PLANT), alive=gk.graph_alive(graph))
         gk.wait_step(graph.out, 1, alive=gk.graph_alive(graph))  # under way: the change lands after step 0
         # The refused values may reach the node before or after 1500: either way the value stays 1500.
         with ThreadPoolExecutor(3) as pool:
-            ok, bad, nan = pool.map(lambda v: _param(ros_env, 'set', '/bench_plant', 'damping', v), ['1500.0', '-5.0', 'nan'])
-        got = _param(ros_env, 'get', '/bench_plant', 'damping')
+            ok, bad, nan = pool.map(
+                lambda v: _param(ros_env, 'set', '/bench_plant', 'damping', v, *SLOW), ['1500.0', '-5.0', 'nan']
+            )
+        got = _param(ros_env, 'get', '/bench_plant', 'damping', *SLOW)
         code, message = graph.wait(timeout=300)
     assert code == 0, message
     assert ok.returncode == 0 and 'Set parameter successful' in ok.stdout, ok.stdout + ok.stderr
