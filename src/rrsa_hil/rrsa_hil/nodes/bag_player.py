@@ -71,14 +71,13 @@ from __future__ import annotations
 
 import math
 import struct
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterType
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
@@ -86,6 +85,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosbags.rosbag2 import Reader
 
+from rrsa_hil.nodes.descriptors import read_only
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.backpressure import Backpressure, PublishStalled
 from rrsa_msgs_py.exit_codes import ExitCode
@@ -113,15 +113,6 @@ def clock_bytes(ns: int) -> bytes:
     return _CLOCK_HEAD + _CLOCK.pack(sec, nsec)
 
 
-def _descriptor(description: str, typ: int, *, lo: float | None = None, ilo: int | None = None) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=description, type=typ, read_only=True)
-    if lo is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=sys.float_info.max, step=0.0)]
-    if ilo is not None:
-        d.integer_range = [IntegerRange(from_value=ilo, to_value=2**31 - 1, step=0)]
-    return d
-
-
 class BagPlayer(Node):
     """Replays one bag; :meth:`run` plays it (and serves the node) until the end."""
 
@@ -131,38 +122,38 @@ class BagPlayer(Node):
         try:
             self.bag = str(
                 self.declare_parameter(
-                    'bag', '', _descriptor('bag directory to replay (rosbag2, MCAP or sqlite3)', T.PARAMETER_STRING)
+                    'bag', '', read_only('bag directory to replay (rosbag2, MCAP or sqlite3)', T.PARAMETER_STRING)
                 ).value
             )
             self.rate = float(
                 self.declare_parameter(
                     'rate',
                     1.0,
-                    _descriptor(
+                    read_only(
                         'replay speed on bag time (1.0 = original timing); 0.0 = as fast as possible', T.PARAMETER_DOUBLE, lo=0.0
                     ),
                 ).value
             )
             self.loop = bool(
                 self.declare_parameter(
-                    'loop', False, _descriptor('replay again from the start at the end of the bag', T.PARAMETER_BOOL)
+                    'loop', False, read_only('replay again from the start at the end of the bag', T.PARAMETER_BOOL)
                 ).value
             )
             self.start_offset = float(
                 self.declare_parameter(
-                    'start_offset', 0.0, _descriptor('bag time to skip at the start [s]', T.PARAMETER_DOUBLE, lo=0.0)
+                    'start_offset', 0.0, read_only('bag time to skip at the start [s]', T.PARAMETER_DOUBLE, lo=0.0)
                 ).value
             )
             topics = self.declare_parameter(
                 'topics',
                 Parameter.Type.STRING_ARRAY,
-                _descriptor('topics to replay; empty = every topic of the bag', T.PARAMETER_STRING_ARRAY),
+                read_only('topics to replay; empty = every topic of the bag', T.PARAMETER_STRING_ARRAY),
             ).value
             self.clock = bool(
                 self.declare_parameter(
                     'clock',
                     False,
-                    _descriptor(
+                    read_only(
                         'publish /clock from the bag time when the bag has no /clock or topics excludes it', T.PARAMETER_BOOL
                     ),
                 ).value
@@ -171,7 +162,7 @@ class BagPlayer(Node):
                 self.declare_parameter(
                     'wait_for_subscribers',
                     0,
-                    _descriptor(
+                    read_only(
                         'wait until every replayed topic has this many subscribers before starting', T.PARAMETER_INTEGER, ilo=0
                     ),
                 ).value
@@ -180,7 +171,7 @@ class BagPlayer(Node):
                 self.declare_parameter(
                     'drain_timeout',
                     60.0,
-                    _descriptor(
+                    read_only(
                         'longest wait for a reliable subscriber that stopped taking messages, '
                         'and at the end for every message to be acknowledged [s]',
                         T.PARAMETER_DOUBLE,

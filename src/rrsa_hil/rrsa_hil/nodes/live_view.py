@@ -43,12 +43,14 @@ from typing import Any
 import foxglove
 from foxglove.messages import Log, LogLevel, Timestamp
 from foxglove.websocket import WebSocketServer
+from rcl_interfaces.msg import ParameterType as T
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
+from rrsa_hil.nodes.descriptors import read_only
 from rrsa_hil.nodes.ws_close import CloseFrameRelay
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode
@@ -276,11 +278,31 @@ class LiveViewNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_LIVE_VIEW)
-        host = str(self.declare_parameter('host', '127.0.0.1').value)
-        port = int(self.declare_parameter('port', DEFAULT_PORT).value)
-        rate = float(self.declare_parameter('rate', DEFAULT_RATE_HZ).value)
-        limit = float(self.declare_parameter('current_limit', 90.0).value)
-        mode = str(self.declare_parameter('mode', 'hil').value)
+        host = str(
+            self.declare_parameter(
+                'host', '127.0.0.1', read_only('address the WebSocket server listens on', T.PARAMETER_STRING)
+            ).value
+        )
+        port = int(
+            self.declare_parameter('port', DEFAULT_PORT, read_only('WebSocket port (0 = a free one)', T.PARAMETER_INTEGER)).value
+        )
+        rate = float(
+            self.declare_parameter(
+                'rate', DEFAULT_RATE_HZ, read_only('samples per second sent to the clients [Hz]', T.PARAMETER_DOUBLE)
+            ).value
+        )
+        limit = float(
+            self.declare_parameter(
+                'current_limit',
+                90.0,
+                read_only("the Kollmorgen current's limit drawn on the plot [A]", T.PARAMETER_DOUBLE, lo=0.0),
+            ).value
+        )
+        mode = str(
+            self.declare_parameter(
+                'mode', 'hil', read_only('the run mode (its channels)', T.PARAMETER_STRING, choices=tuple(_INPUTS))
+            ).value
+        )
         if mode not in _INPUTS:
             msg = f'parameter mode must be one of {", ".join(_INPUTS)}, got {mode!r}'
             raise ParameterError(msg)

@@ -53,11 +53,13 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from rcl_interfaces.msg import ParameterType as T
 from rclpy.serialization import serialize_message
 
 from rrsa_hil.bag.io import BagWriter, describe_disk, is_disk_full
 from rrsa_hil.bag.repair import copy_atomic
 from rrsa_hil.bag.ring_writer import RingConsumer
+from rrsa_hil.nodes.descriptors import read_only
 from rrsa_hil.nodes.sources import SourceFilter
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.exit_codes import ExitCode, describe
@@ -89,20 +91,66 @@ class RecorderNode(LockstepNode):
         self._own_ring = False
         self._ring_stats: dict[str, Any] | None = None
         self.consumer: RingConsumer | None = None
-        self.bag_path = Path(self.declare_parameter('bag', 'bag').value)
-        storage = self.declare_parameter('storage', 'mcap').value
-        self.stall_timeout = float(self.declare_parameter('stall_timeout', 10.0).value)
-        self.start_timeout = float(self.declare_parameter('start_timeout', 60.0).value)
-        self.stats_file = str(self.declare_parameter('stats_file', '').value)
+        self.bag_path = Path(
+            self.declare_parameter('bag', 'bag', read_only('bag directory to write (rosbag2)', T.PARAMETER_STRING)).value
+        )
+        storage = self.declare_parameter(
+            'storage', 'mcap', read_only('bag storage', T.PARAMETER_STRING, choices=('mcap', 'sqlite3'))
+        ).value
+        self.stall_timeout = float(
+            self.declare_parameter(
+                'stall_timeout',
+                10.0,
+                read_only(
+                    'end the run as stalled after this long without a step, once steps came [s]', T.PARAMETER_DOUBLE, lo=0.0
+                ),
+            ).value
+        )
+        self.start_timeout = float(
+            self.declare_parameter(
+                'start_timeout',
+                60.0,
+                read_only('end the run as not started after this long without its first step [s]', T.PARAMETER_DOUBLE, lo=0.0),
+            ).value
+        )
+        self.stats_file = str(
+            self.declare_parameter(
+                'stats_file', '', read_only("the run's stats JSON to write at the end ('' = none)", T.PARAMETER_STRING)
+            ).value
+        )
         # Not used while recording: it travels with the bag's parameters to tell `rrsa analyze` how to weight comfort.
-        self.declare_parameter('comfort_weighting', 'thesis')
-        compression = str(self.declare_parameter('compression', 'zstd').value)
-        reserve = str(self.declare_parameter('reserve_file', '').value)
-        run_params = str(self.declare_parameter('run_params', '').value)
+        self.declare_parameter(
+            'comfort_weighting',
+            'thesis',
+            read_only('comfort weighting rrsa analyze uses for this bag', T.PARAMETER_STRING, choices=('thesis', 'iso2631')),
+        )
+        compression = str(
+            self.declare_parameter(
+                'compression', 'zstd', read_only('MCAP chunk compression', T.PARAMETER_STRING, choices=('zstd', 'none'))
+            ).value
+        )
+        reserve = str(
+            self.declare_parameter(
+                'reserve_file',
+                '',
+                read_only("disk space held for the bag's close on a full disk ('' = none)", T.PARAMETER_STRING),
+            ).value
+        )
+        run_params = str(
+            self.declare_parameter(
+                'run_params', '', read_only("the run's parameters file, stored with the bag", T.PARAMETER_STRING)
+            ).value
+        )
         # The loop's step ring in shared memory (its name; '' = none): the per-step topics come from it.
-        ring_name = str(self.declare_parameter('ring', '').value)
+        ring_name = str(
+            self.declare_parameter(
+                'ring', '', read_only("the loop's step ring in shared memory ('' = none)", T.PARAMETER_STRING)
+            ).value
+        )
         try:
-            rate = check_rate(self.declare_parameter('rate', 0.0).value)
+            rate = check_rate(
+                self.declare_parameter('rate', 0.0, read_only("the run's pace (0 = full speed)", T.PARAMETER_DOUBLE)).value
+            )
         except PacingError as exc:
             raise ParameterError(f'recorder: {exc}') from None
         self.realtime = rate > 0.0  # paced: the collector out of the steps
@@ -357,9 +405,11 @@ class RecorderNode(LockstepNode):
         if m:
             self.last_rx = time.monotonic()
             if self.t_first is None:
-                self.t_first = self.last_rx
+                # The loop's own start (monotonic, host-wide), not when this poll first saw its steps: the
+                # run's wall time must not lose the steps the ring held before the first poll.
                 start = ring.start_time
-                self.times.release_seen(start if start is not None else float(wall[0]))
+                self.t_first = start if start is not None else float(wall[0])
+                self.times.release_seen(self.t_first)
             whole = np.flatnonzero(pres.all(axis=1))
             t = np.asarray(wall[:m], dtype=np.float64)[whole]
             # Steps the loop gave no wall time (NaN) are timed when the recorder took them.
