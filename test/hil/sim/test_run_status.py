@@ -70,6 +70,16 @@ def test_fewer_than_two_steps_is_too_short_not_diverged() -> None:
     assert compute_metrics(sig, 'vehicle', 4000.0, 4000.0, None, False)['diverged'] is True
 
 
+def test_a_hil_run_of_two_steps_has_its_metrics_but_no_tracking_figures() -> None:
+    """A run tripped at step 1 (two steps in its bag): the tracking delay needs three samples."""
+    keys = ('acc_s', 'acc_u', 'tyre_force', 'p_mech', 'p_elec', 'rrsa_current', 'koll_current', 'load_cell')
+    sig = {k: np.array([0.0, 1.0]) for k in (*keys, 'theta_ref', 'theta_out')}
+    m = compute_metrics(sig, 'hil', 4000.0, 4000.0, 90.0, False, expected_steps=4001)
+    assert m['steps'] == 2 and m['complete'] is False and m['diverged'] is False
+    assert m['kollmorgen_current_rms'] == pytest.approx(np.sqrt(0.5), rel=1e-12)
+    assert [m[k] for k in ('tracking_error_rms', 'tracking_delay_ms', 'tracking_error_nrms', 'tracking_error_peak')] == [None] * 4
+
+
 def test_a_tripped_rrsa_simulate_exits_tripped_with_complete_false_and_the_trip_in_its_json() -> None:
     # The documented example: the uncompensated sine at 1000 Ns/m trips at 10.93 s of 30 s.
     proc = _rrsa(

@@ -180,6 +180,8 @@ def compute_metrics(
         out['kollmorgen_current_rms'] = stats.rms
         out['kollmorgen_saturation_fraction'] = stats.saturation_fraction
         out['load_cell_peak'] = float(np.max(np.abs(sig['load_cell'])))
+        if n < 3:  # the delay's parabola needs a sample either side of the peak: a run tripped at step 1
+            return out
         tr = ind.tracking_errors(sig['theta_ref'], sig['theta_out'], fs)
         out['tracking_error_rms'] = _num(tr.rms)
         out['tracking_delay_ms'] = _num(tr.delay_ms)
