@@ -75,3 +75,13 @@ def test_a_waiting_report_reads_back_as_its_topics_and_unknown_topics_have_no_pu
     assert C.publishers_of('/no/such/topic', 'hil') == ()
     assert C.stopped_node(C.NODE_BENCH_PLANT, {}, 'hil') == C.Stall((C.NODE_BENCH_PLANT,), C.NODE_BENCH_PLANT)
     assert C.stopped_node(C.NODE_BENCH_PLANT, {}, 'hil').describe() == ''
+
+
+def test_in_a_run_against_the_bench_the_chain_names_bench_io_not_the_simulated_bench() -> None:
+    # bench_io stopped (the bench link's end): the quarter car waits on the load cell it publishes.
+    waiting = {C.NODE_QUARTER_CAR: (C.TOPIC_LOAD_CELL,), C.NODE_POWER_MONITOR: (C.TOPIC_MEASURED,)}
+    present = {C.NODE_ROAD_PROFILE, C.NODE_QUARTER_CAR, C.NODE_COMPENSATOR, C.NODE_POWER_MONITOR, C.NODE_BENCH_IO}
+    stall = C.stopped_node(C.NODE_QUARTER_CAR, waiting, 'hil', present)
+    assert stall.chain == (C.NODE_QUARTER_CAR, C.NODE_BENCH_IO) and stall.stopped == C.NODE_BENCH_IO
+    # Without knowing who is there, the topic table's first publisher, as before.
+    assert C.stopped_node(C.NODE_QUARTER_CAR, waiting, 'hil').stopped == C.NODE_BENCH_PLANT

@@ -10,7 +10,7 @@ node reports nothing). Plain data and the topic table only (no rclpy).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 from .names import NODE_PACKAGES
@@ -60,10 +60,16 @@ class Stall:
         return f'the node that stopped: {self.stopped} ({links}, which waits on no input)'
 
 
-def stopped_node(start: str, waiting: Mapping[str, Sequence[str]], mode: str) -> Stall:
+def stopped_node(start: str, waiting: Mapping[str, Sequence[str]], mode: str, present: Collection[str] = ()) -> Stall:
     """Follow ``start``'s missing inputs (``waiting``: node -> topics it misses; a node not in it
     waits on nothing) through their publishers in a ``mode`` graph to the first node that waits
-    on nothing. Inputs are tried in their order, the first chain that ends on such a node wins."""
+    on nothing. Inputs are tried in their order, the first chain that ends on such a node wins.
+    ``present``: the nodes known to be in the run (their reports seen); of a topic's possible
+    publishers those are taken (``bench_io`` in place of ``bench_plant``), all when none is."""
+
+    def pubs_of(name: str) -> tuple[str, ...]:
+        pubs = publishers_of(name, mode)
+        return tuple(p for p in pubs if p in present) or pubs
 
     def follow(path: tuple[str, ...]) -> tuple[str, ...] | None:
         node = path[-1]
@@ -71,7 +77,7 @@ def stopped_node(start: str, waiting: Mapping[str, Sequence[str]], mode: str) ->
         if not missing:
             return path
         for name in missing:
-            for pub in publishers_of(name, mode):
+            for pub in pubs_of(name):
                 if pub not in path:
                     found = follow((*path, pub))
                     if found is not None:
@@ -84,7 +90,7 @@ def stopped_node(start: str, waiting: Mapping[str, Sequence[str]], mode: str) ->
     # No node that waits on nothing: the chain of first publishers, up to the first node met twice.
     chain = [start]
     while True:
-        pubs = [p for t in waiting.get(chain[-1], ()) for p in publishers_of(t, mode)]
+        pubs = [p for t in waiting.get(chain[-1], ()) for p in pubs_of(t)]
         if not pubs:
             return Stall(tuple(chain), None)
         chain.append(pubs[0])

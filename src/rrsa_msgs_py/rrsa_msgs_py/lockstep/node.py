@@ -146,6 +146,8 @@ class LockstepNode(SectionNode):
         self._stalled = False
         #: Other nodes' reports (their diagnostics): node -> topics it waits on, the stalled ones only.
         self.peers_waiting: dict[str, tuple[str, ...]] = {}
+        #: The nodes whose state reports came (the run's nodes, as far as this node has heard).
+        self.peers_seen: set[str] = set()
         self._peer_watch: Any = None
 
     # ------------------------------------------------------------------------------------ I/O
@@ -249,6 +251,7 @@ class LockstepNode(SectionNode):
             # A node's state report (name == hardware_id == node), not a parameter-change status.
             if st.name != st.hardware_id or st.name == me:
                 continue
+            self.peers_seen.add(st.name)
             waiting = next((kv.value for kv in st.values if kv.key == WAITING_KEY), '')
             if waiting:
                 self.peers_waiting[st.name] = C.missing_topics(waiting)
@@ -412,7 +415,7 @@ class LockstepNode(SectionNode):
         """The node that stopped the loop, as far as this node sees: its missing inputs followed
         through their publishers and the other nodes' 'waiting for' reports."""
         waiting = {**self.peers_waiting, self.get_name(): C.missing_topics(', '.join(self.waiting_for()))}
-        return C.stopped_node(self.get_name(), waiting, self.mode)
+        return C.stopped_node(self.get_name(), waiting, self.mode, {*self.peers_seen, self.get_name()})
 
     def leave_done(self) -> None:
         """The run is complete for this node: report it, wait until the subscribers hold every
