@@ -209,7 +209,8 @@ class RecorderNode(LockstepNode):
         self._sim_ns = [0]
         #: Keeps only what the run's own nodes publish (a stray publisher on the run's topics, another
         #: program's /parameter_events): named once each in the log, counted in the stats.
-        self.sources = SourceFilter(self, self.get_logger().warning)
+        held = frozenset(spec.name for spec in C.topics_for_mode(self.mode) if not spec.per_step)
+        self.sources = SourceFilter(self, self.get_logger().warning, hold=held)
         for spec in C.topics_for_mode(self.mode):
             self.writer.add_topic(spec.name, spec.type_name)
             self.counts[spec.name] = 0
@@ -309,11 +310,19 @@ class RecorderNode(LockstepNode):
         for sub, cb in list(self._fast):
             if sub.topic_name in self.per_step:
                 continue  # the loop topics complete the run: nothing of theirs is left to take
+            take = getattr(sub, 'rrsa_take', None)  # the source filter's take: a foreign message stays out
             while not self.closed:
-                got = sub.handle.take_message(sub.msg_type, True)
+                got = take(sub.msg_type, True) if take is not None else sub.handle.take_message(sub.msg_type, True)
                 if got is None:
                     break
                 cb(got[0])
+
+    def _deliver_held(self, topic: str, data: bytes) -> None:
+        """A held message of an own writer (see :meth:`SourceFilter.release`) through its topic's callback."""
+        for sub, cb in self._fast:
+            if sub.topic_name == topic:
+                cb(data)
+                return
 
     # -- the ring's path (the loop's steps from a StepRing; see rrsa_hil.bag.ring_writer) ------------
 
@@ -475,6 +484,8 @@ class RecorderNode(LockstepNode):
     def _watch(self) -> None:
         if self.closed:
             return
+        if self.sources.held:
+            self.sources.release(self._deliver_held)
         if self.stats_file:
             # Progress for the run script (written atomically: it reads while we write). A full disk
             # only costs this progress report: the bag's own write reports it.
@@ -560,7 +571,13 @@ class RecorderNode(LockstepNode):
             if self._own_ring:
                 ring.close()
 
+    def _release_held(self) -> None:
+        """The bag's end: the held messages in (own or never named) or counted (foreign), before it closes."""
+        if not self.closed and hasattr(self, 'sources') and self.sources.held:
+            self.sources.release(self._deliver_held, final=True)
+
     def close(self) -> None:
+        self._release_held()  # an end by Ctrl-C, SIGTERM or a crash too
         self._stop_consumer()
         if not self.closed:
             self.closed = True
@@ -607,6 +624,7 @@ class RecorderNode(LockstepNode):
             self.disk_failed(exc)
 
     def finish(self, code: ExitCode) -> None:
+        self._release_held()
         self._stop_consumer()
         self._record_timing(code)
         self.close()

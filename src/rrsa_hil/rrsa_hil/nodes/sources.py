@@ -8,10 +8,13 @@ whose ``publisher_gid`` names the writer. The graph (``get_publishers_info_by_to
 is one of :data:`OWN_NODES` (in the root namespace), and dropped otherwise. Each foreign writer is
 named once in the log; :attr:`SourceFilter.foreign` counts what was dropped per writer.
 
-A writer the graph does not know yet (its discovery can be behind its first data) is looked up
-again for up to :data:`LEARN_WAIT_S`; a message of one still unknown then (no node name yet) is kept,
-and its writer asked about again on its next message: a run's own data is never dropped for the
-graph's lag (a foreign writer's first messages may get through that way, within 0.2 s of its start).
+A writer the graph does not know yet (its discovery can be behind its first data, by seconds on a
+loaded machine) is looked up again for up to :data:`LEARN_WAIT_S`. A message of one still unknown
+then is held, on the topics that are not per step (``hold``: the damping events, parameter events,
+diagnostics), until :meth:`SourceFilter.release` finds its node: recorded if the node is the run's,
+dropped and counted if not; at the bag's end one still unnamed is recorded (a run's own data is never
+dropped for the graph's lag) and said so. A per-step message of an unknown writer is kept at once (its
+step is counted on arrival; no foreign writer of those has been seen).
 
 Cost: one take is about 5 us (rclpy's is 1 to 2 us): a few tens of us per step for the recorder.
 """
@@ -99,10 +102,15 @@ class SourceFilter:
     ``node``: the recorder (its graph view); ``warn``: called once per foreign writer with a line
     naming the topic and the node."""
 
-    def __init__(self, node: Any, warn: Callable[[str], None], own: frozenset[str] = OWN_NODES) -> None:
+    def __init__(
+        self, node: Any, warn: Callable[[str], None], own: frozenset[str] = OWN_NODES, hold: frozenset[str] = frozenset()
+    ) -> None:
         self.node = node
         self.warn = warn
         self.own = own
+        self.hold = hold
+        #: Writer GID -> (topic, message) held while the graph does not name the writer.
+        self.held: dict[bytes, list[tuple[str, bytes]]] = {}
         rcl, rcutils = _library('rcl'), _library('rcutils')
         self._take = rcl.rcl_take_serialized_message
         self._take.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Bytes), ctypes.POINTER(_Info), ctypes.c_void_p]
@@ -119,6 +127,8 @@ class SourceFilter:
         self._info = _Info()
         #: Writer GID -> whether it is one of the run's own nodes.
         self._known: dict[bytes, bool] = {}
+        #: Foreign writers named in the log already.
+        self._warned: set[bytes] = set()
         #: Writer GID -> its node's full name (as the graph named it).
         self._names: dict[bytes, str] = {}
         #: (topic, node) of each foreign writer -> messages dropped.
@@ -141,6 +151,7 @@ class SourceFilter:
         msg, info = self._msg, self._info
         bm, bi = ctypes.byref(msg), ctypes.byref(info)
         known = self._known
+        held, hold = self.held, self.hold
         ptr: list[int] = []
 
         def take_own(typ: Any, raw: bool) -> tuple[bytes, None] | None:
@@ -153,19 +164,25 @@ class SourceFilter:
                 data = string_at(msg.buffer, msg.buffer_length)
                 gid = bytes(info.publisher_gid.data)
                 own = known.get(gid)
+                if own is None and gid in held:
+                    held[gid].append((topic, data))  # release() asks the graph again
+                    continue
                 if own is None:
                     own = self._learn(topic, gid)
-                if own:
+                if own is None and topic in hold:
+                    held[gid] = [(topic, data)]
+                    continue
+                if own is None or own:
                     return data, None
                 key = (topic, self._names.get(gid, 'a publisher the graph does not know'))
                 self.foreign[key] = self.foreign.get(key, 0) + 1
 
         return take_own
 
-    def _learn(self, topic: str, gid: bytes) -> bool:
+    def _learn(self, topic: str, gid: bytes, wait: float = LEARN_WAIT_S) -> bool | None:
         """Whether writer ``gid`` of ``topic`` is an own node's, from the graph (looked up again for up to
-        :data:`LEARN_WAIT_S` while the graph does not know it); a foreign one is named once."""
-        deadline = time.monotonic() + LEARN_WAIT_S
+        ``wait`` s while the graph does not know it; None: still unknown); a foreign one is named once."""
+        deadline = time.monotonic() + wait
         while True:
             for i in self.node.get_publishers_info_by_topic(topic):
                 g = bytes(i.endpoint_gid)[:GID_BYTES]
@@ -178,13 +195,41 @@ class SourceFilter:
             if gid in self._known:
                 break
             if time.monotonic() >= deadline:
-                # Still no node name: kept, not remembered (asked again on its next message). Losing a
-                # node's first /parameter_events while the graph catches up would lose the run's data.
-                return True
+                return None
             time.sleep(0.005)
         own = self._known[gid]
         if not own:
-            name = self._names.get(gid, 'a publisher the graph does not know')
-            self._names.setdefault(gid, name)
-            self.warn(f'{topic}: messages of {name}, which is not a node of this run: not recorded')
+            self._name_foreign(topic, gid)
         return own
+
+    def _name_foreign(self, topic: str, gid: bytes) -> None:
+        """The log line of a foreign writer, once per writer."""
+        if gid in self._warned:
+            return
+        self._warned.add(gid)
+        name = self._names.setdefault(gid, 'a publisher the graph does not know')
+        self.warn(f'{topic}: messages of {name}, which is not a node of this run: not recorded')
+
+    def release(self, deliver: Callable[[str, bytes], None], final: bool = False) -> None:
+        """The held messages of each writer the graph now names: ``deliver(topic, message)`` for the run's
+        own, counted in :attr:`foreign` for another's. ``final`` (the bag's end): a writer still unnamed
+        is delivered too, with one line."""
+        for gid in list(self.held):
+            topic = self.held[gid][0][0]
+            own = self._known.get(gid)
+            if own is None:
+                own = self._learn(topic, gid, wait=0.0)
+            if own is None and not final:
+                continue
+            messages = self.held.pop(gid)
+            if own is None:
+                topics = ', '.join(sorted({t for t, _ in messages}))
+                self.warn(f'{topics}: {len(messages)} message(s) of a publisher the graph never named: recorded')
+            if own is None or own:
+                for t, data in messages:
+                    deliver(t, data)
+                continue
+            self._name_foreign(topic, gid)
+            for t, _ in messages:
+                key = (t, self._names.get(gid, 'a publisher the graph does not know'))
+                self.foreign[key] = self.foreign.get(key, 0) + 1
