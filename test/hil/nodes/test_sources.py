@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from rrsa_hil.nodes.sources import GID_BYTES, SourceFilter
+from rrsa_hil.nodes.sources import GID_BYTES, OWN_NODES, SourceFilter
+from rrsa_msgs_py import contract as C
 
 pytestmark = pytest.mark.ros  # loads rcl's library (ctypes), no ROS graph
 
@@ -63,3 +64,7 @@ def test_at_the_end_a_writer_the_graph_never_named_is_recorded_and_said_so() -> 
         assert warnings == ['/parameter_events: 1 message(s) of a publisher the graph never named: recorded']
     finally:
         f.close()
+
+
+def test_every_node_of_the_graph_is_one_whose_messages_are_recorded() -> None:
+    assert set(C.NODE_PACKAGES) <= OWN_NODES and C.NODE_BENCH_IO in OWN_NODES

@@ -30,22 +30,11 @@ from typing import Any
 
 from rrsa_msgs_py import contract as C
 
-#: Nodes whose messages a recorder keeps: the graph's, the live view and the bag player (a replay
+#: Nodes whose messages a recorder keeps: the graph's (every node of the contract, bench_io included),
+#: the live view and the bag player (a replay
 #: recorded again). Anything else on the recorded topics (a stray publisher, ``ros2 topic pub``,
 #: another program's ``/parameter_events``) is not of the run.
-OWN_NODES = frozenset(
-    {
-        C.NODE_ROAD_PROFILE,
-        C.NODE_QUARTER_CAR,
-        C.NODE_COMPENSATOR,
-        C.NODE_RRSA_CONTROLLER,
-        C.NODE_BENCH_PLANT,
-        C.NODE_POWER_MONITOR,
-        C.NODE_RECORDER,
-        'live_view',
-        'bag_player',
-    }
-)
+OWN_NODES = frozenset({*C.NODE_PACKAGES, 'live_view', 'bag_player'})
 #: How long a writer the graph does not know yet is looked up again, s.
 LEARN_WAIT_S = 0.2
 #: How rmw names a writer's node before it knows it.
