@@ -264,6 +264,8 @@ class Proxy:
         self.port = self.sock.getsockname()[1]
         self.client: tuple[str, int] | None = None
         self.sent = {'magic': 0, 'short': 0, 'crc': 0, 'duplicate': 0, 'reordered': 0}
+        #: The bench tick of each measurement sent second of a swapped pair.
+        self.swapped: list[int] = []
         self.rng = random.Random(11)
         self.stop = threading.Event()
         self.threads = [threading.Thread(target=f, daemon=True) for f in (self._down, self._upward)]
@@ -296,6 +298,7 @@ class Proxy:
                 send(data, self.client)
                 send(held, self.client)
                 self.sent['reordered'] += 1
+                self.swapped.append(bl.decode(held).step)  # type: ignore[union-attr]
                 held = None
                 continue
             r = self.rng.random()
@@ -360,10 +363,15 @@ def test_garbage_short_corrupted_duplicated_and_reordered_datagrams_are_counted_
     assert refused.get('short', 0) == sent['short']
     assert refused.get('crc', 0) == sent['crc']
     assert refused.get('duplicate', 0) == sent['duplicate']
-    # A swapped pair: the earlier datagram comes second and is refused; it was held as a miss meanwhile
-    # (a measurement later than its deadline on the loaded machine is a miss too, refused as 'late').
+    # A swapped pair: the earlier datagram comes second and is refused; when it is of a step of the run
+    # (from the tick of step 0 on, once the graph answered; before it no step waits for it) that step was held as a miss
+    # meanwhile (a measurement later than its deadline on the loaded machine is a miss too, refused as 'late').
     assert refused.get('reordered', 0) == sent['reordered']
-    assert s['misses'] >= sent['reordered']
+    start = re.search(r'step k is bench tick (\d+) \+ k', (tmp_path / 'bench_io.err').read_text())
+    assert start is not None
+    n0 = int(start.group(1))
+    in_run = [t for t in proxy.swapped if n0 <= t < n0 + n]
+    assert s['misses'] >= len(in_run), (s['misses'], n0, proxy.swapped)
     assert sorted(lp.measured) == list(range(n))
 
 
