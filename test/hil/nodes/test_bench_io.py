@@ -406,6 +406,51 @@ def test_the_emulator_killed_trips_bench_io_after_4_misses_naming_the_bench(tmp_
     assert 'TRIP: ' + cause in (tmp_path / 'bench_io.err').read_text()
 
 
+def test_bench_io_stopped_for_50_ms_faults_the_drive_within_4_ms_and_trips_after_it_resumes(
+    tmp_path: Path, ros_env: dict[str, str]
+) -> None:
+    """SIGSTOP of the graph's side of the link (bench_io) for 50 ms of emulator time: no command comes,
+    the emulator faults the drive within its fault time (4 ms, plus the tick it is seen on), and bench_io,
+    resumed, trips naming the bench and goes inactive. At the emulator's rate 0.02 (12.5 ms of wall time
+    a period): 4 ms is 200 ms of wall time, far above a loaded machine's stalls of bench_io before the stop."""
+    rate, fault_ms, stop_ms = 0.02, 4.0, 50.0
+    with (
+        emulator(tmp_path, rate, lockstep=False, fault_ms=fault_ms) as (emu, port, log),
+        bench_io(tmp_path, ros_env, port, 10.0) as bio,
+        loop_node() as lp,
+    ):
+        assert lp.transition('configure') and lp.transition('activate')
+        lp.spin_until(lambda: len(lp.measured) > 100, 60.0, '100 measured steps')
+        bio.send_signal(signal.SIGSTOP)
+        try:
+            time.sleep(stop_ms * 1e-3 / rate)
+        finally:
+            bio.send_signal(signal.SIGCONT)
+
+        def trip() -> str | None:
+            for d in lp.diag:
+                for st in d.status:
+                    if st.name == C.NODE_BENCH_IO and st.message.startswith('TRIP: '):
+                        return str(st.message)
+            return None
+
+        lp.spin_until(lambda: trip() is not None, 30.0, 'the TRIP diagnostics of bench_io')
+        lp.spin_until(lambda: lp.state() == 'inactive', 20.0, 'bench_io inactive after the trip')
+        message = trip()
+        assert message is not None and f'127.0.0.1:{port}' in message, message
+    cols = read_log(log)
+    faulted = [i for i, st in enumerate(cols['status']) if int(st) & bl.Status.FAULT_NO_COMMAND]
+    assert faulted, 'the emulator never faulted the drive'
+    first = faulted[0]
+    assert int(cols['status'][first - 1]) & bl.Status.ENABLED  # enabled up to the stop: no fault before it
+    # The command's age at the fault, in emulator time: past the fault time, by at most the period in which
+    # the tick saw it (and that tick's own lateness).
+    age_us = cols['cmd_age_us'][first] * rate
+    late_us = max(cols['late_us'][first], 0.0) * rate
+    assert fault_ms * 1e3 < age_us <= fault_ms * 1e3 + DT * 1e6 + late_us, (age_us, late_us)
+    assert 'DRIVE FAULT' in (tmp_path / 'emulator.err').read_text()
+
+
 def test_bench_plants_tracking_interlock_trips_bench_io_on_the_real_readings(tmp_path: Path, ros_env: dict[str, str]) -> None:
     with (
         emulator(tmp_path, 0.05, lockstep=False, fault_ms=200.0) as (emu, port, log),
