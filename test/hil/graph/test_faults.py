@@ -164,10 +164,13 @@ def test_a_node_killed_mid_run_ends_the_run_naming_it_and_the_bag_keeps_every_st
 def test_the_composed_process_killed_mid_run_ends_the_run_naming_its_nodes_and_the_bag_keeps_every_step_reached(
     tmp_path: Path, ros: Callable[[int], dict[str, str]]
 ) -> None:
-    # Composed, a node's death is its process's: the run names the process and the nodes it held.
+    # Composed, a node's death is its process's: the run names the process and the nodes it held. The loop
+    # runs about as fast as real time: paced at a quarter (4 s of wall time), so that it cannot end before
+    # the kill that follows step 400 (the run must be cut mid-way).
     cfg = load('iso_b_70', {'duration': 1.0})
     env = ros(fk.DOMAIN_KILL)
-    with monitored(tmp_path, env) as mon, GraphRun(cfg, tmp_path / 'run', env=env, quiet=True, compose='loop') as graph:
+    run_ = GraphRun(cfg, tmp_path / 'run', env=env, quiet=True, compose='loop', rate=0.25)
+    with monitored(tmp_path, env) as mon, run_ as graph:
         mon.wait_step(400)
         proc = next(p.popen for p in graph.procs if p.name == 'graph')
         proc.send_signal(signal.SIGKILL)
