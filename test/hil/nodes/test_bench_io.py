@@ -466,6 +466,14 @@ def test_bench_plants_tracking_interlock_trips_bench_io_on_the_real_readings(tmp
         )
         lp.spin_until(lambda: lp.state() == 'inactive', 10.0, 'bench_io inactive after the trip')
         assert bio.poll() is None
+
+        def ticks_disabled() -> int:
+            on = [bool(int(st) & bl.Status.ENABLED) for st in read_log(log)['status']]
+            return len(on) - 1 - max((i for i, v in enumerate(on) if v), default=-1)
+
+        # The emulator keeps its own clock: let it tick 100 times (0.5 s) with the drive off before it ends
+        # (the test used to end it as soon as bench_io was inactive: 75 ticks on a loaded machine).
+        lp.spin_until(lambda: ticks_disabled() >= 100, 30.0, '100 emulator ticks with the drive disabled')
     text = (tmp_path / 'bench_io.err').read_text()
     assert re.search(r'TRIP: bench interlock trip: tracking error .* at step \d+', text), text[-2000:]
     # The drive got zero current from the trip on and stayed disabled (it may have tripped at step 0,
