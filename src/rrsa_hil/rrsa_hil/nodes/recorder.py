@@ -56,6 +56,7 @@ import rclpy
 from rcl_interfaces.msg import ParameterType as T
 from rclpy.serialization import serialize_message
 
+from rrsa_bench_sim.indicators import WEIGHTINGS
 from rrsa_hil.bag.io import BagWriter, describe_disk, is_disk_full
 from rrsa_hil.bag.repair import copy_atomic
 from rrsa_hil.bag.ring_writer import RingConsumer
@@ -122,7 +123,7 @@ class RecorderNode(LockstepNode):
         self.declare_parameter(
             'comfort_weighting',
             'thesis',
-            read_only('comfort weighting rrsa analyze uses for this bag', T.PARAMETER_STRING, choices=('thesis', 'iso2631')),
+            read_only('comfort weighting rrsa analyze uses for this bag', T.PARAMETER_STRING, choices=WEIGHTINGS),
         )
         compression = str(
             self.declare_parameter(
