@@ -166,3 +166,23 @@ def test_unreachable_scheduler_is_a_clear_error_with_exit_code_2(tmp_path: Path)
     assert proc.returncode == 2, proc.stderr
     assert 'cannot reach the dask scheduler at tcp://127.0.0.1:9' in proc.stderr
     assert 'Traceback' not in proc.stderr
+
+
+def test_ctrl_c_inside_the_cluster_block_silences_the_clients_late_tracebacks(caplog: pytest.LogCaptureFixture) -> None:
+    """After Ctrl-C the client's pending gathers fail in its event-loop thread ("Stream is closed"),
+    which tornado logs with a traceback per point (seen once in a fresh-clone run's stderr): after the
+    block, no such record reaches a handler."""
+    import logging
+
+    with _cluster() as cluster:
+        try:
+            with pytest.raises(KeyboardInterrupt), on_scheduler(cluster.scheduler_address):
+                raise KeyboardInterrupt
+            caplog.clear()  # not caplog.at_level: it would lift logging.disable for the block
+            logging.getLogger('tornado.application').error('Exception in callback: Stream is closed')
+            logging.getLogger('distributed.client').error('gather failed')
+            assert caplog.records == []
+        finally:
+            logging.disable(logging.NOTSET)  # the process exits after a Ctrl-C; this test's process goes on
+        logging.getLogger('tornado.application').error('logged again after the test')
+        assert [r.getMessage() for r in caplog.records] == ['logged again after the test']

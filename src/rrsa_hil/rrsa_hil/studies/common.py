@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 import os
 import signal
@@ -155,6 +156,14 @@ CLOSE_ON_INTERRUPT_S = 0.5
 _cluster: Cluster | None = None
 
 
+def _silence_cluster_logs() -> None:
+    """Drop every logging record from now on: the process is about to exit, and the dask client's
+    event-loop thread would log a traceback per pending request. Process-wide on purpose: the client
+    configures levels for each of its child loggers (``distributed.client``, ``tornado.application``, ...),
+    so no one logger's level or ``disabled`` covers them all; the study's own lines are not logging."""
+    logging.disable(logging.CRITICAL)
+
+
 @contextmanager
 def on_scheduler(address: str | None, timeout: float = 10.0) -> Iterator[Cluster | None]:
     """Inside the block, :func:`pmap` runs its points on the dask.distributed scheduler at ``address``
@@ -183,8 +192,11 @@ def on_scheduler(address: str | None, timeout: float = 10.0) -> Iterator[Cluster
         _cluster = Cluster(address, client)
         yield _cluster
     except KeyboardInterrupt:
-        # Ctrl-C: leave the cluster at once (a clean close waits for the scheduler's answers).
+        # Ctrl-C: leave the cluster at once (a clean close waits for the scheduler's answers). The
+        # points' gathers still pending in the client's event-loop thread then fail with "Stream is
+        # closed", which tornado logs with a traceback per point: the study is ending, so silence them.
         _cluster = outer
+        _silence_cluster_logs()
         with suppress(Exception):
             client.close(timeout=CLOSE_ON_INTERRUPT_S)
         raise
