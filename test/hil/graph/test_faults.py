@@ -46,7 +46,7 @@ from rrsa_msgs_py import contract as C
 
 # Timing-sensitive multi-process tests on 2 shared cores (see the closing note): a failed
 # test is run again up to twice before it counts as failed.
-pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.flaky(reruns=2)]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 # The tests of one fault domain (fk.DOMAIN_*: held by one test at a time anyway) form a pytest-xdist group:
 # the groups run side by side on the workers, the injected run once for its tests (test/conftest.py).
 

@@ -29,7 +29,7 @@ from rrsa_hil.graph.plan import nodes_for
 from rrsa_hil.graph.run import GraphRun
 from rrsa_msgs_py import contract as C
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.flaky(reruns=1)]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 PROBES = 10
 #: How long each probe listens: the bound on how late a name may come (before the run's Fast DDS

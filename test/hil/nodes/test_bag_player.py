@@ -30,7 +30,7 @@ from rrsa_hil.graph.run import GraphRun
 from rrsa_msgs_py import contract as C
 
 # Multi-process timing on 2 shared cores, as in the fault suite: a failed test is run again up to twice.
-pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.flaky(reruns=2)]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 LIB = ROOT / 'install' / 'rrsa_hil' / 'lib' / 'rrsa_hil'
 PLAYER = LIB / 'bag_player'

@@ -61,12 +61,17 @@ def _values() -> dict[str, list[list[float]]]:
 
 
 def _spin_until_exit(node: RecorderNode, timeout: float = 60.0) -> int:
+    return int(_spin_until_end(node, timeout).code)
+
+
+def _spin_until_end(node: RecorderNode, timeout: float = 60.0) -> NodeExit:
+    """The node's end (its code and its last word, which a composed process prints)."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         try:
             rclpy.spin_once(node, timeout_sec=0.05)
         except NodeExit as exc:
-            return int(exc.code)
+            return exc
     pytest.fail(f'the recorder did not end within {timeout} s')
 
 
@@ -156,11 +161,16 @@ def test_an_overflowed_ring_ends_the_recording_failed_with_every_step_before_the
     _init(tmp_path)
     node = RecorderNode(ring=ring)
     try:
-        code = _spin_until_exit(node)
+        end = _spin_until_end(node)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    assert code == ExitCode.FAILED
+    assert end.code == ExitCode.FAILED
+    # The composed process's last line (and so the run script's summary) gives the reason, not only the code.
+    assert (
+        end.message
+        == 'the loop outran the recorder: its ring overflowed at step 64 (36 steps not recorded); the bag ends before that step'
+    )
     b = read_messages(tmp_path / 'bag', raw=True)
     for t, rows in vals.items():
         assert b[t] == [(k * C.STEP_NS, C.CODECS[t].encode_values(k, *rows[k])) for k in range(64)], t

@@ -437,11 +437,11 @@ class RecorderNode(LockstepNode):
         elif self._ring_done:
             self.finish(ExitCode.OK)
         elif ring.overflowed and ring.drained:
-            self.get_logger().error(
+            self._fail(
+                ExitCode.FAILED,
                 f'the loop outran the recorder: its ring overflowed at step {ring.overflow_step} '
-                f'({ring.dropped_steps} steps not recorded); the bag ends before that step'
+                f'({ring.dropped_steps} steps not recorded); the bag ends before that step',
             )
-            self.finish(ExitCode.FAILED)
 
     def _stop_consumer(self) -> None:
         """The consumer thread takes what the loop committed, writes its queue and ends (the bag is then ours)."""
@@ -503,10 +503,10 @@ class RecorderNode(LockstepNode):
         idle = now - self.last_rx
         if self.t_first is None:
             if idle > self.start_timeout:
-                self.get_logger().error(
-                    f'the run did not start: no loop message for {idle:.1f} s (the nodes log which subscribers they wait for)'
+                self._fail(
+                    ExitCode.STALLED,
+                    f'the run did not start: no loop message for {idle:.1f} s (the nodes log which subscribers they wait for)',
                 )
-                self.finish(ExitCode.STALLED)
         elif not all(self.counts[t] for t in self.per_step):
             # Start-up: some node has not sent its first message yet (still loading: the compensator
             # takes seconds on a loaded machine, a fresh clone compiles every module first) while the
@@ -515,16 +515,15 @@ class RecorderNode(LockstepNode):
             # only once the loop went round.
             if now - self.t_created > self.start_timeout:
                 silent = [t for t in self.per_step if not self.counts[t]]
-                self.get_logger().error(
+                self._fail(
+                    ExitCode.STALLED,
                     f'the run did not start: no message on {", ".join(silent)} {now - self.t_created:.1f} s after '
-                    'the recorder started (the nodes log which subscribers they wait for)'
+                    'the recorder started (the nodes log which subscribers they wait for)',
                 )
-                self.finish(ExitCode.STALLED)
         elif idle > self.stall_timeout:
             low = min(self.counts[t] for t in self.per_step)
             stalled = [t for t in self.per_step if self.counts[t] == low]
-            self.get_logger().error(f'no loop message for {idle:.1f} s; stalled at step {low}: {", ".join(stalled)}')
-            self.finish(ExitCode.STALLED)
+            self._fail(ExitCode.STALLED, f'no loop message for {idle:.1f} s; stalled at step {low}: {", ".join(stalled)}')
 
     def checkpoint(self) -> None:
         """Put everything received so far on disk (MCAP: close the chunk and flush; sqlite3: commit).
@@ -551,12 +550,12 @@ class RecorderNode(LockstepNode):
         every = min(self.counts[t] for t in self.per_step)
         what = 'disk full' if is_disk_full(exc) else 'cannot write the bag'
         t_reached = max(steps - 1, 0) * C.STEP_NS / 1e9
-        self.get_logger().error(
+        self._fail(
+            ExitCode.DISK_FULL if is_disk_full(exc) else ExitCode.FAILED,
             f'{what}: {exc.strerror or exc} writing {self.bag_path} on {describe_disk(self.bag_path)}; '
             f'stopped at step {steps} of {self.n_steps} (t = {t_reached:.2f} s of {self.duration:g} s; '
-            f'every topic up to step {every}); the bag is kept up to its last checkpoint'
+            f'every topic up to step {every}); the bag is kept up to its last checkpoint',
         )
-        self.finish(ExitCode.DISK_FULL if is_disk_full(exc) else ExitCode.FAILED)
 
     def _drop_reserve(self) -> None:
         if self.reserve is not None:
@@ -624,7 +623,15 @@ class RecorderNode(LockstepNode):
         except OSError as exc:
             self.disk_failed(exc)
 
-    def finish(self, code: ExitCode) -> None:
+    def _fail(self, code: ExitCode, why: str) -> None:
+        """Log ``why`` as an ERROR and :meth:`finish` with ``code``, ``why`` the process's last word."""
+        self.get_logger().error(why)
+        self.finish(code, why)
+
+    def finish(self, code: ExitCode, why: str = '') -> None:
+        """Close the bag, write the run's stats and leave the process with ``code``; ``why``: the
+        cause of a failed end, in the process's last line (composed: ``[graph] node recorder ...: why``,
+        which the run script's summary quotes)."""
         self._release_held()
         self._stop_consumer()
         self._record_timing(code)
@@ -678,7 +685,7 @@ class RecorderNode(LockstepNode):
                 self.times.save(Path(self.stats_file).with_name(STEP_TIMES_FILE))
             except OSError:
                 tmp.unlink(missing_ok=True)
-        raise NodeExit(code, self.get_name(), '' if code == ExitCode.OK else f'recorder: {describe(code)}')
+        raise NodeExit(code, self.get_name(), '' if code == ExitCode.OK else why or f'recorder: {describe(code)}')
 
 
 def main(args: list[str] | None = None) -> None:
