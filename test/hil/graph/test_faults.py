@@ -39,6 +39,7 @@ from rrsa_hil.bag.reader import read_run
 from rrsa_hil.bag.runfiles import STATS_FILE
 from rrsa_hil.config.scenario import load
 from rrsa_hil.graph.domain import held_domain
+from rrsa_hil.graph.progress import recorder_progress
 from rrsa_hil.graph.run import GraphRun
 from rrsa_hil.nodes.recorder import CHECKPOINT_S
 from rrsa_hil.sim.engine import RunResult, run
@@ -166,12 +167,15 @@ def test_the_composed_process_killed_mid_run_ends_the_run_naming_its_nodes_and_t
 ) -> None:
     # Composed, a node's death is its process's: the run names the process and the nodes it held. The loop
     # runs about as fast as real time: paced at a quarter (4 s of wall time), so that it cannot end before
-    # the kill that follows step 400 (the run must be cut mid-way).
+    # the kill (the run must be cut mid-way). The recorder (its own process with --compose loop) lags the
+    # loop's /clock by the steps still in the composed process's outboxes and in flight (350 seen), which
+    # the kill loses: the kill waits until the recorder reports 400 steps taken, the bag keeps those.
     cfg = load('iso_b_70', {'duration': 1.0})
     env = ros(fk.DOMAIN_KILL)
     run_ = GraphRun(cfg, tmp_path / 'run', env=env, quiet=True, compose='loop', rate=0.25)
     with monitored(tmp_path, env) as mon, run_ as graph:
         mon.wait_step(400)
+        fk.wait_for(lambda: (recorder_progress(graph.out) or 0) >= 400, 30.0, 'the recorder to take 400 steps')
         proc = next(p.popen for p in graph.procs if p.name == 'graph')
         proc.send_signal(signal.SIGKILL)
         code, message = graph.wait(timeout=60)

@@ -65,6 +65,12 @@ BACKPRESSURE_WATCHDOGS = 5.0
 STALL_REPORT_FRACTION = 0.5
 #: The key of that report in the node's diagnostics values.
 WAITING_KEY = 'waiting for'
+#: A peer whose diagnostics came this recently (s) is alive: a watchdog whose chain ends on it as
+#: "waits on no input" waits for its stall report instead (a peer reports every DIAG_PERIOD_S; one
+#: that stopped went silent a watchdog timeout ago).
+PEER_ALIVE_S = 1.5
+#: How long a watchdog waits past its timeout for such a report, s (then it names what it knows).
+PEER_REPORT_GRACE_S = 1.5
 #: A node whose run is complete leaves this many seconds (wall clock) after its last step: time for
 #: a late diagnostics round and for ``rrsa param`` to read its final state.
 DONE_LINGER_S = 1.0
@@ -148,6 +154,8 @@ class LockstepNode(SectionNode):
         self.peers_waiting: dict[str, tuple[str, ...]] = {}
         #: The nodes whose state reports came (the run's nodes, as far as this node has heard).
         self.peers_seen: set[str] = set()
+        #: Node -> when its last state report arrived (``time.monotonic()``).
+        self.peers_heard: dict[str, float] = {}
         self._peer_watch: Any = None
 
     # ------------------------------------------------------------------------------------ I/O
@@ -252,6 +260,7 @@ class LockstepNode(SectionNode):
             if st.name != st.hardware_id or st.name == me:
                 continue
             self.peers_seen.add(st.name)
+            self.peers_heard[st.name] = time.monotonic()
             waiting = next((kv.value for kv in st.values if kv.key == WAITING_KEY), '')
             if waiting:
                 self.peers_waiting[st.name] = C.missing_topics(waiting)
@@ -401,10 +410,15 @@ class LockstepNode(SectionNode):
             and not self.finished
             and now - self._last_progress > self.watchdog_timeout
         ):
-            missing = ', '.join(self.waiting_for()) or 'inputs'
-            message = f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
-            culprit = self.stopped_node().describe()
-            self.stop_with(ExitCode.WATCHDOG, f'{message}; {culprit}' if culprit else message)
+            stall = self.stopped_node()
+            # The peers' stall reports are sampled on their own 0.25 s ticks (and come 0.5 timeout into
+            # their stall): the chain may end on a live peer whose report is on its way. Give it time.
+            alive = stall.stopped is not None and now - self.peers_heard.get(stall.stopped, -math.inf) < PEER_ALIVE_S
+            if not (alive and now - self._last_progress < self.watchdog_timeout + PEER_REPORT_GRACE_S):
+                missing = ', '.join(self.waiting_for()) or 'inputs'
+                message = f'WATCHDOG: no {missing} for {now - self._last_progress:.1f} s (stalled at step {self.k})'
+                culprit = stall.describe()
+                self.stop_with(ExitCode.WATCHDOG, f'{message}; {culprit}' if culprit else message)
         if self.started and self.finished and not self.in_loop:  # composed: the loop's end ends the run
             if self._done_at is None:
                 self._done_at = now
