@@ -271,3 +271,48 @@ def test_topics_absent_at_some_steps_are_left_out_and_the_rest_is_the_per_messag
     for t in topics:
         assert len(b[t]) == sum(present(t, k) for k in range(n)), t
         assert b[t] == a[t], t
+
+
+def _commit(ring: StepRing, ks: range, wall: float) -> None:
+    puts = [(ring.putter(ring.topic_id(t)), C.CODECS[t].n_values) for t in ring.topics]
+    for k in ks:
+        for put, nv in puts:
+            put(k, *([0.0] * nv))
+        ring.commit(k, wall)
+
+
+@pytest.mark.parametrize(
+    ('steps', 'age_s', 'written'),
+    [
+        (10, 0.06, 0),  # ready (past the hold), but 10 steps of a paced loop: they wait for more
+        (64, 0.06, 64),  # a whole batch: at once
+        (10, 0.5, 10),  # waited past the hold and BATCH_WAIT_S (a slowly paced loop): at once
+    ],
+    ids=['few_and_fresh_wait', 'a_batch_goes', 'few_but_old_go'],
+)
+def test_the_consumer_encodes_a_paced_loops_steps_in_batches_not_a_few_at_a_time(
+    tmp_path: Path, steps: int, age_s: float, written: int
+) -> None:
+    # A batch costs ~150 numpy calls whatever its size: 4 steps a poll cost the consumer 117 us of CPU a
+    # step, holding the GIL the paced loop needs.
+    ring = StepRing.create(RingSpec.for_mode('hil', 1024), on_full='wait')
+    w = _writer(tmp_path / 'bag')
+    cons = RingConsumer(ring, w, checkpoint_s=None, hold_s=0.05, min_batch=64)
+    _commit(ring, range(steps), time.monotonic() - age_s)
+    assert cons.step_once() is (written > 0)
+    assert cons.steps_written == written and ring.released == written
+    w.close()
+    ring.close()
+
+
+def test_a_batch_cut_by_the_rings_wrap_is_written_at_once_when_every_step_of_it_is_ready(tmp_path: Path) -> None:
+    ring = StepRing.create(RingSpec.for_mode('hil', 128), on_full='wait')
+    w = _writer(tmp_path / 'bag')
+    cons = RingConsumer(ring, w, checkpoint_s=None, hold_s=0.05, min_batch=64)
+    old = time.monotonic() - 0.06
+    _commit(ring, range(120), old)
+    assert cons.step_once() and cons.steps_written == 120  # 120 ready steps: a batch
+    _commit(ring, range(120, 140), old)  # 8 steps up to the wrap, 12 after it
+    assert cons.step_once() and cons.steps_written == 128, 'the 8 before the wrap waited for a batch'
+    w.close()
+    ring.close()

@@ -63,6 +63,13 @@ POLL_S = 0.001
 HOLD_S = 0.05
 #: A queued ROS message waits at most this long for the steps before its log time, s (the loop stopped).
 QUEUE_WAIT_S = 0.5
+#: Fewest steps a batch is encoded with while the loop runs: a batch costs ~150 numpy calls whatever its
+#: size, so a paced loop's 4 steps a millisecond taken each poll cost the consumer 117 us of CPU a step,
+#: all of it holding the GIL the loop thread needs (paced --rt: 73-85 % of steps late). 256 steps are 64 ms
+#: of a 4 kHz loop.
+MIN_BATCH = 256
+#: A step waits at most this long past its hold for a batch to fill (a slowly paced loop), s.
+BATCH_WAIT_S = 0.1
 
 
 class _Ring(Protocol):
@@ -196,9 +203,11 @@ class RingConsumer:
         checkpoint_s: float | None = 0.25,
         poll_s: float = POLL_S,
         hold_s: float = HOLD_S,
+        min_batch: int = MIN_BATCH,
     ) -> None:
         self.ring = ring
         self.hold_s = hold_s
+        self.min_batch = min_batch
         self.writer = writer
         self.on_steps = on_steps
         self.checkpoint_s = checkpoint_s
@@ -274,6 +283,8 @@ class RingConsumer:
             # at the step, through DDS) are then queued before them, and the file stays in log-time order.
             # (Commit times on another clock than time.monotonic's, seconds ahead of it: no hold.)
             ready = int(np.searchsorted(b.wall, now - self.hold_s, side='right'))
+            if self._too_small(b, ready, now):
+                return False
             if ready < b.n:
                 if ready == 0:
                     return False
@@ -310,6 +321,15 @@ class RingConsumer:
         del b  # the views into the ring, before its slots go back
         self.ring.release(n)
         return True
+
+    def _too_small(self, b: StepBatch, ready: int, now: float) -> bool:
+        """Whether the ``ready`` steps of batch ``b`` are too few to encode yet (see :data:`MIN_BATCH`):
+        not when the batch stops at the ring's wrap with every step of it ready (more follow it), when
+        its first step waited :data:`BATCH_WAIT_S` past its hold, or when the loop has ended."""
+        if ready >= self.min_batch or self.ring.drained:
+            return False
+        at_wrap = ready == b.n and self.ring.committed > b.k0 + b.n
+        return not at_wrap and now - float(b.wall[0]) < self.hold_s + BATCH_WAIT_S
 
     def _write_queue(self, before_ns: int | None) -> None:
         """Write the queued messages with a log time < ``before_ns`` (-1: all; None: those of steps

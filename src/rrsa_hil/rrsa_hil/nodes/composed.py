@@ -175,8 +175,14 @@ def _event_node(buf: bytes) -> str:
 
 
 def begin(mode: str, nodes: dict[str, Any], paced: bool) -> None:
-    """Before step 0, on the loop thread: the damping of step 0 announced (as the nodes do when they
-    start), a paced loop's timer slack."""
+    """Before step 0, on the loop thread: each step's compiled kernels loaded (its ``warm()``, on
+    copies of its cores: numba loads a kernel's machine code on its first call in a process, 230-400 ms
+    for the loop's kernels, which made step 0 of a paced run 417 ms late), the damping of step 0
+    announced (as the nodes do when they start), a paced loop's timer slack."""
+    for node in nodes.values():
+        warm = getattr(getattr(node, 'step', None), 'warm', None)
+        if warm is not None:
+            warm()
     if paced:
         set_timer_slack()
     if mode == 'hil':

@@ -57,6 +57,21 @@ OUTBOX_DEPTH = 2048
 MATCH_PERIOD_S = 0.05
 #: The publisher thread sleeps this long when its outboxes are empty, s.
 PUBLISH_IDLE_S = 0.001
+#: Share of the wall clock the publisher thread of a paced loop may spend publishing to outside readers: it holds the
+#: GIL the loop thread needs (one publish to another process is 50-100 us of Python and rmw), and at
+#: 4 kHz an unbounded thread took the loop from 122 to 266 us of CPU a step (paced --rt, 10 s: 36.8 s of
+#: wall). Over its share it sleeps; its outboxes fill and the loop drops their steps (counted), as
+#: realtime_tools' RealtimePublisher drops a message while its thread is busy.
+PUBLISH_DUTY = 0.2
+#: Longest burst of publishing before the thread sleeps out its share, s.
+PUBLISH_BURST_S = 0.0005
+#: Paced, a topic whose outbox is more than THIN_BACKLOG steps behind is thinned to the steps that are
+#: multiples of THIN_EVERY (dropped otherwise, counted): under load a reader still gets an even 200 Hz,
+#: the live view's default rate (rrsa_hil.nodes.live_view.DEFAULT_RATE_HZ; it shows those very steps),
+#: instead of bursts and gaps of every step.
+THIN_HZ = 200.0
+THIN_EVERY = round(C.STEP_HZ / THIN_HZ)
+THIN_BACKLOG = 8
 #: GIL switch interval of a paced loop process, s (CPython's 5 ms default: the loop, woken at its
 #: release, could wait that long for a thread that holds the GIL).
 LOOP_SWITCH_INTERVAL_S = 0.0001
@@ -178,14 +193,23 @@ class TopicPublisher:
 
     def _publish(self) -> bool:
         busy = False
+        burst = time.monotonic()
+        # Paced only: at full speed the loop has no deadline, and the outside readers get every step it can.
+        paced = self.loop.rate > 0.0
         while self.events:
             pub, data = self.events.popleft()
             self._send(pub, data)
             busy = True
         for t in self.topics:
             tail, head = t.tail, t.head
+            thin = paced and not t.lossless
             while tail < head:
                 i = tail % t.depth
+                if thin and head - tail > THIN_BACKLOG and t.steps[i] % THIN_EVERY:
+                    t.dropped += 1
+                    tail += 1
+                    t.tail = tail
+                    continue
                 data = t.enc(t.steps[i], *t.slots[i])
                 sent = self._send(t.pub, data)
                 while not sent and t.lossless and not self._stop.is_set():
@@ -198,6 +222,11 @@ class TopicPublisher:
                 tail += 1
                 t.tail = tail
                 busy = True
+                if thin and not self._stop.is_set():
+                    spent = time.monotonic() - burst
+                    if spent > PUBLISH_BURST_S:
+                        time.sleep(spent * (1.0 - PUBLISH_DUTY) / PUBLISH_DUTY)
+                        burst = time.monotonic()
         return busy
 
     def _send(self, pub: Any, data: bytes) -> bool:
