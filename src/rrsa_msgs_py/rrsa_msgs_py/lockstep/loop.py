@@ -193,9 +193,11 @@ class TopicPublisher:
 
     def _publish(self) -> bool:
         busy = False
-        burst = time.monotonic()
         # Paced only: at full speed the loop has no deadline, and the outside readers get every step it can.
         paced = self.loop.rate > 0.0
+        # Time spent publishing thinned topics since the last pause, s (a lossless topic's time is not
+        # the budget's: its waits for a full reader once made the budget sleep 10 s).
+        spent = 0.0
         while self.events:
             pub, data = self.events.popleft()
             self._send(pub, data)
@@ -210,6 +212,7 @@ class TopicPublisher:
                     tail += 1
                     t.tail = tail
                     continue
+                t_send = time.monotonic()
                 data = t.enc(t.steps[i], *t.slots[i])
                 sent = self._send(t.pub, data)
                 while not sent and t.lossless and not self._stop.is_set():
@@ -223,10 +226,10 @@ class TopicPublisher:
                 t.tail = tail
                 busy = True
                 if thin and not self._stop.is_set():
-                    spent = time.monotonic() - burst
+                    spent += time.monotonic() - t_send
                     if spent > PUBLISH_BURST_S:
                         time.sleep(spent * (1.0 - PUBLISH_DUTY) / PUBLISH_DUTY)
-                        burst = time.monotonic()
+                        spent = 0.0
         return busy
 
     def _send(self, pub: Any, data: bytes) -> bool:
