@@ -6,8 +6,6 @@ cli > tools > (graph | studies | nodes) > analysis > bag > sim > config > (error
 
 from __future__ import annotations
 
-import importlib.metadata
-
 #: The distribution whose version is the project's (setup.py and package.xml hold the same number).
 DISTRIBUTION = 'rrsa_hil'
 
@@ -15,6 +13,10 @@ DISTRIBUTION = 'rrsa_hil'
 def version() -> str:
     """The installed rrsa_hil version (its package metadata, from setup.py): what ``rrsa --version``
     prints and every run marks its folder with; ``'unknown'`` in a source tree never installed."""
+    # lazy: every entry point imports this package first, before it can catch a Ctrl-C (the run script's
+    # launcher catches it from its own first line)
+    import importlib.metadata
+
     try:
         return importlib.metadata.version(DISTRIBUTION)
     except importlib.metadata.PackageNotFoundError:

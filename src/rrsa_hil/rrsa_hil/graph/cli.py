@@ -59,23 +59,34 @@ stopped with the loop nodes.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import json
-import os
-import shutil
 import signal
-import sys
-import time
-from collections.abc import Sequence
-from pathlib import Path
-from typing import Any
 
-from rrsa_hil.graph.processes import STOP_SIGNALS, Interrupted, StopSignals
+#: Stop signals that came before :class:`StopSignals` could be imported (the standard library's own
+#: modules below load first: a Ctrl-C 0.07 s after the start gave a KeyboardInterrupt traceback).
+_FIRST: list[int] = []
+if __name__ == '__main__':
+    for _sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        if _sig == signal.SIGTERM or signal.getsignal(_sig) is not signal.SIG_IGN:
+            signal.signal(_sig, lambda signum, frame: _FIRST.append(signum))
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import shutil  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+from rrsa_hil.graph.processes import STOP_SIGNALS, Interrupted, StopSignals  # noqa: E402
 
 #: The run script's stop signals, caught from its first line on: a Ctrl-C while the modules below
 #: load (a few seconds on a loaded PC) is a run interrupted before it started, not a traceback.
 _EARLY: StopSignals | None = StopSignals().install() if __name__ == '__main__' else None
+for _signum in _FIRST:  # recorded by the handler of the first lines: now StopSignals's to act on
+    signal.raise_signal(_signum)
 
 from rrsa_hil.analysis.report import summary_plots  # noqa: E402
 from rrsa_hil.bag.io import BAG_SIZE_SAFETY, describe_disk, existing_parent, expected_bag_bytes  # noqa: E402

@@ -175,14 +175,8 @@ def _event_node(buf: bytes) -> str:
 
 
 def begin(mode: str, nodes: dict[str, Any], paced: bool) -> None:
-    """Before step 0, on the loop thread: each step's compiled kernels loaded (its ``warm()``, on
-    copies of its cores: numba loads a kernel's machine code on its first call in a process, 230-400 ms
-    for the loop's kernels, which made step 0 of a paced run 417 ms late), the damping of step 0
-    announced (as the nodes do when they start), a paced loop's timer slack."""
-    for node in nodes.values():
-        warm = getattr(getattr(node, 'step', None), 'warm', None)
-        if warm is not None:
-            warm()
+    """Before step 0, on the loop thread: the damping of step 0 announced (as the nodes do when they
+    start), a paced loop's timer slack."""
     if paced:
         set_timer_slack()
     if mode == 'hil':
@@ -282,6 +276,13 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
         _gate(loop_nodes[0], [PROCESS.publishers[t] for t in topics if t in PROCESS.publishers])
         for box in loop.outboxes:
             box.lossless = True
+    for n in loop_nodes:
+        # Each step's compiled kernels loaded now, on copies of its cores, on this thread (a stop signal
+        # interrupts it as any start-up work): numba loads a kernel's machine code on its first call in
+        # a process, 230-400 ms for the loop's kernels, which made step 0 of a paced run 417 ms late.
+        warm = getattr(getattr(n, 'step', None), 'warm', None)
+        if warm is not None:
+            warm()
     for n in loop_nodes:
         n.begin()
 
