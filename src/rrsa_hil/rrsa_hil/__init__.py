@@ -13,9 +13,9 @@ DISTRIBUTION = 'rrsa_hil'
 def version() -> str:
     """The installed rrsa_hil version (its package metadata, from setup.py): what ``rrsa --version``
     prints and every run marks its folder with; ``'unknown'`` in a source tree never installed."""
-    # lazy: every entry point imports this package first, before it can catch a Ctrl-C (the run script's
-    # launcher catches it from its own first line)
-    import importlib.metadata
+    # Every entry point imports this package first, before it can catch a Ctrl-C (the run script's
+    # launcher catches it from its own first line): the less it loads, the smaller that window.
+    import importlib.metadata  # lazy: see above
 
     try:
         return importlib.metadata.version(DISTRIBUTION)
