@@ -15,7 +15,6 @@ the run stops. Step k is the run's last (no outputs of k+1), as in the in-proces
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable
 
 from rrsa_msgs_py import contract as C
@@ -45,13 +44,6 @@ class BenchStep:
         self.i_cur = ix(C.TOPIC_RRSA_CURRENT, 'current')
         self.i_koll = (ix(C.TOPIC_KOLLMORGEN_CURRENT, 'current'), ix(C.TOPIC_KOLLMORGEN_CURRENT, 'current_request'))
         self.i_ref = ix(C.TOPIC_REFERENCE, 'theta_ref')
-
-    def warm(self) -> None:
-        """The cores' per-step calls once, on copies (numba loads each kernel on its first call)."""
-        plant, interlock = copy.deepcopy(self.plant), copy.deepcopy(self.interlock)
-        b = plant.output()
-        interlock.check(0, 0.0, 0.0, 0.0, b.theta_out, b.load_cell)
-        plant.advance(0.0)
 
     def outputs(self) -> tuple[float, float] | None:
         """Step k's outputs; ``(old, new)`` damping if a parameter change acts from this step (``old ==

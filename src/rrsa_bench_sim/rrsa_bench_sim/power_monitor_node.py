@@ -8,8 +8,6 @@ since step 0 by the trapezoidal rule J). It is outside the loop: nothing waits f
 
 from __future__ import annotations
 
-import copy
-
 from rrsa_msgs_py import contract as C
 from rrsa_msgs_py.lockstep import Frame, LockstepNode, run_node
 
@@ -36,10 +34,6 @@ class PowerStep:
         self.i_omega, self.i_torque = ix(C.TOPIC_MEASURED, 'omega_out'), ix(C.TOPIC_MEASURED, 'torque')
         self.i_force, self.i_omref = ix(C.TOPIC_DAMPER_FORCE, 'force'), ix(C.TOPIC_REFERENCE, 'omega_ref')
         self.i_out = tuple((ix(t, 'power'), ix(t, 'energy')) for t in POWER_TOPICS)
-
-    def warm(self) -> None:
-        """The machine's power once, on a copy (numba loads each kernel on its first call)."""
-        copy.deepcopy(self.machine).power(0.0, 0.0)
 
     def step(self, k: int) -> None:
         v = self.values

@@ -19,7 +19,6 @@ differs from the engine from there on) and counted in /diagnostics (``late_dampi
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable
 
 from rrsa_msgs_py import contract as C
@@ -54,10 +53,6 @@ class CompensatorStep:
         self.i_ref = ix(C.TOPIC_REFERENCE, 'theta_ref')
         self.i_out = ix(C.TOPIC_MEASURED, 'theta_out')
         self.i_cur = tuple(ix(C.TOPIC_KOLLMORGEN_CURRENT, f) for f in ('current', 'current_request', 'target'))
-
-    def warm(self) -> None:
-        """The controller's step once, on a copy (numba loads each kernel on its first call)."""
-        copy.deepcopy(self.ctrl).step(0.0, 0.0)
 
     def note_damping(self, k: int, value: float) -> None:
         """The bench's damping is ``value`` from step ``k`` on."""

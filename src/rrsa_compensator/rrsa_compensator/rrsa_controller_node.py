@@ -10,7 +10,6 @@ next step; changes of ``c`` are announced on /bench/damping).
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable
 
 from rrsa_bench_sim.rrsa_electric import RrsaMachine, RrsaParams
@@ -46,11 +45,6 @@ class RrsaControllerStep:
         self.i_acc = (ix(C.TOPIC_QC_STATE, 'acc_s'), ix(C.TOPIC_QC_STATE, 'acc_u'))
         self.i_force = ix(C.TOPIC_DAMPER_FORCE, 'force')
         self.i_cur = ix(C.TOPIC_RRSA_CURRENT, 'current')
-
-    def warm(self) -> None:
-        """The machine's calls once, on a copy (numba loads each kernel on its first call)."""
-        machine = copy.deepcopy(self.machine)
-        machine.current_for_force(float(machine.delivered_force(0.0, 0.0, 0.0)))
 
     def step(self, k: int) -> tuple[float, float] | None:
         """Step k; ``(old, new)`` damping ``c`` if a change acts from this step."""

@@ -8,8 +8,6 @@ of step k (/bench/load_cell in hil, /quarter_car/damper_force in vehicle), steps
 
 from __future__ import annotations
 
-import copy
-
 from rcl_interfaces.msg import ParameterDescriptor
 
 from rrsa_msgs_py import contract as C
@@ -35,10 +33,6 @@ class QuarterCarStep:
         self.i_state = tuple(
             ix(C.TOPIC_QC_STATE, f) for f in ('zs', 'zu', 'zr', 'vs', 'vu', 'vr', 'acc_s', 'acc_u', 'tyre_force')
         )
-
-    def warm(self) -> None:
-        """The quarter car's step once, on a copy (numba loads each kernel on its first call)."""
-        copy.deepcopy(self.qc).step(0.0, 0.0, 0.0)
 
     def reference(self) -> None:
         qc, v = self.qc, self.values

@@ -277,13 +277,6 @@ def spin_composed(nodes: list[Node], mode: str) -> int | None:
         for box in loop.outboxes:
             box.lossless = True
     for n in loop_nodes:
-        # Each step's compiled kernels loaded now, on copies of its cores, on this thread (a stop signal
-        # interrupts it as any start-up work): numba loads a kernel's machine code on its first call in
-        # a process, 230-400 ms for the loop's kernels, which made step 0 of a paced run 417 ms late.
-        warm = getattr(getattr(n, 'step', None), 'warm', None)
-        if warm is not None:
-            warm()
-    for n in loop_nodes:
         n.begin()
 
     def done() -> bool:
