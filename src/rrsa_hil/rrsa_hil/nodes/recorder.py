@@ -84,6 +84,10 @@ RESERVE_BYTES = 1024 * 1024
 
 
 class RecorderNode(LockstepNode):
+    #: Built without a stop signal raising inside the constructor (rrsa_msgs_py.lockstep.run_nodes): it
+    #: opens the bag there, and only a node in the process's list is destroyed (its bag closed).
+    BUILD_WHOLE = True
+
     def __init__(self, ring: StepRing | None = None) -> None:
         super().__init__(C.NODE_RECORDER)
         #: The loop's step ring (None: the per-step topics are subscribed, one message at a time) and

@@ -295,7 +295,15 @@ def run_nodes(
         _arm()
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         for factory in factories:
+            # A node that holds a file from its constructor on (the recorder's bag) is built whole: a stop
+            # signal meanwhile raises once it is in ``nodes``, so its destroy_node() closes that file (a
+            # SIGINT inside the recorder's constructor left a 0-byte bag for the launcher to rebuild).
+            whole = bool(getattr(factory, 'BUILD_WHOLE', False))
+            if whole:
+                _ARMED[0] = False
             nodes.append(factory())
+            if whole:
+                _arm()
         # Now that rmw's threads exist (they keep their priority): see LOOP_NICE.
         lower_loop_priority()
 
