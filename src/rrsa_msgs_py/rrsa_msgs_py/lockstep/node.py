@@ -152,9 +152,8 @@ class LockstepNode(SectionNode):
         self._stalled = False
         #: Other nodes' reports (their diagnostics): node -> topics it waits on, the stalled ones only.
         self.peers_waiting: dict[str, tuple[str, ...]] = {}
-        #: The nodes whose state reports came (the run's nodes, as far as this node has heard).
-        self.peers_seen: set[str] = set()
-        #: Node -> when its last state report arrived (``time.monotonic()``).
+        #: Node -> when its last state report arrived (``time.monotonic()``); its keys are the nodes whose
+        #: reports came (the run's nodes, as far as this node has heard).
         self.peers_heard: dict[str, float] = {}
         self._peer_watch: Any = None
 
@@ -259,7 +258,6 @@ class LockstepNode(SectionNode):
             # A node's state report (name == hardware_id == node), not a parameter-change status.
             if st.name != st.hardware_id or st.name == me:
                 continue
-            self.peers_seen.add(st.name)
             self.peers_heard[st.name] = time.monotonic()
             waiting = next((kv.value for kv in st.values if kv.key == WAITING_KEY), '')
             if waiting:
@@ -429,7 +427,7 @@ class LockstepNode(SectionNode):
         """The node that stopped the loop, as far as this node sees: its missing inputs followed
         through their publishers and the other nodes' 'waiting for' reports."""
         waiting = {**self.peers_waiting, self.get_name(): C.missing_topics(', '.join(self.waiting_for()))}
-        return C.stopped_node(self.get_name(), waiting, self.mode, {*self.peers_seen, self.get_name()})
+        return C.stopped_node(self.get_name(), waiting, self.mode, {*self.peers_heard, self.get_name()})
 
     def leave_done(self) -> None:
         """The run is complete for this node: report it, wait until the subscribers hold every
